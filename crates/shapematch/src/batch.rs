@@ -1,0 +1,207 @@
+//! Batched decompositions over flat, row-major buffers, spread over threads with rayon.
+//!
+//! A batch of `count` `N`×`N` matrices is a slice of `count·N·N` elements, item after item,
+//! each row-major (a C-ordered NumPy `(count, N, N)` array). Outputs are caller-allocated, so
+//! a batch costs exactly its inputs and outputs: no allocation per item, no scratch beyond
+//! the per-thread job list. Small batches run on the calling thread.
+
+use crate::decomp::Decompose;
+use crate::error::Error;
+use crate::lane::Real;
+use crate::mat::{Mat, Vector};
+use core::sync::atomic::{AtomicUsize, Ordering};
+use rayon::prelude::*;
+
+/// Items per parallel job: large enough to amortise scheduling, small enough to balance.
+const CHUNK_ITEMS: usize = 2048;
+
+/// Split `input` and `outputs` into matching chunks of whole items and run `f` on each,
+/// in parallel when there is more than one chunk. `f` gets the index of the chunk's first item.
+fn run_chunked<T: Real, const K: usize>(
+    input: &[T],
+    item_len: usize,
+    outputs: [(&str, &mut [T], usize); K],
+    f: impl Fn(usize, &[T], [&mut [T]; K]) + Sync,
+) -> Result<(), Error> {
+    if input.len() % item_len != 0 {
+        return Err(Error::PartialItem {
+            len: input.len(),
+            item_len,
+        });
+    }
+    let count = input.len() / item_len;
+    for (name, buf, stride) in &outputs {
+        if buf.len() != count * stride {
+            return Err(Error::BufferLength {
+                buffer: (*name).to_string(),
+                expected: count * stride,
+                got: buf.len(),
+            });
+        }
+    }
+    let strides = outputs.each_ref().map(|o| o.2);
+    let mut rest = outputs.map(|o| o.1);
+    let mut jobs = Vec::with_capacity(count.div_ceil(CHUNK_ITEMS));
+    for first in (0..count).step_by(CHUNK_ITEMS) {
+        let n = CHUNK_ITEMS.min(count - first);
+        let mut k = 0;
+        let chunk = rest.each_mut().map(|buf| {
+            let (head, tail) = core::mem::take(buf).split_at_mut(n * strides[k]);
+            *buf = tail;
+            k += 1;
+            head
+        });
+        jobs.push((
+            first,
+            &input[first * item_len..(first + n) * item_len],
+            chunk,
+        ));
+    }
+    if jobs.len() <= 1 {
+        jobs.into_iter()
+            .for_each(|(first, a, out)| f(first, a, out));
+    } else {
+        jobs.into_par_iter()
+            .for_each(|(first, a, out)| f(first, a, out));
+    }
+    Ok(())
+}
+
+#[inline(always)]
+fn load<T: Real, const N: usize>(a: &[T]) -> Mat<T, N> {
+    let mut m = Mat::zero();
+    for i in 0..N {
+        m.0[i].copy_from_slice(&a[i * N..(i + 1) * N]);
+    }
+    m
+}
+
+#[inline(always)]
+fn store<T: Real, const N: usize>(out: &mut [T], m: &Mat<T, N>) {
+    for i in 0..N {
+        out[i * N..(i + 1) * N].copy_from_slice(&m.0[i]);
+    }
+}
+
+#[inline(always)]
+fn store_vec<T: Real, const N: usize>(out: &mut [T], v: &Vector<T, N>) {
+    out.copy_from_slice(&v.0);
+}
+
+/// SVD of every item: writes `U`, `s` and `Vᵀ` (as NumPy's `svd` returns them).
+/// `rotations` selects [`Decompose::svd_rotations`] over [`Decompose::svd`].
+pub fn svd<T: Real, const N: usize>(
+    a: &[T],
+    rotations: bool,
+    u: &mut [T],
+    s: &mut [T],
+    vt: &mut [T],
+) -> Result<(), Error>
+where
+    Mat<T, N>: Decompose<T, N>,
+{
+    run_chunked(
+        a,
+        N * N,
+        [("u", u, N * N), ("s", s, N), ("vt", vt, N * N)],
+        |_, a, [u, s, vt]| {
+            for (i, item) in a.chunks_exact(N * N).enumerate() {
+                let m = load::<T, N>(item);
+                let r = if rotations {
+                    m.svd_rotations()
+                } else {
+                    m.svd()
+                };
+                store(&mut u[i * N * N..(i + 1) * N * N], &r.u);
+                store_vec(&mut s[i * N..(i + 1) * N], &r.s);
+                store(&mut vt[i * N * N..(i + 1) * N * N], &r.v.transpose());
+            }
+        },
+    )
+}
+
+/// Symmetric eigendecomposition of every item (lower triangle): eigenvalues ascending and
+/// eigenvectors as columns.
+pub fn eigh<T: Real, const N: usize>(
+    a: &[T],
+    values: &mut [T],
+    vectors: &mut [T],
+) -> Result<(), Error>
+where
+    Mat<T, N>: Decompose<T, N>,
+{
+    run_chunked(
+        a,
+        N * N,
+        [("values", values, N), ("vectors", vectors, N * N)],
+        |_, a, [w, v]| {
+            for (i, item) in a.chunks_exact(N * N).enumerate() {
+                let r = load::<T, N>(item).eigh();
+                store_vec(&mut w[i * N..(i + 1) * N], &r.values);
+                store(&mut v[i * N * N..(i + 1) * N * N], &r.vectors);
+            }
+        },
+    )
+}
+
+/// Right polar decomposition `A = R S` of every item.
+pub fn polar<T: Real, const N: usize>(
+    a: &[T],
+    rotation: &mut [T],
+    stretch: &mut [T],
+) -> Result<(), Error>
+where
+    Mat<T, N>: Decompose<T, N>,
+{
+    let nn = N * N;
+    run_chunked(
+        a,
+        nn,
+        [("rotation", rotation, nn), ("stretch", stretch, nn)],
+        |_, a, [r, s]| {
+            for (i, item) in a.chunks_exact(nn).enumerate() {
+                let p = load::<T, N>(item).polar();
+                store(&mut r[i * nn..(i + 1) * nn], &p.rotation);
+                store(&mut s[i * nn..(i + 1) * nn], &p.stretch);
+            }
+        },
+    )
+}
+
+/// Determinant of every item.
+pub fn det<T: Real, const N: usize>(a: &[T], out: &mut [T]) -> Result<(), Error>
+where
+    Mat<T, N>: Decompose<T, N>,
+{
+    run_chunked(a, N * N, [("det", out, 1)], |_, a, [d]| {
+        for (x, item) in d.iter_mut().zip(a.chunks_exact(N * N)) {
+            *x = load::<T, N>(item).det();
+        }
+    })
+}
+
+macro_rules! batch_inverse {
+    ($name:ident, $n:literal) => {
+        /// Inverse of every item; fails with [`Error::Singular`] naming the first exactly
+        /// singular item (see `Mat::try_inverse`), after filling every other item.
+        pub fn $name<T: Real>(a: &[T], out: &mut [T]) -> Result<(), Error> {
+            const NN: usize = $n * $n;
+            let first_singular = AtomicUsize::new(usize::MAX);
+            run_chunked(a, NN, [("inverse", out, NN)], |first, a, [o]| {
+                for (i, item) in a.chunks_exact(NN).enumerate() {
+                    let inv = load::<T, $n>(item).try_inverse();
+                    if inv.is_none() {
+                        first_singular.fetch_min(first + i, Ordering::Relaxed);
+                    }
+                    store(&mut o[i * NN..(i + 1) * NN], &inv.unwrap_or_else(Mat::zero));
+                }
+            })?;
+            match first_singular.into_inner() {
+                usize::MAX => Ok(()),
+                index => Err(Error::Singular { index }),
+            }
+        }
+    };
+}
+batch_inverse!(inv2, 2);
+batch_inverse!(inv3, 3);

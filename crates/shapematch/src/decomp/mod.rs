@@ -1,0 +1,180 @@
+//! Small-matrix decompositions: SVD, symmetric eigendecomposition, polar decomposition.
+//!
+//! Every function here is generic over a [`Lane`] and is the specification the batched
+//! kernels are tested against. Contracts (A is `N`×`N`, `N` ∈ {2, 3}):
+//!
+//! * [`Decompose::svd`]: `A = U diag(s) Vᵀ`, `s₀ ≥ s₁ (≥ s₂) ≥ 0`, `U`, `V` orthogonal
+//!   (NumPy's convention).
+//! * [`Decompose::svd_rotations`]: the same factorisation with `det U = det V = +1`, `|s|`
+//!   descending and only the last singular value possibly negative (it carries `sign det A`):
+//!   the form simulation code needs (Irving et al. 2004, McAdams et al. 2011).
+//! * [`Decompose::eigh`]: `A = V diag(λ) Vᵀ` for the symmetric matrix whose lower triangle is
+//!   that of `A` (NumPy's `UPLO='L'`), `λ` ascending, `V` orthogonal.
+//! * [`Decompose::polar`]: right polar form `A = R S`, `R` a proper rotation, `S` symmetric,
+//!   positive semi-definite whenever `det A ≥ 0`.
+//!
+//! Values policy: an input with a NaN or infinite entry gives all-NaN outputs; nothing
+//! panics and every loop is bounded. Inputs are divided by their largest entry first, so
+//! entries anywhere in the floating-point range neither overflow nor underflow inside.
+//! Error bounds (ε the lane's machine epsilon, relative to ‖A‖_F) are listed in the README
+//! and proved by the tests: reconstruction ≤ 100ε, orthogonality ≤ 100ε.
+
+mod eigh;
+mod svd2;
+mod svd3;
+
+use crate::lane::Lane;
+use crate::mat::{Mat, Vector};
+
+pub use eigh::eigh;
+pub use svd2::svd2_rotations;
+pub use svd3::svd3_rotations;
+
+/// Singular value decomposition `A = U diag(s) Vᵀ` (note: `v`, not `vᵀ`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Svd<T, const N: usize> {
+    /// Left singular vectors, as columns.
+    pub u: Mat<T, N>,
+    /// Singular values.
+    pub s: Vector<T, N>,
+    /// Right singular vectors, as columns.
+    pub v: Mat<T, N>,
+}
+
+/// Symmetric eigendecomposition `A = V diag(λ) Vᵀ`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Eigh<T, const N: usize> {
+    /// Eigenvalues, ascending.
+    pub values: Vector<T, N>,
+    /// Orthonormal eigenvectors, as columns, in the order of `values`.
+    pub vectors: Mat<T, N>,
+}
+
+/// Right polar decomposition `A = R S`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Polar<T, const N: usize> {
+    /// The proper rotation `R` (`det R = +1`).
+    pub rotation: Mat<T, N>,
+    /// The symmetric stretch `S`.
+    pub stretch: Mat<T, N>,
+}
+
+/// The decompositions of a small square matrix; implemented for `Mat<T, 2>` and `Mat<T, 3>`.
+pub trait Decompose<T: Lane, const N: usize>: Sized {
+    /// SVD in NumPy's convention (see the module docs).
+    fn svd(&self) -> Svd<T, N>;
+    /// SVD with proper rotations and the sign on the smallest singular value.
+    fn svd_rotations(&self) -> Svd<T, N>;
+    /// Symmetric eigendecomposition of the lower triangle, eigenvalues ascending.
+    fn eigh(&self) -> Eigh<T, N>;
+    /// Determinant.
+    fn det(&self) -> T;
+
+    /// Right polar decomposition `A = R S` with `R` a proper rotation.
+    fn polar(&self) -> Polar<T, N> {
+        let Svd { u, s, v } = self.svd_rotations();
+        let stretch = (v * Mat::from_diagonal(s) * v.transpose()).symmetric_part();
+        Polar {
+            rotation: u * v.transpose(),
+            stretch,
+        }
+    }
+}
+
+macro_rules! impl_decompose {
+    ($n:literal, $svd_rot:path) => {
+        impl<T: Lane> Decompose<T, $n> for Mat<T, $n> {
+            #[inline]
+            fn svd(&self) -> Svd<T, $n> {
+                standard_from_rotations($svd_rot(self))
+            }
+            #[inline]
+            fn svd_rotations(&self) -> Svd<T, $n> {
+                $svd_rot(self)
+            }
+            #[inline]
+            fn eigh(&self) -> Eigh<T, $n> {
+                eigh(self)
+            }
+            #[inline]
+            fn det(&self) -> T {
+                self.determinant()
+            }
+        }
+    };
+}
+impl_decompose!(2, svd2_rotations);
+impl_decompose!(3, svd3_rotations);
+
+/// NumPy's convention from the rotation one: a negative last singular value moves its sign
+/// into the last column of `U`.
+#[inline(always)]
+fn standard_from_rotations<T: Lane, const N: usize>(mut svd: Svd<T, N>) -> Svd<T, N> {
+    let k = N - 1;
+    let sign = svd.s.0[k].sign_or_one();
+    svd.s.0[k] *= sign;
+    for i in 0..N {
+        svd.u.0[i][k] *= sign;
+    }
+    svd
+}
+
+/// `A / max|aᵢⱼ|`, the scale, and whether `A` is finite. A zero or non-finite matrix gets
+/// scale 1; a non-finite one is replaced by the identity so iterations stay well-behaved
+/// (its outputs are overwritten with NaN by [`nan_unless`]).
+#[inline(always)]
+pub(crate) fn prescale<T: Lane, const N: usize>(a: &Mat<T, N>) -> (Mat<T, N>, T, T::Mask) {
+    let finite = a.is_finite();
+    let m = a.max_abs();
+    let m = T::select(finite & T::splat(0.0).lt(m), m, T::splat(1.0));
+    // Divide rather than multiply by 1/m: 1/m overflows for subnormal m.
+    let b = Mat::select(finite, *a / m, Mat::identity());
+    (b, m, finite)
+}
+
+/// `x` where `keep`, NaN elsewhere.
+#[inline(always)]
+pub(crate) fn nan_unless<T: Lane, const N: usize>(keep: T::Mask, x: Mat<T, N>) -> Mat<T, N> {
+    Mat::select(keep, x, Mat([[T::nan(); N]; N]))
+}
+
+/// `x` where `keep`, NaN elsewhere.
+#[inline(always)]
+pub(crate) fn nan_unless_vec<T: Lane, const N: usize>(
+    keep: T::Mask,
+    x: Vector<T, N>,
+) -> Vector<T, N> {
+    Vector::select(keep, x, Vector([T::nan(); N]))
+}
+
+/// `sqrt(x² + y²)` without overflow or underflow in the squares.
+#[inline(always)]
+pub(crate) fn hypot<T: Lane>(x: T, y: T) -> T {
+    let m = x.abs().max(y.abs());
+    let safe = T::select(T::splat(0.0).lt(m), m, T::splat(1.0));
+    let (a, b) = (x / safe, y / safe);
+    (a * a + b * b).sqrt() * safe
+}
+
+/// The tangent `t` of the Jacobi angle that diagonalises the symmetric `[[p, q], [q, r]]`:
+/// with `c = 1/√(1+t²)`, `s = t·c` and `J = [[c, −s], [s, c]]`, `Jᵀ [[p, q], [q, r]] J =
+/// diag(p + t·q, r − t·q)`. The smaller root, `|t| ≤ 1` (Golub & Van Loan §8.5.2), written
+/// without a division by `q` so that `q = 0` gives `t = 0`.
+#[inline(always)]
+pub(crate) fn jacobi_tangent<T: Lane>(p: T, q: T, r: T) -> T {
+    let d = r - p;
+    let two_q = q + q;
+    let denom = d.abs() + hypot(d, two_q);
+    T::select(
+        T::splat(0.0).lt(denom),
+        -(two_q * d.sign_or_one()) / denom,
+        T::splat(0.0),
+    )
+}
+
+/// `(c, s)` of the rotation with tangent `t`.
+#[inline(always)]
+pub(crate) fn cos_sin<T: Lane>(t: T) -> (T, T) {
+    let c = T::splat(1.0) / (T::splat(1.0) + t * t).sqrt();
+    (c, t * c)
+}

@@ -1,0 +1,54 @@
+//! The one error type of the core.
+
+use core::fmt;
+
+/// Everything the core can refuse, each variant saying what went wrong.
+#[derive(Clone, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Error {
+    /// A buffer's length does not fit the batch: `expected` elements were needed.
+    BufferLength {
+        /// Which buffer (`"input"`, `"u"`, ...).
+        buffer: String,
+        /// Elements required by the batch size.
+        expected: usize,
+        /// Elements given.
+        got: usize,
+    },
+    /// The input's length is not a whole number of items.
+    PartialItem {
+        /// Elements given.
+        len: usize,
+        /// Elements per item.
+        item_len: usize,
+    },
+    /// An item of a batched inverse is exactly singular (the first such item).
+    Singular {
+        /// Index of the item in the batch.
+        index: usize,
+    },
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Error::BufferLength {
+                buffer,
+                expected,
+                got,
+            } => {
+                write!(
+                    f,
+                    "buffer `{buffer}` has {got} elements, the batch needs {expected}"
+                )
+            }
+            Error::PartialItem { len, item_len } => write!(
+                f,
+                "input of {len} elements is not a whole number of items of {item_len}"
+            ),
+            Error::Singular { index } => write!(f, "matrix {index} of the batch is singular"),
+        }
+    }
+}
+
+impl std::error::Error for Error {}

@@ -1,0 +1,29 @@
+//! # shapematch
+//!
+//! Small-matrix linear algebra for 2 and 3 dimensions, written for accuracy first: the seed's
+//! 2x2 algebra ([`Mat`], [`Vector`]), the SVD in two conventions, the symmetric
+//! eigendecomposition and the polar decomposition ([`Decompose`]), for one matrix or for
+//! batches of millions ([`batch`]).
+//!
+//! ```
+//! use shapematch::{Decompose, DMat3};
+//! let a = DMat3::from_rows([[2.0, 0.0, 0.0], [0.0, -3.0, 0.0], [0.0, 0.0, 1.0]]);
+//! let svd = a.svd();
+//! assert_eq!(svd.s.0, [3.0, 2.0, 1.0]);
+//! let rec = svd.u * DMat3::from_diagonal(svd.s) * svd.v.transpose();
+//! assert!((rec - a).frobenius_norm() < 1e-14);
+//! ```
+//!
+//! Everything numerical is generic over [`lane::Lane`], so the scalar functions here are the
+//! reference that any lane-parallel instantiation must reproduce.
+
+pub mod batch;
+pub mod decomp;
+mod error;
+pub mod lane;
+pub mod mat;
+
+pub use decomp::{Decompose, Eigh, Polar, Svd};
+pub use error::Error;
+pub use lane::{Lane, Mask, Real};
+pub use mat::{DMat2, DMat3, DVec2, DVec3, Mat, Mat2, Mat3, Vec2, Vec3, Vector};
