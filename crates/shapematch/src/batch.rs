@@ -4,10 +4,14 @@
 //! each row-major (a C-ordered NumPy `(count, N, N)` array). Outputs are caller-allocated, so
 //! a batch costs exactly its inputs and outputs: no allocation per item, no scratch beyond
 //! the per-thread job list. Small batches run on the calling thread.
+//!
+//! Within a job, items are taken `LANES` at a time (8 for f32, 4 for f64) into one
+//! structure-of-arrays [`crate::lane::Wide`] matrix and decomposed by the same generic code as
+//! the scalar reference, so every lane reproduces the scalar result.
 
 use crate::decomp::Decompose;
 use crate::error::Error;
-use crate::lane::Real;
+use crate::lane::{Real, WideLane};
 use crate::mat::{Mat, Vector};
 use core::sync::atomic::{AtomicUsize, Ordering};
 use rayon::prelude::*;
@@ -83,9 +87,58 @@ fn store<T: Real, const N: usize>(out: &mut [T], m: &Mat<T, N>) {
     }
 }
 
+/// `count ≤ LANES` row-major items as one lane-parallel matrix; missing lanes get the
+/// identity, which every decomposition handles in the fewest iterations.
 #[inline(always)]
-fn store_vec<T: Real, const N: usize>(out: &mut [T], v: &Vector<T, N>) {
-    out.copy_from_slice(&v.0);
+fn load_wide<T: Real, const N: usize>(a: &[T], count: usize) -> Mat<T::Wide, N> {
+    Mat(core::array::from_fn(|i| {
+        core::array::from_fn(|j| {
+            T::Wide::from_fn(|l| match l < count {
+                true => a[l * N * N + i * N + j],
+                false => T::splat(if i == j { 1.0 } else { 0.0 }),
+            })
+        })
+    }))
+}
+
+/// The first `count` lanes of `m`, item after item, row-major; `transpose` writes `mᵀ`.
+#[inline(always)]
+fn store_wide<T: Real, const N: usize>(
+    out: &mut [T],
+    m: &Mat<T::Wide, N>,
+    count: usize,
+    transpose: bool,
+) {
+    for l in 0..count {
+        for i in 0..N {
+            for j in 0..N {
+                let x = if transpose { m.0[j][i] } else { m.0[i][j] };
+                out[l * N * N + i * N + j] = x.lane(l);
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn store_wide_vec<T: Real, const N: usize>(out: &mut [T], v: &Vector<T::Wide, N>, count: usize) {
+    for l in 0..count {
+        for i in 0..N {
+            out[l * N + i] = v.0[i].lane(l);
+        }
+    }
+}
+
+/// Calls `f(group_index, items_in_group, lane_matrix)` for each group of `LANES` items.
+#[inline(always)]
+fn for_each_group<T: Real, const N: usize>(
+    a: &[T],
+    mut f: impl FnMut(usize, usize, Mat<T::Wide, N>),
+) {
+    let lanes = <T::Wide as WideLane>::LANES;
+    for (g, items) in a.chunks(lanes * N * N).enumerate() {
+        let count = items.len() / (N * N);
+        f(g * lanes, count, load_wide::<T, N>(items, count));
+    }
 }
 
 /// SVD of every item: writes `U`, `s` and `Vᵀ` (as NumPy's `svd` returns them).
@@ -98,24 +151,24 @@ pub fn svd<T: Real, const N: usize>(
     vt: &mut [T],
 ) -> Result<(), Error>
 where
-    Mat<T, N>: Decompose<T, N>,
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
 {
+    let nn = N * N;
     run_chunked(
         a,
-        N * N,
-        [("u", u, N * N), ("s", s, N), ("vt", vt, N * N)],
+        nn,
+        [("u", u, nn), ("s", s, N), ("vt", vt, nn)],
         |_, a, [u, s, vt]| {
-            for (i, item) in a.chunks_exact(N * N).enumerate() {
-                let m = load::<T, N>(item);
+            for_each_group::<T, N>(a, |i, count, m| {
                 let r = if rotations {
                     m.svd_rotations()
                 } else {
                     m.svd()
                 };
-                store(&mut u[i * N * N..(i + 1) * N * N], &r.u);
-                store_vec(&mut s[i * N..(i + 1) * N], &r.s);
-                store(&mut vt[i * N * N..(i + 1) * N * N], &r.v.transpose());
-            }
+                store_wide(&mut u[i * nn..], &r.u, count, false);
+                store_wide_vec(&mut s[i * N..], &r.s, count);
+                store_wide(&mut vt[i * nn..], &r.v, count, true);
+            })
         },
     )
 }
@@ -128,18 +181,19 @@ pub fn eigh<T: Real, const N: usize>(
     vectors: &mut [T],
 ) -> Result<(), Error>
 where
-    Mat<T, N>: Decompose<T, N>,
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
 {
+    let nn = N * N;
     run_chunked(
         a,
-        N * N,
-        [("values", values, N), ("vectors", vectors, N * N)],
+        nn,
+        [("values", values, N), ("vectors", vectors, nn)],
         |_, a, [w, v]| {
-            for (i, item) in a.chunks_exact(N * N).enumerate() {
-                let r = load::<T, N>(item).eigh();
-                store_vec(&mut w[i * N..(i + 1) * N], &r.values);
-                store(&mut v[i * N * N..(i + 1) * N * N], &r.vectors);
-            }
+            for_each_group::<T, N>(a, |i, count, m| {
+                let r = m.eigh();
+                store_wide_vec(&mut w[i * N..], &r.values, count);
+                store_wide(&mut v[i * nn..], &r.vectors, count, false);
+            })
         },
     )
 }
@@ -151,7 +205,7 @@ pub fn polar<T: Real, const N: usize>(
     stretch: &mut [T],
 ) -> Result<(), Error>
 where
-    Mat<T, N>: Decompose<T, N>,
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
 {
     let nn = N * N;
     run_chunked(
@@ -159,11 +213,11 @@ where
         nn,
         [("rotation", rotation, nn), ("stretch", stretch, nn)],
         |_, a, [r, s]| {
-            for (i, item) in a.chunks_exact(nn).enumerate() {
-                let p = load::<T, N>(item).polar();
-                store(&mut r[i * nn..(i + 1) * nn], &p.rotation);
-                store(&mut s[i * nn..(i + 1) * nn], &p.stretch);
-            }
+            for_each_group::<T, N>(a, |i, count, m| {
+                let p = m.polar();
+                store_wide(&mut r[i * nn..], &p.rotation, count, false);
+                store_wide(&mut s[i * nn..], &p.stretch, count, false);
+            })
         },
     )
 }
@@ -171,12 +225,15 @@ where
 /// Determinant of every item.
 pub fn det<T: Real, const N: usize>(a: &[T], out: &mut [T]) -> Result<(), Error>
 where
-    Mat<T, N>: Decompose<T, N>,
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
 {
     run_chunked(a, N * N, [("det", out, 1)], |_, a, [d]| {
-        for (x, item) in d.iter_mut().zip(a.chunks_exact(N * N)) {
-            *x = load::<T, N>(item).det();
-        }
+        for_each_group::<T, N>(a, |i, count, m| {
+            let det = m.det();
+            for l in 0..count {
+                d[i + l] = det.lane(l);
+            }
+        })
     })
 }
 

@@ -57,7 +57,7 @@ pub trait Lane:
     fn sqrt(self) -> Self;
     /// Absolute value.
     fn abs(self) -> Self;
-    /// Lane-wise minimum; NaN in `self` is not propagated reliably, callers handle NaN first.
+    /// Lane-wise minimum; NaN handling is unspecified, callers remove NaN first.
     fn min(self, other: Self) -> Self;
     /// Lane-wise maximum; see [`Lane::min`] about NaN.
     fn max(self, other: Self) -> Self;
@@ -83,12 +83,174 @@ pub trait Lane:
 
 /// A scalar floating-point type: the lane types whose mask is a plain `bool`.
 pub trait Real: Lane<Mask = bool> + PartialOrd + Debug + Default + 'static {
+    /// The lane-parallel type the batched kernels use for this scalar.
+    type Wide: WideLane<Scalar = Self>;
     /// The value as an `f64` (exact).
     fn to_f64(self) -> f64;
 }
 
+/// A lane type holding several scalars, with access to each lane.
+pub trait WideLane: Lane {
+    /// The scalar in each lane.
+    type Scalar: Real;
+    /// Number of lanes.
+    const LANES: usize;
+    /// Lane `l` set to `f(l)`.
+    fn from_fn(f: impl FnMut(usize) -> Self::Scalar) -> Self;
+    /// The value in lane `l`.
+    fn lane(&self, l: usize) -> Self::Scalar;
+}
+
+/// `L` scalars processed in lock-step. Every operation is a plain loop over the lanes, which
+/// the compiler turns into SIMD instructions; the point is that the batched kernels run the
+/// very code of the scalar reference, instantiated with this type.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(32))]
+pub struct Wide<T, const L: usize>(pub [T; L]);
+
+/// The per-lane mask of [`Wide`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WideMask<const L: usize>(pub [bool; L]);
+
+impl<const L: usize> Mask for WideMask<L> {
+    #[inline(always)]
+    fn all(self) -> bool {
+        self.0.iter().all(|&b| b)
+    }
+    #[inline(always)]
+    fn any(self) -> bool {
+        self.0.iter().any(|&b| b)
+    }
+}
+
+impl<const L: usize> BitAnd for WideMask<L> {
+    type Output = Self;
+    #[inline(always)]
+    fn bitand(self, o: Self) -> Self {
+        WideMask(core::array::from_fn(|i| self.0[i] & o.0[i]))
+    }
+}
+
+impl<const L: usize> BitOr for WideMask<L> {
+    type Output = Self;
+    #[inline(always)]
+    fn bitor(self, o: Self) -> Self {
+        WideMask(core::array::from_fn(|i| self.0[i] | o.0[i]))
+    }
+}
+
+impl<const L: usize> Not for WideMask<L> {
+    type Output = Self;
+    #[inline(always)]
+    fn not(self) -> Self {
+        WideMask(self.0.map(|b| !b))
+    }
+}
+
+macro_rules! wide_binop {
+    ($tr:ident, $f:ident, $tra:ident, $fa:ident, $op:tt) => {
+        impl<T: Real, const L: usize> $tr for Wide<T, L> {
+            type Output = Self;
+            #[inline(always)]
+            fn $f(self, o: Self) -> Self {
+                Wide(core::array::from_fn(|i| self.0[i] $op o.0[i]))
+            }
+        }
+        impl<T: Real, const L: usize> $tra for Wide<T, L> {
+            #[inline(always)]
+            fn $fa(&mut self, o: Self) {
+                *self = *self $op o;
+            }
+        }
+    };
+}
+wide_binop!(Add, add, AddAssign, add_assign, +);
+wide_binop!(Sub, sub, SubAssign, sub_assign, -);
+wide_binop!(Mul, mul, MulAssign, mul_assign, *);
+
+impl<T: Real, const L: usize> Div for Wide<T, L> {
+    type Output = Self;
+    #[inline(always)]
+    fn div(self, o: Self) -> Self {
+        Wide(core::array::from_fn(|i| self.0[i] / o.0[i]))
+    }
+}
+
+impl<T: Real, const L: usize> Neg for Wide<T, L> {
+    type Output = Self;
+    #[inline(always)]
+    fn neg(self) -> Self {
+        Wide(self.0.map(|x| -x))
+    }
+}
+
+impl<T: Real, const L: usize> Lane for Wide<T, L> {
+    type Mask = WideMask<L>;
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        Wide([T::splat(x); L])
+    }
+    #[inline(always)]
+    fn epsilon() -> Self {
+        Wide([T::epsilon(); L])
+    }
+    #[inline(always)]
+    fn min_positive() -> Self {
+        Wide([T::min_positive(); L])
+    }
+    #[inline(always)]
+    fn nan() -> Self {
+        Wide([T::nan(); L])
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        Wide(self.0.map(T::sqrt))
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        Wide(self.0.map(T::abs))
+    }
+    #[inline(always)]
+    fn min(self, o: Self) -> Self {
+        Wide(core::array::from_fn(|i| self.0[i].min(o.0[i])))
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        Wide(core::array::from_fn(|i| self.0[i].max(o.0[i])))
+    }
+    #[inline(always)]
+    fn lt(self, o: Self) -> WideMask<L> {
+        WideMask(core::array::from_fn(|i| self.0[i].lt(o.0[i])))
+    }
+    #[inline(always)]
+    fn le(self, o: Self) -> WideMask<L> {
+        WideMask(core::array::from_fn(|i| self.0[i].le(o.0[i])))
+    }
+    #[inline(always)]
+    fn is_finite(self) -> WideMask<L> {
+        WideMask(self.0.map(T::is_finite))
+    }
+    #[inline(always)]
+    fn select(m: WideMask<L>, a: Self, b: Self) -> Self {
+        Wide(core::array::from_fn(|i| T::select(m.0[i], a.0[i], b.0[i])))
+    }
+}
+
+impl<T: Real, const L: usize> WideLane for Wide<T, L> {
+    type Scalar = T;
+    const LANES: usize = L;
+    #[inline(always)]
+    fn from_fn(f: impl FnMut(usize) -> T) -> Self {
+        Wide(core::array::from_fn(f))
+    }
+    #[inline(always)]
+    fn lane(&self, l: usize) -> T {
+        self.0[l]
+    }
+}
+
 macro_rules! impl_scalar_lane {
-    ($t:ty) => {
+    ($t:ty, $lanes:literal) => {
         impl Lane for $t {
             type Mask = bool;
             #[inline(always)]
@@ -115,13 +277,23 @@ macro_rules! impl_scalar_lane {
             fn abs(self) -> Self {
                 <$t>::abs(self)
             }
+            // Comparisons rather than `f32::min`: they map to single SIMD instructions, and the
+            // decompositions never let a NaN reach a min or max.
             #[inline(always)]
             fn min(self, other: Self) -> Self {
-                <$t>::min(self, other)
+                if self < other {
+                    self
+                } else {
+                    other
+                }
             }
             #[inline(always)]
             fn max(self, other: Self) -> Self {
-                <$t>::max(self, other)
+                if self > other {
+                    self
+                } else {
+                    other
+                }
             }
             #[inline(always)]
             fn lt(self, other: Self) -> bool {
@@ -146,6 +318,7 @@ macro_rules! impl_scalar_lane {
         }
 
         impl Real for $t {
+            type Wide = Wide<$t, $lanes>;
             #[inline(always)]
             fn to_f64(self) -> f64 {
                 self as f64
@@ -154,5 +327,5 @@ macro_rules! impl_scalar_lane {
     };
 }
 
-impl_scalar_lane!(f32);
-impl_scalar_lane!(f64);
+impl_scalar_lane!(f32, 8);
+impl_scalar_lane!(f64, 4);

@@ -1,7 +1,11 @@
-//! The batched entry points reproduce the scalar reference item by item, in parallel chunks,
-//! for every batch length around the chunk boundaries, and refuse mis-sized buffers.
+//! The batched entry points reproduce the scalar reference lane by lane, for every batch
+//! length around the lane and chunk boundaries, and refuse mis-sized buffers.
 
-use shapematch::{batch, Decompose, Error, Mat};
+mod common;
+
+use common::{adversarial, eps};
+use shapematch::lane::WideLane;
+use shapematch::{batch, Decompose, Error, Mat, Real};
 
 fn lcg(seed: &mut u64) -> f64 {
     *seed = seed
@@ -12,70 +16,124 @@ fn lcg(seed: &mut u64) -> f64 {
 
 fn random_batch(count: usize, n: usize, seed: u64) -> Vec<f64> {
     let mut s = seed;
-    let mut v: Vec<f64> = (0..count * n * n).map(|_| lcg(&mut s)).collect();
-    if count > 3 {
-        v[n * n..2 * n * n].fill(0.0); // a zero matrix inside the batch
-        v[2 * n * n] = f64::NAN; // and a NaN one
+    (0..count * n * n).map(|_| lcg(&mut s)).collect()
+}
+
+fn same<T: Real>(a: T, b: T) -> bool {
+    a == b || (a.to_f64().is_nan() && b.to_f64().is_nan())
+}
+
+fn load<T: Real, const N: usize>(a: &[T]) -> Mat<T, N> {
+    Mat(core::array::from_fn(|i| {
+        core::array::from_fn(|j| a[i * N + j])
+    }))
+}
+
+fn assert_mat<T: Real, const N: usize>(out: &[T], m: &Mat<T, N>, what: &str, item: usize) {
+    for k in 0..N * N {
+        let x = m.0[k / N][k % N];
+        assert!(
+            same(out[k], x),
+            "{what} of item {item}, entry {k}: {:?} vs scalar {x:?}",
+            out[k]
+        );
     }
-    v
 }
 
-fn load3(a: &[f64]) -> Mat<f64, 3> {
-    Mat([[a[0], a[1], a[2]], [a[3], a[4], a[5]], [a[6], a[7], a[8]]])
+/// Edge cases first (identity, rank 0/1, repeated σ, reflections, ±0, 1e±30, NaN, Inf), then
+/// seeded random matrices: `count` items in all.
+fn lane_inputs<T: Real, const N: usize>(count: usize, seed: u64) -> Vec<T> {
+    let mut items: Vec<Mat<f64, N>> = Vec::new();
+    for scale in [1.0, 1e-30, 1e30] {
+        items.extend(
+            adversarial::<N>(eps::<T>())
+                .into_iter()
+                .map(|(_, a, _)| a * scale),
+        );
+    }
+    let mut special = Mat::<f64, N>::identity();
+    special.0[0][0] = -0.0;
+    items.push(special);
+    for bad in [f64::NAN, f64::INFINITY] {
+        let mut m = Mat::<f64, N>::identity();
+        m.0[N - 1][0] = bad;
+        items.push(m);
+    }
+    let mut s = seed;
+    let mut out = Vec::with_capacity(count * N * N);
+    for i in 0..count {
+        let m = items.get(i).copied().unwrap_or_else(|| {
+            Mat(core::array::from_fn(|_| {
+                core::array::from_fn(|_| lcg(&mut s))
+            }))
+        });
+        out.extend(m.0.iter().flatten().map(|&x| T::splat(x)));
+    }
+    out
 }
 
-fn same(a: f64, b: f64) -> bool {
-    a == b || (a.is_nan() && b.is_nan())
-}
-
-#[test]
-fn svd3_batch_matches_scalar() {
-    for count in [0, 1, 2047, 2048, 2049, 3 * 2048 + 5] {
-        let a = random_batch(count, 3, count as u64);
-        let (mut u, mut s, mut vt) = (vec![0.0; a.len()], vec![0.0; count * 3], vec![0.0; a.len()]);
+/// Every batched kernel, lane by lane, against the scalar reference.
+fn lanes_match_scalar<T: Real, const N: usize>()
+where
+    Mat<T, N>: Decompose<T, N>,
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+{
+    let l = <T::Wide as WideLane>::LANES;
+    let nn = N * N;
+    for count in [0, 1, l - 1, l, l + 1, 3 * l + 5, 200, 2049, 3 * 2048 + 5] {
+        let a = lane_inputs::<T, N>(count, count as u64);
+        let zeros = || vec![T::default(); a.len()];
+        let (mut u, mut vt, mut s) = (zeros(), zeros(), vec![T::default(); count * N]);
+        let (mut w, mut vec) = (vec![T::default(); count * N], zeros());
+        let (mut r, mut st, mut d) = (zeros(), zeros(), vec![T::default(); count]);
+        batch::eigh::<T, N>(&a, &mut w, &mut vec).unwrap();
+        batch::polar::<T, N>(&a, &mut r, &mut st).unwrap();
+        batch::det::<T, N>(&a, &mut d).unwrap();
         for rotations in [false, true] {
-            batch::svd::<f64, 3>(&a, rotations, &mut u, &mut s, &mut vt).unwrap();
+            batch::svd::<T, N>(&a, rotations, &mut u, &mut s, &mut vt).unwrap();
             for i in 0..count {
-                let m = load3(&a[i * 9..]);
-                let r = if rotations {
+                let m = load::<T, N>(&a[i * nn..]);
+                let x = if rotations {
                     m.svd_rotations()
                 } else {
                     m.svd()
                 };
-                let vtr = r.v.transpose();
-                for k in 0..9 {
-                    assert!(same(u[i * 9 + k], r.u.0[k / 3][k % 3]));
-                    assert!(same(vt[i * 9 + k], vtr.0[k / 3][k % 3]));
-                }
-                for k in 0..3 {
-                    assert!(same(s[i * 3 + k], r.s.0[k]));
+                assert_mat(&u[i * nn..], &x.u, "U", i);
+                assert_mat(&vt[i * nn..], &x.v.transpose(), "Vt", i);
+                for k in 0..N {
+                    assert!(same(s[i * N + k], x.s.0[k]), "s of item {i}");
                 }
             }
+        }
+        for i in 0..count {
+            let m = load::<T, N>(&a[i * nn..]);
+            let (e, p) = (m.eigh(), m.polar());
+            assert_mat(&vec[i * nn..], &e.vectors, "eigenvectors", i);
+            assert_mat(&r[i * nn..], &p.rotation, "rotation", i);
+            assert_mat(&st[i * nn..], &p.stretch, "stretch", i);
+            for k in 0..N {
+                assert!(same(w[i * N + k], e.values.0[k]), "eigenvalue of item {i}");
+            }
+            assert!(same(d[i], m.det()), "det of item {i}");
         }
     }
 }
 
 #[test]
-fn eigh_polar_det_batches_match_scalar() {
-    let count = 5000;
-    let a = random_batch(count, 3, 7);
-    let (mut w, mut v) = (vec![0.0; count * 3], vec![0.0; a.len()]);
-    batch::eigh::<f64, 3>(&a, &mut w, &mut v).unwrap();
-    let (mut r, mut st) = (vec![0.0; a.len()], vec![0.0; a.len()]);
-    batch::polar::<f64, 3>(&a, &mut r, &mut st).unwrap();
-    let mut d = vec![0.0; count];
-    batch::det::<f64, 3>(&a, &mut d).unwrap();
-    for i in 0..count {
-        let m = load3(&a[i * 9..]);
-        let e = m.eigh();
-        let p = m.polar();
-        assert!(same(d[i], m.det()));
-        for k in 0..9 {
-            assert!(same(v[i * 9 + k], e.vectors.0[k / 3][k % 3]));
-            assert!(same(r[i * 9 + k], p.rotation.0[k / 3][k % 3]));
-            assert!(same(st[i * 9 + k], p.stretch.0[k / 3][k % 3]));
-        }
-    }
+fn lanes_match_scalar_f32_2x2() {
+    lanes_match_scalar::<f32, 2>();
+}
+#[test]
+fn lanes_match_scalar_f32_3x3() {
+    lanes_match_scalar::<f32, 3>();
+}
+#[test]
+fn lanes_match_scalar_f64_2x2() {
+    lanes_match_scalar::<f64, 2>();
+}
+#[test]
+fn lanes_match_scalar_f64_3x3() {
+    lanes_match_scalar::<f64, 3>();
 }
 
 #[test]

@@ -160,11 +160,15 @@ pub(crate) fn hypot<T: Lane>(x: T, y: T) -> T {
 /// with `c = 1/√(1+t²)`, `s = t·c` and `J = [[c, −s], [s, c]]`, `Jᵀ [[p, q], [q, r]] J =
 /// diag(p + t·q, r − t·q)`. The smaller root, `|t| ≤ 1` (Golub & Van Loan §8.5.2), written
 /// without a division by `q` so that `q = 0` gives `t = 0`.
+///
+/// Callers pass prescaled entries (at most a few units), so the squares cannot overflow; they
+/// underflow only for entries below √(min normal), far under ε of the matrix, where any
+/// rotation is as good as the exact one (it stays orthogonal because `c`, `s` come from `t`).
 #[inline(always)]
 pub(crate) fn jacobi_tangent<T: Lane>(p: T, q: T, r: T) -> T {
     let d = r - p;
     let two_q = q + q;
-    let denom = d.abs() + hypot(d, two_q);
+    let denom = d.abs() + (d * d + two_q * two_q).sqrt();
     T::select(
         T::splat(0.0).lt(denom),
         -(two_q * d.sign_or_one()) / denom,

@@ -25,7 +25,7 @@ pub fn svd3_rotations<T: Lane>(a: &Mat<T, 3>) -> Svd<T, 3> {
     let (b, scale, finite) = prescale(a);
     let mut c = [b.col(0), b.col(1), b.col(2)];
     let mut v = [V3::unit(0), V3::unit(1), V3::unit(2)];
-    let tol = T::epsilon();
+    let tol2 = T::epsilon() * T::epsilon();
 
     for _ in 0..MAX_SWEEPS {
         let mut done = T::splat(0.0).le(zero);
@@ -33,7 +33,8 @@ pub fn svd3_rotations<T: Lane>(a: &Mat<T, 3>) -> Svd<T, 3> {
             let alpha = c[p].norm_squared();
             let beta = c[q].norm_squared();
             let gamma = c[p].dot(c[q]);
-            let converged = gamma.abs().le(tol * alpha.sqrt() * beta.sqrt());
+            // |γ| ≤ ε√(αβ), squared to save two square roots per rotation.
+            let converged = (gamma * gamma).le(tol2 * alpha * beta);
             done = done & converged;
             let t = T::select(converged, zero, jacobi_tangent(alpha, gamma, beta));
             let (cs, sn) = cos_sin(t);

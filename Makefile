@@ -1,0 +1,52 @@
+# The two set-up commands of the README: `make demo` and `make test`.
+# Everything installs into .venv from the package registries; nothing outside the tree.
+
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+export VIRTUAL_ENV := $(abspath $(VENV))
+
+.PHONY: demo test lint rust-test py-test build bench dist clean
+
+$(VENV)/.installed: requirements-dev.txt
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -r requirements-dev.txt
+	touch $@
+
+build: $(VENV)/.installed
+	$(VENV)/bin/maturin develop --release -q
+
+demo: build
+	$(PY) examples/decompose_batch.py
+
+lint: $(VENV)/.installed
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets -- -D warnings
+	$(VENV)/bin/ruff check python tests benchmarks examples
+	$(VENV)/bin/ruff format --check python tests benchmarks examples
+
+rust-test:
+	cargo test -p shapematch --release
+
+py-test: build
+	$(PY) -m mypy.stubtest shapematch --concise
+	$(PY) -m pytest
+
+test: lint rust-test py-test
+
+bench: build
+	$(PY) benchmarks/bench_svd.py
+
+# An abi3 wheel and an sdist in dist/, then the wheel installed into a fresh venv with
+# no build tools and imported from outside the source tree.
+dist: $(VENV)/.installed
+	rm -rf dist
+	$(VENV)/bin/maturin build --release --sdist -o dist
+	rm -rf /tmp/shapematch-wheel-check
+	$(PYTHON) -m venv /tmp/shapematch-wheel-check
+	/tmp/shapematch-wheel-check/bin/pip install -q dist/*.whl
+	cd /tmp && /tmp/shapematch-wheel-check/bin/python -c "import shapematch, numpy; print('wheel ok', shapematch.__version__, shapematch.svd(numpy.eye(3)).S)"
+
+clean:
+	rm -rf target dist $(VENV)

@@ -1,0 +1,234 @@
+//! Batched decompositions: `svd`, `eigh`, `polar`, `det`, `inv`.
+
+use numpy::PyUntypedArrayMethods;
+use numpy::{Element, IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray3};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyTuple;
+use shapematch::{batch, Error, Real};
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(svd, m)?)?;
+    m.add_function(wrap_pyfunction!(eigh, m)?)?;
+    m.add_function(wrap_pyfunction!(polar, m)?)?;
+    m.add_function(wrap_pyfunction!(det, m)?)?;
+    m.add_function(wrap_pyfunction!(inv, m)?)?;
+    Ok(())
+}
+
+/// The core's refusals as Python exceptions: a singular item is NumPy's `LinAlgError`
+/// (args: message, flat index of the item), everything else a `ValueError`.
+fn to_py_err(py: Python<'_>, e: Error) -> PyErr {
+    match e {
+        Error::Singular { index } => {
+            let exc = py
+                .import("numpy.linalg")
+                .and_then(|m| m.getattr("LinAlgError"))
+                .and_then(|cls| cls.call1((e.to_string(), index)));
+            match exc {
+                Ok(exc) => PyErr::from_value(exc),
+                Err(err) => err,
+            }
+        }
+        other => PyValueError::new_err(other.to_string()),
+    }
+}
+
+/// A validated batch: its buffer, item count and matrix size.
+struct Stack<'a, T> {
+    data: &'a [T],
+    count: usize,
+    n: usize,
+}
+
+fn stack<'a, T: Element>(a: &'a PyReadonlyArray3<'_, T>) -> PyResult<Stack<'a, T>> {
+    let shape = a.shape();
+    let (count, n) = (shape[0], shape[1]);
+    if shape[2] != n || !(n == 2 || n == 3) {
+        return Err(PyValueError::new_err(format!(
+            "expected a (B, 2, 2) or (B, 3, 3) stack, got shape {shape:?}"
+        )));
+    }
+    let data = a
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("expected a C-contiguous array"))?;
+    Ok(Stack { data, count, n })
+}
+
+fn shaped<'py, T: Element>(
+    py: Python<'py>,
+    v: Vec<T>,
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    v.into_pyarray(py).reshape(shape)
+}
+
+fn tuple<'py, T: Element, const K: usize>(
+    py: Python<'py>,
+    items: [Bound<'py, PyArrayDyn<T>>; K],
+) -> PyResult<Bound<'py, PyAny>> {
+    Ok(PyTuple::new(py, items)?.into_any())
+}
+
+/// Runs `f` with the GIL released on a validated f32 or f64 stack.
+macro_rules! dispatch {
+    ($py:expr, $a:expr, $f:ident $(, $arg:expr)*) => {{
+        if let Ok(a) = $a.extract::<PyReadonlyArray3<'_, f32>>() {
+            $f::<f32>($py, &a $(, $arg)*)
+        } else if let Ok(a) = $a.extract::<PyReadonlyArray3<'_, f64>>() {
+            $f::<f64>($py, &a $(, $arg)*)
+        } else {
+            Err(PyTypeError::new_err("expected a 3-d float32 or float64 NumPy array"))
+        }
+    }};
+}
+
+fn svd_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    a: &PyReadonlyArray3<'_, T>,
+    rotations: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    let Stack { data, count, n } = stack(a)?;
+    let (u, s, vt) = py
+        .detach(|| {
+            let mut u = vec![T::default(); data.len()];
+            let mut s = vec![T::default(); count * n];
+            let mut vt = vec![T::default(); data.len()];
+            match n {
+                2 => batch::svd::<T, 2>(data, rotations, &mut u, &mut s, &mut vt),
+                _ => batch::svd::<T, 3>(data, rotations, &mut u, &mut s, &mut vt),
+            }
+            .map(|()| (u, s, vt))
+        })
+        .map_err(|e| to_py_err(py, e))?;
+    tuple(
+        py,
+        [
+            shaped(py, u, &[count, n, n])?,
+            shaped(py, s, &[count, n])?,
+            shaped(py, vt, &[count, n, n])?,
+        ],
+    )
+}
+
+/// SVD of a `(B, n, n)` stack: `(U, S, Vh)` with `A = U diag(S) Vh`.
+#[pyfunction]
+#[pyo3(signature = (a, rotations))]
+fn svd<'py>(
+    py: Python<'py>,
+    a: &Bound<'py, PyAny>,
+    rotations: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(py, a, svd_typed, rotations)
+}
+
+fn eigh_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    a: &PyReadonlyArray3<'_, T>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let Stack { data, count, n } = stack(a)?;
+    let (w, v) = py
+        .detach(|| {
+            let mut w = vec![T::default(); count * n];
+            let mut v = vec![T::default(); data.len()];
+            match n {
+                2 => batch::eigh::<T, 2>(data, &mut w, &mut v),
+                _ => batch::eigh::<T, 3>(data, &mut w, &mut v),
+            }
+            .map(|()| (w, v))
+        })
+        .map_err(|e| to_py_err(py, e))?;
+    tuple(
+        py,
+        [shaped(py, w, &[count, n])?, shaped(py, v, &[count, n, n])?],
+    )
+}
+
+/// Symmetric eigendecomposition (lower triangle) of a `(B, n, n)` stack: `(w, V)`.
+#[pyfunction]
+#[pyo3(signature = (a))]
+fn eigh<'py>(py: Python<'py>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(py, a, eigh_typed)
+}
+
+fn polar_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    a: &PyReadonlyArray3<'_, T>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let Stack { data, count, n } = stack(a)?;
+    let (r, s) = py
+        .detach(|| {
+            let mut r = vec![T::default(); data.len()];
+            let mut s = vec![T::default(); data.len()];
+            match n {
+                2 => batch::polar::<T, 2>(data, &mut r, &mut s),
+                _ => batch::polar::<T, 3>(data, &mut r, &mut s),
+            }
+            .map(|()| (r, s))
+        })
+        .map_err(|e| to_py_err(py, e))?;
+    tuple(
+        py,
+        [
+            shaped(py, r, &[count, n, n])?,
+            shaped(py, s, &[count, n, n])?,
+        ],
+    )
+}
+
+/// Right polar decomposition of a `(B, n, n)` stack: `(R, S)` with `A = R S`.
+#[pyfunction]
+#[pyo3(signature = (a))]
+fn polar<'py>(py: Python<'py>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(py, a, polar_typed)
+}
+
+fn det_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    a: &PyReadonlyArray3<'_, T>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let Stack { data, count, n } = stack(a)?;
+    let d = py
+        .detach(|| {
+            let mut d = vec![T::default(); count];
+            match n {
+                2 => batch::det::<T, 2>(data, &mut d),
+                _ => batch::det::<T, 3>(data, &mut d),
+            }
+            .map(|()| d)
+        })
+        .map_err(|e| to_py_err(py, e))?;
+    Ok(PyArray1::from_vec(py, d).into_any())
+}
+
+/// Determinants of a `(B, n, n)` stack, shape `(B,)`.
+#[pyfunction]
+#[pyo3(signature = (a))]
+fn det<'py>(py: Python<'py>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(py, a, det_typed)
+}
+
+fn inv_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    a: &PyReadonlyArray3<'_, T>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let Stack { data, count, n } = stack(a)?;
+    let out = py
+        .detach(|| {
+            let mut out = vec![T::default(); data.len()];
+            match n {
+                2 => batch::inv2(data, &mut out),
+                _ => batch::inv3(data, &mut out),
+            }
+            .map(|()| out)
+        })
+        .map_err(|e| to_py_err(py, e))?;
+    Ok(shaped(py, out, &[count, n, n])?.into_any())
+}
+
+/// Inverses of a `(B, n, n)` stack; `LinAlgError(message, index)` for the first singular item.
+#[pyfunction]
+#[pyo3(signature = (a))]
+fn inv<'py>(py: Python<'py>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(py, a, inv_typed)
+}

@@ -1,0 +1,29 @@
+"""shapematch: fast, accurate small-matrix SVD and shape matching for 2D and 3D.
+
+The decompositions work on stacks of 2x2 or 3x3 matrices of shape ``(..., n, n)``; float32
+stays float32, float64 stays float64, and other real dtypes become float64.
+"""
+
+from shapematch._core import __version__
+from shapematch._linalg import (
+    EighResult,
+    PolarResult,
+    SVDResult,
+    det,
+    eigh,
+    inv,
+    polar,
+    svd,
+)
+
+__all__ = [
+    "EighResult",
+    "PolarResult",
+    "SVDResult",
+    "__version__",
+    "det",
+    "eigh",
+    "inv",
+    "polar",
+    "svd",
+]
