@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import shapematch as sm
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+
+import shapematch as sm
 from reference import adversarial, scales, unit_det
 from reference import unit as ref_unit
 
