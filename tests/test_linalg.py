@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -113,6 +113,11 @@ matrices = st.sampled_from([2, 3]).flatmap(
 @settings(max_examples=300, deadline=None)
 @given(matrices, st.sampled_from(DTYPES), st.booleans())
 def test_svd_random(a, dtype, rotations):
+    # The contract is for matrices with a normal largest entry: all-subnormal input has
+    # fewer significant bits than the dtype, and so do its singular values.
+    assume(
+        np.abs(a.astype(dtype)).max() == 0 or np.abs(a.astype(dtype)).max() >= np.finfo(dtype).tiny
+    )
     check_svd(a, dtype, rotations)
 
 

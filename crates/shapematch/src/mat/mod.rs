@@ -323,7 +323,8 @@ macro_rules! impl_inverse {
                 let mut out = b.adjugate();
                 for row in out.0.iter_mut() {
                     for x in row.iter_mut() {
-                        *x = *x / d / m;
+                        // `+ 0` turns the adjugate's −0 entries into +0, as NumPy prints them.
+                        *x = *x / d / m + T::splat(0.0);
                     }
                 }
                 Some(out)
