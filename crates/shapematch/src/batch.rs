@@ -9,6 +9,7 @@
 //! structure-of-arrays [`crate::lane::Wide`] matrix and decomposed by the same generic code as
 //! the scalar reference, so every lane reproduces the scalar result.
 
+use crate::align::{affine_item, align_item, AffineAlignment, AlignOptions, Alignment};
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::{Real, WideLane};
@@ -262,3 +263,131 @@ macro_rules! batch_inverse {
 }
 batch_inverse!(inv2, 2);
 batch_inverse!(inv3, 3);
+
+/// A batch of point sets: `items` sets of `n` points of dimension `D`, flat and row-major.
+/// `items == 1` broadcasts the one set against every item of the other inputs.
+#[derive(Clone, Copy, Debug)]
+pub struct PointBatch<'a, T> {
+    /// `items·n·D` coordinates (or `items·n` weights).
+    pub data: &'a [T],
+    /// Number of items: 1 (broadcast) or the batch size.
+    pub items: usize,
+}
+
+/// Item `i` of a (possibly broadcast) batch with `per` values per item.
+fn item<'a, T>(b: PointBatch<'a, T>, i: usize, per: usize) -> &'a [T] {
+    let j = if b.items == 1 { 0 } else { i };
+    &b.data[j * per..(j + 1) * per]
+}
+
+/// Pair up the items of `source`, `target` and `weights` (broadcasting single items), check
+/// them, and run `f` on each pair, in parallel for large batches. On bad input the error of
+/// the first bad item (in batch order) is returned and nothing else.
+fn pairs<'a, T: Real, R: Send>(
+    d: usize,
+    source: PointBatch<'a, T>,
+    target: PointBatch<'a, T>,
+    weights: Option<PointBatch<'a, T>>,
+    f: impl Fn(&[T], &[T], Option<&[T]>) -> R + Sync,
+) -> Result<Vec<R>, Error> {
+    let count = source
+        .items
+        .max(target.items)
+        .max(weights.map_or(1, |w| w.items));
+    let n = source.data.len() / (source.items.max(1) * d);
+    for (name, b, per) in [
+        ("source", Some(source), n * d),
+        ("target", Some(target), n * d),
+        ("weights", weights, n),
+    ] {
+        let Some(b) = b else { continue };
+        if b.items != 1 && b.items != count {
+            return Err(Error::BufferLength {
+                buffer: name.into(),
+                expected: count * per,
+                got: b.data.len(),
+            });
+        }
+        if b.data.len() != b.items * per {
+            return Err(Error::BufferLength {
+                buffer: name.into(),
+                expected: b.items * per,
+                got: b.data.len(),
+            });
+        }
+    }
+    if n == 0 {
+        return Err(Error::NoPoints);
+    }
+    let run = |i: usize| -> Result<R, Error> {
+        let (s, t) = (item(source, i, n * d), item(target, i, n * d));
+        let w = weights.map(|w| item(w, i, n));
+        crate::align::validate(s, t, w, d, i)?;
+        Ok(f(s, t, w))
+    };
+    let min_len = (16_384 / n).max(1);
+    let out: Result<Vec<R>, Error> = if count <= min_len {
+        (0..count).map(run).collect()
+    } else {
+        (0..count)
+            .into_par_iter()
+            .with_min_len(min_len)
+            .map(run)
+            .collect()
+    };
+    out.map_err(|_| {
+        // Rayon reports some failing item; report the first one, deterministically.
+        (0..count)
+            .find_map(|i| run(i).err())
+            .expect("a failing item exists")
+    })
+}
+
+/// [`crate::align::align`] for every item of a batch.
+pub fn align<T: Real, const D: usize>(
+    source: PointBatch<'_, T>,
+    target: PointBatch<'_, T>,
+    weights: Option<PointBatch<'_, T>>,
+    opts: AlignOptions,
+) -> Result<Vec<Alignment<T, D>>, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    pairs(D, source, target, weights, |s, t, w| {
+        align_item::<T, D>(s, t, w, opts)
+    })
+}
+
+/// The RMSD of every item: after optimal rigid superposition when `superpose`, otherwise
+/// of the coordinates as given.
+pub fn rmsd<T: Real, const D: usize>(
+    source: PointBatch<'_, T>,
+    target: PointBatch<'_, T>,
+    weights: Option<PointBatch<'_, T>>,
+    superpose: bool,
+) -> Result<Vec<T>, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    pairs(D, source, target, weights, |s, t, w| {
+        if superpose {
+            align_item::<T, D>(s, t, w, AlignOptions::default()).rmsd
+        } else {
+            crate::align::plain_rmsd::<T, D>(s, t, w)
+        }
+    })
+}
+
+/// [`crate::align::align_affine`] for every item of a batch.
+pub fn align_affine<T: Real, const D: usize>(
+    source: PointBatch<'_, T>,
+    target: PointBatch<'_, T>,
+    weights: Option<PointBatch<'_, T>>,
+) -> Result<Vec<AffineAlignment<T, D>>, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    pairs(D, source, target, weights, |s, t, w| {
+        affine_item::<T, D>(s, t, w)
+    })
+}

@@ -27,6 +27,29 @@ pub enum Error {
         /// Index of the item in the batch.
         index: usize,
     },
+    /// A point set has no points.
+    NoPoints,
+    /// A coordinate (or weight) is NaN or infinite: the first such one.
+    NonFinite {
+        /// Which input (`"source"`, `"target"`, `"weights"`).
+        argument: String,
+        /// Item of the batch.
+        item: usize,
+        /// Point within the item.
+        point: usize,
+    },
+    /// A weight is negative: the first such one.
+    NegativeWeight {
+        /// Item of the batch.
+        item: usize,
+        /// Point within the item.
+        point: usize,
+    },
+    /// Every weight of an item is zero, so the fit is undefined.
+    ZeroWeights {
+        /// Item of the batch.
+        item: usize,
+    },
 }
 
 impl fmt::Display for Error {
@@ -47,6 +70,19 @@ impl fmt::Display for Error {
                 "input of {len} elements is not a whole number of items of {item_len}"
             ),
             Error::Singular { index } => write!(f, "matrix {index} of the batch is singular"),
+            Error::NoPoints => write!(f, "the point sets have no points"),
+            Error::NonFinite {
+                argument,
+                item,
+                point,
+            } => write!(
+                f,
+                "{argument} item {item}, point {point} is not finite (NaN or infinite)"
+            ),
+            Error::NegativeWeight { item, point } => {
+                write!(f, "weights item {item}, point {point} is negative")
+            }
+            Error::ZeroWeights { item } => write!(f, "weights of item {item} are all zero"),
         }
     }
 }

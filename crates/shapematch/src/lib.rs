@@ -17,12 +17,14 @@
 //! Everything numerical is generic over [`lane::Lane`], so the scalar functions here are the
 //! reference that any lane-parallel instantiation must reproduce.
 
+pub mod align;
 pub mod batch;
 pub mod decomp;
 mod error;
 pub mod lane;
 pub mod mat;
 
+pub use align::{align, align_affine, AffineAlignment, AlignOptions, Alignment, Points};
 pub use decomp::{Decompose, Eigh, Polar, Svd};
 pub use error::Error;
 pub use lane::{Lane, Mask, Real};

@@ -1,0 +1,289 @@
+//! Alignment: known transforms are recovered, degenerate inputs are defined, errors named.
+
+mod common;
+
+use common::rotation;
+use shapematch::batch::{self, PointBatch};
+use shapematch::{align, align_affine, AlignOptions, Error, Mat, Points, Vector};
+
+fn lcg(seed: &mut u64) -> f64 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+}
+
+fn cloud<const D: usize>(n: usize, seed: u64) -> Vec<f64> {
+    let mut s = seed;
+    (0..n * D).map(|_| lcg(&mut s) * 3.0).collect()
+}
+
+fn transform<const D: usize>(p: &[f64], r: &Mat<f64, D>, c: f64, t: [f64; D]) -> Vec<f64> {
+    p.chunks(D)
+        .flat_map(|x| {
+            let y = *r * Vector(core::array::from_fn(|k| x[k])) * c + Vector(t);
+            y.0
+        })
+        .collect()
+}
+
+fn pts(c: &[f64]) -> Points<'_, f64> {
+    Points {
+        coords: c,
+        weights: None,
+    }
+}
+
+const SIM: AlignOptions = AlignOptions {
+    scale: true,
+    reflection: false,
+};
+
+#[test]
+fn recovers_rigid_and_similarity_3d() {
+    let src = cloud::<3>(50, 1);
+    let r = rotation::<3>([0.7, -1.2, 2.5]);
+    let tgt = transform(&src, &r, 1.0, [10.0, -4.0, 1e3]);
+    let fit = align::<f64, 3>(pts(&src), &tgt, AlignOptions::default()).unwrap();
+    assert!((fit.rotation - r).max_abs() < 1e-13);
+    assert!((fit.translation - Vector([10.0, -4.0, 1e3])).max_abs() < 1e-11);
+    assert_eq!(fit.scale, 1.0);
+    assert!(fit.rmsd < 1e-12);
+    assert_eq!(fit.rank, 3);
+    let tgt = transform(&src, &r, 2.5, [1.0, 2.0, 3.0]);
+    let fit = align::<f64, 3>(pts(&src), &tgt, SIM).unwrap();
+    assert!((fit.scale - 2.5).abs() < 1e-13);
+    assert!((fit.rotation - r).max_abs() < 1e-13);
+    assert!(fit.rmsd < 1e-12);
+}
+
+#[test]
+fn recovers_rigid_2d_in_f32() {
+    let src = cloud::<2>(30, 2);
+    let r = rotation::<2>([2.0, 0.0, 0.0]);
+    let tgt = transform(&src, &r, 0.5, [3.0, -1.0]);
+    let s32: Vec<f32> = src.iter().map(|&x| x as f32).collect();
+    let t32: Vec<f32> = tgt.iter().map(|&x| x as f32).collect();
+    let fit = align::<f32, 2>(
+        Points {
+            coords: &s32,
+            weights: None,
+        },
+        &t32,
+        SIM,
+    )
+    .unwrap();
+    let r32 = Mat(r.0.map(|row| row.map(|x| x as f32)));
+    assert!((fit.rotation - r32).max_abs() < 1e-6);
+    assert!((fit.scale - 0.5).abs() < 1e-6);
+}
+
+#[test]
+fn reflection_only_when_allowed() {
+    let src = cloud::<3>(20, 3);
+    let mirror = Mat([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    let tgt = transform(
+        &src,
+        &(rotation::<3>([0.3, 0.2, 0.1]) * mirror),
+        1.0,
+        [0.0; 3],
+    );
+    let rigid = align::<f64, 3>(pts(&src), &tgt, AlignOptions::default()).unwrap();
+    assert!((rigid.rotation.determinant() - 1.0).abs() < 1e-12);
+    assert!(rigid.rmsd > 0.1);
+    let opts = AlignOptions {
+        scale: false,
+        reflection: true,
+    };
+    let refl = align::<f64, 3>(pts(&src), &tgt, opts).unwrap();
+    assert!((refl.rotation.determinant() + 1.0).abs() < 1e-12);
+    assert!(refl.rmsd < 1e-12);
+}
+
+#[test]
+fn identical_inputs_give_exact_zero() {
+    let src = cloud::<3>(100, 4);
+    let fit = align::<f64, 3>(pts(&src), &src, SIM).unwrap();
+    assert_eq!(fit.rmsd, 0.0);
+    assert_eq!(fit.rotation, Mat::identity());
+    assert_eq!(fit.rank, 3);
+}
+
+#[test]
+fn degenerate_inputs_are_defined() {
+    let one = [1.0, 2.0, 3.0];
+    let fit = align::<f64, 3>(pts(&one), &[4.0, 4.0, 4.0], SIM).unwrap();
+    assert_eq!(
+        (fit.rank, fit.scale, fit.rotation),
+        (0, 1.0, Mat::identity())
+    );
+    assert_eq!(fit.translation.0, [3.0, 2.0, 1.0]);
+
+    // Two points in 3D: collinear, rank 1; R takes the source direction onto the target's
+    // by the shortest rotation, about their common normal.
+    let two = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0];
+    let tgt = [0.0, 0.0, 0.0, 0.0, 2.0, 0.0];
+    let fit = align::<f64, 3>(pts(&two), &tgt, AlignOptions::default()).unwrap();
+    assert_eq!(fit.rank, 1);
+    let e = Mat([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]);
+    assert!((fit.rotation - e).max_abs() < 1e-15, "{:?}", fit.rotation);
+    // Opposite directions: a half turn, still a rotation.
+    let opp = [0.0, 0.0, 0.0, -1.0, 0.0, 0.0];
+    let fit = align::<f64, 3>(pts(&two), &opp, AlignOptions::default()).unwrap();
+    assert!((fit.rotation.determinant() - 1.0).abs() < 1e-15);
+    assert!(fit.rmsd < 1e-15);
+
+    // Coplanar 3D points: rank 2, R unique.
+    let src = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0];
+    let r = rotation::<3>([0.4, 0.5, 0.6]);
+    let tgt = transform(&src, &r, 1.0, [1.0, 1.0, 1.0]);
+    let fit = align::<f64, 3>(pts(&src), &tgt, AlignOptions::default()).unwrap();
+    assert_eq!(fit.rank, 2);
+    assert!((fit.rotation - r).max_abs() < 1e-14);
+
+    // All target points equal: rank 0, identity, scale 1.
+    let tgt = [5.0; 12];
+    let fit = align::<f64, 3>(pts(&src), &tgt, SIM).unwrap();
+    assert_eq!(
+        (fit.rank, fit.scale, fit.rotation),
+        (0, 1.0, Mat::identity())
+    );
+    assert!(fit.rmsd.is_finite());
+}
+
+#[test]
+fn weights_select_points() {
+    let src = cloud::<3>(10, 5);
+    let r = rotation::<3>([1.0, 2.0, 3.0]);
+    let mut tgt = transform(&src, &r, 1.0, [1.0, 0.0, 0.0]);
+    tgt[27..30].copy_from_slice(&[100.0, 100.0, 100.0]); // an outlier ...
+    let mut w = vec![1.0; 10];
+    w[9] = 0.0; // ... with zero weight
+    let fit = align::<f64, 3>(
+        Points {
+            coords: &src,
+            weights: Some(&w),
+        },
+        &tgt,
+        AlignOptions::default(),
+    )
+    .unwrap();
+    assert!((fit.rotation - r).max_abs() < 1e-13);
+    let twos = vec![2.0; 10];
+    let a = align::<f64, 3>(
+        Points {
+            coords: &src,
+            weights: Some(&twos),
+        },
+        &tgt,
+        SIM,
+    )
+    .unwrap();
+    let b = align::<f64, 3>(pts(&src), &tgt, SIM).unwrap();
+    assert!((a.rotation - b.rotation).max_abs() < 1e-14);
+    assert!((a.rmsd - b.rmsd).abs() < 1e-13);
+}
+
+#[test]
+fn affine_recovers_linear_maps() {
+    let src = cloud::<3>(40, 6);
+    let m = Mat([[1.0, 0.5, 0.0], [0.0, 2.0, -1.0], [0.3, 0.0, 0.7]]);
+    let tgt = transform(&src, &m, 1.0, [1.0, 2.0, 3.0]);
+    let fit = align_affine::<f64, 3>(pts(&src), &tgt).unwrap();
+    assert!((fit.linear - m).max_abs() < 1e-12);
+    assert!(fit.rmsd < 1e-12);
+    assert_eq!(fit.rank, 3);
+    // Collinear source: rank 1, still finite.
+    let line: Vec<f64> = (0..5)
+        .flat_map(|i| [i as f64, 2.0 * i as f64, 0.0])
+        .collect();
+    let fit = align_affine::<f64, 3>(pts(&line), &line).unwrap();
+    assert_eq!(fit.rank, 1);
+    assert!(fit.rmsd < 1e-12);
+}
+
+#[test]
+fn errors_name_the_problem() {
+    let good = [0.0, 0.0, 1.0, 1.0];
+    let bad = [0.0, 0.0, f64::NAN, 1.0];
+    let opts = AlignOptions::default();
+    assert_eq!(
+        align::<f64, 2>(pts(&good), &bad, opts),
+        Err(Error::NonFinite {
+            argument: "target".into(),
+            item: 0,
+            point: 1
+        })
+    );
+    assert_eq!(align::<f64, 2>(pts(&[]), &[], opts), Err(Error::NoPoints));
+    let neg = [1.0, -1.0];
+    assert_eq!(
+        align::<f64, 2>(
+            Points {
+                coords: &good,
+                weights: Some(&neg)
+            },
+            &good,
+            opts
+        ),
+        Err(Error::NegativeWeight { item: 0, point: 1 })
+    );
+    assert_eq!(
+        align::<f64, 2>(
+            Points {
+                coords: &good,
+                weights: Some(&[0.0, 0.0])
+            },
+            &good,
+            opts
+        ),
+        Err(Error::ZeroWeights { item: 0 })
+    );
+    assert!(matches!(
+        align::<f64, 2>(pts(&good), &good[..2], opts),
+        Err(Error::BufferLength { .. })
+    ));
+}
+
+#[test]
+fn batch_broadcasts_and_reports_first_bad_item() {
+    let reference = cloud::<3>(25, 7);
+    let count = 3000;
+    let mut frames = Vec::new();
+    let mut rots = Vec::new();
+    for i in 0..count {
+        let r = rotation::<3>([i as f64 * 0.01, 0.3, -0.2]);
+        frames.extend(transform(&reference, &r, 1.0, [i as f64, 0.0, 0.0]));
+        rots.push(r);
+    }
+    let src = PointBatch {
+        data: &reference,
+        items: 1,
+    };
+    let tgt = PointBatch {
+        data: &frames,
+        items: count,
+    };
+    let fits = batch::align::<f64, 3>(src, tgt, None, AlignOptions::default()).unwrap();
+    for (fit, r) in fits.iter().zip(&rots) {
+        assert!((fit.rotation - *r).max_abs() < 1e-12);
+    }
+    let rmsd = batch::rmsd::<f64, 3>(src, tgt, None, true).unwrap();
+    assert!(rmsd.iter().all(|&x| x < 1e-11)); // offsets up to 3000: inputs carry 3000·ε
+    let plain = batch::rmsd::<f64, 3>(src, tgt, None, false).unwrap();
+    assert!(plain[1000] > 1.0);
+    frames[2500 * 75 + 4] = f64::INFINITY;
+    frames[2900 * 75] = f64::NAN;
+    let tgt = PointBatch {
+        data: &frames,
+        items: count,
+    };
+    assert_eq!(
+        batch::align::<f64, 3>(src, tgt, None, AlignOptions::default()).unwrap_err(),
+        Error::NonFinite {
+            argument: "target".into(),
+            item: 2500,
+            point: 1
+        }
+    );
+}
