@@ -83,3 +83,28 @@ def unit(a: np.ndarray) -> np.ndarray:
 def unit_det(a: np.ndarray) -> np.ndarray:
     """det(A/‖A‖_F): the sign of det A without underflow."""
     return np.linalg.det(a / unit(a))
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray, w=None, scale=False, reflection=False):
+    """Weighted Kabsch/Umeyama in float64 with numpy.linalg.svd (Umeyama 1991, eq. 34-42).
+
+    Returns (R, t, c, rmsd) with dst ≈ c R src + t.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    n, d = src.shape
+    w = np.ones(n) if w is None else np.asarray(w, dtype=np.float64)
+    wn = w / w.sum()
+    mu_s, mu_d = wn @ src, wn @ dst
+    xs, xd = src - mu_s, dst - mu_d
+    cov = (xd * wn[:, None]).T @ xs  # Σ w (dst')(src')ᵀ, Umeyama's Σ_xy
+    u, s, vt = np.linalg.svd(cov)
+    sign = np.eye(d)
+    if not reflection and np.linalg.det(u) * np.linalg.det(vt) < 0:
+        sign[-1, -1] = -1
+    r = u @ sign @ vt
+    var = (wn * (xs**2).sum(axis=1)).sum()
+    c = np.trace(np.diag(s) @ sign) / var if scale else 1.0
+    t = mu_d - c * r @ mu_s
+    res = dst - (c * src @ r.T + t)
+    return r, t, c, np.sqrt((wn * (res**2).sum(axis=1)).sum())

@@ -4,6 +4,7 @@ The decompositions work on stacks of 2x2 or 3x3 matrices of shape ``(..., n, n)`
 stays float32, float64 stays float64, and other real dtypes become float64.
 """
 
+from shapematch._align import AffineAlignment, Alignment, align, align_affine, rmsd
 from shapematch._core import __version__
 from shapematch._linalg import (
     EighResult,
@@ -17,13 +18,18 @@ from shapematch._linalg import (
 )
 
 __all__ = [
+    "AffineAlignment",
+    "Alignment",
     "EighResult",
     "PolarResult",
     "SVDResult",
     "__version__",
+    "align",
+    "align_affine",
     "det",
     "eigh",
     "inv",
     "polar",
+    "rmsd",
     "svd",
 ]

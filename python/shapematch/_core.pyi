@@ -2,7 +2,17 @@
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["__version__", "det", "eigh", "inv", "polar", "svd"]
+__all__ = [
+    "__version__",
+    "align",
+    "align_affine",
+    "det",
+    "eigh",
+    "inv",
+    "polar",
+    "rmsd",
+    "svd",
+]
 
 __version__: str
 
@@ -13,3 +23,27 @@ def eigh(a: NDArray[np.floating]) -> tuple[NDArray[np.floating], NDArray[np.floa
 def polar(a: NDArray[np.floating]) -> tuple[NDArray[np.floating], NDArray[np.floating]]: ...
 def det(a: NDArray[np.floating]) -> NDArray[np.floating]: ...
 def inv(a: NDArray[np.floating]) -> NDArray[np.floating]: ...
+def align(
+    source: NDArray[np.floating],
+    target: NDArray[np.floating],
+    weights: NDArray[np.floating] | None,
+    scale: bool,
+    reflection: bool,
+) -> tuple[
+    NDArray[np.floating],
+    NDArray[np.floating],
+    NDArray[np.floating],
+    NDArray[np.floating],
+    NDArray[np.int64],
+]: ...
+def rmsd(
+    source: NDArray[np.floating],
+    target: NDArray[np.floating],
+    weights: NDArray[np.floating] | None,
+    superpose: bool,
+) -> NDArray[np.floating]: ...
+def align_affine(
+    source: NDArray[np.floating],
+    target: NDArray[np.floating],
+    weights: NDArray[np.floating] | None,
+) -> tuple[NDArray[np.floating], NDArray[np.floating], NDArray[np.floating], NDArray[np.int64]]: ...

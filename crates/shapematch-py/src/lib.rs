@@ -4,6 +4,7 @@
 //! (the Python layer validates and reshapes), borrows its buffer without copying, releases the
 //! GIL for the batched kernel, and hands the freshly allocated outputs to NumPy without copying.
 
+mod align;
 mod linalg;
 
 use pyo3::prelude::*;
@@ -11,6 +12,7 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     linalg::register(m)?;
+    align::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

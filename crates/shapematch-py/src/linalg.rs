@@ -55,7 +55,7 @@ fn stack<'a, T: Element>(a: &'a PyReadonlyArray3<'_, T>) -> PyResult<Stack<'a, T
     Ok(Stack { data, count, n })
 }
 
-fn shaped<'py, T: Element>(
+pub(crate) fn shaped<'py, T: Element>(
     py: Python<'py>,
     v: Vec<T>,
     shape: &[usize],
@@ -67,16 +67,25 @@ fn tuple<'py, T: Element, const K: usize>(
     py: Python<'py>,
     items: [Bound<'py, PyArrayDyn<T>>; K],
 ) -> PyResult<Bound<'py, PyAny>> {
+    tuple_any(py, items.map(|a| a.into_any()))
+}
+
+/// A tuple of already converted objects.
+pub(crate) fn tuple_any<'py, const K: usize>(
+    py: Python<'py>,
+    items: [Bound<'py, PyAny>; K],
+) -> PyResult<Bound<'py, PyAny>> {
     Ok(PyTuple::new(py, items)?.into_any())
 }
 
 /// Runs `f` with the GIL released on a validated f32 or f64 stack.
 macro_rules! dispatch {
     ($py:expr, $a:expr, $f:ident $(, $arg:expr)*) => {{
-        if let Ok(a) = $a.extract::<PyReadonlyArray3<'_, f32>>() {
-            $f::<f32>($py, &a $(, $arg)*)
-        } else if let Ok(a) = $a.extract::<PyReadonlyArray3<'_, f64>>() {
-            $f::<f64>($py, &a $(, $arg)*)
+        // A type check first: a failed `extract` builds a Python exception (about 1 µs).
+        if let Ok(a) = $a.cast::<numpy::PyArray3<f32>>() {
+            $f::<f32>($py, &a.readonly() $(, $arg)*)
+        } else if let Ok(a) = $a.cast::<numpy::PyArray3<f64>>() {
+            $f::<f64>($py, &a.readonly() $(, $arg)*)
         } else {
             Err(PyTypeError::new_err("expected a 3-d float32 or float64 NumPy array"))
         }

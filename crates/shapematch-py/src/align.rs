@@ -1,0 +1,337 @@
+//! Point-set alignment: `align`, `rmsd`, `align_affine` over `(B, n, d)` batches whose
+//! leading size is 1 (broadcast) or B, or over single `(n, d)` point sets (then the results
+//! have no batch dimension: the fast path of one call).
+
+use crate::linalg::{shaped, tuple_any};
+use numpy::{Element, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use shapematch::batch::{self, PointBatch};
+use shapematch::{AlignOptions, Error, Real};
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(align, m)?)?;
+    m.add_function(wrap_pyfunction!(rmsd, m)?)?;
+    m.add_function(wrap_pyfunction!(align_affine, m)?)?;
+    Ok(())
+}
+
+/// Value errors carry `(message, argument, item, point)` so that the Python layer can name
+/// the index in the caller's own shapes; `item`/`point` are -1 where they do not apply.
+fn value_error(e: Error) -> PyErr {
+    let msg = e.to_string();
+    let (arg, item, point): (&str, i64, i64) = match &e {
+        Error::NonFinite {
+            argument,
+            item,
+            point,
+        } => (argument, *item as i64, *point as i64),
+        Error::NegativeWeight { item, point } => ("weights", *item as i64, *point as i64),
+        Error::ZeroWeights { item } => ("weights", *item as i64, -1),
+        _ => ("", -1, -1),
+    };
+    PyValueError::new_err((msg, arg.to_string(), item, point))
+}
+
+struct Inputs<'a, T> {
+    source: PointBatch<'a, T>,
+    target: PointBatch<'a, T>,
+    weights: Option<PointBatch<'a, T>>,
+    d: usize,
+    /// The batch dimension of the results: `[B]`, or none for single point sets.
+    batch: Vec<usize>,
+}
+
+/// A `(B, n, …)` or single `(n, …)` array as a batch; `core_ndim` is 2 for points, 1 for
+/// weights.
+fn batch_of<'a, T: Element>(
+    a: &'a PyReadonlyArrayDyn<'_, T>,
+    core_ndim: usize,
+    what: &str,
+) -> PyResult<(PointBatch<'a, T>, bool)> {
+    let shape = a.shape();
+    let single = shape.len() == core_ndim;
+    if !single && shape.len() != core_ndim + 1 {
+        return Err(PyValueError::new_err(format!(
+            "{what} has {} dimensions",
+            shape.len()
+        )));
+    }
+    let data = a
+        .as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{what} must be C-contiguous")))?;
+    let items = if single { 1 } else { shape[0] };
+    Ok((PointBatch { data, items }, single))
+}
+
+fn inputs<'a, T: Element>(
+    s: &'a PyReadonlyArrayDyn<'_, T>,
+    t: &'a PyReadonlyArrayDyn<'_, T>,
+    w: Option<&'a PyReadonlyArrayDyn<'_, T>>,
+) -> PyResult<Inputs<'a, T>> {
+    let (source, single_s) = batch_of(s, 2, "source")?;
+    let (target, single_t) = batch_of(t, 2, "target")?;
+    let (ps, pt) = (&s.shape()[s.ndim() - 2..], &t.shape()[t.ndim() - 2..]);
+    let d = ps[1];
+    if !(d == 2 || d == 3) || ps != pt {
+        return Err(PyValueError::new_err(format!(
+            "expected point sets (..., n, 2) or (..., n, 3) of equal n and d, got {:?} and {:?}",
+            s.shape(),
+            t.shape()
+        )));
+    }
+    let (weights, single_w) = match w {
+        None => (None, true),
+        Some(w) => {
+            let (b, single) = batch_of(w, 1, "weights")?;
+            (Some(b), single)
+        }
+    };
+    let count = source
+        .items
+        .max(target.items)
+        .max(weights.as_ref().map_or(1, |w| w.items));
+    let batch = if single_s && single_t && single_w {
+        vec![]
+    } else {
+        vec![count]
+    };
+    Ok(Inputs {
+        source,
+        target,
+        weights,
+        d,
+        batch,
+    })
+}
+
+/// `batch + tail` as a shape.
+fn dims(batch: &[usize], tail: &[usize]) -> Vec<usize> {
+    batch.iter().chain(tail).copied().collect()
+}
+
+fn align_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    s: &Bound<'py, PyAny>,
+    t: &Bound<'py, PyAny>,
+    w: Option<&Bound<'py, PyAny>>,
+    opts: AlignOptions,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (s, t) = (
+        s.extract::<PyReadonlyArrayDyn<'_, T>>()?,
+        t.extract::<PyReadonlyArrayDyn<'_, T>>()?,
+    );
+    let w = w
+        .map(|w| w.extract::<PyReadonlyArrayDyn<'_, T>>())
+        .transpose()?;
+    let inp = inputs(&s, &t, w.as_ref())?;
+    let (b, d) = (&inp.batch, inp.d);
+    let fits = py
+        .detach(|| match d {
+            2 => batch::align::<T, 2>(inp.source, inp.target, inp.weights, opts).map(|v| {
+                let mut out = Outputs::new(v.len(), 2);
+                v.iter().for_each(|f| {
+                    out.push(
+                        &f.rotation.0.concat(),
+                        &f.translation.0,
+                        f.scale,
+                        f.rmsd,
+                        f.rank,
+                    )
+                });
+                out
+            }),
+            _ => batch::align::<T, 3>(inp.source, inp.target, inp.weights, opts).map(|v| {
+                let mut out = Outputs::new(v.len(), 3);
+                v.iter().for_each(|f| {
+                    out.push(
+                        &f.rotation.0.concat(),
+                        &f.translation.0,
+                        f.scale,
+                        f.rmsd,
+                        f.rank,
+                    )
+                });
+                out
+            }),
+        })
+        .map_err(value_error)?;
+    let rank: Vec<i64> = fits.rank;
+    tuple_any(
+        py,
+        [
+            shaped(py, fits.linear, &dims(b, &[d, d]))?.into_any(),
+            shaped(py, fits.translation, &dims(b, &[d]))?.into_any(),
+            shaped(py, fits.scale, b)?.into_any(),
+            shaped(py, fits.rmsd, b)?.into_any(),
+            shaped(py, rank, b)?.into_any(),
+        ],
+    )
+}
+
+/// Column-wise results of a batch of fits.
+struct Outputs<T> {
+    linear: Vec<T>,
+    translation: Vec<T>,
+    scale: Vec<T>,
+    rmsd: Vec<T>,
+    rank: Vec<i64>,
+}
+
+impl<T: Copy> Outputs<T> {
+    fn new(b: usize, d: usize) -> Self {
+        Outputs {
+            linear: Vec::with_capacity(b * d * d),
+            translation: Vec::with_capacity(b * d),
+            scale: Vec::with_capacity(b),
+            rmsd: Vec::with_capacity(b),
+            rank: Vec::with_capacity(b),
+        }
+    }
+    fn push(&mut self, linear: &[T], translation: &[T], scale: T, rmsd: T, rank: u32) {
+        self.linear.extend_from_slice(linear);
+        self.translation.extend_from_slice(translation);
+        self.scale.push(scale);
+        self.rmsd.push(rmsd);
+        self.rank.push(i64::from(rank));
+    }
+}
+
+/// Dispatch on the dtype of `source` (the Python layer makes all inputs share it).
+macro_rules! dispatch {
+    ($f:ident, $py:expr, $s:expr $(, $arg:expr)*) => {{
+        if $s.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
+            $f::<f32>($py, $s $(, $arg)*)
+        } else if $s.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
+            $f::<f64>($py, $s $(, $arg)*)
+        } else {
+            Err(PyTypeError::new_err("expected float32 or float64 point arrays"))
+        }
+    }};
+}
+
+/// Rigid or similarity alignment of `(B, n, d)` batches or `(n, d)` sets: `(R, t, c, rmsd, rank)`.
+#[pyfunction]
+#[pyo3(signature = (source, target, weights, scale, reflection))]
+fn align<'py>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+    scale: bool,
+    reflection: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(
+        align_typed,
+        py,
+        source,
+        target,
+        weights,
+        AlignOptions { scale, reflection }
+    )
+}
+
+fn rmsd_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    s: &Bound<'py, PyAny>,
+    t: &Bound<'py, PyAny>,
+    w: Option<&Bound<'py, PyAny>>,
+    superpose: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (s, t) = (
+        s.extract::<PyReadonlyArrayDyn<'_, T>>()?,
+        t.extract::<PyReadonlyArrayDyn<'_, T>>()?,
+    );
+    let w = w
+        .map(|w| w.extract::<PyReadonlyArrayDyn<'_, T>>())
+        .transpose()?;
+    let inp = inputs(&s, &t, w.as_ref())?;
+    let out = py
+        .detach(|| match inp.d {
+            2 => batch::rmsd::<T, 2>(inp.source, inp.target, inp.weights, superpose),
+            _ => batch::rmsd::<T, 3>(inp.source, inp.target, inp.weights, superpose),
+        })
+        .map_err(value_error)?;
+    Ok(shaped(py, out, &inp.batch)?.into_any())
+}
+
+/// RMSD of `(B, n, d)` batches, after rigid superposition when `superpose`.
+#[pyfunction]
+#[pyo3(signature = (source, target, weights, superpose))]
+fn rmsd<'py>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+    superpose: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(rmsd_typed, py, source, target, weights, superpose)
+}
+
+fn affine_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    s: &Bound<'py, PyAny>,
+    t: &Bound<'py, PyAny>,
+    w: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (s, t) = (
+        s.extract::<PyReadonlyArrayDyn<'_, T>>()?,
+        t.extract::<PyReadonlyArrayDyn<'_, T>>()?,
+    );
+    let w = w
+        .map(|w| w.extract::<PyReadonlyArrayDyn<'_, T>>())
+        .transpose()?;
+    let inp = inputs(&s, &t, w.as_ref())?;
+    let (b, d) = (&inp.batch, inp.d);
+    let fits = py
+        .detach(|| match d {
+            2 => batch::align_affine::<T, 2>(inp.source, inp.target, inp.weights).map(|v| {
+                let mut out = Outputs::new(v.len(), 2);
+                v.iter().for_each(|f| {
+                    out.push(
+                        &f.linear.0.concat(),
+                        &f.translation.0,
+                        f.rmsd,
+                        f.rmsd,
+                        f.rank,
+                    )
+                });
+                out
+            }),
+            _ => batch::align_affine::<T, 3>(inp.source, inp.target, inp.weights).map(|v| {
+                let mut out = Outputs::new(v.len(), 3);
+                v.iter().for_each(|f| {
+                    out.push(
+                        &f.linear.0.concat(),
+                        &f.translation.0,
+                        f.rmsd,
+                        f.rmsd,
+                        f.rank,
+                    )
+                });
+                out
+            }),
+        })
+        .map_err(value_error)?;
+    tuple_any(
+        py,
+        [
+            shaped(py, fits.linear, &dims(b, &[d, d]))?.into_any(),
+            shaped(py, fits.translation, &dims(b, &[d]))?.into_any(),
+            shaped(py, fits.rmsd, b)?.into_any(),
+            shaped(py, fits.rank, b)?.into_any(),
+        ],
+    )
+}
+
+/// Affine least squares of `(B, n, d)` batches: `(M, t, rmsd, rank)`.
+#[pyfunction]
+#[pyo3(signature = (source, target, weights))]
+fn align_affine<'py>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(affine_typed, py, source, target, weights)
+}

@@ -1,0 +1,395 @@
+"""Point-set alignment with known correspondences (the Python face of ``shapematch._core``).
+
+``align(source, target)`` finds the transform ``T(x) = scale * rotation @ x + translation``
+minimising ``Σ wᵢ ‖targetᵢ − T(sourceᵢ)‖²``, so that ``fit.apply(source) ≈ target``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from shapematch import _core
+from shapematch._linalg import _real_array
+
+__all__ = ["AffineAlignment", "Alignment", "align", "align_affine", "rmsd"]
+
+
+def _homogeneous(linear: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    d = linear.shape[-1]
+    m = np.zeros((*linear.shape[:-2], d + 1, d + 1), dtype=linear.dtype)
+    m[..., :d, :d] = linear
+    m[..., :d, d] = translation
+    m[..., d, d] = 1
+    return m
+
+
+def _apply(linear: np.ndarray, translation: np.ndarray, points: ArrayLike) -> np.ndarray:
+    p = np.asarray(points)
+    d = linear.shape[-1]
+    if p.ndim < 2 or p.shape[-1] != d:
+        raise ValueError(f"points must have shape (..., n, {d}), got shape {p.shape}")
+    return p @ np.swapaxes(linear, -1, -2) + translation[..., None, :]
+
+
+class Alignment(NamedTuple):
+    """The similarity transform ``x ↦ scale · rotation · x + translation`` found by
+    :func:`align`; every field has the batch shape ``...`` of the inputs in front.
+
+    Attributes
+    ----------
+    rotation : (..., d, d)
+        Orthogonal; a proper rotation (det +1) unless ``reflection=True`` found a better
+        improper fit.
+    translation : (..., d)
+    scale : (...)
+        1 for rigid alignment.
+    rmsd : (...)
+        ``√(Σ wᵢ ‖rᵢ‖² / Σ wᵢ)`` of the residuals after alignment.
+    rank : (...)
+        Number of singular values of the weighted cross-covariance above ``d·ε·σ₁``:
+        ``rotation`` is unique when ``rank >= d - 1``; 0 means coincident points (or a
+        coincident target), 1 collinear ones.
+    """
+
+    rotation: NDArray[np.floating]
+    translation: NDArray[np.floating]
+    scale: NDArray[np.floating]
+    rmsd: NDArray[np.floating]
+    rank: NDArray[np.int64]
+
+    @property
+    def matrix(self) -> NDArray[np.floating]:
+        """The homogeneous ``(..., d+1, d+1)`` matrix of the transform."""
+        return _homogeneous(
+            self.rotation * np.asarray(self.scale)[..., None, None], self.translation
+        )
+
+    @property
+    def quaternion(self) -> NDArray[np.floating]:
+        """The rotation as a unit quaternion ``(..., 4)``, scalar last ``(x, y, z, w)`` as
+        scipy's; in 2D, the rotation about the z axis. NaN where ``rotation`` is improper."""
+        r = np.asarray(self.rotation, dtype=np.float64)
+        if r.shape[-1] == 2:
+            half = 0.5 * np.arctan2(r[..., 1, 0], r[..., 0, 0])
+            zeros = np.zeros_like(half)
+            q = np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=-1)
+        else:
+            q = _quaternion_3d(r)
+        q[np.linalg.det(r) < 0] = np.nan
+        return q.astype(self.rotation.dtype)
+
+    def apply(self, points: ArrayLike) -> NDArray[np.floating]:
+        """``scale · rotation · p + translation`` for points ``(..., n, d)``."""
+        return _apply(
+            self.rotation * np.asarray(self.scale)[..., None, None], self.translation, points
+        )
+
+    def inverse(self) -> Alignment:
+        """The inverse transform ``y ↦ (1/scale) · rotationᵀ · (y − translation)``; its
+        ``rmsd`` is measured in the source's units (``rmsd / scale``)."""
+        rt = np.swapaxes(self.rotation, -1, -2)
+        inv_scale = 1 / np.asarray(self.scale)
+        t = -(rt @ self.translation[..., None])[..., 0] * np.asarray(inv_scale)[..., None]
+        return Alignment(rt, t, inv_scale, np.asarray(self.rmsd) * inv_scale, self.rank)
+
+
+def _quaternion_3d(r: np.ndarray) -> np.ndarray:
+    """Shepperd's method: the largest of the four squared components decides the formula."""
+    tr = np.trace(r, axis1=-2, axis2=-1)
+    diag = np.stack([r[..., 0, 0], r[..., 1, 1], r[..., 2, 2], tr], axis=-1)
+    k = np.argmax(diag, axis=-1)
+    q = np.empty((*r.shape[:-2], 4))
+    sym = {  # q_i * 4 q_k for the chosen k
+        (0, 1): r[..., 0, 1] + r[..., 1, 0],
+        (0, 2): r[..., 0, 2] + r[..., 2, 0],
+        (1, 2): r[..., 1, 2] + r[..., 2, 1],
+        (0, 3): r[..., 2, 1] - r[..., 1, 2],
+        (1, 3): r[..., 0, 2] - r[..., 2, 0],
+        (2, 3): r[..., 1, 0] - r[..., 0, 1],
+    }
+    for kk in range(4):
+        sel = k == kk
+        if not np.any(sel):
+            continue
+        big = np.sqrt(np.maximum(1 + 2 * diag[..., kk] - tr, 0.0) if kk < 3 else 1 + tr)
+        cols = []
+        for i in range(4):
+            if i == kk:
+                cols.append(big / 2)
+            else:
+                a, b = min(i, kk), max(i, kk)
+                cols.append(sym[(a, b)] / (2 * big))
+        q[sel] = np.stack(cols, axis=-1)[sel]
+    q *= np.where(q[..., 3:] < 0, -1.0, 1.0)  # w >= 0, as scipy's canonical form
+    return q
+
+
+class AffineAlignment(NamedTuple):
+    """The affine map ``x ↦ linear · x + translation`` found by :func:`align_affine`.
+
+    ``rank`` is the rank of the weighted source covariance (d when the fit is unique; below
+    that ``linear`` is the minimum-norm least-squares solution).
+    """
+
+    matrix: NDArray[np.floating]
+    linear: NDArray[np.floating]
+    translation: NDArray[np.floating]
+    rmsd: NDArray[np.floating]
+    rank: NDArray[np.int64]
+
+    def apply(self, points: ArrayLike) -> NDArray[np.floating]:
+        """``linear · p + translation`` for points ``(..., n, d)``."""
+        return _apply(self.linear, self.translation, points)
+
+
+class _Prepared(NamedTuple):
+    source: np.ndarray
+    target: np.ndarray
+    weights: np.ndarray | None
+    batch: tuple[int, ...]
+    own: dict[str, tuple[int, ...]]
+
+
+def _flat(
+    a: np.ndarray, own: tuple[int, ...], batch: tuple[int, ...], tail: tuple[int, ...], dtype
+):
+    """``a`` as a C-ordered ``(1 or B, *tail)`` array: a single item stays single (the core
+    broadcasts it), a partially broadcast one is expanded."""
+    if math.prod(own) == 1:
+        out = a.reshape((1, *tail))
+    elif own == batch:
+        out = a.reshape((-1, *tail))
+    else:
+        out = np.broadcast_to(a, (*batch, *tail)).reshape((-1, *tail))
+    return np.ascontiguousarray(out, dtype=dtype)
+
+
+def _prepare(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None) -> _Prepared:
+    src = _real_array(source, "source")
+    tgt = _real_array(target, "target")
+    for name, a in (("source", src), ("target", tgt)):
+        if a.ndim < 2 or a.shape[-1] not in (2, 3):
+            raise ValueError(
+                f"{name} must have shape (..., n, 2) or (..., n, 3), got shape {a.shape}"
+            )
+    if src.shape[-2:] != tgt.shape[-2:]:
+        raise ValueError(
+            f"source and target must have the same number of points and dimension, got "
+            f"{src.shape[-2]} points of dimension {src.shape[-1]} and {tgt.shape[-2]} of "
+            f"dimension {tgt.shape[-1]}"
+        )
+    n, d = src.shape[-2:]
+    if n == 0:
+        raise ValueError("source and target have no points")
+    dtype = np.float32 if src.dtype == np.float32 and tgt.dtype == np.float32 else np.float64
+    own = {"source": src.shape[:-2], "target": tgt.shape[:-2]}
+    w = None
+    if weights is not None:
+        w = _real_array(weights, "weights")
+        if w.ndim < 1 or w.shape[-1] != n:
+            raise ValueError(f"weights must have shape (..., {n}), got shape {w.shape}")
+        own["weights"] = w.shape[:-1]
+    try:
+        batch = np.broadcast_shapes(*own.values())
+    except ValueError:
+        shapes = ", ".join(f"{k} {v}" for k, v in own.items())
+        raise ValueError(f"batch shapes do not broadcast: {shapes}") from None
+    return _Prepared(
+        _flat(src, own["source"], batch, (n, d), dtype),
+        _flat(tgt, own["target"], batch, (n, d), dtype),
+        None if w is None else _flat(w, own["weights"], batch, (n,), dtype),
+        batch,
+        own,
+    )
+
+
+_FAST_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))
+
+
+def _single_pair(source: object, target: object, weights: object) -> bool:
+    """True for the common call on one C-ordered ``(n, d)`` pair of one float dtype without
+    weights, which can go to the core as it is (the core checks the values)."""
+    return (
+        weights is None
+        and type(source) is np.ndarray
+        and type(target) is np.ndarray
+        and source.ndim == 2
+        and source.shape == target.shape
+        and source.dtype == target.dtype
+        and source.dtype in _FAST_DTYPES
+        and 0 < source.shape[0]
+        and source.shape[1] in (2, 3)
+        and source.flags.c_contiguous
+        and target.flags.c_contiguous
+    )
+
+
+def _single_context(source: np.ndarray, target: np.ndarray) -> _Prepared:
+    return _Prepared(source, target, None, (), {"source": (), "target": ()})
+
+
+def _value_error(e: ValueError, prep: _Prepared) -> ValueError:
+    """Turn the core's ``(message, argument, item, point)`` into a message with the index in
+    the caller's own array."""
+    if len(e.args) != 4:
+        return e
+    _, arg, item, point = e.args
+    own = prep.own.get(arg, ())
+    idx: tuple[int, ...] = ()
+    if math.prod(own) > 1 and item >= 0:
+        idx = tuple(int(i) for i in np.unravel_index(item, prep.batch))[
+            len(prep.batch) - len(own) :
+        ]
+    if point >= 0:
+        idx = (*idx, int(point))
+    where = ", ".join(map(str, idx))
+    if "not finite" in e.args[0]:
+        what = "point" if arg != "weights" else "weight"
+        return ValueError(f"{arg}[{where}]: {what} is NaN or infinite")
+    if "negative" in e.args[0]:
+        return ValueError(f"weights[{where}] is negative; weights must be >= 0")
+    return ValueError(f"weights[{where}] are all zero; at least one weight must be positive")
+
+
+def align(
+    source: ArrayLike,
+    target: ArrayLike,
+    *,
+    weights: ArrayLike | None = None,
+    scale: bool = False,
+    reflection: bool = False,
+) -> Alignment:
+    """Best rotation, translation (and scale) moving ``source`` onto ``target``.
+
+    Minimises ``Σᵢ wᵢ ‖targetᵢ − (c R sourceᵢ + t)‖²`` over rotations ``R`` (Kabsch 1976),
+    translations ``t`` and, with ``scale=True``, scales ``c > 0`` (Umeyama 1991); points
+    correspond by index.
+
+    Parameters
+    ----------
+    source, target : array_like, shape (..., n, d), d in {2, 3}
+        Corresponding points; leading dimensions broadcast (one reference against a
+        ``(B, n, d)`` trajectory, or the reverse).
+    weights : array_like, shape (..., n), optional
+        Non-negative weights, not all zero; broadcast like the points.
+    scale : bool
+        Also fit a uniform scale (the similarity transform).
+    reflection : bool
+        Allow an improper orthogonal ``R`` (det −1) when it fits better.
+
+    Returns
+    -------
+    Alignment
+        ``rotation``, ``translation``, ``scale``, ``rmsd``, ``rank`` (see :class:`Alignment`),
+        float32 when both point sets are float32, else float64. Centroids and covariances are
+        accumulated in float64 in any case.
+
+    Raises
+    ------
+    ValueError
+        Mismatched shapes, d not 2 or 3, no points, NaN/Inf coordinates (naming the first bad
+        index), negative weights, all-zero weights, weights of the wrong shape.
+
+    Notes
+    -----
+    Degenerate items never fail and never give NaN: where ``R`` is not unique
+    (``rank < d - 1``) the optimal ``R`` closest to the identity is returned, and ``scale`` is
+    1 at rank 0. Identical inputs give exactly ``rmsd == 0`` and the identity.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> src = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    >>> rot90 = np.array([[0.0, -1.0], [1.0, 0.0]])
+    >>> fit = shapematch.align(src, src @ rot90.T + [5.0, 1.0])
+    >>> np.round(fit.rotation, 12) + 0.0
+    array([[ 0., -1.],
+           [ 1.,  0.]])
+    >>> np.round(fit.translation, 12) + 0.0
+    array([5., 1.])
+    """
+    if _single_pair(source, target, weights):
+        try:
+            return Alignment(*_core.align(source, target, None, scale, reflection))
+        except ValueError as exc:
+            raise _value_error(exc, _single_context(source, target)) from None  # type: ignore[arg-type]
+    prep = _prepare(source, target, weights)
+    try:
+        r, t, c, e, k = _core.align(prep.source, prep.target, prep.weights, scale, reflection)
+    except ValueError as exc:
+        raise _value_error(exc, prep) from None
+    b, d = prep.batch, r.shape[-1]
+    return Alignment(
+        r.reshape((*b, d, d)), t.reshape((*b, d)), c.reshape(b), e.reshape(b), k.reshape(b)
+    )
+
+
+def rmsd(
+    source: ArrayLike,
+    target: ArrayLike,
+    *,
+    weights: ArrayLike | None = None,
+    superpose: bool = True,
+) -> NDArray[np.floating]:
+    """Root-mean-square deviation ``√(Σ wᵢ ‖targetᵢ − sourceᵢ‖² / Σ wᵢ)``, batched.
+
+    With ``superpose=True`` (the default) after the optimal rigid superposition of
+    ``source`` onto ``target``; exactly 0.0 for identical inputs.
+
+    Parameters and errors are those of :func:`align`; the result has the broadcast batch
+    shape.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> p = np.random.default_rng(0).standard_normal((10, 3))
+    >>> float(shapematch.rmsd(p, p + 1.0))
+    0.0
+    >>> float(shapematch.rmsd(p, p + 1.0, superpose=False))
+    1.7320508075688772
+    """
+    if _single_pair(source, target, weights):
+        try:
+            return _core.rmsd(source, target, None, superpose)
+        except ValueError as exc:
+            raise _value_error(exc, _single_context(source, target)) from None  # type: ignore[arg-type]
+    prep = _prepare(source, target, weights)
+    try:
+        out = _core.rmsd(prep.source, prep.target, prep.weights, superpose)
+    except ValueError as exc:
+        raise _value_error(exc, prep) from None
+    return out.reshape(prep.batch)
+
+
+def align_affine(
+    source: ArrayLike, target: ArrayLike, *, weights: ArrayLike | None = None
+) -> AffineAlignment:
+    """Affine least squares: ``min Σ wᵢ ‖targetᵢ − (M sourceᵢ + b)‖²`` over all ``M``, ``b``.
+
+    Returns :class:`AffineAlignment` with ``matrix`` ``(..., d+1, d+1)``, ``linear`` ``M``,
+    ``translation`` ``b``, ``rmsd`` and ``rank`` (of the source covariance). Parameters and
+    errors are those of :func:`align`.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> src = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    >>> fit = shapematch.align_affine(src, src @ np.array([[2.0, 1.0], [0.0, 1.0]]).T)
+    >>> np.round(fit.linear, 12) + 0.0
+    array([[2., 1.],
+           [0., 1.]])
+    """
+    prep = _prepare(source, target, weights)
+    try:
+        m, t, e, k = _core.align_affine(prep.source, prep.target, prep.weights)
+    except ValueError as exc:
+        raise _value_error(exc, prep) from None
+    b, d = prep.batch, m.shape[-1]
+    linear, translation = m.reshape((*b, d, d)), t.reshape((*b, d))
+    return AffineAlignment(
+        _homogeneous(linear, translation), linear, translation, e.reshape(b), k.reshape(b)
+    )
