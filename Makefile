@@ -18,7 +18,7 @@ build: $(VENV)/.installed
 	$(VENV)/bin/maturin develop --release -q
 
 demo: build
-	$(PY) examples/decompose_batch.py
+	$(VENV)/bin/shapematch demo --out out/demo
 
 lint: $(VENV)/.installed
 	cargo fmt --all --check

@@ -1,0 +1,307 @@
+"""The ``shapematch`` command line: ``demo``, ``align`` and ``rmsd``.
+
+Bad input (a missing file, an unparsable line, mismatched point counts, NaN, an unknown
+format, an unwritable output) ends with exit status 2 and one line on stderr, never a
+traceback, and leaves no partial output file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+import shapematch as sm
+from shapematch.io import PointFile, PointFileError, atomic_write, read_points, write_points
+
+_FAIL = 2
+
+
+class _Failure(click.ClickException):
+    """A one-line error with exit status 2."""
+
+    exit_code = _FAIL
+
+    def show(self, file=None) -> None:
+        click.echo(f"shapematch: error: {self.message}", err=True)
+
+
+def _console(stderr: bool = False):
+    from rich.console import Console
+
+    return Console(stderr=stderr, highlight=False)
+
+
+def _read(path: str, **kw) -> PointFile:
+    try:
+        return read_points(path, **kw)
+    except PointFileError as e:
+        raise _Failure(str(e)) from None
+
+
+def _check_output(out: Path, inputs: list[Path], force: bool) -> None:
+    if not force and any(out.resolve() == p.resolve() for p in inputs):
+        raise _Failure(f"{out}: would overwrite an input; use --force to allow it")
+
+
+def _angle_degrees(r: np.ndarray) -> float:
+    return math.degrees(math.atan2(float(r[1, 0]), float(r[0, 0])))
+
+
+def _figures(source, target, aligned, paths, names, title) -> None:
+    try:
+        from shapematch.plot import plot_alignment
+
+        plot_alignment(source, target, aligned, paths, names=names, title=title)
+    except ImportError as e:
+        raise _Failure(str(e)) from None
+    except (OSError, ValueError) as e:
+        raise _Failure(f"cannot write figure: {e}") from None
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(sm.__version__, prog_name="shapematch")
+def main() -> None:
+    """Fast, accurate shape matching: align point sets, measure RMSD."""
+
+
+@main.command()
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("shapematch-demo"),
+    show_default=True,
+    help="Folder for the before/after figures.",
+)
+def demo(out_dir: Path) -> None:
+    """Align the bundled unicorn onto the bundled lion and draw before/after figures."""
+    from shapematch._data import load_shape
+
+    unicorn, lion = load_shape("unicorn"), load_shape("lion")
+    rigid = sm.align(unicorn, lion)
+    similar = sm.align(unicorn, lion, scale=True)
+    before = float(sm.rmsd(unicorn, lion, superpose=False))
+    con = _console()
+    con.print(
+        f"[bold]shapematch {sm.__version__}[/]: the unicorn ({len(unicorn)} points) "
+        f"onto the lion ({len(lion)} points), corresponding by index\n"
+    )
+    for name, fit in (("rigid (Kabsch)", rigid), ("similarity (Umeyama)", similar)):
+        r = fit.rotation
+        con.print(f"[bold]{name}[/]")
+        con.print(
+            f"  R = [[{r[0, 0]: .6f} {r[0, 1]: .6f}]\n       [{r[1, 0]: .6f} {r[1, 1]: .6f}]]"
+        )
+        con.print(f"  rotation angle = {_angle_degrees(r):.3f} degrees")
+        con.print(f"  t = [{fit.translation[0]:.6f} {fit.translation[1]:.6f}]")
+        con.print(f"  scale = {float(fit.scale):.6f}")
+        con.print(f"  RMSD before = {before:.6f}, after = {float(fit.rmsd):.6f}\n")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise _Failure(f"{out_dir}: cannot create folder ({e.strerror or e})") from None
+    written = []
+    for tag, fit in (("rigid", rigid), ("similarity", similar)):
+        paths = [out_dir / f"unicorn_onto_lion_{tag}.{ext}" for ext in ("png", "svg")]
+        _figures(
+            unicorn,
+            lion,
+            fit.apply(unicorn),
+            paths,
+            ("unicorn", "lion"),
+            f"{tag} alignment: RMSD {before:.3f} → {float(fit.rmsd):.3f}",
+        )
+        written += paths
+    con.print("figures: " + ", ".join(str(p) for p in written))
+
+
+@main.command()
+@click.argument("source", type=click.Path(dir_okay=False))
+@click.argument("target", type=click.Path(dir_okay=False))
+@click.option("--scale", is_flag=True, help="Also fit a uniform scale (Umeyama).")
+@click.option("--reflection", is_flag=True, help="Allow an improper rotation (a mirror).")
+@click.option("--weights", type=click.Path(dir_okay=False), help="One weight per point (text).")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write the aligned source here, in the format of SOURCE.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
+@click.option(
+    "--plot",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write a before/after figure (PNG, SVG, PDF).",
+)
+@click.option(
+    "--frame",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Frame (model) of multi-frame XYZ/PDB/NPY inputs.",
+)
+@click.option(
+    "--select", type=click.Choice(["ca"], case_sensitive=False), help="PDB: alpha carbons only."
+)
+@click.option("--force", is_flag=True, help="Allow the output to overwrite an input.")
+def align(
+    source, target, scale, reflection, weights, output, as_json, plot, frame, select, force
+) -> None:
+    """Find the rotation, translation (and scale) moving SOURCE onto TARGET.
+
+    Points correspond by order. Formats: text/CSV (x y [z] per line), .npy, .xyz, .pdb,
+    .ply, .obj.
+    """
+    src = _read(source, frame=frame, select=select)
+    tgt = _read(target, frame=frame, select=select)
+    inputs = [src.path, tgt.path]
+    w = None
+    if weights is not None:
+        try:
+            w = np.loadtxt(weights, ndmin=1, comments="#", delimiter=None)
+        except OSError:
+            raise _Failure(f"{weights}: no such file") from None
+        except ValueError as e:
+            raise _Failure(f"{weights}: cannot parse weights ({e})") from None
+        inputs.append(Path(weights))
+    if output is not None:
+        _check_output(output, inputs, force)
+    if src.points.shape != tgt.points.shape:
+        raise _Failure(
+            f"{source} has {len(src.points)} points of dimension {src.points.shape[1]}, "
+            f"{target} has {len(tgt.points)} of dimension {tgt.points.shape[1]}"
+        )
+    try:
+        fit = sm.align(src.points, tgt.points, weights=w, scale=scale, reflection=reflection)
+    except ValueError as e:
+        raise _Failure(str(e)) from None
+    aligned = fit.apply(src.points)
+    before = float(sm.rmsd(src.points, tgt.points, superpose=False))
+    if output is not None:
+        try:
+            write_points(output, aligned, src)
+        except PointFileError as e:
+            raise _Failure(str(e)) from None
+    if plot is not None:
+        _figures(
+            src.points,
+            tgt.points,
+            aligned,
+            [plot],
+            (Path(source).name, Path(target).name),
+            f"RMSD {before:.4g} → {float(fit.rmsd):.4g}",
+        )
+    report = {
+        "rotation": fit.rotation.tolist(),
+        "translation": fit.translation.tolist(),
+        "scale": float(fit.scale),
+        "rmsd_before": before,
+        "rmsd_after": float(fit.rmsd),
+        "rank": int(fit.rank),
+    }
+    if src.points.shape[1] == 2:
+        report["angle_degrees"] = _angle_degrees(fit.rotation)
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+        return
+    con = _console()
+    con.print(f"rotation:\n{np.array2string(fit.rotation, precision=6, suppress_small=True)}")
+    if "angle_degrees" in report:
+        con.print(f"angle: {report['angle_degrees']:.4f} degrees")
+    con.print(f"translation: {np.array2string(fit.translation, precision=6)}")
+    con.print(f"scale: {float(fit.scale):.6g}   rank: {int(fit.rank)}")
+    con.print(f"RMSD before: {before:.6g}   after: {float(fit.rmsd):.6g}")
+    if output is not None:
+        con.print(f"aligned source written to {output}")
+
+
+@main.command()
+@click.argument("reference", type=click.Path(dir_okay=False))
+@click.argument("frames", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write the CSV here instead of stdout.",
+)
+@click.option(
+    "--plot",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write a figure of RMSD over frames.",
+)
+@click.option(
+    "--select", type=click.Choice(["ca"], case_sensitive=False), help="PDB: alpha carbons only."
+)
+@click.option("--force", is_flag=True, help="Allow the output to overwrite an input.")
+def rmsd(reference, frames, output, plot, select, force) -> None:
+    """Per-frame RMSD of FRAMES against REFERENCE after optimal superposition.
+
+    FRAMES are files, or one multi-frame file (XYZ, PDB models, or a (frames, n, d) .npy).
+    Prints CSV (frame,source,rmsd).
+    """
+    ref = _read(reference, select=select)
+    if output is not None:
+        _check_output(output, [ref.path, *map(Path, frames)], force)
+    stacks, labels = [], []
+    progress = None
+    if len(frames) > 20:
+        from rich.progress import Progress
+
+        progress = Progress(console=_console(stderr=True), transient=True)
+        progress.start()
+        task = progress.add_task("reading frames", total=len(frames))
+    try:
+        for f in frames:
+            pf = _read(f, all_frames=True, select=select)
+            if pf.points.shape[1:] != ref.points.shape:
+                raise _Failure(
+                    f"{f} has frames of {pf.points.shape[1]} points of dimension "
+                    f"{pf.points.shape[2]}, the reference {len(ref.points)} of dimension "
+                    f"{ref.points.shape[1]}"
+                )
+            stacks.append(pf.points)
+            labels += [f] * len(pf.points)
+            if progress is not None:
+                progress.advance(task)
+    finally:
+        if progress is not None:
+            progress.stop()
+    stack = np.concatenate(stacks)
+    try:
+        values = sm.rmsd(stack, ref.points)
+    except ValueError as e:
+        raise _Failure(str(e)) from None
+    lines = ["frame,source,rmsd"] + [
+        f"{i},{_csv_field(lab)},{v:.10g}" for i, (lab, v) in enumerate(zip(labels, values))
+    ]
+    text = "\n".join(lines) + "\n"
+    if plot is not None:
+        try:
+            from shapematch.plot import plot_rmsd
+
+            plot_rmsd(values, plot, title=f"against {Path(reference).name}")
+        except ImportError as e:
+            raise _Failure(str(e)) from None
+        except (OSError, ValueError) as e:
+            raise _Failure(f"cannot write figure: {e}") from None
+    if output is None:
+        sys.stdout.write(text)
+        return
+
+    try:
+        atomic_write(output, lambda fh: fh.write(text))
+    except PointFileError as e:
+        raise _Failure(str(e)) from None
+
+
+def _csv_field(s: str) -> str:
+    return f'"{s}"' if any(c in s for c in ',"\n') else s
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,93 @@
+"""Before/after figures of an alignment, and RMSD over frames (needs matplotlib:
+``pip install 'shapematch[plot]'``)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_alignment", "plot_rmsd"]
+
+
+def _pyplot():
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("figures need matplotlib: pip install 'shapematch[plot]'") from None
+    return plt
+
+
+def _draw(ax, source, target, *, labels, correspondences: bool, dims=(0, 1)):
+    a, b = dims
+    s, t = source[:, [a, b]], target[:, [a, b]]
+    if correspondences:
+        for p, q in zip(s, t):
+            ax.plot([p[0], q[0]], [p[1], q[1]], color="0.75", lw=0.6, zorder=1)
+    for pts, color, label in ((t, "#c0392b", labels[1]), (s, "#2471a3", labels[0])):
+        closed = np.vstack([pts, pts[:1]]) if len(pts) > 2 else pts
+        ax.plot(closed[:, 0], closed[:, 1], "-", color=color, lw=1.2, alpha=0.6, zorder=2)
+        ax.scatter(pts[:, 0], pts[:, 1], s=9, color=color, label=label, zorder=3)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("xyz"[a])
+    ax.set_ylabel("xyz"[b])
+
+
+def plot_alignment(
+    source: np.ndarray,
+    target: np.ndarray,
+    aligned: np.ndarray,
+    paths: Sequence[str | os.PathLike[str]],
+    *,
+    names: tuple[str, str] = ("source", "target"),
+    title: str = "",
+) -> list[Path]:
+    """Before (source and target, with correspondences) and after (aligned source on the
+    target), side by side; 3D point sets as their xy and xz projections. Writes each of
+    ``paths`` (the format from the extension: PNG, SVG, PDF ...) and returns them."""
+    plt = _pyplot()
+    d = source.shape[-1]
+    views = [(0, 1)] if d == 2 else [(0, 1), (0, 2)]
+    fig, axes = plt.subplots(
+        len(views), 2, figsize=(10, 4.6 * len(views)), squeeze=False, constrained_layout=True
+    )
+    for row, dims in enumerate(views):
+        _draw(axes[row, 0], source, target, labels=names, correspondences=True, dims=dims)
+        _draw(
+            axes[row, 1],
+            aligned,
+            target,
+            labels=(f"{names[0]}, aligned", names[1]),
+            correspondences=True,
+            dims=dims,
+        )
+        axes[row, 0].set_title("before")
+        axes[row, 1].set_title("after")
+    axes[0, 1].legend(loc="best", fontsize=8)
+    axes[0, 0].legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    out = [Path(p) for p in paths]
+    for p in out:
+        fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_rmsd(values: np.ndarray, path: str | os.PathLike[str], *, title: str = "") -> Path:
+    """RMSD against frame index."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.5), constrained_layout=True)
+    ax.plot(np.arange(len(values)), values, "-", lw=1)
+    ax.set_xlabel("frame")
+    ax.set_ylabel("RMSD after superposition")
+    if title:
+        ax.set_title(title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
