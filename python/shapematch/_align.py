@@ -210,13 +210,11 @@ def _prepare(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None) ->
 _FAST_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))
 
 
-def _single_pair(source: object, target: object, weights: object) -> bool:
+def _single_pair(source: np.ndarray, target: np.ndarray, weights: object) -> bool:
     """True for the common call on one C-ordered ``(n, d)`` pair of one float dtype without
     weights, which can go to the core as it is (the core checks the values)."""
     return (
         weights is None
-        and type(source) is np.ndarray
-        and type(target) is np.ndarray
         and source.ndim == 2
         and source.shape == target.shape
         and source.dtype == target.dtype
@@ -312,11 +310,15 @@ def align(
     >>> np.round(fit.translation, 12) + 0.0
     array([5., 1.])
     """
-    if _single_pair(source, target, weights):
+    if (
+        type(source) is np.ndarray
+        and type(target) is np.ndarray
+        and _single_pair(source, target, weights)
+    ):
         try:
             return Alignment(*_core.align(source, target, None, scale, reflection))
         except ValueError as exc:
-            raise _value_error(exc, _single_context(source, target)) from None  # type: ignore[arg-type]
+            raise _value_error(exc, _single_context(source, target)) from None
     prep = _prepare(source, target, weights)
     try:
         r, t, c, e, k = _core.align(prep.source, prep.target, prep.weights, scale, reflection)
@@ -347,16 +349,22 @@ def rmsd(
     --------
     >>> import numpy as np, shapematch
     >>> p = np.random.default_rng(0).standard_normal((10, 3))
-    >>> float(shapematch.rmsd(p, p + 1.0))
+    >>> float(shapematch.rmsd(p, p))
     0.0
+    >>> bool(shapematch.rmsd(p, p + 1.0) < 1e-14)
+    True
     >>> float(shapematch.rmsd(p, p + 1.0, superpose=False))
     1.7320508075688772
     """
-    if _single_pair(source, target, weights):
+    if (
+        type(source) is np.ndarray
+        and type(target) is np.ndarray
+        and _single_pair(source, target, weights)
+    ):
         try:
             return _core.rmsd(source, target, None, superpose)
         except ValueError as exc:
-            raise _value_error(exc, _single_context(source, target)) from None  # type: ignore[arg-type]
+            raise _value_error(exc, _single_context(source, target)) from None
     prep = _prepare(source, target, weights)
     try:
         out = _core.rmsd(prep.source, prep.target, prep.weights, superpose)

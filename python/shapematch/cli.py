@@ -43,6 +43,13 @@ def _read(path: str, **kw) -> PointFile:
         raise _Failure(str(e)) from None
 
 
+def _read_frame(path: str, frame: int, select: str | None) -> PointFile:
+    """Frame ``frame`` of a multi-frame file; a single-frame file is used as it is."""
+    if frame != 0 and len(_read(path, all_frames=True, select=select).points) == 1:
+        frame = 0
+    return _read(path, frame=frame, select=select)
+
+
 def _check_output(out: Path, inputs: list[Path], force: bool) -> None:
     if not force and any(out.resolve() == p.resolve() for p in inputs):
         raise _Failure(f"{out}: would overwrite an input; use --force to allow it")
@@ -157,8 +164,8 @@ def align(
     Points correspond by order. Formats: text/CSV (x y [z] per line), .npy, .xyz, .pdb,
     .ply, .obj.
     """
-    src = _read(source, frame=frame, select=select)
-    tgt = _read(target, frame=frame, select=select)
+    src = _read_frame(source, frame, select)
+    tgt = _read_frame(target, frame, select)
     inputs = [src.path, tgt.path]
     w = None
     if weights is not None:

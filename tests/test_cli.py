@@ -1,0 +1,251 @@
+"""The command line through a subprocess: every format, option and error path."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import shapematch as sm
+from reference import rotation, umeyama
+from shapematch.io import read_points
+
+CLI = [sys.executable, "-m", "shapematch.cli"]
+
+
+def run(*args, cwd=None, ok=True):
+    p = subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, cwd=cwd)
+    if ok:
+        assert p.returncode == 0, p.stderr
+    return p
+
+
+def fail(*args, cwd=None, pattern=""):
+    p = run(*args, cwd=cwd, ok=False)
+    assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 or lines[-1].startswith("Error"), p.stderr
+    assert pattern.lower() in p.stderr.lower(), p.stderr
+    return p
+
+
+@pytest.fixture
+def pair3d():
+    rng = np.random.default_rng(0)
+    src = rng.standard_normal((12, 3)) * 3
+    r = rotation(3, rng)
+    dst = src @ r.T + [1.0, -2.0, 0.5]
+    return src, dst, r
+
+
+def write_text(path: Path, pts, header=True, sep=" "):
+    lines = (["x y z"[: 2 * pts.shape[1] - 1]] if header else []) + [
+        sep.join(f"{v:.12g}" for v in p) for p in pts
+    ]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_xyz(path: Path, frames):
+    out = []
+    for k, f in enumerate(frames):
+        out += [str(len(f)), f"frame {k}"] + [f"C {x:.12g} {y:.12g} {z:.12g}" for x, y, z in f]
+    path.write_text("\n".join(out) + "\n")
+
+
+def write_pdb(path: Path, models, names=None):
+    out = []
+    for m, pts in enumerate(models):
+        out.append(f"MODEL     {m + 1:4d}")
+        for i, (x, y, z) in enumerate(pts):
+            name = names[i] if names else "CA"
+            out.append(
+                f"ATOM  {i + 1:5d}  {name:<3s} ALA A{i + 1:4d}    "
+                f"{x:8.3f}{y:8.3f}{z:8.3f}  1.00  0.00           C"
+            )
+        out.append("ENDMDL")
+    out.append("END")
+    path.write_text("\n".join(out) + "\n")
+
+
+def write_obj(path: Path, pts):
+    path.write_text(
+        "# test\n" + "".join(f"v {x:.12g} {y:.12g} {z:.12g}\n" for x, y, z in pts) + "f 1 2 3\n"
+    )
+
+
+def write_ply(path: Path, pts):
+    plyfile = pytest.importorskip("plyfile")
+    v = np.array([tuple(p) for p in pts], dtype=[("x", "f8"), ("y", "f8"), ("z", "f8")])
+    plyfile.PlyData([plyfile.PlyElement.describe(v, "vertex")], text=True).write(str(path))
+
+
+def test_demo(tmp_path):
+    p = run("demo", "--out", tmp_path / "figs")
+    assert "rotation angle" in p.stdout and "RMSD before" in p.stdout
+    for tag in ("rigid", "similarity"):
+        png = tmp_path / "figs" / f"unicorn_onto_lion_{tag}.png"
+        svg = png.with_suffix(".svg")
+        assert svg.stat().st_size > 10_000
+        image = pytest.importorskip("matplotlib.image").imread(png)
+        assert image.shape[0] > 300 and image.shape[1] > 600
+        assert image[..., :3].std() > 0.05  # not blank
+    # The printed angle is the fit's, from atan2 (sign included).
+    from shapematch._data import load_shape
+
+    fit = sm.align(load_shape("unicorn"), load_shape("lion"))
+    angle = np.degrees(np.arctan2(fit.rotation[1, 0], fit.rotation[0, 0]))
+    assert f"{angle:.3f} degrees" in p.stdout
+
+
+@pytest.mark.parametrize("fmt", ["txt", "csv", "npy", "xyz", "pdb", "obj", "ply"])
+def test_align_each_format(tmp_path, pair3d, fmt):
+    src, dst, r = pair3d
+    paths = []
+    for name, pts in (("src", src), ("dst", dst)):
+        path = tmp_path / f"{name}.{fmt}"
+        if fmt == "txt":
+            write_text(path, pts)
+        elif fmt == "csv":
+            write_text(path, pts, sep=",")
+        elif fmt == "npy":
+            np.save(path, pts)
+        elif fmt == "xyz":
+            write_xyz(path, [pts])
+        elif fmt == "pdb":
+            write_pdb(path, [pts])
+        elif fmt == "obj":
+            write_obj(path, pts)
+        else:
+            write_ply(path, pts)
+        paths.append(path)
+    out = tmp_path / f"aligned.{fmt}"
+    p = run("align", *paths, "-o", out, "--json")
+    report = json.loads(p.stdout)
+    tol = 1e-2 if fmt == "pdb" else 1e-9  # PDB stores 3 decimals
+    np.testing.assert_allclose(report["rotation"], r, atol=tol)
+    assert report["rank"] == 3 and report["rmsd_after"] < 10 * tol
+    assert report["rmsd_before"] > 1
+    again = read_points(out)
+    np.testing.assert_allclose(again.points, dst, atol=10 * tol)
+
+
+def test_align_options_and_outputs(tmp_path):
+    rng = np.random.default_rng(1)
+    src = rng.standard_normal((20, 2))
+    mirror = src * [-1, 1] * 2.0
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    write_text(a, src)
+    write_text(b, mirror)
+    plain = json.loads(run("align", a, b, "--json").stdout)
+    assert np.linalg.det(plain["rotation"]) == pytest.approx(1)
+    assert "angle_degrees" in plain
+    free = json.loads(run("align", a, b, "--json", "--reflection", "--scale").stdout)
+    assert np.linalg.det(free["rotation"]) == pytest.approx(-1)
+    assert free["scale"] == pytest.approx(2.0)
+    assert free["rmsd_after"] < 1e-9
+    w = tmp_path / "w.txt"
+    weights = rng.uniform(0.1, 1, 20)
+    w.write_text("\n".join(map(str, weights)))
+    weighted = json.loads(run("align", a, b, "--json", "--weights", w).stdout)
+    ref_r, *_ = umeyama(src, mirror, weights)
+    np.testing.assert_allclose(weighted["rotation"], ref_r, atol=1e-9)
+    fig = tmp_path / "fig.png"
+    human = run("align", a, b, "--plot", fig)
+    assert "RMSD before" in human.stdout and fig.stat().st_size > 10_000
+
+
+def test_align_frame_and_select(tmp_path, pair3d):
+    src, dst, r = pair3d
+    xyz = tmp_path / "traj.xyz"
+    write_xyz(xyz, [src + 100, dst])
+    ref = tmp_path / "ref.xyz"
+    write_xyz(ref, [src])
+    # Frame 1 of the trajectory against the single-frame reference.
+    report = json.loads(run("align", ref, xyz, "--frame", "1", "--json").stdout)
+    np.testing.assert_allclose(report["rotation"], r, atol=1e-9)
+    fail("align", ref, xyz, "--frame", "2", pattern="frame 2 out of range")
+    names = ["N", "CA", "C"] * 4
+    pdb_a, pdb_b = tmp_path / "a.pdb", tmp_path / "b.pdb"
+    write_pdb(pdb_a, [src], names)
+    write_pdb(pdb_b, [dst], names)
+    ca = json.loads(run("align", pdb_a, pdb_b, "--select", "ca", "--json").stdout)
+    np.testing.assert_allclose(ca["rotation"], r, atol=1e-2)
+
+
+def test_rmsd_command(tmp_path, pair3d):
+    src = pair3d[0]
+    rng = np.random.default_rng(2)
+    frames = [src @ rotation(3, rng).T + rng.standard_normal((12, 3)) * s for s in (0, 0.1, 0.5)]
+    ref = tmp_path / "ref.xyz"
+    write_xyz(ref, [src])
+    traj = tmp_path / "traj.xyz"
+    write_xyz(traj, frames)
+    p = run("rmsd", ref, traj)
+    rows = p.stdout.strip().splitlines()
+    assert rows[0] == "frame,source,rmsd" and len(rows) == 4
+    values = [float(r.split(",")[-1]) for r in rows[1:]]
+    expect = [umeyama(f, src)[3] for f in frames]
+    np.testing.assert_allclose(values, expect, atol=1e-9)
+    single = [tmp_path / f"f{i}.npy" for i in range(25)]  # enough files for a progress bar
+    for path in single:
+        np.save(path, frames[1])
+    out = tmp_path / "rmsd.csv"
+    run("rmsd", ref, *single, "-o", out, "--plot", tmp_path / "rmsd.png")
+    assert len(out.read_text().splitlines()) == 26
+    assert (tmp_path / "rmsd.png").stat().st_size > 5_000
+
+
+def test_error_paths(tmp_path, pair3d):
+    src, dst, _ = pair3d
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    write_text(a, src)
+    write_text(b, dst)
+    fail("align", tmp_path / "missing.txt", b, pattern="no such file")
+    bad = tmp_path / "bad.txt"
+    bad.write_text("x y z\n1 2 3\n4 five 6\n")
+    fail("align", bad, b, pattern="bad.txt:3")
+    short = tmp_path / "short.txt"
+    write_text(short, src[:5])
+    fail("align", short, b, pattern="5 points")
+    nan = tmp_path / "nan.txt"
+    write_text(nan, np.where(np.arange(36).reshape(12, 3) == 7, np.nan, src))
+    fail("align", nan, b, pattern="nan.txt:4")
+    unknown = tmp_path / "a.weird"
+    unknown.write_text("1 2 3\n")
+    fail("align", unknown, b, pattern="unknown format")
+    fail("align", a, b, "-o", tmp_path / "no" / "such" / "dir" / "x.txt", pattern="cannot write")
+    before = a.read_text()
+    fail("align", a, b, "-o", a, pattern="overwrite an input")
+    assert a.read_text() == before
+    run("align", a, b, "-o", a, "--force")
+    assert a.read_text() != before
+    negative = tmp_path / "w.txt"
+    negative.write_text("\n".join(["1"] * 11 + ["-1"]))
+    fail("align", b, b, "--weights", negative, pattern="negative")
+    fail("rmsd", b, short, pattern="points")
+    fail("align", a, b, "--select", "ca", pattern="PDB files only")
+    # Nothing half-written: no temporary files left behind.
+    assert not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]
+
+
+def test_unwritable_output_leaves_nothing(tmp_path, pair3d):
+    src, dst, _ = pair3d
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    write_text(a, src)
+    write_text(b, dst)
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if os.access(locked, os.W_OK):  # root ignores permissions
+            pytest.skip("running as root: permissions are not enforced")
+        fail("align", a, b, "-o", locked / "out.txt", pattern="cannot write")
+        assert list(locked.iterdir()) == []
+    finally:
+        locked.chmod(0o700)
