@@ -37,6 +37,7 @@ test: lint rust-test py-test
 
 bench: build
 	$(PY) benchmarks/bench_svd.py
+	$(PY) benchmarks/bench_align.py
 
 # An abi3 wheel and an sdist in dist/, then the wheel installed into a fresh venv with
 # no build tools and imported from outside the source tree.
