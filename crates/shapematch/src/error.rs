@@ -50,6 +50,11 @@ pub enum Error {
         /// Item of the batch.
         item: usize,
     },
+    /// A body given to the simulator is not valid.
+    InvalidBody {
+        /// What is wrong with it.
+        reason: String,
+    },
 }
 
 impl fmt::Display for Error {
@@ -83,6 +88,7 @@ impl fmt::Display for Error {
                 write!(f, "weights item {item}, point {point} is negative")
             }
             Error::ZeroWeights { item } => write!(f, "weights of item {item} are all zero"),
+            Error::InvalidBody { reason } => write!(f, "invalid body: {reason}"),
         }
     }
 }

@@ -23,6 +23,7 @@ pub mod decomp;
 mod error;
 pub mod lane;
 pub mod mat;
+pub mod sim;
 
 pub use align::{align, align_affine, AffineAlignment, AlignOptions, Alignment, Points};
 pub use decomp::{Decompose, Eigh, Polar, Svd};

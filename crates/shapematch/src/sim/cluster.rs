@@ -1,0 +1,377 @@
+//! One shape-matching cluster: its rest shape, precomputed moments, and goal computation.
+
+use super::{Mode, Plasticity, RotationMethod};
+use crate::decomp::Decompose;
+use crate::mat::{Mat, Vector};
+
+/// Largest number of quadratic coordinates: 3 linear + 3 squares + 3 cross terms (3D).
+const KMAX: usize = 9;
+
+/// Quadratic-mode data: centred `q̃` of every member and `Ã_qq⁺` (K×K, row-major).
+struct Quad {
+    k: usize,
+    qt: Vec<[f64; KMAX]>,
+    inv: Vec<f64>,
+}
+
+pub(super) struct Cluster<const D: usize> {
+    pub(super) members: Vec<usize>,
+    w: Vec<f64>,
+    total: f64,
+    q0: Vec<Vector<f64, D>>,
+    q: Vec<Vector<f64, D>>,
+    aqq_inv: Mat<f64, D>,
+    quad: Option<Quad>,
+    mode: Mode,
+    method: RotationMethod,
+    plasticity: Option<Plasticity>,
+    rotation: Mat<f64, D>,
+    pub(super) sp: Mat<f64, D>,
+}
+
+/// `[q, q², cross terms]` without the centring: D + D(D+1)/2 entries.
+fn quadratic_terms<const D: usize>(q: &Vector<f64, D>) -> ([f64; KMAX], usize) {
+    let mut t = [0.0; KMAX];
+    t[..D].copy_from_slice(&q.0);
+    if D == 2 {
+        t[2..5].copy_from_slice(&[q[0] * q[0], q[1] * q[1], q[0] * q[1]]);
+        (t, 5)
+    } else {
+        let (x, y, z) = (q[0], q[1], q[2]);
+        t[3..9].copy_from_slice(&[x * x, y * y, z * z, x * y, y * z, z * x]);
+        (t, 9)
+    }
+}
+
+/// Pseudo-inverse of a symmetric positive semi-definite `k`×`k` matrix (row-major) by cyclic
+/// Jacobi, dropping eigenvalues at or below `k·ε·λ_max` (degenerate clusters: collinear,
+/// coplanar, too few particles for the quadratic terms).
+fn pinv_sym(a: &[f64], k: usize) -> Vec<f64> {
+    let mut b = a.to_vec();
+    let mut v = vec![0.0; k * k];
+    for i in 0..k {
+        v[i * k + i] = 1.0;
+    }
+    let norm: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
+    for _ in 0..30 {
+        let mut off = 0.0;
+        for p in 0..k {
+            for q in p + 1..k {
+                off += b[p * k + q] * b[p * k + q];
+            }
+        }
+        if off.sqrt() <= f64::EPSILON * norm {
+            break;
+        }
+        for p in 0..k {
+            for q in p + 1..k {
+                let apq = b[p * k + q];
+                if apq == 0.0 {
+                    continue;
+                }
+                let d = b[q * k + q] - b[p * k + p];
+                let t = -(2.0 * apq) * if d < 0.0 { -1.0 } else { 1.0 }
+                    / (d.abs() + (d * d + 4.0 * apq * apq).sqrt());
+                let c = 1.0 / (1.0 + t * t).sqrt();
+                let s = t * c;
+                for r in 0..k {
+                    let (xp, xq) = (b[r * k + p], b[r * k + q]);
+                    b[r * k + p] = c * xp + s * xq;
+                    b[r * k + q] = c * xq - s * xp;
+                }
+                for r in 0..k {
+                    let (xp, xq) = (b[p * k + r], b[q * k + r]);
+                    b[p * k + r] = c * xp + s * xq;
+                    b[q * k + r] = c * xq - s * xp;
+                }
+                for r in 0..k {
+                    let (xp, xq) = (v[r * k + p], v[r * k + q]);
+                    v[r * k + p] = c * xp + s * xq;
+                    v[r * k + q] = c * xq - s * xp;
+                }
+            }
+        }
+    }
+    let top = (0..k).map(|i| b[i * k + i]).fold(0.0, f64::max);
+    let tol = k as f64 * f64::EPSILON * top;
+    let mut out = vec![0.0; k * k];
+    for e in 0..k {
+        let lam = b[e * k + e];
+        if lam > tol && top > 0.0 {
+            for i in 0..k {
+                for j in 0..k {
+                    out[i * k + j] += v[i * k + e] * v[j * k + e] / lam;
+                }
+            }
+        }
+    }
+    out
+}
+
+impl<const D: usize> Cluster<D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    pub(super) fn new(
+        members: Vec<usize>,
+        w: Vec<f64>,
+        rest: &[Vector<f64, D>],
+        mode: Mode,
+        method: RotationMethod,
+        plasticity: Option<Plasticity>,
+    ) -> Self {
+        let total: f64 = w.iter().sum();
+        let mut cm = Vector::zero();
+        for (r, &wi) in rest.iter().zip(&w) {
+            cm = cm + *r * wi;
+        }
+        let cm = cm / total;
+        let q0: Vec<Vector<f64, D>> = rest.iter().map(|r| *r - cm).collect();
+        let mut c = Cluster {
+            members,
+            w,
+            total,
+            q: q0.clone(),
+            q0,
+            aqq_inv: Mat::zero(),
+            quad: None,
+            mode,
+            method,
+            plasticity,
+            rotation: Mat::identity(),
+            sp: Mat::identity(),
+        };
+        c.precompute();
+        c
+    }
+
+    /// `A_qq⁺` and, in quadratic mode, the centred `q̃` and `Ã_qq⁺` of the current rest shape.
+    fn precompute(&mut self) {
+        let mut aqq = Mat::<f64, D>::zero();
+        for (q, &w) in self.q.iter().zip(&self.w) {
+            aqq = aqq + q.outer(*q) * w;
+        }
+        let e = aqq.eigh();
+        let top = e.values[D - 1];
+        let mut inv = Vector::<f64, D>::zero();
+        for k in 0..D {
+            if e.values[k] > D as f64 * f64::EPSILON * top && top > 0.0 {
+                inv[k] = 1.0 / e.values[k];
+            }
+        }
+        self.aqq_inv = e.vectors * Mat::from_diagonal(inv) * e.vectors.transpose();
+        if let Mode::Quadratic { .. } = self.mode {
+            let mut qt: Vec<[f64; KMAX]> = Vec::with_capacity(self.q.len());
+            let mut mean = [0.0; KMAX];
+            let mut k = 0;
+            for (q, &w) in self.q.iter().zip(&self.w) {
+                let (t, kk) = quadratic_terms(q);
+                k = kk;
+                for j in D..k {
+                    mean[j] += w * t[j] / self.total;
+                }
+                qt.push(t);
+            }
+            for t in &mut qt {
+                for j in D..k {
+                    t[j] -= mean[j];
+                }
+            }
+            let mut a = vec![0.0; k * k];
+            for (t, &w) in qt.iter().zip(&self.w) {
+                for i in 0..k {
+                    for j in 0..k {
+                        a[i * k + j] += w * t[i] * t[j];
+                    }
+                }
+            }
+            self.quad = Some(Quad {
+                k,
+                inv: pinv_sym(&a, k),
+                qt,
+            });
+        }
+    }
+
+    /// Rotation of `A_pq`: exact polar, or warm-started iterations from `start`.
+    fn rotation_of(&self, apq: &Mat<f64, D>) -> Mat<f64, D> {
+        match self.method {
+            RotationMethod::Polar => apq.polar().rotation,
+            RotationMethod::WarmStart { iterations } => {
+                warm_rotation(apq, self.rotation, iterations)
+            }
+        }
+    }
+
+    /// Goal positions of the members (into `out`), from the positions `x`. With
+    /// `update_state`, also advance the warm-start rotation and plastic flow.
+    pub(super) fn goals(
+        &mut self,
+        x: &[Vector<f64, D>],
+        out: &mut [Vector<f64, D>],
+        h: f64,
+        update_state: bool,
+    ) {
+        let mut cm = Vector::zero();
+        for (&i, &w) in self.members.iter().zip(&self.w) {
+            cm = cm + x[i] * w;
+        }
+        let cm = cm / self.total;
+        let mut apq = Mat::<f64, D>::zero();
+        for ((&i, &w), q) in self.members.iter().zip(&self.w).zip(&self.q) {
+            apq = apq + (x[i] - cm).outer(*q) * w;
+        }
+        let r = self.rotation_of(&apq);
+        match self.mode {
+            Mode::Rigid => {
+                for (g, q) in out.iter_mut().zip(&self.q) {
+                    *g = r * *q + cm;
+                }
+            }
+            Mode::Linear { beta } => {
+                let mut a = apq * self.aqq_inv;
+                let det = a.det();
+                let t = if det > 0.0 {
+                    a = a * (1.0 / det.powf(1.0 / D as f64));
+                    a * beta + r * (1.0 - beta)
+                } else {
+                    r
+                };
+                for (g, q) in out.iter_mut().zip(&self.q) {
+                    *g = t * *q + cm;
+                }
+            }
+            Mode::Quadratic { beta } => {
+                let quad = self.quad.as_ref().expect("quadratic data");
+                let k = quad.k;
+                // Ã_pq = Σ w p q̃ᵀ (D×K), Ã = Ã_pq Ã_qq⁺, T̃ = β Ã + (1 − β)[R 0].
+                let mut apq_t = [[0.0; KMAX]; D];
+                for ((&i, &w), t) in self.members.iter().zip(&self.w).zip(&quad.qt) {
+                    let p = x[i] - cm;
+                    for a in 0..D {
+                        for b in 0..k {
+                            apq_t[a][b] += w * p[a] * t[b];
+                        }
+                    }
+                }
+                let mut tt = [[0.0; KMAX]; D];
+                for a in 0..D {
+                    for b in 0..k {
+                        let mut s = 0.0;
+                        for c in 0..k {
+                            s += apq_t[a][c] * quad.inv[c * k + b];
+                        }
+                        tt[a][b] = beta * s + if b < D { (1.0 - beta) * r.0[a][b] } else { 0.0 };
+                    }
+                }
+                for (g, t) in out.iter_mut().zip(&quad.qt) {
+                    let mut y = cm;
+                    for a in 0..D {
+                        for b in 0..k {
+                            y[a] += tt[a][b] * t[b];
+                        }
+                    }
+                    *g = y;
+                }
+            }
+        }
+        if update_state {
+            self.rotation = r;
+            if let Some(p) = self.plasticity {
+                self.plastic_flow(apq * self.aqq_inv, h, p);
+            }
+        }
+    }
+
+    /// Müller et al. 2005 eq. 16–17, with the clamp along the geodesic `S_p^t` (see mod.rs).
+    fn plastic_flow(&mut self, a: Mat<f64, D>, h: f64, p: Plasticity) {
+        let eye = Mat::<f64, D>::identity();
+        let s = a.polar().stretch;
+        if spectral_deviation(&s) <= p.yield_limit {
+            return;
+        }
+        let mut sp = ((eye + (s - eye) * (h * p.creep)) * self.sp).symmetric_part();
+        let det = sp.det();
+        if !(det > 0.0 && det.is_finite()) {
+            return;
+        }
+        sp = sp * (1.0 / det.powf(1.0 / D as f64));
+        let e = sp.eigh();
+        let dev = e
+            .values
+            .0
+            .iter()
+            .map(|l| (l - 1.0).abs())
+            .fold(0.0, f64::max);
+        if dev > p.max {
+            let mut t: f64 = 1.0;
+            for &l in &e.values.0 {
+                if l > 1.0 {
+                    t = t.min((1.0 + p.max).ln() / l.ln());
+                } else if l < 1.0 && p.max < 1.0 {
+                    t = t.min((1.0 - p.max).ln() / l.ln());
+                }
+            }
+            let powered = Vector(e.values.0.map(|l| l.powf(t)));
+            sp = (e.vectors * Mat::from_diagonal(powered) * e.vectors.transpose()).symmetric_part();
+        }
+        self.sp = sp;
+        self.q = self.q0.iter().map(|q| sp * *q).collect();
+        self.precompute();
+    }
+}
+
+/// `‖S − I‖₂` for symmetric `S`: the largest `|λ − 1|`.
+pub(super) fn spectral_deviation<const D: usize>(s: &Mat<f64, D>) -> f64
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let e = (*s - Mat::identity()).symmetric_part().eigh();
+    e.values.0.iter().map(|l| l.abs()).fold(0.0, f64::max)
+}
+
+/// Müller, Bender, Chentanez & Macklin 2016, "A robust method to extract the rotational part
+/// of deformations": rotate `r` by `ω = Σₖ rₖ × aₖ / (|Σₖ rₖ·aₖ| + 10⁻⁹)` until `|ω|` is tiny.
+fn warm_rotation<const D: usize>(
+    a: &Mat<f64, D>,
+    mut r: Mat<f64, D>,
+    iterations: u32,
+) -> Mat<f64, D> {
+    for _ in 0..iterations {
+        let (mut num, mut den) = ([0.0; 3], 0.0);
+        for k in 0..D {
+            let (rk, ak) = (r.col(k), a.col(k));
+            let c = super::cross3(rk, ak);
+            for j in 0..3 {
+                num[j] += c[j];
+            }
+            den += rk.dot(ak);
+        }
+        let omega = num.map(|x| x / (den.abs() + 1e-9));
+        let w = (omega[0] * omega[0] + omega[1] * omega[1] + omega[2] * omega[2]).sqrt();
+        if w < 1e-9 {
+            break;
+        }
+        r = axis_angle::<D>(omega.map(|x| x / w), w) * r;
+    }
+    r
+}
+
+/// Rotation by `angle` about the unit `axis` (in 2D, about z).
+fn axis_angle<const D: usize>(axis: [f64; 3], angle: f64) -> Mat<f64, D> {
+    let (s, c) = angle.sin_cos();
+    if D == 2 {
+        let s = s * axis[2].signum();
+        return Mat(core::array::from_fn(|i| {
+            core::array::from_fn(|j| [[c, -s], [s, c]][i][j])
+        }));
+    }
+    let [x, y, z] = axis;
+    let t = 1.0 - c;
+    let m = [
+        [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+        [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+        [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+    ];
+    Mat(core::array::from_fn(|i| core::array::from_fn(|j| m[i][j])))
+}

@@ -1,0 +1,649 @@
+//! Meshless deformable bodies by shape matching (Müller, Heidelberger, Teschner & Gross,
+//! "Meshless deformations based on shape matching", SIGGRAPH 2005).
+//!
+//! Each body is a set of particles with masses, divided into (possibly overlapping)
+//! clusters. Every step, each cluster's rest shape `qᵢ = x⁰ᵢ − x⁰_cm` is matched to the
+//! current positions `pᵢ = xᵢ − x_cm` (mass-weighted, eq. 7): `A_pq = Σ mᵢ pᵢ qᵢᵀ`, `R` the
+//! rotation of its polar decomposition (a proper rotation even for an inverted cluster), and
+//! goal positions `gᵢ = T qᵢ + x_cm` with `T = R` (rigid), `β A + (1 − β) R` with
+//! `A = A_pq A_qq⁻¹ / det(·)^(1/d)` (linear, eq. 8–9; `R` alone where `det A ≤ 0`), or the
+//! quadratic `β Ã + (1 − β) [R 0 0]` on `q̃ = [q, q², cross terms]` (eq. 12–15). Particles in
+//! several clusters take the mean of their goals. Integration (eq. 3):
+//! `vᵢ += α (gᵢ − xᵢ)/h + h fᵢ/mᵢ`, `xᵢ += h vᵢ`.
+//!
+//! Conservation: a particle's mass is split evenly among its clusters, and every cluster
+//! quantity (`x_cm`, `q`, `A_qq`) uses the split masses, so each cluster's goal displacements
+//! sum to zero mass-weighted and `Σ mᵢ pᵢ (T qᵢ)ᵀ = A_pq Tᵀ` is symmetric for every `T`
+//! above: with the exact polar rotation, linear and angular momentum are conserved to
+//! rounding. The quadratic terms are centred (their mass-weighted mean subtracted) for the
+//! same reason — the paper's uncentred `q̃` would move the centre of mass.
+//!
+//! Plasticity (eq. 16–17): per cluster, `S` the stretch of `A = A_pq A_qq⁻¹`; when
+//! `‖S − I‖₂ > c_yield`, `S_p ← sym((I + h c_creep (S − I)) S_p)` normalised to `det S_p = 1`;
+//! when `‖S_p − I‖₂ > c_max`, `S_p` moves along the geodesic `S_p^t` (which keeps the
+//! determinant 1) to the largest `t` with `‖S_p^t − I‖₂ = c_max`; the rest shape becomes
+//! `S_p q⁰`.
+//!
+//! The world adds gravity, a ground plane and box walls (restitution, friction), pinned
+//! particles, per-particle forces and drag, and particle–particle contacts between bodies
+//! (spatial hash, position correction with momentum-conserving impulses). Steps are
+//! deterministic whatever the number of threads: clusters and particles are processed in
+//! parallel into their own slots, contacts serially in particle order. State is f64.
+
+mod cluster;
+
+use crate::decomp::Decompose;
+use crate::error::Error;
+use crate::mat::{Mat, Vector};
+use cluster::Cluster;
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// How a cluster's goal positions follow its matched motion.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Mode {
+    /// Goals from the best rotation only.
+    Rigid,
+    /// Blend of the best volume-preserving linear map and the rotation, by `beta` ∈ [0, 1].
+    Linear {
+        /// Weight of the linear map.
+        beta: f64,
+    },
+    /// Blend of the best quadratic map and the rotation, by `beta` ∈ [0, 1].
+    Quadratic {
+        /// Weight of the quadratic map.
+        beta: f64,
+    },
+}
+
+/// How the rotation of `A_pq` is extracted.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RotationMethod {
+    /// The exact polar decomposition (via the SVD).
+    Polar,
+    /// Müller, Bender, Chentanez & Macklin 2016: a few iterations from last step's rotation.
+    WarmStart {
+        /// Iterations per step.
+        iterations: u32,
+    },
+}
+
+/// Plastic flow parameters (Müller et al. 2005, §4.4).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Plasticity {
+    /// Deformation `‖S − I‖₂` above which plastic flow starts.
+    pub yield_limit: f64,
+    /// Rate of plastic flow, per second.
+    pub creep: f64,
+    /// Largest plastic deformation `‖S_p − I‖₂`.
+    pub max: f64,
+}
+
+/// A body to add to a [`World`].
+#[derive(Clone, Debug)]
+pub struct BodyDesc<const D: usize> {
+    /// Rest (and initial) positions.
+    pub positions: Vec<[f64; D]>,
+    /// Initial velocities (empty: all zero).
+    pub velocities: Vec<[f64; D]>,
+    /// Masses (empty: all 1); positive.
+    pub masses: Vec<f64>,
+    /// Clusters as lists of particle indices within the body (empty: one cluster of all).
+    pub clusters: Vec<Vec<usize>>,
+    /// Goal mode.
+    pub mode: Mode,
+    /// Stiffness α ∈ [0, 1].
+    pub stiffness: f64,
+    /// Rotation extraction.
+    pub rotation: RotationMethod,
+    /// Plastic flow, if any.
+    pub plasticity: Option<Plasticity>,
+}
+
+impl<const D: usize> BodyDesc<D> {
+    /// A body of unit-mass particles at `positions`, one cluster, rigid, stiffness 1.
+    pub fn new(positions: Vec<[f64; D]>) -> Self {
+        BodyDesc {
+            positions,
+            velocities: Vec::new(),
+            masses: Vec::new(),
+            clusters: Vec::new(),
+            mode: Mode::Rigid,
+            stiffness: 1.0,
+            rotation: RotationMethod::Polar,
+            plasticity: None,
+        }
+    }
+}
+
+/// World-wide settings; `None` disables a feature.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorldParams<const D: usize> {
+    /// Acceleration applied to every free particle.
+    pub gravity: [f64; D],
+    /// Height of the ground plane `x[1] = ground`.
+    pub ground: Option<f64>,
+    /// Box walls, lower and upper corner.
+    pub walls: Option<([f64; D], [f64; D])>,
+    /// Normal velocity kept (reversed) on wall contact, ∈ [0, 1].
+    pub restitution: f64,
+    /// Fraction of tangential velocity removed on wall contact, ∈ [0, 1].
+    pub friction: f64,
+    /// Particle radius for contacts between bodies.
+    pub contact_radius: Option<f64>,
+}
+
+impl<const D: usize> Default for WorldParams<D> {
+    fn default() -> Self {
+        WorldParams {
+            gravity: [0.0; D],
+            ground: None,
+            walls: None,
+            restitution: 0.0,
+            friction: 0.0,
+            contact_radius: None,
+        }
+    }
+}
+
+/// Per-step diagnostics of a [`World`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Metrics<const D: usize> {
+    /// `½ Σ mᵢ ‖vᵢ‖²`.
+    pub kinetic: f64,
+    /// `Σ (αᵢ / 2h²) mᵢ ‖gᵢ − xᵢ‖²`, the shape-matching energy.
+    pub potential: f64,
+    /// `Σ mᵢ vᵢ`.
+    pub linear_momentum: [f64; D],
+    /// `Σ mᵢ xᵢ × vᵢ` (in 2D only the third component is non-zero).
+    pub angular_momentum: [f64; 3],
+    /// `max ‖vᵢ‖`.
+    pub max_speed: f64,
+}
+
+struct BodyInfo {
+    first: usize,
+    len: usize,
+}
+
+/// A set of bodies stepped together.
+pub struct World<const D: usize> {
+    params: WorldParams<D>,
+    x: Vec<Vector<f64, D>>,
+    v: Vec<Vector<f64, D>>,
+    m: Vec<f64>,
+    alpha: Vec<f64>,
+    body_of: Vec<u32>,
+    pinned: Vec<bool>,
+    force: Vec<Vector<f64, D>>,
+    drag: Vec<f64>,
+    bodies: Vec<BodyInfo>,
+    clusters: Vec<Cluster<D>>,
+    /// For each particle, the slots of its goals in `goals` (CSR: `slots[start[i]..start[i+1]]`).
+    slot_start: Vec<usize>,
+    slots: Vec<usize>,
+    /// Goal of each (cluster, member), cluster after cluster.
+    goals: Vec<Vector<f64, D>>,
+    cluster_offset: Vec<usize>,
+}
+
+impl<const D: usize> World<D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    /// An empty world.
+    pub fn new(params: WorldParams<D>) -> Self {
+        World {
+            params,
+            x: Vec::new(),
+            v: Vec::new(),
+            m: Vec::new(),
+            alpha: Vec::new(),
+            body_of: Vec::new(),
+            pinned: Vec::new(),
+            force: Vec::new(),
+            drag: Vec::new(),
+            bodies: Vec::new(),
+            clusters: Vec::new(),
+            slot_start: vec![0],
+            slots: Vec::new(),
+            goals: Vec::new(),
+            cluster_offset: vec![0],
+        }
+    }
+
+    /// The world's settings.
+    pub fn params(&self) -> &WorldParams<D> {
+        &self.params
+    }
+
+    /// Change the world's settings.
+    pub fn set_params(&mut self, params: WorldParams<D>) {
+        self.params = params;
+    }
+
+    /// Add a body; returns its index.
+    ///
+    /// # Errors
+    /// [`Error::InvalidBody`] naming the problem: no particles, lengths that differ,
+    /// non-finite values, non-positive masses, out-of-range cluster indices, a particle in no
+    /// cluster, parameters out of range.
+    pub fn add_body(&mut self, body: BodyDesc<D>) -> Result<usize, Error> {
+        let n = body.positions.len();
+        let bad = |reason: String| Err(Error::InvalidBody { reason });
+        if n == 0 {
+            return bad("the body has no particles".into());
+        }
+        let masses = if body.masses.is_empty() {
+            vec![1.0; n]
+        } else {
+            body.masses.clone()
+        };
+        let vel = if body.velocities.is_empty() {
+            vec![[0.0; D]; n]
+        } else {
+            body.velocities.clone()
+        };
+        if masses.len() != n || vel.len() != n {
+            return bad(format!(
+                "{n} positions but {} masses and {} velocities",
+                masses.len(),
+                vel.len()
+            ));
+        }
+        if let Some(i) = body
+            .positions
+            .iter()
+            .chain(&vel)
+            .position(|p| p.iter().any(|c| !c.is_finite()))
+        {
+            return bad(format!(
+                "particle {} has a non-finite position or velocity",
+                i % n
+            ));
+        }
+        if let Some(i) = masses.iter().position(|&m| !(m > 0.0 && m.is_finite())) {
+            return bad(format!("mass {i} is not positive and finite"));
+        }
+        if !(0.0..=1.0).contains(&body.stiffness) {
+            return bad(format!("stiffness {} is outside [0, 1]", body.stiffness));
+        }
+        if let Mode::Linear { beta } | Mode::Quadratic { beta } = body.mode {
+            if !(0.0..=1.0).contains(&beta) {
+                return bad(format!("beta {beta} is outside [0, 1]"));
+            }
+        }
+        if let Some(p) = body.plasticity {
+            if !(p.yield_limit >= 0.0 && p.creep >= 0.0 && p.max >= 0.0) {
+                return bad("plasticity parameters must be non-negative".into());
+            }
+        }
+        let clusters = if body.clusters.is_empty() {
+            vec![(0..n).collect()]
+        } else {
+            body.clusters.clone()
+        };
+        let mut count = vec![0usize; n];
+        for (c, members) in clusters.iter().enumerate() {
+            if members.is_empty() {
+                return bad(format!("cluster {c} is empty"));
+            }
+            for &i in members {
+                if i >= n {
+                    return bad(format!("cluster {c} names particle {i} of {n}"));
+                }
+                count[i] += 1;
+            }
+        }
+        if let Some(i) = count.iter().position(|&k| k == 0) {
+            return bad(format!("particle {i} is in no cluster"));
+        }
+        let first = self.x.len();
+        let index = self.bodies.len();
+        for i in 0..n {
+            self.x.push(Vector(body.positions[i]));
+            self.v.push(Vector(vel[i]));
+            self.m.push(masses[i]);
+            self.alpha.push(body.stiffness);
+            self.body_of.push(index as u32);
+            self.pinned.push(false);
+            self.force.push(Vector::zero());
+            self.drag.push(0.0);
+        }
+        for members in &clusters {
+            let global: Vec<usize> = members.iter().map(|&i| first + i).collect();
+            let w: Vec<f64> = members
+                .iter()
+                .map(|&i| masses[i] / count[i] as f64)
+                .collect();
+            let rest: Vec<Vector<f64, D>> =
+                members.iter().map(|&i| Vector(body.positions[i])).collect();
+            self.clusters.push(Cluster::new(
+                global,
+                w,
+                &rest,
+                body.mode,
+                body.rotation,
+                body.plasticity,
+            ));
+        }
+        self.bodies.push(BodyInfo { first, len: n });
+        self.rebuild_slots();
+        Ok(index)
+    }
+
+    fn rebuild_slots(&mut self) {
+        let n = self.x.len();
+        let mut per: Vec<Vec<usize>> = vec![Vec::new(); n];
+        self.cluster_offset = vec![0];
+        let mut slot = 0;
+        for c in &self.clusters {
+            for &i in &c.members {
+                per[i].push(slot);
+                slot += 1;
+            }
+            self.cluster_offset.push(slot);
+        }
+        self.slot_start = vec![0];
+        self.slots.clear();
+        for list in per {
+            self.slots.extend(list);
+            self.slot_start.push(self.slots.len());
+        }
+        self.goals = vec![Vector::zero(); slot];
+    }
+
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    /// True when the world has no particles.
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+
+    /// Number of bodies.
+    pub fn body_count(&self) -> usize {
+        self.bodies.len()
+    }
+
+    /// Particle range `(first, len)` of body `b`.
+    pub fn body_range(&self, b: usize) -> (usize, usize) {
+        (self.bodies[b].first, self.bodies[b].len)
+    }
+
+    /// Positions of all particles, body after body.
+    pub fn positions(&self) -> &[Vector<f64, D>] {
+        &self.x
+    }
+
+    /// Velocities of all particles.
+    pub fn velocities(&self) -> &[Vector<f64, D>] {
+        &self.v
+    }
+
+    /// Masses of all particles.
+    pub fn masses(&self) -> &[f64] {
+        &self.m
+    }
+
+    /// Overwrite positions (for example to start from a deformed state).
+    pub fn positions_mut(&mut self) -> &mut [Vector<f64, D>] {
+        &mut self.x
+    }
+
+    /// Overwrite velocities.
+    pub fn velocities_mut(&mut self) -> &mut [Vector<f64, D>] {
+        &mut self.v
+    }
+
+    /// Pin (or release) particle `i`: a pinned particle does not move.
+    pub fn set_pinned(&mut self, i: usize, pinned: bool) {
+        self.pinned[i] = pinned;
+        if pinned {
+            self.v[i] = Vector::zero();
+        }
+    }
+
+    /// An external force on particle `i` and a drag coefficient (force `−drag · v`), so that a
+    /// user can pull a body.
+    pub fn set_force(&mut self, i: usize, force: [f64; D], drag: f64) {
+        self.force[i] = Vector(force);
+        self.drag[i] = drag;
+    }
+
+    /// The plastic deformation `S_p` of each cluster, cluster after cluster.
+    pub fn plastic_deformations(&self) -> Vec<Mat<f64, D>> {
+        self.clusters.iter().map(|c| c.sp).collect()
+    }
+
+    /// Compute every cluster's goals from the current positions.
+    fn compute_goals(&mut self, h: f64, update_state: bool) {
+        let x = &self.x;
+        let (offsets, goals) = (&self.cluster_offset, &mut self.goals);
+        let mut chunks: Vec<&mut [Vector<f64, D>]> = Vec::with_capacity(self.clusters.len());
+        let mut rest: &mut [Vector<f64, D>] = goals;
+        for k in 0..self.clusters.len() {
+            let (head, tail) = rest.split_at_mut(offsets[k + 1] - offsets[k]);
+            chunks.push(head);
+            rest = tail;
+        }
+        self.clusters
+            .par_iter_mut()
+            .zip(chunks.into_par_iter())
+            .with_min_len(16)
+            .for_each(|(c, out)| c.goals(x, out, h, update_state));
+    }
+
+    /// The mean goal of each particle over its clusters (after [`Self::compute_goals`]).
+    #[inline(always)]
+    fn goal_of(&self, i: usize) -> Vector<f64, D> {
+        let s = &self.slots[self.slot_start[i]..self.slot_start[i + 1]];
+        let mut g = Vector::zero();
+        for &k in s {
+            g = g + self.goals[k];
+        }
+        g / s.len() as f64
+    }
+
+    /// Advance by one step of length `h`.
+    pub fn step(&mut self, h: f64) {
+        self.compute_goals(h, true);
+        let gravity = Vector(self.params.gravity);
+        let n = self.x.len();
+        let new: Vec<(Vector<f64, D>, Vector<f64, D>)> = (0..n)
+            .into_par_iter()
+            .with_min_len(1024)
+            .map(|i| {
+                if self.pinned[i] {
+                    return (self.x[i], Vector::zero());
+                }
+                let g = self.goal_of(i);
+                let f = self.force[i] - self.v[i] * self.drag[i];
+                let v = self.v[i]
+                    + (g - self.x[i]) * (self.alpha[i] / h)
+                    + (gravity + f / self.m[i]) * h;
+                (self.x[i] + v * h, v)
+            })
+            .collect();
+        for (i, (x, v)) in new.into_iter().enumerate() {
+            self.x[i] = x;
+            self.v[i] = v;
+        }
+        self.walls();
+        if let Some(r) = self.params.contact_radius {
+            self.contacts(r, h);
+        }
+    }
+
+    fn walls(&mut self) {
+        let (e, mu) = (self.params.restitution, self.params.friction);
+        let mut planes: Vec<(usize, f64, f64)> = Vec::new(); // (axis, position, side +1 lower / -1 upper)
+        if let Some(g) = self.params.ground {
+            planes.push((1, g, 1.0));
+        }
+        if let Some((lo, hi)) = self.params.walls {
+            for k in 0..D {
+                planes.push((k, lo[k], 1.0));
+                planes.push((k, hi[k], -1.0));
+            }
+        }
+        if planes.is_empty() {
+            return;
+        }
+        for i in 0..self.x.len() {
+            if self.pinned[i] {
+                continue;
+            }
+            for &(axis, pos, side) in &planes {
+                if (self.x[i][axis] - pos) * side < 0.0 {
+                    self.x[i][axis] = pos;
+                    let vn = self.v[i][axis];
+                    if vn * side < 0.0 {
+                        self.v[i][axis] = -e * vn;
+                    }
+                    for k in 0..D {
+                        if k != axis {
+                            self.v[i][k] *= 1.0 - mu;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Particle–particle contacts between different bodies: positions pushed apart along the
+    /// contact normal (inverse-mass weighted), approaching normal velocity removed by equal
+    /// and opposite impulses.
+    fn contacts(&mut self, r: f64, h: f64) {
+        let _ = h;
+        let cell = 2.0 * r;
+        let key = |p: &Vector<f64, D>| -> [i64; D] {
+            core::array::from_fn(|k| (p[k] / cell).floor() as i64)
+        };
+        let mut grid: HashMap<[i64; D], Vec<usize>> = HashMap::new();
+        for (i, p) in self.x.iter().enumerate() {
+            grid.entry(key(p)).or_default().push(i);
+        }
+        let offsets: Vec<[i64; D]> = (0..3usize.pow(D as u32))
+            .map(|mut c| {
+                core::array::from_fn(|_| {
+                    let o = (c % 3) as i64 - 1;
+                    c /= 3;
+                    o
+                })
+            })
+            .collect();
+        for i in 0..self.x.len() {
+            let base = key(&self.x[i]);
+            for off in &offsets {
+                let k: [i64; D] = core::array::from_fn(|d| base[d] + off[d]);
+                let Some(list) = grid.get(&k) else { continue };
+                for &j in list {
+                    if j <= i || self.body_of[i] == self.body_of[j] {
+                        continue;
+                    }
+                    let d = self.x[j] - self.x[i];
+                    let dist = d.norm();
+                    if dist >= 2.0 * r || dist == 0.0 {
+                        continue;
+                    }
+                    let nrm = d / dist;
+                    let wi = if self.pinned[i] { 0.0 } else { 1.0 / self.m[i] };
+                    let wj = if self.pinned[j] { 0.0 } else { 1.0 / self.m[j] };
+                    if wi + wj == 0.0 {
+                        continue;
+                    }
+                    let push = (2.0 * r - dist) / (wi + wj);
+                    self.x[i] = self.x[i] - nrm * (push * wi);
+                    self.x[j] = self.x[j] + nrm * (push * wj);
+                    let vn = (self.v[j] - self.v[i]).dot(nrm);
+                    if vn < 0.0 {
+                        let impulse = -vn / (wi + wj);
+                        self.v[i] = self.v[i] - nrm * (impulse * wi);
+                        self.v[j] = self.v[j] + nrm * (impulse * wj);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The combined goal position of every particle for the current state (no plastic update).
+    pub fn goal_positions(&mut self, h: f64) -> Vec<Vector<f64, D>> {
+        self.compute_goals(h, false);
+        (0..self.x.len()).map(|i| self.goal_of(i)).collect()
+    }
+
+    /// Energy, momenta and the largest speed; the potential uses time step `h`.
+    pub fn metrics(&mut self, h: f64) -> Metrics<D> {
+        let goals = self.goal_positions(h);
+        let mut out = Metrics {
+            kinetic: 0.0,
+            potential: 0.0,
+            linear_momentum: [0.0; D],
+            angular_momentum: [0.0; 3],
+            max_speed: 0.0,
+        };
+        for i in 0..self.x.len() {
+            let (m, x, v) = (self.m[i], self.x[i], self.v[i]);
+            out.kinetic += 0.5 * m * v.norm_squared();
+            out.potential += self.alpha[i] / (2.0 * h * h) * m * (goals[i] - x).norm_squared();
+            for k in 0..D {
+                out.linear_momentum[k] += m * v[k];
+            }
+            let l = cross3(x, v);
+            for k in 0..3 {
+                out.angular_momentum[k] += m * l[k];
+            }
+            out.max_speed = out.max_speed.max(v.norm());
+        }
+        out
+    }
+}
+
+/// `x × v` with 2D vectors embedded in the plane z = 0.
+fn cross3<const D: usize>(x: Vector<f64, D>, v: Vector<f64, D>) -> [f64; 3] {
+    let g = |a: Vector<f64, D>, k: usize| if k < D { a[k] } else { 0.0 };
+    let (a, b) = ([g(x, 0), g(x, 1), g(x, 2)], [g(v, 0), g(v, 1), g(v, 2)]);
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// Overlapping grid clusters as in the paper: for every occupied cell of a grid of spacing
+/// `cell`, the particles of the 2×2(×2) block of cells starting there. Clusters with fewer
+/// than `D + 1` particles are dropped unless that leaves a particle in no cluster.
+pub fn grid_clusters<const D: usize>(positions: &[[f64; D]], cell: f64) -> Vec<Vec<usize>> {
+    let key = |p: &[f64; D]| -> [i64; D] { core::array::from_fn(|k| (p[k] / cell).floor() as i64) };
+    let mut cells: std::collections::BTreeMap<[i64; D], Vec<usize>> = Default::default();
+    for (i, p) in positions.iter().enumerate() {
+        cells.entry(key(p)).or_default().push(i);
+    }
+    let mut out: Vec<Vec<usize>> = Vec::new();
+    let mut covered = vec![false; positions.len()];
+    for base in cells.keys() {
+        let mut members = Vec::new();
+        for c in 0..(1usize << D) {
+            let k: [i64; D] = core::array::from_fn(|d| base[d] + ((c >> d) & 1) as i64);
+            if let Some(list) = cells.get(&k) {
+                members.extend_from_slice(list);
+            }
+        }
+        members.sort_unstable();
+        if members.len() > D {
+            for &i in &members {
+                covered[i] = true;
+            }
+            out.push(members);
+        }
+    }
+    // Particles of sparse regions join one cluster of all the uncovered ones.
+    let rest: Vec<usize> = (0..positions.len()).filter(|&i| !covered[i]).collect();
+    if !rest.is_empty() {
+        out.push(rest);
+    }
+    out
+}
