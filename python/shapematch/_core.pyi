@@ -1,13 +1,17 @@
 # Hand-written stubs for the compiled module; kept honest by mypy.stubtest.
+from typing import final
+
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
+    "World",
     "__version__",
     "align",
     "align_affine",
     "det",
     "eigh",
+    "grid_clusters",
     "inv",
     "polar",
     "rmsd",
@@ -47,3 +51,45 @@ def align_affine(
     target: NDArray[np.floating],
     weights: NDArray[np.floating] | None,
 ) -> tuple[NDArray[np.floating], NDArray[np.floating], NDArray[np.floating], NDArray[np.int64]]: ...
+
+@final
+class World:
+    def __new__(
+        cls,
+        dim: int,
+        gravity: list[float] | None = None,
+        ground: float | None = None,
+        walls: tuple[list[float], list[float]] | None = None,
+        restitution: float = 0.0,
+        friction: float = 0.0,
+        contact_radius: float | None = None,
+    ) -> World: ...
+    @property
+    def dim(self) -> int: ...
+    def __len__(self) -> int: ...
+    def add_body(
+        self,
+        positions: NDArray[np.float64],
+        velocities: NDArray[np.float64] | None,
+        masses: list[float] | None,
+        clusters: list[list[int]] | None,
+        mode: str,
+        beta: float,
+        stiffness: float,
+        rotation: str,
+        iterations: int,
+        plasticity: tuple[float, float, float] | None,
+    ) -> int: ...
+    def step(self, h: float, n: int = 1) -> None: ...
+    def body_range(self, b: int) -> tuple[int, int]: ...
+    def positions(self) -> NDArray[np.float64]: ...
+    def velocities(self) -> NDArray[np.float64]: ...
+    def set_positions(self, x: NDArray[np.float64]) -> None: ...
+    def set_velocities(self, v: NDArray[np.float64]) -> None: ...
+    def set_pinned(self, indices: list[int], pinned: bool) -> None: ...
+    def set_force(self, indices: list[int], force: list[float], drag: float) -> None: ...
+    def goal_positions(self, h: float) -> NDArray[np.float64]: ...
+    def plastic_deformations(self) -> NDArray[np.float64]: ...
+    def metrics(self, h: float) -> dict[str, object]: ...
+
+def grid_clusters(positions: NDArray[np.float64], cell: float) -> list[list[int]]: ...

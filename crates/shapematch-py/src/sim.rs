@@ -1,0 +1,362 @@
+//! The simulator as a Python class: `shapematch._core.World` (2D or 3D, f64 state).
+
+use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use shapematch::sim::{self, BodyDesc, Mode, Plasticity, RotationMethod, WorldParams};
+use shapematch::Vector;
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<World>()?;
+    m.add_function(wrap_pyfunction!(grid_clusters, m)?)?;
+    Ok(())
+}
+
+enum Inner {
+    D2(sim::World<2>),
+    D3(sim::World<3>),
+}
+
+/// Dispatch on the dimension: `with_world!(self, w => expr)` with `w` the typed world and
+/// `D` the dimension as a const.
+macro_rules! with_world {
+    ($s:expr, $w:ident, $D:ident => $body:expr) => {
+        match &mut $s.inner {
+            Inner::D2($w) => {
+                const $D: usize = 2;
+                $body
+            }
+            Inner::D3($w) => {
+                const $D: usize = 3;
+                $body
+            }
+        }
+    };
+}
+
+/// Rows of a `(n, d)` float64 array as `[f64; D]`.
+fn rows<const D: usize>(a: &PyReadonlyArrayDyn<'_, f64>, what: &str) -> PyResult<Vec<[f64; D]>> {
+    let shape = a.shape();
+    if shape.len() != 2 || shape[1] != D {
+        return Err(PyValueError::new_err(format!(
+            "{what} must have shape (n, {D}), got {shape:?}"
+        )));
+    }
+    let v = a.as_array();
+    Ok(v.rows()
+        .into_iter()
+        .map(|r| core::array::from_fn(|k| r[k]))
+        .collect())
+}
+
+fn to_array<'py, const D: usize>(
+    py: Python<'py>,
+    v: &[Vector<f64, D>],
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let flat: Vec<f64> = v.iter().flat_map(|x| x.0).collect();
+    flat.into_pyarray(py).reshape(vec![v.len(), D])
+}
+
+fn fixed<const D: usize>(v: Option<Vec<f64>>, what: &str) -> PyResult<Option<[f64; D]>> {
+    match v {
+        None => Ok(None),
+        Some(v) if v.len() == D => Ok(Some(core::array::from_fn(|k| v[k]))),
+        Some(v) => Err(PyValueError::new_err(format!(
+            "{what} needs {D} values, got {}",
+            v.len()
+        ))),
+    }
+}
+
+/// A world of shape-matching bodies (see `shapematch.sim`).
+#[pyclass(module = "shapematch._core")]
+pub struct World {
+    inner: Inner,
+}
+
+#[pymethods]
+impl World {
+    #[new]
+    #[pyo3(signature = (dim, gravity=None, ground=None, walls=None, restitution=0.0, friction=0.0, contact_radius=None))]
+    fn new(
+        dim: usize,
+        gravity: Option<Vec<f64>>,
+        ground: Option<f64>,
+        walls: Option<(Vec<f64>, Vec<f64>)>,
+        restitution: f64,
+        friction: f64,
+        contact_radius: Option<f64>,
+    ) -> PyResult<Self> {
+        fn params<const D: usize>(
+            gravity: Option<Vec<f64>>,
+            ground: Option<f64>,
+            walls: Option<(Vec<f64>, Vec<f64>)>,
+            restitution: f64,
+            friction: f64,
+            contact_radius: Option<f64>,
+        ) -> PyResult<WorldParams<D>> {
+            let walls = match walls {
+                None => None,
+                Some((lo, hi)) => Some((
+                    fixed::<D>(Some(lo), "walls")?.unwrap(),
+                    fixed::<D>(Some(hi), "walls")?.unwrap(),
+                )),
+            };
+            if !(0.0..=1.0).contains(&restitution) || !(0.0..=1.0).contains(&friction) {
+                return Err(PyValueError::new_err(
+                    "restitution and friction must be in [0, 1]",
+                ));
+            }
+            if contact_radius.is_some_and(|r| r.is_nan() || r <= 0.0) {
+                return Err(PyValueError::new_err("contact_radius must be positive"));
+            }
+            Ok(WorldParams {
+                gravity: fixed::<D>(gravity, "gravity")?.unwrap_or([0.0; D]),
+                ground,
+                walls,
+                restitution,
+                friction,
+                contact_radius,
+            })
+        }
+        let inner = match dim {
+            2 => Inner::D2(sim::World::new(params::<2>(
+                gravity,
+                ground,
+                walls,
+                restitution,
+                friction,
+                contact_radius,
+            )?)),
+            3 => Inner::D3(sim::World::new(params::<3>(
+                gravity,
+                ground,
+                walls,
+                restitution,
+                friction,
+                contact_radius,
+            )?)),
+            _ => {
+                return Err(PyValueError::new_err(format!(
+                    "dim must be 2 or 3, got {dim}"
+                )))
+            }
+        };
+        Ok(World { inner })
+    }
+
+    /// Add a body; returns its index.
+    #[pyo3(signature = (positions, velocities, masses, clusters, mode, beta, stiffness, rotation, iterations, plasticity))]
+    #[allow(clippy::too_many_arguments)]
+    fn add_body(
+        &mut self,
+        positions: PyReadonlyArrayDyn<'_, f64>,
+        velocities: Option<PyReadonlyArrayDyn<'_, f64>>,
+        masses: Option<Vec<f64>>,
+        clusters: Option<Vec<Vec<usize>>>,
+        mode: &str,
+        beta: f64,
+        stiffness: f64,
+        rotation: &str,
+        iterations: u32,
+        plasticity: Option<(f64, f64, f64)>,
+    ) -> PyResult<usize> {
+        let mode = match mode {
+            "rigid" => Mode::Rigid,
+            "linear" => Mode::Linear { beta },
+            "quadratic" => Mode::Quadratic { beta },
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "mode must be 'rigid', 'linear' or 'quadratic', got {other:?}"
+                )))
+            }
+        };
+        let rotation = match rotation {
+            "polar" => RotationMethod::Polar,
+            "warm" => RotationMethod::WarmStart { iterations },
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "rotation must be 'polar' or 'warm', got {other:?}"
+                )))
+            }
+        };
+        let plasticity = plasticity.map(|(yield_limit, creep, max)| Plasticity {
+            yield_limit,
+            creep,
+            max,
+        });
+        with_world!(self, w, D => {
+            let mut b = BodyDesc::<D>::new(rows::<D>(&positions, "positions")?);
+            if let Some(v) = &velocities {
+                b.velocities = rows::<D>(v, "velocities")?;
+            }
+            b.masses = masses.unwrap_or_default();
+            b.clusters = clusters.unwrap_or_default();
+            b.mode = mode;
+            b.stiffness = stiffness;
+            b.rotation = rotation;
+            b.plasticity = plasticity;
+            w.add_body(b).map_err(|e| PyValueError::new_err(e.to_string()))
+        })
+    }
+
+    /// Advance `n` steps of length `h`, with the GIL released.
+    #[pyo3(signature = (h, n=1))]
+    fn step(&mut self, py: Python<'_>, h: f64, n: usize) -> PyResult<()> {
+        if !(h > 0.0 && h.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "time step must be positive, got {h}"
+            )));
+        }
+        let inner = &mut self.inner;
+        py.detach(|| match inner {
+            Inner::D2(w) => (0..n).for_each(|_| w.step(h)),
+            Inner::D3(w) => (0..n).for_each(|_| w.step(h)),
+        });
+        Ok(())
+    }
+
+    /// Dimension of the world.
+    #[getter]
+    fn dim(&self) -> usize {
+        match self.inner {
+            Inner::D2(_) => 2,
+            Inner::D3(_) => 3,
+        }
+    }
+
+    /// Number of particles.
+    fn __len__(&mut self) -> usize {
+        with_world!(self, w, D => { let _ = D; w.len() })
+    }
+
+    /// Particle range `(first, count)` of body `b`.
+    fn body_range(&mut self, b: usize) -> PyResult<(usize, usize)> {
+        with_world!(self, w, D => {
+            let _ = D;
+            if b >= w.body_count() {
+                return Err(PyValueError::new_err(format!("no body {b}")));
+            }
+            Ok(w.body_range(b))
+        })
+    }
+
+    /// Positions `(n, d)` (a copy).
+    fn positions<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        with_world!(self, w, D => to_array::<D>(py, w.positions()))
+    }
+
+    /// Velocities `(n, d)` (a copy).
+    fn velocities<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        with_world!(self, w, D => to_array::<D>(py, w.velocities()))
+    }
+
+    /// Overwrite all positions with an `(n, d)` array.
+    fn set_positions(&mut self, x: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
+        with_world!(self, w, D => {
+            let r = rows::<D>(&x, "positions")?;
+            if r.len() != w.len() {
+                return Err(PyValueError::new_err(format!("expected {} positions, got {}", w.len(), r.len())));
+            }
+            w.positions_mut().iter_mut().zip(r).for_each(|(p, q)| *p = Vector(q));
+            Ok(())
+        })
+    }
+
+    /// Overwrite all velocities with an `(n, d)` array.
+    fn set_velocities(&mut self, v: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
+        with_world!(self, w, D => {
+            let r = rows::<D>(&v, "velocities")?;
+            if r.len() != w.len() {
+                return Err(PyValueError::new_err(format!("expected {} velocities, got {}", w.len(), r.len())));
+            }
+            w.velocities_mut().iter_mut().zip(r).for_each(|(p, q)| *p = Vector(q));
+            Ok(())
+        })
+    }
+
+    /// Pin or release particles.
+    fn set_pinned(&mut self, indices: Vec<usize>, pinned: bool) -> PyResult<()> {
+        with_world!(self, w, D => {
+            let _ = D;
+            if let Some(&i) = indices.iter().find(|&&i| i >= w.len()) {
+                return Err(PyValueError::new_err(format!("no particle {i}")));
+            }
+            indices.iter().for_each(|&i| w.set_pinned(i, pinned));
+            Ok(())
+        })
+    }
+
+    /// External force and drag coefficient on particles.
+    fn set_force(&mut self, indices: Vec<usize>, force: Vec<f64>, drag: f64) -> PyResult<()> {
+        with_world!(self, w, D => {
+            let f = fixed::<D>(Some(force), "force")?.unwrap();
+            if let Some(&i) = indices.iter().find(|&&i| i >= w.len()) {
+                return Err(PyValueError::new_err(format!("no particle {i}")));
+            }
+            indices.iter().for_each(|&i| w.set_force(i, f, drag));
+            Ok(())
+        })
+    }
+
+    /// Combined goal positions `(n, d)` of the current state.
+    fn goal_positions<'py>(
+        &mut self,
+        py: Python<'py>,
+        h: f64,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        with_world!(self, w, D => to_array::<D>(py, &w.goal_positions(h)))
+    }
+
+    /// Plastic deformation `S_p` of every cluster, `(clusters, d, d)`.
+    fn plastic_deformations<'py>(
+        &mut self,
+        py: Python<'py>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        with_world!(self, w, D => {
+            let s = w.plastic_deformations();
+            let flat: Vec<f64> = s.iter().flat_map(|m| m.0.concat()).collect();
+            flat.into_pyarray(py).reshape(vec![s.len(), D, D])
+        })
+    }
+
+    /// Energy (kinetic, potential), momenta and the largest speed, as a dict.
+    fn metrics<'py>(&mut self, py: Python<'py>, h: f64) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        with_world!(self, w, D => {
+            let _ = D;
+            let m = w.metrics(h);
+            d.set_item("kinetic", m.kinetic)?;
+            d.set_item("potential", m.potential)?;
+            d.set_item("linear_momentum", m.linear_momentum.to_vec())?;
+            d.set_item("angular_momentum", m.angular_momentum.to_vec())?;
+            d.set_item("max_speed", m.max_speed)?;
+        });
+        Ok(d)
+    }
+}
+
+/// Overlapping grid clusters of an `(n, d)` point set (2×2(×2) blocks of cells).
+#[pyfunction]
+fn grid_clusters(positions: PyReadonlyArrayDyn<'_, f64>, cell: f64) -> PyResult<Vec<Vec<usize>>> {
+    if cell.is_nan() || cell <= 0.0 {
+        return Err(PyValueError::new_err(format!(
+            "cell must be positive, got {cell}"
+        )));
+    }
+    match positions.shape().get(1) {
+        Some(2) => Ok(sim::grid_clusters::<2>(
+            &rows::<2>(&positions, "positions")?,
+            cell,
+        )),
+        Some(3) => Ok(sim::grid_clusters::<3>(
+            &rows::<3>(&positions, "positions")?,
+            cell,
+        )),
+        _ => Err(PyValueError::new_err(format!(
+            "positions must be (n, 2) or (n, 3), got {:?}",
+            positions.shape()
+        ))),
+    }
+}

@@ -1,0 +1,101 @@
+"""A fully vectorised NumPy reference of one shape-matching step (Müller et al. 2005).
+
+No Python loop over particles or clusters: every cluster quantity is a segmented sum over a
+flat list of (cluster, particle) memberships (``np.add.at``), rotations come from LAPACK's
+batched SVD, inverses from ``numpy.linalg.pinv``. Independent of shapematch's code; used to
+check the Rust step to rounding, and as the NumPy baseline of the simulator benchmark.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class ReferenceWorld:
+    """Bodies without walls or contacts, exact polar rotation, no plasticity."""
+
+    def __init__(self, dim: int, gravity=None):
+        self.d = dim
+        self.gravity = np.zeros(dim) if gravity is None else np.asarray(gravity, float)
+        self.x = np.zeros((0, dim))
+        self.v = np.zeros((0, dim))
+        self.m = np.zeros(0)
+        self.alpha = np.zeros(0)
+        self.cid = np.zeros(0, int)  # cluster of each membership
+        self.pid = np.zeros(0, int)  # particle of each membership
+        self.mode: list[tuple[str, float]] = []  # per cluster
+        self.rest = np.zeros((0, dim))
+
+    def add(self, positions, velocities, masses, clusters, mode, beta, stiffness):
+        n0, c0 = len(self.x), len(self.mode)
+        positions = np.asarray(positions, float)
+        n = len(positions)
+        clusters = clusters or [list(range(n))]
+        self.x = np.vstack([self.x, positions])
+        self.rest = np.vstack([self.rest, positions])
+        self.v = np.vstack([self.v, np.zeros_like(positions) if velocities is None else velocities])
+        self.m = np.concatenate([self.m, np.ones(n) if masses is None else masses])
+        self.alpha = np.concatenate([self.alpha, np.full(n, stiffness)])
+        sizes = [len(c) for c in clusters]
+        self.cid = np.concatenate([self.cid, np.repeat(np.arange(c0, c0 + len(clusters)), sizes)])
+        self.pid = np.concatenate(
+            [self.pid, n0 + np.concatenate([np.asarray(c) for c in clusters])]
+        )
+        self.mode += [(mode, beta)] * len(clusters)
+
+    # -- segmented helpers over memberships -------------------------------------------------
+    def _sum(self, values: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(self.mode), *values.shape[1:]))
+        np.add.at(out, self.cid, values)
+        return out
+
+    def goals(self) -> np.ndarray:
+        d, cid, pid = self.d, self.cid, self.pid
+        count = np.bincount(pid, minlength=len(self.x))
+        w = self.m[pid] / count[pid]  # split masses
+        total = self._sum(w)
+        rest_cm = self._sum(w[:, None] * self.rest[pid]) / total[:, None]
+        q = self.rest[pid] - rest_cm[cid]
+        cm = self._sum(w[:, None] * self.x[pid]) / total[:, None]
+        p = self.x[pid] - cm[cid]
+        apq = self._sum(w[:, None, None] * p[:, :, None] * q[:, None, :])
+        u, _, vt = np.linalg.svd(apq)
+        fix = np.ones((len(apq), d))
+        fix[:, -1] = np.sign(np.linalg.det(u @ vt))
+        r = u @ (fix[:, :, None] * vt)  # polar rotation
+        aqq = self._sum(w[:, None, None] * q[:, :, None] * q[:, None, :])
+        lin = apq @ np.linalg.pinv(aqq, hermitian=True)
+        det = np.linalg.det(lin)
+        ok = det > 0
+        lin[ok] /= np.cbrt(det[ok])[:, None, None] if d == 3 else np.sqrt(det[ok])[:, None, None]
+        modes = np.array([m for m, _ in self.mode])
+        beta = np.array([b for _, b in self.mode])[:, None, None]
+        t = np.where(
+            (modes == "linear")[:, None, None] & ok[:, None, None], beta * lin + (1 - beta) * r, r
+        )
+        g = np.einsum("mij,mj->mi", t[cid], q) + cm[cid]
+        quad = modes == "quadratic"
+        if quad.any():
+            if d == 2:
+                extra = np.stack([q[:, 0] ** 2, q[:, 1] ** 2, q[:, 0] * q[:, 1]], axis=1)
+            else:
+                x, y, z = q.T
+                extra = np.stack([x * x, y * y, z * z, x * y, y * z, z * x], axis=1)
+            extra = extra - (self._sum(w[:, None] * extra) / total[:, None])[cid]
+            qt = np.concatenate([q, extra], axis=1)
+            aqq_t = self._sum(w[:, None, None] * qt[:, :, None] * qt[:, None, :])
+            apq_t = self._sum(w[:, None, None] * p[:, :, None] * qt[:, None, :])
+            at = apq_t @ np.linalg.pinv(aqq_t, hermitian=True)
+            rt = np.zeros_like(at)
+            rt[:, :, :d] = r
+            tt = beta * at + (1 - beta) * rt
+            gq = np.einsum("mij,mj->mi", tt[cid], qt) + cm[cid]
+            g = np.where(quad[cid][:, None], gq, g)
+        out = np.zeros_like(self.x)
+        np.add.at(out, pid, g)
+        return out / count[:, None]
+
+    def step(self, h: float) -> None:
+        g = self.goals()
+        self.v = self.v + self.alpha[:, None] * (g - self.x) / h + h * self.gravity
+        self.x = self.x + h * self.v
