@@ -89,8 +89,10 @@ def test_world_api_and_errors():
         World(4)
     with pytest.raises(ValueError, match="time step"):
         w.step(0.0)
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(ValueError, match="expected 9 positions, got 3"):
         w.positions = np.zeros((3, 2))
+    with pytest.raises(ValueError, match=r"shape \(n, 2\)"):
+        w.positions = np.zeros((9, 3))
 
 
 def test_momentum_from_python():
