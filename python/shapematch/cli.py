@@ -306,6 +306,94 @@ def rmsd(reference, frames, output, plot, select, force) -> None:
         raise _Failure(str(e)) from None
 
 
+@main.command()
+@click.argument(
+    "scene",
+    required=False,
+    default="lion-unicorn",
+    type=click.Choice(["lion-unicorn", "cubes", "plastic", "inverted"]),
+)
+@click.option("--steps", type=click.IntRange(min=1), help="Number of steps (default: the scene's).")
+@click.option(
+    "--out",
+    "out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Animation file, .gif or .mp4 (default: SCENE.gif); metrics go beside it as .csv.",
+)
+@click.option(
+    "--every",
+    type=click.IntRange(min=1),
+    default=5,
+    show_default=True,
+    help="Steps between frames of the animation.",
+)
+def simulate(scene: str, steps: int | None, out: Path | None, every: int) -> None:
+    """Run a bundled soft-body scene and write an animation and per-step metrics.
+
+    Scenes: lion-unicorn (2D, default) the seed's shapes dropped onto the ground and each
+    other; cubes (3D) rigid, linear and quadratic bars under the same load; plastic (3D) a
+    plastic cube pressed and released; inverted (3D) a body mirrored and flattened,
+    recovering.
+    """
+    from rich.progress import Progress
+
+    from shapematch.scenes import SCENES
+
+    sc = SCENES[scene]()
+    n = steps or sc.steps
+    out = out or Path(f"{scene}.gif")
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise _Failure(f"{out}: animations are .gif or .mp4")
+    if not out.parent.is_dir():
+        raise _Failure(f"{out}: folder {out.parent} does not exist")
+    csv_path = out.with_suffix(".csv")
+    w = sc.world
+    frames = [w.positions]
+    header = ["step", "time", "kinetic", "potential", "energy", "max_speed"]
+    header += [f"p{a}" for a in "xyz"[: w.dim]] + ["Lx", "Ly", "Lz"]
+    rows = []
+    with Progress(console=_console(stderr=True), transient=True) as progress:
+        task = progress.add_task(f"simulating {scene}", total=n)
+        for i in range(n):
+            if sc.action is not None:
+                sc.action(w, i)
+            w.step(sc.dt)
+            m = w.metrics(sc.dt)
+            rows.append(
+                [
+                    i + 1,
+                    (i + 1) * sc.dt,
+                    m["kinetic"],
+                    m["potential"],
+                    m["kinetic"] + m["potential"],
+                    m["max_speed"],
+                    *m["linear_momentum"],
+                    *m["angular_momentum"],
+                ]
+            )
+            if (i + 1) % every == 0:
+                frames.append(w.positions)
+            progress.advance(task)
+    lines = [",".join(header)] + [",".join(f"{v:.10g}" for v in r) for r in rows]
+    groups = [w.body_slice(b) for b in range(len(w.bodies))]
+    ground = 0.0 if scene in ("lion-unicorn", "plastic") else None
+    try:
+        from shapematch.plot import write_animation
+
+        write_animation(
+            frames, groups, out, colors=sc.colors, view=sc.view, title=scene, ground=ground
+        )
+        atomic_write(csv_path, lambda f: f.write("\n".join(lines) + "\n"))
+    except ImportError as e:
+        raise _Failure(str(e)) from None
+    except (OSError, ValueError) as e:
+        raise _Failure(f"cannot write {out}: {e}") from None
+    _console().print(
+        f"{scene}: {n} steps of {sc.dt:.4g} s, {len(w)} particles; "
+        f"animation {out} ({len(frames)} frames), metrics {csv_path}"
+    )
+
+
 def _csv_field(s: str) -> str:
     return f'"{s}"' if any(c in s for c in ',"\n') else s
 

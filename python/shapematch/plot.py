@@ -1,4 +1,4 @@
-"""Before/after figures of an alignment, and RMSD over frames (needs matplotlib:
+"""Figures of alignments, RMSD over frames and simulation animations (needs matplotlib:
 ``pip install 'shapematch[plot]'``)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_alignment", "plot_rmsd"]
+__all__ = ["plot_alignment", "plot_rmsd", "write_animation"]
 
 
 def _pyplot():
@@ -91,3 +91,55 @@ def plot_rmsd(values: np.ndarray, path: str | os.PathLike[str], *, title: str = 
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def write_animation(
+    frames: Sequence[np.ndarray],
+    groups: Sequence[slice],
+    path: str | os.PathLike[str],
+    *,
+    colors: Sequence[str] = (),
+    view: tuple[float, float, float, float] | None = None,
+    title: str = "",
+    fps: int = 30,
+    ground: float | None = None,
+) -> Path:
+    """Particles over time as an animation (``.gif`` with Pillow, ``.mp4`` with ffmpeg),
+    each group of rows in its colour; 3D positions are shown from the side (x, y)."""
+    plt = _pyplot()
+    from matplotlib import animation
+
+    out = Path(path)
+    suffix = out.suffix.lower()
+    if suffix == ".gif":
+        writer = animation.PillowWriter(fps=fps)
+    elif suffix == ".mp4":
+        if not animation.writers.is_available("ffmpeg"):
+            raise ValueError("writing .mp4 needs ffmpeg on the PATH; write a .gif instead")
+        writer = animation.FFMpegWriter(fps=fps)
+    else:
+        raise ValueError(f"animations are .gif or .mp4, not '{suffix or out.name}'")
+    fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    if view is not None:
+        ax.set_xlim(view[0], view[1])
+        ax.set_ylim(view[2], view[3])
+    ax.set_aspect("equal")
+    if ground is not None:
+        ax.axhline(ground, color="0.4", lw=1)
+    palette = list(colors) or ["C0", "C1", "C2", "C3"]
+    dots = [
+        ax.scatter(frames[0][g, 0], frames[0][g, 1], s=6, color=palette[k % len(palette)])
+        for k, g in enumerate(groups)
+    ]
+    label = ax.set_title(title)
+
+    def update(i):
+        for dot, g in zip(dots, groups):
+            dot.set_offsets(frames[i][g, :2])
+        label.set_text(f"{title}  (frame {i + 1}/{len(frames)})")
+        return dots
+
+    anim = animation.FuncAnimation(fig, update, frames=len(frames), blit=False)
+    anim.save(str(out), writer=writer)
+    plt.close(fig)
+    return out

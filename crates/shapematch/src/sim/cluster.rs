@@ -229,11 +229,9 @@ where
                 }
             }
             Mode::Linear { beta } => {
-                let mut a = apq * self.aqq_inv;
-                let det = a.det();
-                let t = if det > 0.0 {
-                    a = a * (1.0 / det.powf(1.0 / D as f64));
-                    a * beta + r * (1.0 - beta)
+                let a = apq * self.aqq_inv;
+                let t = if a.det() > 0.0 {
+                    volume_preserving(&a) * beta + r * (1.0 - beta)
                 } else {
                     r
                 };
@@ -319,6 +317,27 @@ where
         self.q = self.q0.iter().map(|q| sp * *q).collect();
         self.precompute();
     }
+}
+
+/// Compression (log-strain per dimension) up to which the volume normalisation is exact.
+pub(super) const VOLUME_FULL: f64 = 0.25;
+
+/// `c·A` with `c = det(A)^(−1/d)` (Müller et al. 2005, eq. 9) for every expansion and for
+/// compressions down to `ℓ = ln det(A)/d = −VOLUME_FULL`; beyond that `ln c` ramps back
+/// linearly to 0 at `ℓ = −2·VOLUME_FULL` and stays 0. The paper's factor alone is unstable
+/// under compression: a cluster squashed nearly flat (det → 0) gets goals stretched without
+/// bound along its other axes, which feeds on itself (a soft body resting on the ground blows
+/// up within seconds). Expanded clusters keep the full factor (it shrinks their goals, which
+/// is what keeps wildly scrambled bodies stable). `c` is a continuous scalar, so `A_pq Tᵀ`
+/// stays symmetric and angular momentum is conserved, and every volume-preserving
+/// deformation is normalised exactly as in the paper.
+fn volume_preserving<const D: usize>(a: &Mat<f64, D>) -> Mat<f64, D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let l = a.det().ln() / D as f64;
+    let log_gain = if l >= -VOLUME_FULL { -l } else { (2.0 * VOLUME_FULL + l).max(0.0) };
+    *a * log_gain.exp()
 }
 
 /// `‖S − I‖₂` for symmetric `S`: the largest `|λ − 1|`.

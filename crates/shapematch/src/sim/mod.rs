@@ -6,7 +6,8 @@
 //! current positions `pᵢ = xᵢ − x_cm` (mass-weighted, eq. 7): `A_pq = Σ mᵢ pᵢ qᵢᵀ`, `R` the
 //! rotation of its polar decomposition (a proper rotation even for an inverted cluster), and
 //! goal positions `gᵢ = T qᵢ + x_cm` with `T = R` (rigid), `β A + (1 − β) R` with
-//! `A = A_pq A_qq⁻¹ / det(·)^(1/d)` (linear, eq. 8–9; `R` alone where `det A ≤ 0`), or the
+//! `A = A_pq A_qq⁻¹ / det(·)^(1/d)` (linear, eq. 8–9; `R` alone where `det A ≤ 0`; the
+//! normalisation tapers off for compressions beyond 22 % per axis, see `cluster.rs`), or the
 //! quadratic `β Ã + (1 − β) [R 0 0]` on `q̃ = [q, q², cross terms]` (eq. 12–15). Particles in
 //! several clusters take the mean of their goals. Integration (eq. 3):
 //! `vᵢ += α (gᵢ − xᵢ)/h + h fᵢ/mᵢ`, `xᵢ += h vᵢ`.
