@@ -67,7 +67,11 @@ class ReferenceWorld:
         lin = apq @ np.linalg.pinv(aqq, hermitian=True)
         det = np.linalg.det(lin)
         ok = det > 0
-        lin[ok] /= np.cbrt(det[ok])[:, None, None] if d == 3 else np.sqrt(det[ok])[:, None, None]
+        # Volume normalisation det^(-1/d), tapered off under strong compression as in the
+        # simulator (cluster.rs, volume_preserving).
+        ell = np.log(np.where(ok, det, 1.0)) / d
+        log_gain = np.where(ell >= -0.25, -ell, np.maximum(0.5 + ell, 0.0))
+        lin = lin * np.exp(log_gain)[:, None, None]
         modes = np.array([m for m, _ in self.mode])
         beta = np.array([b for _, b in self.mode])[:, None, None]
         t = np.where(

@@ -61,25 +61,37 @@ def lion_unicorn() -> Scene:
 
 
 def cubes() -> Scene:
-    """A row of bars held at one end under the same load: rigid, linear and quadratic
-    (after Müller et al. 2005, Fig. 4)."""
-    world = World(3, gravity=(0.0, -9.81, 0.0))
+    """A row of cubes on the ground pressed by the same load on their top faces: rigid
+    (keeps its shape), linear (squashes evenly) and quadratic (bulges) (after Müller et al.
+    2005, Fig. 4)."""
+    world = World(3, gravity=(0.0, -9.81, 0.0), ground=0.0, friction=0.8)
+    loaded = []
     for k, mode in enumerate(("rigid", "linear", "quadratic")):
-        bar = Body.from_box(
-            (0.0, 0.0, 0.0), (1.0, 0.2, 0.2), 0.1, mode=mode, beta=0.6, stiffness=0.2
+        cube = Body.from_box(
+            (0.0, 0.0, 0.0), (0.4, 0.4, 0.4), 0.1, mode=mode, beta=0.8, stiffness=0.5
         )
-        bar = bar.with_grid_clusters(0.25).moved((0.0, 1.6 - 0.7 * k, 0.0))
-        first = world.add(bar)
+        first = world.add(cube.with_grid_clusters(0.2).moved((0.7 * k, 0.0, 0.0)))
         s = world.body_slice(first)
-        held = np.flatnonzero(world.positions[s, 0] <= 0.05) + s.start
-        world.pin(held)
+        x = world.positions[s]
+        loaded.append(
+            np.flatnonzero((x[:, 1] >= 0.35) & (x[:, 0] >= x[:, 0].max() - 0.05)) + s.start
+        )
+    top = np.concatenate(loaded)
+
+    def load(w: World, step: int) -> None:
+        if step == 0:
+            w.pull(top, force=(0.0, -120.0, 0.0))
+        elif step == 480:
+            w.pull(top, force=(0.0, 0.0, 0.0))
+
     return Scene(
         "cubes",
         cubes.__doc__ or "",
         world,
-        1 / 120,
-        600,
-        view=(-0.2, 1.3, -0.8, 2.0),
+        1 / 240,
+        960,
+        action=load,
+        view=(-0.2, 1.9, -0.05, 0.7),
         colors=["#7f8c8d", "#2471a3", "#c0392b"],
     )
 

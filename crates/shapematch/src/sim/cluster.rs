@@ -7,12 +7,19 @@ use crate::mat::{Mat, Vector};
 /// Largest number of quadratic coordinates: 3 linear + 3 squares + 3 cross terms (3D).
 const KMAX: usize = 9;
 
-/// Quadratic-mode data: centred `q̃` of every member and `Ã_qq⁺` (K×K, row-major).
+/// Quadratic-mode data: centred `q̃` of every member and `Ã_qq⁺` (K×K, row-major). `q̃` is
+/// built from `q / scale` (the cluster's RMS radius), so that linear and quadratic moments
+/// are of the same size and a relative threshold can tell degenerate directions (a cluster
+/// only two particles thick has `x²` affine in `x`) from genuine ones.
 struct Quad {
     k: usize,
+    scale: f64,
     qt: Vec<[f64; KMAX]>,
     inv: Vec<f64>,
 }
+
+/// Relative eigenvalue threshold of `Ã_qq⁺` (on the scaled coordinates).
+const QUAD_RCOND: f64 = 1e-9;
 
 pub(super) struct Cluster<const D: usize> {
     pub(super) members: Vec<usize>,
@@ -44,9 +51,9 @@ fn quadratic_terms<const D: usize>(q: &Vector<f64, D>) -> ([f64; KMAX], usize) {
 }
 
 /// Pseudo-inverse of a symmetric positive semi-definite `k`×`k` matrix (row-major) by cyclic
-/// Jacobi, dropping eigenvalues at or below `k·ε·λ_max` (degenerate clusters: collinear,
+/// Jacobi, dropping eigenvalues at or below `rcond·λ_max` (degenerate clusters: collinear,
 /// coplanar, too few particles for the quadratic terms).
-fn pinv_sym(a: &[f64], k: usize) -> Vec<f64> {
+fn pinv_sym(a: &[f64], k: usize, rcond: f64) -> Vec<f64> {
     let mut b = a.to_vec();
     let mut v = vec![0.0; k * k];
     for i in 0..k {
@@ -93,7 +100,7 @@ fn pinv_sym(a: &[f64], k: usize) -> Vec<f64> {
         }
     }
     let top = (0..k).map(|i| b[i * k + i]).fold(0.0, f64::max);
-    let tol = k as f64 * f64::EPSILON * top;
+    let tol = rcond * top;
     let mut out = vec![0.0; k * k];
     for e in 0..k {
         let lam = b[e * k + e];
@@ -161,11 +168,18 @@ where
         }
         self.aqq_inv = e.vectors * Mat::from_diagonal(inv) * e.vectors.transpose();
         if let Mode::Quadratic { .. } = self.mode {
+            let var: f64 = self
+                .q
+                .iter()
+                .zip(&self.w)
+                .map(|(q, &w)| w * q.norm_squared())
+                .sum();
+            let scale = (var / self.total).sqrt().max(f64::MIN_POSITIVE);
             let mut qt: Vec<[f64; KMAX]> = Vec::with_capacity(self.q.len());
             let mut mean = [0.0; KMAX];
             let mut k = 0;
             for (q, &w) in self.q.iter().zip(&self.w) {
-                let (t, kk) = quadratic_terms(q);
+                let (t, kk) = quadratic_terms(&(*q / scale));
                 k = kk;
                 for j in D..k {
                     mean[j] += w * t[j] / self.total;
@@ -187,7 +201,8 @@ where
             }
             self.quad = Some(Quad {
                 k,
-                inv: pinv_sym(&a, k),
+                scale,
+                inv: pinv_sym(&a, k, QUAD_RCOND),
                 qt,
             });
         }
@@ -259,7 +274,9 @@ where
                         for c in 0..k {
                             s += apq_t[a][c] * quad.inv[c * k + b];
                         }
-                        tt[a][b] = beta * s + if b < D { (1.0 - beta) * r.0[a][b] } else { 0.0 };
+                        // R̃ = [R 0] acts on q = scale · q̃[..D].
+                        let rigid = if b < D { r.0[a][b] * quad.scale } else { 0.0 };
+                        tt[a][b] = beta * s + (1.0 - beta) * rigid;
                     }
                 }
                 for (g, t) in out.iter_mut().zip(&quad.qt) {
@@ -336,7 +353,11 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let l = a.det().ln() / D as f64;
-    let log_gain = if l >= -VOLUME_FULL { -l } else { (2.0 * VOLUME_FULL + l).max(0.0) };
+    let log_gain = if l >= -VOLUME_FULL {
+        -l
+    } else {
+        (2.0 * VOLUME_FULL + l).max(0.0)
+    };
     *a * log_gain.exp()
 }
 
