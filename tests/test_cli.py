@@ -249,3 +249,26 @@ def test_unwritable_output_leaves_nothing(tmp_path, pair3d):
         assert list(locked.iterdir()) == []
     finally:
         locked.chmod(0o700)
+
+
+@pytest.mark.parametrize("scene", ["lion-unicorn", "cubes", "plastic", "inverted"])
+def test_simulate_scenes(tmp_path, scene):
+    out = tmp_path / f"{scene}.gif"
+    p = run("simulate", scene, "--steps", "20", "--every", "5", "--out", out)
+    assert "particles" in p.stdout
+    assert out.stat().st_size > 5_000
+    image = pytest.importorskip("PIL.Image").open(out)
+    assert image.n_frames == 5
+    rows = (tmp_path / f"{scene}.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    assert header[:6] == ["step", "time", "kinetic", "potential", "energy", "max_speed"]
+    assert len(rows) == 21
+    values = np.array([[float(v) for v in r.split(",")] for r in rows[1:]])
+    assert np.all(np.isfinite(values))
+
+
+def test_simulate_errors(tmp_path):
+    fail("simulate", "--out", tmp_path / "x.avi", pattern=".gif or .mp4")
+    fail("simulate", "--out", tmp_path / "missing" / "x.gif", pattern="does not exist")
+    p = run("simulate", "nosuchscene", ok=False)
+    assert p.returncode == 2 and "Traceback" not in p.stderr

@@ -474,7 +474,7 @@ where
         }
         self.walls();
         if let Some(r) = self.params.contact_radius {
-            self.contacts(r, h);
+            self.contacts(r);
         }
     }
 
@@ -516,16 +516,52 @@ where
 
     /// Particle–particle contacts between different bodies: positions pushed apart along the
     /// contact normal (inverse-mass weighted), approaching normal velocity removed by equal
-    /// and opposite impulses.
-    fn contacts(&mut self, r: f64, h: f64) {
-        let _ = h;
-        let cell = 2.0 * r;
+    /// and opposite impulses. A broad phase on the bodies' bounding boxes leaves out every
+    /// body that touches no other, so separated bodies cost only their boxes.
+    fn contacts(&mut self, r: f64) {
+        let reach = 2.0 * r;
+        let boxes: Vec<([f64; D], [f64; D])> = self
+            .bodies
+            .iter()
+            .map(|b| {
+                let (mut lo, mut hi) = ([f64::INFINITY; D], [f64::NEG_INFINITY; D]);
+                for p in &self.x[b.first..b.first + b.len] {
+                    for k in 0..D {
+                        lo[k] = lo[k].min(p[k]);
+                        hi[k] = hi[k].max(p[k]);
+                    }
+                }
+                (lo, hi)
+            })
+            .collect();
+        let mut touching = vec![false; self.bodies.len()];
+        for a in 0..boxes.len() {
+            for b in a + 1..boxes.len() {
+                let overlap = (0..D).all(|k| {
+                    boxes[a].0[k] <= boxes[b].1[k] + reach && boxes[b].0[k] <= boxes[a].1[k] + reach
+                });
+                if overlap {
+                    touching[a] = true;
+                    touching[b] = true;
+                }
+            }
+        }
+        let candidates: Vec<usize> = self
+            .bodies
+            .iter()
+            .zip(&touching)
+            .filter(|(_, &t)| t)
+            .flat_map(|(b, _)| b.first..b.first + b.len)
+            .collect();
+        if candidates.is_empty() {
+            return;
+        }
         let key = |p: &Vector<f64, D>| -> [i64; D] {
-            core::array::from_fn(|k| (p[k] / cell).floor() as i64)
+            core::array::from_fn(|k| (p[k] / reach).floor() as i64)
         };
         let mut grid: HashMap<[i64; D], Vec<usize>> = HashMap::new();
-        for (i, p) in self.x.iter().enumerate() {
-            grid.entry(key(p)).or_default().push(i);
+        for &i in &candidates {
+            grid.entry(key(&self.x[i])).or_default().push(i);
         }
         let offsets: Vec<[i64; D]> = (0..3usize.pow(D as u32))
             .map(|mut c| {
@@ -536,7 +572,7 @@ where
                 })
             })
             .collect();
-        for i in 0..self.x.len() {
+        for &i in &candidates {
             let base = key(&self.x[i]);
             for off in &offsets {
                 let k: [i64; D] = core::array::from_fn(|d| base[d] + off[d]);
@@ -547,7 +583,7 @@ where
                     }
                     let d = self.x[j] - self.x[i];
                     let dist = d.norm();
-                    if dist >= 2.0 * r || dist == 0.0 {
+                    if dist >= reach || dist == 0.0 {
                         continue;
                     }
                     let nrm = d / dist;
@@ -556,7 +592,7 @@ where
                     if wi + wj == 0.0 {
                         continue;
                     }
-                    let push = (2.0 * r - dist) / (wi + wj);
+                    let push = (reach - dist) / (wi + wj);
                     self.x[i] = self.x[i] - nrm * (push * wi);
                     self.x[j] = self.x[j] + nrm * (push * wj);
                     let vn = (self.v[j] - self.v[i]).dot(nrm);
