@@ -111,6 +111,7 @@ def write_animation(
 
     out = Path(path)
     suffix = out.suffix.lower()
+    writer: animation.AbstractMovieWriter
     if suffix == ".gif":
         writer = animation.PillowWriter(fps=fps)
     elif suffix == ".mp4":

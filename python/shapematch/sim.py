@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -289,6 +290,6 @@ class World:
         """``S_p`` of every cluster, ``(clusters, d, d)``."""
         return self._w.plastic_deformations()
 
-    def metrics(self, h: float) -> dict[str, object]:
+    def metrics(self, h: float) -> dict[str, Any]:
         """Kinetic and shape-matching energy, linear and angular momentum, largest speed."""
         return self._w.metrics(float(h))
