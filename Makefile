@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: demo test lint rust-test py-test build bench dist clean
+.PHONY: demo test test-slow lint rust-test py-test build bench dist clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -30,10 +30,14 @@ rust-test:
 	cargo test -p shapematch --release
 
 py-test: build
-	$(PY) -m mypy.stubtest shapematch --concise
+	$(PY) -m mypy.stubtest shapematch --concise --mypy-config-file pyproject.toml
 	$(PY) -m pytest
 
 test: lint rust-test py-test
+
+# The 2 GB bounded-memory Dask run (not part of `make test` or CI).
+test-slow: build
+	SHAPEMATCH_SLOW=1 $(PY) -m pytest tests/test_dask.py -k 2gb
 
 bench: build
 	$(PY) benchmarks/bench_svd.py

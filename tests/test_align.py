@@ -243,3 +243,14 @@ def test_random_against_reference(n, d, seed, scale):
     # Optimality: no worse than the reference's objective (which is unique when rank >= d-1).
     _, _, _, e = umeyama(src, dst, scale=scale)
     assert float(fit.rmsd) <= e * (1 + 1e-9) + 1e-12
+
+
+def test_unaligned_buffers():
+    # Arrays deserialised from network buffers (Dask workers) can be unaligned.
+    ref = np.random.default_rng(12).standard_normal((50, 3))
+    buf = bytearray(ref.nbytes + 1)
+    unaligned = np.frombuffer(buf, dtype=np.float64, count=ref.size, offset=1).reshape(50, 3)
+    unaligned[:] = ref
+    assert not unaligned.flags.aligned
+    assert sm.rmsd(unaligned, ref) == 0.0
+    np.testing.assert_array_equal(sm.svd(unaligned[:3]).S, sm.svd(ref[:3]).S)

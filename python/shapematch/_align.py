@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
-from shapematch._linalg import _real_array
+from shapematch._linalg import _c_aligned, _real_array
 
 __all__ = ["AffineAlignment", "Alignment", "align", "align_affine", "rmsd"]
 
@@ -165,7 +165,7 @@ def _flat(
         out = a.reshape((-1, *tail))
     else:
         out = np.broadcast_to(a, (*batch, *tail)).reshape((-1, *tail))
-    return np.ascontiguousarray(out, dtype=dtype)
+    return _c_aligned(out, dtype)
 
 
 def _prepare(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None) -> _Prepared:
@@ -223,6 +223,8 @@ def _single_pair(source: np.ndarray, target: np.ndarray, weights: object) -> boo
         and source.shape[1] in (2, 3)
         and source.flags.c_contiguous
         and target.flags.c_contiguous
+        and source.flags.aligned
+        and target.flags.aligned
     )
 
 

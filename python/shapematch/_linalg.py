@@ -52,6 +52,12 @@ def _real_array(a: ArrayLike, name: str) -> np.ndarray:
     return arr
 
 
+def _c_aligned(a: np.ndarray, dtype=None) -> np.ndarray:
+    """``a`` C-contiguous and aligned (the compiled kernels borrow it as a slice; arrays
+    deserialised from a network buffer can be unaligned), copying only if needed."""
+    return np.require(a, dtype=dtype, requirements=("C", "A"))
+
+
 def _stack(a: ArrayLike, name: str = "a") -> tuple[np.ndarray, tuple[int, ...]]:
     """Validate a ``(..., n, n)`` stack, n in {2, 3}; return it as ``(B, n, n)`` C-ordered."""
     arr = _real_array(a, name)
@@ -61,7 +67,7 @@ def _stack(a: ArrayLike, name: str = "a") -> tuple[np.ndarray, tuple[int, ...]]:
         )
     n = arr.shape[-1]
     batch = arr.shape[:-2]
-    return np.ascontiguousarray(arr.reshape((-1, n, n))), batch
+    return _c_aligned(arr.reshape((-1, n, n))), batch
 
 
 def svd(a: ArrayLike, *, rotations: bool = False) -> SVDResult:

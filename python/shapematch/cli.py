@@ -229,7 +229,7 @@ def align(
 
 @main.command()
 @click.argument("reference", type=click.Path(dir_okay=False))
-@click.argument("frames", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("frames", nargs=-1, required=True, type=click.Path())
 @click.option(
     "-o",
     "--output",
@@ -245,15 +245,34 @@ def align(
     "--select", type=click.Choice(["ca"], case_sensitive=False), help="PDB: alpha carbons only."
 )
 @click.option("--force", is_flag=True, help="Allow the output to overwrite an input.")
-def rmsd(reference, frames, output, plot, select, force) -> None:
+@click.option(
+    "--dask",
+    "use_dask",
+    is_flag=True,
+    help="Read one .zarr or .npy FRAMES lazily and compute chunk by chunk with Dask.",
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDRESS",
+    help="With --dask: a dask.distributed scheduler to run on (default: threads).",
+)
+def rmsd(reference, frames, output, plot, select, force, use_dask, scheduler) -> None:
     """Per-frame RMSD of FRAMES against REFERENCE after optimal superposition.
 
-    FRAMES are files, or one multi-frame file (XYZ, PDB models, or a (frames, n, d) .npy).
-    Prints CSV (frame,source,rmsd).
+    FRAMES are files, or one multi-frame file (XYZ, PDB models, or a (frames, n, d) .npy);
+    with --dask, one .zarr store or .npy file that need not fit in memory. Prints CSV
+    (frame,source,rmsd).
     """
     ref = _read(reference, select=select)
     if output is not None:
         _check_output(output, [ref.path, *map(Path, frames)], force)
+    if scheduler is not None and not use_dask:
+        raise _Failure("--scheduler needs --dask")
+    if use_dask:
+        values = _rmsd_dask(ref, frames, scheduler)
+        labels = [frames[0]] * len(values)
+        _write_rmsd(values, labels, output, plot, reference)
+        return
     stacks, labels = [], []
     progress = None
     if len(frames) > 20:
@@ -283,6 +302,11 @@ def rmsd(reference, frames, output, plot, select, force) -> None:
         values = sm.rmsd(stack, ref.points)
     except ValueError as e:
         raise _Failure(str(e)) from None
+    _write_rmsd(values, labels, output, plot, reference)
+
+
+def _write_rmsd(values, labels, output, plot, reference) -> None:
+    """The per-frame CSV (stdout or an atomically written file) and the optional figure."""
     lines = ["frame,source,rmsd"] + [
         f"{i},{_csv_field(lab)},{v:.10g}" for i, (lab, v) in enumerate(zip(labels, values))
     ]
@@ -392,6 +416,47 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int) -> Non
         f"{scene}: {n} steps of {sc.dt:.4g} s, {len(w)} particles; "
         f"animation {out} ({len(frames)} frames), metrics {csv_path}"
     )
+
+
+def _rmsd_dask(ref: PointFile, frames: tuple[str, ...], scheduler: str | None) -> np.ndarray:
+    """Per-frame RMSD of one lazily read .zarr/.npy input, chunk by chunk."""
+    if len(frames) != 1:
+        raise _Failure("--dask takes one FRAMES input (a .zarr store or a .npy file)")
+    path = Path(frames[0])
+    try:
+        import shapematch.dask as smd
+    except ImportError as e:
+        raise _Failure(str(e)) from None
+    try:
+        if path.suffix.lower() == ".zarr":
+            lazy = smd.from_zarr(str(path))
+        elif path.suffix.lower() == ".npy":
+            lazy = smd.from_npy(str(path))
+        else:
+            raise _Failure(f"{path}: --dask reads .zarr stores and .npy files")
+    except _Failure:
+        raise
+    except Exception as e:  # the readers raise many kinds on a missing or malformed store
+        raise _Failure(f"{path}: cannot read ({e})") from None
+    if lazy.ndim != 3 or lazy.shape[1:] != ref.points.shape:
+        raise _Failure(f"{path} has shape {lazy.shape}, the reference {ref.points.shape}")
+    result = smd.rmsd(lazy, ref.points.astype(lazy.dtype))
+    try:
+        if scheduler is None:
+            from dask.diagnostics import ProgressBar
+
+            with ProgressBar(out=sys.stderr, minimum=1.0):
+                return result.compute()
+        from distributed import Client
+
+        try:
+            client = Client(scheduler, timeout="5s")
+        except (OSError, TimeoutError) as e:
+            raise _Failure(f"cannot reach the scheduler at {scheduler}: {e}") from None
+        with client:
+            return client.compute(result).result()
+    except ValueError as e:
+        raise _Failure(str(e)) from None
 
 
 def _csv_field(s: str) -> str:

@@ -1,0 +1,241 @@
+"""shapematch on Dask arrays: batches bigger than memory, or than one machine.
+
+``align``, ``rmsd``, ``svd`` and ``polar`` take ``dask.array`` inputs chunked along the batch
+axis — frames ``(B, n, d)`` against a reference ``(n, d)``, or the reverse, or two
+``(B, n, d)`` arrays — and return lazy dask arrays of the same shapes and dtypes as the NumPy
+API. Each chunk is one task that runs the compiled batch kernel (which releases the GIL, so
+the threaded scheduler uses every core); nothing loops over items in Python. Needs the extra
+``shapematch[dask]``.
+
+Reading big inputs lazily: :func:`from_npy` (memory-mapped), :func:`from_zarr`,
+:func:`from_hdf5`. For MDAnalysis or mdtraj trajectories, write the coordinates once to Zarr
+(``zarr.open(path, mode="w", shape=(frames, atoms, 3), chunks=(10_000, atoms, 3))`` filled
+frame block by frame block from ``universe.trajectory`` or ``mdtraj.iterload``) and read that
+with :func:`from_zarr`; see the README.
+
+Examples
+--------
+>>> import numpy as np, dask.array as da, shapematch.dask as smd
+>>> ref = np.random.default_rng(0).standard_normal((20, 3))
+>>> frames = da.from_array(np.stack([ref + i for i in range(10)]), chunks=(4, 20, 3))
+>>> r = smd.rmsd(frames, ref)
+>>> r.shape, r.chunks
+((10,), ((4, 4, 2),))
+>>> bool(r.compute().max() < 1e-12)
+True
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+import shapematch as sm
+
+try:
+    import dask.array as da
+except ImportError:  # pragma: no cover - exercised only without the extra
+    raise ImportError("shapematch.dask needs dask: pip install 'shapematch[dask]'") from None
+
+__all__ = ["AlignmentArrays", "align", "from_hdf5", "from_npy", "from_zarr", "polar", "rmsd", "svd"]
+
+
+class AlignmentArrays(NamedTuple):
+    """The fields of :class:`shapematch.Alignment` as lazy dask arrays."""
+
+    rotation: Any
+    translation: Any
+    scale: Any
+    rmsd: Any
+    rank: Any
+
+
+def _as_dask(a: Any) -> Any:
+    """A dask array whose trailing two axes are single chunks (numpy input: one chunk)."""
+    if isinstance(a, da.Array):
+        if a.ndim < 2:
+            raise ValueError(f"expected points (..., n, d), got shape {a.shape}")
+        return a.rechunk({a.ndim - 1: -1, a.ndim - 2: -1})
+    return None
+
+
+def _pair(source: Any, target: Any) -> tuple[Any, np.ndarray | None, bool]:
+    """The batched dask operand, the in-memory one (or None), and whether source is batched."""
+    s, t = _as_dask(source), _as_dask(target)
+    if s is not None and t is not None:
+        if s.ndim != 3 or t.ndim != 3:
+            raise ValueError(f"expected (B, n, d) arrays, got {s.shape} and {t.shape}")
+        if s.shape != t.shape:
+            raise ValueError(f"source {s.shape} and target {t.shape} differ")
+        return da.stack([s, t.rechunk(s.chunks)], axis=1), None, True
+    if s is not None:
+        return s, np.asarray(target), True
+    if t is not None:
+        return t, np.asarray(source), False
+    raise TypeError("at least one of source and target must be a dask array")
+
+
+def _result_dtype(*arrays: Any) -> np.dtype:
+    f32 = all(np.dtype(a.dtype) == np.float32 for a in arrays)
+    return np.dtype(np.float32) if f32 else np.dtype(np.float64)
+
+
+def _align_block(block, other, batched_source, scale, reflection, stacked):
+    if stacked:
+        src, tgt = block[:, 0], block[:, 1]
+    else:
+        src, tgt = (block, other) if batched_source else (other, block)
+    fit = sm.align(src, tgt, scale=scale, reflection=reflection)
+    b, d = fit.rotation.shape[0], fit.rotation.shape[-1]
+    return np.concatenate(
+        [
+            fit.rotation.reshape(b, d * d),
+            fit.translation,
+            fit.scale[:, None],
+            fit.rmsd[:, None],
+            fit.rank[:, None].astype(fit.rmsd.dtype),
+        ],
+        axis=1,
+    )
+
+
+def align(
+    source: Any, target: Any, *, scale: bool = False, reflection: bool = False
+) -> AlignmentArrays:
+    """:func:`shapematch.align` chunk by chunk; returns lazy arrays (``rank`` as int64).
+
+    ``source`` and ``target`` are a dask array ``(B, n, d)`` chunked along B and an
+    ``(n, d)`` array (either way round), or two dask arrays of the same shape.
+    """
+    batched, other, batched_source = _pair(source, target)
+    stacked = other is None
+    d = batched.shape[-1]
+    dtype = _result_dtype(batched) if stacked else _result_dtype(batched, other)
+    width = d * d + d + 3
+    packed = batched.map_blocks(
+        _align_block,
+        other,
+        batched_source,
+        scale,
+        reflection,
+        stacked,
+        dtype=dtype,
+        drop_axis=list(range(1, batched.ndim)),
+        new_axis=[1],
+        chunks=(batched.chunks[0], (width,)),
+        meta=np.empty((0, width), dtype=dtype),
+    )
+    b = batched.shape[0]
+    return AlignmentArrays(
+        packed[:, : d * d].reshape(b, d, d),
+        packed[:, d * d : d * d + d],
+        packed[:, d * d + d],
+        packed[:, d * d + d + 1],
+        packed[:, d * d + d + 2].astype(np.int64),
+    )
+
+
+def _rmsd_block(block, other, batched_source, superpose, stacked):
+    if stacked:
+        src, tgt = block[:, 0], block[:, 1]
+    else:
+        src, tgt = (block, other) if batched_source else (other, block)
+    return sm.rmsd(src, tgt, superpose=superpose)
+
+
+def rmsd(source: Any, target: Any, *, superpose: bool = True) -> Any:
+    """:func:`shapematch.rmsd` chunk by chunk: a lazy ``(B,)`` array."""
+    batched, other, batched_source = _pair(source, target)
+    stacked = other is None
+    dtype = _result_dtype(batched) if stacked else _result_dtype(batched, other)
+    return batched.map_blocks(
+        _rmsd_block,
+        other,
+        batched_source,
+        superpose,
+        stacked,
+        dtype=dtype,
+        drop_axis=list(range(1, batched.ndim)),
+        chunks=(batched.chunks[0],),
+        meta=np.empty((0,), dtype=dtype),
+    )
+
+
+def _stack_of_matrices(a: Any) -> Any:
+    if not isinstance(a, da.Array):
+        raise TypeError(f"expected a dask array, got {type(a).__name__}")
+    if a.ndim != 3 or a.shape[1] != a.shape[2] or a.shape[1] not in (2, 3):
+        raise ValueError(f"expected a (B, 2, 2) or (B, 3, 3) dask array, got {a.shape}")
+    return a.rechunk({1: -1, 2: -1})
+
+
+def _svd_block(block, rotations):
+    u, s, vh = sm.svd(block, rotations=rotations)
+    b = len(block)
+    return np.concatenate([u.reshape(b, -1), s, vh.reshape(b, -1)], axis=1)
+
+
+def svd(a: Any, *, rotations: bool = False) -> tuple[Any, Any, Any]:
+    """:func:`shapematch.svd` chunk by chunk: lazy ``(U, S, Vh)``."""
+    a = _stack_of_matrices(a)
+    n = a.shape[1]
+    width = 2 * n * n + n
+    dtype = _result_dtype(a) if a.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+    packed = a.map_blocks(
+        _svd_block,
+        rotations,
+        dtype=dtype,
+        drop_axis=[2],
+        chunks=(a.chunks[0], (width,)),
+        meta=np.empty((0, width), dtype=dtype),
+    )
+    b = a.shape[0]
+    return (
+        packed[:, : n * n].reshape(b, n, n),
+        packed[:, n * n : n * n + n],
+        packed[:, n * n + n :].reshape(b, n, n),
+    )
+
+
+def _polar_block(block):
+    r, s = sm.polar(block)
+    b = len(block)
+    return np.concatenate([r.reshape(b, -1), s.reshape(b, -1)], axis=1)
+
+
+def polar(a: Any) -> tuple[Any, Any]:
+    """:func:`shapematch.polar` chunk by chunk: lazy ``(rotation, stretch)``."""
+    a = _stack_of_matrices(a)
+    n = a.shape[1]
+    dtype = _result_dtype(a) if a.dtype in (np.float32, np.float64) else np.dtype(np.float64)
+    packed = a.map_blocks(
+        _polar_block,
+        dtype=dtype,
+        drop_axis=[2],
+        chunks=(a.chunks[0], (2 * n * n,)),
+        meta=np.empty((0, 2 * n * n), dtype=dtype),
+    )
+    b = a.shape[0]
+    return packed[:, : n * n].reshape(b, n, n), packed[:, n * n :].reshape(b, n, n)
+
+
+def from_npy(path: str, *, chunk: int = 10_000) -> Any:
+    """A ``.npy`` file, memory-mapped, as a dask array chunked by ``chunk`` items."""
+    mm = np.load(path, mmap_mode="r")
+    return da.from_array(mm, chunks=(chunk, *mm.shape[1:]))
+
+
+def from_zarr(path: str, component: str | None = None) -> Any:
+    """A Zarr array (a store path, optionally a component inside it), lazily, with its own
+    chunking."""
+    return da.from_zarr(path, component=component)
+
+
+def from_hdf5(path: str, dataset: str, *, chunk: int = 10_000) -> Any:
+    """An HDF5 dataset (via h5py), lazily, chunked by ``chunk`` items."""
+    import h5py
+
+    f = h5py.File(path, "r")
+    ds = f[dataset]
+    return da.from_array(ds, chunks=(chunk, *ds.shape[1:]))

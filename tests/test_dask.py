@@ -1,0 +1,206 @@
+"""shapematch.dask: the same answers as in memory, on a real cluster, at bounded memory."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import shapematch as sm
+
+da = pytest.importorskip("dask.array")
+smd = pytest.importorskip("shapematch.dask")
+
+ATOMS = 214
+
+
+def trajectory(rng, frames, dtype=np.float64):
+    ref = rng.standard_normal((ATOMS, 3)) * 10
+    rots = sm.polar(rng.standard_normal((frames, 3, 3))).rotation
+    traj = ref @ np.swapaxes(rots, 1, 2) + rng.standard_normal((frames, 1, 3))
+    traj += 0.1 * rng.standard_normal(traj.shape)
+    return ref.astype(dtype), traj.astype(dtype)
+
+
+@pytest.mark.parametrize("chunks", [13, 50, 100, 7])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_same_as_in_memory(chunks, dtype):
+    rng = np.random.default_rng(chunks)
+    ref, traj = trajectory(rng, 100, dtype)
+    lazy = da.from_array(traj, chunks=(chunks, ATOMS, 3))
+    r = smd.rmsd(lazy, ref)
+    assert r.shape == (100,) and r.dtype == dtype
+    np.testing.assert_array_equal(r.compute(), sm.rmsd(traj, ref))
+    fit, eager = smd.align(lazy, ref, scale=True), sm.align(traj, ref, scale=True)
+    for name in ("rotation", "translation", "scale", "rmsd", "rank"):
+        got, want = getattr(fit, name), getattr(eager, name)
+        assert got.shape == want.shape and got.dtype == want.dtype, name
+        np.testing.assert_array_equal(got.compute(), want)
+    back = smd.align(ref, lazy)  # the reverse broadcast
+    np.testing.assert_array_equal(back.rotation.compute(), sm.align(ref, traj).rotation)
+    both = smd.rmsd(lazy, da.from_array(traj[::-1].copy(), chunks=(chunks * 2, ATOMS, 3)))
+    np.testing.assert_array_equal(both.compute(), sm.rmsd(traj, traj[::-1]))
+    mats = da.from_array(rng.standard_normal((100, 3, 3)).astype(dtype), chunks=(chunks, 3, 3))
+    for lazy_out, eager_out in zip(
+        smd.svd(mats, rotations=True), sm.svd(mats.compute(), rotations=True)
+    ):
+        np.testing.assert_array_equal(lazy_out.compute(), eager_out)
+    for lazy_out, eager_out in zip(smd.polar(mats), sm.polar(mats.compute())):
+        np.testing.assert_array_equal(lazy_out.compute(), eager_out)
+
+
+def test_lazy_readers(tmp_path):
+    zarr = pytest.importorskip("zarr")
+    rng = np.random.default_rng(1)
+    ref, traj = trajectory(rng, 60)
+    np.save(tmp_path / "t.npy", traj)
+    z = zarr.open(
+        str(tmp_path / "t.zarr"),
+        mode="w",
+        shape=traj.shape,
+        chunks=(25, ATOMS, 3),
+        dtype=traj.dtype,
+    )
+    z[:] = traj
+    expect = sm.rmsd(traj, ref)
+    np.testing.assert_array_equal(
+        smd.rmsd(smd.from_npy(str(tmp_path / "t.npy"), chunk=16), ref).compute(), expect
+    )
+    lazy = smd.from_zarr(str(tmp_path / "t.zarr"))
+    assert lazy.chunks[0] == (25, 25, 10)
+    np.testing.assert_array_equal(smd.rmsd(lazy, ref).compute(), expect)
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(tmp_path / "t.h5", "w") as f:
+        f["coords"] = traj
+    np.testing.assert_array_equal(
+        smd.rmsd(smd.from_hdf5(str(tmp_path / "t.h5"), "coords", chunk=32), ref).compute(), expect
+    )
+
+
+def test_errors():
+    with pytest.raises(TypeError, match="dask array"):
+        smd.rmsd(np.zeros((4, 3)), np.zeros((4, 3)))
+    with pytest.raises(ValueError, match=r"\(B, 2, 2\) or \(B, 3, 3\)"):
+        smd.svd(da.zeros((4, 4, 4)))
+    bad = da.from_array(np.full((5, 4, 3), np.nan), chunks=2)
+    with pytest.raises(ValueError, match="NaN"):
+        smd.rmsd(bad, np.zeros((4, 3))).compute()
+
+
+def _write_store(path, frames, chunk, seed=0):
+    """A float32 (frames, ATOMS, 3) Zarr store written chunk by chunk (never whole in memory)."""
+    zarr = pytest.importorskip("zarr")
+    z = zarr.open(
+        str(path), mode="w", shape=(frames, ATOMS, 3), chunks=(chunk, ATOMS, 3), dtype=np.float32
+    )
+    rng = np.random.default_rng(seed)
+    for start in range(0, frames, chunk):
+        n = min(chunk, frames - start)
+        z[start : start + n] = rng.standard_normal((n, ATOMS, 3)).astype(np.float32)
+    return z
+
+
+def peak_memory_on_cluster(path, frames, chunk):
+    """Per-frame RMSD of a Zarr store on a LocalCluster of 2 worker processes; returns the
+    result and each worker's peak anonymous memory (RssAnon sampled every 10 ms) above its
+    value before the run."""
+    distributed = pytest.importorskip("distributed")
+
+    def rss_anon():
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("RssAnon:"):
+                    return int(line.split()[1]) * 1024
+        return 0
+
+    def start(dask_worker):
+        import threading
+        import time
+
+        state = {"base": rss_anon(), "peak": 0, "stop": False}
+
+        def loop():
+            while not state["stop"]:
+                state["peak"] = max(state["peak"], rss_anon())
+                time.sleep(0.01)
+
+        dask_worker._sm_memory = state
+        threading.Thread(target=loop, daemon=True).start()
+
+    def stop(dask_worker):
+        state = dask_worker._sm_memory
+        state["stop"] = True
+        return state["peak"] - state["base"]
+
+    ref = np.zeros((ATOMS, 3), dtype=np.float32)
+    ref[:, 0] = np.arange(ATOMS)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, memory_limit=0
+    ) as cluster:
+        with distributed.Client(cluster) as client:
+            client.run(start)
+            result = smd.rmsd(smd.from_zarr(str(path)), ref).compute()
+            peaks = list(client.run(stop).values())
+    return result, peaks
+
+
+def test_local_cluster_bounded_memory(tmp_path):
+    # 100,000 frames x 214 atoms x 3 x float32 = 257 MB of input, in chunks of 25.7 MB.
+    frames, chunk = 100_000, 10_000
+    z = _write_store(tmp_path / "big.zarr", frames, chunk)
+    result, peaks = peak_memory_on_cluster(tmp_path / "big.zarr", frames, chunk)
+    assert result.shape == (frames,)
+    ref = np.zeros((ATOMS, 3), dtype=np.float32)
+    ref[:, 0] = np.arange(ATOMS)
+    for start in (0, 55_000, 90_000):
+        np.testing.assert_array_equal(
+            result[start : start + 500], sm.rmsd(z[start : start + 500], ref)
+        )
+    chunk_bytes = chunk * ATOMS * 3 * 4
+    assert max(peaks) <= 6 * chunk_bytes, f"peak RssAnon {max(peaks) / 1e6:.0f} MB per worker"
+
+
+@pytest.mark.skipif(not os.environ.get("SHAPEMATCH_SLOW"), reason="make test-slow only")
+def test_local_cluster_bounded_memory_2gb(tmp_path):
+    frames, chunk = 800_000, 10_000  # 2.05 GB of input
+    _write_store(tmp_path / "big.zarr", frames, chunk)
+    result, peaks = peak_memory_on_cluster(tmp_path / "big.zarr", frames, chunk)
+    assert result.shape == (frames,)
+    assert max(peaks) <= 6 * chunk * ATOMS * 3 * 4, f"peak RssAnon {max(peaks) / 1e6:.0f} MB"
+
+
+def test_cli_rmsd_dask(tmp_path):
+    pytest.importorskip("zarr")
+    rng = np.random.default_rng(3)
+    ref, traj = trajectory(rng, 300, np.float32)
+    _write_store(tmp_path / "t.zarr", 300, 64)
+    import zarr
+
+    zarr.open(str(tmp_path / "t.zarr"), mode="r+")[:] = traj
+    ref_path = tmp_path / "ref.npy"
+    np.save(ref_path, ref)
+    out = tmp_path / "r.csv"
+    cmd = [
+        sys.executable,
+        "-m",
+        "shapematch.cli",
+        "rmsd",
+        str(ref_path),
+        str(tmp_path / "t.zarr"),
+        "--dask",
+        "-o",
+        str(out),
+    ]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    rows = out.read_text().splitlines()
+    assert rows[0] == "frame,source,rmsd" and len(rows) == 301
+    values = np.array([float(r.split(",")[-1]) for r in rows[1:]])
+    np.testing.assert_allclose(values, sm.rmsd(traj, ref), rtol=1e-6)
+    bad = subprocess.run(
+        [*cmd[:-2], "--scheduler", "tcp://127.0.0.1:1"], capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
