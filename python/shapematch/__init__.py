@@ -16,20 +16,32 @@ from shapematch._linalg import (
     polar,
     svd,
 )
+from shapematch._pointsets import (
+    AnisotropyResult,
+    PrincipalAxes,
+    anisotropy,
+    covariance,
+    principal_axes,
+)
 
 __all__ = [
     "AffineAlignment",
     "Alignment",
+    "AnisotropyResult",
     "EighResult",
     "PolarResult",
+    "PrincipalAxes",
     "SVDResult",
     "__version__",
     "align",
     "align_affine",
+    "anisotropy",
+    "covariance",
     "det",
     "eigh",
     "inv",
     "polar",
+    "principal_axes",
     "rmsd",
     "svd",
 ]
