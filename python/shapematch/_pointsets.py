@@ -134,8 +134,8 @@ def anisotropy(
     r = np.linalg.norm(x[i] - x[j], axis=1) / radius
     w = 1 - r**3
     total = np.bincount(i, weights=w, minlength=n)
-    mean = np.stack([np.bincount(i, weights=w * x[j, k], minlength=n) for k in range(d)], 1)
-    mean /= total[:, None]
+    sums = np.stack([np.bincount(i, weights=w * x[j, k], minlength=n) for k in range(d)], 1)
+    mean = sums.astype(np.float64) / total[:, None]
     dx = x[j] - mean[i]
     cov = np.zeros((n, d, d))
     np.add.at(cov, i, w[:, None, None] * dx[:, :, None] * dx[:, None, :])
