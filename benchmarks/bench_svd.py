@@ -65,7 +65,10 @@ def main() -> None:
 
     print(f"CPU: {cpu_model()} ({os.cpu_count()} logical cores)")
     print(f"NumPy {np.__version__}, BLAS: {blas_info()}")
-    print(f"shapematch {sm.__version__}; {args.count:,} random matrices, best of {args.repeat}\n")
+    print(
+        f"shapematch {sm.__version__} ({sm.simd_level()} kernels, {sm.num_threads()} threads); "
+        f"{args.count:,} random matrices, best of {args.repeat}\n"
+    )
     header = (
         f"{'case':<12}{'shapematch ns':>15}{'numpy ns':>12}{'ratio':>9}{'sm err':>11}{'np err':>11}"
     )

@@ -233,3 +233,33 @@ def test_seed_regressions():
     # ... and lets a reflection pass for a rotation.
     r, _ = sm.polar(np.diag([1.0, -1.0]))
     assert np.linalg.det(r) == pytest.approx(1.0)
+
+
+def test_threads_and_simd_controls():
+    before = sm.num_threads()
+    sm.set_num_threads(1)
+    assert sm.num_threads() == 1
+    a = np.random.default_rng(8).standard_normal((20_000, 3, 3)).astype(np.float32)
+    one = sm.svd(a).S
+    sm.set_num_threads(before)
+    np.testing.assert_array_equal(sm.svd(a).S, one)
+    with pytest.raises(ValueError, match="at least 1"):
+        sm.set_num_threads(0)
+    assert sm.simd_level() in ("avx2", "baseline")
+
+
+def test_baseline_fallback_gives_identical_results():
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, shapematch as sm;"
+        "a = np.random.default_rng(3).standard_normal((5000, 3, 3)).astype(np.float32);"
+        "print(sm.simd_level(), sm.svd(a).S.tobytes().hex()[:4000])"
+    )
+    env = {**__import__("os").environ, "SHAPEMATCH_SIMD": "baseline", "SHAPEMATCH_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    level, digest = out.stdout.split()
+    assert level == "baseline"
+    a = np.random.default_rng(3).standard_normal((5000, 3, 3)).astype(np.float32)
+    assert sm.svd(a).S.tobytes().hex()[:4000] == digest

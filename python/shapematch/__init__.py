@@ -5,7 +5,7 @@ stays float32, float64 stays float64, and other real dtypes become float64.
 """
 
 from shapematch._align import AffineAlignment, Alignment, align, align_affine, rmsd
-from shapematch._core import __version__
+from shapematch._core import __version__, num_threads, set_num_threads, simd_level
 from shapematch._linalg import (
     EighResult,
     PolarResult,
@@ -40,8 +40,11 @@ __all__ = [
     "det",
     "eigh",
     "inv",
+    "num_threads",
     "polar",
     "principal_axes",
     "rmsd",
+    "set_num_threads",
+    "simd_level",
     "svd",
 ]

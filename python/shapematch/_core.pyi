@@ -13,8 +13,11 @@ __all__ = [
     "eigh",
     "grid_clusters",
     "inv",
+    "num_threads",
     "polar",
     "rmsd",
+    "set_num_threads",
+    "simd_level",
     "svd",
 ]
 
@@ -93,3 +96,6 @@ class World:
     def metrics(self, h: float) -> dict[str, Any]: ...
 
 def grid_clusters(positions: NDArray[np.float64], cell: float) -> list[list[int]]: ...
+def num_threads() -> int: ...
+def set_num_threads(n: int) -> None: ...
+def simd_level() -> str: ...

@@ -10,8 +10,33 @@ mod sim;
 
 use pyo3::prelude::*;
 
+/// Number of threads batched work runs on.
+#[pyfunction]
+fn num_threads() -> usize {
+    shapematch::threads::num_threads()
+}
+
+/// Run batched work on `n` threads from now on (also set by `SHAPEMATCH_NUM_THREADS`).
+#[pyfunction]
+fn set_num_threads(n: usize) -> PyResult<()> {
+    shapematch::threads::set_num_threads(n)
+        .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))
+}
+
+/// The instruction set the batched kernels use: "avx2" or "baseline".
+#[pyfunction]
+fn simd_level() -> &'static str {
+    match shapematch::simd::simd_level() {
+        shapematch::simd::SimdLevel::Avx2 => "avx2",
+        shapematch::simd::SimdLevel::Baseline => "baseline",
+    }
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(simd_level, m)?)?;
     linalg::register(m)?;
     align::register(m)?;
     sim::register(m)?;

@@ -14,6 +14,7 @@ use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::{Real, WideLane};
 use crate::mat::{Mat, Vector};
+use crate::simd::{simd_level, SimdLevel};
 use core::sync::atomic::{AtomicUsize, Ordering};
 use rayon::prelude::*;
 
@@ -66,8 +67,10 @@ fn run_chunked<T: Real, const K: usize>(
         jobs.into_iter()
             .for_each(|(first, a, out)| f(first, a, out));
     } else {
-        jobs.into_par_iter()
-            .for_each(|(first, a, out)| f(first, a, out));
+        crate::threads::install(|| {
+            jobs.into_par_iter()
+                .for_each(|(first, a, out)| f(first, a, out))
+        });
     }
     Ok(())
 }
@@ -129,7 +132,7 @@ fn store_wide_vec<T: Real, const N: usize>(out: &mut [T], v: &Vector<T::Wide, N>
     }
 }
 
-/// Calls `f(group_index, items_in_group, lane_matrix)` for each group of `LANES` items.
+/// Calls `f(first_item, items_in_group, lane_matrix)` for each group of `LANES` items.
 #[inline(always)]
 fn for_each_group<T: Real, const N: usize>(
     a: &[T],
@@ -141,6 +144,105 @@ fn for_each_group<T: Real, const N: usize>(
         f(g * lanes, count, load_wide::<T, N>(items, count));
     }
 }
+
+// The chunk kernels: plain functions (no closures) marked `inline(always)`, so that each
+// `target_feature` copy made by `multiversion!` compiles the whole decomposition with AVX2.
+
+#[inline(always)]
+fn svd_chunk<T: Real, const N: usize>(
+    a: &[T],
+    rotations: bool,
+    u: &mut [T],
+    s: &mut [T],
+    vt: &mut [T],
+) where
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+{
+    let nn = N * N;
+    for_each_group::<T, N>(a, |i, count, m| {
+        let r = if rotations {
+            m.svd_rotations()
+        } else {
+            m.svd()
+        };
+        store_wide(&mut u[i * nn..], &r.u, count, false);
+        store_wide_vec(&mut s[i * N..], &r.s, count);
+        store_wide(&mut vt[i * nn..], &r.v, count, true);
+    })
+}
+
+#[inline(always)]
+fn eigh_chunk<T: Real, const N: usize>(a: &[T], w: &mut [T], v: &mut [T])
+where
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+{
+    for_each_group::<T, N>(a, |i, count, m| {
+        let r = m.eigh();
+        store_wide_vec(&mut w[i * N..], &r.values, count);
+        store_wide(&mut v[i * N * N..], &r.vectors, count, false);
+    })
+}
+
+#[inline(always)]
+fn polar_chunk<T: Real, const N: usize>(a: &[T], r: &mut [T], st: &mut [T])
+where
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+{
+    for_each_group::<T, N>(a, |i, count, m| {
+        let p = m.polar();
+        store_wide(&mut r[i * N * N..], &p.rotation, count, false);
+        store_wide(&mut st[i * N * N..], &p.stretch, count, false);
+    })
+}
+
+#[inline(always)]
+fn det_chunk<T: Real, const N: usize>(a: &[T], d: &mut [T])
+where
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+{
+    for_each_group::<T, N>(a, |i, count, m| {
+        let det = m.det();
+        for l in 0..count {
+            d[i + l] = det.lane(l);
+        }
+    })
+}
+
+/// `$name(args)` runs `$inner` compiled for AVX2 + FMA when [`simd_level`] says so, and the
+/// baseline build of it otherwise.
+macro_rules! multiversion {
+    ($name:ident, $avx2:ident, $inner:ident, ($($arg:ident: $ty:ty),*)) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        fn $avx2<T: Real, const N: usize>($($arg: $ty),*)
+        where
+            Mat<T::Wide, N>: Decompose<T::Wide, N>,
+        {
+            $inner::<T, N>($($arg),*)
+        }
+
+        #[inline(always)]
+        fn $name<T: Real, const N: usize>($($arg: $ty),*)
+        where
+            Mat<T::Wide, N>: Decompose<T::Wide, N>,
+        {
+            #[cfg(target_arch = "x86_64")]
+            if simd_level() == SimdLevel::Avx2 {
+                // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
+                #[allow(unsafe_code)]
+                unsafe {
+                    return $avx2::<T, N>($($arg),*);
+                }
+            }
+            $inner::<T, N>($($arg),*)
+        }
+    };
+}
+
+multiversion!(svd_kernel, svd_avx2, svd_chunk, (a: &[T], rotations: bool, u: &mut [T], s: &mut [T], vt: &mut [T]));
+multiversion!(eigh_kernel, eigh_avx2, eigh_chunk, (a: &[T], w: &mut [T], v: &mut [T]));
+multiversion!(polar_kernel, polar_avx2, polar_chunk, (a: &[T], r: &mut [T], st: &mut [T]));
+multiversion!(det_kernel, det_avx2, det_chunk, (a: &[T], d: &mut [T]));
 
 /// SVD of every item: writes `U`, `s` and `Vᵀ` (as NumPy's `svd` returns them).
 /// `rotations` selects [`Decompose::svd_rotations`] over [`Decompose::svd`].
@@ -159,18 +261,7 @@ where
         a,
         nn,
         [("u", u, nn), ("s", s, N), ("vt", vt, nn)],
-        |_, a, [u, s, vt]| {
-            for_each_group::<T, N>(a, |i, count, m| {
-                let r = if rotations {
-                    m.svd_rotations()
-                } else {
-                    m.svd()
-                };
-                store_wide(&mut u[i * nn..], &r.u, count, false);
-                store_wide_vec(&mut s[i * N..], &r.s, count);
-                store_wide(&mut vt[i * nn..], &r.v, count, true);
-            })
-        },
+        |_, a, [u, s, vt]| svd_kernel::<T, N>(a, rotations, u, s, vt),
     )
 }
 
@@ -189,13 +280,7 @@ where
         a,
         nn,
         [("values", values, N), ("vectors", vectors, nn)],
-        |_, a, [w, v]| {
-            for_each_group::<T, N>(a, |i, count, m| {
-                let r = m.eigh();
-                store_wide_vec(&mut w[i * N..], &r.values, count);
-                store_wide(&mut v[i * nn..], &r.vectors, count, false);
-            })
-        },
+        |_, a, [w, v]| eigh_kernel::<T, N>(a, w, v),
     )
 }
 
@@ -213,13 +298,7 @@ where
         a,
         nn,
         [("rotation", rotation, nn), ("stretch", stretch, nn)],
-        |_, a, [r, s]| {
-            for_each_group::<T, N>(a, |i, count, m| {
-                let p = m.polar();
-                store_wide(&mut r[i * nn..], &p.rotation, count, false);
-                store_wide(&mut s[i * nn..], &p.stretch, count, false);
-            })
-        },
+        |_, a, [r, s]| polar_kernel::<T, N>(a, r, s),
     )
 }
 
@@ -229,12 +308,7 @@ where
     Mat<T::Wide, N>: Decompose<T::Wide, N>,
 {
     run_chunked(a, N * N, [("det", out, 1)], |_, a, [d]| {
-        for_each_group::<T, N>(a, |i, count, m| {
-            let det = m.det();
-            for l in 0..count {
-                d[i + l] = det.lane(l);
-            }
-        })
+        det_kernel::<T, N>(a, d)
     })
 }
 
@@ -329,11 +403,13 @@ fn pairs<'a, T: Real, R: Send>(
     let out: Result<Vec<R>, Error> = if count <= min_len {
         (0..count).map(run).collect()
     } else {
-        (0..count)
-            .into_par_iter()
-            .with_min_len(min_len)
-            .map(run)
-            .collect()
+        crate::threads::install(|| {
+            (0..count)
+                .into_par_iter()
+                .with_min_len(min_len)
+                .map(run)
+                .collect()
+        })
     };
     out.map_err(|_| {
         // Rayon reports some failing item; report the first one, deterministically.

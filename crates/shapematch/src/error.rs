@@ -50,6 +50,8 @@ pub enum Error {
         /// Item of the batch.
         item: usize,
     },
+    /// A thread count of zero was asked for.
+    InvalidThreadCount,
     /// A body given to the simulator is not valid.
     InvalidBody {
         /// What is wrong with it.
@@ -89,6 +91,7 @@ impl fmt::Display for Error {
             }
             Error::ZeroWeights { item } => write!(f, "weights of item {item} are all zero"),
             Error::InvalidBody { reason } => write!(f, "invalid body: {reason}"),
+            Error::InvalidThreadCount => write!(f, "the number of threads must be at least 1"),
         }
     }
 }

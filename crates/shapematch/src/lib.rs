@@ -24,6 +24,8 @@ mod error;
 pub mod lane;
 pub mod mat;
 pub mod sim;
+pub mod simd;
+pub mod threads;
 
 pub use align::{align, align_affine, AffineAlignment, AlignOptions, Alignment, Points};
 pub use decomp::{Decompose, Eigh, Polar, Svd};

@@ -5,6 +5,7 @@ mod common;
 
 use common::{adversarial, eps};
 use shapematch::lane::WideLane;
+use shapematch::simd::{force_simd_level, simd_level, SimdLevel};
 use shapematch::{batch, Decompose, Error, Mat, Real};
 
 fn lcg(seed: &mut u64) -> f64 {
@@ -72,8 +73,28 @@ fn lane_inputs<T: Real, const N: usize>(count: usize, seed: u64) -> Vec<T> {
     out
 }
 
-/// Every batched kernel, lane by lane, against the scalar reference.
+/// Tests that switch the instruction-set level take turns (the level is process-wide).
+static LEVEL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Every batched kernel, lane by lane, against the scalar reference, on the baseline build
+/// and on the AVX2 build (where the CPU has it).
 fn lanes_match_scalar<T: Real, const N: usize>()
+where
+    Mat<T, N>: Decompose<T, N>,
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+{
+    let _turn = LEVEL.lock().unwrap_or_else(|e| e.into_inner());
+    for level in [SimdLevel::Baseline, SimdLevel::Avx2] {
+        force_simd_level(Some(level));
+        if level == SimdLevel::Baseline {
+            assert_eq!(simd_level(), SimdLevel::Baseline);
+        }
+        lanes_match_scalar_now::<T, N>();
+    }
+    force_simd_level(None);
+}
+
+fn lanes_match_scalar_now<T: Real, const N: usize>()
 where
     Mat<T, N>: Decompose<T, N>,
     Mat<T::Wide, N>: Decompose<T::Wide, N>,
@@ -154,6 +175,26 @@ fn inverse_batch_names_first_singular_item() {
         .collect();
     batch::inv2(&c, &mut out).unwrap();
     assert_eq!(out[4 * 10..4 * 11], [0.5, 0.0, 0.0, 1.0 / 11.0]);
+}
+
+#[test]
+fn thread_count_is_settable() {
+    let before = shapematch::threads::num_threads();
+    assert!(before >= 1);
+    shapematch::threads::set_num_threads(1).unwrap();
+    assert_eq!(shapematch::threads::num_threads(), 1);
+    let a = random_batch(5000, 3, 9);
+    let (mut u, mut s, mut vt) = (vec![0.0; a.len()], vec![0.0; 15000], vec![0.0; a.len()]);
+    batch::svd::<f64, 3>(&a, false, &mut u, &mut s, &mut vt).unwrap();
+    let one_thread = s.clone();
+    shapematch::threads::set_num_threads(2).unwrap();
+    batch::svd::<f64, 3>(&a, false, &mut u, &mut s, &mut vt).unwrap();
+    assert_eq!(s, one_thread);
+    assert_eq!(
+        shapematch::threads::set_num_threads(0),
+        Err(Error::InvalidThreadCount)
+    );
+    shapematch::threads::set_num_threads(before).unwrap();
 }
 
 #[test]

@@ -167,6 +167,17 @@ fn seed_reflection_is_not_a_rotation() {
 }
 
 #[test]
+fn subnormal_columns_keep_singular_values_non_negative() {
+    // Found by hypothesis: a unit entry beside subnormal ones gave s₁ = −2.2e-313.
+    let t = -2.225_073_86e-313;
+    let a = Mat([[1.0f64, t, t], [t, t, t], [t, t, t]]);
+    for svd in [a.svd(), a.svd_rotations()] {
+        assert!(svd.s[0] >= 0.0 && svd.s[1] >= 0.0, "{:?}", svd.s);
+    }
+    assert!(a.svd().s.0.iter().all(|&x| x >= 0.0));
+}
+
+#[test]
 fn seed_near_diagonal_threshold() {
     // The seed treats |a10 - a01| < 1e-4 as "diagonal" and drops the off-diagonal entries.
     let a = Mat([[1.0f64, 5e-5], [0.0, 1.0]]);

@@ -57,7 +57,11 @@ pub fn svd3_rotations<T: Lane>(a: &Mat<T, 3>) -> Svd<T, 3> {
 
     let (u0, ok0) = normalize(c[0]);
     let u0 = V3::select(ok0, u0, V3::unit(0));
+    // A column too small to have a direction (subnormal) got an arbitrary unit vector; turn it
+    // so that its singular value is not negative (s₀, s₁ ≥ 0 in both conventions).
+    let u0 = u0 * u0.dot(c[0]).sign_or_one();
     let u1 = complete_second(u0, c[1]);
+    let u1 = u1 * u1.dot(c[1]).sign_or_one();
     let u2 = u0.cross(u1);
     let s0 = u0.dot(c[0]);
     // Clamp rounding-level disorder so the values are sorted exactly.

@@ -430,11 +430,14 @@ where
             chunks.push(head);
             rest = tail;
         }
-        self.clusters
-            .par_iter_mut()
-            .zip(chunks.into_par_iter())
-            .with_min_len(16)
-            .for_each(|(c, out)| c.goals(x, out, h, update_state));
+        let clusters = &mut self.clusters;
+        crate::threads::install(|| {
+            clusters
+                .par_iter_mut()
+                .zip(chunks.into_par_iter())
+                .with_min_len(16)
+                .for_each(|(c, out)| c.goals(x, out, h, update_state))
+        });
     }
 
     /// The mean goal of each particle over its clusters (after [`Self::compute_goals`]).
@@ -453,21 +456,23 @@ where
         self.compute_goals(h, true);
         let gravity = Vector(self.params.gravity);
         let n = self.x.len();
-        let new: Vec<(Vector<f64, D>, Vector<f64, D>)> = (0..n)
-            .into_par_iter()
-            .with_min_len(1024)
-            .map(|i| {
-                if self.pinned[i] {
-                    return (self.x[i], Vector::zero());
-                }
-                let g = self.goal_of(i);
-                let f = self.force[i] - self.v[i] * self.drag[i];
-                let v = self.v[i]
-                    + (g - self.x[i]) * (self.alpha[i] / h)
-                    + (gravity + f / self.m[i]) * h;
-                (self.x[i] + v * h, v)
-            })
-            .collect();
+        let new: Vec<(Vector<f64, D>, Vector<f64, D>)> = crate::threads::install(|| {
+            (0..n)
+                .into_par_iter()
+                .with_min_len(1024)
+                .map(|i| {
+                    if self.pinned[i] {
+                        return (self.x[i], Vector::zero());
+                    }
+                    let g = self.goal_of(i);
+                    let f = self.force[i] - self.v[i] * self.drag[i];
+                    let v = self.v[i]
+                        + (g - self.x[i]) * (self.alpha[i] / h)
+                        + (gravity + f / self.m[i]) * h;
+                    (self.x[i] + v * h, v)
+                })
+                .collect()
+        });
         for (i, (x, v)) in new.into_iter().enumerate() {
             self.x[i] = x;
             self.v[i] = v;
