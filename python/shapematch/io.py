@@ -140,8 +140,9 @@ def _read_text(p: Path, frame: int, all_frames: bool, select: str | None):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
-        sep = "," if "," in line else None  # type: ignore[assignment]
-        fields = [f for f in line.replace(",", " ").split()] if sep else line.split()
+        if not rows:
+            sep = "," if "," in line else " "
+        fields = line.replace(",", " ").split()
         try:
             nums = [float(f) for f in fields]
         except ValueError:
@@ -163,7 +164,7 @@ def _read_text(p: Path, frame: int, all_frames: bool, select: str | None):
     pts = np.array(values, dtype=np.float64).reshape(-1, ncols or 2)
     if all_frames:
         pts = pts[None]
-    return pts, _TextContext(lines, rows, sep or " ", ncols)
+    return pts, _TextContext(lines, rows, sep, ncols)
 
 
 def _read_npy(p: Path, frame: int, all_frames: bool, select: str | None):

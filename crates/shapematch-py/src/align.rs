@@ -7,7 +7,7 @@ use numpy::{Element, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use shapematch::batch::{self, PointBatch};
-use shapematch::{AlignOptions, Error, Real};
+use shapematch::{AffineAlignment, AlignOptions, Alignment, Error, Real};
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(align, m)?)?;
@@ -128,32 +128,10 @@ fn align_typed<'py, T: Real + Element>(
     let (b, d) = (&inp.batch, inp.d);
     let fits = py
         .detach(|| match d {
-            2 => batch::align::<T, 2>(inp.source, inp.target, inp.weights, opts).map(|v| {
-                let mut out = Outputs::new(v.len(), 2);
-                v.iter().for_each(|f| {
-                    out.push(
-                        &f.rotation.0.concat(),
-                        &f.translation.0,
-                        f.scale,
-                        f.rmsd,
-                        f.rank,
-                    )
-                });
-                out
-            }),
-            _ => batch::align::<T, 3>(inp.source, inp.target, inp.weights, opts).map(|v| {
-                let mut out = Outputs::new(v.len(), 3);
-                v.iter().for_each(|f| {
-                    out.push(
-                        &f.rotation.0.concat(),
-                        &f.translation.0,
-                        f.scale,
-                        f.rmsd,
-                        f.rank,
-                    )
-                });
-                out
-            }),
+            2 => batch::align::<T, 2>(inp.source, inp.target, inp.weights, opts)
+                .map(|v| rigid_columns(&v)),
+            _ => batch::align::<T, 3>(inp.source, inp.target, inp.weights, opts)
+                .map(|v| rigid_columns(&v)),
         })
         .map_err(value_error)?;
     let rank: Vec<i64> = fits.rank;
@@ -169,7 +147,7 @@ fn align_typed<'py, T: Real + Element>(
     )
 }
 
-/// Column-wise results of a batch of fits.
+/// Column-wise results of a batch of fits (`scale` stays empty for affine fits).
 struct Outputs<T> {
     linear: Vec<T>,
     translation: Vec<T>,
@@ -188,13 +166,41 @@ impl<T: Copy> Outputs<T> {
             rank: Vec::with_capacity(b),
         }
     }
-    fn push(&mut self, linear: &[T], translation: &[T], scale: T, rmsd: T, rank: u32) {
+    fn push(&mut self, linear: &[T], translation: &[T], scale: Option<T>, rmsd: T, rank: u32) {
         self.linear.extend_from_slice(linear);
         self.translation.extend_from_slice(translation);
-        self.scale.push(scale);
+        self.scale.extend(scale);
         self.rmsd.push(rmsd);
         self.rank.push(i64::from(rank));
     }
+}
+
+fn rigid_columns<T: Copy, const D: usize>(fits: &[Alignment<T, D>]) -> Outputs<T> {
+    let mut out = Outputs::new(fits.len(), D);
+    for f in fits {
+        out.push(
+            f.rotation.0.as_flattened(),
+            &f.translation.0,
+            Some(f.scale),
+            f.rmsd,
+            f.rank,
+        );
+    }
+    out
+}
+
+fn affine_columns<T: Copy, const D: usize>(fits: &[AffineAlignment<T, D>]) -> Outputs<T> {
+    let mut out = Outputs::new(fits.len(), D);
+    for f in fits {
+        out.push(
+            f.linear.0.as_flattened(),
+            &f.translation.0,
+            None,
+            f.rmsd,
+            f.rank,
+        );
+    }
+    out
 }
 
 /// Dispatch on the dtype of `source` (the Python layer makes all inputs share it).
@@ -285,32 +291,10 @@ fn affine_typed<'py, T: Real + Element>(
     let (b, d) = (&inp.batch, inp.d);
     let fits = py
         .detach(|| match d {
-            2 => batch::align_affine::<T, 2>(inp.source, inp.target, inp.weights).map(|v| {
-                let mut out = Outputs::new(v.len(), 2);
-                v.iter().for_each(|f| {
-                    out.push(
-                        &f.linear.0.concat(),
-                        &f.translation.0,
-                        f.rmsd,
-                        f.rmsd,
-                        f.rank,
-                    )
-                });
-                out
-            }),
-            _ => batch::align_affine::<T, 3>(inp.source, inp.target, inp.weights).map(|v| {
-                let mut out = Outputs::new(v.len(), 3);
-                v.iter().for_each(|f| {
-                    out.push(
-                        &f.linear.0.concat(),
-                        &f.translation.0,
-                        f.rmsd,
-                        f.rmsd,
-                        f.rank,
-                    )
-                });
-                out
-            }),
+            2 => batch::align_affine::<T, 2>(inp.source, inp.target, inp.weights)
+                .map(|v| affine_columns(&v)),
+            _ => batch::align_affine::<T, 3>(inp.source, inp.target, inp.weights)
+                .map(|v| affine_columns(&v)),
         })
         .map_err(value_error)?;
     tuple_any(
