@@ -85,6 +85,12 @@ pub trait Lane:
 pub trait Real: Lane<Mask = bool> + PartialOrd + Debug + Default + 'static {
     /// The lane-parallel type the batched kernels use for this scalar.
     type Wide: WideLane<Scalar = Self>;
+    /// The unsigned integer of the same width, for all-ones/all-zeros lane masks.
+    type Bits: MaskBits;
+    /// The bit pattern.
+    fn to_bits(self) -> Self::Bits;
+    /// The value with this bit pattern.
+    fn from_bits(b: Self::Bits) -> Self;
     /// The value as an `f64` (exact).
     fn to_f64(self) -> f64;
 }
@@ -101,6 +107,34 @@ pub trait WideLane: Lane {
     fn lane(&self, l: usize) -> Self::Scalar;
 }
 
+/// An unsigned integer used as a lane mask: all ones (true) or all zeros (false), so that a
+/// select is three bit operations, as in SIMD registers.
+pub trait MaskBits:
+    Copy
+    + Send
+    + Sync
+    + Debug
+    + PartialEq
+    + BitAnd<Output = Self>
+    + BitOr<Output = Self>
+    + Not<Output = Self>
+{
+    /// All bits set.
+    const ALL: Self;
+    /// No bit set.
+    const NONE: Self;
+}
+
+impl MaskBits for u32 {
+    const ALL: u32 = u32::MAX;
+    const NONE: u32 = 0;
+}
+
+impl MaskBits for u64 {
+    const ALL: u64 = u64::MAX;
+    const NONE: u64 = 0;
+}
+
 /// `L` scalars processed in lock-step. Every operation is a plain loop over the lanes, which
 /// the compiler turns into SIMD instructions; the point is that the batched kernels run the
 /// very code of the scalar reference, instantiated with this type.
@@ -108,22 +142,22 @@ pub trait WideLane: Lane {
 #[repr(C, align(32))]
 pub struct Wide<T, const L: usize>(pub [T; L]);
 
-/// The per-lane mask of [`Wide`].
+/// The per-lane mask of [`Wide`]: each lane all ones (true) or all zeros (false).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct WideMask<const L: usize>(pub [bool; L]);
+pub struct WideMask<B, const L: usize>(pub [B; L]);
 
-impl<const L: usize> Mask for WideMask<L> {
+impl<B: MaskBits, const L: usize> Mask for WideMask<B, L> {
     #[inline(always)]
     fn all(self) -> bool {
-        self.0.iter().all(|&b| b)
+        self.0.iter().all(|&b| b == B::ALL)
     }
     #[inline(always)]
     fn any(self) -> bool {
-        self.0.iter().any(|&b| b)
+        self.0.contains(&B::ALL)
     }
 }
 
-impl<const L: usize> BitAnd for WideMask<L> {
+impl<B: MaskBits, const L: usize> BitAnd for WideMask<B, L> {
     type Output = Self;
     #[inline(always)]
     fn bitand(self, o: Self) -> Self {
@@ -131,7 +165,7 @@ impl<const L: usize> BitAnd for WideMask<L> {
     }
 }
 
-impl<const L: usize> BitOr for WideMask<L> {
+impl<B: MaskBits, const L: usize> BitOr for WideMask<B, L> {
     type Output = Self;
     #[inline(always)]
     fn bitor(self, o: Self) -> Self {
@@ -139,11 +173,20 @@ impl<const L: usize> BitOr for WideMask<L> {
     }
 }
 
-impl<const L: usize> Not for WideMask<L> {
+impl<B: MaskBits, const L: usize> Not for WideMask<B, L> {
     type Output = Self;
     #[inline(always)]
     fn not(self) -> Self {
         WideMask(self.0.map(|b| !b))
+    }
+}
+
+#[inline(always)]
+fn mask_of<B: MaskBits>(b: bool) -> B {
+    if b {
+        B::ALL
+    } else {
+        B::NONE
     }
 }
 
@@ -185,7 +228,7 @@ impl<T: Real, const L: usize> Neg for Wide<T, L> {
 }
 
 impl<T: Real, const L: usize> Lane for Wide<T, L> {
-    type Mask = WideMask<L>;
+    type Mask = WideMask<T::Bits, L>;
     #[inline(always)]
     fn splat(x: f64) -> Self {
         Wide([T::splat(x); L])
@@ -219,20 +262,23 @@ impl<T: Real, const L: usize> Lane for Wide<T, L> {
         Wide(core::array::from_fn(|i| self.0[i].max(o.0[i])))
     }
     #[inline(always)]
-    fn lt(self, o: Self) -> WideMask<L> {
-        WideMask(core::array::from_fn(|i| self.0[i].lt(o.0[i])))
+    fn lt(self, o: Self) -> Self::Mask {
+        WideMask(core::array::from_fn(|i| mask_of(self.0[i].lt(o.0[i]))))
     }
     #[inline(always)]
-    fn le(self, o: Self) -> WideMask<L> {
-        WideMask(core::array::from_fn(|i| self.0[i].le(o.0[i])))
+    fn le(self, o: Self) -> Self::Mask {
+        WideMask(core::array::from_fn(|i| mask_of(self.0[i].le(o.0[i]))))
     }
     #[inline(always)]
-    fn is_finite(self) -> WideMask<L> {
-        WideMask(self.0.map(T::is_finite))
+    fn is_finite(self) -> Self::Mask {
+        WideMask(self.0.map(|x| mask_of(x.is_finite())))
     }
     #[inline(always)]
-    fn select(m: WideMask<L>, a: Self, b: Self) -> Self {
-        Wide(core::array::from_fn(|i| T::select(m.0[i], a.0[i], b.0[i])))
+    fn select(m: Self::Mask, a: Self, b: Self) -> Self {
+        // Bitwise blend, branch-free like a SIMD register select.
+        Wide(core::array::from_fn(|i| {
+            T::from_bits((a.0[i].to_bits() & m.0[i]) | (b.0[i].to_bits() & !m.0[i]))
+        }))
     }
 }
 
@@ -250,7 +296,7 @@ impl<T: Real, const L: usize> WideLane for Wide<T, L> {
 }
 
 macro_rules! impl_scalar_lane {
-    ($t:ty, $lanes:literal) => {
+    ($t:ty, $bits:ty, $lanes:literal) => {
         impl Lane for $t {
             type Mask = bool;
             #[inline(always)]
@@ -319,6 +365,15 @@ macro_rules! impl_scalar_lane {
 
         impl Real for $t {
             type Wide = Wide<$t, $lanes>;
+            type Bits = $bits;
+            #[inline(always)]
+            fn to_bits(self) -> $bits {
+                <$t>::to_bits(self)
+            }
+            #[inline(always)]
+            fn from_bits(b: $bits) -> Self {
+                <$t>::from_bits(b)
+            }
             #[inline(always)]
             fn to_f64(self) -> f64 {
                 self as f64
@@ -327,5 +382,5 @@ macro_rules! impl_scalar_lane {
     };
 }
 
-impl_scalar_lane!(f32, 8);
-impl_scalar_lane!(f64, 4);
+impl_scalar_lane!(f32, u32, 8);
+impl_scalar_lane!(f64, u64, 4);

@@ -431,11 +431,18 @@ where
             rest = tail;
         }
         let clusters = &mut self.clusters;
+        if clusters.len() <= PARALLEL_CLUSTERS {
+            // Small worlds: a hand-off to the pool costs more than the work.
+            for (c, out) in clusters.iter_mut().zip(chunks) {
+                c.goals(x, out, h, update_state);
+            }
+            return;
+        }
         crate::threads::install(|| {
             clusters
                 .par_iter_mut()
                 .zip(chunks.into_par_iter())
-                .with_min_len(16)
+                .with_min_len(PARALLEL_CLUSTERS / 2)
                 .for_each(|(c, out)| c.goals(x, out, h, update_state))
         });
     }
@@ -456,23 +463,27 @@ where
         self.compute_goals(h, true);
         let gravity = Vector(self.params.gravity);
         let n = self.x.len();
-        let new: Vec<(Vector<f64, D>, Vector<f64, D>)> = crate::threads::install(|| {
-            (0..n)
-                .into_par_iter()
-                .with_min_len(1024)
-                .map(|i| {
-                    if self.pinned[i] {
-                        return (self.x[i], Vector::zero());
-                    }
-                    let g = self.goal_of(i);
-                    let f = self.force[i] - self.v[i] * self.drag[i];
-                    let v = self.v[i]
-                        + (g - self.x[i]) * (self.alpha[i] / h)
-                        + (gravity + f / self.m[i]) * h;
-                    (self.x[i] + v * h, v)
-                })
-                .collect()
-        });
+        let update = |i: usize| {
+            if self.pinned[i] {
+                return (self.x[i], Vector::zero());
+            }
+            let g = self.goal_of(i);
+            let f = self.force[i] - self.v[i] * self.drag[i];
+            let v =
+                self.v[i] + (g - self.x[i]) * (self.alpha[i] / h) + (gravity + f / self.m[i]) * h;
+            (self.x[i] + v * h, v)
+        };
+        let new: Vec<(Vector<f64, D>, Vector<f64, D>)> = if n <= PARALLEL_PARTICLES {
+            (0..n).map(update).collect()
+        } else {
+            crate::threads::install(|| {
+                (0..n)
+                    .into_par_iter()
+                    .with_min_len(PARALLEL_PARTICLES / 2)
+                    .map(update)
+                    .collect()
+            })
+        };
         for (i, (x, v)) in new.into_iter().enumerate() {
             self.x[i] = x;
             self.v[i] = v;
@@ -654,6 +665,10 @@ fn cross3<const D: usize>(x: Vector<f64, D>, v: Vector<f64, D>) -> [f64; 3] {
         a[0] * b[1] - a[1] * b[0],
     ]
 }
+
+/// Below these sizes a step runs on the calling thread.
+const PARALLEL_CLUSTERS: usize = 32;
+const PARALLEL_PARTICLES: usize = 2048;
 
 /// Overlapping grid clusters as in the paper: for every occupied cell of a grid of spacing
 /// `cell`, the particles of the 2×2(×2) block of cells starting there. Clusters with fewer
