@@ -105,6 +105,25 @@ fn inputs<'a, T: Element>(
     })
 }
 
+/// Read-only borrows of the three inputs (the dtype was checked by the dispatch).
+type Borrowed<'py, T> = (
+    PyReadonlyArrayDyn<'py, T>,
+    PyReadonlyArrayDyn<'py, T>,
+    Option<PyReadonlyArrayDyn<'py, T>>,
+);
+
+fn readonly<'py, T: Element>(
+    s: &Bound<'py, PyAny>,
+    t: &Bound<'py, PyAny>,
+    w: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Borrowed<'py, T>> {
+    Ok((
+        s.extract()?,
+        t.extract()?,
+        w.map(|w| w.extract()).transpose()?,
+    ))
+}
+
 /// `batch + tail` as a shape.
 fn dims(batch: &[usize], tail: &[usize]) -> Vec<usize> {
     batch.iter().chain(tail).copied().collect()
@@ -117,13 +136,7 @@ fn align_typed<'py, T: Real + Element>(
     w: Option<&Bound<'py, PyAny>>,
     opts: AlignOptions,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let (s, t) = (
-        s.extract::<PyReadonlyArrayDyn<'_, T>>()?,
-        t.extract::<PyReadonlyArrayDyn<'_, T>>()?,
-    );
-    let w = w
-        .map(|w| w.extract::<PyReadonlyArrayDyn<'_, T>>())
-        .transpose()?;
+    let (s, t, w) = readonly::<T>(s, t, w)?;
     let inp = inputs(&s, &t, w.as_ref())?;
     let (b, d) = (&inp.batch, inp.d);
     let fits = py
@@ -244,13 +257,7 @@ fn rmsd_typed<'py, T: Real + Element>(
     w: Option<&Bound<'py, PyAny>>,
     superpose: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let (s, t) = (
-        s.extract::<PyReadonlyArrayDyn<'_, T>>()?,
-        t.extract::<PyReadonlyArrayDyn<'_, T>>()?,
-    );
-    let w = w
-        .map(|w| w.extract::<PyReadonlyArrayDyn<'_, T>>())
-        .transpose()?;
+    let (s, t, w) = readonly::<T>(s, t, w)?;
     let inp = inputs(&s, &t, w.as_ref())?;
     let out = py
         .detach(|| match inp.d {
@@ -280,13 +287,7 @@ fn affine_typed<'py, T: Real + Element>(
     t: &Bound<'py, PyAny>,
     w: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let (s, t) = (
-        s.extract::<PyReadonlyArrayDyn<'_, T>>()?,
-        t.extract::<PyReadonlyArrayDyn<'_, T>>()?,
-    );
-    let w = w
-        .map(|w| w.extract::<PyReadonlyArrayDyn<'_, T>>())
-        .transpose()?;
+    let (s, t, w) = readonly::<T>(s, t, w)?;
     let inp = inputs(&s, &t, w.as_ref())?;
     let (b, d) = (&inp.batch, inp.d);
     let fits = py

@@ -58,6 +58,24 @@ fn to_array<'py, const D: usize>(
     flat.into_pyarray(py).reshape(vec![v.len(), D])
 }
 
+/// Copy an `(n, d)` array over `dst`, which must have `n` rows.
+fn overwrite<const D: usize>(
+    dst: &mut [Vector<f64, D>],
+    src: &PyReadonlyArrayDyn<'_, f64>,
+    what: &str,
+) -> PyResult<()> {
+    let r = rows::<D>(src, what)?;
+    if r.len() != dst.len() {
+        return Err(PyValueError::new_err(format!(
+            "expected {} {what}, got {}",
+            dst.len(),
+            r.len()
+        )));
+    }
+    dst.iter_mut().zip(r).for_each(|(p, q)| *p = Vector(q));
+    Ok(())
+}
+
 fn fixed<const D: usize>(v: Option<Vec<f64>>, what: &str) -> PyResult<Option<[f64; D]>> {
     match v {
         None => Ok(None),
@@ -254,26 +272,12 @@ impl World {
 
     /// Overwrite all positions with an `(n, d)` array.
     fn set_positions(&mut self, x: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
-        with_world!(self, w, D => {
-            let r = rows::<D>(&x, "positions")?;
-            if r.len() != w.len() {
-                return Err(PyValueError::new_err(format!("expected {} positions, got {}", w.len(), r.len())));
-            }
-            w.positions_mut().iter_mut().zip(r).for_each(|(p, q)| *p = Vector(q));
-            Ok(())
-        })
+        with_world!(self, w, D => overwrite::<D>(w.positions_mut(), &x, "positions"))
     }
 
     /// Overwrite all velocities with an `(n, d)` array.
     fn set_velocities(&mut self, v: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
-        with_world!(self, w, D => {
-            let r = rows::<D>(&v, "velocities")?;
-            if r.len() != w.len() {
-                return Err(PyValueError::new_err(format!("expected {} velocities, got {}", w.len(), r.len())));
-            }
-            w.velocities_mut().iter_mut().zip(r).for_each(|(p, q)| *p = Vector(q));
-            Ok(())
-        })
+        with_world!(self, w, D => overwrite::<D>(w.velocities_mut(), &v, "velocities"))
     }
 
     /// Pin or release particles.
