@@ -115,3 +115,22 @@ def test_momentum_from_python():
     m = w.metrics(0.01)
     np.testing.assert_allclose(m["linear_momentum"], p0, atol=1e-10 * 60)
     np.testing.assert_allclose(m["angular_momentum"], l0, atol=1e-10 * 60)
+
+
+def test_deterministic_whatever_the_thread_count():
+    import shapematch as sm
+
+    def run(threads):
+        sm.set_num_threads(threads)
+        w = World(3, gravity=(0.0, -9.81, 0.0), ground=0.0, contact_radius=0.03)
+        for k in range(40):  # enough clusters and particles to take the parallel path
+            box = Body.from_box((0, 0, 0), (0.3, 0.3, 0.3), 0.1, mode="quadratic", stiffness=0.5)
+            w.add(box.with_grid_clusters(0.15).moved((0.32 * (k % 8), 0.2 + 0.32 * (k // 8), 0.0)))
+        w.step(1 / 120, n=30)
+        return w.positions
+
+    before = sm.num_threads()
+    try:
+        np.testing.assert_array_equal(run(1), run(2))
+    finally:
+        sm.set_num_threads(before)
