@@ -81,11 +81,16 @@ def _result_dtype(*arrays: Any) -> np.dtype:
     return np.dtype(np.float32) if f32 else np.dtype(np.float64)
 
 
-def _align_block(block, other, batched_source, scale, reflection, stacked):
+def _operands(block, other, batched_source, stacked):
+    """(source, target) of one chunk: split a stacked pair, or put the in-memory operand on
+    its side."""
     if stacked:
-        src, tgt = block[:, 0], block[:, 1]
-    else:
-        src, tgt = (block, other) if batched_source else (other, block)
+        return block[:, 0], block[:, 1]
+    return (block, other) if batched_source else (other, block)
+
+
+def _align_block(block, other, batched_source, scale, reflection, stacked):
+    src, tgt = _operands(block, other, batched_source, stacked)
     fit = sm.align(src, tgt, scale=scale, reflection=reflection)
     b, d = fit.rotation.shape[0], fit.rotation.shape[-1]
     return np.concatenate(
@@ -137,10 +142,7 @@ def align(
 
 
 def _rmsd_block(block, other, batched_source, superpose, stacked):
-    if stacked:
-        src, tgt = block[:, 0], block[:, 1]
-    else:
-        src, tgt = (block, other) if batched_source else (other, block)
+    src, tgt = _operands(block, other, batched_source, stacked)
     return sm.rmsd(src, tgt, superpose=superpose)
 
 
