@@ -42,6 +42,7 @@ test-slow: build
 bench: build
 	$(PY) benchmarks/bench_svd.py
 	$(PY) benchmarks/bench_align.py
+	$(PY) benchmarks/bench_memory.py
 
 # An abi3 wheel and an sdist in dist/, then the wheel installed into a fresh venv with
 # no build tools and imported from outside the source tree.
