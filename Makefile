@@ -43,6 +43,7 @@ bench: build
 	$(PY) benchmarks/bench_svd.py
 	$(PY) benchmarks/bench_align.py
 	$(PY) benchmarks/bench_memory.py
+	cd benchmarks && ../$(PY) bench_peers.py
 
 # An abi3 wheel and an sdist in dist/, then the wheel installed into a fresh venv with
 # no build tools and imported from outside the source tree.
