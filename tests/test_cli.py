@@ -272,3 +272,10 @@ def test_simulate_errors(tmp_path):
     fail("simulate", "--out", tmp_path / "missing" / "x.gif", pattern="does not exist")
     p = run("simulate", "nosuchscene", ok=False)
     assert p.returncode == 2 and "Traceback" not in p.stderr
+
+
+def test_scene_names_match_the_scenes():
+    from shapematch.cli import SCENE_NAMES
+    from shapematch.scenes import SCENES
+
+    assert tuple(SCENES) == SCENE_NAMES

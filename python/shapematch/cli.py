@@ -19,6 +19,9 @@ import shapematch as sm
 from shapematch.io import PointFile, PointFileError, atomic_write, read_points, write_points
 
 _FAIL = 2
+#: The bundled scenes of `simulate` (shapematch.scenes.SCENES, named here so that the
+#: command line does not import the simulator until a scene runs).
+SCENE_NAMES = ("lion-unicorn", "cubes", "plastic", "inverted")
 
 
 class _Failure(click.ClickException):
@@ -335,7 +338,7 @@ def _write_rmsd(values, labels, output, plot, reference) -> None:
     "scene",
     required=False,
     default="lion-unicorn",
-    type=click.Choice(["lion-unicorn", "cubes", "plastic", "inverted"]),
+    type=click.Choice(list(SCENE_NAMES)),
 )
 @click.option("--steps", type=click.IntRange(min=1), help="Number of steps (default: the scene's).")
 @click.option(

@@ -4,7 +4,7 @@
 use shapematch::sim::{
     grid_clusters, BodyDesc, Mode, Plasticity, RotationMethod, World, WorldParams,
 };
-use shapematch::{Decompose, Mat, Vector};
+use shapematch::{Decompose, Mat, Points, Vector};
 
 fn lcg(seed: &mut u64) -> f64 {
     *seed = seed
@@ -29,6 +29,16 @@ fn block2(n: usize, m: usize) -> Vec<[f64; 2]> {
     (0..n)
         .flat_map(|i| (0..m).map(move |j| [i as f64 * 0.1, j as f64 * 0.1]))
         .collect()
+}
+
+/// The best rigid fit of the rest shape onto the current positions.
+fn fit_to_rest(rest: &[[f64; 3]], x: &[Vector<f64, 3>]) -> shapematch::Alignment<f64, 3> {
+    let current: Vec<f64> = x.iter().flat_map(|v| v.0).collect();
+    let rest = Points {
+        coords: rest.as_flattened(),
+        weights: None,
+    };
+    shapematch::align::<f64, 3>(rest, &current, Default::default()).unwrap()
 }
 
 const MODES: [Mode; 3] = [
@@ -131,15 +141,7 @@ fn alpha_one_rigid_reaches_goal_in_one_step() {
         assert!((*x - *g).norm() < 1e-14);
     }
     // The goal is a rigid copy of the rest shape.
-    let fit = shapematch::align::<f64, 3>(
-        shapematch::Points {
-            coords: &rest.concat(),
-            weights: None,
-        },
-        &w.positions().iter().flat_map(|v| v.0).collect::<Vec<_>>(),
-        Default::default(),
-    )
-    .unwrap();
+    let fit = fit_to_rest(&rest, w.positions());
     assert!(fit.rmsd < 1e-13);
 }
 
@@ -207,15 +209,7 @@ fn inverted_bodies_recover() {
                 *v = *v * 0.98; // damping, so that it settles
             }
         }
-        let fit = shapematch::align::<f64, 3>(
-            shapematch::Points {
-                coords: &rest.concat(),
-                weights: None,
-            },
-            &w.positions().iter().flat_map(|v| v.0).collect::<Vec<_>>(),
-            Default::default(),
-        )
-        .unwrap();
+        let fit = fit_to_rest(&rest, w.positions());
         assert!(
             fit.rmsd < 1e-3,
             "{mode:?}: rmsd to the rest shape {}",
@@ -238,16 +232,7 @@ fn inverted_bodies_recover() {
             *v = *v * 0.98;
         }
     }
-    let x: Vec<f64> = w.positions().iter().flat_map(|v| v.0).collect();
-    let fit = shapematch::align::<f64, 3>(
-        shapematch::Points {
-            coords: &rest.concat(),
-            weights: None,
-        },
-        &x,
-        Default::default(),
-    )
-    .unwrap();
+    let fit = fit_to_rest(&rest, w.positions());
     assert!(fit.rmsd < 1e-3, "flattened: {}", fit.rmsd);
 }
 
