@@ -245,21 +245,25 @@ def test_threads_and_simd_controls():
     np.testing.assert_array_equal(sm.svd(a).S, one)
     with pytest.raises(ValueError, match="at least 1"):
         sm.set_num_threads(0)
-    assert sm.simd_level() in ("avx2", "baseline")
+    assert sm.simd_level() in ("avx512", "avx2", "baseline")
 
 
-def test_baseline_fallback_gives_identical_results():
+@pytest.mark.parametrize("level", ["baseline", "avx2"])
+def test_lower_simd_levels_give_identical_results(level):
     import subprocess
     import sys
 
     code = (
         "import numpy as np, shapematch as sm;"
         "a = np.random.default_rng(3).standard_normal((5000, 3, 3)).astype(np.float32);"
-        "print(sm.simd_level(), sm.svd(a).S.tobytes().hex()[:4000])"
+        "r = sm.svd(a); p = sm.polar(a.astype(np.float64));"
+        "print(sm.simd_level(), (r.S.tobytes() + r.U.tobytes() + p.rotation.tobytes()).hex())"
     )
-    env = {**__import__("os").environ, "SHAPEMATCH_SIMD": "baseline", "SHAPEMATCH_NUM_THREADS": "1"}
+    env = {**__import__("os").environ, "SHAPEMATCH_SIMD": level, "SHAPEMATCH_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
-    level, digest = out.stdout.split()
-    assert level == "baseline"
+    got_level, digest = out.stdout.split()
+    # The level is capped, never raised: a CPU without AVX2 runs the baseline either way.
+    assert got_level == level or (got_level == "baseline" and sm.simd_level() == "baseline")
     a = np.random.default_rng(3).standard_normal((5000, 3, 3)).astype(np.float32)
-    assert sm.svd(a).S.tobytes().hex()[:4000] == digest
+    r, p = sm.svd(a), sm.polar(a.astype(np.float64))
+    assert (r.S.tobytes() + r.U.tobytes() + p.rotation.tobytes()).hex() == digest

@@ -23,10 +23,11 @@ fn set_num_threads(n: usize) -> PyResult<()> {
         .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))
 }
 
-/// The instruction set the batched kernels use: "avx2" or "baseline".
+/// The instruction set the batched kernels use: "avx512", "avx2" or "baseline".
 #[pyfunction]
 fn simd_level() -> &'static str {
     match shapematch::simd::simd_level() {
+        shapematch::simd::SimdLevel::Avx512 => "avx512",
         shapematch::simd::SimdLevel::Avx2 => "avx2",
         shapematch::simd::SimdLevel::Baseline => "baseline",
     }

@@ -5,7 +5,8 @@
 //! a batch costs exactly its inputs and outputs: no allocation per item, no scratch beyond
 //! the per-thread job list. Small batches run on the calling thread.
 //!
-//! Within a job, items are taken `LANES` at a time (8 for f32, 4 for f64) into one
+//! Within a job, items are taken `LANES` at a time ([`Real::Wide`]: 16 f32 or 8 f64, two AVX2
+//! registers; [`Real::Wide512`]: twice that, two AVX-512 registers) into one
 //! structure-of-arrays [`crate::lane::Wide`] matrix and decomposed by the same generic code as
 //! the scalar reference, so every lane reproduces the scalar result.
 
@@ -29,7 +30,7 @@ fn run_chunked<T: Real, const K: usize>(
     outputs: [(&str, &mut [T], usize); K],
     f: impl Fn(usize, &[T], [&mut [T]; K]) + Sync,
 ) -> Result<(), Error> {
-    if input.len() % item_len != 0 {
+    if !input.len().is_multiple_of(item_len) {
         return Err(Error::PartialItem {
             len: input.len(),
             item_len,
@@ -94,72 +95,103 @@ fn store<T: Real, const N: usize>(out: &mut [T], m: &Mat<T, N>) {
 /// `count ≤ LANES` row-major items as one lane-parallel matrix; missing lanes get the
 /// identity, which every decomposition handles in the fewest iterations.
 #[inline(always)]
-fn load_wide<T: Real, const N: usize>(a: &[T], count: usize) -> Mat<T::Wide, N> {
-    Mat(core::array::from_fn(|i| {
-        core::array::from_fn(|j| {
-            T::Wide::from_fn(|l| match l < count {
-                true => a[l * N * N + i * N + j],
-                false => T::splat(if i == j { 1.0 } else { 0.0 }),
-            })
-        })
-    }))
+fn load_wide<W: WideLane, const N: usize>(a: &[W::Scalar], count: usize) -> Mat<W, N> {
+    let lanes = W::LANES;
+    // Plain loops rather than `array::from_fn`, which is compiled out of line (without the
+    // kernel's `target_feature`) at this size.
+    let mut m = Mat::<W, N>::identity();
+    if count == lanes {
+        // A full group: with the slice cut to its exact length every index is provably in
+        // bounds, so the loads compile without checks or branches.
+        let a = &a[..lanes * N * N];
+        for l in 0..lanes {
+            for i in 0..N {
+                for j in 0..N {
+                    m.0[i][j].set_lane(l, a[l * N * N + i * N + j]);
+                }
+            }
+        }
+        return m;
+    }
+    for (l, item) in a[..count * N * N].chunks_exact(N * N).enumerate() {
+        for i in 0..N {
+            for j in 0..N {
+                m.0[i][j].set_lane(l, item[i * N + j]);
+            }
+        }
+    }
+    m
 }
 
 /// The first `count` lanes of `m`, item after item, row-major; `transpose` writes `mᵀ`.
+///
+/// A loop over the lanes that the compiler keeps rolled: fully unrolled, the stores of one
+/// item's consecutive entries seed the vectoriser, which then pairs up entries of one item
+/// instead of lanes and turns the decomposition before it into scalar code.
 #[inline(always)]
-fn store_wide<T: Real, const N: usize>(
-    out: &mut [T],
-    m: &Mat<T::Wide, N>,
+fn store_wide<W: WideLane, const N: usize>(
+    out: &mut [W::Scalar],
+    m: &Mat<W, N>,
     count: usize,
     transpose: bool,
 ) {
-    for l in 0..count {
+    let m = if transpose { m.transpose() } else { *m };
+    let count = count.min(W::LANES);
+    for (l, item) in out[..count * N * N].chunks_exact_mut(N * N).enumerate() {
         for i in 0..N {
             for j in 0..N {
-                let x = if transpose { m.0[j][i] } else { m.0[i][j] };
-                out[l * N * N + i * N + j] = x.lane(l);
+                item[i * N + j] = m.0[i][j].lane(l);
             }
         }
     }
 }
 
+/// The first `count` lanes of `v`, item after item (see [`store_wide`]).
 #[inline(always)]
-fn store_wide_vec<T: Real, const N: usize>(out: &mut [T], v: &Vector<T::Wide, N>, count: usize) {
-    for l in 0..count {
+fn store_wide_vec<W: WideLane, const N: usize>(
+    out: &mut [W::Scalar],
+    v: &Vector<W, N>,
+    count: usize,
+) {
+    let count = count.min(W::LANES);
+    for (l, item) in out[..count * N].chunks_exact_mut(N).enumerate() {
         for i in 0..N {
-            out[l * N + i] = v.0[i].lane(l);
+            item[i] = v.0[i].lane(l);
         }
     }
 }
 
-/// Calls `f(first_item, items_in_group, lane_matrix)` for each group of `LANES` items.
-#[inline(always)]
-fn for_each_group<T: Real, const N: usize>(
-    a: &[T],
-    mut f: impl FnMut(usize, usize, Mat<T::Wide, N>),
-) {
-    let lanes = <T::Wide as WideLane>::LANES;
-    for (g, items) in a.chunks(lanes * N * N).enumerate() {
-        let count = items.len() / (N * N);
-        f(g * lanes, count, load_wide::<T, N>(items, count));
-    }
+/// `for (i, count, m) in groups!(W, N, a) { … }`: the groups of `LANES` items of `a`, each
+/// with its first item's index, its item count and the items as one lane-parallel matrix.
+/// A loop rather than a function taking a closure: a closure is compiled on its own, without
+/// the `target_feature` of the kernel that calls it, and is too large to be inlined back.
+macro_rules! groups {
+    ($w:ty, $n:expr, $a:expr) => {{
+        let lanes = <$w as WideLane>::LANES;
+        $a.chunks(lanes * $n * $n)
+            .enumerate()
+            .map(move |(g, items)| {
+                let count = items.len() / ($n * $n);
+                (g * lanes, count, load_wide::<$w, $n>(items, count))
+            })
+    }};
 }
 
-// The chunk kernels: plain functions (no closures) marked `inline(always)`, so that each
-// `target_feature` copy made by `multiversion!` compiles the whole decomposition with AVX2.
+// The chunk kernels: plain functions marked `inline(always)`, so that each `target_feature`
+// copy made by `multiversion!` compiles the whole decomposition for its instruction set.
 
 #[inline(always)]
-fn svd_chunk<T: Real, const N: usize>(
-    a: &[T],
+fn svd_chunk<W: WideLane, const N: usize>(
+    a: &[W::Scalar],
     rotations: bool,
-    u: &mut [T],
-    s: &mut [T],
-    vt: &mut [T],
+    u: &mut [W::Scalar],
+    s: &mut [W::Scalar],
+    vt: &mut [W::Scalar],
 ) where
-    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+    Mat<W, N>: Decompose<W, N>,
 {
     let nn = N * N;
-    for_each_group::<T, N>(a, |i, count, m| {
+    for (i, count, m) in groups!(W, N, a) {
         let r = if rotations {
             m.svd_rotations()
         } else {
@@ -168,81 +200,98 @@ fn svd_chunk<T: Real, const N: usize>(
         store_wide(&mut u[i * nn..], &r.u, count, false);
         store_wide_vec(&mut s[i * N..], &r.s, count);
         store_wide(&mut vt[i * nn..], &r.v, count, true);
-    })
+    }
 }
 
 #[inline(always)]
-fn eigh_chunk<T: Real, const N: usize>(a: &[T], w: &mut [T], v: &mut [T])
-where
-    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+fn eigh_chunk<W: WideLane, const N: usize>(
+    a: &[W::Scalar],
+    w: &mut [W::Scalar],
+    v: &mut [W::Scalar],
+) where
+    Mat<W, N>: Decompose<W, N>,
 {
-    for_each_group::<T, N>(a, |i, count, m| {
+    for (i, count, m) in groups!(W, N, a) {
         let r = m.eigh();
         store_wide_vec(&mut w[i * N..], &r.values, count);
         store_wide(&mut v[i * N * N..], &r.vectors, count, false);
-    })
+    }
 }
 
 #[inline(always)]
-fn polar_chunk<T: Real, const N: usize>(a: &[T], r: &mut [T], st: &mut [T])
-where
-    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+fn polar_chunk<W: WideLane, const N: usize>(
+    a: &[W::Scalar],
+    r: &mut [W::Scalar],
+    st: &mut [W::Scalar],
+) where
+    Mat<W, N>: Decompose<W, N>,
 {
-    for_each_group::<T, N>(a, |i, count, m| {
+    for (i, count, m) in groups!(W, N, a) {
         let p = m.polar();
         store_wide(&mut r[i * N * N..], &p.rotation, count, false);
         store_wide(&mut st[i * N * N..], &p.stretch, count, false);
-    })
+    }
 }
 
 #[inline(always)]
-fn det_chunk<T: Real, const N: usize>(a: &[T], d: &mut [T])
+fn det_chunk<W: WideLane, const N: usize>(a: &[W::Scalar], d: &mut [W::Scalar])
 where
-    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+    Mat<W, N>: Decompose<W, N>,
 {
-    for_each_group::<T, N>(a, |i, count, m| {
+    for (i, count, m) in groups!(W, N, a) {
         let det = m.det();
         for l in 0..count {
             d[i + l] = det.lane(l);
         }
-    })
+    }
 }
 
-/// `$name(args)` runs `$inner` compiled for AVX2 + FMA when [`simd_level`] says so, and the
-/// baseline build of it otherwise.
+/// `$name(args)` runs `$inner` compiled for the level [`simd_level`] chose: AVX-512, AVX2 +
+/// FMA, or the baseline.
 macro_rules! multiversion {
-    ($name:ident, $avx2:ident, $inner:ident, ($($arg:ident: $ty:ty),*)) => {
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2,fma")]
-        fn $avx2<T: Real, const N: usize>($($arg: $ty),*)
-        where
-            Mat<T::Wide, N>: Decompose<T::Wide, N>,
-        {
-            $inner::<T, N>($($arg),*)
-        }
-
+    ($name:ident, $inner:ident, ($($arg:ident: $ty:ty),*)) => {
         #[inline(always)]
         fn $name<T: Real, const N: usize>($($arg: $ty),*)
         where
             Mat<T::Wide, N>: Decompose<T::Wide, N>,
+            Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
         {
             #[cfg(target_arch = "x86_64")]
-            if simd_level() == SimdLevel::Avx2 {
-                // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
+            {
+                #[target_feature(enable = "avx2,fma")]
+                fn avx2<T: Real, const N: usize>($($arg: $ty),*)
+                where
+                    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+                {
+                    $inner::<T::Wide, N>($($arg),*)
+                }
+
+                #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+                fn avx512<T: Real, const N: usize>($($arg: $ty),*)
+                where
+                    Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
+                {
+                    $inner::<T::Wide512, N>($($arg),*)
+                }
+
+                // SAFETY: `simd_level` reports a level only when the running CPU has its
+                // features.
                 #[allow(unsafe_code)]
-                unsafe {
-                    return $avx2::<T, N>($($arg),*);
+                match simd_level() {
+                    SimdLevel::Avx512 => return unsafe { avx512::<T, N>($($arg),*) },
+                    SimdLevel::Avx2 => return unsafe { avx2::<T, N>($($arg),*) },
+                    SimdLevel::Baseline => {}
                 }
             }
-            $inner::<T, N>($($arg),*)
+            $inner::<T::Wide, N>($($arg),*)
         }
     };
 }
 
-multiversion!(svd_kernel, svd_avx2, svd_chunk, (a: &[T], rotations: bool, u: &mut [T], s: &mut [T], vt: &mut [T]));
-multiversion!(eigh_kernel, eigh_avx2, eigh_chunk, (a: &[T], w: &mut [T], v: &mut [T]));
-multiversion!(polar_kernel, polar_avx2, polar_chunk, (a: &[T], r: &mut [T], st: &mut [T]));
-multiversion!(det_kernel, det_avx2, det_chunk, (a: &[T], d: &mut [T]));
+multiversion!(svd_kernel, svd_chunk, (a: &[T], rotations: bool, u: &mut [T], s: &mut [T], vt: &mut [T]));
+multiversion!(eigh_kernel, eigh_chunk, (a: &[T], w: &mut [T], v: &mut [T]));
+multiversion!(polar_kernel, polar_chunk, (a: &[T], r: &mut [T], st: &mut [T]));
+multiversion!(det_kernel, det_chunk, (a: &[T], d: &mut [T]));
 
 /// SVD of every item: writes `U`, `s` and `Vᵀ` (as NumPy's `svd` returns them).
 /// `rotations` selects [`Decompose::svd_rotations`] over [`Decompose::svd`].
@@ -255,6 +304,7 @@ pub fn svd<T: Real, const N: usize>(
 ) -> Result<(), Error>
 where
     Mat<T::Wide, N>: Decompose<T::Wide, N>,
+    Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
 {
     let nn = N * N;
     run_chunked(
@@ -274,6 +324,7 @@ pub fn eigh<T: Real, const N: usize>(
 ) -> Result<(), Error>
 where
     Mat<T::Wide, N>: Decompose<T::Wide, N>,
+    Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
 {
     let nn = N * N;
     run_chunked(
@@ -292,6 +343,7 @@ pub fn polar<T: Real, const N: usize>(
 ) -> Result<(), Error>
 where
     Mat<T::Wide, N>: Decompose<T::Wide, N>,
+    Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
 {
     let nn = N * N;
     run_chunked(
@@ -306,6 +358,7 @@ where
 pub fn det<T: Real, const N: usize>(a: &[T], out: &mut [T]) -> Result<(), Error>
 where
     Mat<T::Wide, N>: Decompose<T::Wide, N>,
+    Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
 {
     run_chunked(a, N * N, [("det", out, 1)], |_, a, [d]| {
         det_kernel::<T, N>(a, d)

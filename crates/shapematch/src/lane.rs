@@ -83,8 +83,12 @@ pub trait Lane:
 
 /// A scalar floating-point type: the lane types whose mask is a plain `bool`.
 pub trait Real: Lane<Mask = bool> + PartialOrd + Debug + Default + 'static {
-    /// The lane-parallel type the batched kernels use for this scalar.
+    /// The lane-parallel type of the baseline and AVX2 kernels: two 256-bit registers' worth
+    /// (16 f32, 8 f64), whose independent dependency chains hide the latency of the square
+    /// roots and divisions.
     type Wide: WideLane<Scalar = Self>;
+    /// The lane-parallel type of the AVX-512 kernels: two 512-bit registers' worth.
+    type Wide512: WideLane<Scalar = Self>;
     /// The unsigned integer of the same width, for all-ones/all-zeros lane masks.
     type Bits: MaskBits;
     /// The bit pattern.
@@ -105,6 +109,8 @@ pub trait WideLane: Lane {
     fn from_fn(f: impl FnMut(usize) -> Self::Scalar) -> Self;
     /// The value in lane `l`.
     fn lane(&self, l: usize) -> Self::Scalar;
+    /// Set lane `l` to `x`.
+    fn set_lane(&mut self, l: usize, x: Self::Scalar);
 }
 
 /// An unsigned integer used as a lane mask: all ones (true) or all zeros (false), so that a
@@ -135,11 +141,26 @@ impl MaskBits for u64 {
     const NONE: u64 = 0;
 }
 
+// The lane-wise operations below are in-place loops over a fixed-size array, the form the
+// compiler both unrolls and vectorises. (`array::from_fn` and `array::map` are compiled out of
+// line at 16 lanes, without the `target_feature` of the kernel that calls them.)
+
+/// `r[i] = f(i)` for every lane of `r`, returning `r`.
+macro_rules! lanewise {
+    ($r:expr, |$i:ident| $e:expr) => {{
+        let mut r = $r;
+        for $i in 0..r.len() {
+            r[$i] = $e;
+        }
+        r
+    }};
+}
+
 /// `L` scalars processed in lock-step. Every operation is a plain loop over the lanes, which
 /// the compiler turns into SIMD instructions; the point is that the batched kernels run the
 /// very code of the scalar reference, instantiated with this type.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[repr(C, align(32))]
+#[repr(C, align(64))]
 pub struct Wide<T, const L: usize>(pub [T; L]);
 
 /// The per-lane mask of [`Wide`]: each lane all ones (true) or all zeros (false).
@@ -161,7 +182,7 @@ impl<B: MaskBits, const L: usize> BitAnd for WideMask<B, L> {
     type Output = Self;
     #[inline(always)]
     fn bitand(self, o: Self) -> Self {
-        WideMask(core::array::from_fn(|i| self.0[i] & o.0[i]))
+        WideMask(lanewise!(self.0, |i| self.0[i] & o.0[i]))
     }
 }
 
@@ -169,7 +190,7 @@ impl<B: MaskBits, const L: usize> BitOr for WideMask<B, L> {
     type Output = Self;
     #[inline(always)]
     fn bitor(self, o: Self) -> Self {
-        WideMask(core::array::from_fn(|i| self.0[i] | o.0[i]))
+        WideMask(lanewise!(self.0, |i| self.0[i] | o.0[i]))
     }
 }
 
@@ -177,7 +198,7 @@ impl<B: MaskBits, const L: usize> Not for WideMask<B, L> {
     type Output = Self;
     #[inline(always)]
     fn not(self) -> Self {
-        WideMask(self.0.map(|b| !b))
+        WideMask(lanewise!(self.0, |i| !self.0[i]))
     }
 }
 
@@ -196,7 +217,7 @@ macro_rules! wide_binop {
             type Output = Self;
             #[inline(always)]
             fn $f(self, o: Self) -> Self {
-                Wide(core::array::from_fn(|i| self.0[i] $op o.0[i]))
+                Wide(lanewise!(self.0, |i| self.0[i] $op o.0[i]))
             }
         }
         impl<T: Real, const L: usize> $tra for Wide<T, L> {
@@ -215,7 +236,7 @@ impl<T: Real, const L: usize> Div for Wide<T, L> {
     type Output = Self;
     #[inline(always)]
     fn div(self, o: Self) -> Self {
-        Wide(core::array::from_fn(|i| self.0[i] / o.0[i]))
+        Wide(lanewise!(self.0, |i| self.0[i] / o.0[i]))
     }
 }
 
@@ -223,7 +244,7 @@ impl<T: Real, const L: usize> Neg for Wide<T, L> {
     type Output = Self;
     #[inline(always)]
     fn neg(self) -> Self {
-        Wide(self.0.map(|x| -x))
+        Wide(lanewise!(self.0, |i| -self.0[i]))
     }
 }
 
@@ -247,36 +268,42 @@ impl<T: Real, const L: usize> Lane for Wide<T, L> {
     }
     #[inline(always)]
     fn sqrt(self) -> Self {
-        Wide(self.0.map(T::sqrt))
+        Wide(lanewise!(self.0, |i| self.0[i].sqrt()))
     }
     #[inline(always)]
     fn abs(self) -> Self {
-        Wide(self.0.map(T::abs))
+        Wide(lanewise!(self.0, |i| self.0[i].abs()))
     }
     #[inline(always)]
     fn min(self, o: Self) -> Self {
-        Wide(core::array::from_fn(|i| self.0[i].min(o.0[i])))
+        Wide(lanewise!(self.0, |i| self.0[i].min(o.0[i])))
     }
     #[inline(always)]
     fn max(self, o: Self) -> Self {
-        Wide(core::array::from_fn(|i| self.0[i].max(o.0[i])))
+        Wide(lanewise!(self.0, |i| self.0[i].max(o.0[i])))
     }
     #[inline(always)]
     fn lt(self, o: Self) -> Self::Mask {
-        WideMask(core::array::from_fn(|i| mask_of(self.0[i].lt(o.0[i]))))
+        WideMask(lanewise!([T::Bits::NONE; L], |i| mask_of(
+            self.0[i].lt(o.0[i])
+        )))
     }
     #[inline(always)]
     fn le(self, o: Self) -> Self::Mask {
-        WideMask(core::array::from_fn(|i| mask_of(self.0[i].le(o.0[i]))))
+        WideMask(lanewise!([T::Bits::NONE; L], |i| mask_of(
+            self.0[i].le(o.0[i])
+        )))
     }
     #[inline(always)]
     fn is_finite(self) -> Self::Mask {
-        WideMask(self.0.map(|x| mask_of(x.is_finite())))
+        WideMask(lanewise!([T::Bits::NONE; L], |i| mask_of(
+            self.0[i].is_finite()
+        )))
     }
     #[inline(always)]
     fn select(m: Self::Mask, a: Self, b: Self) -> Self {
         // Bitwise blend, branch-free like a SIMD register select.
-        Wide(core::array::from_fn(|i| {
+        Wide(lanewise!(a.0, |i| {
             T::from_bits((a.0[i].to_bits() & m.0[i]) | (b.0[i].to_bits() & !m.0[i]))
         }))
     }
@@ -287,16 +314,21 @@ impl<T: Real, const L: usize> WideLane for Wide<T, L> {
     const LANES: usize = L;
     #[inline(always)]
     fn from_fn(f: impl FnMut(usize) -> T) -> Self {
-        Wide(core::array::from_fn(f))
+        let mut f = f;
+        Wide(lanewise!([T::default(); L], |i| f(i)))
     }
     #[inline(always)]
     fn lane(&self, l: usize) -> T {
         self.0[l]
     }
+    #[inline(always)]
+    fn set_lane(&mut self, l: usize, x: T) {
+        self.0[l] = x;
+    }
 }
 
 macro_rules! impl_scalar_lane {
-    ($t:ty, $bits:ty, $lanes:literal) => {
+    ($t:ty, $bits:ty, $lanes:literal, $lanes512:literal) => {
         impl Lane for $t {
             type Mask = bool;
             #[inline(always)]
@@ -365,6 +397,7 @@ macro_rules! impl_scalar_lane {
 
         impl Real for $t {
             type Wide = Wide<$t, $lanes>;
+            type Wide512 = Wide<$t, $lanes512>;
             type Bits = $bits;
             #[inline(always)]
             fn to_bits(self) -> $bits {
@@ -382,5 +415,5 @@ macro_rules! impl_scalar_lane {
     };
 }
 
-impl_scalar_lane!(f32, u32, 8);
-impl_scalar_lane!(f64, u64, 4);
+impl_scalar_lane!(f32, u32, 16, 32);
+impl_scalar_lane!(f64, u64, 8, 16);

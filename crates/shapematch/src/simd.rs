@@ -1,37 +1,54 @@
 //! Runtime choice of the instruction set for the lane-parallel kernels.
 //!
-//! One build for baseline x86-64 carries each batched kernel twice: compiled for the
-//! baseline (SSE2) and, inside a `#[target_feature(enable = "avx2,fma")]` function, for AVX2.
-//! The AVX2 copy is used when the CPU has it, unless `SHAPEMATCH_SIMD=baseline` is set or
-//! [`force_simd_level`] says otherwise (the tests run both). Both copies compute the same
-//! IEEE operations in the same order — Rust never contracts `a·b + c` into an FMA by itself —
-//! so their results are identical.
+//! One build for baseline x86-64 carries each batched kernel three times: compiled for the
+//! baseline (SSE2) and, inside `#[target_feature]` functions, for AVX2 + FMA and for AVX-512
+//! (F, VL, DQ). The best copy the CPU supports is used, unless `SHAPEMATCH_SIMD` names a lower
+//! level (`baseline`, `avx2`) or [`force_simd_level`] says otherwise (the tests run all
+//! three). Every copy computes the same IEEE operations in the same order — Rust never
+//! contracts `a·b + c` into an FMA by itself — so their results are identical.
 
 use core::sync::atomic::{AtomicU8, Ordering};
 
 /// An instruction-set level of the batched kernels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum SimdLevel {
     /// Baseline x86-64 (SSE2), or the portable code on other architectures.
     Baseline,
     /// AVX2 with FMA available to the compiler.
     Avx2,
+    /// AVX-512 F, VL and DQ (with AVX2 and FMA).
+    Avx512,
 }
 
 const AUTO: u8 = 0;
 static FORCED: AtomicU8 = AtomicU8::new(AUTO);
 
-fn detected() -> SimdLevel {
+/// The best level this CPU supports.
+fn supported() -> SimdLevel {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::env::var("SHAPEMATCH_SIMD").is_ok_and(|v| v.eq_ignore_ascii_case("baseline")) {
-            return SimdLevel::Baseline;
+        let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+        let avx512 = is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx512vl")
+            && is_x86_feature_detected!("avx512dq");
+        if avx2 && avx512 {
+            return SimdLevel::Avx512;
         }
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        if avx2 {
             return SimdLevel::Avx2;
         }
     }
     SimdLevel::Baseline
+}
+
+/// The supported level, capped by `SHAPEMATCH_SIMD` (`baseline` or `avx2`) when set.
+fn detected() -> SimdLevel {
+    let cap = match std::env::var("SHAPEMATCH_SIMD") {
+        Ok(v) if v.eq_ignore_ascii_case("baseline") => SimdLevel::Baseline,
+        Ok(v) if v.eq_ignore_ascii_case("avx2") => SimdLevel::Avx2,
+        _ => SimdLevel::Avx512,
+    };
+    supported().min(cap)
 }
 
 /// The level the batched kernels use now.
@@ -39,6 +56,7 @@ pub fn simd_level() -> SimdLevel {
     match FORCED.load(Ordering::Relaxed) {
         1 => SimdLevel::Baseline,
         2 => SimdLevel::Avx2,
+        3 => SimdLevel::Avx512,
         _ => {
             static DETECTED: std::sync::OnceLock<SimdLevel> = std::sync::OnceLock::new();
             *DETECTED.get_or_init(detected)
@@ -46,14 +64,14 @@ pub fn simd_level() -> SimdLevel {
     }
 }
 
-/// Use `level` from now on (`None`: back to detection). Asking for AVX2 on a CPU without it
-/// keeps the baseline.
+/// Use `level` from now on (`None`: back to detection). A level the CPU lacks is lowered to
+/// the best one it has.
 pub fn force_simd_level(level: Option<SimdLevel>) {
-    let code = match level {
+    let code = match level.map(|l| l.min(supported())) {
         None => AUTO,
         Some(SimdLevel::Baseline) => 1,
-        Some(SimdLevel::Avx2) if detected() == SimdLevel::Avx2 => 2,
-        Some(SimdLevel::Avx2) => 1,
+        Some(SimdLevel::Avx2) => 2,
+        Some(SimdLevel::Avx512) => 3,
     };
     FORCED.store(code, Ordering::Relaxed);
 }

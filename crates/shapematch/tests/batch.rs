@@ -77,14 +77,16 @@ fn lane_inputs<T: Real, const N: usize>(count: usize, seed: u64) -> Vec<T> {
 static LEVEL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Every batched kernel, lane by lane, against the scalar reference, on the baseline build
-/// and on the AVX2 build (where the CPU has it).
+/// and on the AVX2 and AVX-512 builds (where the CPU has them; a level it lacks runs the best
+/// one it has).
 fn lanes_match_scalar<T: Real, const N: usize>()
 where
     Mat<T, N>: Decompose<T, N>,
     Mat<T::Wide, N>: Decompose<T::Wide, N>,
+    Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
 {
     let _turn = LEVEL.lock().unwrap_or_else(|e| e.into_inner());
-    for level in [SimdLevel::Baseline, SimdLevel::Avx2] {
+    for level in [SimdLevel::Baseline, SimdLevel::Avx2, SimdLevel::Avx512] {
         force_simd_level(Some(level));
         if level == SimdLevel::Baseline {
             assert_eq!(simd_level(), SimdLevel::Baseline);
@@ -98,8 +100,12 @@ fn lanes_match_scalar_now<T: Real, const N: usize>()
 where
     Mat<T, N>: Decompose<T, N>,
     Mat<T::Wide, N>: Decompose<T::Wide, N>,
+    Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
 {
-    let l = <T::Wide as WideLane>::LANES;
+    let l = match simd_level() {
+        SimdLevel::Avx512 => <T::Wide512 as WideLane>::LANES,
+        _ => <T::Wide as WideLane>::LANES,
+    };
     let nn = N * N;
     for count in [0, 1, l - 1, l, l + 1, 3 * l + 5, 200, 2049, 3 * 2048 + 5] {
         let a = lane_inputs::<T, N>(count, count as u64);

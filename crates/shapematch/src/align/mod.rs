@@ -297,7 +297,7 @@ pub(crate) fn check_lengths<T, const D: usize>(
     if s.is_empty() {
         return Err(Error::NoPoints);
     }
-    if s.len() % D != 0 {
+    if !s.len().is_multiple_of(D) {
         return Err(Error::PartialItem {
             len: s.len(),
             item_len: D,

@@ -71,6 +71,7 @@ pub trait Decompose<T: Lane, const N: usize>: Sized {
     fn det(&self) -> T;
 
     /// Right polar decomposition `A = R S` with `R` a proper rotation.
+    #[inline(always)]
     fn polar(&self) -> Polar<T, N> {
         let Svd { u, s, v } = self.svd_rotations();
         let stretch = (v * Mat::from_diagonal(s) * v.transpose()).symmetric_part();
@@ -84,19 +85,19 @@ pub trait Decompose<T: Lane, const N: usize>: Sized {
 macro_rules! impl_decompose {
     ($n:literal, $svd_rot:path) => {
         impl<T: Lane> Decompose<T, $n> for Mat<T, $n> {
-            #[inline]
+            #[inline(always)]
             fn svd(&self) -> Svd<T, $n> {
                 standard_from_rotations($svd_rot(self))
             }
-            #[inline]
+            #[inline(always)]
             fn svd_rotations(&self) -> Svd<T, $n> {
                 $svd_rot(self)
             }
-            #[inline]
+            #[inline(always)]
             fn eigh(&self) -> Eigh<T, $n> {
                 eigh(self)
             }
-            #[inline]
+            #[inline(always)]
             fn det(&self) -> T {
                 self.determinant()
             }

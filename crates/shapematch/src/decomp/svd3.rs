@@ -14,33 +14,23 @@ use crate::mat::{Mat, Vector};
 
 /// Upper bound on Jacobi sweeps; convergence is quadratic and takes 3–6 in practice.
 const MAX_SWEEPS: usize = 12;
-const PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
 
 type V3<T> = Vector<T, 3>;
 
 /// SVD of a 3x3 matrix with `det U = det V = +1`, `s₀ ≥ s₁ ≥ |s₂|`, `sign s₂ = sign det A`.
 #[inline(always)]
 pub fn svd3_rotations<T: Lane>(a: &Mat<T, 3>) -> Svd<T, 3> {
-    let zero = T::splat(0.0);
     let (b, scale, finite) = prescale(a);
     let mut c = [b.col(0), b.col(1), b.col(2)];
     let mut v = [V3::unit(0), V3::unit(1), V3::unit(2)];
     let tol2 = T::epsilon() * T::epsilon();
 
     for _ in 0..MAX_SWEEPS {
-        let mut done = T::splat(0.0).le(zero);
-        for (p, q) in PAIRS {
-            let alpha = c[p].norm_squared();
-            let beta = c[q].norm_squared();
-            let gamma = c[p].dot(c[q]);
-            // |γ| ≤ ε√(αβ), squared to save two square roots per rotation.
-            let converged = (gamma * gamma).le(tol2 * alpha * beta);
-            done = done & converged;
-            let t = T::select(converged, zero, jacobi_tangent(alpha, gamma, beta));
-            let (cs, sn) = cos_sin(t);
-            (c[p], c[q]) = (c[p] * cs + c[q] * sn, c[q] * cs - c[p] * sn);
-            (v[p], v[q]) = (v[p] * cs + v[q] * sn, v[q] * cs - v[p] * sn);
-        }
+        // Written out pair by pair (not a loop over pairs) so that the columns stay in
+        // registers in the lane-parallel build.
+        let done = rotate(&mut c, &mut v, 0, 1, tol2)
+            & rotate(&mut c, &mut v, 0, 2, tol2)
+            & rotate(&mut c, &mut v, 1, 2, tol2);
         if done.all() {
             break;
         }
@@ -77,14 +67,31 @@ pub fn svd3_rotations<T: Lane>(a: &Mat<T, 3>) -> Svd<T, 3> {
     }
 }
 
+/// One Jacobi rotation of columns `p`, `q` of `c` (and of `v`) that makes them orthogonal;
+/// true where they already were, to working precision: `|γ| ≤ ε√(αβ)`, squared to save two
+/// square roots per rotation.
+#[inline(always)]
+fn rotate<T: Lane>(c: &mut [V3<T>; 3], v: &mut [V3<T>; 3], p: usize, q: usize, tol2: T) -> T::Mask {
+    let alpha = c[p].norm_squared();
+    let beta = c[q].norm_squared();
+    let gamma = c[p].dot(c[q]);
+    let converged = (gamma * gamma).le(tol2 * alpha * beta);
+    let t = T::select(converged, T::splat(0.0), jacobi_tangent(alpha, gamma, beta));
+    let (cs, sn) = cos_sin(t);
+    (c[p], c[q]) = (c[p] * cs + c[q] * sn, c[q] * cs - c[p] * sn);
+    (v[p], v[q]) = (v[p] * cs + v[q] * sn, v[q] * cs - v[p] * sn);
+    converged
+}
+
 /// `w/|w|`, and whether `w` was large enough (normal, not subnormal) to have a direction.
 #[inline(always)]
 fn normalize<T: Lane>(w: V3<T>) -> (V3<T>, T::Mask) {
     let m = w.max_abs();
     let ok = T::min_positive().le(m);
-    let safe = T::select(ok, m, T::splat(1.0));
-    let w = w / safe;
-    (w / w.norm_squared().sqrt(), ok)
+    // Multiplications by reciprocals: one division instead of three, each; 1/m cannot
+    // overflow for normal m, and |w/m|² ∈ [1, 3].
+    let w = w * (T::splat(1.0) / T::select(ok, m, T::splat(1.0)));
+    (w * (T::splat(1.0) / w.norm_squared().sqrt()), ok)
 }
 
 /// A unit vector orthogonal to the unit `u0`, in the direction of `c` where `c` has a
