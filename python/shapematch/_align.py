@@ -312,15 +312,16 @@ def align(
     >>> np.round(fit.translation, 12) + 0.0
     array([5., 1.])
     """
-    if (
-        type(source) is np.ndarray
-        and type(target) is np.ndarray
-        and _single_pair(source, target, weights)
-    ):
+    if weights is None:
+        # The common call on one (n, d) pair: the core checks the arrays itself and answers
+        # None when the general path is needed.
         try:
-            return Alignment(*_core.align(source, target, None, scale, reflection))
+            fit = _core.align_pair(source, target, scale, reflection)
         except ValueError as exc:
-            raise _value_error(exc, _single_context(source, target)) from None
+            context = _single_context(np.asarray(source), np.asarray(target))
+            raise _value_error(exc, context) from None
+        if fit is not None:
+            return Alignment._make(fit)
     prep = _prepare(source, target, weights)
     try:
         r, t, c, e, k = _core.align(prep.source, prep.target, prep.weights, scale, reflection)

@@ -9,6 +9,7 @@ __all__ = [
     "__version__",
     "align",
     "align_affine",
+    "align_pair",
     "det",
     "eigh",
     "grid_clusters",
@@ -43,6 +44,21 @@ def align(
     NDArray[np.floating],
     NDArray[np.int64],
 ]: ...
+def align_pair(
+    source: object,
+    target: object,
+    scale: bool,
+    reflection: bool,
+) -> (
+    tuple[
+        NDArray[np.floating],
+        NDArray[np.floating],
+        NDArray[np.floating],
+        NDArray[np.floating],
+        NDArray[np.int64],
+    ]
+    | None
+): ...
 def rmsd(
     source: NDArray[np.floating],
     target: NDArray[np.floating],

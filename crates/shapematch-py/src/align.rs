@@ -3,7 +3,9 @@
 //! have no batch dimension: the fast path of one call).
 
 use crate::linalg::{shaped, tuple_any};
-use numpy::{Element, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{
+    Element, PyArray, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use shapematch::batch::{self, PointBatch};
@@ -11,6 +13,7 @@ use shapematch::{AffineAlignment, AlignOptions, Alignment, Error, Real};
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(align, m)?)?;
+    m.add_function(wrap_pyfunction!(align_pair, m)?)?;
     m.add_function(wrap_pyfunction!(rmsd, m)?)?;
     m.add_function(wrap_pyfunction!(align_affine, m)?)?;
     Ok(())
@@ -227,6 +230,102 @@ macro_rules! dispatch {
             Err(PyTypeError::new_err("expected float32 or float64 point arrays"))
         }
     }};
+}
+
+/// A new array of `shape` holding `values` (row-major). Allocated by NumPy and filled in
+/// place: a `Vec` handed over to NumPy costs a capsule object and a reshape on top.
+fn filled<'py, T: Element + Copy>(
+    py: Python<'py>,
+    shape: &[usize],
+    values: &[T],
+) -> Bound<'py, PyAny> {
+    let a = PyArray::<T, numpy::IxDyn>::zeros(py, shape, false);
+    // SAFETY: the array was just created here, C-ordered with `values.len()` elements, and no
+    // other reference to it exists yet.
+    #[allow(unsafe_code)]
+    unsafe { a.as_slice_mut() }
+        .expect("a new array is contiguous")
+        .copy_from_slice(values);
+    a.into_any()
+}
+
+fn pair_typed<'py, T: Real + Element, const D: usize>(
+    py: Python<'py>,
+    s: &[T],
+    t: &[T],
+    opts: AlignOptions,
+) -> PyResult<Bound<'py, PyAny>>
+where
+    shapematch::Mat<f64, D>: shapematch::Decompose<f64, D>,
+{
+    let fit = shapematch::align::<T, D>(
+        shapematch::Points {
+            coords: s,
+            weights: None,
+        },
+        t,
+        opts,
+    )
+    .map_err(value_error)?;
+    let rotation: Vec<T> = fit.rotation.0.iter().flatten().copied().collect();
+    tuple_any(
+        py,
+        [
+            filled(py, &[D, D], &rotation),
+            filled(py, &[D], &fit.translation.0),
+            filled(py, &[], &[fit.scale]),
+            filled(py, &[], &[fit.rmsd]),
+            filled(py, &[], &[i64::from(fit.rank)]),
+        ],
+    )
+}
+
+fn pair_of<'py, T: Real + Element>(
+    py: Python<'py>,
+    s: &Bound<'py, PyArray2<T>>,
+    t: &Bound<'py, PyAny>,
+    opts: AlignOptions,
+) -> PyResult<Option<Bound<'py, PyAny>>> {
+    let Ok(t) = t.cast::<PyArray2<T>>() else {
+        return Ok(None);
+    };
+    let (s, t) = (s.readonly(), t.readonly());
+    let (Ok(sv), Ok(tv)) = (s.as_slice(), t.as_slice()) else {
+        return Ok(None);
+    };
+    let (n, d) = (s.shape()[0], s.shape()[1]);
+    if t.shape() != s.shape() || n == 0 {
+        return Ok(None);
+    }
+    // Small sets stay on the calling thread with the GIL held: handing the GIL over and back
+    // costs more than aligning them.
+    match d {
+        2 => pair_typed::<T, 2>(py, sv, tv, opts).map(Some),
+        3 => pair_typed::<T, 3>(py, sv, tv, opts).map(Some),
+        _ => Ok(None),
+    }
+}
+
+/// The fast path of one call: rigid or similarity alignment of two C-ordered `(n, d)` arrays
+/// of one float dtype, as `(R, t, c, rmsd, rank)`; `None` for anything else (the caller then
+/// takes the general path).
+#[pyfunction]
+#[pyo3(signature = (source, target, scale, reflection))]
+fn align_pair<'py>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    scale: bool,
+    reflection: bool,
+) -> PyResult<Option<Bound<'py, PyAny>>> {
+    let opts = AlignOptions { scale, reflection };
+    if let Ok(s) = source.cast::<PyArray2<f64>>() {
+        pair_of::<f64>(py, s, target, opts)
+    } else if let Ok(s) = source.cast::<PyArray2<f32>>() {
+        pair_of::<f32>(py, s, target, opts)
+    } else {
+        Ok(None)
+    }
 }
 
 /// Rigid or similarity alignment of `(B, n, d)` batches or `(n, d)` sets: `(R, t, c, rmsd, rank)`.

@@ -407,16 +407,14 @@ fn item<'a, T>(b: PointBatch<'a, T>, i: usize, per: usize) -> &'a [T] {
     &b.data[j * per..(j + 1) * per]
 }
 
-/// Pair up the items of `source`, `target` and `weights` (broadcasting single items), check
-/// them, and run `f` on each pair, in parallel for large batches. On bad input the error of
-/// the first bad item (in batch order) is returned and nothing else.
-fn pairs<'a, T: Real, R: Send>(
+/// Check the shapes of a batch of pairs (broadcasting single items): the item count and the
+/// points per item.
+fn check_pairs<T: Copy>(
     d: usize,
-    source: PointBatch<'a, T>,
-    target: PointBatch<'a, T>,
-    weights: Option<PointBatch<'a, T>>,
-    f: impl Fn(&[T], &[T], Option<&[T]>) -> R + Sync,
-) -> Result<Vec<R>, Error> {
+    source: PointBatch<'_, T>,
+    target: PointBatch<'_, T>,
+    weights: Option<PointBatch<'_, T>>,
+) -> Result<(usize, usize), Error> {
     let count = source
         .items
         .max(target.items)
@@ -446,13 +444,47 @@ fn pairs<'a, T: Real, R: Send>(
     if n == 0 {
         return Err(Error::NoPoints);
     }
+    Ok((count, n))
+}
+
+/// Item `i` of a checked batch of pairs, validated.
+type Pair<'a, T> = (&'a [T], &'a [T], Option<&'a [T]>);
+
+fn pair<'a, T: Real>(
+    d: usize,
+    n: usize,
+    source: PointBatch<'a, T>,
+    target: PointBatch<'a, T>,
+    weights: Option<PointBatch<'a, T>>,
+    i: usize,
+) -> Result<Pair<'a, T>, Error> {
+    let (s, t) = (item(source, i, n * d), item(target, i, n * d));
+    let w = weights.map(|w| item(w, i, n));
+    crate::align::validate(s, t, w, d, i)?;
+    Ok((s, t, w))
+}
+
+/// Items per parallel job for point sets of `n` points: about 16k points.
+fn items_per_job(n: usize) -> usize {
+    (16_384 / n).max(1)
+}
+
+/// Pair up the items of `source`, `target` and `weights` (broadcasting single items), check
+/// them, and run `f` on each pair, in parallel for large batches. On bad input the error of
+/// the first bad item (in batch order) is returned and nothing else.
+fn pairs<'a, T: Real, R: Send>(
+    d: usize,
+    source: PointBatch<'a, T>,
+    target: PointBatch<'a, T>,
+    weights: Option<PointBatch<'a, T>>,
+    f: impl Fn(&[T], &[T], Option<&[T]>) -> R + Sync,
+) -> Result<Vec<R>, Error> {
+    let (count, n) = check_pairs(d, source, target, weights)?;
     let run = |i: usize| -> Result<R, Error> {
-        let (s, t) = (item(source, i, n * d), item(target, i, n * d));
-        let w = weights.map(|w| item(w, i, n));
-        crate::align::validate(s, t, w, d, i)?;
+        let (s, t, w) = pair(d, n, source, target, weights, i)?;
         Ok(f(s, t, w))
     };
-    let min_len = (16_384 / n).max(1);
+    let min_len = items_per_job(n);
     let out: Result<Vec<R>, Error> = if count <= min_len {
         (0..count).map(run).collect()
     } else {
@@ -464,12 +496,94 @@ fn pairs<'a, T: Real, R: Send>(
                 .collect()
         })
     };
-    out.map_err(|_| {
-        // Rayon reports some failing item; report the first one, deterministically.
-        (0..count)
-            .find_map(|i| run(i).err())
-            .expect("a failing item exists")
-    })
+    out.map_err(|_| first_error(d, n, source, target, weights, count))
+}
+
+/// The error of the first bad item: rayon reports some failing item, this one is
+/// deterministic.
+fn first_error<T: Real>(
+    d: usize,
+    n: usize,
+    source: PointBatch<'_, T>,
+    target: PointBatch<'_, T>,
+    weights: Option<PointBatch<'_, T>>,
+    count: usize,
+) -> Error {
+    (0..count)
+        .find_map(|i| pair(d, n, source, target, weights, i).err())
+        .expect("a failing item exists")
+}
+
+/// Pairs aligned together: the lanes of one lane-parallel SVD of their `H` matrices.
+const ALIGN_GROUP: usize = <<f64 as Real>::Wide as WideLane>::LANES;
+
+/// Align `pairs` (at most [`ALIGN_GROUP`]) into `out`: moments one pair at a time, the SVDs
+/// of all their `H` at once, then the rest one pair at a time. Every lane of the SVD equals
+/// the scalar one, so the results are those of [`align_item`].
+#[inline(always)]
+fn align_group<T: Real, const D: usize>(
+    pairs: &[Pair<'_, T>],
+    out: &mut [Option<Alignment<T, D>>],
+    opts: AlignOptions,
+) where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+{
+    let mut moments = [None; ALIGN_GROUP];
+    let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
+    for (l, &(s, t, w)) in pairs.iter().enumerate() {
+        let m = crate::align::moments::<T, D>(s, t, w);
+        for i in 0..D {
+            for j in 0..D {
+                h.0[i][j].set_lane(l, m.h.0[i][j]);
+            }
+        }
+        moments[l] = Some(m);
+    }
+    let svd = h.svd_rotations();
+    for (l, (&(s, t, w), slot)) in pairs.iter().zip(out.iter_mut()).enumerate() {
+        let lane = |m: &Mat<<f64 as Real>::Wide, D>| {
+            Mat(core::array::from_fn(|i| {
+                core::array::from_fn(|j| m.0[i][j].lane(l))
+            }))
+        };
+        let one = crate::decomp::Svd {
+            u: lane(&svd.u),
+            s: Vector(core::array::from_fn(|k| svd.s.0[k].lane(l))),
+            v: lane(&svd.v),
+        };
+        let m = moments[l].expect("moments of every pair");
+        *slot = Some(crate::align::finish::<T, D>(s, t, w, &m, &one, opts));
+    }
+}
+
+/// [`align_group`] compiled for AVX2 where the CPU has it.
+fn align_group_kernel<T: Real, const D: usize>(
+    pairs: &[Pair<'_, T>],
+    out: &mut [Option<Alignment<T, D>>],
+    opts: AlignOptions,
+) where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+{
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2,fma")]
+        fn avx2<T: Real, const D: usize>(
+            pairs: &[Pair<'_, T>],
+            out: &mut [Option<Alignment<T, D>>],
+            opts: AlignOptions,
+        ) where
+            Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+        {
+            align_group::<T, D>(pairs, out, opts)
+        }
+        // The AVX-512 build is not faster here: the point sums are 12 values wide.
+        if simd_level() >= SimdLevel::Avx2 {
+            // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
+            #[allow(unsafe_code)]
+            return unsafe { avx2::<T, D>(pairs, out, opts) };
+        }
+    }
+    align_group::<T, D>(pairs, out, opts)
 }
 
 /// [`crate::align::align`] for every item of a batch.
@@ -480,11 +594,36 @@ pub fn align<T: Real, const D: usize>(
     opts: AlignOptions,
 ) -> Result<Vec<Alignment<T, D>>, Error>
 where
-    Mat<f64, D>: Decompose<f64, D>,
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
 {
-    pairs(D, source, target, weights, |s, t, w| {
-        align_item::<T, D>(s, t, w, opts)
-    })
+    let (count, n) = check_pairs(D, source, target, weights)?;
+    let mut out: Vec<Option<Alignment<T, D>>> = vec![None; count];
+    let run = |first: usize, chunk: &mut [Option<Alignment<T, D>>]| -> Result<(), Error> {
+        for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
+            let i0 = first + g * ALIGN_GROUP;
+            let mut group = [(&[][..], &[][..], None); ALIGN_GROUP];
+            for (k, p) in group.iter_mut().take(slots.len()).enumerate() {
+                *p = pair(D, n, source, target, weights, i0 + k)?;
+            }
+            align_group_kernel::<T, D>(&group[..slots.len()], slots, opts);
+        }
+        Ok(())
+    };
+    let per_job = items_per_job(n).next_multiple_of(ALIGN_GROUP);
+    let done = if count <= per_job {
+        run(0, &mut out)
+    } else {
+        crate::threads::install(|| {
+            out.par_chunks_mut(per_job)
+                .enumerate()
+                .try_for_each(|(j, chunk)| run(j * per_job, chunk))
+        })
+    };
+    done.map_err(|_| first_error(D, n, source, target, weights, count))?;
+    Ok(out
+        .into_iter()
+        .map(|a| a.expect("every item aligned"))
+        .collect())
 }
 
 /// The RMSD of every item: after optimal rigid superposition when `superpose`, otherwise

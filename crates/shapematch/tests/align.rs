@@ -287,3 +287,70 @@ fn batch_broadcasts_and_reports_first_bad_item() {
         }
     );
 }
+
+/// The batch decomposes the `H` of eight pairs as the lanes of one SVD; every pair must get
+/// exactly what `align` gives it alone, on every instruction-set level, including degenerate
+/// pairs (identical, collinear, single point, reflected) mixed among ordinary ones.
+#[test]
+fn batch_equals_single_pair_bit_for_bit() {
+    use shapematch::simd::{force_simd_level, SimdLevel};
+    const N: usize = 13;
+    let count = 8 * 4 + 5;
+    let mut src = Vec::new();
+    let mut tgt = Vec::new();
+    let mut wts = Vec::new();
+    for i in 0..count {
+        let s = cloud::<3>(N, 100 + i as u64);
+        let r = rotation::<3>([0.1 * i as f64, -0.7, 0.4]);
+        let mut t = transform(&s, &r, 1.0 + 0.01 * i as f64, [i as f64, -2.0, 0.5]);
+        let s = match i % 9 {
+            // Identical inputs.
+            3 => t.clone(),
+            // All points on a line.
+            5 => (0..N * 3)
+                .map(|k| (k / 3) as f64 * [1.0, 2.0, -1.0][k % 3])
+                .collect(),
+            // All points equal.
+            7 => vec![1.5; N * 3],
+            _ => s,
+        };
+        if i % 9 == 8 {
+            // A mirror image: the best proper rotation leaves a residual.
+            for p in t.chunks_mut(3) {
+                p[2] = -p[2];
+            }
+        }
+        wts.extend((0..N).map(|k| ((i + k) % 4) as f64 + 0.5));
+        src.extend(s);
+        tgt.extend(t);
+    }
+    for level in [SimdLevel::Baseline, SimdLevel::Avx2, SimdLevel::Avx512] {
+        force_simd_level(Some(level));
+        for weighted in [false, true] {
+            for opts in [
+                AlignOptions::default(),
+                AlignOptions {
+                    scale: true,
+                    reflection: true,
+                },
+            ] {
+                let b = |data| PointBatch { data, items: count };
+                let w = weighted.then(|| b(&wts));
+                let fits = batch::align::<f64, 3>(b(&src), b(&tgt), w, opts).unwrap();
+                for (i, fit) in fits.iter().enumerate() {
+                    let one = align::<f64, 3>(
+                        Points {
+                            coords: &src[i * N * 3..][..N * 3],
+                            weights: weighted.then(|| &wts[i * N..][..N]),
+                        },
+                        &tgt[i * N * 3..][..N * 3],
+                        opts,
+                    )
+                    .unwrap();
+                    assert_eq!(*fit, one, "pair {i}, {level:?}, weighted {weighted}");
+                }
+            }
+        }
+    }
+    force_simd_level(None);
+}

@@ -239,3 +239,16 @@ proptest! {
         check_svd(&from_f64::<f32, 3>(&a), Some(s));
     }
 }
+
+/// Found by hypothesis: in float32 the all-ones matrix leaves a second column of 2e-29 lying
+/// along the first, whose Gram–Schmidt residual is pure rounding; `U` must still be
+/// orthogonal (the fallback direction is taken).
+#[test]
+fn rank_one_with_rounding_level_residual_columns() {
+    for rows in [[[1.0; 3]; 3], [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [0.0; 3]]] {
+        let a = Mat::<f64, 3>::from_rows(rows);
+        check_svd(&from_f64::<f32, 3>(&a), None);
+        check_svd(&a, None);
+        check_polar(&from_f64::<f32, 3>(&a));
+    }
+}

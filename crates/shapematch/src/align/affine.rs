@@ -5,7 +5,8 @@
 //! pseudo-inverse comes from our `eigh`, dropping eigenvalues at or below `d·ε·λ_max`, so a
 //! rank-deficient (collinear, coplanar) source gives the minimum-norm `M` instead of failing.
 
-use super::{centroids, check_lengths, point, validate, weight, Points};
+use super::sums::centroids;
+use super::{check_lengths, point, residual, validate, weight, Points};
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::Real;
@@ -73,10 +74,7 @@ where
     let pinv = e.vectors * Mat::from_diagonal(inv_diag) * e.vectors.transpose();
     let m = cts * pinv;
     let b = ct - m * cs;
-    let mut sum = 0.0;
-    for i in 0..n {
-        sum += weight(w, i) * (point::<T, D>(t, i) - (m * point::<T, D>(s, i) + b)).norm_squared();
-    }
+    let sum = residual::<T, D>(s, t, w, &m, b);
     let cast = |x: f64| T::splat(x);
     AffineAlignment {
         linear: Mat(m.0.map(|r| r.map(cast))),

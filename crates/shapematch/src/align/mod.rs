@@ -28,14 +28,17 @@
 //! scale is 1 at rank 0.
 
 mod affine;
+mod sums;
 
-use crate::decomp::Decompose;
+use crate::decomp::{Decompose, Svd};
 use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
 
 pub(crate) use affine::affine_item;
 pub use affine::{align_affine, AffineAlignment};
+pub(crate) use sums::residual;
+use sums::{centroids, covariance, source_variance};
 
 /// Which transformations [`align`] may use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -80,6 +83,25 @@ fn weight<T: Real>(w: Option<&[T]>, i: usize) -> f64 {
     w.map_or(1.0, |w| w[i].to_f64())
 }
 
+/// Whether every value is finite: `x · 0` is ±0 for finite `x` and NaN otherwise, summed in
+/// eight independent lanes so the loop vectorises (a search that stops at the first bad value
+/// does not).
+#[inline(always)]
+fn all_finite<T: Real>(c: &[T]) -> bool {
+    let mut acc = [T::splat(0.0); 8];
+    let chunks = c.chunks_exact(8);
+    let tail = chunks.remainder();
+    for ch in chunks {
+        for k in 0..8 {
+            acc[k] += ch[k] * T::splat(0.0);
+        }
+    }
+    for (k, &x) in tail.iter().enumerate() {
+        acc[k] += x * T::splat(0.0);
+    }
+    acc.iter().all(|&a| a == T::splat(0.0))
+}
+
 /// Check one item's inputs: finite coordinates and weights, weights ≥ 0 and not all zero.
 pub(crate) fn validate<T: Real>(
     source: &[T],
@@ -89,6 +111,9 @@ pub(crate) fn validate<T: Real>(
     item: usize,
 ) -> Result<(), Error> {
     for (name, c) in [("source", source), ("target", target)] {
+        if all_finite(c) {
+            continue;
+        }
         if let Some(k) = c.iter().position(|x| !x.is_finite()) {
             return Err(Error::NonFinite {
                 argument: name.into(),
@@ -113,24 +138,6 @@ pub(crate) fn validate<T: Real>(
         }
     }
     Ok(())
-}
-
-/// Weighted centroids of source and target, and the total weight.
-#[inline(always)]
-fn centroids<T: Real, const D: usize>(
-    s: &[T],
-    t: &[T],
-    w: Option<&[T]>,
-) -> (Vector<f64, D>, Vector<f64, D>, f64) {
-    let n = s.len() / D;
-    let (mut cs, mut ct, mut total) = (Vector::zero(), Vector::zero(), 0.0);
-    for i in 0..n {
-        let wi = weight(w, i);
-        cs = cs + point::<T, D>(s, i) * wi;
-        ct = ct + point::<T, D>(t, i) * wi;
-        total += wi;
-    }
-    (cs / total, ct / total, total)
 }
 
 /// The optimal proper rotation for a rank-deficient `H = U Σ Vᵀ` that is closest to the
@@ -166,7 +173,8 @@ fn any_orthogonal(a: Vector<f64, 3>) -> Vector<f64, 3> {
     w / w.norm()
 }
 
-/// Align one validated item; `rank` is measured in the precision of `T`.
+/// Align one validated item; `rank` is measured in the precision of `T`. Compiled for AVX2
+/// too (the point sums are block operations that widen with the registers).
 pub(crate) fn align_item<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
@@ -176,12 +184,80 @@ pub(crate) fn align_item<T: Real, const D: usize>(
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    let n = s.len() / D;
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::simd::{simd_level, SimdLevel};
+
+        #[target_feature(enable = "avx2,fma")]
+        fn avx2<T: Real, const D: usize>(
+            s: &[T],
+            t: &[T],
+            w: Option<&[T]>,
+            opts: AlignOptions,
+        ) -> Alignment<T, D>
+        where
+            Mat<f64, D>: Decompose<f64, D>,
+        {
+            align_item_body::<T, D>(s, t, w, opts)
+        }
+
+        // The AVX-512 build is not faster here: the point sums are 12 values wide.
+        if simd_level() >= SimdLevel::Avx2 {
+            // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
+            #[allow(unsafe_code)]
+            return unsafe { avx2::<T, D>(s, t, w, opts) };
+        }
+    }
+    align_item_body::<T, D>(s, t, w, opts)
+}
+
+#[inline(always)]
+fn align_item_body<T: Real, const D: usize>(
+    s: &[T],
+    t: &[T],
+    w: Option<&[T]>,
+    opts: AlignOptions,
+) -> Alignment<T, D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let m = moments::<T, D>(s, t, w);
+    finish::<T, D>(s, t, w, &m, &m.h.svd_rotations(), opts)
+}
+
+/// Centroids, total weight and cross-covariance of one item: everything before the SVD.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Moments<const D: usize> {
+    cs: Vector<f64, D>,
+    ct: Vector<f64, D>,
+    total: f64,
+    /// The cross-covariance `H`.
+    pub(crate) h: Mat<f64, D>,
+}
+
+#[inline(always)]
+pub(crate) fn moments<T: Real, const D: usize>(s: &[T], t: &[T], w: Option<&[T]>) -> Moments<D> {
+    let (cs, ct, total) = centroids::<T, D>(s, t, w);
+    let h = covariance::<T, D>(s, t, w, cs, ct);
+    Moments { cs, ct, total, h }
+}
+
+/// The alignment of one item from its moments and `svd = H.svd_rotations()`: everything
+/// after the SVD.
+#[inline(always)]
+pub(crate) fn finish<T: Real, const D: usize>(
+    s: &[T],
+    t: &[T],
+    w: Option<&[T]>,
+    m: &Moments<D>,
+    svd: &Svd<f64, D>,
+    opts: AlignOptions,
+) -> Alignment<T, D> {
     let cast = |x: f64| T::splat(x);
+    let Moments { cs, ct, total, h } = *m;
+    let rank = rank_of::<T, D>(&svd.s);
     if s == t {
         // Identical inputs: the identity is exact, not merely optimal to rounding.
-        let h = covariance::<T, D>(s, t, w, &centroids::<T, D>(s, t, w));
-        let rank = rank_of::<T, D>(&h.svd().s);
         return Alignment {
             rotation: Mat::identity(),
             translation: Vector::zero(),
@@ -190,11 +266,6 @@ where
             rank,
         };
     }
-    let cen = centroids::<T, D>(s, t, w);
-    let (cs, ct, total) = cen;
-    let h = covariance::<T, D>(s, t, w, &cen);
-    let svd = h.svd_rotations();
-    let rank = rank_of::<T, D>(&svd.s);
     let d = D as u32;
     let r = if rank + 1 < d {
         degenerate_rotation(&svd.u, &svd.v, rank)
@@ -211,18 +282,10 @@ where
     };
     let mut c = 1.0;
     if opts.scale && rank > 0 {
-        let mut var = 0.0;
-        for i in 0..n {
-            var += weight(w, i) * (point::<T, D>(s, i) - cs).norm_squared();
-        }
-        c = (r * h).trace() / var;
+        c = (r * h).trace() / source_variance::<T, D>(s, w, cs);
     }
     let tr = ct - r * cs * c;
-    let mut sum = 0.0;
-    for i in 0..n {
-        let res = point::<T, D>(t, i) - (r * point::<T, D>(s, i) * c + tr);
-        sum += weight(w, i) * res.norm_squared();
-    }
+    let sum = residual::<T, D>(s, t, w, &(r * c), tr);
     Alignment {
         rotation: Mat(r.0.map(|row| row.map(cast))),
         translation: Vector(tr.0.map(cast)),
@@ -234,33 +297,8 @@ where
 
 /// `√(Σ wᵢ ‖tᵢ − sᵢ‖² / Σ wᵢ)` without any superposition.
 pub(crate) fn plain_rmsd<T: Real, const D: usize>(s: &[T], t: &[T], w: Option<&[T]>) -> T {
-    let (mut sum, mut total) = (0.0, 0.0);
-    for i in 0..s.len() / D {
-        let wi = weight(w, i);
-        sum += wi * (point::<T, D>(t, i) - point::<T, D>(s, i)).norm_squared();
-        total += wi;
-    }
+    let (sum, total) = sums::plain_residual::<T, D>(s, t, w);
     T::splat((sum / total).sqrt())
-}
-
-#[inline(always)]
-fn covariance<T: Real, const D: usize>(
-    s: &[T],
-    t: &[T],
-    w: Option<&[T]>,
-    &(cs, ct, _): &(Vector<f64, D>, Vector<f64, D>, f64),
-) -> Mat<f64, D> {
-    let mut h = Mat::zero();
-    for i in 0..s.len() / D {
-        let ds = (point::<T, D>(s, i) - cs) * weight(w, i);
-        let dt = point::<T, D>(t, i) - ct;
-        for a in 0..D {
-            for b in 0..D {
-                h.0[a][b] += ds[a] * dt[b];
-            }
-        }
-    }
-    h
 }
 
 #[inline(always)]

@@ -23,7 +23,7 @@ mod eigh;
 mod svd2;
 mod svd3;
 
-use crate::lane::Lane;
+use crate::lane::{Lane, Mask};
 use crate::mat::{Mat, Vector};
 
 pub use eigh::eigh;
@@ -175,6 +175,34 @@ pub(crate) fn jacobi_tangent<T: Lane>(p: T, q: T, r: T) -> T {
         -(two_q * d.sign_or_one()) / denom,
         T::splat(0.0),
     )
+}
+
+/// `(c, s)` of the rotation of [`jacobi_tangent`] (the identity where `skip`), with the
+/// cosine taken as `c = √(den / 2h)`, where `den = |r − p| + h` is the tangent's denominator
+/// and `h = √((r − p)² + 4q²)`: equal to `1/√(1 + t²)` because `1 + t² = 2h/den`, but the
+/// tangent's division and the cosine's square root now run side by side rather than one
+/// after the other, which shortens the dependency chain of a rotation by a quarter.
+///
+/// That identity needs `h` to full precision, which fails when the squares under its root
+/// are subnormal; below `√(min normal)/ε` the cosine comes from `t` as in [`cos_sin`], so
+/// `c² + s² = 1` to rounding either way. The branch is taken only when some lane needs it,
+/// and each lane then selects its own formula, so every lane matches the scalar reference.
+#[inline(always)]
+pub(crate) fn jacobi_rotation<T: Lane>(p: T, q: T, r: T, skip: T::Mask) -> (T, T) {
+    let d = r - p;
+    let two_q = q + q;
+    let h = (d * d + two_q * two_q).sqrt();
+    let den = d.abs() + h;
+    // Lanes not rotated may compute 0/0 below; the selects discard them.
+    let rotate = !skip & T::splat(0.0).lt(den);
+    let t = T::select(rotate, -(two_q * d.sign_or_one()) / den, T::splat(0.0));
+    let mut c = (den / (h + h)).sqrt();
+    let tiny = h.lt(T::min_positive().sqrt() / T::epsilon());
+    if tiny.any() {
+        c = T::select(tiny, cos_sin(t).0, c);
+    }
+    let c = T::select(rotate, c, T::splat(1.0));
+    (c, t * c)
 }
 
 /// `(c, s)` of the rotation with tangent `t`.

@@ -8,7 +8,7 @@
 //! rank-deficient inputs still give an orthogonal `U`. `sᵢ = uᵢ·cᵢ`, which makes the last one
 //! carry the sign of `det A`. See `derivations/svd3.md`.
 
-use super::{cos_sin, jacobi_tangent, nan_unless, nan_unless_vec, prescale, Svd};
+use super::{jacobi_rotation, nan_unless, nan_unless_vec, prescale, Svd};
 use crate::lane::{Lane, Mask};
 use crate::mat::{Mat, Vector};
 
@@ -76,8 +76,7 @@ fn rotate<T: Lane>(c: &mut [V3<T>; 3], v: &mut [V3<T>; 3], p: usize, q: usize, t
     let beta = c[q].norm_squared();
     let gamma = c[p].dot(c[q]);
     let converged = (gamma * gamma).le(tol2 * alpha * beta);
-    let t = T::select(converged, T::splat(0.0), jacobi_tangent(alpha, gamma, beta));
-    let (cs, sn) = cos_sin(t);
+    let (cs, sn) = jacobi_rotation(alpha, gamma, beta, converged);
     (c[p], c[q]) = (c[p] * cs + c[q] * sn, c[q] * cs - c[p] * sn);
     (v[p], v[q]) = (v[p] * cs + v[q] * sn, v[q] * cs - v[p] * sn);
     converged
@@ -99,9 +98,14 @@ fn normalize<T: Lane>(w: V3<T>) -> (V3<T>, T::Mask) {
 #[inline(always)]
 fn complete_second<T: Lane>(u0: V3<T>, c: V3<T>) -> V3<T> {
     let (w, ok) = normalize(c - u0 * u0.dot(c));
-    // A second Gram–Schmidt pass restores orthogonality lost to cancellation ("twice is enough").
-    let (w, ok2) = normalize(w - u0 * u0.dot(w));
-    V3::select(ok & ok2, w, any_orthogonal(u0))
+    // A second Gram–Schmidt pass restores orthogonality lost to cancellation ("twice is
+    // enough") — unless it removes more than half of the unit `w`: then `c` lay along `u0` to
+    // working precision (a rank-1 matrix with rounding-level columns left over), the
+    // direction of `w` is rounding noise, and any vector orthogonal to `u0` is as good.
+    let r = w - u0 * u0.dot(w);
+    let kept = T::splat(0.25).le(r.norm_squared());
+    let (w, ok2) = normalize(r);
+    V3::select(ok & ok2 & kept, w, any_orthogonal(u0))
 }
 
 /// A unit vector orthogonal to the unit `u`: the cross product with the axis `u` is least
