@@ -39,11 +39,17 @@ test: lint rust-test py-test
 test-slow: build
 	SHAPEMATCH_SLOW=1 $(PY) -m pytest tests/test_dask.py -k 2gb
 
-bench: build
+$(VENV)/.bench-installed: requirements-bench.txt $(VENV)/.installed
+	$(PY) -m pip install -q -r requirements-bench.txt
+	touch $@
+
+# The side-by-side tables with every installed peer, then the Rust kernels alone (criterion).
+bench: build $(VENV)/.bench-installed
 	$(PY) benchmarks/bench_svd.py
 	$(PY) benchmarks/bench_align.py
 	$(PY) benchmarks/bench_memory.py
 	cd benchmarks && ../$(PY) bench_peers.py
+	cargo bench -p shapematch --bench kernels
 
 # An abi3 wheel and an sdist in dist/, then the wheel installed into a fresh venv with
 # no build tools and imported from outside the source tree.
