@@ -254,3 +254,9 @@ def test_unaligned_buffers():
     assert not unaligned.flags.aligned
     assert sm.rmsd(unaligned, ref) == 0.0
     np.testing.assert_array_equal(sm.svd(unaligned[:3]).S, sm.svd(ref[:3]).S)
+    # The single-pair fast path declines unaligned input; the general path gives the same.
+    moved = ref @ sm.polar(ref[:3]).rotation.T + 2.0
+    for a, b in ((unaligned, moved), (moved, unaligned)):
+        fit, want = sm.align(a, b), sm.align(np.array(a), np.array(b))
+        for got, expected in zip(fit, want):
+            np.testing.assert_array_equal(got, expected)

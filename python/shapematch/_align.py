@@ -207,27 +207,6 @@ def _prepare(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None) ->
     )
 
 
-_FAST_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))
-
-
-def _single_pair(source: np.ndarray, target: np.ndarray, weights: object) -> bool:
-    """True for the common call on one C-ordered ``(n, d)`` pair of one float dtype without
-    weights, which can go to the core as it is (the core checks the values)."""
-    return (
-        weights is None
-        and source.ndim == 2
-        and source.shape == target.shape
-        and source.dtype == target.dtype
-        and source.dtype in _FAST_DTYPES
-        and 0 < source.shape[0]
-        and source.shape[1] in (2, 3)
-        and source.flags.c_contiguous
-        and target.flags.c_contiguous
-        and source.flags.aligned
-        and target.flags.aligned
-    )
-
-
 def _single_context(source: np.ndarray, target: np.ndarray) -> _Prepared:
     return _Prepared(source, target, None, (), {"source": (), "target": ()})
 
@@ -359,15 +338,15 @@ def rmsd(
     >>> float(shapematch.rmsd(p, p + 1.0, superpose=False))
     1.7320508075688772
     """
-    if (
-        type(source) is np.ndarray
-        and type(target) is np.ndarray
-        and _single_pair(source, target, weights)
-    ):
+    if weights is None:
+        # The common call on one (n, d) pair, as in `align`.
         try:
-            return _core.rmsd(source, target, None, superpose)
+            out = _core.rmsd_pair(source, target, superpose)
         except ValueError as exc:
-            raise _value_error(exc, _single_context(source, target)) from None
+            context = _single_context(np.asarray(source), np.asarray(target))
+            raise _value_error(exc, context) from None
+        if out is not None:
+            return out
     prep = _prepare(source, target, weights)
     try:
         out = _core.rmsd(prep.source, prep.target, prep.weights, superpose)

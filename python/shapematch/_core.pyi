@@ -17,6 +17,7 @@ __all__ = [
     "num_threads",
     "polar",
     "rmsd",
+    "rmsd_pair",
     "set_num_threads",
     "simd_level",
     "svd",
@@ -59,6 +60,7 @@ def align_pair(
     ]
     | None
 ): ...
+def rmsd_pair(source: object, target: object, superpose: bool) -> NDArray[np.floating] | None: ...
 def rmsd(
     source: NDArray[np.floating],
     target: NDArray[np.floating],

@@ -14,6 +14,7 @@ use shapematch::{AffineAlignment, AlignOptions, Alignment, Error, Real};
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(align, m)?)?;
     m.add_function(wrap_pyfunction!(align_pair, m)?)?;
+    m.add_function(wrap_pyfunction!(rmsd_pair, m)?)?;
     m.add_function(wrap_pyfunction!(rmsd, m)?)?;
     m.add_function(wrap_pyfunction!(align_affine, m)?)?;
     Ok(())
@@ -249,15 +250,30 @@ fn filled<'py, T: Element + Copy>(
     a.into_any()
 }
 
+/// What the fast path of one call computes.
+#[derive(Clone, Copy)]
+enum PairWork {
+    Align(AlignOptions),
+    Rmsd { superpose: bool },
+}
+
 fn pair_typed<'py, T: Real + Element, const D: usize>(
     py: Python<'py>,
     s: &[T],
     t: &[T],
-    opts: AlignOptions,
+    work: PairWork,
 ) -> PyResult<Bound<'py, PyAny>>
 where
     shapematch::Mat<f64, D>: shapematch::Decompose<f64, D>,
 {
+    let opts = match work {
+        PairWork::Align(opts) => opts,
+        PairWork::Rmsd { superpose } => {
+            let one = |data| PointBatch { data, items: 1 };
+            let r = batch::rmsd::<T, D>(one(s), one(t), None, superpose).map_err(value_error)?;
+            return Ok(filled(py, &[], &r));
+        }
+    };
     let fit = shapematch::align::<T, D>(
         shapematch::Points {
             coords: s,
@@ -284,31 +300,50 @@ fn pair_of<'py, T: Real + Element>(
     py: Python<'py>,
     s: &Bound<'py, PyArray2<T>>,
     t: &Bound<'py, PyAny>,
-    opts: AlignOptions,
+    work: PairWork,
 ) -> PyResult<Option<Bound<'py, PyAny>>> {
     let Ok(t) = t.cast::<PyArray2<T>>() else {
         return Ok(None);
     };
-    let (s, t) = (s.readonly(), t.readonly());
-    let (Ok(sv), Ok(tv)) = (s.as_slice(), t.as_slice()) else {
-        return Ok(None);
-    };
     let (n, d) = (s.shape()[0], s.shape()[1]);
-    if t.shape() != s.shape() || n == 0 {
+    let aligned = |a: &Bound<'py, PyArray2<T>>| a.data().align_offset(align_of::<T>()) == 0;
+    if t.shape() != s.shape() || n == 0 || !aligned(s) || !aligned(t) {
         return Ok(None);
     }
-    // Small sets stay on the calling thread with the GIL held: handing the GIL over and back
-    // costs more than aligning them.
+    // The GIL stays held to the end (handing it over and back costs more than aligning a
+    // small set), so no Python code can write to the arrays while they are read; that makes
+    // the borrow tracker of `readonly()` (a sizeable part of this call) unnecessary.
+    // SAFETY: the GIL is held while the slices live, and only shared slices are taken.
+    #[allow(unsafe_code)]
+    let (Ok(sv), Ok(tv)) = (unsafe { s.as_slice() }, unsafe { t.as_slice() }) else {
+        return Ok(None);
+    };
     match d {
-        2 => pair_typed::<T, 2>(py, sv, tv, opts).map(Some),
-        3 => pair_typed::<T, 3>(py, sv, tv, opts).map(Some),
+        2 => pair_typed::<T, 2>(py, sv, tv, work).map(Some),
+        3 => pair_typed::<T, 3>(py, sv, tv, work).map(Some),
         _ => Ok(None),
     }
 }
 
-/// The fast path of one call: rigid or similarity alignment of two C-ordered `(n, d)` arrays
-/// of one float dtype, as `(R, t, c, rmsd, rank)`; `None` for anything else (the caller then
-/// takes the general path).
+/// `pair_of` for a float32 or float64 `source`; `None` for anything else.
+fn pair<'py>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    work: PairWork,
+) -> PyResult<Option<Bound<'py, PyAny>>> {
+    if let Ok(s) = source.cast::<PyArray2<f64>>() {
+        pair_of::<f64>(py, s, target, work)
+    } else if let Ok(s) = source.cast::<PyArray2<f32>>() {
+        pair_of::<f32>(py, s, target, work)
+    } else {
+        Ok(None)
+    }
+}
+
+/// The fast path of one call: rigid or similarity alignment of two aligned C-ordered `(n, d)`
+/// arrays of one float dtype, as `(R, t, c, rmsd, rank)`; `None` for anything else (the
+/// caller then takes the general path).
 #[pyfunction]
 #[pyo3(signature = (source, target, scale, reflection))]
 fn align_pair<'py>(
@@ -318,14 +353,24 @@ fn align_pair<'py>(
     scale: bool,
     reflection: bool,
 ) -> PyResult<Option<Bound<'py, PyAny>>> {
-    let opts = AlignOptions { scale, reflection };
-    if let Ok(s) = source.cast::<PyArray2<f64>>() {
-        pair_of::<f64>(py, s, target, opts)
-    } else if let Ok(s) = source.cast::<PyArray2<f32>>() {
-        pair_of::<f32>(py, s, target, opts)
-    } else {
-        Ok(None)
-    }
+    pair(
+        py,
+        source,
+        target,
+        PairWork::Align(AlignOptions { scale, reflection }),
+    )
+}
+
+/// The fast path of one `rmsd` call, as `align_pair`: a 0-d array, or `None`.
+#[pyfunction]
+#[pyo3(signature = (source, target, superpose))]
+fn rmsd_pair<'py>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    superpose: bool,
+) -> PyResult<Option<Bound<'py, PyAny>>> {
+    pair(py, source, target, PairWork::Rmsd { superpose })
 }
 
 /// Rigid or similarity alignment of `(B, n, d)` batches or `(n, d)` sets: `(R, t, c, rmsd, rank)`.
