@@ -55,6 +55,19 @@ fn stack<'a, T: Element>(a: &'a PyReadonlyArray3<'_, T>) -> PyResult<Stack<'a, T
     Ok(Stack { data, count, n })
 }
 
+/// A new array of `shape` for a kernel to fill. NumPy allocates it and asks the kernel for
+/// huge pages on large arrays, so writing a large output the first time takes a few page
+/// faults rather than one per 4 kB (a `Vec` handed to NumPy takes the latter, and costs a
+/// capsule and a reshape on top).
+fn output<'py, T: Element>(py: Python<'py>, shape: &[usize]) -> Bound<'py, PyArrayDyn<T>> {
+    PyArrayDyn::<T>::zeros(py, shape, false)
+}
+
+/// The elements of a new array from [`output`] (always contiguous).
+fn contiguous<T>(r: Result<&mut [T], numpy::AsSliceError>) -> &mut [T] {
+    r.expect("a new array is contiguous")
+}
+
 pub(crate) fn shaped<'py, T: Element>(
     py: Python<'py>,
     v: Vec<T>,
@@ -98,26 +111,19 @@ fn svd_typed<'py, T: Real + Element>(
     rotations: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
     let Stack { data, count, n } = stack(a)?;
-    let (u, s, vt) = py
-        .detach(|| {
-            let mut u = vec![T::default(); data.len()];
-            let mut s = vec![T::default(); count * n];
-            let mut vt = vec![T::default(); data.len()];
-            match n {
-                2 => batch::svd::<T, 2>(data, rotations, &mut u, &mut s, &mut vt),
-                _ => batch::svd::<T, 3>(data, rotations, &mut u, &mut s, &mut vt),
-            }
-            .map(|()| (u, s, vt))
+    let [u, s, vt] = [&[count, n, n][..], &[count, n], &[count, n, n]].map(|d| output::<T>(py, d));
+    {
+        // SAFETY: the three arrays were just created here and nothing else refers to them.
+        #[allow(unsafe_code)]
+        let (us, ss, vs) = unsafe { (u.as_slice_mut(), s.as_slice_mut(), vt.as_slice_mut()) };
+        let (us, ss, vs) = (contiguous(us), contiguous(ss), contiguous(vs));
+        py.detach(|| match n {
+            2 => batch::svd::<T, 2>(data, rotations, us, ss, vs),
+            _ => batch::svd::<T, 3>(data, rotations, us, ss, vs),
         })
         .map_err(|e| to_py_err(py, e))?;
-    tuple(
-        py,
-        [
-            shaped(py, u, &[count, n, n])?,
-            shaped(py, s, &[count, n])?,
-            shaped(py, vt, &[count, n, n])?,
-        ],
-    )
+    }
+    tuple(py, [u, s, vt])
 }
 
 /// SVD of a `(B, n, n)` stack: `(U, S, Vh)` with `A = U diag(S) Vh`.
@@ -165,24 +171,19 @@ fn polar_typed<'py, T: Real + Element>(
     a: &PyReadonlyArray3<'_, T>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let Stack { data, count, n } = stack(a)?;
-    let (r, s) = py
-        .detach(|| {
-            let mut r = vec![T::default(); data.len()];
-            let mut s = vec![T::default(); data.len()];
-            match n {
-                2 => batch::polar::<T, 2>(data, &mut r, &mut s),
-                _ => batch::polar::<T, 3>(data, &mut r, &mut s),
-            }
-            .map(|()| (r, s))
+    let [r, st] = [[count, n, n]; 2].map(|d| output::<T>(py, &d));
+    {
+        // SAFETY: both arrays were just created here and nothing else refers to them.
+        #[allow(unsafe_code)]
+        let (rs, ss) = unsafe { (r.as_slice_mut(), st.as_slice_mut()) };
+        let (rs, ss) = (contiguous(rs), contiguous(ss));
+        py.detach(|| match n {
+            2 => batch::polar::<T, 2>(data, rs, ss),
+            _ => batch::polar::<T, 3>(data, rs, ss),
         })
         .map_err(|e| to_py_err(py, e))?;
-    tuple(
-        py,
-        [
-            shaped(py, r, &[count, n, n])?,
-            shaped(py, s, &[count, n, n])?,
-        ],
-    )
+    }
+    tuple(py, [r, st])
 }
 
 /// Right polar decomposition of a `(B, n, n)` stack: `(R, S)` with `A = R S`.
