@@ -447,9 +447,10 @@ fn check_pairs<T: Copy>(
     Ok((count, n))
 }
 
-/// Item `i` of a checked batch of pairs, validated.
+/// One pair of a batch: source and target coordinates, optional weights.
 type Pair<'a, T> = (&'a [T], &'a [T], Option<&'a [T]>);
 
+/// Item `i` of a batch already checked by [`check_pairs`], validated.
 fn pair<'a, T: Real>(
     d: usize,
     n: usize,
