@@ -163,8 +163,9 @@ fn store_wide_vec<W: WideLane, const N: usize>(
 
 /// `for (i, count, m) in groups!(W, N, a) { … }`: the groups of `LANES` items of `a`, each
 /// with its first item's index, its item count and the items as one lane-parallel matrix.
-/// A loop rather than a function taking a closure: a closure is compiled on its own, without
-/// the `target_feature` of the kernel that calls it, and is too large to be inlined back.
+/// A loop in the kernel's own body rather than a function taking the per-group work as a
+/// closure: that closure was compiled on its own, without the kernel's `target_feature`, and
+/// too large to be inlined back (the small loading closure here is inlined).
 macro_rules! groups {
     ($w:ty, $n:expr, $a:expr) => {{
         let lanes = <$w as WideLane>::LANES;
@@ -565,26 +566,11 @@ fn align_group_kernel<T: Real, const D: usize>(
 ) where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx2,fma")]
-        fn avx2<T: Real, const D: usize>(
-            pairs: &[Pair<'_, T>],
-            out: &mut [Option<Alignment<T, D>>],
-            opts: AlignOptions,
-        ) where
-            Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
-        {
-            align_group::<T, D>(pairs, out, opts)
-        }
-        // The AVX-512 build is not faster here: the point sums are 12 values wide.
-        if simd_level() >= SimdLevel::Avx2 {
-            // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
-            #[allow(unsafe_code)]
-            return unsafe { avx2::<T, D>(pairs, out, opts) };
-        }
-    }
-    align_group::<T, D>(pairs, out, opts)
+    crate::simd::avx2_or_baseline!(align_group::<T, D>(
+        pairs: &[Pair<'_, T>],
+        out: &mut [Option<Alignment<T, D>>],
+        opts: AlignOptions
+    ) -> () where Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,)
 }
 
 /// [`crate::align::align`] for every item of a batch.

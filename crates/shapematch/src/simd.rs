@@ -75,3 +75,30 @@ pub fn force_simd_level(level: Option<SimdLevel>) {
     };
     FORCED.store(code, Ordering::Relaxed);
 }
+
+/// `avx2_or_baseline!(body::<T, D>(arg: Type, …) -> Ret where Bounds…)`, as the whole body of
+/// a function with the same generics and arguments: calls `body` compiled for AVX2 + FMA when
+/// [`simd_level`] allows it, the baseline build otherwise. For kernels with no AVX-512 gain
+/// (the alignment sums are 12 values wide); the decompositions use `batch`'s `multiversion!`.
+macro_rules! avx2_or_baseline {
+    ($body:ident::<$t:ident, $d:ident>($($arg:ident: $ty:ty),*) -> $ret:ty where $($bound:tt)*) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx2,fma")]
+            fn avx2<$t: Real, const $d: usize>($($arg: $ty),*) -> $ret
+            where
+                $($bound)*
+            {
+                $body::<$t, $d>($($arg),*)
+            }
+
+            if $crate::simd::simd_level() >= $crate::simd::SimdLevel::Avx2 {
+                // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
+                #[allow(unsafe_code)]
+                return unsafe { avx2::<$t, $d>($($arg),*) };
+            }
+        }
+        $body::<$t, $d>($($arg),*)
+    }};
+}
+pub(crate) use avx2_or_baseline;

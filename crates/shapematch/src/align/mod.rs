@@ -184,31 +184,12 @@ pub(crate) fn align_item<T: Real, const D: usize>(
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use crate::simd::{simd_level, SimdLevel};
-
-        #[target_feature(enable = "avx2,fma")]
-        fn avx2<T: Real, const D: usize>(
-            s: &[T],
-            t: &[T],
-            w: Option<&[T]>,
-            opts: AlignOptions,
-        ) -> Alignment<T, D>
-        where
-            Mat<f64, D>: Decompose<f64, D>,
-        {
-            align_item_body::<T, D>(s, t, w, opts)
-        }
-
-        // The AVX-512 build is not faster here: the point sums are 12 values wide.
-        if simd_level() >= SimdLevel::Avx2 {
-            // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
-            #[allow(unsafe_code)]
-            return unsafe { avx2::<T, D>(s, t, w, opts) };
-        }
-    }
-    align_item_body::<T, D>(s, t, w, opts)
+    crate::simd::avx2_or_baseline!(align_item_body::<T, D>(
+        s: &[T],
+        t: &[T],
+        w: Option<&[T]>,
+        opts: AlignOptions
+    ) -> Alignment<T, D> where Mat<f64, D>: Decompose<f64, D>,)
 }
 
 #[inline(always)]
