@@ -67,14 +67,16 @@ def polar_error(a: np.ndarray, r: np.ndarray) -> float:
     return float(np.max(np.where(np.isfinite(err), err, np.inf)))
 
 
-def run_lines(cmd: list[str], env: dict[str, str] | None = None) -> dict[str, tuple[float, float]]:
-    """``case ns err`` lines printed by a peer program."""
+def run_lines(
+    name: str, cmd: list[str], env: dict[str, str] | None = None
+) -> dict[str, tuple[float, float]]:
+    """``case ns err`` lines printed by the peer program ``name``."""
     try:
         out = subprocess.run(
             cmd, capture_output=True, text=True, env=env, check=True, timeout=1200
         ).stdout
     except (subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError) as e:
-        print(f"  ({Path(cmd[-3] if len(cmd) > 3 else cmd[0]).name}: failed, {type(e).__name__})")
+        print(f"  ({name}: failed, {type(e).__name__})")
         return {}
     results = {}
     for line in out.splitlines():
@@ -97,7 +99,7 @@ def eigen_results(count: int) -> dict[str, tuple[float, float]]:
         flags = ["-O3", "-march=native", "-fopenmp", "-DNDEBUG", f"-I{EIGEN}"]
         subprocess.run(["g++", *flags, str(src), "-o", str(exe)], check=True)
     env = {**os.environ, "OMP_NUM_THREADS": str(sm.num_threads())}
-    return run_lines([str(exe), str(count)], env)
+    return run_lines("Eigen", [str(exe), str(count)], env)
 
 
 def framework_results(which: str, count: int) -> dict[str, tuple[float, float]]:
@@ -105,7 +107,7 @@ def framework_results(which: str, count: int) -> dict[str, tuple[float, float]]:
         print(f"  ({which}: not installed)")
         return {}
     script = HERE / "peers" / "gpu_frameworks.py"
-    return run_lines([sys.executable, str(script), which, str(count), str(sm.num_threads())])
+    return run_lines(which, [sys.executable, str(script), which, str(count), str(sm.num_threads())])
 
 
 def loop_per_item(f, items: list) -> float:
