@@ -16,6 +16,7 @@ use crate::error::Error;
 use crate::lane::{Real, WideLane};
 use crate::mat::{Mat, Vector};
 use crate::simd::{simd_level, SimdLevel};
+use crate::transpose;
 use core::sync::atomic::{AtomicUsize, Ordering};
 use rayon::prelude::*;
 
@@ -104,6 +105,14 @@ fn load_wide<W: WideLane, const N: usize>(a: &[W::Scalar], count: usize) -> Mat<
         // A full group: with the slice cut to its exact length every index is provably in
         // bounds, so the loads compile without checks or branches.
         let a = &a[..lanes * N * N];
+        if let Some(g) = transpose::group::<W>() {
+            for i in 0..N {
+                for j in 0..N {
+                    g.gather(a, N * N, i * N + j, &mut m.0[i][j]);
+                }
+            }
+            return m;
+        }
         for l in 0..lanes {
             for i in 0..N {
                 for j in 0..N {
@@ -135,8 +144,19 @@ fn store_wide<W: WideLane, const N: usize>(
     count: usize,
     transpose: bool,
 ) {
-    let m = if transpose { m.transpose() } else { *m };
     let count = count.min(W::LANES);
+    if count == W::LANES {
+        if let Some(g) = transpose::group::<W>() {
+            for i in 0..N {
+                for j in 0..N {
+                    let e = if transpose { j * N + i } else { i * N + j };
+                    g.scatter(&m.0[i][j], out, N * N, e);
+                }
+            }
+            return;
+        }
+    }
+    let m = if transpose { m.transpose() } else { *m };
     for (l, item) in out[..count * N * N].chunks_exact_mut(N * N).enumerate() {
         for i in 0..N {
             for j in 0..N {
@@ -154,6 +174,14 @@ fn store_wide_vec<W: WideLane, const N: usize>(
     count: usize,
 ) {
     let count = count.min(W::LANES);
+    if count == W::LANES {
+        if let Some(g) = transpose::group::<W>() {
+            for i in 0..N {
+                g.scatter(&v.0[i], out, N, i);
+            }
+            return;
+        }
+    }
     for (l, item) in out[..count * N].chunks_exact_mut(N).enumerate() {
         for i in 0..N {
             item[i] = v.0[i].lane(l);

@@ -69,6 +69,9 @@ pub trait Lane:
     fn is_finite(self) -> Self::Mask;
     /// `if mask { a } else { b }` per lane.
     fn select(mask: Self::Mask, a: Self, b: Self) -> Self;
+    /// `(2ᵉ, 2¹⁻ᵉ)` for lanes holding a positive normal number `x = f·2ᵉ`, `f ∈ [1, 2)`: two
+    /// exact powers of two (both normal), from the exponent bits alone.
+    fn pow2_scales(self) -> (Self, Self);
 
     /// +1 where `self >= 0` (including +0 and -0), -1 elsewhere.
     #[inline(always)]
@@ -111,6 +114,10 @@ pub trait WideLane: Lane {
     fn lane(&self, l: usize) -> Self::Scalar;
     /// Set lane `l` to `x`.
     fn set_lane(&mut self, l: usize, x: Self::Scalar);
+    /// The lanes, in order.
+    fn lanes(&self) -> &[Self::Scalar];
+    /// The lanes, in order, to write.
+    fn lanes_mut(&mut self) -> &mut [Self::Scalar];
 }
 
 /// An unsigned integer used as a lane mask: all ones (true) or all zeros (false), so that a
@@ -283,6 +290,12 @@ impl<T: Real, const L: usize> Lane for Wide<T, L> {
         Wide(lanewise!(self.0, |i| self.0[i].max(o.0[i])))
     }
     #[inline(always)]
+    fn pow2_scales(self) -> (Self, Self) {
+        let p = Wide(lanewise!(self.0, |i| self.0[i].pow2_scales().0));
+        let q = Wide(lanewise!(self.0, |i| self.0[i].pow2_scales().1));
+        (p, q)
+    }
+    #[inline(always)]
     fn lt(self, o: Self) -> Self::Mask {
         WideMask(lanewise!([T::Bits::NONE; L], |i| mask_of(
             self.0[i].lt(o.0[i])
@@ -325,10 +338,18 @@ impl<T: Real, const L: usize> WideLane for Wide<T, L> {
     fn set_lane(&mut self, l: usize, x: T) {
         self.0[l] = x;
     }
+    #[inline(always)]
+    fn lanes(&self) -> &[T] {
+        &self.0
+    }
+    #[inline(always)]
+    fn lanes_mut(&mut self) -> &mut [T] {
+        &mut self.0
+    }
 }
 
 macro_rules! impl_scalar_lane {
-    ($t:ty, $bits:ty, $lanes:literal, $lanes512:literal) => {
+    ($t:ty, $bits:ty, $exp_mask:literal, $lanes:literal, $lanes512:literal) => {
         impl Lane for $t {
             type Mask = bool;
             #[inline(always)]
@@ -374,6 +395,13 @@ macro_rules! impl_scalar_lane {
                 }
             }
             #[inline(always)]
+            fn pow2_scales(self) -> (Self, Self) {
+                // Biased exponents: `b` for 2ᵉ, and `2·bias + 1 − b` for 2¹⁻ᵉ, in [1, max]
+                // for every normal x.
+                let bits = self.to_bits() & $exp_mask;
+                (<$t>::from_bits(bits), <$t>::from_bits($exp_mask - bits))
+            }
+            #[inline(always)]
             fn lt(self, other: Self) -> bool {
                 self < other
             }
@@ -415,5 +443,5 @@ macro_rules! impl_scalar_lane {
     };
 }
 
-impl_scalar_lane!(f32, u32, 16, 32);
-impl_scalar_lane!(f64, u64, 8, 16);
+impl_scalar_lane!(f32, u32, 0x7f80_0000, 16, 32);
+impl_scalar_lane!(f64, u64, 0x7ff0_0000_0000_0000, 8, 16);

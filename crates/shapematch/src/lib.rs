@@ -26,6 +26,7 @@ pub mod mat;
 pub mod sim;
 pub mod simd;
 pub mod threads;
+mod transpose;
 
 pub use align::{align, align_affine, AffineAlignment, AlignOptions, Alignment, Points};
 pub use decomp::{Decompose, Eigh, Polar, Svd};

@@ -45,7 +45,8 @@ fn assert_mat<T: Real, const N: usize>(out: &[T], m: &Mat<T, N>, what: &str, ite
 /// seeded random matrices: `count` items in all.
 fn lane_inputs<T: Real, const N: usize>(count: usize, seed: u64) -> Vec<T> {
     let mut items: Vec<Mat<f64, N>> = Vec::new();
-    for scale in [1.0, 1e-30, 1e30] {
+    // The last scale makes every entry subnormal in both precisions.
+    for scale in [1.0, 1e-30, 1e30, T::min_positive().to_f64() / 1024.0] {
         items.extend(
             adversarial::<N>(eps::<T>())
                 .into_iter()

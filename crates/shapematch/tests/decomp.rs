@@ -177,6 +177,58 @@ fn subnormal_columns_keep_singular_values_non_negative() {
     assert!(a.svd().s.0.iter().all(|&x| x >= 0.0));
 }
 
+/// Scaling by a power of two `c` is exact, and so is the decompositions' own prescaling: the
+/// factors of `c·A` are those of `A` bit for bit and its values are `c` times its values,
+/// rounded once — down to subnormal matrices (entries a few bits wide, so `c·A` is exact).
+fn power_of_two_scaling<T: Real, const N: usize>()
+where
+    Mat<T, N>: Decompose<T, N>,
+{
+    let mut seed = 5u64;
+    let (low, high) = if eps::<T>() > 1e-10 {
+        (-140, 100)
+    } else {
+        (-1060, 1000)
+    };
+    for _ in 0..200 {
+        let entry = |seed: &mut u64| {
+            *seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((*seed >> 33) % 129) as f64 / 64.0 - 1.0
+        };
+        let a = Mat::<f64, N>(core::array::from_fn(|_| {
+            core::array::from_fn(|_| entry(&mut seed))
+        }));
+        let a: Mat<T, N> = from_f64(&a);
+        for k in [low, -100i32, -1, 1, high] {
+            // Halving or doubling step by step: exact, where `powi` underflows on the way.
+            let step = if k < 0 { 0.5 } else { 2.0 };
+            let c = T::splat((0..k.abs()).fold(1.0, |x, _| x * step));
+            let ca = a * c;
+            for (x, y) in [(a.svd(), ca.svd()), (a.svd_rotations(), ca.svd_rotations())] {
+                assert_eq!((x.u, x.v), (y.u, y.v), "2^{k} · {a:?}");
+                for i in 0..N {
+                    assert_eq!(x.s.0[i] * c, y.s.0[i], "2^{k} · {a:?}");
+                }
+            }
+            let (x, y) = (a.symmetric_part().eigh(), ca.symmetric_part().eigh());
+            assert_eq!(x.vectors, y.vectors, "2^{k} · {a:?}");
+            for i in 0..N {
+                assert_eq!(x.values.0[i] * c, y.values.0[i], "2^{k} · {a:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn power_of_two_scaling_is_exact() {
+    power_of_two_scaling::<f32, 2>();
+    power_of_two_scaling::<f32, 3>();
+    power_of_two_scaling::<f64, 2>();
+    power_of_two_scaling::<f64, 3>();
+}
+
 #[test]
 fn seed_near_diagonal_threshold() {
     // The seed treats |a10 - a01| < 1e-4 as "diagonal" and drops the off-diagonal entries.

@@ -70,8 +70,11 @@ pub fn eigh<T: Lane, const N: usize>(a: &Mat<T, N>) -> Eigh<T, N> {
             }
         }
     }
+    for x in &mut values.0 {
+        *x = scale.apply(*x);
+    }
     Eigh {
-        values: nan_unless_vec(finite, values * scale),
+        values: nan_unless_vec(finite, values),
         vectors: nan_unless(finite, v),
     }
 }

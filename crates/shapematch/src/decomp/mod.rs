@@ -120,17 +120,47 @@ fn standard_from_rotations<T: Lane, const N: usize>(mut svd: Svd<T, N>) -> Svd<T
     svd
 }
 
-/// `A / max|aᵢⱼ|`, the scale, and whether `A` is finite. A zero or non-finite matrix gets
-/// scale 1; a non-finite one is replaced by the identity so iterations stay well-behaved
-/// (its outputs are overwritten with NaN by [`nan_unless`]).
+/// `A·2¹⁻ᵉ` with `2ᵉ ≤ max|aᵢⱼ| < 2ᵉ⁺¹`, so that the largest entry is in [2, 4), the
+/// [`Unscale`] that undoes it, and whether `A` is finite. Powers of two make both steps exact
+/// and cost multiplications only. A zero or non-finite matrix gets scale 1; a non-finite one
+/// is replaced by the identity so iterations stay well-behaved (its outputs are overwritten
+/// with NaN by [`nan_unless`]).
 #[inline(always)]
-pub(crate) fn prescale<T: Lane, const N: usize>(a: &Mat<T, N>) -> (Mat<T, N>, T, T::Mask) {
+pub(crate) fn prescale<T: Lane, const N: usize>(a: &Mat<T, N>) -> (Mat<T, N>, Unscale<T>, T::Mask) {
     let finite = a.is_finite();
     let m = a.max_abs();
-    let m = T::select(finite & T::splat(0.0).lt(m), m, T::splat(1.0));
-    // Divide rather than multiply by 1/m: 1/m overflows for subnormal m.
-    let b = Mat::select(finite, *a / m, Mat::identity());
-    (b, m, finite)
+    let one = T::splat(1.0);
+    let mut m = T::select(finite & T::splat(0.0).lt(m), m, one);
+    let mut a = *a;
+    // A subnormal largest entry has no normal power of two 2¹⁻ᵉ: lift the matrix by 2⁶⁴
+    // first (exact) and take that back out when unscaling.
+    let mut lift = one;
+    let subnormal = m.lt(T::min_positive());
+    if subnormal.any() {
+        let up = T::splat(18_446_744_073_709_551_616.0);
+        a = Mat::select(subnormal, a * up, a);
+        m = T::select(subnormal, m * up, m);
+        lift = T::select(subnormal, one / up, one);
+    }
+    let (pow2, q) = m.pow2_scales();
+    let b = Mat::select(finite, a * q, Mat::identity());
+    (b, Unscale { pow2, lift }, finite)
+}
+
+/// Multiplication by the `2ᵉ⁻¹` of [`prescale`], in steps that round only where the result
+/// itself is out of range.
+#[derive(Clone, Copy)]
+pub(crate) struct Unscale<T> {
+    pow2: T,
+    lift: T,
+}
+
+impl<T: Lane> Unscale<T> {
+    /// `x·2ᵉ⁻¹`: halved first (exact), so that `x·2ᵉ` cannot overflow on the way.
+    #[inline(always)]
+    pub(crate) fn apply(self, x: T) -> T {
+        x * T::splat(0.5) * self.pow2 * self.lift
+    }
 }
 
 /// `x` where `keep`, NaN elsewhere.
@@ -177,14 +207,14 @@ pub(crate) fn jacobi_tangent<T: Lane>(p: T, q: T, r: T) -> T {
     )
 }
 
-/// `(c, s)` of the rotation of [`jacobi_tangent`] (the identity where `skip`), with the
-/// cosine taken as `c = √(den / 2h)`, where `den = |r − p| + h` is the tangent's denominator
-/// and `h = √((r − p)² + 4q²)`: equal to `1/√(1 + t²)` because `1 + t² = 2h/den`, but the
-/// tangent's division and the cosine's square root now run side by side rather than one
-/// after the other, which shortens the dependency chain of a rotation by a quarter.
+/// `(c, s)` of the rotation of [`jacobi_tangent`] (the identity where `skip`), with three
+/// square roots and divisions where `t` and then `c = 1/√(1 + t²)` take four: with
+/// `h = √((r − p)² + 4q²)` and `den = |r − p| + h` (the tangent's denominator),
+/// `1 + t² = 2h/den`, so `c = den·k` and `s = t·c = −2q·sign(r − p)·k` for
+/// `k = 1/√(2h·den)`. Square roots and divisions are the slowest instructions of the sweep.
 ///
 /// That identity needs `h` to full precision, which fails when the squares under its root
-/// are subnormal; below `√(min normal)/ε` the cosine comes from `t` as in [`cos_sin`], so
+/// are subnormal; below `√(min normal)/ε` the rotation comes from `t` as in [`cos_sin`], so
 /// `c² + s² = 1` to rounding either way. The branch is taken only when some lane needs it,
 /// and each lane then selects its own formula, so every lane matches the scalar reference.
 #[inline(always)]
@@ -193,16 +223,22 @@ pub(crate) fn jacobi_rotation<T: Lane>(p: T, q: T, r: T, skip: T::Mask) -> (T, T
     let two_q = q + q;
     let h = (d * d + two_q * two_q).sqrt();
     let den = d.abs() + h;
-    // Lanes not rotated may compute 0/0 below; the selects discard them.
+    // Lanes not rotated may compute 1/0 or 0/0 below; the selects discard them.
     let rotate = !skip & T::splat(0.0).lt(den);
-    let t = T::select(rotate, -(two_q * d.sign_or_one()) / den, T::splat(0.0));
-    let mut c = (den / (h + h)).sqrt();
+    let minus_two_q = -(two_q * d.sign_or_one());
+    let k = T::splat(1.0) / ((h + h) * den).sqrt();
+    let (mut c, mut s) = (den * k, minus_two_q * k);
     let tiny = h.lt(T::min_positive().sqrt() / T::epsilon());
     if tiny.any() {
-        c = T::select(tiny, cos_sin(t).0, c);
+        let t = T::select(rotate, minus_two_q / den, T::splat(0.0));
+        let (ct, st) = cos_sin(t);
+        c = T::select(tiny, ct, c);
+        s = T::select(tiny, st, s);
     }
-    let c = T::select(rotate, c, T::splat(1.0));
-    (c, t * c)
+    (
+        T::select(rotate, c, T::splat(1.0)),
+        T::select(rotate, s, T::splat(0.0)),
+    )
 }
 
 /// `(c, s)` of the rotation with tangent `t`.

@@ -59,7 +59,7 @@ pub fn svd2_rotations<T: Lane>(a: &Mat<T, 2>) -> Svd<T, 2> {
     let v = Mat([[cv, -sv], [sv, cv]]);
     Svd {
         u: nan_unless(finite, u),
-        s: nan_unless_vec(finite, Vector([d0 * scale, d1 * scale])),
+        s: nan_unless_vec(finite, Vector([scale.apply(d0), scale.apply(d1)])),
         v: nan_unless(finite, v),
     }
 }

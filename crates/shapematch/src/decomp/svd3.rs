@@ -37,7 +37,13 @@ pub fn svd3_rotations<T: Lane>(a: &Mat<T, 3>) -> Svd<T, 3> {
     }
 
     // Sort columns by length, descending; a swap negates one column to keep det V = +1.
-    let mut n = [c[0].norm(), c[1].norm(), c[2].norm()];
+    // Squared lengths order them alike; they underflow only for columns below √(min normal)
+    // of the largest entry, whose order cannot matter to ε.
+    let mut n = [
+        c[0].norm_squared(),
+        c[1].norm_squared(),
+        c[2].norm_squared(),
+    ];
     for (i, j) in [(0, 1), (0, 2), (1, 2)] {
         let swap = n[i].lt(n[j]);
         (n[i], n[j]) = (T::select(swap, n[j], n[i]), T::select(swap, n[i], n[j]));
@@ -62,7 +68,10 @@ pub fn svd3_rotations<T: Lane>(a: &Mat<T, 3>) -> Svd<T, 3> {
     let u = Mat::from_cols([u0, u1, u2]);
     Svd {
         u: nan_unless(finite, u),
-        s: nan_unless_vec(finite, Vector([s0 * scale, s1 * scale, s2 * scale])),
+        s: nan_unless_vec(
+            finite,
+            Vector([scale.apply(s0), scale.apply(s1), scale.apply(s2)]),
+        ),
         v: nan_unless(finite, Mat::from_cols(v)),
     }
 }
@@ -87,9 +96,9 @@ fn rotate<T: Lane>(c: &mut [V3<T>; 3], v: &mut [V3<T>; 3], p: usize, q: usize, t
 fn normalize<T: Lane>(w: V3<T>) -> (V3<T>, T::Mask) {
     let m = w.max_abs();
     let ok = T::min_positive().le(m);
-    // Multiplications by reciprocals: one division instead of three, each; 1/m cannot
-    // overflow for normal m, and |w/m|² ∈ [1, 3].
-    let w = w * (T::splat(1.0) / T::select(ok, m, T::splat(1.0)));
+    // Scaled by a power of two first (exact, a multiplication): the largest component is
+    // then in [2, 4), so the squares neither overflow nor underflow.
+    let w = w * T::select(ok, m, T::splat(1.0)).pow2_scales().1;
     (w * (T::splat(1.0) / w.norm_squared().sqrt()), ok)
 }
 
@@ -105,7 +114,11 @@ fn complete_second<T: Lane>(u0: V3<T>, c: V3<T>) -> V3<T> {
     let r = w - u0 * u0.dot(w);
     let kept = T::splat(0.25).le(r.norm_squared());
     let (w, ok2) = normalize(r);
-    V3::select(ok & ok2 & kept, w, any_orthogonal(u0))
+    let good = ok & ok2 & kept;
+    if good.all() {
+        return w;
+    }
+    V3::select(good, w, any_orthogonal(u0))
 }
 
 /// A unit vector orthogonal to the unit `u`: the cross product with the axis `u` is least
