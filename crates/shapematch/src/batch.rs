@@ -147,12 +147,14 @@ fn store_wide<W: WideLane, const N: usize>(
     let count = count.min(W::LANES);
     if count == W::LANES {
         if let Some(g) = transpose::group::<W>() {
+            let mut entries = [&m.0[0][0]; 9];
             for i in 0..N {
                 for j in 0..N {
                     let e = if transpose { j * N + i } else { i * N + j };
-                    g.scatter(&m.0[i][j], out, N * N, e);
+                    entries[e] = &m.0[i][j];
                 }
             }
+            g.store(&entries[..N * N], out);
             return;
         }
     }
@@ -176,9 +178,11 @@ fn store_wide_vec<W: WideLane, const N: usize>(
     let count = count.min(W::LANES);
     if count == W::LANES {
         if let Some(g) = transpose::group::<W>() {
-            for i in 0..N {
-                g.scatter(&v.0[i], out, N, i);
+            let mut entries = [&v.0[0]; N];
+            for (i, e) in entries.iter_mut().enumerate() {
+                *e = &v.0[i];
             }
+            g.store(&entries, out);
             return;
         }
     }

@@ -1,9 +1,10 @@
 //! Transposition of full groups between items (row-major, one after the other) and
-//! structure-of-arrays lanes, with AVX-512 gathers and scatters for the 512-bit kernels.
+//! structure-of-arrays lanes, with AVX-512 gathers for the 512-bit kernels.
 //!
 //! The compiler's own vectorisation of the lane loops in `batch` indexes with 64-bit offsets
 //! and so moves 8 values per gather or scatter instruction, with mask set-up around each;
-//! here each instruction moves a whole register (16 f32 or 8 f64) with 32-bit offsets. Used
+//! here each gather moves a whole register (16 f32 or 8 f64) with 32-bit offsets, and stores
+//! are whole registers. Used
 //! only at the AVX-512 level, on groups of [`crate::lane::Real::Wide512`] lanes.
 
 use crate::lane::WideLane;
@@ -73,22 +74,60 @@ impl<W: WideLane> Avx512<W> {
         }
     }
 
-    /// `items[l·k + e]` ← lane `l` of `src`, for a full group of items of `k` values.
+    /// `items[l·K + k]` ← lane `l` of `entries[k]`, for a full group of items of `K =
+    /// entries.len()` values (2, 3, 4 or 9). The entries are copied side by side on the stack
+    /// and gathered back in the items' order, so that the stores are whole registers: one
+    /// scatter instruction costs as much as its 16 or 8 single stores.
     #[inline(always)]
-    pub(crate) fn scatter(self, src: &W, items: &mut [W::Scalar], k: usize, e: usize) {
-        assert!(e < k && items.len() >= W::LANES * k);
-        let src = src.lanes();
+    pub(crate) fn store(self, entries: &[&W], items: &mut [W::Scalar]) {
+        let k = entries.len();
+        let items = &mut items[..W::LANES * k];
+        let mut block = [W::splat(0.0); 9];
+        for (b, e) in block.iter_mut().zip(entries) {
+            *b = **e;
+        }
+        let table = match k {
+            2 => &OFFSETS[0],
+            3 => &OFFSETS[1],
+            4 => &OFFSETS[2],
+            9 => &OFFSETS[3],
+            _ => panic!("no transposition table for items of {k} values"),
+        };
+        let table = &table[usize::from(matches!(self.kind, Kind::F64))];
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: as in `gather`, with the roles of the two buffers exchanged.
+        // SAFETY: `self` exists only where the scalar is f32 (f64) with 32 (16) lanes and the
+        // CPU has AVX-512 F; `W` is `LANES` scalars without padding (see `Wide`), so `block`
+        // holds `9·LANES` contiguous scalars, and the table's offsets for `k` are below
+        // `k·LANES`; the stores cover exactly `items`.
         #[allow(unsafe_code)]
         unsafe {
+            let src = block.as_ptr();
             let dst = items.as_mut_ptr();
             match self.kind {
-                Kind::F32 => avx512::scatter_f32(src.as_ptr().cast(), dst.cast::<f32>().add(e), k),
-                Kind::F64 => avx512::scatter_f64(src.as_ptr().cast(), dst.cast::<f64>().add(e), k),
+                Kind::F32 => avx512::store_f32(src.cast(), table, dst.cast(), k),
+                Kind::F64 => avx512::store_f64(src.cast(), table, dst.cast(), k),
             }
         }
     }
+}
+
+/// For items of 2, 3, 4 and 9 values, f32 (32 lanes) and f64 (16 lanes): offset `p` is where
+/// value `p` of the group's items, `p = l·K + k`, lies in the lanes block, `k·LANES + l`.
+static OFFSETS: [[[i32; 288]; 2]; 4] = [
+    [offsets(2, 32), offsets(2, 16)],
+    [offsets(3, 32), offsets(3, 16)],
+    [offsets(4, 32), offsets(4, 16)],
+    [offsets(9, 32), offsets(9, 16)],
+];
+
+const fn offsets(k: usize, lanes: usize) -> [i32; 288] {
+    let mut t = [0; 288];
+    let mut p = 0;
+    while p < k * lanes {
+        t[p] = ((p % k) * lanes + p / k) as i32;
+        p += 1;
+    }
+    t
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -140,23 +179,23 @@ mod avx512 {
         }
     }
 
-    /// `dst[l·k] = src[l]` for the 32 lanes.
+    /// `dst[p] = src[table[p]]` for the `32·k` values of a group of f32 items.
     #[target_feature(enable = "avx512f")]
     #[inline]
-    pub(super) unsafe fn scatter_f32(src: *const f32, dst: *mut f32, k: usize) {
-        let idx = offsets16(k);
-        for h in [0, 16] {
-            _mm512_i32scatter_ps::<4>(dst.add(h * k), idx, _mm512_loadu_ps(src.add(h)));
+    pub(super) unsafe fn store_f32(src: *const f32, table: &[i32; 288], dst: *mut f32, k: usize) {
+        for p in (0..32 * k).step_by(16) {
+            let idx = _mm512_loadu_si512(table.as_ptr().add(p).cast());
+            _mm512_storeu_ps(dst.add(p), _mm512_i32gather_ps::<4>(idx, src));
         }
     }
 
-    /// `dst[l·k] = src[l]` for the 16 lanes.
+    /// `dst[p] = src[table[p]]` for the `16·k` values of a group of f64 items.
     #[target_feature(enable = "avx512f")]
     #[inline]
-    pub(super) unsafe fn scatter_f64(src: *const f64, dst: *mut f64, k: usize) {
-        let idx = offsets8(k);
-        for h in [0, 8] {
-            _mm512_i32scatter_pd::<8>(dst.add(h * k), idx, _mm512_loadu_pd(src.add(h)));
+    pub(super) unsafe fn store_f64(src: *const f64, table: &[i32; 288], dst: *mut f64, k: usize) {
+        for p in (0..16 * k).step_by(8) {
+            let idx = _mm256_loadu_si256(table.as_ptr().add(p).cast());
+            _mm512_storeu_pd(dst.add(p), _mm512_i32gather_pd::<8>(idx, src));
         }
     }
 }
