@@ -483,20 +483,31 @@ fn check_pairs<T: Copy>(
 /// One pair of a batch: source and target coordinates, optional weights.
 type Pair<'a, T> = (&'a [T], &'a [T], Option<&'a [T]>);
 
-/// Item `i` of a batch already checked by [`check_pairs`], validated.
+/// Item `i` of a batch already checked by [`check_pairs`], its weights validated, and its
+/// coordinates too where `coordinates` (the alignments check them in their first pass).
 fn pair<'a, T: Real>(
     d: usize,
     n: usize,
-    source: PointBatch<'a, T>,
-    target: PointBatch<'a, T>,
-    weights: Option<PointBatch<'a, T>>,
+    (source, target, weights): Batches<'a, T>,
     i: usize,
+    coordinates: bool,
 ) -> Result<Pair<'a, T>, Error> {
     let (s, t) = (item(source, i, n * d), item(target, i, n * d));
     let w = weights.map(|w| item(w, i, n));
-    crate::align::validate(s, t, w, d, i)?;
+    if coordinates {
+        crate::align::validate(s, t, w, d, i)?;
+    } else {
+        crate::align::validate_weights(w, i)?;
+    }
     Ok((s, t, w))
 }
+
+/// Source, target and optional weights of a batch.
+type Batches<'a, T> = (
+    PointBatch<'a, T>,
+    PointBatch<'a, T>,
+    Option<PointBatch<'a, T>>,
+);
 
 /// Items per parallel job for point sets of `n` points: about 16k points.
 fn items_per_job(n: usize) -> usize {
@@ -504,19 +515,20 @@ fn items_per_job(n: usize) -> usize {
 }
 
 /// Pair up the items of `source`, `target` and `weights` (broadcasting single items), check
-/// them, and run `f` on each pair, in parallel for large batches. On bad input the error of
-/// the first bad item (in batch order) is returned and nothing else.
+/// them (the coordinates only where `coordinates`: else `f` must), and run `f` on item `i`'s
+/// pair, in parallel for large batches. On bad input the error of the first bad item (in
+/// batch order) is returned and nothing else.
 fn pairs<'a, T: Real, R: Send>(
     d: usize,
-    source: PointBatch<'a, T>,
-    target: PointBatch<'a, T>,
-    weights: Option<PointBatch<'a, T>>,
-    f: impl Fn(&[T], &[T], Option<&[T]>) -> R + Sync,
+    batches: Batches<'a, T>,
+    coordinates: bool,
+    f: impl Fn(&[T], &[T], Option<&[T]>, usize) -> Result<R, Error> + Sync,
 ) -> Result<Vec<R>, Error> {
+    let (source, target, weights) = batches;
     let (count, n) = check_pairs(d, source, target, weights)?;
     let run = |i: usize| -> Result<R, Error> {
-        let (s, t, w) = pair(d, n, source, target, weights, i)?;
-        Ok(f(s, t, w))
+        let (s, t, w) = pair(d, n, batches, i, coordinates)?;
+        f(s, t, w, i)
     };
     let min_len = items_per_job(n);
     let out: Result<Vec<R>, Error> = if count <= min_len {
@@ -530,42 +542,38 @@ fn pairs<'a, T: Real, R: Send>(
                 .collect()
         })
     };
-    out.map_err(|_| first_error(d, n, source, target, weights, count))
+    out.map_err(|_| first_error(d, n, batches, count))
 }
 
 /// The error of the first bad item: rayon reports some failing item, this one is
 /// deterministic.
-fn first_error<T: Real>(
-    d: usize,
-    n: usize,
-    source: PointBatch<'_, T>,
-    target: PointBatch<'_, T>,
-    weights: Option<PointBatch<'_, T>>,
-    count: usize,
-) -> Error {
+fn first_error<T: Real>(d: usize, n: usize, batches: Batches<'_, T>, count: usize) -> Error {
     (0..count)
-        .find_map(|i| pair(d, n, source, target, weights, i).err())
+        .find_map(|i| pair(d, n, batches, i, true).err())
         .expect("a failing item exists")
 }
 
 /// Pairs aligned together: the lanes of one lane-parallel SVD of their `H` matrices.
 const ALIGN_GROUP: usize = <<f64 as Real>::Wide as WideLane>::LANES;
 
-/// Align `pairs` (at most [`ALIGN_GROUP`]) into `out`: moments one pair at a time, the SVDs
-/// of all their `H` at once, then the rest one pair at a time. Every lane of the SVD equals
-/// the scalar one, so the results are those of [`align_item`].
+/// Align `pairs` (at most [`ALIGN_GROUP`]; pair `l` is item `first + l`, its weights valid)
+/// into `out`: moments one pair at a time (checking the coordinates), the SVDs of all their
+/// `H` at once, then the rest one pair at a time. Every lane of the SVD equals the scalar
+/// one, so the results are those of [`align_item`].
 #[inline(always)]
 fn align_group<T: Real, const D: usize>(
     pairs: &[Pair<'_, T>],
+    first: usize,
     out: &mut [Option<Alignment<T, D>>],
     opts: AlignOptions,
-) where
+) -> Result<(), Error>
+where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
 {
     let mut moments = [None; ALIGN_GROUP];
     let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
     for (l, &(s, t, w)) in pairs.iter().enumerate() {
-        let m = crate::align::moments::<T, D>(s, t, w);
+        let m = crate::align::moments::<T, D>(s, t, w, first + l)?;
         for i in 0..D {
             for j in 0..D {
                 h.0[i][j].set_lane(l, m.h.0[i][j]);
@@ -588,21 +596,25 @@ fn align_group<T: Real, const D: usize>(
         let m = moments[l].expect("moments of every pair");
         *slot = Some(crate::align::finish::<T, D>(s, t, w, &m, &one, opts));
     }
+    Ok(())
 }
 
 /// [`align_group`] compiled for AVX2 where the CPU has it.
 fn align_group_kernel<T: Real, const D: usize>(
     pairs: &[Pair<'_, T>],
+    first: usize,
     out: &mut [Option<Alignment<T, D>>],
     opts: AlignOptions,
-) where
+) -> Result<(), Error>
+where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
 {
     crate::simd::avx2_or_baseline!(align_group::<T, D>(
         pairs: &[Pair<'_, T>],
+        first: usize,
         out: &mut [Option<Alignment<T, D>>],
         opts: AlignOptions
-    ) -> () where Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,)
+    ) -> Result<(), Error> where Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,)
 }
 
 /// [`crate::align::align`] for every item of a batch.
@@ -615,6 +627,7 @@ pub fn align<T: Real, const D: usize>(
 where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
 {
+    let batches = (source, target, weights);
     let (count, n) = check_pairs(D, source, target, weights)?;
     let mut out: Vec<Option<Alignment<T, D>>> = vec![None; count];
     let run = |first: usize, chunk: &mut [Option<Alignment<T, D>>]| -> Result<(), Error> {
@@ -622,9 +635,9 @@ where
             let i0 = first + g * ALIGN_GROUP;
             let mut group = [(&[][..], &[][..], None); ALIGN_GROUP];
             for (k, p) in group.iter_mut().take(slots.len()).enumerate() {
-                *p = pair(D, n, source, target, weights, i0 + k)?;
+                *p = pair(D, n, batches, i0 + k, false)?;
             }
-            align_group_kernel::<T, D>(&group[..slots.len()], slots, opts);
+            align_group_kernel::<T, D>(&group[..slots.len()], i0, slots, opts)?;
         }
         Ok(())
     };
@@ -638,7 +651,7 @@ where
                 .try_for_each(|(j, chunk)| run(j * per_job, chunk))
         })
     };
-    done.map_err(|_| first_error(D, n, source, target, weights, count))?;
+    done.map_err(|_| first_error(D, n, batches, count))?;
     Ok(out
         .into_iter()
         .map(|a| a.expect("every item aligned"))
@@ -656,11 +669,11 @@ pub fn rmsd<T: Real, const D: usize>(
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    pairs(D, source, target, weights, |s, t, w| {
+    pairs(D, (source, target, weights), !superpose, |s, t, w, i| {
         if superpose {
-            align_item::<T, D>(s, t, w, AlignOptions::default()).rmsd
+            Ok(align_item::<T, D>(s, t, w, AlignOptions::default(), i)?.rmsd)
         } else {
-            crate::align::plain_rmsd::<T, D>(s, t, w)
+            Ok(crate::align::plain_rmsd::<T, D>(s, t, w))
         }
     })
 }
@@ -674,7 +687,7 @@ pub fn align_affine<T: Real, const D: usize>(
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    pairs(D, source, target, weights, |s, t, w| {
-        affine_item::<T, D>(s, t, w)
+    pairs(D, (source, target, weights), true, |s, t, w, _| {
+        Ok(affine_item::<T, D>(s, t, w))
     })
 }

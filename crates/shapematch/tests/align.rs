@@ -278,14 +278,54 @@ fn batch_broadcasts_and_reports_first_bad_item() {
         data: &frames,
         items: count,
     };
+    let first_bad = Error::NonFinite {
+        argument: "target".into(),
+        item: 2500,
+        point: 1,
+    };
     assert_eq!(
         batch::align::<f64, 3>(src, tgt, None, AlignOptions::default()).unwrap_err(),
-        Error::NonFinite {
-            argument: "target".into(),
-            item: 2500,
-            point: 1
-        }
+        first_bad
     );
+    // The superposed RMSD checks coordinates in its first pass over the points, as align does.
+    assert_eq!(
+        batch::rmsd::<f64, 3>(src, tgt, None, true).unwrap_err(),
+        first_bad
+    );
+    assert_eq!(
+        batch::rmsd::<f64, 3>(src, tgt, None, false).unwrap_err(),
+        first_bad
+    );
+}
+
+/// Coordinates are checked through the centroid sums: an infinity of weight 0 still makes
+/// them NaN, and huge finite coordinates whose sums overflow are not mistaken for bad input.
+#[test]
+fn coordinate_check_through_the_sums() {
+    let good = [0.0, 0.0, 1.0, 1.0, 2.0, 0.5];
+    let mut bad = good;
+    bad[4] = f64::NEG_INFINITY;
+    let w = [1.0, 1.0, 0.0];
+    let weighted = |c| Points {
+        coords: c,
+        weights: Some(&w),
+    };
+    let opts = AlignOptions::default();
+    assert_eq!(
+        align::<f64, 2>(weighted(&bad), &good, opts),
+        Err(Error::NonFinite {
+            argument: "source".into(),
+            item: 0,
+            point: 2
+        })
+    );
+    let huge = good.map(|x| x * (f64::MAX / 2.0));
+    assert!(align::<f64, 2>(pts(&huge), &huge, opts).is_ok());
+    let frames = PointBatch {
+        data: &huge,
+        items: 1,
+    };
+    assert!(batch::align::<f64, 2>(frames, frames, None, opts).is_ok());
 }
 
 /// The batch decomposes the `H` of eight pairs as the lanes of one SVD; every pair must get

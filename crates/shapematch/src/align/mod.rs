@@ -110,6 +110,17 @@ pub(crate) fn validate<T: Real>(
     d: usize,
     item: usize,
 ) -> Result<(), Error> {
+    validate_coordinates(source, target, d, item)?;
+    validate_weights(weights, item)
+}
+
+/// The coordinates part of [`validate`].
+fn validate_coordinates<T: Real>(
+    source: &[T],
+    target: &[T],
+    d: usize,
+    item: usize,
+) -> Result<(), Error> {
     for (name, c) in [("source", source), ("target", target)] {
         if all_finite(c) {
             continue;
@@ -122,6 +133,11 @@ pub(crate) fn validate<T: Real>(
             });
         }
     }
+    Ok(())
+}
+
+/// The weights part of [`validate`]: finite, ≥ 0 and not all zero.
+pub(crate) fn validate_weights<T: Real>(weights: Option<&[T]>, item: usize) -> Result<(), Error> {
     if let Some(w) = weights {
         if let Some(point) = w.iter().position(|x| !x.is_finite()) {
             return Err(Error::NonFinite {
@@ -173,14 +189,16 @@ fn any_orthogonal(a: Vector<f64, 3>) -> Vector<f64, 3> {
     w / w.norm()
 }
 
-/// Align one validated item; `rank` is measured in the precision of `T`. Compiled for AVX2
-/// too (the point sums are block operations that widen with the registers).
+/// Align item `item`, whose weights are valid (its coordinates are checked by [`moments`]);
+/// `rank` is measured in the precision of `T`. Compiled for AVX2 too (the point sums are
+/// block operations that widen with the registers).
 pub(crate) fn align_item<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,
     opts: AlignOptions,
-) -> Alignment<T, D>
+    item: usize,
+) -> Result<Alignment<T, D>, Error>
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
@@ -188,8 +206,9 @@ where
         s: &[T],
         t: &[T],
         w: Option<&[T]>,
-        opts: AlignOptions
-    ) -> Alignment<T, D> where Mat<f64, D>: Decompose<f64, D>,)
+        opts: AlignOptions,
+        item: usize
+    ) -> Result<Alignment<T, D>, Error> where Mat<f64, D>: Decompose<f64, D>,)
 }
 
 #[inline(always)]
@@ -198,12 +217,13 @@ fn align_item_body<T: Real, const D: usize>(
     t: &[T],
     w: Option<&[T]>,
     opts: AlignOptions,
-) -> Alignment<T, D>
+    item: usize,
+) -> Result<Alignment<T, D>, Error>
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    let m = moments::<T, D>(s, t, w);
-    finish::<T, D>(s, t, w, &m, &m.h.svd_rotations(), opts)
+    let m = moments::<T, D>(s, t, w, item)?;
+    Ok(finish::<T, D>(s, t, w, &m, &m.h.svd_rotations(), opts))
 }
 
 /// Centroids, total weight and cross-covariance of one item: everything before the SVD.
@@ -216,11 +236,23 @@ pub(crate) struct Moments<const D: usize> {
     pub(crate) h: Mat<f64, D>,
 }
 
+/// The moments of item `item`, whose weights are valid. Its coordinates are validated on the
+/// way: a NaN or an infinity makes the centroid sums non-finite, so the first pass over the
+/// points doubles as the check, and only then are they searched for the culprit (finite
+/// coordinates whose sums overflowed go on, as they would after a separate check).
 #[inline(always)]
-pub(crate) fn moments<T: Real, const D: usize>(s: &[T], t: &[T], w: Option<&[T]>) -> Moments<D> {
+pub(crate) fn moments<T: Real, const D: usize>(
+    s: &[T],
+    t: &[T],
+    w: Option<&[T]>,
+    item: usize,
+) -> Result<Moments<D>, Error> {
     let (cs, ct, total) = centroids::<T, D>(s, t, w);
+    if !(cs.0.iter().chain(&ct.0).all(|x| x.is_finite())) {
+        validate_coordinates(s, t, D, item)?;
+    }
     let h = covariance::<T, D>(s, t, w, cs, ct);
-    Moments { cs, ct, total, h }
+    Ok(Moments { cs, ct, total, h })
 }
 
 /// The alignment of one item from its moments and `svd = H.svd_rotations()`: everything
@@ -304,8 +336,8 @@ where
 {
     let s = source.coords;
     check_lengths::<T, D>(s, target, source.weights)?;
-    validate(s, target, source.weights, D, 0)?;
-    Ok(align_item::<T, D>(s, target, source.weights, opts))
+    validate_weights(source.weights, 0)?;
+    align_item::<T, D>(s, target, source.weights, opts, 0)
 }
 
 pub(crate) fn check_lengths<T, const D: usize>(
