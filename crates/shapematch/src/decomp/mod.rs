@@ -14,8 +14,9 @@
 //!   positive semi-definite whenever `det A ≥ 0`.
 //!
 //! Values policy: an input with a NaN or infinite entry gives all-NaN outputs; nothing
-//! panics and every loop is bounded. Inputs are divided by their largest entry first, so
-//! entries anywhere in the floating-point range neither overflow nor underflow inside.
+//! panics and every loop is bounded. Inputs are first scaled, exactly, by the power of two
+//! that brings their largest entry into [2, 4), so entries anywhere in the floating-point
+//! range neither overflow nor underflow inside.
 //! Error bounds (ε the lane's machine epsilon, relative to ‖A‖_F) are listed in the README
 //! and proved by the tests: reconstruction ≤ 100ε, orthogonality ≤ 100ε.
 
