@@ -114,8 +114,6 @@ pub trait WideLane: Lane {
     fn lane(&self, l: usize) -> Self::Scalar;
     /// Set lane `l` to `x`.
     fn set_lane(&mut self, l: usize, x: Self::Scalar);
-    /// The lanes, in order.
-    fn lanes(&self) -> &[Self::Scalar];
     /// The lanes, in order, to write.
     fn lanes_mut(&mut self) -> &mut [Self::Scalar];
 }
@@ -337,10 +335,6 @@ impl<T: Real, const L: usize> WideLane for Wide<T, L> {
     #[inline(always)]
     fn set_lane(&mut self, l: usize, x: T) {
         self.0[l] = x;
-    }
-    #[inline(always)]
-    fn lanes(&self) -> &[T] {
-        &self.0
     }
     #[inline(always)]
     fn lanes_mut(&mut self) -> &mut [T] {
