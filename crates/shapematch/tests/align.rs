@@ -394,3 +394,57 @@ fn batch_equals_single_pair_bit_for_bit() {
     }
     force_simd_level(None);
 }
+
+/// At the AVX2 level and above the point sums load full 3-D blocks with register shuffles
+/// (f32 widened on the way); at the baseline value by value. Every level must give the same
+/// fits, bit for bit — rigid, similarity and affine, with and without weights, in f32 and
+/// f64, 2-D and 3-D, for point counts with and without a partial last block of four.
+#[test]
+fn levels_agree_bit_for_bit() {
+    use shapematch::simd::{force_simd_level, SimdLevel};
+    use shapematch::{Decompose, Real};
+
+    fn fits<T: Real, const D: usize>() -> Vec<String>
+    where
+        Mat<f64, D>: Decompose<f64, D>,
+    {
+        let mut out = Vec::new();
+        for n in [1, 3, 4, 5, 8, 13, 64, 101] {
+            let s64 = cloud::<D>(n, 7 + n as u64);
+            let r = rotation::<D>([0.3, -0.2, 0.9]);
+            let mut t64 = transform(&s64, &r, 1.3, core::array::from_fn(|k| k as f64 - 40.0));
+            for (k, x) in t64.iter_mut().enumerate() {
+                *x += 1e-3 * ((k * 7919) % 13) as f64;
+            }
+            let cast = |v: &[f64]| v.iter().map(|&x| T::splat(x)).collect::<Vec<T>>();
+            let (s, t) = (cast(&s64), cast(&t64));
+            let w: Vec<T> = (0..n).map(|k| T::splat((k % 5) as f64 + 0.25)).collect();
+            for weights in [None, Some(&w[..])] {
+                let p = Points {
+                    coords: &s,
+                    weights,
+                };
+                for opts in [AlignOptions::default(), SIM] {
+                    out.push(format!("{:?}", align::<T, D>(p, &t, opts).unwrap()));
+                }
+                out.push(format!("{:?}", align_affine::<T, D>(p, &t).unwrap()));
+            }
+        }
+        out
+    }
+
+    let all = |level| {
+        force_simd_level(Some(level));
+        (
+            fits::<f64, 3>(),
+            fits::<f32, 3>(),
+            fits::<f64, 2>(),
+            fits::<f32, 2>(),
+        )
+    };
+    let base = all(SimdLevel::Baseline);
+    for level in [SimdLevel::Avx2, SimdLevel::Avx512] {
+        assert!(all(level) == base, "{level:?} differs from the baseline");
+    }
+    force_simd_level(None);
+}

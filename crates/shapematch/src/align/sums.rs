@@ -1,91 +1,207 @@
 //! The sums over points behind alignment — centroids, cross-covariance, source variance and
 //! residuals — in f64 whatever the input precision.
 //!
-//! Points are taken four at a time as one block of `4·D` coordinates, exactly as they lie in
-//! memory (`x₀ y₀ z₀ x₁ y₁ …`), and every sum is kept per position in the block. A product of
-//! two different coordinates of a point uses the block with each point's coordinates rotated
-//! (`rot(j, r)`: coordinate `a` of point `p` is paired with coordinate `(a + r) mod D` of the
-//! same point), so all arithmetic is on whole blocks with fixed permutations: it vectorises
-//! without gathering x, y and z apart, and the per-position partial sums break the chain of
-//! dependent additions. The partial sums are added up in a fixed order at the end, so results
-//! do not depend on the caller (one pair or a batch, any thread).
+//! Points are taken four at a time, one per lane: a block holds each coordinate of its four
+//! points side by side (`x₀ x₁ x₂ x₃`, `y₀ …`), so every sum is lane-wise arithmetic on whole
+//! blocks, and each lane keeps its own partial sums, which breaks the chain of dependent
+//! additions. Where AVX2 is in use, full 3-D blocks go from the row-major input into lanes by
+//! three whole-register loads and six shuffles (left to itself, the compiler mixed source and
+//! target values in registers, spilled, and took about three times as long); elsewhere value
+//! by value. Loading is exact, so both give the same blocks, and the lanes' partial sums are
+//! added up in a fixed order at the end: results do not depend on the level or on the caller
+//! (one pair or a batch, any thread).
 
 use super::weight;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
 
-/// Points per block.
+/// Points per block: one per lane.
 const P: usize = 4;
-/// Room for the largest block (4 points of 3 coordinates); 2-D blocks use the first 8.
-const LEN: usize = 12;
 
-type Block = [f64; LEN];
+type Lanes = [f64; P];
 
-/// Position in the block of coordinate `(a + r) mod D` of the point at position `j`.
+/// `(l₀ + l₁) + (l₂ + l₃)`: the one order in which lanes are added up.
 #[inline(always)]
-const fn rot<const D: usize>(j: usize, r: usize) -> usize {
-    (j / D) * D + (j % D + r) % D
+fn total(l: Lanes) -> f64 {
+    (l[0] + l[1]) + (l[2] + l[3])
 }
 
-/// `v[j % D]` at every position `j`.
-#[inline(always)]
-fn spread<const D: usize>(v: Vector<f64, D>) -> Block {
-    let mut b = [0.0; LEN];
-    for j in 0..P * D {
-        b[j] = v.0[j % D];
+/// The weights of an item, block by block. Unit weights are a type of their own so that the
+/// products with them fold away.
+trait Weights: Copy {
+    /// The weights of the full block of points `first .. first + P`.
+    fn block(self, first: usize) -> Lanes;
+    /// The weight of point `i`.
+    fn at(self, i: usize) -> f64;
+}
+
+#[derive(Clone, Copy)]
+struct Unit;
+
+impl Weights for Unit {
+    #[inline(always)]
+    fn block(self, _first: usize) -> Lanes {
+        [1.0; P]
     }
-    b
-}
-
-/// `Σ_j b[j]` over the positions holding coordinate `a`, in order.
-#[inline(always)]
-fn gather<const D: usize>(b: &Block, a: usize) -> f64 {
-    let mut s = b[a];
-    for p in 1..P {
-        s += b[p * D + a];
+    #[inline(always)]
+    fn at(self, _i: usize) -> f64 {
+        1.0
     }
-    s
 }
 
-/// Runs `$body` with `$s`, `$t` (the block's coordinates, as `&[T]` of length `4·D`) and `$w`
-/// (each point's weight at each of its positions) bound to each block in turn. Points past the
-/// end of a partial last block have coordinates 0 and weight 0, so every sum must carry a
-/// factor `w`. The body reads the input where it lies: copying a block into a local array
-/// first would make each wide load wait on several narrow stores. A macro rather than a
-/// function taking a closure, so the body is always compiled inline.
+impl<T: Real> Weights for &[T] {
+    #[inline(always)]
+    fn block(self, first: usize) -> Lanes {
+        let w = &self[first..][..P];
+        core::array::from_fn(|k| w[k].to_f64())
+    }
+    #[inline(always)]
+    fn at(self, i: usize) -> f64 {
+        weight(Some(self), i)
+    }
+}
+
+/// Four f64 lanes and the lane-wise IEEE operations the sums use. Two kinds: plain arrays,
+/// and (x86-64) AVX registers, for the AVX2 build only: the compiler, left to vectorise the
+/// arrays, packs the coordinates of one point into a register rather than one coordinate of
+/// four points, and shuffles or spills at every step (three times as slow). Both kinds do the
+/// same operations in the same order, so they give the same sums.
+trait Quad: Copy {
+    fn splat(x: f64) -> Self;
+    fn from_lanes(l: Lanes) -> Self;
+    fn lanes(self) -> Lanes;
+    fn add(self, o: Self) -> Self;
+    fn sub(self, o: Self) -> Self;
+    fn mul(self, o: Self) -> Self;
+    /// The full block of the `P·D` row-major coordinates `c`.
+    #[inline(always)]
+    fn block<T: Real, const D: usize>(c: &[T]) -> [Self; D] {
+        by_value(c)
+    }
+}
+
+/// The full block of the `P·D` row-major coordinates `c`, value by value.
+#[inline(always)]
+fn by_value<Q: Quad, T: Real, const D: usize>(c: &[T]) -> [Q; D] {
+    let c = &c[..P * D];
+    core::array::from_fn(|a| Q::from_lanes(core::array::from_fn(|k| c[k * D + a].to_f64())))
+}
+
+impl Quad for Lanes {
+    #[inline(always)]
+    fn splat(x: f64) -> Self {
+        [x; P]
+    }
+    #[inline(always)]
+    fn from_lanes(l: Lanes) -> Self {
+        l
+    }
+    #[inline(always)]
+    fn lanes(self) -> Lanes {
+        self
+    }
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        core::array::from_fn(|k| self[k] + o[k])
+    }
+    #[inline(always)]
+    fn sub(self, o: Self) -> Self {
+        core::array::from_fn(|k| self[k] - o[k])
+    }
+    #[inline(always)]
+    fn mul(self, o: Self) -> Self {
+        core::array::from_fn(|k| self[k] * o[k])
+    }
+}
+
+/// Runs `$pass::<T, D, W, Q>(args…)` with `Q` the AVX registers where the level in use has
+/// AVX2 (so the caller is the AVX2 build of a kernel), the plain arrays otherwise; `W` is
+/// [`Unit`] or the weight slice.
+macro_rules! dispatch {
+    ($w:expr, $pass:ident::<$t:ty, $d:ident>($($arg:expr),*)) => {{
+        #[cfg(target_arch = "x86_64")]
+        if crate::simd::simd_level() >= crate::simd::SimdLevel::Avx2 {
+            return match $w {
+                None => $pass::<$t, $d, Unit, avx::Avx>($($arg,)* Unit),
+                Some(w) => $pass::<$t, $d, &[$t], avx::Avx>($($arg,)* w),
+            };
+        }
+        match $w {
+            None => $pass::<$t, $d, Unit, Lanes>($($arg,)* Unit),
+            Some(w) => $pass::<$t, $d, &[$t], Lanes>($($arg,)* w),
+        }
+    }};
+}
+
+/// Runs `$body` with `$s`, `$t` (the blocks of source and target, `[Q; D]`) and `$w` (the
+/// lanes' weights) bound to each block in turn. Lanes past the end of a partial last block
+/// have coordinates 0 and weight 0, so every sum must carry a factor `w`. A macro rather than
+/// a function taking a closure, so the body is always compiled inline.
 macro_rules! for_blocks {
-    ($d:expr, $src:expr, $tgt:expr, $wts:expr, |$s:ident, $t:ident, $w:ident| $body:block) => {{
+    ($prefetch:expr, $t_:ty, $d:expr, $q:ty, $src:expr, $tgt:expr, $wts:expr, |$s:ident, $t:ident, $w:ident| $body:block) => {{
         let (src, tgt, wts) = ($src, $tgt, $wts);
         let n = src.len() / $d;
         let full = n / P;
-        let (src, tgt) = (&src[..n * $d], &tgt[..n * $d]);
         for b in 0..full {
-            let ($s, $t) = (&src[b * P * $d..][..P * $d], &tgt[b * P * $d..][..P * $d]);
-            let mut $w = [1.0; LEN];
-            if let Some(wv) = wts {
-                let wv = &wv[b * P..][..P];
-                for j in 0..P * $d {
-                    $w[j] = wv[j / $d].to_f64();
-                }
+            if $prefetch {
+                prefetch_following(src, b * P * $d);
+                prefetch_following(tgt, b * P * $d);
             }
+            let $s = <$q>::block::<$t_, $d>(&src[b * P * $d..]);
+            let $t = <$q>::block::<$t_, $d>(&tgt[b * P * $d..]);
+            let $w = <$q>::from_lanes(wts.block(b * P));
             $body
         }
         if full * P < n {
             let first = full * P;
-            let (mut ps, mut pt, mut $w) = (
-                [Default::default(); LEN],
-                [Default::default(); LEN],
-                [0.0; LEN],
-            );
-            for j in 0..(n - first) * $d {
-                ps[j] = src[first * $d + j];
-                pt[j] = tgt[first * $d + j];
-                $w[j] = weight(wts, first + j / $d);
-            }
-            let ($s, $t) = (&ps[..P * $d], &pt[..P * $d]);
+            let m = n - first;
+            let part = |c: &[$t_]| -> [$q; $d] {
+                core::array::from_fn(|a| {
+                    <$q>::from_lanes(core::array::from_fn(|k| {
+                        if k < m {
+                            c[(first + k) * $d + a].to_f64()
+                        } else {
+                            0.0
+                        }
+                    }))
+                })
+            };
+            let ($s, $t) = (part(src), part(tgt));
+            let $w = <$q>::from_lanes(core::array::from_fn(|k| {
+                if k < m {
+                    wts.at(first + k)
+                } else {
+                    0.0
+                }
+            }));
             $body
         }
     }};
+}
+
+/// Hints the CPU to fetch `offset` values past the end of `c` into the L1 cache: where the
+/// next item of a batch lies, at the place being summed in this one. Passes over a batch are
+/// otherwise bound by the wait for each item's first touch; the hint is given in the
+/// covariance pass, whose data are already in L1, so the next item arrives while it computes.
+/// Only a hint: the address is never read, and outside the batch it costs nothing but a slot.
+#[inline(always)]
+fn prefetch_following<T>(c: &[T], offset: usize) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch reads nothing and cannot fault, whatever the address (SSE, which
+    // every x86-64 CPU has).
+    #[allow(unsafe_code)]
+    unsafe {
+        use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        _mm_prefetch::<_MM_HINT_T0>(c.as_ptr().wrapping_add(c.len() + offset).cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (c, offset);
+}
+
+/// The one order in which a quad's lanes are added up.
+#[inline(always)]
+fn sum<Q: Quad>(q: Q) -> f64 {
+    total(q.lanes())
 }
 
 /// Weighted centroids of source and target, and the total weight.
@@ -95,18 +211,27 @@ pub(super) fn centroids<T: Real, const D: usize>(
     t: &[T],
     w: Option<&[T]>,
 ) -> (Vector<f64, D>, Vector<f64, D>, f64) {
-    let (mut ss, mut st, mut sw) = ([0.0; LEN], [0.0; LEN], [0.0; LEN]);
-    for_blocks!(D, s, t, w, |bs, bt, bw| {
-        for j in 0..P * D {
-            ss[j] += bs[j].to_f64() * bw[j];
-            st[j] += bt[j].to_f64() * bw[j];
-            sw[j] += bw[j];
+    dispatch!(w, centroids_in::<T, D>(s, t))
+}
+
+#[inline(always)]
+fn centroids_in<T: Real, const D: usize, W: Weights, Q: Quad>(
+    s: &[T],
+    t: &[T],
+    w: W,
+) -> (Vector<f64, D>, Vector<f64, D>, f64) {
+    let zero = Q::splat(0.0);
+    let (mut ss, mut st, mut sw) = ([zero; D], [zero; D], zero);
+    for_blocks!(false, T, D, Q, s, t, w, |bs, bt, bw| {
+        for a in 0..D {
+            ss[a] = ss[a].add(bs[a].mul(bw));
+            st[a] = st[a].add(bt[a].mul(bw));
         }
+        sw = sw.add(bw);
     });
-    // Each point's weight sits at all D of its positions; count it at coordinate 0 only.
-    let total = gather::<D>(&sw, 0);
-    let cs = Vector(core::array::from_fn(|a| gather::<D>(&ss, a)));
-    let ct = Vector(core::array::from_fn(|a| gather::<D>(&st, a)));
+    let total = sum(sw);
+    let cs = Vector(core::array::from_fn(|a| sum(ss[a])));
+    let ct = Vector(core::array::from_fn(|a| sum(st[a])));
     (cs / total, ct / total, total)
 }
 
@@ -119,28 +244,32 @@ pub(super) fn covariance<T: Real, const D: usize>(
     cs: Vector<f64, D>,
     ct: Vector<f64, D>,
 ) -> Mat<f64, D> {
-    let (cs, ct) = (spread(cs), spread(ct));
-    // acc[r][j]: Σ ds_a dt_(a+r) for the coordinate a at position j.
-    let mut acc = [[0.0; LEN]; 3];
-    for_blocks!(D, s, t, w, |bs, bt, bw| {
-        let (mut ds, mut dt) = ([0.0; LEN], [0.0; LEN]);
-        for j in 0..P * D {
-            ds[j] = (bs[j].to_f64() - cs[j]) * bw[j];
-            dt[j] = bt[j].to_f64() - ct[j];
-        }
-        for r in 0..D {
-            for j in 0..P * D {
-                acc[r][j] += ds[j] * dt[rot::<D>(j, r)];
+    dispatch!(w, covariance_in::<T, D>(s, t, cs, ct))
+}
+
+#[inline(always)]
+fn covariance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
+    s: &[T],
+    t: &[T],
+    cs: Vector<f64, D>,
+    ct: Vector<f64, D>,
+    w: W,
+) -> Mat<f64, D> {
+    let cs: [Q; D] = core::array::from_fn(|a| Q::splat(cs[a]));
+    let ct: [Q; D] = core::array::from_fn(|a| Q::splat(ct[a]));
+    let mut acc = [[Q::splat(0.0); D]; D];
+    for_blocks!(true, T, D, Q, s, t, w, |bs, bt, bw| {
+        let ds: [Q; D] = core::array::from_fn(|a| bs[a].sub(cs[a]).mul(bw));
+        let dt: [Q; D] = core::array::from_fn(|b| bt[b].sub(ct[b]));
+        for a in 0..D {
+            for b in 0..D {
+                acc[a][b] = acc[a][b].add(ds[a].mul(dt[b]));
             }
         }
     });
-    let mut h = Mat::zero();
-    for a in 0..D {
-        for r in 0..D {
-            h.0[a][(a + r) % D] = gather::<D>(&acc[r], a);
-        }
-    }
-    h
+    Mat(core::array::from_fn(|a| {
+        core::array::from_fn(|b| sum(acc[a][b]))
+    }))
 }
 
 /// `Σ wᵢ ‖sᵢ − s̄‖²`.
@@ -150,15 +279,26 @@ pub(super) fn source_variance<T: Real, const D: usize>(
     w: Option<&[T]>,
     cs: Vector<f64, D>,
 ) -> f64 {
-    let cs = spread(cs);
-    let mut acc = [0.0; LEN];
-    for_blocks!(D, s, s, w, |bs, _bt, bw| {
-        for j in 0..P * D {
-            let d = bs[j].to_f64() - cs[j];
-            acc[j] += d * d * bw[j];
+    dispatch!(w, source_variance_in::<T, D>(s, cs))
+}
+
+#[inline(always)]
+fn source_variance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
+    s: &[T],
+    cs: Vector<f64, D>,
+    w: W,
+) -> f64 {
+    let cs: [Q; D] = core::array::from_fn(|a| Q::splat(cs[a]));
+    let mut acc = Q::splat(0.0);
+    for_blocks!(false, T, D, Q, s, s, w, |bs, _bt, bw| {
+        let mut sq = Q::splat(0.0);
+        for a in 0..D {
+            let d = bs[a].sub(cs[a]);
+            sq = sq.add(d.mul(d));
         }
+        acc = acc.add(sq.mul(bw));
     });
-    (0..D).map(|a| gather::<D>(&acc, a)).sum()
+    sum(acc)
 }
 
 /// `Σ wᵢ ‖tᵢ − (M sᵢ + b)‖²`.
@@ -170,31 +310,32 @@ pub(crate) fn residual<T: Real, const D: usize>(
     m: &Mat<f64, D>,
     b: Vector<f64, D>,
 ) -> f64 {
-    let b = spread(b);
-    // mr[r][j] = M[a][(a + r) mod D] for the coordinate a at position j.
-    let mut mr = [[0.0; LEN]; 3];
-    for r in 0..D {
-        for j in 0..P * D {
-            let a = j % D;
-            mr[r][j] = m.0[a][(a + r) % D];
-        }
-    }
-    let mut acc = [0.0; LEN];
-    for_blocks!(D, s, t, w, |bs, bt, bw| {
-        let mut e = [0.0; LEN];
-        for j in 0..P * D {
-            e[j] = bt[j].to_f64() - b[j];
-        }
-        for r in 0..D {
-            for j in 0..P * D {
-                e[j] -= mr[r][j] * bs[rot::<D>(j, r)].to_f64();
+    dispatch!(w, residual_in::<T, D>(s, t, m, b))
+}
+
+#[inline(always)]
+fn residual_in<T: Real, const D: usize, W: Weights, Q: Quad>(
+    s: &[T],
+    t: &[T],
+    m: &Mat<f64, D>,
+    b: Vector<f64, D>,
+    w: W,
+) -> f64 {
+    let m: [[Q; D]; D] = core::array::from_fn(|a| core::array::from_fn(|c| Q::splat(m.0[a][c])));
+    let b: [Q; D] = core::array::from_fn(|a| Q::splat(b[a]));
+    let mut acc = Q::splat(0.0);
+    for_blocks!(false, T, D, Q, s, t, w, |bs, bt, bw| {
+        let mut sq = Q::splat(0.0);
+        for a in 0..D {
+            let mut e = bt[a].sub(b[a]);
+            for c in 0..D {
+                e = e.sub(m[a][c].mul(bs[c]));
             }
+            sq = sq.add(e.mul(e));
         }
-        for j in 0..P * D {
-            acc[j] += e[j] * e[j] * bw[j];
-        }
+        acc = acc.add(sq.mul(bw));
     });
-    (0..D).map(|a| gather::<D>(&acc, a)).sum()
+    sum(acc)
 }
 
 /// `(Σ wᵢ ‖tᵢ − sᵢ‖², Σ wᵢ)`.
@@ -204,16 +345,107 @@ pub(super) fn plain_residual<T: Real, const D: usize>(
     t: &[T],
     w: Option<&[T]>,
 ) -> (f64, f64) {
-    let (mut acc, mut sw) = ([0.0; LEN], [0.0; LEN]);
-    for_blocks!(D, s, t, w, |bs, bt, bw| {
-        for j in 0..P * D {
-            let e = bt[j].to_f64() - bs[j].to_f64();
-            acc[j] += e * e * bw[j];
-            sw[j] += bw[j];
+    dispatch!(w, plain_residual_in::<T, D>(s, t))
+}
+
+#[inline(always)]
+fn plain_residual_in<T: Real, const D: usize, W: Weights, Q: Quad>(
+    s: &[T],
+    t: &[T],
+    w: W,
+) -> (f64, f64) {
+    let (mut acc, mut sw) = (Q::splat(0.0), Q::splat(0.0));
+    for_blocks!(false, T, D, Q, s, t, w, |bs, bt, bw| {
+        let mut sq = Q::splat(0.0);
+        for a in 0..D {
+            let e = bt[a].sub(bs[a]);
+            sq = sq.add(e.mul(e));
         }
+        acc = acc.add(sq.mul(bw));
+        sw = sw.add(bw);
     });
-    (
-        (0..D).map(|a| gather::<D>(&acc, a)).sum(),
-        gather::<D>(&sw, 0),
-    )
+    (sum(acc), sum(sw))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx {
+    use super::{by_value, Lanes, Quad, P};
+    use crate::lane::Real;
+    use core::any::TypeId;
+    use core::arch::x86_64::*;
+
+    /// Four lanes in an AVX register. Made only by the passes that [`dispatch!`] runs at the
+    /// AVX2 level, on a CPU that has it: that is what makes the intrinsics below sound.
+    #[derive(Clone, Copy)]
+    pub(super) struct Avx(__m256d);
+
+    // SAFETY (every `unsafe` block below): an `Avx` exists only where the CPU has AVX2 (see
+    // the type), and the pointers are to arrays of the lengths read or written.
+    impl Quad for Avx {
+        #[inline(always)]
+        fn splat(x: f64) -> Self {
+            Self::from_lanes([x; P])
+        }
+        // Plain moves between the register and the array (not intrinsics, which would not
+        // be inlined into the callers of these trait methods).
+        #[inline(always)]
+        fn from_lanes(l: Lanes) -> Self {
+            Avx(unsafe { core::mem::transmute::<Lanes, __m256d>(l) })
+        }
+        #[inline(always)]
+        fn lanes(self) -> Lanes {
+            unsafe { core::mem::transmute::<__m256d, Lanes>(self.0) }
+        }
+        #[inline(always)]
+        fn add(self, o: Self) -> Self {
+            Avx(unsafe { _mm256_add_pd(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn sub(self, o: Self) -> Self {
+            Avx(unsafe { _mm256_sub_pd(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn mul(self, o: Self) -> Self {
+            Avx(unsafe { _mm256_mul_pd(self.0, o.0) })
+        }
+        /// 3-D blocks of f32 or f64 by whole-register loads and shuffles; others lane by lane.
+        #[inline(always)]
+        fn block<T: Real, const D: usize>(c: &[T]) -> [Self; D] {
+            let (t, p) = (TypeId::of::<T>(), c[..P * D].as_ptr());
+            let r = if D == 3 && t == TypeId::of::<f64>() {
+                let p = p.cast::<f64>();
+                unsafe {
+                    [
+                        _mm256_loadu_pd(p),
+                        _mm256_loadu_pd(p.add(4)),
+                        _mm256_loadu_pd(p.add(8)),
+                    ]
+                }
+            } else if D == 3 && t == TypeId::of::<f32>() {
+                let p = p.cast::<f32>();
+                let f = |i| unsafe { _mm256_cvtps_pd(_mm_loadu_ps(p.add(i))) };
+                [f(0), f(4), f(8)]
+            } else {
+                return by_value(c);
+            };
+            let l = unsafe { lanes(r) };
+            core::array::from_fn(|a| Avx(l[a]))
+        }
+    }
+
+    /// From `r0 = x₀ y₀ z₀ x₁`, `r1 = y₁ z₁ x₂ y₂`, `r2 = z₂ x₃ y₃ z₃` to the lanes
+    /// `x₀ x₁ x₂ x₃`, `y₀ y₁ y₂ y₃`, `z₀ z₁ z₂ z₃`.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn lanes([r0, r1, r2]: [__m256d; 3]) -> [__m256d; 3] {
+        let a = _mm256_permute2f128_pd(r0, r1, 0x30); // x₀ y₀ | x₂ y₂
+        let b = _mm256_permute2f128_pd(r0, r2, 0x21); // z₀ x₁ | z₂ x₃
+        let c = _mm256_blend_pd(r1, r2, 0b1100); // y₁ z₁ | y₃ z₃
+        [
+            _mm256_blend_pd(a, b, 0b1010),
+            _mm256_shuffle_pd(a, c, 0b0101),
+            _mm256_blend_pd(b, c, 0b1010),
+        ]
+    }
 }
