@@ -7,6 +7,9 @@ to the memory floor (bytes read and written at the copy rate measured here on al
 and to Eigen. Errors: SVD, worst ‖U diag(s) Vᵀ − A‖_F/‖A‖_F; polar, worst ‖R − R₆₄‖_F against
 a float64 LAPACK reference; alignment, worst ‖R − R_true‖_F on exact rotated copies.
 Peers that loop in Python run on a sample (``--sample``) and are reported per item.
+The decompositions are timed as the compiled peers are, writing into output buffers made
+(and touched) beforehand, with ``out=``; the row "fresh outputs" is the plain call, which
+also pays for the operating system handing out and zeroing new memory.
 
 Run: ``make bench`` (installs the Python peers first) or, from ``benchmarks/``,
 ``python bench_peers.py [--count N] [--pairs P] [--sample S]``.
@@ -122,8 +125,11 @@ def svd_cases(count: int, rng) -> dict[str, dict[str, tuple[float, float]]]:
     for n, dtype in ((3, np.float32), (3, np.float64), (2, np.float32)):
         a = rng.standard_normal((count, n, n)).astype(dtype)
         name = f"{n}x{n}_{np.dtype(dtype).name}"
-        t = best_time(lambda a=a: sm.svd(a), 3) / count * 1e9
-        rows[name] = {"shapematch": (t, worst_reconstruction(a, *sm.svd(a)))}
+        err = worst_reconstruction(a, *sm.svd(a))
+        out = (np.empty_like(a), np.empty(a.shape[:-1], dtype), np.empty_like(a))
+        t = best_time(lambda a=a, out=out: sm.svd(a, out=out), 3) / count * 1e9
+        fresh = best_time(lambda a=a: sm.svd(a), 3) / count * 1e9
+        rows[name] = {"shapematch": (t, err), "shapematch, fresh outputs": (fresh, err)}
         t0 = time.perf_counter()
         res = np.linalg.svd(a)
         rows[name]["numpy"] = (
@@ -131,8 +137,11 @@ def svd_cases(count: int, rng) -> dict[str, dict[str, tuple[float, float]]]:
             worst_reconstruction(a, *res),
         )
     a = rng.standard_normal((count, 3, 3)).astype(np.float32)
-    t = best_time(lambda: sm.polar(a), 3) / count * 1e9
-    polar = {"shapematch": (t, polar_error(a, sm.polar(a).rotation))}
+    err = polar_error(a, sm.polar(a).rotation)
+    out = (np.empty_like(a), np.empty_like(a))
+    t = best_time(lambda: sm.polar(a, out=out), 3) / count * 1e9
+    fresh = best_time(lambda: sm.polar(a), 3) / count * 1e9
+    polar = {"shapematch": (t, err), "shapematch, fresh outputs": (fresh, err)}
     t0 = time.perf_counter()
     u, _, vh = np.linalg.svd(a)
     u[..., :, -1] *= np.sign(np.linalg.det(u @ vh))[..., None]

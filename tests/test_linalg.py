@@ -207,6 +207,73 @@ def test_non_contiguous_input():
     np.testing.assert_allclose(sm.det(fortran), np.linalg.det(fortran), rtol=1e-13)
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_out_arrays_receive_the_results(dtype):
+    rng = np.random.default_rng(5)
+    for n in (2, 3):
+        a = rng.standard_normal((4, 3, n, n)).astype(dtype)
+        cases = [
+            (sm.svd, {"rotations": True}, [(4, 3, n, n), (4, 3, n), (4, 3, n, n)]),
+            (sm.eigh, {}, [(4, 3, n), (4, 3, n, n)]),
+            (sm.polar, {}, [(4, 3, n, n), (4, 3, n, n)]),
+        ]
+        for f, kw, shapes in cases:
+            fresh = f(a, **kw)
+            # Stale contents (NaN) must all be overwritten, and twice gives the same.
+            out = tuple(np.full(s, np.nan, dtype) for s in shapes)
+            for _ in range(2):
+                got = f(a, **kw, out=out)
+                assert type(got) is type(fresh)
+                assert all(g is o for g, o in zip(got, out))
+                for g, r in zip(got, fresh):
+                    np.testing.assert_array_equal(g, r)
+    # Integers are computed in float64, so out is float64 too.
+    ints = np.array([[2, 0], [0, 3]])
+    got = sm.polar(ints, out=(np.empty((2, 2)), np.empty((2, 2))))
+    np.testing.assert_array_equal(got.stretch, [[2.0, 0.0], [0.0, 3.0]])
+
+
+def test_bad_out_arrays_raise_and_write_nothing():
+    a = np.random.default_rng(6).standard_normal((5, 3, 3))
+    good = np.zeros((5, 3, 3))
+    readonly = np.zeros((5, 3, 3))
+    readonly.flags.writeable = False
+    strided = np.zeros((5, 3, 6))[..., ::2]
+    cases = [
+        ((good,), TypeError, "tuple of 2 arrays"),
+        ([good, good.copy()], TypeError, "tuple of 2 arrays"),
+        ((good, [[0.0]]), TypeError, r"out\[1\] must be a NumPy array"),
+        ((good, good.astype(np.float32)), TypeError, r"out\[1\] must have dtype float64"),
+        ((good, np.zeros((5, 3))), ValueError, r"out\[1\] must have shape \(5, 3, 3\)"),
+        ((good, strided), ValueError, r"out\[1\] must be C-contiguous"),
+        ((good, readonly), ValueError, r"out\[1\] is read-only"),
+        ((good, good), ValueError, r"out\[1\] overlaps"),
+        ((a, good), ValueError, r"out\[0\] overlaps the input"),
+    ]
+    before = a.copy()
+    for out, exc, pattern in cases:
+        with pytest.raises(exc, match=pattern):
+            sm.polar(a, out=out)
+        assert not good.any()
+        np.testing.assert_array_equal(a, before)
+
+
+def test_core_refuses_bad_out_arrays():
+    """The binding checks again what the Python layer checks: it must never write into the
+    wrong place, whoever calls it."""
+    from shapematch import _core
+
+    a = np.random.default_rng(7).standard_normal((5, 3, 3))
+    with pytest.raises(ValueError, match=r"out\[1\] must have shape \[5, 3\]"):
+        _core.svd(a, False, (np.zeros((5, 3, 3)), np.zeros((5, 2)), np.zeros((5, 3, 3))))
+    with pytest.raises(TypeError, match=r"out\[0\] must be a NumPy array of the input's dtype"):
+        _core.polar(a, (np.zeros((5, 3, 3), np.float32), np.zeros((5, 3, 3))))
+    with pytest.raises(ValueError, match=r"out\[0\] overlaps the input"):
+        _core.polar(a, (a, np.zeros((5, 3, 3))))
+    with pytest.raises(ValueError, match="out must be a tuple of 2 arrays"):
+        _core.eigh(a, (np.zeros((5, 3)),))
+
+
 @pytest.mark.parametrize(
     "bad, exc, pattern",
     [

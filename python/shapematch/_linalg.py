@@ -8,6 +8,7 @@ dtype problems raise ``ValueError`` / ``TypeError`` naming the argument.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -70,7 +71,38 @@ def _stack(a: ArrayLike, name: str = "a") -> tuple[np.ndarray, tuple[int, ...]]:
     return _c_aligned(arr.reshape((-1, n, n))), batch
 
 
-def svd(a: ArrayLike, *, rotations: bool = False) -> SVDResult:
+def _outputs(
+    out: tuple[np.ndarray, ...] | None,
+    shapes: Sequence[tuple[tuple[int, ...], tuple[int, ...]]],
+    stack: np.ndarray,
+) -> tuple[np.ndarray, ...] | None:
+    """``out`` checked against the results' ``(shape, kernel shape)`` pairs and the dtype of
+    ``stack``: the kernel-shaped views of the arrays, or ``None`` without ``out``."""
+    if out is None:
+        return None
+    if not isinstance(out, tuple) or len(out) != len(shapes):
+        raise TypeError(f"out must be a tuple of {len(shapes)} arrays")
+    views = []
+    for k, (o, (shape, kernel_shape)) in enumerate(zip(out, shapes)):
+        if not isinstance(o, np.ndarray):
+            raise TypeError(f"out[{k}] must be a NumPy array, got {type(o).__name__}")
+        if o.dtype != stack.dtype:
+            raise TypeError(f"out[{k}] must have dtype {stack.dtype}, got {o.dtype}")
+        if o.shape != shape:
+            raise ValueError(f"out[{k}] must have shape {shape}, got {o.shape}")
+        if not (o.flags.c_contiguous and o.flags.aligned):
+            raise ValueError(f"out[{k}] must be C-contiguous and aligned")
+        if not o.flags.writeable:
+            raise ValueError(f"out[{k}] is read-only")
+        if any(np.may_share_memory(o, x) for x in (stack, *out[:k])):
+            raise ValueError(f"out[{k}] overlaps the input or another output")
+        views.append(o.reshape(kernel_shape))
+    return tuple(views)
+
+
+def svd(
+    a: ArrayLike, *, rotations: bool = False, out: tuple[np.ndarray, ...] | None = None
+) -> SVDResult:
     """Singular value decomposition of a stack of 2x2 or 3x3 matrices: ``A = U diag(S) Vh``.
 
     By default as :func:`numpy.linalg.svd`: ``S >= 0`` descending, ``U`` and ``Vh``
@@ -84,6 +116,12 @@ def svd(a: ArrayLike, *, rotations: bool = False) -> SVDResult:
         The matrices.
     rotations : bool
         Return proper rotations with the sign on the smallest singular value.
+    out : tuple of ndarray, optional
+        Arrays to write ``(U, S, Vh)`` into, of the result shapes and the dtype ``a`` is
+        computed in (float32 or float64), C-contiguous, writeable and not overlapping ``a``
+        or each other; they are returned. Reusing them across calls (a simulation loop)
+        saves allocating and first touching fresh memory, a large part of the time for
+        big batches.
 
     Returns
     -------
@@ -108,15 +146,25 @@ def svd(a: ArrayLike, *, rotations: bool = False) -> SVDResult:
     array([ 3., -1.])
     """
     stack, batch = _stack(a)
-    u, s, vh = _core.svd(stack, rotations)
-    n = stack.shape[-1]
+    b, n = stack.shape[0], stack.shape[-1]
+    shapes = [((*batch, n, n), (b, n, n)), ((*batch, n), (b, n)), ((*batch, n, n), (b, n, n))]
+    u, s, vh = _core.svd(stack, rotations, _outputs(out, shapes, stack))
+    if out is not None:
+        return SVDResult(*out)
     return SVDResult(u.reshape((*batch, n, n)), s.reshape((*batch, n)), vh.reshape((*batch, n, n)))
 
 
-def eigh(a: ArrayLike) -> EighResult:
+def eigh(a: ArrayLike, *, out: tuple[np.ndarray, ...] | None = None) -> EighResult:
     """Eigendecomposition of a stack of symmetric 2x2 or 3x3 matrices.
 
     Only the lower triangle is read, as :func:`numpy.linalg.eigh` with ``UPLO='L'``.
+
+    Parameters
+    ----------
+    a : array_like, shape (..., n, n), n in {2, 3}
+        The matrices.
+    out : tuple of ndarray, optional
+        Arrays to write ``(eigenvalues, eigenvectors)`` into, as for :func:`svd`.
 
     Returns
     -------
@@ -136,16 +184,26 @@ def eigh(a: ArrayLike) -> EighResult:
     array([1., 3.])
     """
     stack, batch = _stack(a)
-    w, v = _core.eigh(stack)
-    n = stack.shape[-1]
+    b, n = stack.shape[0], stack.shape[-1]
+    shapes = [((*batch, n), (b, n)), ((*batch, n, n), (b, n, n))]
+    w, v = _core.eigh(stack, _outputs(out, shapes, stack))
+    if out is not None:
+        return EighResult(*out)
     return EighResult(w.reshape((*batch, n)), v.reshape((*batch, n, n)))
 
 
-def polar(a: ArrayLike) -> PolarResult:
+def polar(a: ArrayLike, *, out: tuple[np.ndarray, ...] | None = None) -> PolarResult:
     """Right polar decomposition ``A = R S`` of a stack of 2x2 or 3x3 matrices.
 
     ``R`` is a proper rotation (``det R = +1``, also for reflections and inverted elements),
     ``S`` symmetric; ``S`` is positive semi-definite whenever ``det A >= 0``.
+
+    Parameters
+    ----------
+    a : array_like, shape (..., n, n), n in {2, 3}
+        The matrices.
+    out : tuple of ndarray, optional
+        Arrays to write ``(rotation, stretch)`` into, as for :func:`svd`.
 
     Notes
     -----
@@ -160,8 +218,11 @@ def polar(a: ArrayLike) -> PolarResult:
            [ 1.,  0.]])
     """
     stack, batch = _stack(a)
-    r, s = _core.polar(stack)
-    n = stack.shape[-1]
+    b, n = stack.shape[0], stack.shape[-1]
+    shapes = [((*batch, n, n), (b, n, n))] * 2
+    r, s = _core.polar(stack, _outputs(out, shapes, stack))
+    if out is not None:
+        return PolarResult(*out)
     return PolarResult(r.reshape((*batch, n, n)), s.reshape((*batch, n, n)))
 
 

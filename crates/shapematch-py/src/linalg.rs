@@ -63,9 +63,73 @@ fn output<'py, T: Element>(py: Python<'py>, shape: &[usize]) -> Bound<'py, PyArr
     PyArrayDyn::<T>::zeros(py, shape, false)
 }
 
-/// The elements of a new array from [`output`] (always contiguous).
-fn contiguous<T>(r: Result<&mut [T], numpy::AsSliceError>) -> &mut [T] {
-    r.expect("a new array is contiguous")
+/// The arrays a kernel fills, of `shapes`: new ones from [`output`], or the caller's `out`
+/// (a tuple of as many arrays), each checked for dtype and shape.
+fn outputs<'py, T: Element, const K: usize>(
+    py: Python<'py>,
+    shapes: [&[usize]; K],
+    out: Option<&Bound<'py, PyTuple>>,
+) -> PyResult<[Bound<'py, PyArrayDyn<T>>; K]> {
+    let Some(out) = out else {
+        return Ok(shapes.map(|d| output::<T>(py, d)));
+    };
+    if out.len() != K {
+        return Err(PyValueError::new_err(format!(
+            "out must be a tuple of {K} arrays, got {} items",
+            out.len()
+        )));
+    }
+    let mut arrays = Vec::with_capacity(K);
+    for (k, shape) in shapes.iter().enumerate() {
+        let item = out.get_item(k)?;
+        let a = item.cast::<PyArrayDyn<T>>().map_err(|_| {
+            PyTypeError::new_err(format!(
+                "out[{k}] must be a NumPy array of the input's dtype ({})",
+                numpy::dtype::<T>(py)
+            ))
+        })?;
+        if a.shape() != *shape {
+            return Err(PyValueError::new_err(format!(
+                "out[{k}] must have shape {shape:?}, got {:?}",
+                a.shape()
+            )));
+        }
+        arrays.push(a.clone());
+    }
+    Ok(arrays
+        .try_into()
+        .unwrap_or_else(|_| unreachable!("{K} arrays")))
+}
+
+/// Exclusive access to the outputs' elements while the kernel writes them: refused for an
+/// array that is read-only, not C-contiguous, or overlaps the input or another output (the
+/// borrow of the input is alive meanwhile, and NumPy's borrow tracking sees the overlap).
+fn writable<'py, T: Element, const K: usize>(
+    arrays: &[Bound<'py, PyArrayDyn<T>>; K],
+) -> PyResult<[numpy::PyReadwriteArrayDyn<'py, T>; K]> {
+    let mut out = Vec::with_capacity(K);
+    for (k, a) in arrays.iter().enumerate() {
+        let rw = a.try_readwrite().map_err(|e| {
+            PyValueError::new_err(match e {
+                numpy::BorrowError::NotWriteable => format!("out[{k}] is read-only"),
+                _ => format!("out[{k}] overlaps the input or another output"),
+            })
+        })?;
+        if !rw.is_c_contiguous() {
+            return Err(PyValueError::new_err(format!(
+                "out[{k}] must be C-contiguous"
+            )));
+        }
+        out.push(rw);
+    }
+    Ok(out
+        .try_into()
+        .unwrap_or_else(|_| unreachable!("{K} arrays")))
+}
+
+/// The elements of a C-contiguous array borrowed by [`writable`].
+fn elements<'a, T: Element>(a: &'a mut numpy::PyReadwriteArrayDyn<'_, T>) -> &'a mut [T] {
+    a.as_slice_mut().expect("checked C-contiguous")
 }
 
 pub(crate) fn shaped<'py, T: Element>(
@@ -109,88 +173,95 @@ fn svd_typed<'py, T: Real + Element>(
     py: Python<'py>,
     a: &PyReadonlyArray3<'_, T>,
     rotations: bool,
+    out: Option<&Bound<'py, PyTuple>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let Stack { data, count, n } = stack(a)?;
-    let [u, s, vt] = [&[count, n, n][..], &[count, n], &[count, n, n]].map(|d| output::<T>(py, d));
+    let arrays = outputs::<T, 3>(py, [&[count, n, n], &[count, n], &[count, n, n]], out)?;
     {
-        // SAFETY: the three arrays were just created here and nothing else refers to them.
-        #[allow(unsafe_code)]
-        let (us, ss, vs) = unsafe { (u.as_slice_mut(), s.as_slice_mut(), vt.as_slice_mut()) };
-        let (us, ss, vs) = (contiguous(us), contiguous(ss), contiguous(vs));
+        let [mut u, mut s, mut vt] = writable(&arrays)?;
+        let (us, ss, vs) = (elements(&mut u), elements(&mut s), elements(&mut vt));
         py.detach(|| match n {
             2 => batch::svd::<T, 2>(data, rotations, us, ss, vs),
             _ => batch::svd::<T, 3>(data, rotations, us, ss, vs),
         })
         .map_err(|e| to_py_err(py, e))?;
     }
-    tuple(py, [u, s, vt])
+    tuple(py, arrays)
 }
 
-/// SVD of a `(B, n, n)` stack: `(U, S, Vh)` with `A = U diag(S) Vh`.
+/// SVD of a `(B, n, n)` stack: `(U, S, Vh)` with `A = U diag(S) Vh`, written into `out`
+/// (`(U, S, Vh)` arrays of those shapes and `a`'s dtype) when given.
 #[pyfunction]
-#[pyo3(signature = (a, rotations))]
+#[pyo3(signature = (a, rotations, out=None))]
 fn svd<'py>(
     py: Python<'py>,
     a: &Bound<'py, PyAny>,
     rotations: bool,
+    out: Option<&Bound<'py, PyTuple>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(py, a, svd_typed, rotations)
+    dispatch!(py, a, svd_typed, rotations, out)
 }
 
 fn eigh_typed<'py, T: Real + Element>(
     py: Python<'py>,
     a: &PyReadonlyArray3<'_, T>,
+    out: Option<&Bound<'py, PyTuple>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let Stack { data, count, n } = stack(a)?;
-    let (w, v) = py
-        .detach(|| {
-            let mut w = vec![T::default(); count * n];
-            let mut v = vec![T::default(); data.len()];
-            match n {
-                2 => batch::eigh::<T, 2>(data, &mut w, &mut v),
-                _ => batch::eigh::<T, 3>(data, &mut w, &mut v),
-            }
-            .map(|()| (w, v))
+    let arrays = outputs::<T, 2>(py, [&[count, n], &[count, n, n]], out)?;
+    {
+        let [mut w, mut v] = writable(&arrays)?;
+        let (ws, vs) = (elements(&mut w), elements(&mut v));
+        py.detach(|| match n {
+            2 => batch::eigh::<T, 2>(data, ws, vs),
+            _ => batch::eigh::<T, 3>(data, ws, vs),
         })
         .map_err(|e| to_py_err(py, e))?;
-    tuple(
-        py,
-        [shaped(py, w, &[count, n])?, shaped(py, v, &[count, n, n])?],
-    )
+    }
+    tuple(py, arrays)
 }
 
-/// Symmetric eigendecomposition (lower triangle) of a `(B, n, n)` stack: `(w, V)`.
+/// Symmetric eigendecomposition (lower triangle) of a `(B, n, n)` stack: `(w, V)`, written
+/// into `out` when given.
 #[pyfunction]
-#[pyo3(signature = (a))]
-fn eigh<'py>(py: Python<'py>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(py, a, eigh_typed)
+#[pyo3(signature = (a, out=None))]
+fn eigh<'py>(
+    py: Python<'py>,
+    a: &Bound<'py, PyAny>,
+    out: Option<&Bound<'py, PyTuple>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(py, a, eigh_typed, out)
 }
 
 fn polar_typed<'py, T: Real + Element>(
     py: Python<'py>,
     a: &PyReadonlyArray3<'_, T>,
+    out: Option<&Bound<'py, PyTuple>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let Stack { data, count, n } = stack(a)?;
-    let [r, st] = [[count, n, n]; 2].map(|d| output::<T>(py, &d));
+    let arrays = outputs::<T, 2>(py, [&[count, n, n]; 2], out)?;
     {
-        // SAFETY: both arrays were just created here and nothing else refers to them.
-        #[allow(unsafe_code)]
-        let (rs, ss) = unsafe { (r.as_slice_mut(), st.as_slice_mut()) };
-        let (rs, ss) = (contiguous(rs), contiguous(ss));
+        let [mut r, mut st] = writable(&arrays)?;
+        let (rs, ss) = (elements(&mut r), elements(&mut st));
         py.detach(|| match n {
             2 => batch::polar::<T, 2>(data, rs, ss),
             _ => batch::polar::<T, 3>(data, rs, ss),
         })
         .map_err(|e| to_py_err(py, e))?;
     }
-    tuple(py, [r, st])
+    tuple(py, arrays)
 }
 
-/// Right polar decomposition of a `(B, n, n)` stack: `(R, S)` with `A = R S`.
+/// Right polar decomposition of a `(B, n, n)` stack: `(R, S)` with `A = R S`, written into
+/// `out` when given.
 #[pyfunction]
-#[pyo3(signature = (a))]
-fn polar<'py>(py: Python<'py>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(py, a, polar_typed)
+#[pyo3(signature = (a, out=None))]
+fn polar<'py>(
+    py: Python<'py>,
+    a: &Bound<'py, PyAny>,
+    out: Option<&Bound<'py, PyTuple>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    dispatch!(py, a, polar_typed, out)
 }
 
 fn det_typed<'py, T: Real + Element>(
