@@ -114,17 +114,27 @@ impl Quad for Lanes {
     }
 }
 
-/// Runs `$pass::<T, D, W, Q>(args…)` with `Q` the AVX registers where the level in use has
-/// AVX2 (so the caller is the AVX2 build of a kernel), the plain arrays otherwise; `W` is
-/// [`Unit`] or the weight slice.
+/// Runs `$pass::<T, D, W, Q>(args…, w)` with `W` [`Unit`] or the weight slice as `$w` is,
+/// and `Q` the AVX registers inside a copy of the pass compiled for AVX2 where the level in
+/// use has it (so callers compiled for any level get the fast sums), the plain arrays
+/// otherwise.
 macro_rules! dispatch {
-    ($w:expr, $pass:ident::<$t:ty, $d:ident>($($arg:expr),*)) => {{
+    ($w:ident, $pass:ident::<$t:ident, $d:ident>($($arg:ident: $ty:ty),*) -> $ret:ty) => {{
         #[cfg(target_arch = "x86_64")]
-        if crate::simd::simd_level() >= crate::simd::SimdLevel::Avx2 {
-            return match $w {
-                None => $pass::<$t, $d, Unit, avx::Avx>($($arg,)* Unit),
-                Some(w) => $pass::<$t, $d, &[$t], avx::Avx>($($arg,)* w),
-            };
+        {
+            #[target_feature(enable = "avx2,fma")]
+            fn avx2<$t: Real, const $d: usize, W: Weights>($($arg: $ty,)* w: W) -> $ret {
+                $pass::<$t, $d, W, avx::Avx>($($arg,)* w)
+            }
+
+            if crate::simd::simd_level() >= crate::simd::SimdLevel::Avx2 {
+                // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
+                #[allow(unsafe_code)]
+                return match $w {
+                    None => unsafe { avx2::<$t, $d, Unit>($($arg,)* Unit) },
+                    Some(w) => unsafe { avx2::<$t, $d, &[$t]>($($arg,)* w) },
+                };
+            }
         }
         match $w {
             None => $pass::<$t, $d, Unit, Lanes>($($arg,)* Unit),
@@ -211,7 +221,7 @@ pub(super) fn centroids<T: Real, const D: usize>(
     t: &[T],
     w: Option<&[T]>,
 ) -> (Vector<f64, D>, Vector<f64, D>, f64) {
-    dispatch!(w, centroids_in::<T, D>(s, t))
+    dispatch!(w, centroids_in::<T, D>(s: &[T], t: &[T]) -> (Vector<f64, D>, Vector<f64, D>, f64))
 }
 
 #[inline(always)]
@@ -244,7 +254,12 @@ pub(super) fn covariance<T: Real, const D: usize>(
     cs: Vector<f64, D>,
     ct: Vector<f64, D>,
 ) -> Mat<f64, D> {
-    dispatch!(w, covariance_in::<T, D>(s, t, cs, ct))
+    dispatch!(w, covariance_in::<T, D>(
+        s: &[T],
+        t: &[T],
+        cs: Vector<f64, D>,
+        ct: Vector<f64, D>
+    ) -> Mat<f64, D>)
 }
 
 #[inline(always)]
@@ -279,7 +294,7 @@ pub(super) fn source_variance<T: Real, const D: usize>(
     w: Option<&[T]>,
     cs: Vector<f64, D>,
 ) -> f64 {
-    dispatch!(w, source_variance_in::<T, D>(s, cs))
+    dispatch!(w, source_variance_in::<T, D>(s: &[T], cs: Vector<f64, D>) -> f64)
 }
 
 #[inline(always)]
@@ -310,7 +325,12 @@ pub(crate) fn residual<T: Real, const D: usize>(
     m: &Mat<f64, D>,
     b: Vector<f64, D>,
 ) -> f64 {
-    dispatch!(w, residual_in::<T, D>(s, t, m, b))
+    dispatch!(w, residual_in::<T, D>(
+        s: &[T],
+        t: &[T],
+        m: &Mat<f64, D>,
+        b: Vector<f64, D>
+    ) -> f64)
 }
 
 #[inline(always)]
@@ -345,7 +365,7 @@ pub(super) fn plain_residual<T: Real, const D: usize>(
     t: &[T],
     w: Option<&[T]>,
 ) -> (f64, f64) {
-    dispatch!(w, plain_residual_in::<T, D>(s, t))
+    dispatch!(w, plain_residual_in::<T, D>(s: &[T], t: &[T]) -> (f64, f64))
 }
 
 #[inline(always)]
@@ -375,8 +395,9 @@ mod avx {
     use core::any::TypeId;
     use core::arch::x86_64::*;
 
-    /// Four lanes in an AVX register. Made only by the passes that [`dispatch!`] runs at the
-    /// AVX2 level, on a CPU that has it: that is what makes the intrinsics below sound.
+    /// Four lanes in an AVX register. Made only inside the copies of the passes that
+    /// [`dispatch!`] compiles for AVX2 and calls on a CPU that has it: that is what makes
+    /// the intrinsics below sound.
     #[derive(Clone, Copy)]
     pub(super) struct Avx(__m256d);
 
