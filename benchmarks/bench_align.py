@@ -12,6 +12,7 @@ import argparse
 import timeit
 
 import numpy as np
+from bench_svd import settle
 
 import shapematch as sm
 
@@ -38,6 +39,8 @@ def numpy_kabsch_batched(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 
 
 def per_call(f, number: int) -> float:
+    """Best time per call over 5 runs of ``number`` calls, after ``settle``."""
+    settle()
     return min(timeit.repeat(f, number=number, repeat=5)) / number
 
 

@@ -127,8 +127,8 @@ def svd_cases(count: int, rng) -> dict[str, dict[str, tuple[float, float]]]:
         name = f"{n}x{n}_{np.dtype(dtype).name}"
         err = worst_reconstruction(a, *sm.svd(a))
         out = (np.empty_like(a), np.empty(a.shape[:-1], dtype), np.empty_like(a))
-        t = best_time(lambda a=a, out=out: sm.svd(a, out=out), 3) / count * 1e9
-        fresh = best_time(lambda a=a: sm.svd(a), 3) / count * 1e9
+        t = best_time(lambda a=a, out=out: sm.svd(a, out=out), 10) / count * 1e9
+        fresh = best_time(lambda a=a: sm.svd(a), 10) / count * 1e9
         rows[name] = {"shapematch": (t, err), "shapematch, fresh outputs": (fresh, err)}
         t0 = time.perf_counter()
         res = np.linalg.svd(a)
@@ -139,8 +139,8 @@ def svd_cases(count: int, rng) -> dict[str, dict[str, tuple[float, float]]]:
     a = rng.standard_normal((count, 3, 3)).astype(np.float32)
     err = polar_error(a, sm.polar(a).rotation)
     out = (np.empty_like(a), np.empty_like(a))
-    t = best_time(lambda: sm.polar(a, out=out), 3) / count * 1e9
-    fresh = best_time(lambda: sm.polar(a), 3) / count * 1e9
+    t = best_time(lambda: sm.polar(a, out=out), 10) / count * 1e9
+    fresh = best_time(lambda: sm.polar(a), 10) / count * 1e9
     polar = {"shapematch": (t, err), "shapematch, fresh outputs": (fresh, err)}
     t0 = time.perf_counter()
     u, _, vh = np.linalg.svd(a)
@@ -177,7 +177,7 @@ def align_cases(pairs: int, sample: int, rng) -> dict[str, dict[str, tuple[float
         return float(np.max(np.linalg.norm(r - rot[: len(r)], axis=(-2, -1))))
 
     batch = {}
-    t = best_time(lambda: sm.align(src, dst), 3) / pairs * 1e9
+    t = best_time(lambda: sm.align(src, dst), 20) / pairs * 1e9
     batch["shapematch"] = (t, err(sm.align(src, dst).rotation))
     t = best_time(lambda: numpy_kabsch_batched(src, dst), 1) / pairs * 1e9
     batch["numpy batched"] = (t, err(numpy_kabsch_batched(src, dst)))

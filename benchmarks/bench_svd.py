@@ -41,7 +41,17 @@ def blas_info() -> str:
     return ", ".join(libs) or "none found"
 
 
+def settle() -> None:
+    """Wait for the BLAS worker threads to go idle. OpenBLAS keeps them spinning for a while
+    (about 0.1 s) after each threaded call, and on a two-core machine they would take the
+    cores from whatever is timed next (measured: 340-660 instead of 270 ns per aligned pair
+    right after a matrix product)."""
+    time.sleep(0.3)
+
+
 def best_time(f, repeat: int) -> float:
+    """Best wall time of ``repeat`` calls of ``f``, after :func:`settle`."""
+    settle()
     best = float("inf")
     for _ in range(repeat):
         t0 = time.perf_counter()
