@@ -248,13 +248,16 @@ def main() -> None:
     print(f"{args.count:,} items per SVD case; {args.pairs:,} pairs x 100 points for alignment\n")
 
     rng = np.random.default_rng(0)
+    # Everything timed in this process first: the peers' processes free gigabytes when they
+    # exit, and the kernel's reclaim afterwards took a core for seconds (measured 310-360
+    # instead of 260-280 ns per aligned pair right after them).
     table = svd_cases(args.count, rng)
+    table.update(align_cases(args.pairs, args.sample, rng))
     peers = {
         "Eigen": eigen_results(args.count),
         "taichi": framework_results("taichi", args.count),
         "warp (1 thread)": framework_results("warp", args.count),
     }
-    table.update(align_cases(args.pairs, args.sample, rng))
     for name, results in peers.items():
         for case, value in results.items():
             if case in table:
