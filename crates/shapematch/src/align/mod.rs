@@ -190,29 +190,9 @@ fn any_orthogonal(a: Vector<f64, 3>) -> Vector<f64, 3> {
 }
 
 /// Align item `item`, whose weights are valid (its coordinates are checked by [`moments`]);
-/// `rank` is measured in the precision of `T`. Compiled for AVX2 too (the point sums are
-/// block operations that widen with the registers).
+/// `rank` is measured in the precision of `T`. The point sums pick their instruction set
+/// themselves.
 pub(crate) fn align_item<T: Real, const D: usize>(
-    s: &[T],
-    t: &[T],
-    w: Option<&[T]>,
-    opts: AlignOptions,
-    item: usize,
-) -> Result<Alignment<T, D>, Error>
-where
-    Mat<f64, D>: Decompose<f64, D>,
-{
-    crate::simd::avx2_or_baseline!(align_item_body::<T, D>(
-        s: &[T],
-        t: &[T],
-        w: Option<&[T]>,
-        opts: AlignOptions,
-        item: usize
-    ) -> Result<Alignment<T, D>, Error> where Mat<f64, D>: Decompose<f64, D>,)
-}
-
-#[inline(always)]
-fn align_item_body<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,

@@ -20,12 +20,6 @@ const P: usize = 4;
 
 type Lanes = [f64; P];
 
-/// `(l₀ + l₁) + (l₂ + l₃)`: the one order in which lanes are added up.
-#[inline(always)]
-fn total(l: Lanes) -> f64 {
-    (l[0] + l[1]) + (l[2] + l[3])
-}
-
 /// The weights of an item, block by block. Unit weights are a type of their own so that the
 /// products with them fold away.
 trait Weights: Copy {
@@ -62,7 +56,7 @@ impl<T: Real> Weights for &[T] {
 }
 
 /// Four f64 lanes and the lane-wise IEEE operations the sums use. Two kinds: plain arrays,
-/// and (x86-64) AVX registers, for the AVX2 build only: the compiler, left to vectorise the
+/// and (x86-64) AVX registers, in the AVX2 copies of the passes only: the compiler, left to vectorise the
 /// arrays, packs the coordinates of one point into a register rather than one coordinate of
 /// four points, and shuffles or spills at every step (three times as slow). Both kinds do the
 /// same operations in the same order, so they give the same sums.
@@ -208,10 +202,11 @@ fn prefetch_following<T>(c: &[T], offset: usize) {
     let _ = (c, offset);
 }
 
-/// The one order in which a quad's lanes are added up.
+/// `(l₀ + l₁) + (l₂ + l₃)`: the one order in which a quad's lanes are added up.
 #[inline(always)]
 fn sum<Q: Quad>(q: Q) -> f64 {
-    total(q.lanes())
+    let l = q.lanes();
+    (l[0] + l[1]) + (l[2] + l[3])
 }
 
 /// Weighted centroids of source and target, and the total weight.
