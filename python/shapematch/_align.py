@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
-from shapematch._linalg import _c_aligned, _real_array
+from shapematch._validate import c_aligned, flag, real_array
 
 __all__ = ["AffineAlignment", "Alignment", "align", "align_affine", "rmsd"]
 
@@ -92,9 +92,11 @@ class Alignment(NamedTuple):
         """The inverse transform ``y ↦ (1/scale) · rotationᵀ · (y − translation)``; its
         ``rmsd`` is measured in the source's units (``rmsd / scale``)."""
         rt = np.swapaxes(self.rotation, -1, -2)
-        inv_scale = 1 / np.asarray(self.scale)
-        t = -(rt @ self.translation[..., None])[..., 0] * np.asarray(inv_scale)[..., None]
-        return Alignment(rt, t, inv_scale, np.asarray(self.rmsd) * inv_scale, self.rank)
+        # np.asarray keeps 0-d results arrays (NumPy turns 0-d arithmetic into scalars).
+        inv_scale = np.asarray(1 / np.asarray(self.scale))
+        t = -(rt @ self.translation[..., None])[..., 0] * inv_scale[..., None]
+        rmsd = np.asarray(np.asarray(self.rmsd) * inv_scale)
+        return Alignment(rt, t, inv_scale, rmsd, self.rank)
 
 
 def _quaternion_3d(r: np.ndarray) -> np.ndarray:
@@ -165,12 +167,12 @@ def _flat(
         out = a.reshape((-1, *tail))
     else:
         out = np.broadcast_to(a, (*batch, *tail)).reshape((-1, *tail))
-    return _c_aligned(out, dtype)
+    return c_aligned(out, dtype)
 
 
 def _prepare(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None) -> _Prepared:
-    src = _real_array(source, "source")
-    tgt = _real_array(target, "target")
+    src = real_array(source, "source")
+    tgt = real_array(target, "target")
     for name, a in (("source", src), ("target", tgt)):
         if a.ndim < 2 or a.shape[-1] not in (2, 3):
             raise ValueError(
@@ -189,7 +191,7 @@ def _prepare(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None) ->
     own = {"source": src.shape[:-2], "target": tgt.shape[:-2]}
     w = None
     if weights is not None:
-        w = _real_array(weights, "weights")
+        w = real_array(weights, "weights")
         if w.ndim < 1 or w.shape[-1] != n:
             raise ValueError(f"weights must have shape (..., {n}), got shape {w.shape}")
         own["weights"] = w.shape[:-1]
@@ -207,6 +209,15 @@ def _prepare(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None) ->
     )
 
 
+def _empty(prep: _Prepared, *tails: tuple[int, ...], rank: bool = True) -> list[np.ndarray]:
+    """Empty results of a zero-size batch: one array of shape ``(*batch, *tail)`` per tail in
+    the input's dtype, then the int64 ``rank``."""
+    out = [np.zeros((*prep.batch, *tail), dtype=prep.source.dtype) for tail in tails]
+    if rank:
+        out.append(np.zeros(prep.batch, dtype=np.int64))
+    return out
+
+
 def _single_context(source: np.ndarray, target: np.ndarray) -> _Prepared:
     return _Prepared(source, target, None, (), {"source": (), "target": ()})
 
@@ -216,7 +227,7 @@ def _value_error(e: ValueError, prep: _Prepared) -> ValueError:
     the caller's own array."""
     if len(e.args) != 4:
         return e
-    _, arg, item, point = e.args
+    message, arg, item, point = e.args
     own = prep.own.get(arg, ())
     idx: tuple[int, ...] = ()
     if math.prod(own) > 1 and item >= 0:
@@ -231,7 +242,9 @@ def _value_error(e: ValueError, prep: _Prepared) -> ValueError:
         return ValueError(f"{arg}[{where}]: {what} is NaN or infinite")
     if "negative" in e.args[0]:
         return ValueError(f"weights[{where}] is negative; weights must be >= 0")
-    return ValueError(f"weights[{where}] are all zero; at least one weight must be positive")
+    if "all zero" in e.args[0]:
+        return ValueError(f"weights[{where}] are all zero; at least one weight must be positive")
+    return ValueError(message)
 
 
 def align(
@@ -291,9 +304,10 @@ def align(
     >>> np.round(fit.translation, 12) + 0.0
     array([5., 1.])
     """
+    scale, reflection = flag(scale, "scale"), flag(reflection, "reflection")
     if weights is None:
         # The common call on one (n, d) pair: the core checks the arrays itself and answers
-        # None when the general path is needed.
+        # None when the general path is needed (any layout but C order, for one).
         try:
             fit = _core.align_pair(source, target, scale, reflection)
         except ValueError as exc:
@@ -302,11 +316,14 @@ def align(
         if fit is not None:
             return Alignment._make(fit)
     prep = _prepare(source, target, weights)
+    d = prep.source.shape[-1]
+    if math.prod(prep.batch) == 0:
+        return Alignment(*_empty(prep, (d, d), (d,), (), ()))
     try:
         r, t, c, e, k = _core.align(prep.source, prep.target, prep.weights, scale, reflection)
     except ValueError as exc:
         raise _value_error(exc, prep) from None
-    b, d = prep.batch, r.shape[-1]
+    b = prep.batch
     return Alignment(
         r.reshape((*b, d, d)), t.reshape((*b, d)), c.reshape(b), e.reshape(b), k.reshape(b)
     )
@@ -338,6 +355,7 @@ def rmsd(
     >>> float(shapematch.rmsd(p, p + 1.0, superpose=False))
     1.7320508075688772
     """
+    superpose = flag(superpose, "superpose")
     if weights is None:
         # The common call on one (n, d) pair, as in `align`.
         try:
@@ -348,6 +366,8 @@ def rmsd(
         if out is not None:
             return out
     prep = _prepare(source, target, weights)
+    if math.prod(prep.batch) == 0:
+        return _empty(prep, (), rank=False)[0]
     try:
         out = _core.rmsd(prep.source, prep.target, prep.weights, superpose)
     except ValueError as exc:
@@ -374,12 +394,14 @@ def align_affine(
            [0., 1.]])
     """
     prep = _prepare(source, target, weights)
-    try:
-        m, t, e, k = _core.align_affine(prep.source, prep.target, prep.weights)
-    except ValueError as exc:
-        raise _value_error(exc, prep) from None
-    b, d = prep.batch, m.shape[-1]
-    linear, translation = m.reshape((*b, d, d)), t.reshape((*b, d))
-    return AffineAlignment(
-        _homogeneous(linear, translation), linear, translation, e.reshape(b), k.reshape(b)
-    )
+    b, d = prep.batch, prep.source.shape[-1]
+    if math.prod(b) == 0:
+        linear, translation, e, k = _empty(prep, (d, d), (d,), ())
+    else:
+        try:
+            m, t, e, k = _core.align_affine(prep.source, prep.target, prep.weights)
+        except ValueError as exc:
+            raise _value_error(exc, prep) from None
+        linear, translation = m.reshape((*b, d, d)), t.reshape((*b, d))
+        e, k = e.reshape(b), k.reshape(b)
+    return AffineAlignment(_homogeneous(linear, translation), linear, translation, e, k)

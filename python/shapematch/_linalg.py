@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
+from shapematch._validate import c_aligned, flag, real_array
 
 __all__ = ["EighResult", "PolarResult", "SVDResult", "det", "eigh", "inv", "polar", "svd"]
 
@@ -41,34 +42,16 @@ class PolarResult(NamedTuple):
     stretch: NDArray[np.floating]
 
 
-def _real_array(a: ArrayLike, name: str) -> np.ndarray:
-    """``a`` as a float32 or float64 array; other real dtypes become float64."""
-    arr = np.asarray(a)
-    if arr.dtype.kind == "c":
-        raise TypeError(f"{name} must be real, got complex dtype {arr.dtype}")
-    if arr.dtype.kind not in "fiub":
-        raise TypeError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
-    if arr.dtype != np.float32 and arr.dtype != np.float64:
-        arr = arr.astype(np.float64)
-    return arr
-
-
-def _c_aligned(a: np.ndarray, dtype=None) -> np.ndarray:
-    """``a`` C-contiguous and aligned (the compiled kernels borrow it as a slice; arrays
-    deserialised from a network buffer can be unaligned), copying only if needed."""
-    return np.require(a, dtype=dtype, requirements=("C", "A"))
-
-
 def _stack(a: ArrayLike, name: str = "a") -> tuple[np.ndarray, tuple[int, ...]]:
     """Validate a ``(..., n, n)`` stack, n in {2, 3}; return it as ``(B, n, n)`` C-ordered."""
-    arr = _real_array(a, name)
+    arr = real_array(a, name)
     if arr.ndim < 2 or arr.shape[-1] != arr.shape[-2] or arr.shape[-1] not in (2, 3):
         raise ValueError(
             f"{name} must have shape (..., 2, 2) or (..., 3, 3), got shape {arr.shape}"
         )
     n = arr.shape[-1]
     batch = arr.shape[:-2]
-    return _c_aligned(arr.reshape((-1, n, n))), batch
+    return c_aligned(arr.reshape((-1, n, n))), batch
 
 
 def _outputs(
@@ -148,7 +131,7 @@ def svd(
     stack, batch = _stack(a)
     b, n = stack.shape[0], stack.shape[-1]
     shapes = [((*batch, n, n), (b, n, n)), ((*batch, n), (b, n)), ((*batch, n, n), (b, n, n))]
-    u, s, vh = _core.svd(stack, rotations, _outputs(out, shapes, stack))
+    u, s, vh = _core.svd(stack, flag(rotations, "rotations"), _outputs(out, shapes, stack))
     if out is not None:
         return SVDResult(*out)
     return SVDResult(u.reshape((*batch, n, n)), s.reshape((*batch, n)), vh.reshape((*batch, n, n)))

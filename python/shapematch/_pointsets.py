@@ -8,13 +8,14 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shapematch._linalg import _real_array, eigh, svd
+from shapematch._linalg import eigh, svd
+from shapematch._validate import real_array
 
 __all__ = ["AnisotropyResult", "PrincipalAxes", "anisotropy", "covariance", "principal_axes"]
 
 
 def _points(points: ArrayLike, weights: ArrayLike | None):
-    p = _real_array(points, "points")
+    p = real_array(points, "points")
     if p.ndim < 2 or p.shape[-1] not in (2, 3) or p.shape[-2] == 0:
         raise ValueError(f"points must have shape (..., n >= 1, 2 or 3), got shape {p.shape}")
     if not np.all(np.isfinite(p)):
@@ -23,7 +24,7 @@ def _points(points: ArrayLike, weights: ArrayLike | None):
     if weights is None:
         w = np.ones(p.shape[:-1], dtype=p.dtype)
     else:
-        w = _real_array(weights, "weights")
+        w = real_array(weights, "weights")
         if w.shape[-1:] != (n,):
             raise ValueError(f"weights must have shape (..., {n}), got shape {w.shape}")
         if np.any(w < 0) or not np.all(np.isfinite(w)):
@@ -119,7 +120,7 @@ def anisotropy(
         from scipy.spatial import cKDTree
     except ImportError:
         raise ImportError("anisotropy needs scipy: pip install scipy") from None
-    p = _real_array(points, "points")
+    p = real_array(points, "points")
     if p.ndim != 2 or p.shape[1] not in (2, 3) or len(p) == 0:
         raise ValueError(f"points must have shape (n, 2) or (n, 3), got shape {p.shape}")
     if not np.all(np.isfinite(p)):

@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 import shapematch as sm
+from shapematch._validate import flag
 
 try:
     import dask.array as da
@@ -69,11 +70,16 @@ def _pair(source: Any, target: Any) -> tuple[Any, np.ndarray | None, bool]:
         if s.shape != t.shape:
             raise ValueError(f"source {s.shape} and target {t.shape} differ")
         return da.stack([s, t.rechunk(s.chunks)], axis=1), None, True
-    if s is not None:
-        return s, np.asarray(target), True
-    if t is not None:
-        return t, np.asarray(source), False
-    raise TypeError("at least one of source and target must be a dask array")
+    if s is None and t is None:
+        raise TypeError("at least one of source and target must be a dask array")
+    batched, other = (s, target) if s is not None else (t, source)
+    other = np.asarray(other)
+    if batched.ndim != 3 or other.shape != batched.shape[1:]:
+        raise ValueError(
+            f"expected a (B, n, d) dask array and an (n, d) array, got {batched.shape} "
+            f"and {other.shape}"
+        )
+    return batched, other, s is not None
 
 
 def _result_dtype(*arrays: Any) -> np.dtype:
@@ -113,6 +119,7 @@ def align(
     ``source`` and ``target`` are a dask array ``(B, n, d)`` chunked along B and an
     ``(n, d)`` array (either way round), or two dask arrays of the same shape.
     """
+    scale, reflection = flag(scale, "scale"), flag(reflection, "reflection")
     batched, other, batched_source = _pair(source, target)
     stacked = other is None
     d = batched.shape[-1]
@@ -148,6 +155,7 @@ def _rmsd_block(block, other, batched_source, superpose, stacked):
 
 def rmsd(source: Any, target: Any, *, superpose: bool = True) -> Any:
     """:func:`shapematch.rmsd` chunk by chunk: a lazy ``(B,)`` array."""
+    superpose = flag(superpose, "superpose")
     batched, other, batched_source = _pair(source, target)
     stacked = other is None
     dtype = _result_dtype(batched) if stacked else _result_dtype(batched, other)
@@ -180,6 +188,7 @@ def _svd_block(block, rotations):
 
 def svd(a: Any, *, rotations: bool = False) -> tuple[Any, Any, Any]:
     """:func:`shapematch.svd` chunk by chunk: lazy ``(U, S, Vh)``."""
+    rotations = flag(rotations, "rotations")
     a = _stack_of_matrices(a)
     n = a.shape[1]
     width = 2 * n * n + n

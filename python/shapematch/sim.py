@@ -84,6 +84,14 @@ class Body:
         if p.ndim != 2 or p.shape[1] not in (2, 3) or len(p) == 0:
             raise ValueError(f"positions must have shape (n, 2) or (n, 3), got {p.shape}")
         object.__setattr__(self, "positions", p)
+        for name, shape in (("velocities", p.shape), ("masses", p.shape[:1])):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            a = np.ascontiguousarray(value, dtype=np.float64)
+            if a.shape != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+            object.__setattr__(self, name, a)
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
 

@@ -2,10 +2,8 @@
 //! leading size is 1 (broadcast) or B, or over single `(n, d)` point sets (then the results
 //! have no batch dimension: the fast path of one call).
 
-use crate::linalg::{shaped, tuple_any};
-use numpy::{
-    Element, PyArray, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
-};
+use crate::linalg::{c_order, shaped, to_py_err, tuple_any, zeros};
+use numpy::{Element, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use shapematch::batch::{self, PointBatch};
@@ -20,9 +18,10 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     Ok(())
 }
 
-/// Value errors carry `(message, argument, item, point)` so that the Python layer can name
-/// the index in the caller's own shapes; `item`/`point` are -1 where they do not apply.
-fn value_error(e: Error) -> PyErr {
+/// Value errors of the inputs carry `(message, argument, item, point)` so that the Python
+/// layer can name the index in the caller's own shapes; `point` is -1 where it does not
+/// apply. Every other error keeps its own type and message.
+fn value_error(py: Python<'_>, e: Error) -> PyErr {
     let msg = e.to_string();
     let (arg, item, point): (&str, i64, i64) = match &e {
         Error::NonFinite {
@@ -32,7 +31,7 @@ fn value_error(e: Error) -> PyErr {
         } => (argument, *item as i64, *point as i64),
         Error::NegativeWeight { item, point } => ("weights", *item as i64, *point as i64),
         Error::ZeroWeights { item } => ("weights", *item as i64, -1),
-        _ => ("", -1, -1),
+        _ => return to_py_err(py, e),
     };
     PyValueError::new_err((msg, arg.to_string(), item, point))
 }
@@ -61,9 +60,7 @@ fn batch_of<'a, T: Element>(
             shape.len()
         )));
     }
-    let data = a
-        .as_slice()
-        .map_err(|_| PyValueError::new_err(format!("{what} must be C-contiguous")))?;
+    let data = c_order(a, what)?;
     let items = if single { 1 } else { shape[0] };
     Ok((PointBatch { data, items }, single))
 }
@@ -146,11 +143,11 @@ fn align_typed<'py, T: Real + Element>(
     let fits = py
         .detach(|| match d {
             2 => batch::align::<T, 2>(inp.source, inp.target, inp.weights, opts)
-                .map(|v| rigid_columns(&v)),
+                .and_then(|v| rigid_columns(&v)),
             _ => batch::align::<T, 3>(inp.source, inp.target, inp.weights, opts)
-                .map(|v| rigid_columns(&v)),
+                .and_then(|v| rigid_columns(&v)),
         })
-        .map_err(value_error)?;
+        .map_err(|e| value_error(py, e))?;
     let rank: Vec<i64> = fits.rank;
     tuple_any(
         py,
@@ -174,14 +171,14 @@ struct Outputs<T> {
 }
 
 impl<T: Copy> Outputs<T> {
-    fn new(b: usize, d: usize) -> Self {
-        Outputs {
-            linear: Vec::with_capacity(b * d * d),
-            translation: Vec::with_capacity(b * d),
-            scale: Vec::with_capacity(b),
-            rmsd: Vec::with_capacity(b),
-            rank: Vec::with_capacity(b),
-        }
+    fn new(b: usize, d: usize) -> Result<Self, Error> {
+        Ok(Outputs {
+            linear: batch::with_capacity(b * d * d)?,
+            translation: batch::with_capacity(b * d)?,
+            scale: batch::with_capacity(b)?,
+            rmsd: batch::with_capacity(b)?,
+            rank: batch::with_capacity(b)?,
+        })
     }
     fn push(&mut self, linear: &[T], translation: &[T], scale: Option<T>, rmsd: T, rank: u32) {
         self.linear.extend_from_slice(linear);
@@ -192,8 +189,8 @@ impl<T: Copy> Outputs<T> {
     }
 }
 
-fn rigid_columns<T: Copy, const D: usize>(fits: &[Alignment<T, D>]) -> Outputs<T> {
-    let mut out = Outputs::new(fits.len(), D);
+fn rigid_columns<T: Copy, const D: usize>(fits: &[Alignment<T, D>]) -> Result<Outputs<T>, Error> {
+    let mut out = Outputs::new(fits.len(), D)?;
     for f in fits {
         out.push(
             f.rotation.0.as_flattened(),
@@ -203,11 +200,13 @@ fn rigid_columns<T: Copy, const D: usize>(fits: &[Alignment<T, D>]) -> Outputs<T
             f.rank,
         );
     }
-    out
+    Ok(out)
 }
 
-fn affine_columns<T: Copy, const D: usize>(fits: &[AffineAlignment<T, D>]) -> Outputs<T> {
-    let mut out = Outputs::new(fits.len(), D);
+fn affine_columns<T: Copy, const D: usize>(
+    fits: &[AffineAlignment<T, D>],
+) -> Result<Outputs<T>, Error> {
+    let mut out = Outputs::new(fits.len(), D)?;
     for f in fits {
         out.push(
             f.linear.0.as_flattened(),
@@ -217,7 +216,7 @@ fn affine_columns<T: Copy, const D: usize>(fits: &[AffineAlignment<T, D>]) -> Ou
             f.rank,
         );
     }
-    out
+    Ok(out)
 }
 
 /// Dispatch on the dtype of `source` (the Python layer makes all inputs share it).
@@ -239,15 +238,16 @@ fn filled<'py, T: Element + Copy>(
     py: Python<'py>,
     shape: &[usize],
     values: &[T],
-) -> Bound<'py, PyAny> {
-    let a = PyArray::<T, numpy::IxDyn>::zeros(py, shape, false);
+) -> PyResult<Bound<'py, PyAny>> {
+    let a = zeros::<T>(py, shape)?;
     // SAFETY: the array was just created here, C-ordered with `values.len()` elements, and no
     // other reference to it exists yet.
     #[allow(unsafe_code)]
-    unsafe { a.as_slice_mut() }
-        .expect("a new array is contiguous")
+    let elements = unsafe { a.as_slice_mut() };
+    elements
+        .map_err(|_| PyValueError::new_err("a new array is not contiguous"))?
         .copy_from_slice(values);
-    a.into_any()
+    Ok(a.into_any())
 }
 
 /// What the fast path of one call computes.
@@ -270,8 +270,9 @@ where
         PairWork::Align(opts) => opts,
         PairWork::Rmsd { superpose } => {
             let one = |data| PointBatch { data, items: 1 };
-            let r = batch::rmsd::<T, D>(one(s), one(t), None, superpose).map_err(value_error)?;
-            return Ok(filled(py, &[], &r));
+            let r = batch::rmsd::<T, D>(one(s), one(t), None, superpose)
+                .map_err(|e| value_error(py, e))?;
+            return filled(py, &[], &r);
         }
     };
     let fit = shapematch::align::<T, D>(
@@ -282,16 +283,16 @@ where
         t,
         opts,
     )
-    .map_err(value_error)?;
+    .map_err(|e| value_error(py, e))?;
     let rotation: Vec<T> = fit.rotation.0.iter().flatten().copied().collect();
     tuple_any(
         py,
         [
-            filled(py, &[D, D], &rotation),
-            filled(py, &[D], &fit.translation.0),
-            filled(py, &[], &[fit.scale]),
-            filled(py, &[], &[fit.rmsd]),
-            filled(py, &[], &[i64::from(fit.rank)]),
+            filled(py, &[D, D], &rotation)?,
+            filled(py, &[D], &fit.translation.0)?,
+            filled(py, &[], &[fit.scale])?,
+            filled(py, &[], &[fit.rmsd])?,
+            filled(py, &[], &[i64::from(fit.rank)])?,
         ],
     )
 }
@@ -306,8 +307,11 @@ fn pair_of<'py, T: Real + Element>(
         return Ok(None);
     };
     let (n, d) = (s.shape()[0], s.shape()[1]);
-    let aligned = |a: &Bound<'py, PyArray2<T>>| a.data().align_offset(align_of::<T>()) == 0;
-    if t.shape() != s.shape() || n == 0 || !aligned(s) || !aligned(t) {
+    // C order, not merely contiguous: `as_slice` also takes Fortran-ordered arrays.
+    let fits = |a: &Bound<'py, PyArray2<T>>| {
+        a.is_c_contiguous() && a.data().align_offset(align_of::<T>()) == 0
+    };
+    if t.shape() != s.shape() || n == 0 || !fits(s) || !fits(t) {
         return Ok(None);
     }
     // The GIL stays held to the end (handing it over and back costs more than aligning a
@@ -408,7 +412,7 @@ fn rmsd_typed<'py, T: Real + Element>(
             2 => batch::rmsd::<T, 2>(inp.source, inp.target, inp.weights, superpose),
             _ => batch::rmsd::<T, 3>(inp.source, inp.target, inp.weights, superpose),
         })
-        .map_err(value_error)?;
+        .map_err(|e| value_error(py, e))?;
     Ok(shaped(py, out, &inp.batch)?.into_any())
 }
 
@@ -437,11 +441,11 @@ fn affine_typed<'py, T: Real + Element>(
     let fits = py
         .detach(|| match d {
             2 => batch::align_affine::<T, 2>(inp.source, inp.target, inp.weights)
-                .map(|v| affine_columns(&v)),
+                .and_then(|v| affine_columns(&v)),
             _ => batch::align_affine::<T, 3>(inp.source, inp.target, inp.weights)
-                .map(|v| affine_columns(&v)),
+                .and_then(|v| affine_columns(&v)),
         })
-        .map_err(value_error)?;
+        .map_err(|e| value_error(py, e))?;
     tuple_any(
         py,
         [

@@ -3,6 +3,10 @@
 //! It holds no math. Each function takes a C-contiguous `(B, n, n)` float32/float64 array
 //! (the Python layer validates and reshapes), borrows its buffer without copying, releases the
 //! GIL for the batched kernel, and hands the freshly allocated outputs to NumPy without copying.
+//!
+//! Nothing here may panic: a panic reaches Python as `PanicException`, a `BaseException`
+//! that `except Exception` does not catch. Every failure is a `PyErr` instead.
+#![deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod align;
 mod linalg;
@@ -18,9 +22,13 @@ fn num_threads() -> usize {
 
 /// Run batched work on `n` threads from now on (also set by `SHAPEMATCH_NUM_THREADS`).
 #[pyfunction]
-fn set_num_threads(n: usize) -> PyResult<()> {
-    shapematch::threads::set_num_threads(n)
-        .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))
+fn set_num_threads(py: Python<'_>, n: usize) -> PyResult<()> {
+    shapematch::threads::set_num_threads(n).map_err(|e| match e {
+        shapematch::Error::InvalidThreadCount => {
+            pyo3::exceptions::PyValueError::new_err(e.to_string())
+        }
+        other => linalg::to_py_err(py, other),
+    })
 }
 
 /// The instruction set the batched kernels use: "avx512", "avx2" or "baseline".

@@ -1,8 +1,11 @@
 //! Batched decompositions: `svd`, `eigh`, `polar`, `det`, `inv`.
 
+use numpy::npyffi::{npy_intp, PY_ARRAY_API};
 use numpy::PyUntypedArrayMethods;
-use numpy::{Element, IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray3};
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use numpy::{
+    Element, IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArray3,
+};
+use pyo3::exceptions::{PyMemoryError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 use shapematch::{batch, Error, Real};
@@ -17,9 +20,12 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 }
 
 /// The core's refusals as Python exceptions: a singular item is NumPy's `LinAlgError`
-/// (args: message, flat index of the item), everything else a `ValueError`.
-fn to_py_err(py: Python<'_>, e: Error) -> PyErr {
+/// (args: message, flat index of the item), memory `MemoryError`, threads the system refused
+/// `RuntimeError`, everything else a `ValueError`.
+pub(crate) fn to_py_err(py: Python<'_>, e: Error) -> PyErr {
     match e {
+        Error::OutOfMemory { .. } => PyMemoryError::new_err(e.to_string()),
+        Error::ThreadPool { .. } => PyRuntimeError::new_err(e.to_string()),
         Error::Singular { index } => {
             let exc = py
                 .import("numpy.linalg")
@@ -49,18 +55,57 @@ fn stack<'a, T: Element>(a: &'a PyReadonlyArray3<'_, T>) -> PyResult<Stack<'a, T
             "expected a (B, 2, 2) or (B, 3, 3) stack, got shape {shape:?}"
         )));
     }
-    let data = a
-        .as_slice()
-        .map_err(|_| PyValueError::new_err("expected a C-contiguous array"))?;
-    Ok(Stack { data, count, n })
+    Ok(Stack {
+        data: c_order(a, "a")?,
+        count,
+        n,
+    })
+}
+
+/// The elements of `a`, which must be C-contiguous (`as_slice` also takes Fortran order,
+/// whose elements would then be read in the wrong order).
+pub(crate) fn c_order<'a, T: Element, D: numpy::ndarray::Dimension>(
+    a: &'a numpy::PyReadonlyArray<'_, T, D>,
+    what: &str,
+) -> PyResult<&'a [T]> {
+    let not_c = || PyValueError::new_err(format!("{what} must be C-contiguous"));
+    if !a.is_c_contiguous() {
+        return Err(not_c());
+    }
+    a.as_slice().map_err(|_| not_c())
+}
+
+/// A new zeroed C-ordered array of `shape`, allocated by NumPy; `MemoryError` where the
+/// memory is refused (the numpy crate's `zeros` panics then).
+pub(crate) fn zeros<'py, T: Element>(
+    py: Python<'py>,
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    let mut dims: Vec<npy_intp> = shape.iter().map(|&d| d as npy_intp).collect();
+    // SAFETY: `dims` holds `nd` dimensions and outlives the call; `PyArray_Zeros` steals the
+    // new reference to the descriptor and returns a new array or NULL with an exception set.
+    #[allow(unsafe_code)]
+    unsafe {
+        let ptr = PY_ARRAY_API.PyArray_Zeros(
+            py,
+            dims.len() as std::ffi::c_int,
+            dims.as_mut_ptr(),
+            T::get_dtype(py).into_dtype_ptr(),
+            0,
+        );
+        Ok(Bound::from_owned_ptr_or_err(py, ptr)?.cast_into_unchecked())
+    }
 }
 
 /// A new array of `shape` for a kernel to fill. NumPy allocates it and asks the kernel for
 /// huge pages on large arrays, so writing a large output the first time takes a few page
 /// faults rather than one per 4 kB (a `Vec` handed to NumPy takes the latter, and costs a
 /// capsule and a reshape on top).
-fn output<'py, T: Element>(py: Python<'py>, shape: &[usize]) -> Bound<'py, PyArrayDyn<T>> {
-    PyArrayDyn::<T>::zeros(py, shape, false)
+fn output<'py, T: Element>(
+    py: Python<'py>,
+    shape: &[usize],
+) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    zeros::<T>(py, shape)
 }
 
 /// The arrays a kernel fills, of `shapes`: new ones from [`output`], or the caller's `out`
@@ -71,7 +116,11 @@ fn outputs<'py, T: Element, const K: usize>(
     out: Option<&Bound<'py, PyTuple>>,
 ) -> PyResult<[Bound<'py, PyArrayDyn<T>>; K]> {
     let Some(out) = out else {
-        return Ok(shapes.map(|d| output::<T>(py, d)));
+        let mut arrays = Vec::with_capacity(K);
+        for shape in shapes {
+            arrays.push(output::<T>(py, shape)?);
+        }
+        return exactly(arrays);
     };
     if out.len() != K {
         return Err(PyValueError::new_err(format!(
@@ -96,9 +145,13 @@ fn outputs<'py, T: Element, const K: usize>(
         }
         arrays.push(a.clone());
     }
-    Ok(arrays
-        .try_into()
-        .unwrap_or_else(|_| unreachable!("{K} arrays")))
+    exactly(arrays)
+}
+
+/// `K` values as an array.
+fn exactly<X, const K: usize>(v: Vec<X>) -> PyResult<[X; K]> {
+    v.try_into()
+        .map_err(|_| PyRuntimeError::new_err(format!("expected {K} arrays")))
 }
 
 /// Exclusive access to the outputs' elements while the kernel writes them: refused for an
@@ -122,14 +175,13 @@ fn writable<'py, T: Element, const K: usize>(
         }
         out.push(rw);
     }
-    Ok(out
-        .try_into()
-        .unwrap_or_else(|_| unreachable!("{K} arrays")))
+    exactly(out)
 }
 
 /// The elements of a C-contiguous array borrowed by [`writable`].
-fn elements<'a, T: Element>(a: &'a mut numpy::PyReadwriteArrayDyn<'_, T>) -> &'a mut [T] {
-    a.as_slice_mut().expect("checked C-contiguous")
+fn elements<'a, T: Element>(a: &'a mut numpy::PyReadwriteArrayDyn<'_, T>) -> PyResult<&'a mut [T]> {
+    a.as_slice_mut()
+        .map_err(|_| PyValueError::new_err("outputs must be C-contiguous"))
 }
 
 pub(crate) fn shaped<'py, T: Element>(
@@ -179,7 +231,7 @@ fn svd_typed<'py, T: Real + Element>(
     let arrays = outputs::<T, 3>(py, [&[count, n, n], &[count, n], &[count, n, n]], out)?;
     {
         let [mut u, mut s, mut vt] = writable(&arrays)?;
-        let (us, ss, vs) = (elements(&mut u), elements(&mut s), elements(&mut vt));
+        let (us, ss, vs) = (elements(&mut u)?, elements(&mut s)?, elements(&mut vt)?);
         py.detach(|| match n {
             2 => batch::svd::<T, 2>(data, rotations, us, ss, vs),
             _ => batch::svd::<T, 3>(data, rotations, us, ss, vs),
@@ -211,7 +263,7 @@ fn eigh_typed<'py, T: Real + Element>(
     let arrays = outputs::<T, 2>(py, [&[count, n], &[count, n, n]], out)?;
     {
         let [mut w, mut v] = writable(&arrays)?;
-        let (ws, vs) = (elements(&mut w), elements(&mut v));
+        let (ws, vs) = (elements(&mut w)?, elements(&mut v)?);
         py.detach(|| match n {
             2 => batch::eigh::<T, 2>(data, ws, vs),
             _ => batch::eigh::<T, 3>(data, ws, vs),
@@ -242,7 +294,7 @@ fn polar_typed<'py, T: Real + Element>(
     let arrays = outputs::<T, 2>(py, [&[count, n, n]; 2], out)?;
     {
         let [mut r, mut st] = writable(&arrays)?;
-        let (rs, ss) = (elements(&mut r), elements(&mut st));
+        let (rs, ss) = (elements(&mut r)?, elements(&mut st)?);
         py.detach(|| match n {
             2 => batch::polar::<T, 2>(data, rs, ss),
             _ => batch::polar::<T, 3>(data, rs, ss),
@@ -269,17 +321,19 @@ fn det_typed<'py, T: Real + Element>(
     a: &PyReadonlyArray3<'_, T>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let Stack { data, count, n } = stack(a)?;
-    let d = py
-        .detach(|| {
-            let mut d = vec![T::default(); count];
-            match n {
-                2 => batch::det::<T, 2>(data, &mut d),
-                _ => batch::det::<T, 3>(data, &mut d),
-            }
-            .map(|()| d)
+    let out = zeros::<T>(py, &[count])?;
+    {
+        let mut rw = out
+            .try_readwrite()
+            .map_err(|_| PyRuntimeError::new_err("a new array is borrowed"))?;
+        let d = elements(&mut rw)?;
+        py.detach(|| match n {
+            2 => batch::det::<T, 2>(data, d),
+            _ => batch::det::<T, 3>(data, d),
         })
         .map_err(|e| to_py_err(py, e))?;
-    Ok(PyArray1::from_vec(py, d).into_any())
+    }
+    Ok(out.into_any())
 }
 
 /// Determinants of a `(B, n, n)` stack, shape `(B,)`.
@@ -294,17 +348,19 @@ fn inv_typed<'py, T: Real + Element>(
     a: &PyReadonlyArray3<'_, T>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let Stack { data, count, n } = stack(a)?;
-    let out = py
-        .detach(|| {
-            let mut out = vec![T::default(); data.len()];
-            match n {
-                2 => batch::inv2(data, &mut out),
-                _ => batch::inv3(data, &mut out),
-            }
-            .map(|()| out)
+    let out = zeros::<T>(py, &[count, n, n])?;
+    {
+        let mut rw = out
+            .try_readwrite()
+            .map_err(|_| PyRuntimeError::new_err("a new array is borrowed"))?;
+        let o = elements(&mut rw)?;
+        py.detach(|| match n {
+            2 => batch::inv2(data, o),
+            _ => batch::inv3(data, o),
         })
         .map_err(|e| to_py_err(py, e))?;
-    Ok(shaped(py, out, &[count, n, n])?.into_any())
+    }
+    Ok(out.into_any())
 }
 
 /// Inverses of a `(B, n, n)` stack; `LinAlgError(message, index)` for the first singular item.

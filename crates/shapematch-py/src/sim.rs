@@ -77,14 +77,12 @@ fn overwrite<const D: usize>(
 }
 
 fn fixed<const D: usize>(v: Option<Vec<f64>>, what: &str) -> PyResult<Option<[f64; D]>> {
-    match v {
-        None => Ok(None),
-        Some(v) if v.len() == D => Ok(Some(core::array::from_fn(|k| v[k]))),
-        Some(v) => Err(PyValueError::new_err(format!(
-            "{what} needs {D} values, got {}",
-            v.len()
-        ))),
-    }
+    v.map(|v| vector::<D>(v, what)).transpose()
+}
+
+fn vector<const D: usize>(v: Vec<f64>, what: &str) -> PyResult<[f64; D]> {
+    <[f64; D]>::try_from(v.as_slice())
+        .map_err(|_| PyValueError::new_err(format!("{what} needs {D} values, got {}", v.len())))
 }
 
 /// A world of shape-matching bodies (see `shapematch.sim`).
@@ -116,10 +114,7 @@ impl World {
         ) -> PyResult<WorldParams<D>> {
             let walls = match walls {
                 None => None,
-                Some((lo, hi)) => Some((
-                    fixed::<D>(Some(lo), "walls")?.unwrap(),
-                    fixed::<D>(Some(hi), "walls")?.unwrap(),
-                )),
+                Some((lo, hi)) => Some((vector::<D>(lo, "walls")?, vector::<D>(hi, "walls")?)),
             };
             if !(0.0..=1.0).contains(&restitution) || !(0.0..=1.0).contains(&friction) {
                 return Err(PyValueError::new_err(
@@ -295,7 +290,7 @@ impl World {
     /// External force and drag coefficient on particles.
     fn set_force(&mut self, indices: Vec<usize>, force: Vec<f64>, drag: f64) -> PyResult<()> {
         with_world!(self, w, D => {
-            let f = fixed::<D>(Some(force), "force")?.unwrap();
+            let f = vector::<D>(force, "force")?;
             if let Some(&i) = indices.iter().find(|&&i| i >= w.len()) {
                 return Err(PyValueError::new_err(format!("no particle {i}")));
             }

@@ -531,18 +531,32 @@ fn pairs<'a, T: Real, R: Send>(
         f(s, t, w, i)
     };
     let min_len = items_per_job(n);
-    let out: Result<Vec<R>, Error> = if count <= min_len {
-        (0..count).map(run).collect()
+    let mut out: Vec<Result<R, Error>> = with_capacity(count)?;
+    if count <= min_len {
+        out.extend((0..count).map(run));
     } else {
         crate::threads::install(|| {
             (0..count)
                 .into_par_iter()
                 .with_min_len(min_len)
                 .map(run)
-                .collect()
+                .collect_into_vec(&mut out)
         })
     };
-    out.map_err(|_| first_error(d, n, batches, count))
+    if out.iter().any(Result::is_err) {
+        return Err(first_error(d, n, batches, count));
+    }
+    Ok(out.into_iter().flatten().collect())
+}
+
+/// An empty `Vec` with room for `n` values, or [`Error::OutOfMemory`] (a huge batch must not
+/// abort the process).
+pub fn with_capacity<R>(n: usize) -> Result<Vec<R>, Error> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(n).map_err(|_| Error::OutOfMemory {
+        bytes: n.saturating_mul(size_of::<R>()),
+    })?;
+    Ok(v)
 }
 
 /// The error of the first bad item: rayon reports some failing item, this one is
@@ -569,6 +583,7 @@ fn align_group<T: Real, const D: usize>(
 ) -> Result<(), Error>
 where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
 {
     let mut moments = [None; ALIGN_GROUP];
     let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
@@ -608,13 +623,16 @@ fn align_group_kernel<T: Real, const D: usize>(
 ) -> Result<(), Error>
 where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
 {
     crate::simd::avx2_or_baseline!(align_group::<T, D>(
         pairs: &[Pair<'_, T>],
         first: usize,
         out: &mut [Option<Alignment<T, D>>],
         opts: AlignOptions
-    ) -> Result<(), Error> where Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,)
+    ) -> Result<(), Error> where
+        Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+        Mat<f64, D>: Decompose<f64, D>,)
 }
 
 /// [`crate::align::align`] for every item of a batch.
@@ -626,10 +644,12 @@ pub fn align<T: Real, const D: usize>(
 ) -> Result<Vec<Alignment<T, D>>, Error>
 where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
 {
     let batches = (source, target, weights);
     let (count, n) = check_pairs(D, source, target, weights)?;
-    let mut out: Vec<Option<Alignment<T, D>>> = vec![None; count];
+    let mut out: Vec<Option<Alignment<T, D>>> = with_capacity(count)?;
+    out.resize(count, None);
     let run = |first: usize, chunk: &mut [Option<Alignment<T, D>>]| -> Result<(), Error> {
         for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
             let i0 = first + g * ALIGN_GROUP;

@@ -52,6 +52,18 @@ pub enum Error {
     },
     /// A thread count of zero was asked for.
     InvalidThreadCount,
+    /// The system refused the threads of a new pool (the old pool stays in use).
+    ThreadPool {
+        /// Threads asked for.
+        threads: usize,
+        /// The system's reason.
+        reason: String,
+    },
+    /// The memory for a batch's results could not be allocated.
+    OutOfMemory {
+        /// Bytes asked for.
+        bytes: usize,
+    },
     /// A body given to the simulator is not valid.
     InvalidBody {
         /// What is wrong with it.
@@ -92,6 +104,12 @@ impl fmt::Display for Error {
             Error::ZeroWeights { item } => write!(f, "weights of item {item} are all zero"),
             Error::InvalidBody { reason } => write!(f, "invalid body: {reason}"),
             Error::InvalidThreadCount => write!(f, "the number of threads must be at least 1"),
+            Error::ThreadPool { threads, reason } => {
+                write!(f, "could not start a pool of {threads} threads: {reason}")
+            }
+            Error::OutOfMemory { bytes } => {
+                write!(f, "could not allocate {bytes} bytes for the results")
+            }
         }
     }
 }

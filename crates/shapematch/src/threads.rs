@@ -8,19 +8,23 @@ use crate::error::Error;
 use rayon::{ThreadPool, ThreadPoolBuilder};
 use std::sync::{Arc, OnceLock, RwLock};
 
-static POOL: OnceLock<RwLock<Arc<ThreadPool>>> = OnceLock::new();
+/// The pool, or `None` where the system refused even one thread at start-up: then batched
+/// work runs on the calling thread.
+static POOL: OnceLock<RwLock<Option<Arc<ThreadPool>>>> = OnceLock::new();
 
-fn build(n: usize) -> Arc<ThreadPool> {
-    Arc::new(
-        ThreadPoolBuilder::new()
-            .num_threads(n)
-            .thread_name(|i| format!("shapematch-{i}"))
-            .build()
-            .expect("a thread pool of at least one thread can be built"),
-    )
+fn build(n: usize) -> Result<Arc<ThreadPool>, Error> {
+    ThreadPoolBuilder::new()
+        .num_threads(n)
+        .thread_name(|i| format!("shapematch-{i}"))
+        .build()
+        .map(Arc::new)
+        .map_err(|e| Error::ThreadPool {
+            threads: n,
+            reason: e.to_string(),
+        })
 }
 
-fn pool() -> &'static RwLock<Arc<ThreadPool>> {
+fn pool() -> &'static RwLock<Option<Arc<ThreadPool>>> {
     POOL.get_or_init(|| {
         let from_env = std::env::var("SHAPEMATCH_NUM_THREADS")
             .ok()
@@ -28,29 +32,39 @@ fn pool() -> &'static RwLock<Arc<ThreadPool>> {
         let n = from_env
             .filter(|&n: &usize| n > 0)
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-        RwLock::new(build(n))
+        RwLock::new(build(n).or_else(|_| build(1)).ok())
     })
+}
+
+/// The current pool. A poisoned lock (a panic while replacing the pool) still holds a valid
+/// pool, so it is used as it is.
+fn current() -> Option<Arc<ThreadPool>> {
+    pool().read().unwrap_or_else(|e| e.into_inner()).clone()
 }
 
 /// Number of threads batched work runs on.
 pub fn num_threads() -> usize {
-    pool().read().expect("pool lock").current_num_threads()
+    current().map_or(1, |p| p.current_num_threads())
 }
 
 /// Run batched work on `n` threads from now on.
 ///
 /// # Errors
-/// [`Error::InvalidThreadCount`] for `n = 0`.
+/// [`Error::InvalidThreadCount`] for `n = 0`; [`Error::ThreadPool`] where the system refuses
+/// the threads, and then the pool in use stays as it was.
 pub fn set_num_threads(n: usize) -> Result<(), Error> {
     if n == 0 {
         return Err(Error::InvalidThreadCount);
     }
-    *pool().write().expect("pool lock") = build(n);
+    let new = build(n)?;
+    *pool().write().unwrap_or_else(|e| e.into_inner()) = Some(new);
     Ok(())
 }
 
 /// Run `f` on the pool (rayon parallel iterators inside it use the pool's threads).
 pub(crate) fn install<R: Send>(f: impl FnOnce() -> R + Send) -> R {
-    let p = pool().read().expect("pool lock").clone();
-    p.install(f)
+    match current() {
+        Some(p) => p.install(f),
+        None => f(),
+    }
 }

@@ -5,8 +5,8 @@
 //! pseudo-inverse comes from our `eigh`, dropping eigenvalues at or below `d·ε·λ_max`, so a
 //! rank-deficient (collinear, coplanar) source gives the minimum-norm `M` instead of failing.
 
-use super::sums::centroids;
-use super::{check_lengths, point, residual, validate, weight, Points};
+use super::sums::{centroids, residual};
+use super::{check_lengths, point, validate, weight, Points};
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::Real;
@@ -54,8 +54,8 @@ where
     let (cs, ct, total) = centroids::<T, D>(s, t, w);
     let (mut css, mut cts) = (Mat::<f64, D>::zero(), Mat::<f64, D>::zero());
     for i in 0..n {
-        let ds = point::<T, D>(s, i) - cs;
-        let dt = point::<T, D>(t, i) - ct;
+        let ds = point::<T, D>(s, i) - cs.origin - cs.offset;
+        let dt = point::<T, D>(t, i) - ct.origin - ct.offset;
         let wi = weight(w, i);
         css = css + ds.outer(ds) * wi;
         cts = cts + dt.outer(ds) * wi;
@@ -73,8 +73,8 @@ where
     }
     let pinv = e.vectors * Mat::from_diagonal(inv_diag) * e.vectors.transpose();
     let m = cts * pinv;
-    let b = ct - m * cs;
-    let sum = residual::<T, D>(s, t, w, &m, b);
+    let b = ct.centroid() - m * cs.centroid();
+    let sum = residual::<T, D>(s, t, w, &m, &cs, &ct);
     let cast = |x: f64| T::splat(x);
     AffineAlignment {
         linear: Mat(m.0.map(|r| r.map(cast))),

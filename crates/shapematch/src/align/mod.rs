@@ -37,8 +37,7 @@ use crate::mat::{Mat, Vector};
 
 pub(crate) use affine::affine_item;
 pub use affine::{align_affine, AffineAlignment};
-pub(crate) use sums::residual;
-use sums::{centroids, covariance, source_variance};
+use sums::{centroids, covariance, residual, source_variance, Centre};
 
 /// Which transformations [`align`] may use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -165,15 +164,28 @@ fn degenerate_rotation<const D: usize>(u: &Mat<f64, D>, v: &Mat<f64, D>, rank: u
     let a = Vector([u.0[0][0], u.0[1][0], u.0[2][0]]);
     let b = Vector([v.0[0][0], v.0[1][0], v.0[2][0]]);
     let half_turn = |x: Vector<f64, 3>| x.outer(x) * 2.0 - Mat::identity();
-    let m = a + b;
-    let r = if m.norm() > 1e-6 {
-        // Two half turns, about the bisector m of a and b and then about b, compose to the
-        // rotation about a × b by the angle between them: H_b H_m a = H_b b = b.
-        half_turn(b) * half_turn(m / m.norm())
+    // Two half turns, about the unit bisector m of x and y and then about y, compose to the
+    // rotation about x × y by the angle between them: H_y H_m x = H_y y = y. Accurate while
+    // m is long, i.e. for x and y at most a right angle apart.
+    let shortest = |x: Vector<f64, 3>, y: Vector<f64, 3>| {
+        let m = x + y;
+        half_turn(y) * half_turn(m / m.norm())
+    };
+    let r = if a.dot(b) >= 0.0 {
+        shortest(a, b)
     } else {
-        // b = −a: every optimal R is a half turn about an axis orthogonal to a, all equally
-        // far from the identity; take a deterministic one.
-        half_turn(any_orthogonal(a))
+        // Nearly opposite: a half turn about an axis w ⟂ a takes a to −a exactly, then the
+        // short rotation from −a to b. With w along a × b (made exactly orthogonal to a) the
+        // product is the shortest rotation; an inaccurate w still gives R a = b, where
+        // forming the bisector a + b directly would lose R a = b to cancellation.
+        let c = a.cross(b);
+        let w = c - a * c.dot(a);
+        let w = if w.norm() > 1e-150 {
+            w / w.norm()
+        } else {
+            any_orthogonal(a)
+        };
+        shortest(-a, b) * half_turn(w)
     };
     Mat(core::array::from_fn(|i| {
         core::array::from_fn(|j| r.0[i][j])
@@ -209,11 +221,25 @@ where
 /// Centroids, total weight and cross-covariance of one item: everything before the SVD.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Moments<const D: usize> {
-    cs: Vector<f64, D>,
-    ct: Vector<f64, D>,
+    cs: Centre<D>,
+    ct: Centre<D>,
     total: f64,
     /// The cross-covariance `H`.
     pub(crate) h: Mat<f64, D>,
+}
+
+/// Bounds within which the sums of an item are computed without scaling: `H` and the total
+/// weight inside them leave every product of centred values and weights far from overflow
+/// and underflow. Outside (f64 coordinates beyond about 1e±90, extreme weights, or `H = 0`),
+/// the item is recomputed from scaled copies ([`rescaled`]).
+const SAFE_LOW: f64 = 1.0 / (1u128 << 100) as f64 / (1u128 << 100) as f64 / (1u128 << 100) as f64;
+const SAFE_HIGH: f64 = 1.0 / SAFE_LOW;
+
+impl<const D: usize> Moments<D> {
+    fn in_safe_range(&self) -> bool {
+        let h = self.h.max_abs();
+        (SAFE_LOW..=SAFE_HIGH).contains(&h) && (SAFE_LOW..=SAFE_HIGH).contains(&self.total)
+    }
 }
 
 /// The moments of item `item`, whose weights are valid. Its coordinates are validated on the
@@ -228,38 +254,38 @@ pub(crate) fn moments<T: Real, const D: usize>(
     item: usize,
 ) -> Result<Moments<D>, Error> {
     let (cs, ct, total) = centroids::<T, D>(s, t, w);
-    if !(cs.0.iter().chain(&ct.0).all(|x| x.is_finite())) {
+    let offsets = cs.offset.0.iter().chain(&ct.offset.0);
+    if !(offsets.chain([&total]).all(|x| x.is_finite())) {
         validate_coordinates(s, t, D, item)?;
     }
-    let h = covariance::<T, D>(s, t, w, cs, ct);
+    let h = covariance::<T, D>(s, t, w, &cs, &ct);
     Ok(Moments { cs, ct, total, h })
 }
 
-/// The alignment of one item from its moments and `svd = H.svd_rotations()`: everything
-/// after the SVD.
+/// The optimal `R`, the scale `c` in the units of the sums, the weighted residual sum and
+/// the rank, from the moments and `svd = H.svd_rotations()`.
+struct Solution<const D: usize> {
+    r: Mat<f64, D>,
+    c: f64,
+    sum: f64,
+    rank: u32,
+}
+
+/// Solve one item (see [`Solution`]) whose source is in units `unit` times the target's (the
+/// rigid scale in the sums' units); `eps` is the precision the rank is measured in. With
+/// `scaled` (the sums of [`rescaled`]) the residual is left to the caller; otherwise the
+/// flag says whether every sum stayed in the safe range (if not, the item is recomputed
+/// scaled).
 #[inline(always)]
-pub(crate) fn finish<T: Real, const D: usize>(
-    s: &[T],
-    t: &[T],
-    w: Option<&[T]>,
+fn solve<U: Real, const D: usize>(
+    (s, t, w): (&[U], &[U], Option<&[U]>),
     m: &Moments<D>,
     svd: &Svd<f64, D>,
     opts: AlignOptions,
-) -> Alignment<T, D> {
-    let cast = |x: f64| T::splat(x);
-    let Moments { cs, ct, total, h } = *m;
-    let rank = rank_of::<T, D>(&svd.s);
-    if s == t {
-        // Identical inputs: the identity is exact, not merely optimal to rounding.
-        return Alignment {
-            rotation: Mat::identity(),
-            translation: Vector::zero(),
-            scale: T::splat(1.0),
-            rmsd: T::splat(0.0),
-            rank,
-        };
-    }
+    (eps, unit, scaled): (f64, f64, bool),
+) -> (Solution<D>, bool) {
     let d = D as u32;
+    let rank = rank_of(eps, &svd.s);
     let r = if rank + 1 < d {
         degenerate_rotation(&svd.u, &svd.v, rank)
     } else if opts.reflection && rank == d && svd.s[D - 1] < 0.0 {
@@ -273,18 +299,162 @@ pub(crate) fn finish<T: Real, const D: usize>(
     } else {
         svd.v * svd.u.transpose()
     };
-    let mut c = 1.0;
+    let (mut c, mut in_range) = (unit, true);
     if opts.scale && rank > 0 {
-        c = (r * h).trace() / source_variance::<T, D>(s, w, cs);
+        let var = source_variance::<U, D>(s, w, &m.cs);
+        in_range = (SAFE_LOW..=SAFE_HIGH).contains(&var);
+        c = (r * m.h).trace() / var;
     }
-    let tr = ct - r * cs * c;
-    let sum = residual::<T, D>(s, t, w, &(r * c), tr);
+    let sum = if scaled || !in_range {
+        0.0
+    } else {
+        residual::<U, D>(s, t, w, &(r * c), &m.cs, &m.ct)
+    };
+    in_range &= sum <= SAFE_HIGH;
+    (Solution { r, c, sum, rank }, in_range)
+}
+
+/// The alignment of one item from its moments and `svd = H.svd_rotations()`: everything
+/// after the SVD.
+#[inline(always)]
+pub(crate) fn finish<T: Real, const D: usize>(
+    s: &[T],
+    t: &[T],
+    w: Option<&[T]>,
+    m: &Moments<D>,
+    svd: &Svd<f64, D>,
+    opts: AlignOptions,
+) -> Alignment<T, D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let cast = |x: f64| T::splat(x);
+    if s == t {
+        // Identical inputs: the identity is exact, not merely optimal to rounding.
+        return Alignment {
+            rotation: Mat::identity(),
+            translation: Vector::zero(),
+            scale: T::splat(1.0),
+            rmsd: T::splat(0.0),
+            rank: rank_of(T::epsilon().to_f64(), &svd.s),
+        };
+    }
+    if !m.in_safe_range() {
+        return rescaled::<T, D>(s, t, w, opts);
+    }
+    let eps = T::epsilon().to_f64();
+    let (fit, in_range) = solve::<T, D>((s, t, w), m, svd, opts, (eps, 1.0, false));
+    if !in_range {
+        return rescaled::<T, D>(s, t, w, opts);
+    }
+    let tr = m.ct.centroid() - fit.r * m.cs.centroid() * fit.c;
     Alignment {
-        rotation: Mat(r.0.map(|row| row.map(cast))),
+        rotation: Mat(fit.r.0.map(|row| row.map(cast))),
+        translation: Vector(tr.0.map(cast)),
+        scale: cast(fit.c),
+        rmsd: cast((fit.sum / m.total).sqrt()),
+        rank: fit.rank,
+    }
+}
+
+/// `x · 2ᵏ` for `|k| ≤ 3000`, in three steps so that no factor leaves the normal range; it
+/// rounds only where the result does.
+fn ldexp(x: f64, k: i32) -> f64 {
+    let pow2 = |e: i32| f64::from_bits(((e.clamp(-1022, 1023) + 1023) as u64) << 52);
+    let third = k / 3;
+    x * pow2(third) * pow2(third) * pow2(k - 2 * third)
+}
+
+/// The exponent `e` with `2ᵉ ≤ x < 2ᵉ⁺¹` of a positive finite `x`; 0 for 0.
+fn exponent(x: f64) -> i32 {
+    if x == 0.0 {
+        return 0;
+    }
+    let (y, lift) = if x < f64::MIN_POSITIVE {
+        (x * ldexp(1.0, 64), 64)
+    } else {
+        (x, 0)
+    };
+    ((y.to_bits() >> 52) & 0x7ff) as i32 - 1023 - lift
+}
+
+/// `(xᵢ − x₀) · 2⁻ᵉ` of each coordinate `xᵢ` of `c`, with `2ᵉ` the largest `|xᵢ − x₀|`
+/// rounded down to a power of two (so the values lie in (−2, 2)) unless `e` is given, and
+/// `(e, x₀)`; `e` is `None` where every point is `x₀`. Values beyond 2¹⁰²¹ are halved
+/// before the difference, which could overflow otherwise.
+fn scaled_copy<T: Real, const D: usize>(
+    c: &[T],
+    e: Option<i32>,
+) -> (Vec<f64>, Option<i32>, Vector<f64, D>) {
+    let origin: Vector<f64, D> = Vector(core::array::from_fn(|a| c[a].to_f64()));
+    let halve = c.iter().any(|x| x.to_f64().abs() >= ldexp(1.0, 1021));
+    let h = if halve { 0.5 } else { 1.0 };
+    let diff = |i: usize| c[i].to_f64() * h - origin[i % D] * h;
+    let e = e.or_else(|| {
+        let m = (0..c.len()).map(|i| diff(i).abs()).fold(0.0, f64::max);
+        (m > 0.0).then(|| exponent(m) + i32::from(halve))
+    });
+    let k = e.unwrap_or(0) - i32::from(halve);
+    (
+        (0..c.len()).map(|i| ldexp(diff(i), -k)).collect(),
+        e,
+        origin,
+    )
+}
+
+/// [`finish`] for an item whose sums leave the safe range (f64 coordinates beyond about
+/// 1e±90, weights near the ends of the range): recomputed from copies of the centred source
+/// and target each scaled by a power of two to values below 2, and weights to a largest
+/// weight in [1, 2), all exact. Scaling source and target separately keeps both in range for
+/// the rotation and scale whatever their ratio; the residual then takes both in the larger
+/// set's units, where the smaller one is negligible where it underflows.
+#[cold]
+#[inline(never)]
+fn rescaled<T: Real, const D: usize>(
+    s: &[T],
+    t: &[T],
+    w: Option<&[T]>,
+    opts: AlignOptions,
+) -> Alignment<T, D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let w: Option<Vec<f64>> = w.map(|w| {
+        let k = exponent(w.iter().map(|x| x.to_f64()).fold(0.0, f64::max));
+        w.iter().map(|x| ldexp(x.to_f64(), -k)).collect()
+    });
+    let w = w.as_deref();
+    let (ps, ea, s0) = scaled_copy::<T, D>(s, None);
+    let (pt, eb, t0) = scaled_copy::<T, D>(t, None);
+    // A set whose points all coincide is all zeros at any scale.
+    let (a, b) = (ea.unwrap_or(0), eb.unwrap_or(0));
+    let (cs, ct, total) = centroids::<f64, D>(&ps, &pt, w);
+    let h = covariance::<f64, D>(&ps, &pt, w, &cs, &ct);
+    let m = Moments { cs, ct, total, h };
+    let svd = h.svd_rotations();
+    let eps = T::epsilon().to_f64();
+    let unit = ldexp(1.0, a - b);
+    let (fit, _) = solve::<f64, D>((&ps, &pt, w), &m, &svd, opts, (eps, unit, true));
+    // The scale in the caller's units: c_sc maps 2⁻ᵃ-scaled sources onto 2⁻ᵇ-scaled targets.
+    let c = if opts.scale { ldexp(fit.c, b - a) } else { 1.0 };
+    let big = ea.max(eb).unwrap_or(0);
+    let (qs, _, _) = scaled_copy::<T, D>(s, Some(big));
+    let (qt, _, _) = scaled_copy::<T, D>(t, Some(big));
+    let (qcs, qct, qtotal) = centroids::<f64, D>(&qs, &qt, w);
+    let sum = residual::<f64, D>(&qs, &qt, w, &(fit.r * c), &qcs, &qct);
+    let centroid = |origin: Vector<f64, D>, centre: &Centre<D>, e: i32| {
+        Vector(core::array::from_fn(|k| {
+            origin[k] + ldexp(centre.offset[k], e)
+        }))
+    };
+    let tr = centroid(t0, &m.ct, b) - fit.r * centroid(s0, &m.cs, a) * c;
+    let cast = |x: f64| T::splat(x);
+    Alignment {
+        rotation: Mat(fit.r.0.map(|row| row.map(cast))),
         translation: Vector(tr.0.map(cast)),
         scale: cast(c),
-        rmsd: cast((sum / total).sqrt()),
-        rank,
+        rmsd: cast(ldexp((sum / qtotal).sqrt(), big)),
+        rank: fit.rank,
     }
 }
 
@@ -294,9 +464,10 @@ pub(crate) fn plain_rmsd<T: Real, const D: usize>(s: &[T], t: &[T], w: Option<&[
     T::splat((sum / total).sqrt())
 }
 
+/// The number of singular values above `d·eps·σ₁`.
 #[inline(always)]
-fn rank_of<T: Real, const D: usize>(s: &Vector<f64, D>) -> u32 {
-    let tol = D as f64 * T::epsilon().to_f64() * s[0];
+fn rank_of<const D: usize>(eps: f64, s: &Vector<f64, D>) -> u32 {
+    let tol = D as f64 * eps * s[0];
     s.0.iter().filter(|x| x.abs() > tol).count() as u32
 }
 

@@ -139,7 +139,9 @@ macro_rules! dispatch {
 
 /// Runs `$body` with `$s`, `$t` (the blocks of source and target, `[Q; D]`) and `$w` (the
 /// lanes' weights) bound to each block in turn. Lanes past the end of a partial last block
-/// have coordinates 0 and weight 0, so every sum must carry a factor `w`. A macro rather than
+/// repeat that block's first point with weight 0, so every sum must carry a factor `w` (a
+/// real point rather than 0, so that its centred values are as small as the data's and their
+/// products cannot overflow into `inf · 0`). A macro rather than
 /// a function taking a closure, so the body is always compiled inline.
 macro_rules! for_blocks {
     ($prefetch:expr, $t_:ty, $d:expr, $q:ty, $src:expr, $tgt:expr, $wts:expr, |$s:ident, $t:ident, $w:ident| $body:block) => {{
@@ -162,11 +164,7 @@ macro_rules! for_blocks {
             let part = |c: &[$t_]| -> [$q; $d] {
                 core::array::from_fn(|a| {
                     <$q>::from_lanes(core::array::from_fn(|k| {
-                        if k < m {
-                            c[(first + k) * $d + a].to_f64()
-                        } else {
-                            0.0
-                        }
+                        c[(first + if k < m { k } else { 0 }) * $d + a].to_f64()
                     }))
                 })
             };
@@ -209,14 +207,56 @@ fn sum<Q: Quad>(q: Q) -> f64 {
     (l[0] + l[1]) + (l[2] + l[3])
 }
 
+/// A point set's weighted centroid as `origin + offset`: `origin` is its first point, held
+/// exactly, and `offset` the weighted mean of `xᵢ − origin`. Centred coordinates are taken as
+/// `(xᵢ − origin) − offset`, whose first difference is exact for points close together, so
+/// that far from the origin they keep the accuracy of the spread, not of the offset (a
+/// centroid rounded to the offset's precision would shift every centred value by it).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Centre<const D: usize> {
+    pub(crate) origin: Vector<f64, D>,
+    pub(crate) offset: Vector<f64, D>,
+}
+
+impl<const D: usize> Centre<D> {
+    /// The centroid itself, rounded.
+    #[inline(always)]
+    pub(crate) fn centroid(&self) -> Vector<f64, D> {
+        self.origin + self.offset
+    }
+
+    /// The lanes of `origin` and `offset`.
+    #[inline(always)]
+    fn quads<Q: Quad>(&self) -> ([Q; D], [Q; D]) {
+        (
+            core::array::from_fn(|a| Q::splat(self.origin[a])),
+            core::array::from_fn(|a| Q::splat(self.offset[a])),
+        )
+    }
+}
+
+/// `(x − origin) − offset` for one block coordinate.
+#[inline(always)]
+fn centred<Q: Quad>(x: Q, origin: Q, offset: Q) -> Q {
+    x.sub(origin).sub(offset)
+}
+
+/// The first point of `c` (`D` coordinates), or zeros for an empty set.
+#[inline(always)]
+fn first_point<T: Real, const D: usize>(c: &[T]) -> Vector<f64, D> {
+    Vector(core::array::from_fn(|a| {
+        c.get(a).map_or(0.0, |x| x.to_f64())
+    }))
+}
+
 /// Weighted centroids of source and target, and the total weight.
 #[inline(always)]
-pub(super) fn centroids<T: Real, const D: usize>(
+pub(crate) fn centroids<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,
-) -> (Vector<f64, D>, Vector<f64, D>, f64) {
-    dispatch!(w, centroids_in::<T, D>(s: &[T], t: &[T]) -> (Vector<f64, D>, Vector<f64, D>, f64))
+) -> (Centre<D>, Centre<D>, f64) {
+    dispatch!(w, centroids_in::<T, D>(s: &[T], t: &[T]) -> (Centre<D>, Centre<D>, f64))
 }
 
 #[inline(always)]
@@ -224,36 +264,41 @@ fn centroids_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     s: &[T],
     t: &[T],
     w: W,
-) -> (Vector<f64, D>, Vector<f64, D>, f64) {
+) -> (Centre<D>, Centre<D>, f64) {
+    let (os, ot) = (first_point::<T, D>(s), first_point::<T, D>(t));
+    let qs: [Q; D] = core::array::from_fn(|a| Q::splat(os[a]));
+    let qt: [Q; D] = core::array::from_fn(|a| Q::splat(ot[a]));
     let zero = Q::splat(0.0);
     let (mut ss, mut st, mut sw) = ([zero; D], [zero; D], zero);
     for_blocks!(false, T, D, Q, s, t, w, |bs, bt, bw| {
         for a in 0..D {
-            ss[a] = ss[a].add(bs[a].mul(bw));
-            st[a] = st[a].add(bt[a].mul(bw));
+            ss[a] = ss[a].add(bs[a].sub(qs[a]).mul(bw));
+            st[a] = st[a].add(bt[a].sub(qt[a]).mul(bw));
         }
         sw = sw.add(bw);
     });
     let total = sum(sw);
-    let cs = Vector(core::array::from_fn(|a| sum(ss[a])));
-    let ct = Vector(core::array::from_fn(|a| sum(st[a])));
-    (cs / total, ct / total, total)
+    let centre = |origin, acc: [Q; D]| Centre {
+        origin,
+        offset: Vector(core::array::from_fn(|a| sum(acc[a]))) / total,
+    };
+    (centre(os, ss), centre(ot, st), total)
 }
 
 /// `H = Σ wᵢ (sᵢ − s̄)(tᵢ − t̄)ᵀ`.
 #[inline(always)]
-pub(super) fn covariance<T: Real, const D: usize>(
+pub(crate) fn covariance<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,
-    cs: Vector<f64, D>,
-    ct: Vector<f64, D>,
+    cs: &Centre<D>,
+    ct: &Centre<D>,
 ) -> Mat<f64, D> {
     dispatch!(w, covariance_in::<T, D>(
         s: &[T],
         t: &[T],
-        cs: Vector<f64, D>,
-        ct: Vector<f64, D>
+        cs: &Centre<D>,
+        ct: &Centre<D>
     ) -> Mat<f64, D>)
 }
 
@@ -261,16 +306,16 @@ pub(super) fn covariance<T: Real, const D: usize>(
 fn covariance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     s: &[T],
     t: &[T],
-    cs: Vector<f64, D>,
-    ct: Vector<f64, D>,
+    cs: &Centre<D>,
+    ct: &Centre<D>,
     w: W,
 ) -> Mat<f64, D> {
-    let cs: [Q; D] = core::array::from_fn(|a| Q::splat(cs[a]));
-    let ct: [Q; D] = core::array::from_fn(|a| Q::splat(ct[a]));
+    let (os, ms) = cs.quads::<Q>();
+    let (ot, mt) = ct.quads::<Q>();
     let mut acc = [[Q::splat(0.0); D]; D];
     for_blocks!(true, T, D, Q, s, t, w, |bs, bt, bw| {
-        let ds: [Q; D] = core::array::from_fn(|a| bs[a].sub(cs[a]).mul(bw));
-        let dt: [Q; D] = core::array::from_fn(|b| bt[b].sub(ct[b]));
+        let ds: [Q; D] = core::array::from_fn(|a| centred(bs[a], os[a], ms[a]).mul(bw));
+        let dt: [Q; D] = core::array::from_fn(|b| centred(bt[b], ot[b], mt[b]));
         for a in 0..D {
             for b in 0..D {
                 acc[a][b] = acc[a][b].add(ds[a].mul(dt[b]));
@@ -284,26 +329,26 @@ fn covariance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
 
 /// `Σ wᵢ ‖sᵢ − s̄‖²`.
 #[inline(always)]
-pub(super) fn source_variance<T: Real, const D: usize>(
+pub(crate) fn source_variance<T: Real, const D: usize>(
     s: &[T],
     w: Option<&[T]>,
-    cs: Vector<f64, D>,
+    cs: &Centre<D>,
 ) -> f64 {
-    dispatch!(w, source_variance_in::<T, D>(s: &[T], cs: Vector<f64, D>) -> f64)
+    dispatch!(w, source_variance_in::<T, D>(s: &[T], cs: &Centre<D>) -> f64)
 }
 
 #[inline(always)]
 fn source_variance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     s: &[T],
-    cs: Vector<f64, D>,
+    cs: &Centre<D>,
     w: W,
 ) -> f64 {
-    let cs: [Q; D] = core::array::from_fn(|a| Q::splat(cs[a]));
+    let (os, ms) = cs.quads::<Q>();
     let mut acc = Q::splat(0.0);
     for_blocks!(false, T, D, Q, s, s, w, |bs, _bt, bw| {
         let mut sq = Q::splat(0.0);
         for a in 0..D {
-            let d = bs[a].sub(cs[a]);
+            let d = centred(bs[a], os[a], ms[a]);
             sq = sq.add(d.mul(d));
         }
         acc = acc.add(sq.mul(bw));
@@ -311,20 +356,23 @@ fn source_variance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     sum(acc)
 }
 
-/// `Σ wᵢ ‖tᵢ − (M sᵢ + b)‖²`.
+/// `Σ wᵢ ‖(tᵢ − t̄) − M (sᵢ − s̄)‖²`: the residual of `x ↦ M x + b` with the optimal
+/// `b = t̄ − M s̄`, from centred coordinates (uncentred ones would cancel far from the origin).
 #[inline(always)]
 pub(crate) fn residual<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,
     m: &Mat<f64, D>,
-    b: Vector<f64, D>,
+    cs: &Centre<D>,
+    ct: &Centre<D>,
 ) -> f64 {
     dispatch!(w, residual_in::<T, D>(
         s: &[T],
         t: &[T],
         m: &Mat<f64, D>,
-        b: Vector<f64, D>
+        cs: &Centre<D>,
+        ct: &Centre<D>
     ) -> f64)
 }
 
@@ -333,18 +381,21 @@ fn residual_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     s: &[T],
     t: &[T],
     m: &Mat<f64, D>,
-    b: Vector<f64, D>,
+    cs: &Centre<D>,
+    ct: &Centre<D>,
     w: W,
 ) -> f64 {
     let m: [[Q; D]; D] = core::array::from_fn(|a| core::array::from_fn(|c| Q::splat(m.0[a][c])));
-    let b: [Q; D] = core::array::from_fn(|a| Q::splat(b[a]));
+    let (os, ms) = cs.quads::<Q>();
+    let (ot, mt) = ct.quads::<Q>();
     let mut acc = Q::splat(0.0);
     for_blocks!(false, T, D, Q, s, t, w, |bs, bt, bw| {
+        let ds: [Q; D] = core::array::from_fn(|c| centred(bs[c], os[c], ms[c]));
         let mut sq = Q::splat(0.0);
         for a in 0..D {
-            let mut e = bt[a].sub(b[a]);
+            let mut e = centred(bt[a], ot[a], mt[a]);
             for c in 0..D {
-                e = e.sub(m[a][c].mul(bs[c]));
+                e = e.sub(m[a][c].mul(ds[c]));
             }
             sq = sq.add(e.mul(e));
         }

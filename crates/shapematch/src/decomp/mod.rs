@@ -28,7 +28,9 @@ use crate::lane::{Lane, Mask};
 use crate::mat::{Mat, Vector};
 
 pub use eigh::eigh;
+use svd2::svd2_prescaled;
 pub use svd2::svd2_rotations;
+use svd3::svd3_prescaled;
 pub use svd3::svd3_rotations;
 
 /// Singular value decomposition `A = U diag(s) Vᵀ` (note: `v`, not `vᵀ`).
@@ -72,19 +74,11 @@ pub trait Decompose<T: Lane, const N: usize>: Sized {
     fn det(&self) -> T;
 
     /// Right polar decomposition `A = R S` with `R` a proper rotation.
-    #[inline(always)]
-    fn polar(&self) -> Polar<T, N> {
-        let Svd { u, s, v } = self.svd_rotations();
-        let stretch = (v * Mat::from_diagonal(s) * v.transpose()).symmetric_part();
-        Polar {
-            rotation: u * v.transpose(),
-            stretch,
-        }
-    }
+    fn polar(&self) -> Polar<T, N>;
 }
 
 macro_rules! impl_decompose {
-    ($n:literal, $svd_rot:path) => {
+    ($n:literal, $svd_rot:path, $prescaled:path) => {
         impl<T: Lane> Decompose<T, $n> for Mat<T, $n> {
             #[inline(always)]
             fn svd(&self) -> Svd<T, $n> {
@@ -100,13 +94,38 @@ macro_rules! impl_decompose {
             }
             #[inline(always)]
             fn det(&self) -> T {
-                self.determinant()
+                // Of the prescaled matrix, so that no product overflows or underflows where
+                // the determinant itself does not; NaN for a non-finite matrix, as the other
+                // decompositions give.
+                let (b, unscale, finite) = prescale(self);
+                let mut d = b.determinant();
+                for _ in 0..$n {
+                    d = unscale.apply(d);
+                }
+                T::select(finite, d, T::nan())
+            }
+            #[inline(always)]
+            fn polar(&self) -> Polar<T, $n> {
+                // S from the prescaled matrix, so that forming and symmetrising V Σ Vᵀ cannot
+                // overflow where S itself does not.
+                let (b, unscale, finite) = prescale(self);
+                let Svd { u, s, v } = $prescaled(&b);
+                let mut stretch = (v * Mat::from_diagonal(s) * v.transpose()).symmetric_part();
+                for row in stretch.0.iter_mut() {
+                    for x in row.iter_mut() {
+                        *x = unscale.apply(*x);
+                    }
+                }
+                Polar {
+                    rotation: nan_unless(finite, u * v.transpose()),
+                    stretch: nan_unless(finite, stretch),
+                }
             }
         }
     };
 }
-impl_decompose!(2, svd2_rotations);
-impl_decompose!(3, svd3_rotations);
+impl_decompose!(2, svd2_rotations, svd2_prescaled);
+impl_decompose!(3, svd3_rotations, svd3_prescaled);
 
 /// NumPy's convention from the rotation one: a negative last singular value moves its sign
 /// into the last column of `U`.
@@ -146,6 +165,25 @@ pub(crate) fn prescale<T: Lane, const N: usize>(a: &Mat<T, N>) -> (Mat<T, N>, Un
     let (pow2, q) = m.pow2_scales();
     let b = Mat::select(finite, a * q, Mat::identity());
     (b, Unscale { pow2, lift }, finite)
+}
+
+/// The SVD of `A` from that of its prescaled `B` ([`prescale`]): singular values unscaled,
+/// NaN everywhere where `A` is not finite.
+#[inline(always)]
+pub(crate) fn unscaled<T: Lane, const N: usize>(
+    svd: Svd<T, N>,
+    scale: Unscale<T>,
+    finite: T::Mask,
+) -> Svd<T, N> {
+    let mut s = svd.s;
+    for x in s.0.iter_mut() {
+        *x = scale.apply(*x);
+    }
+    Svd {
+        u: nan_unless(finite, svd.u),
+        s: nan_unless_vec(finite, s),
+        v: nan_unless(finite, svd.v),
+    }
 }
 
 /// Multiplication by the `2ᵉ⁻¹` of [`prescale`], in steps that round only where the result

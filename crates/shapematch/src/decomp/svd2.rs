@@ -7,16 +7,23 @@
 //! division by a singular value, so a zero column, a zero matrix or a reflection are ordinary
 //! inputs; see `derivations/svd2.md`.
 
-use super::{cos_sin, hypot, jacobi_tangent, nan_unless, nan_unless_vec, prescale, Svd};
+use super::{cos_sin, hypot, jacobi_tangent, prescale, unscaled, Svd};
 use crate::lane::Lane;
 use crate::mat::{Mat, Vector};
 
 /// SVD of a 2x2 matrix with `det U = det V = +1`, `s₀ ≥ |s₁|`, `sign s₁ = sign det A`.
 #[inline(always)]
 pub fn svd2_rotations<T: Lane>(a: &Mat<T, 2>) -> Svd<T, 2> {
+    let (b, scale, finite) = prescale(a);
+    unscaled(svd2_prescaled(&b), scale, finite)
+}
+
+/// [`svd2_rotations`] of a matrix from [`prescale`] (finite, largest entry in [2, 4) or 0),
+/// in its scale.
+#[inline(always)]
+pub(crate) fn svd2_prescaled<T: Lane>(b: &Mat<T, 2>) -> Svd<T, 2> {
     let zero = T::splat(0.0);
     let one = T::splat(1.0);
-    let (b, scale, finite) = prescale(a);
     let [[a00, a01], [a10, a11]] = b.0;
 
     // G = [[cg, −sg], [sg, cg]] with GᵀB symmetric.
@@ -58,8 +65,8 @@ pub fn svd2_rotations<T: Lane>(a: &Mat<T, 2>) -> Svd<T, 2> {
     let u = Mat([[cu, -su], [su, cu]]);
     let v = Mat([[cv, -sv], [sv, cv]]);
     Svd {
-        u: nan_unless(finite, u),
-        s: nan_unless_vec(finite, Vector([scale.apply(d0), scale.apply(d1)])),
-        v: nan_unless(finite, v),
+        u,
+        s: Vector([d0, d1]),
+        v,
     }
 }

@@ -8,7 +8,7 @@
 //! rank-deficient inputs still give an orthogonal `U`. `sᵢ = uᵢ·cᵢ`, which makes the last one
 //! carry the sign of `det A`. See `derivations/svd3.md`.
 
-use super::{jacobi_rotation, nan_unless, nan_unless_vec, prescale, Svd};
+use super::{jacobi_rotation, prescale, unscaled, Svd};
 use crate::lane::{Lane, Mask};
 use crate::mat::{Mat, Vector};
 
@@ -21,6 +21,13 @@ type V3<T> = Vector<T, 3>;
 #[inline(always)]
 pub fn svd3_rotations<T: Lane>(a: &Mat<T, 3>) -> Svd<T, 3> {
     let (b, scale, finite) = prescale(a);
+    unscaled(svd3_prescaled(&b), scale, finite)
+}
+
+/// [`svd3_rotations`] of a matrix from [`prescale`] (finite, largest entry in [2, 4) or 0),
+/// in its scale.
+#[inline(always)]
+pub(crate) fn svd3_prescaled<T: Lane>(b: &Mat<T, 3>) -> Svd<T, 3> {
     let mut c = [b.col(0), b.col(1), b.col(2)];
     let mut v = [V3::unit(0), V3::unit(1), V3::unit(2)];
     let tol2 = T::epsilon() * T::epsilon();
@@ -67,12 +74,9 @@ pub fn svd3_rotations<T: Lane>(a: &Mat<T, 3>) -> Svd<T, 3> {
 
     let u = Mat::from_cols([u0, u1, u2]);
     Svd {
-        u: nan_unless(finite, u),
-        s: nan_unless_vec(
-            finite,
-            Vector([scale.apply(s0), scale.apply(s1), scale.apply(s2)]),
-        ),
-        v: nan_unless(finite, Mat::from_cols(v)),
+        u,
+        s: Vector([s0, s1, s2]),
+        v: Mat::from_cols(v),
     }
 }
 

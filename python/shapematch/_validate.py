@@ -1,0 +1,53 @@
+"""Input validation shared by every public function: arrays, dtypes, layouts and options.
+
+Arrays of any memory layout are accepted (C or Fortran order, strided, negative or zero
+strides, unaligned, read-only, either byte order): the compiled kernels then get a native,
+C-ordered, aligned copy where the input is not one already, so every layout gives the same
+bits as a C-contiguous copy of the same values.
+"""
+
+from __future__ import annotations
+
+import operator
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = ["c_aligned", "flag", "real_array"]
+
+
+def real_array(a: ArrayLike, name: str) -> np.ndarray:
+    """``a`` as a float32 or float64 array in native byte order; other real dtypes become
+    float64. Complex and non-numeric input raise ``TypeError`` naming ``name``."""
+    arr = np.asarray(a)
+    if arr.dtype.kind == "c":
+        raise TypeError(f"{name} must be real, got complex dtype {arr.dtype}")
+    if arr.dtype.kind not in "fiub":
+        raise TypeError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
+    if not arr.dtype.isnative:
+        arr = arr.astype(arr.dtype.newbyteorder("="))
+    if arr.dtype != np.float32 and arr.dtype != np.float64:
+        arr = arr.astype(np.float64)
+    return arr
+
+
+def c_aligned(a: np.ndarray, dtype=None) -> np.ndarray:
+    """``a`` C-contiguous and aligned (the compiled kernels borrow it as a slice; arrays
+    deserialised from a network buffer can be unaligned), copying only if needed."""
+    return np.require(a, dtype=dtype, requirements=("C", "A"))
+
+
+def flag(value: object, name: str) -> bool:
+    """A boolean option: ``bool``, ``numpy.bool_`` or the integers 0 and 1 (anything with
+    ``__index__``); anything else raises ``TypeError`` naming the option."""
+    if value is True or value is False:
+        return value  # type: ignore[return-value]
+    if isinstance(value, np.bool_):
+        return bool(value)
+    try:
+        i = operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        raise TypeError(f"{name} must be a bool (or 0 or 1), got {type(value).__name__}") from None
+    if i not in (0, 1):
+        raise TypeError(f"{name} must be a bool (or 0 or 1), got {i}")
+    return bool(i)
