@@ -360,6 +360,27 @@ fn batch_equals_single_pair_bit_for_bit() {
                 p[2] = -p[2];
             }
         }
+        // Far out of the safe range of the sums (recomputed scaled), or collinear and
+        // antiparallel (the rank-1 half-turn rotation).
+        let s = match i % 9 {
+            1 | 2 => {
+                let f = if i % 9 == 1 { 1e-200 } else { 1e200 };
+                t.iter_mut().for_each(|x| *x *= f);
+                s.iter().map(|x| x * f).collect()
+            }
+            4 => {
+                t = s
+                    .iter()
+                    .enumerate()
+                    .map(|(k, x)| -x + 1e-9 * (k % 3) as f64)
+                    .collect();
+                s.iter()
+                    .enumerate()
+                    .map(|(k, _)| (k / 3) as f64 * [1.0, 0.0, 0.0][k % 3])
+                    .collect()
+            }
+            _ => s,
+        };
         wts.extend((0..N).map(|k| ((i + k) % 4) as f64 + 0.5));
         src.extend(s);
         tgt.extend(t);

@@ -5,7 +5,7 @@ mod common;
 
 use common::*;
 use proptest::prelude::*;
-use shapematch::{Decompose, Mat, Real, Vector};
+use shapematch::{DMat2, DMat3, Decompose, Mat, Mat2, Real, Vector};
 
 fn scales<T: Real>() -> [f64; 3] {
     if eps::<T>() > 1e-10 {
@@ -302,5 +302,34 @@ fn rank_one_with_rounding_level_residual_columns() {
         check_svd(&from_f64::<f32, 3>(&a), None);
         check_svd(&a, None);
         check_polar(&from_f64::<f32, 3>(&a));
+    }
+}
+
+/// The stretch of `diag(big, 1)` is formed in the prescaled matrix, so it is exact up to the
+/// largest finite value; the determinant too, where its products would overflow; and a
+/// non-finite matrix has a NaN determinant, as its other decompositions are NaN.
+#[test]
+fn polar_and_det_over_the_whole_range() {
+    let big = DMat2::from_rows([[f64::MAX, 0.0], [0.0, 1.0]]);
+    let p = big.polar();
+    assert_eq!(p.stretch, big);
+    assert_eq!(p.rotation, DMat2::identity());
+    let big32 = Mat2::from_rows([[2e38, 0.0], [0.0, 1.0]]);
+    assert_eq!(big32.polar().stretch, big32);
+    let rank1 = DMat2::from_rows([[1e300, 2e300], [2e300, 4e300]]);
+    assert_eq!(rank1.det(), 0.0);
+    let d = DMat3::from_rows([[1e200, 0.0, 0.0], [0.0, 1e-100, 0.0], [0.0, 3.0, 1e-90]]).det();
+    assert!((d / 1e10 - 1.0).abs() < 1e-15, "{d}");
+    for bad in [f64::INFINITY, f64::NEG_INFINITY, f64::NAN] {
+        let m = DMat3::from_rows([[bad, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+        assert!(m.det().is_nan());
+        let p = m.polar();
+        assert!(p
+            .rotation
+            .0
+            .iter()
+            .flatten()
+            .chain(p.stretch.0.iter().flatten())
+            .all(|x| x.is_nan()));
     }
 }

@@ -230,7 +230,7 @@ pub(crate) struct Moments<const D: usize> {
 
 /// Bounds within which the sums of an item are computed without scaling: `H` and the total
 /// weight inside them leave every product of centred values and weights far from overflow
-/// and underflow. Outside (f64 coordinates beyond about 1e±90, extreme weights, or `H = 0`),
+/// and underflow. Outside (f64 coordinates beyond about 1e±45, extreme weights, or `H = 0`),
 /// the item is recomputed from scaled copies ([`rescaled`]).
 const SAFE_LOW: f64 = 1.0 / (1u128 << 100) as f64 / (1u128 << 100) as f64 / (1u128 << 100) as f64;
 const SAFE_HIGH: f64 = 1.0 / SAFE_LOW;
@@ -403,7 +403,7 @@ fn scaled_copy<T: Real, const D: usize>(
 }
 
 /// [`finish`] for an item whose sums leave the safe range (f64 coordinates beyond about
-/// 1e±90, weights near the ends of the range): recomputed from copies of the centred source
+/// 1e±45, weights near the ends of the range): recomputed from copies of the centred source
 /// and target each scaled by a power of two to values below 2, and weights to a largest
 /// weight in [1, 2), all exact. Scaling source and target separately keeps both in range for
 /// the rotation and scale whatever their ratio; the residual then takes both in the larger

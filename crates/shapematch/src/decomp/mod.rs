@@ -94,12 +94,24 @@ macro_rules! impl_decompose {
             }
             #[inline(always)]
             fn det(&self) -> T {
-                // Of the prescaled matrix, so that no product overflows or underflows where
-                // the determinant itself does not; NaN for a non-finite matrix, as the other
-                // decompositions give.
-                let (b, unscale, finite) = prescale(self);
+                // Each row prescaled on its own (exact), the factors taken back out one by
+                // one: no product overflows where the determinant does not (`[[1e300, 2e300],
+                // [2e300, 4e300]]` gives 0, not inf − inf), and graded rows lose nothing
+                // (`diag(1e200, 1e-200)` gives 1). NaN for a non-finite matrix, as the
+                // other decompositions give.
+                let mut b = *self;
+                let mut finite = T::splat(0.0).le(T::splat(0.0));
+                let mut unscales = [None; $n];
+                for i in 0..$n {
+                    let mut row = Mat::<T, $n>::zero();
+                    row.0[0] = self.0[i];
+                    let (scaled, unscale, ok) = prescale(&row);
+                    b.0[i] = scaled.0[0];
+                    unscales[i] = Some(unscale);
+                    finite = finite & ok;
+                }
                 let mut d = b.determinant();
-                for _ in 0..$n {
+                for unscale in unscales.into_iter().flatten() {
                     d = unscale.apply(d);
                 }
                 T::select(finite, d, T::nan())
