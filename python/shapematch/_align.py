@@ -304,7 +304,9 @@ def align(
     >>> np.round(fit.translation, 12) + 0.0
     array([5., 1.])
     """
-    scale, reflection = flag(scale, "scale"), flag(reflection, "reflection")
+    # Plain bools skip the call: it is a measurable part of one small alignment.
+    if scale.__class__ is not bool or reflection.__class__ is not bool:
+        scale, reflection = flag(scale, "scale"), flag(reflection, "reflection")
     if weights is None:
         # The common call on one (n, d) pair: the core checks the arrays itself and answers
         # None when the general path is needed (any layout but C order, for one).
@@ -355,7 +357,8 @@ def rmsd(
     >>> float(shapematch.rmsd(p, p + 1.0, superpose=False))
     1.7320508075688772
     """
-    superpose = flag(superpose, "superpose")
+    if superpose.__class__ is not bool:
+        superpose = flag(superpose, "superpose")
     if weights is None:
         # The common call on one (n, d) pair, as in `align`.
         try:

@@ -54,8 +54,8 @@ where
     let (cs, ct, total) = centroids::<T, D>(s, t, w);
     let (mut css, mut cts) = (Mat::<f64, D>::zero(), Mat::<f64, D>::zero());
     for i in 0..n {
-        let ds = point::<T, D>(s, i) - cs.origin - cs.offset;
-        let dt = point::<T, D>(t, i) - ct.origin - ct.offset;
+        let ds = point::<T, D>(s, i) - cs.hi - cs.lo;
+        let dt = point::<T, D>(t, i) - ct.hi - ct.lo;
         let wi = weight(w, i);
         css = css + ds.outer(ds) * wi;
         cts = cts + dt.outer(ds) * wi;
@@ -74,7 +74,7 @@ where
     let pinv = e.vectors * Mat::from_diagonal(inv_diag) * e.vectors.transpose();
     let m = cts * pinv;
     let b = ct.centroid() - m * cs.centroid();
-    let sum = residual::<T, D>(s, t, w, &m, &cs, &ct);
+    let sum = residual::<T, D>(s, t, w, &m, (&cs, &ct), total);
     let cast = |x: f64| T::splat(x);
     AffineAlignment {
         linear: Mat(m.0.map(|r| r.map(cast))),

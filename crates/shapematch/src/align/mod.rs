@@ -254,11 +254,11 @@ pub(crate) fn moments<T: Real, const D: usize>(
     item: usize,
 ) -> Result<Moments<D>, Error> {
     let (cs, ct, total) = centroids::<T, D>(s, t, w);
-    let offsets = cs.offset.0.iter().chain(&ct.offset.0);
+    let offsets = cs.hi.0.iter().chain(&ct.hi.0);
     if !(offsets.chain([&total]).all(|x| x.is_finite())) {
         validate_coordinates(s, t, D, item)?;
     }
-    let h = covariance::<T, D>(s, t, w, &cs, &ct);
+    let h = covariance::<T, D>(s, t, w, &cs, &ct, total);
     Ok(Moments { cs, ct, total, h })
 }
 
@@ -301,14 +301,14 @@ fn solve<U: Real, const D: usize>(
     };
     let (mut c, mut in_range) = (unit, true);
     if opts.scale && rank > 0 {
-        let var = source_variance::<U, D>(s, w, &m.cs);
+        let var = source_variance::<U, D>(s, w, &m.cs, m.total);
         in_range = (SAFE_LOW..=SAFE_HIGH).contains(&var);
         c = (r * m.h).trace() / var;
     }
     let sum = if scaled || !in_range {
         0.0
     } else {
-        residual::<U, D>(s, t, w, &(r * c), &m.cs, &m.ct)
+        residual::<U, D>(s, t, w, &(r * c), (&m.cs, &m.ct), m.total)
     };
     in_range &= sum <= SAFE_HIGH;
     (Solution { r, c, sum, rank }, in_range)
@@ -429,7 +429,7 @@ where
     // A set whose points all coincide is all zeros at any scale.
     let (a, b) = (ea.unwrap_or(0), eb.unwrap_or(0));
     let (cs, ct, total) = centroids::<f64, D>(&ps, &pt, w);
-    let h = covariance::<f64, D>(&ps, &pt, w, &cs, &ct);
+    let h = covariance::<f64, D>(&ps, &pt, w, &cs, &ct, total);
     let m = Moments { cs, ct, total, h };
     let svd = h.svd_rotations();
     let eps = T::epsilon().to_f64();
@@ -441,11 +441,9 @@ where
     let (qs, _, _) = scaled_copy::<T, D>(s, Some(big));
     let (qt, _, _) = scaled_copy::<T, D>(t, Some(big));
     let (qcs, qct, qtotal) = centroids::<f64, D>(&qs, &qt, w);
-    let sum = residual::<f64, D>(&qs, &qt, w, &(fit.r * c), &qcs, &qct);
+    let sum = residual::<f64, D>(&qs, &qt, w, &(fit.r * c), (&qcs, &qct), qtotal);
     let centroid = |origin: Vector<f64, D>, centre: &Centre<D>, e: i32| {
-        Vector(core::array::from_fn(|k| {
-            origin[k] + ldexp(centre.offset[k], e)
-        }))
+        Vector(core::array::from_fn(|k| origin[k] + ldexp(centre.hi[k], e)))
     };
     let tr = centroid(t0, &m.ct, b) - fit.r * centroid(s0, &m.cs, a) * c;
     let cast = |x: f64| T::splat(x);

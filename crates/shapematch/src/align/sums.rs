@@ -121,7 +121,24 @@ macro_rules! dispatch {
                 $pass::<$t, $d, W, avx::Avx>($($arg,)* w)
             }
 
-            if crate::simd::simd_level() >= crate::simd::SimdLevel::Avx2 {
+            // The same four-lane code with AVX-512VL's 32 registers, where the passes' constants
+            // and blocks do not fit in AVX2's 16 (the residual pass holds M, two centres and
+            // the block's six values).
+            #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+            fn avx512<$t: Real, const $d: usize, W: Weights>($($arg: $ty,)* w: W) -> $ret {
+                $pass::<$t, $d, W, avx::Avx>($($arg,)* w)
+            }
+
+            let level = crate::simd::simd_level();
+            if level >= crate::simd::SimdLevel::Avx512 {
+                // SAFETY: `simd_level` reports AVX-512 only when the CPU has AVX-512F and VL.
+                #[allow(unsafe_code)]
+                return match $w {
+                    None => unsafe { avx512::<$t, $d, Unit>($($arg,)* Unit) },
+                    Some(w) => unsafe { avx512::<$t, $d, &[$t]>($($arg,)* w) },
+                };
+            }
+            if level >= crate::simd::SimdLevel::Avx2 {
                 // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
                 #[allow(unsafe_code)]
                 return match $w {
@@ -207,38 +224,81 @@ fn sum<Q: Quad>(q: Q) -> f64 {
     (l[0] + l[1]) + (l[2] + l[3])
 }
 
-/// A point set's weighted centroid as `origin + offset`: `origin` is its first point, held
-/// exactly, and `offset` the weighted mean of `xᵢ − origin`. Centred coordinates are taken as
-/// `(xᵢ − origin) − offset`, whose first difference is exact for points close together, so
-/// that far from the origin they keep the accuracy of the spread, not of the offset (a
-/// centroid rounded to the offset's precision would shift every centred value by it).
+/// A point set's weighted centroid `c`, as the float nearest to it (`hi`) and the exact rest
+/// (`lo = c − hi`, at most half an ulp of `hi`). `c` itself is found relative to the set's
+/// first point (the mean of `xᵢ − x₀`, exact differences for nearby points), so it carries
+/// the accuracy of the spread however far the set lies from the origin.
+///
+/// The later passes centre by one subtraction, `xᵢ − hi`, which is exact far from the origin
+/// (within a factor 2 of `hi`) and accurate to ε of the centred value near it; that makes
+/// every centred value `xᵢ − c + lo`, a known constant too much, whose effect on each sum is
+/// removed in closed form: `−W·lo_s lo_tᵀ` on `H`, `−W‖e‖²` on the residual (`e` the bias of
+/// the residuals). Where that closed form would cancel (a near-perfect fit far from the
+/// origin, whose residuals are below the bias), the pass is repeated with the centred values
+/// taken exactly as `(xᵢ − hi) − lo`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Centre<const D: usize> {
-    pub(crate) origin: Vector<f64, D>,
-    pub(crate) offset: Vector<f64, D>,
+    pub(crate) hi: Vector<f64, D>,
+    pub(crate) lo: Vector<f64, D>,
 }
 
 impl<const D: usize> Centre<D> {
-    /// The centroid itself, rounded.
+    /// `origin + offset`, split exactly into `hi + lo` (Knuth's TwoSum).
     #[inline(always)]
-    pub(crate) fn centroid(&self) -> Vector<f64, D> {
-        self.origin + self.offset
+    fn new(origin: Vector<f64, D>, offset: Vector<f64, D>) -> Self {
+        let hi = origin + offset;
+        let lo: Vector<f64, D> = Vector(core::array::from_fn(|k| {
+            let (a, b, h) = (origin[k], offset[k], hi[k]);
+            let bv = h - a;
+            let rest = (a - (h - bv)) + (b - bv);
+            // A non-finite sum has no rest (TwoSum would give NaN).
+            if rest.is_finite() {
+                rest
+            } else {
+                0.0
+            }
+        }));
+        Centre { hi, lo }
     }
 
-    /// The lanes of `origin` and `offset`.
+    /// The centroid, rounded.
+    #[inline(always)]
+    pub(crate) fn centroid(&self) -> Vector<f64, D> {
+        self.hi
+    }
+
+    /// The lanes of `hi` and `lo`.
     #[inline(always)]
     fn quads<Q: Quad>(&self) -> ([Q; D], [Q; D]) {
         (
-            core::array::from_fn(|a| Q::splat(self.origin[a])),
-            core::array::from_fn(|a| Q::splat(self.offset[a])),
+            core::array::from_fn(|a| Q::splat(self.hi[a])),
+            core::array::from_fn(|a| Q::splat(self.lo[a])),
         )
     }
 }
 
-/// `(x − origin) − offset` for one block coordinate.
-#[inline(always)]
-fn centred<Q: Quad>(x: Q, origin: Q, offset: Q) -> Q {
-    x.sub(origin).sub(offset)
+/// How a pass centres a coordinate: by `hi` alone (the rest corrected afterwards), or by
+/// `hi` and then `lo`.
+trait Centring {
+    fn centred<Q: Quad>(x: Q, hi: Q, lo: Q) -> Q;
+}
+
+struct ByHi;
+
+impl Centring for ByHi {
+    #[inline(always)]
+    fn centred<Q: Quad>(x: Q, hi: Q, _lo: Q) -> Q {
+        x.sub(hi)
+    }
+}
+
+struct Exactly;
+
+impl Centring for Exactly {
+    #[inline(always)]
+    fn centred<Q: Quad>(x: Q, hi: Q, lo: Q) -> Q {
+        x.sub(hi).sub(lo)
+    }
 }
 
 /// The first point of `c` (`D` coordinates), or zeros for an empty set.
@@ -278,16 +338,32 @@ fn centroids_in<T: Real, const D: usize, W: Weights, Q: Quad>(
         sw = sw.add(bw);
     });
     let total = sum(sw);
-    let centre = |origin, acc: [Q; D]| Centre {
-        origin,
-        offset: Vector(core::array::from_fn(|a| sum(acc[a]))) / total,
+    let centre = |origin, acc: [Q; D]| {
+        Centre::new(
+            origin,
+            Vector(core::array::from_fn(|a| sum(acc[a]))) / total,
+        )
     };
     (centre(os, ss), centre(ot, st), total)
 }
 
-/// `H = Σ wᵢ (sᵢ − s̄)(tᵢ − t̄)ᵀ`.
+/// `H = Σ wᵢ (sᵢ − s̄)(tᵢ − t̄)ᵀ` for centres of total weight `total`.
 #[inline(always)]
 pub(crate) fn covariance<T: Real, const D: usize>(
+    s: &[T],
+    t: &[T],
+    w: Option<&[T]>,
+    cs: &Centre<D>,
+    ct: &Centre<D>,
+    total: f64,
+) -> Mat<f64, D> {
+    covariance_by_hi::<T, D>(s, t, w, cs, ct) - cs.lo.outer(ct.lo) * total
+}
+
+/// The passes, each with its instruction set chosen (`dispatch!` returns from the function
+/// it is in, so each gets one of its own).
+#[inline(always)]
+fn covariance_by_hi<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,
@@ -310,12 +386,12 @@ fn covariance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     ct: &Centre<D>,
     w: W,
 ) -> Mat<f64, D> {
-    let (os, ms) = cs.quads::<Q>();
-    let (ot, mt) = ct.quads::<Q>();
+    let (hs, _) = cs.quads::<Q>();
+    let (ht, _) = ct.quads::<Q>();
     let mut acc = [[Q::splat(0.0); D]; D];
     for_blocks!(true, T, D, Q, s, t, w, |bs, bt, bw| {
-        let ds: [Q; D] = core::array::from_fn(|a| centred(bs[a], os[a], ms[a]).mul(bw));
-        let dt: [Q; D] = core::array::from_fn(|b| centred(bt[b], ot[b], mt[b]));
+        let ds: [Q; D] = core::array::from_fn(|a| bs[a].sub(hs[a]).mul(bw));
+        let dt: [Q; D] = core::array::from_fn(|b| bt[b].sub(ht[b]));
         for a in 0..D {
             for b in 0..D {
                 acc[a][b] = acc[a][b].add(ds[a].mul(dt[b]));
@@ -327,14 +403,41 @@ fn covariance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     }))
 }
 
+/// `A − W‖b‖²` for a sum `A` of squares of values biased by `b` (weight `W`), or `None`
+/// where it would cancel (the bias dominates): then the sum is taken again, exactly centred.
+#[inline(always)]
+fn unbiased(a: f64, total: f64, b: f64) -> Option<f64> {
+    let bias = total * b;
+    // False for a NaN sum too, which then takes the exact pass.
+    (2.0 * bias <= a).then_some(a - bias)
+}
+
 /// `Σ wᵢ ‖sᵢ − s̄‖²`.
 #[inline(always)]
 pub(crate) fn source_variance<T: Real, const D: usize>(
     s: &[T],
     w: Option<&[T]>,
     cs: &Centre<D>,
+    total: f64,
 ) -> f64 {
+    let a = source_variance_by_hi::<T, D>(s, w, cs);
+    unbiased(a, total, cs.lo.norm_squared())
+        .unwrap_or_else(|| source_variance_exactly::<T, D>(s, w, cs))
+}
+
+#[inline(always)]
+fn source_variance_by_hi<T: Real, const D: usize>(s: &[T], w: Option<&[T]>, cs: &Centre<D>) -> f64 {
     dispatch!(w, source_variance_in::<T, D>(s: &[T], cs: &Centre<D>) -> f64)
+}
+
+#[cold]
+#[inline(never)]
+fn source_variance_exactly<T: Real, const D: usize>(
+    s: &[T],
+    w: Option<&[T]>,
+    cs: &Centre<D>,
+) -> f64 {
+    dispatch!(w, source_variance_exact::<T, D>(s: &[T], cs: &Centre<D>) -> f64)
 }
 
 #[inline(always)]
@@ -343,12 +446,30 @@ fn source_variance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     cs: &Centre<D>,
     w: W,
 ) -> f64 {
-    let (os, ms) = cs.quads::<Q>();
+    source_variance_with::<T, D, W, Q, ByHi>(s, cs, w)
+}
+
+#[inline(always)]
+fn source_variance_exact<T: Real, const D: usize, W: Weights, Q: Quad>(
+    s: &[T],
+    cs: &Centre<D>,
+    w: W,
+) -> f64 {
+    source_variance_with::<T, D, W, Q, Exactly>(s, cs, w)
+}
+
+#[inline(always)]
+fn source_variance_with<T: Real, const D: usize, W: Weights, Q: Quad, C: Centring>(
+    s: &[T],
+    cs: &Centre<D>,
+    w: W,
+) -> f64 {
+    let (hs, ls) = cs.quads::<Q>();
     let mut acc = Q::splat(0.0);
     for_blocks!(false, T, D, Q, s, s, w, |bs, _bt, bw| {
         let mut sq = Q::splat(0.0);
         for a in 0..D {
-            let d = centred(bs[a], os[a], ms[a]);
+            let d = C::centred(bs[a], hs[a], ls[a]);
             sq = sq.add(d.mul(d));
         }
         acc = acc.add(sq.mul(bw));
@@ -364,10 +485,44 @@ pub(crate) fn residual<T: Real, const D: usize>(
     t: &[T],
     w: Option<&[T]>,
     m: &Mat<f64, D>,
+    (cs, ct): (&Centre<D>, &Centre<D>),
+    total: f64,
+) -> f64 {
+    let a = residual_by_hi::<T, D>(s, t, w, m, cs, ct);
+    // Centred by `hi`, every residual is off by `lo_t − M lo_s`.
+    let bias = (ct.lo - *m * cs.lo).norm_squared();
+    unbiased(a, total, bias).unwrap_or_else(|| residual_exactly::<T, D>(s, t, w, m, cs, ct))
+}
+
+#[inline(always)]
+fn residual_by_hi<T: Real, const D: usize>(
+    s: &[T],
+    t: &[T],
+    w: Option<&[T]>,
+    m: &Mat<f64, D>,
     cs: &Centre<D>,
     ct: &Centre<D>,
 ) -> f64 {
     dispatch!(w, residual_in::<T, D>(
+        s: &[T],
+        t: &[T],
+        m: &Mat<f64, D>,
+        cs: &Centre<D>,
+        ct: &Centre<D>
+    ) -> f64)
+}
+
+#[cold]
+#[inline(never)]
+fn residual_exactly<T: Real, const D: usize>(
+    s: &[T],
+    t: &[T],
+    w: Option<&[T]>,
+    m: &Mat<f64, D>,
+    cs: &Centre<D>,
+    ct: &Centre<D>,
+) -> f64 {
+    dispatch!(w, residual_exact::<T, D>(
         s: &[T],
         t: &[T],
         m: &Mat<f64, D>,
@@ -385,15 +540,38 @@ fn residual_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     ct: &Centre<D>,
     w: W,
 ) -> f64 {
+    residual_with::<T, D, W, Q, ByHi>(s, t, m, (cs, ct), w)
+}
+
+#[inline(always)]
+fn residual_exact<T: Real, const D: usize, W: Weights, Q: Quad>(
+    s: &[T],
+    t: &[T],
+    m: &Mat<f64, D>,
+    cs: &Centre<D>,
+    ct: &Centre<D>,
+    w: W,
+) -> f64 {
+    residual_with::<T, D, W, Q, Exactly>(s, t, m, (cs, ct), w)
+}
+
+#[inline(always)]
+fn residual_with<T: Real, const D: usize, W: Weights, Q: Quad, C: Centring>(
+    s: &[T],
+    t: &[T],
+    m: &Mat<f64, D>,
+    (cs, ct): (&Centre<D>, &Centre<D>),
+    w: W,
+) -> f64 {
     let m: [[Q; D]; D] = core::array::from_fn(|a| core::array::from_fn(|c| Q::splat(m.0[a][c])));
-    let (os, ms) = cs.quads::<Q>();
-    let (ot, mt) = ct.quads::<Q>();
+    let (hs, ls) = cs.quads::<Q>();
+    let (ht, lt) = ct.quads::<Q>();
     let mut acc = Q::splat(0.0);
     for_blocks!(false, T, D, Q, s, t, w, |bs, bt, bw| {
-        let ds: [Q; D] = core::array::from_fn(|c| centred(bs[c], os[c], ms[c]));
+        let ds: [Q; D] = core::array::from_fn(|c| C::centred(bs[c], hs[c], ls[c]));
         let mut sq = Q::splat(0.0);
         for a in 0..D {
-            let mut e = centred(bt[a], ot[a], mt[a]);
+            let mut e = C::centred(bt[a], ht[a], lt[a]);
             for c in 0..D {
                 e = e.sub(m[a][c].mul(ds[c]));
             }
