@@ -29,8 +29,7 @@ def fail(*args, cwd=None, pattern=""):
     p = run(*args, cwd=cwd, ok=False)
     assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
     assert "Traceback" not in p.stderr
-    lines = [line for line in p.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 or lines[-1].startswith("Error"), p.stderr
+    assert len(p.stderr.splitlines()) == 1, p.stderr
     assert pattern.lower() in p.stderr.lower(), p.stderr
     return p
 
@@ -167,9 +166,11 @@ def test_align_frame_and_select(tmp_path, pair3d):
     ref = tmp_path / "ref.xyz"
     write_xyz(ref, [src])
     # Frame 1 of the trajectory against the single-frame reference.
-    report = json.loads(run("align", ref, xyz, "--frame", "1", "--json").stdout)
+    report = json.loads(run("align", ref, xyz, "--target-frame", "1", "--json").stdout)
     np.testing.assert_allclose(report["rotation"], r, atol=1e-9)
-    fail("align", ref, xyz, "--frame", "2", pattern="frame 2 out of range")
+    # --frame is both inputs' frame: never ignored for a single-frame file.
+    fail("align", ref, xyz, "--frame", "1", pattern="ref.xyz: frame 1 out of range")
+    fail("align", ref, xyz, "--target-frame", "2", pattern="frame 2 out of range")
     names = ["N", "CA", "C"] * 4
     pdb_a, pdb_b = tmp_path / "a.pdb", tmp_path / "b.pdb"
     write_pdb(pdb_a, [src], names)
@@ -212,7 +213,7 @@ def test_error_paths(tmp_path, pair3d):
     fail("align", bad, b, pattern="bad.txt:3")
     short = tmp_path / "short.txt"
     write_text(short, src[:5])
-    fail("align", short, b, pattern="5 points")
+    fail("align", short, b, pattern="5 fit atoms")
     nan = tmp_path / "nan.txt"
     write_text(nan, np.where(np.arange(36).reshape(12, 3) == 7, np.nan, src))
     fail("align", nan, b, pattern="nan.txt:4")
@@ -221,14 +222,14 @@ def test_error_paths(tmp_path, pair3d):
     fail("align", unknown, b, pattern="unknown format")
     fail("align", a, b, "-o", tmp_path / "no" / "such" / "dir" / "x.txt", pattern="cannot write")
     before = a.read_text()
-    fail("align", a, b, "-o", a, pattern="overwrite an input")
+    fail("align", a, b, "-o", a, pattern="would overwrite the input")
     assert a.read_text() == before
     run("align", a, b, "-o", a, "--force")
     assert a.read_text() != before
     negative = tmp_path / "w.txt"
     negative.write_text("\n".join(["1"] * 11 + ["-1"]))
     fail("align", b, b, "--weights", negative, pattern="negative")
-    fail("rmsd", b, short, pattern="points")
+    fail("rmsd", b, short, pattern="5 fit atoms")
     fail("align", a, b, "--select", "ca", pattern="PDB files only")
     # Nothing half-written: no temporary files left behind.
     assert not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]

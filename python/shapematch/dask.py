@@ -27,6 +27,7 @@ True
 
 from __future__ import annotations
 
+import re
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -89,19 +90,22 @@ def _operands(block, other, batched_source, stacked):
     return (block, other) if batched_source else (other, block)
 
 
-def _align_block(block, other, batched_source, scale, reflection, stacked):
+def _align_block(block, other, batched_source, scale, reflection, stacked, block_info=None):
     src, tgt = _operands(block, other, batched_source, stacked)
-    fit = sm.align(src, tgt, scale=scale, reflection=reflection)
-    b, d = fit.rotation.shape[0], fit.rotation.shape[-1]
+    try:
+        fit = sm.align(src, tgt, scale=scale, reflection=reflection)
+    except ValueError as e:
+        raise _global_error(e, block_info) from None
+    batch, d = fit.rotation.shape[:-2], fit.rotation.shape[-1]
     return np.concatenate(
         [
-            fit.rotation.reshape(b, d * d),
+            fit.rotation.reshape(*batch, d * d),
             fit.translation,
-            fit.scale[:, None],
-            fit.rmsd[:, None],
-            fit.rank[:, None].astype(fit.rmsd.dtype),
+            fit.scale[..., None],
+            fit.rmsd[..., None],
+            fit.rank[..., None].astype(fit.rmsd.dtype),
         ],
-        axis=1,
+        axis=-1,
     )
 
 
@@ -118,6 +122,7 @@ def align(
     d = batched.shape[-1]
     dtype = _result_dtype(batched) if stacked else _result_dtype(batched, other)
     width = d * d + d + 3
+    batch = batched.ndim - (3 if stacked else 2)
     packed = batched.map_blocks(
         _align_block,
         other,
@@ -126,24 +131,35 @@ def align(
         reflection,
         stacked,
         dtype=dtype,
-        drop_axis=list(range(1, batched.ndim)),
-        new_axis=[1],
-        chunks=(batched.chunks[0], (width,)),
-        meta=np.empty((0, width), dtype=dtype),
+        drop_axis=list(range(batch, batched.ndim)),
+        new_axis=[batch],
+        chunks=(*batched.chunks[:batch], (width,)),
+        meta=np.empty((0,) * batch + (width,), dtype=dtype),
     )
-    b = batched.shape[0]
+    shape = batched.shape[:batch]
     return AlignmentArrays(
-        packed[:, : d * d].reshape(b, d, d),
-        packed[:, d * d : d * d + d],
-        packed[:, d * d + d],
-        packed[:, d * d + d + 1],
-        packed[:, d * d + d + 2].astype(np.int64),
+        packed[..., : d * d].reshape(*shape, d, d),
+        packed[..., d * d : d * d + d],
+        packed[..., d * d + d],
+        packed[..., d * d + d + 1],
+        packed[..., d * d + d + 2].astype(np.int64),
     )
 
 
-def _rmsd_block(block, other, batched_source, superpose, stacked):
+def _global_error(exc: ValueError, block_info) -> ValueError:
+    """The message of a chunk's error with its first index made an index of the whole
+    array: ``source[3, 2]`` in a chunk starting at item 1000 is ``source[1003, 2]``."""
+    start = block_info[0]["array-location"][0][0] if block_info else 0
+    msg = re.sub(r"\[(\d+)", lambda m: f"[{int(m.group(1)) + start}", str(exc), count=1)
+    return ValueError(msg)
+
+
+def _rmsd_block(block, other, batched_source, superpose, stacked, block_info=None):
     src, tgt = _operands(block, other, batched_source, stacked)
-    return sm.rmsd(src, tgt, superpose=superpose)
+    try:
+        return sm.rmsd(src, tgt, superpose=superpose)
+    except ValueError as e:
+        raise _global_error(e, block_info) from None
 
 
 def rmsd(source: Any, target: Any, *, superpose: bool = True) -> Any:
@@ -151,6 +167,8 @@ def rmsd(source: Any, target: Any, *, superpose: bool = True) -> Any:
     batched, other, batched_source = _pair(source, target)
     stacked = other is None
     dtype = _result_dtype(batched) if stacked else _result_dtype(batched, other)
+    # Every axis before the points' two is a batch axis, as in the NumPy API.
+    batch = batched.ndim - (3 if stacked else 2)
     return batched.map_blocks(
         _rmsd_block,
         other,
@@ -158,9 +176,9 @@ def rmsd(source: Any, target: Any, *, superpose: bool = True) -> Any:
         superpose,
         stacked,
         dtype=dtype,
-        drop_axis=list(range(1, batched.ndim)),
-        chunks=(batched.chunks[0],),
-        meta=np.empty((0,), dtype=dtype),
+        drop_axis=list(range(batch, batched.ndim)),
+        chunks=batched.chunks[:batch],
+        meta=np.empty((0,) * batch, dtype=dtype),
     )
 
 
@@ -174,8 +192,9 @@ def _stack_of_matrices(a: Any) -> Any:
 
 def _svd_block(block, rotations):
     u, s, vh = sm.svd(block, rotations=rotations)
-    b = len(block)
-    return np.concatenate([u.reshape(b, -1), s, vh.reshape(b, -1)], axis=1)
+    b, n = len(block), block.shape[-1]
+    # Explicit widths: reshape(0, -1) of an empty chunk is ambiguous and fails.
+    return np.concatenate([u.reshape(b, n * n), s, vh.reshape(b, n * n)], axis=1)
 
 
 def svd(a: Any, *, rotations: bool = False) -> tuple[Any, Any, Any]:
@@ -202,8 +221,8 @@ def svd(a: Any, *, rotations: bool = False) -> tuple[Any, Any, Any]:
 
 def _polar_block(block):
     r, s = sm.polar(block)
-    b = len(block)
-    return np.concatenate([r.reshape(b, -1), s.reshape(b, -1)], axis=1)
+    b, n = len(block), block.shape[-1]
+    return np.concatenate([r.reshape(b, n * n), s.reshape(b, n * n)], axis=1)
 
 
 def polar(a: Any) -> tuple[Any, Any]:
@@ -222,8 +241,14 @@ def polar(a: Any) -> tuple[Any, Any]:
     return packed[:, : n * n].reshape(b, n, n), packed[:, n * n :].reshape(b, n, n)
 
 
+def _check_chunk(chunk: int) -> None:
+    if not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise ValueError(f"chunk must be a positive number of items, got {chunk!r}")
+
+
 def from_npy(path: str, *, chunk: int = 10_000) -> Any:
     """A ``.npy`` file, memory-mapped, as a dask array chunked by ``chunk`` items."""
+    _check_chunk(chunk)
     mm = np.load(path, mmap_mode="r")
     return da.from_array(mm, chunks=(chunk, *mm.shape[1:]))
 
@@ -238,6 +263,7 @@ def from_hdf5(path: str, dataset: str, *, chunk: int = 10_000) -> Any:
     """An HDF5 dataset (via h5py), lazily, chunked by ``chunk`` items."""
     import h5py
 
+    _check_chunk(chunk)
     f = h5py.File(path, "r")
     ds = f[dataset]
     return da.from_array(ds, chunks=(chunk, *ds.shape[1:]))

@@ -1,26 +1,34 @@
-"""Reading and writing point sets: plain text/CSV, ``.npy``, XYZ, PDB, PLY and OBJ.
+"""Reading point sets from files, and writing a file back with its points transformed.
 
-Plain text and XYZ have small tolerant readers here; PDB is read and written with gemmi and
-PLY with plyfile (the optional extra ``shapematch[io]``); OBJ vertices are ``v x y z`` lines.
-Every writer writes the points in the format they were read from, keeping everything else of
-the original file (other columns, atoms, faces, comments), and writes atomically: a temporary
-file in the same folder replaces the destination only when complete.
+Formats: plain text/CSV, ``.npy``, XYZ (extended XYZ too), PDB, PLY and OBJ. PDB is parsed
+with gemmi and PLY with plyfile (the optional extra ``shapematch[io]``); text, XYZ and OBJ are
+whitespace-separated numbers and are tokenised here.
 
-Errors are :class:`PointFileError` (a ``ValueError``) whose message starts with
-``file:line:`` where a line is to blame.
+A file is written back by :meth:`PointFile.render`: the original bytes with the coordinate
+fields replaced and nothing else changed, so other columns, atoms, records, faces, colours,
+comments and line endings survive. Fixed-column PDB keeps its columns (``%8.3f``); free-form
+text is written with enough digits to round-trip the dtype (17 significant for float64, 9
+for float32), or the original's digits where those are more. Integer coordinates (``.npy``,
+PLY) are written as floating point, never wrapped: only the dtype or property type in the
+header changes, and :meth:`render` says so.
+
+Errors are :class:`PointFileError` (a ``ValueError``), one line, starting with ``file:line:``
+where a line is to blame.
 """
 
 from __future__ import annotations
 
+import io
 import os
-import tempfile
+import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["FORMATS", "PointFile", "PointFileError", "atomic_write", "read_points", "write_points"]
+__all__ = ["FORMATS", "SELECTIONS", "PointFile", "PointFileError", "read_points"]
 
 #: Format names and the file extensions that select them.
 FORMATS = {
@@ -32,22 +40,47 @@ FORMATS = {
     "obj": (".obj",),
 }
 
+#: Atom selections: every atom, or (PDB) alpha carbons.
+SELECTIONS = ("all", "ca")
+
+Transform = Callable[[np.ndarray], np.ndarray]
+
+_BOM = b"\xef\xbb\xbf"
+_FLOAT_DIGITS = {2: 5, 4: 9, 8: 17}  # significant digits that round-trip each float size
+
 
 class PointFileError(ValueError):
     """A point file could not be read or written; the message names the file (and line)."""
 
 
+def _one_line(msg: object) -> str:
+    """Library messages (gemmi's among them) can span lines; the CLI prints one."""
+    return " ".join(str(msg).split())
+
+
 @dataclass(frozen=True)
 class PointFile:
-    """Points read from a file, with what is needed to write them back in its format.
+    """Points read from a file, with what is needed to write the file back transformed.
 
-    ``points`` is ``(n, d)``, or ``(frames, n, d)`` when all frames were asked for.
+    ``points`` is ``(n, d)``, or ``(frames, n, d)`` when all frames were asked for; ``atoms``
+    holds the indices of the selected atoms among the file's atoms (all of them unless a
+    selection was asked for), ``frames`` the number of frames in the file.
     """
 
     path: Path
     fmt: str
     points: np.ndarray
     context: Any = field(default=None, repr=False)
+    frames: int = 1
+
+    def select(self, selection: str | None) -> np.ndarray:
+        """Indices into ``points`` (axis -2) of ``selection`` ("all", "ca")."""
+        return _selection(self, selection)
+
+    def render(self, transform: Transform) -> tuple[bytes, str | None]:
+        """The file's bytes with ``transform`` applied to every coordinate of every atom
+        and frame, and a note when the coordinates' type had to change (else None)."""
+        return self.context.render(self.path, transform)
 
 
 def detect_format(path: str | os.PathLike[str]) -> str:
@@ -56,6 +89,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     for name, exts in FORMATS.items():
         if ext in exts:
             return name
+    if ext == ".zarr":
+        raise PointFileError(f"{path}: a Zarr store is read with --dask")
     known = ", ".join(e for exts in FORMATS.values() for e in exts)
     raise PointFileError(f"{path}: unknown format '{ext or '(no extension)'}'; known: {known}")
 
@@ -84,71 +119,133 @@ def read_points(
     fmt : str, optional
         One of :data:`FORMATS`; by default from the extension.
     frame : int
-        Which frame (model) of a multi-frame XYZ or PDB file.
+        Which frame (model) of a multi-frame file; out of range is an error.
     all_frames : bool
         Return every frame, ``(frames, n, d)``.
-    select : {"ca"}, optional
-        PDB only: alpha carbons (atoms named CA) instead of all ATOM/HETATM records.
+    select : {"all", "ca"}, optional
+        PDB only for "ca": alpha carbons (CA atoms that are carbon, ATOM or HETATM).
     """
     p = Path(path)
     fmt = fmt or detect_format(p)
-    if select is not None and (fmt != "pdb" or select.lower() != "ca"):
-        raise PointFileError(f"{p}: --select {select} applies to PDB files only ('ca')")
     try:
         reader = _READERS[fmt]
     except KeyError:
         raise PointFileError(f"{p}: unknown format '{fmt}'") from None
     try:
-        points, context = reader(p, frame, all_frames, select)
+        if p.is_dir():
+            raise IsADirectoryError
+        stack, context = reader(p)
     except FileNotFoundError:
         raise PointFileError(f"{p}: no such file") from None
     except IsADirectoryError:
         raise PointFileError(f"{p}: is a directory") from None
     except UnicodeDecodeError:
-        raise PointFileError(f"{p}: not a text file") from None
+        raise PointFileError(f"{p}: not a UTF-8 text file") from None
     except OSError as e:
         raise PointFileError(f"{p}: {e.strerror or e}") from None
-    points = np.asarray(points, dtype=np.float64)
-    if points.shape[-2] == 0:
+    stack = np.asarray(stack, dtype=np.float64)
+    frames = len(stack)
+    if stack.shape[-2] == 0:
         raise PointFileError(f"{p}: no points")
-    bad = np.argwhere(~np.isfinite(points))
+    if not all_frames and not 0 <= frame < frames:
+        raise PointFileError(
+            f"{p}: frame {frame} out of range: the file has {frames} frame"
+            + ("s" if frames != 1 else "")
+        )
+    bad = np.argwhere(~np.isfinite(stack if all_frames else stack[frame]))
     if len(bad):
-        where = context.line_of(tuple(bad[0])) if hasattr(context, "line_of") else None
-        loc = f"{p}:{where}" if where else f"{p}"
-        raise PointFileError(f"{loc}: coordinate is NaN or infinite")
-    return PointFile(p, fmt, points, context)
+        f, atom = (bad[0][0], bad[0][1]) if all_frames else (frame, bad[0][0])
+        where = context.line_of(int(f), int(atom))
+        raise PointFileError(f"{p}:{where}: coordinate is NaN or infinite")
+    pf = PointFile(p, fmt, stack if all_frames else stack[frame], context, frames)
+    if select not in (None, "all"):
+        idx = pf.select(select)
+        pf = PointFile(p, fmt, pf.points[..., idx, :], context, frames)
+    return pf
 
 
-@dataclass(frozen=True)
-class _TextContext:
+def _selection(pf: PointFile, selection: str | None) -> np.ndarray:
+    n = pf.points.shape[-2]
+    if selection in (None, "all"):
+        return np.arange(n)
+    if selection != "ca" or pf.fmt != "pdb":
+        raise PointFileError(f"{pf.path}: selection '{selection}' applies to PDB files only")
+    idx = np.flatnonzero(pf.context.is_ca)
+    if not len(idx):
+        raise PointFileError(f"{pf.path}: no atoms in selection '{selection}'")
+    return idx
+
+
+# --- free-form text: tokens located by their spans, replaced in place -------------------
+
+_TOKEN = re.compile(r"[^\s,;]+")
+
+
+def _decode(p: Path) -> tuple[bytes, str]:
+    """The BOM (kept on writing, never read as data) and the text."""
+    raw = p.read_bytes()
+    bom = _BOM if raw.startswith(_BOM) else b""
+    return bom, raw[len(bom) :].decode("utf-8")
+
+
+def _sig_digits(token: str) -> int:
+    mantissa = re.split("[eE]", token)[0].lstrip("+-")
+    return len(mantissa.replace(".", "").lstrip("0"))
+
+
+@dataclass
+class _Spans:
+    """Coordinate fields of a text file: (line, start, end) of every coordinate, in file
+    order (frame, atom, axis), so that writing is a substitution of those spans only."""
+
+    bom: bytes
     lines: list[str]
-    rows: list[int]  # line index of each point
-    sep: str
-    ncols: int
+    spans: list[tuple[int, int, int]]
+    dims: int
+    frame_count: int = 1
+    digits: int = 17
+    header: dict[int, tuple[str, str]] = field(default_factory=dict)  # line: (old, new)
+    note: str | None = None
 
-    def line_of(self, index: tuple[int, ...]) -> int:
-        return self.rows[index[0]] + 1
+    def line_of(self, frame: int, atom: int) -> int:
+        n = len(self.spans) // self.dims // max(self.frame_count, 1)
+        return self.spans[(frame * n + atom) * self.dims][0] + 1
+
+    def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
+        lines = list(self.lines)
+        for i, (old, new) in self.header.items():
+            lines[i] = lines[i].replace(old, new, 1)
+        originals = [lines[i][a:b] for i, a, b in self.spans]
+        values = np.array([float(t) for t in originals]).reshape(-1, self.dims)
+        moved = np.asarray(transform(values), dtype=np.float64).reshape(-1)
+        # Right to left within a line, so that earlier spans keep their offsets.
+        order = sorted(range(len(self.spans)), key=lambda k: (self.spans[k][0], -self.spans[k][1]))
+        for k in order:
+            i, a, b = self.spans[k]
+            digits = max(self.digits, _sig_digits(originals[k]))
+            lines[i] = lines[i][:a] + f"{moved[k]:.{digits}g}" + lines[i][b:]
+        return self.bom + "\n".join(lines).encode("utf-8"), self.note
 
 
-def _read_text(p: Path, frame: int, all_frames: bool, select: str | None):
-    lines = p.read_text().splitlines()
-    rows: list[int] = []
-    values: list[list[float]] = []
-    sep = ","
+def _read_text(p: Path):
+    bom, text = _decode(p)
+    lines = text.split("\n")
+    spans: list[tuple[int, int, int]] = []
+    values: list[float] = []
     ncols = 0
     for i, raw in enumerate(lines):
-        line = raw.split("#", 1)[0].strip()
-        if not line:
+        data = raw.split("#", 1)[0]
+        tokens = list(_TOKEN.finditer(data))
+        if not tokens:
             continue
-        if not rows:
-            sep = "," if "," in line else " "
-        fields = line.replace(",", " ").split()
         try:
-            nums = [float(f) for f in fields]
+            nums = [float(t.group()) for t in tokens]
         except ValueError:
-            if not values and not rows:
+            if not spans:
                 continue  # a header line
-            raise PointFileError(f"{p}:{i + 1}: cannot parse '{raw.strip()}' as numbers") from None
+            raise PointFileError(
+                f"{p}:{i + 1}: cannot parse '{_one_line(raw)}' as numbers"
+            ) from None
         if not ncols:
             ncols = len(nums)
             if ncols not in (2, 3):
@@ -159,154 +256,349 @@ def _read_text(p: Path, frame: int, all_frames: bool, select: str | None):
             raise PointFileError(
                 f"{p}:{i + 1}: expected {ncols} coordinates like the first line, got {len(nums)}"
             )
-        rows.append(i)
-        values.append(nums)
-    pts = np.array(values, dtype=np.float64).reshape(-1, ncols or 2)
-    if all_frames:
-        pts = pts[None]
-    return pts, _TextContext(lines, rows, sep, ncols)
+        spans += [(i, t.start(), t.end()) for t in tokens]
+        values += nums
+    pts = np.array(values, dtype=np.float64).reshape(1, -1, ncols or 2)
+    return pts, _Spans(bom, lines, spans, ncols or 2)
 
 
-def _read_npy(p: Path, frame: int, all_frames: bool, select: str | None):
-    try:
-        a = np.load(p, allow_pickle=False)
-    except ValueError as e:
-        raise PointFileError(f"{p}: not a readable .npy array ({e})") from None
-    if a.dtype.kind not in "fiu":
-        raise PointFileError(f"{p}: expected a real array, got dtype {a.dtype}")
-    if a.ndim == 2 and a.shape[-1] in (2, 3):
-        return (a[None] if all_frames else a), a.dtype
-    if a.ndim == 3 and a.shape[-1] in (2, 3):
-        if all_frames:
-            return a, a.dtype
-        if not 0 <= frame < len(a):
-            raise PointFileError(f"{p}: frame {frame} out of range (0..{len(a) - 1})")
-        return a[frame], a.dtype
-    raise PointFileError(f"{p}: expected shape (n, 2|3) or (frames, n, 2|3), got {a.shape}")
+def _xyz_pos_column(comment: str) -> int:
+    """The first column of the positions: after the columns that extended XYZ's
+    Properties= lists before ``pos``; 1 (after the element) in plain XYZ."""
+    m = re.search(r"Properties=([^\s\"']+)", comment, re.IGNORECASE)
+    if not m:
+        return 1
+    parts = m.group(1).split(":")
+    col = 0
+    for name, count in zip(parts[0::3], parts[2::3]):
+        if name.lower() == "pos":
+            return col
+        col += int(count) if count.isdigit() else 1
+    return 1
 
 
-@dataclass(frozen=True)
-class _XyzContext:
-    lines: list[str]
-    frames: list[tuple[int, int]]  # (first atom line, atom count) of each frame
-    chosen: list[int]
-
-    def line_of(self, index: tuple[int, ...]) -> int:
-        f = self.chosen[index[0]] if len(index) == 3 else self.chosen[0]
-        return self.frames[f][0] + index[-2] + 1
-
-
-def _read_xyz(p: Path, frame: int, all_frames: bool, select: str | None):
-    lines = p.read_text().splitlines()
-    frames: list[tuple[int, int]] = []
-    coords: list[np.ndarray] = []
+def _read_xyz(p: Path):
+    bom, text = _decode(p)
+    lines = text.split("\n")
+    spans: list[tuple[int, int, int]] = []
+    counts: list[int] = []
     i = 0
     while i < len(lines):
         if not lines[i].strip():
             i += 1
             continue
-        try:
-            count = int(lines[i].split()[0])
-        except ValueError:
-            raise PointFileError(f"{p}:{i + 1}: expected an atom count line") from None
+        head = lines[i].split()[0]
+        if not head.isdigit():
+            raise PointFileError(
+                f"{p}:{i + 1}: expected an atom count (a non-negative integer), got '{head}'"
+            )
+        count = int(head)
         first = i + 2
         if first + count > len(lines):
             raise PointFileError(f"{p}:{i + 1}: frame announces {count} atoms, file ends early")
-        block = np.empty((count, 3))
-        for k in range(count):
-            fields = lines[first + k].split()
+        col = _xyz_pos_column(lines[i + 1])
+        for k in range(first, first + count):
+            tokens = list(_TOKEN.finditer(lines[k]))[col : col + 3]
             try:
-                block[k] = [float(v) for v in fields[1:4]]
-                if len(fields) < 4:
+                if len(tokens) < 3:
                     raise ValueError
+                for t in tokens:
+                    float(t.group())
             except ValueError:
                 raise PointFileError(
-                    f"{p}:{first + k + 1}: expected 'element x y z', got '{lines[first + k]}'"
+                    f"{p}:{k + 1}: expected 'element x y z', got '{_one_line(lines[k])}'"
                 ) from None
-        frames.append((first, count))
-        coords.append(block)
+            spans += [(k, t.start(), t.end()) for t in tokens]
+        counts.append(count)
         i = first + count
-    if not frames:
+    if not counts:
         raise PointFileError(f"{p}: no frames")
-    if all_frames:
-        sizes = {c for _, c in frames}
-        if len(sizes) != 1:
-            raise PointFileError(f"{p}: frames have different atom counts {sorted(sizes)}")
-        return np.stack(coords), _XyzContext(lines, frames, list(range(len(frames))))
-    if not 0 <= frame < len(frames):
-        raise PointFileError(f"{p}: frame {frame} out of range (0..{len(frames) - 1})")
-    return coords[frame], _XyzContext(lines, frames, [frame])
+    if len(set(counts)) != 1:
+        raise PointFileError(f"{p}: frames have different atom counts {sorted(set(counts))}")
+    values = [float(lines[k][a:b]) for k, a, b in spans]
+    ctx = _Spans(bom, lines, spans, 3, frame_count=len(counts))
+    return np.array(values).reshape(len(counts), counts[0], 3), ctx
 
 
-def _read_pdb(p: Path, frame: int, all_frames: bool, select: str | None):
+def _read_obj(p: Path):
+    bom, text = _decode(p)
+    lines = text.split("\n")
+    spans: list[tuple[int, int, int]] = []
+    for i, line in enumerate(lines):
+        tokens = list(_TOKEN.finditer(line.split("#", 1)[0]))
+        if not tokens or tokens[0].group() != "v":
+            continue
+        xyz = tokens[1:4]
+        try:
+            if len(xyz) < 3:
+                raise ValueError
+            for t in xyz:
+                float(t.group())
+        except ValueError:
+            raise PointFileError(
+                f"{p}:{i + 1}: expected 'v x y z', got '{_one_line(line)}'"
+            ) from None
+        spans += [(i, t.start(), t.end()) for t in xyz]
+    values = [float(lines[k][a:b]) for k, a, b in spans]
+    return np.array(values).reshape(1, -1, 3), _Spans(bom, lines, spans, 3)
+
+
+# --- .npy: the original header and order, the transformed data -------------------------
+
+
+@dataclass(frozen=True)
+class _NpyContext:
+    header: bytes  # magic and header of the original, kept when the dtype stays
+    dtype: np.dtype
+    shape: tuple[int, ...]
+    fortran: bool
+
+    def line_of(self, frame: int, atom: int) -> str:
+        return f"[{frame}, {atom}]" if len(self.shape) == 3 else f"[{atom}]"
+
+    def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
+        a = np.load(path, allow_pickle=False)
+        d = a.shape[-1]
+        moved = np.asarray(transform(a.reshape(-1, d).astype(np.float64))).reshape(a.shape)
+        if self.dtype.kind == "f":
+            order = "F" if self.fortran else "C"
+            return self.header + moved.astype(self.dtype).tobytes(order=order), None
+        buf = io.BytesIO()
+        np.save(buf, moved.astype(np.float64))
+        note = f"{path} holds {self.dtype} coordinates: written as float64"
+        return buf.getvalue(), note
+
+
+def _read_npy(p: Path):
+    with open(p, "rb") as fh:
+        magic = fh.read(6)
+        fh.seek(0)
+        if magic[:4] == b"PK\x03\x04":
+            raise PointFileError(f"{p}: an .npz archive, not a .npy array")
+        try:
+            version = np.lib.format.read_magic(fh)
+            read_header = (
+                np.lib.format.read_array_header_1_0
+                if version == (1, 0)
+                else np.lib.format.read_array_header_2_0
+            )
+            _, fortran, dtype = read_header(fh)
+            size = fh.tell()
+            fh.seek(0)
+            header = fh.read(size)
+        except ValueError as e:
+            raise PointFileError(f"{p}: not a .npy array ({_one_line(e)})") from None
+    if dtype.kind not in "fiu":
+        raise PointFileError(f"{p}: expected real coordinates, got dtype {dtype}")
+    try:
+        a = np.load(p, allow_pickle=False)
+    except ValueError as e:
+        raise PointFileError(f"{p}: not a readable .npy array ({_one_line(e)})") from None
+    if a.ndim not in (2, 3) or a.shape[-1] not in (2, 3):
+        raise PointFileError(f"{p}: expected shape (n, 2|3) or (frames, n, 2|3), got {a.shape}")
+    ctx = _NpyContext(header, dtype, a.shape, fortran)
+    return (a[None] if a.ndim == 2 else a), ctx
+
+
+# --- PDB: gemmi decides the atoms; the writer replaces columns 31-54 of every record -----
+
+
+def _pdb_records(lines: list[str]) -> list[int]:
+    return [i for i, line in enumerate(lines) if line[:6] in ("ATOM  ", "HETATM")]
+
+
+@dataclass(frozen=True)
+class _PdbContext:
+    is_ca: np.ndarray  # per atom of a model
+
+    def line_of(self, frame: int, atom: int) -> str:
+        return f"model {frame + 1}, atom {atom + 1}"  # the record scan names lines first
+
+    def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
+        raw = path.read_bytes()
+        bom = _BOM if raw.startswith(_BOM) else b""
+        lines = raw[len(bom) :].decode("utf-8", errors="surrogateescape").split("\n")
+        records = _pdb_records(lines)
+        xyz = np.array([[float(lines[i][c : c + 8]) for c in (30, 38, 46)] for i in records])
+        moved = np.asarray(transform(xyz.reshape(-1, 3)), dtype=np.float64)
+        for i, x in zip(records, moved):
+            field = "".join(f"{v:8.3f}" for v in x)
+            if len(field) != 24:
+                line = lines[i]
+                atom = (
+                    f"{line[12:16].strip()} {line[17:20].strip()} {line[21]}{line[22:27].strip()}"
+                )
+                raise PointFileError(
+                    f"{path}:{i + 1}: atom {atom}: moved coordinates {x.round(3).tolist()} "
+                    "do not fit PDB columns 31-54"
+                )
+            lines[i] = lines[i][:30] + field + lines[i][54:]
+        return bom + "\n".join(lines).encode("utf-8", errors="surrogateescape"), None
+
+
+def _read_pdb(p: Path):
     gemmi = _need("gemmi", "pdb")
     if not p.exists():
         raise FileNotFoundError(p)
     try:
         st = gemmi.read_structure(str(p))
     except (RuntimeError, ValueError) as e:
-        raise PointFileError(f"{p}: not a readable PDB file ({e})") from None
-    models = list(range(len(st)))
-    if not models:
-        raise PointFileError(f"{p}: no models")
+        raise PointFileError(f"{p}: not a readable PDB file ({_one_line(e)})") from None
+    if len(st) == 0:
+        raise PointFileError(f"{p}: no atoms")
+    # The writer reads every record's columns 31-54: a bad one is named by its line here.
+    lines = p.read_bytes().decode("utf-8", errors="surrogateescape").split("\n")
+    for i in _pdb_records(lines):
+        try:
+            xyz = [float(lines[i][c : c + 8]) for c in (30, 38, 46)]
+        except ValueError:
+            raise PointFileError(
+                f"{p}:{i + 1}: coordinates in columns 31-54 do not parse"
+            ) from None
+        if not np.all(np.isfinite(xyz)):
+            raise PointFileError(f"{p}:{i + 1}: coordinate is NaN or infinite")
+    per_model, ca_flags = [], []
+    for model in st:
+        # One atom per (chain, residue, name): the alternate location of highest occupancy,
+        # the first of them on a tie.
+        chosen: dict[tuple, Any] = {}
+        for ch in model:
+            for res in ch:
+                for a in res:
+                    key = (ch.name, res.seqid.num, res.seqid.icode, a.name)
+                    best = chosen.get(key)
+                    if best is None or a.occ > best[1].occ:
+                        chosen[key] = (res, a)
+        atoms = list(chosen.values())
+        per_model.append(np.array([[a.pos.x, a.pos.y, a.pos.z] for _, a in atoms]).reshape(-1, 3))
+        # Alpha carbons are CA atoms that are carbon: modified residues (HETATM) count,
+        # calcium ions (also named CA) do not.
+        ca_flags.append(np.array([a.name == "CA" and a.element.name == "C" for _, a in atoms]))
+    if len({len(x) for x in per_model}) != 1:
+        raise PointFileError(f"{p}: models have different atom counts")
+    return np.stack(per_model), _PdbContext(ca_flags[0])
 
-    def atoms(model):
-        return [
-            a
-            for ch in model
-            for res in ch
-            for a in res
-            if select is None or (a.name == "CA" and not res.het_flag == "H")
-        ]
 
-    if all_frames:
-        per = [np.array([[a.pos.x, a.pos.y, a.pos.z] for a in atoms(st[m])]) for m in models]
-        if len({len(x) for x in per}) != 1:
-            raise PointFileError(f"{p}: models have different atom counts")
-        return np.stack(per).reshape(len(per), -1, 3), (st, select, models)
-    if not 0 <= frame < len(models):
-        raise PointFileError(f"{p}: model {frame} out of range (0..{len(models) - 1})")
-    pts = np.array([[a.pos.x, a.pos.y, a.pos.z] for a in atoms(st[frame])]).reshape(-1, 3)
-    return pts, (st, select, [frame])
+# --- PLY: plyfile reads; ASCII bodies are substituted token by token ---------------------
 
-
-def _read_ply(p: Path, frame: int, all_frames: bool, select: str | None):
-    plyfile = _need("plyfile", "ply")
-    try:
-        data = plyfile.PlyData.read(str(p))
-        v = data["vertex"]
-        pts = np.column_stack([v["x"], v["y"], v["z"]])
-    except FileNotFoundError:
-        raise
-    except Exception as e:  # plyfile raises several kinds on malformed input
-        raise PointFileError(f"{p}: not a readable PLY file with vertex x, y, z ({e})") from None
-    return (pts[None] if all_frames else pts), data
+_PLY_FLOAT = {"float": 4, "float32": 4, "double": 8, "float64": 8}
 
 
 @dataclass(frozen=True)
-class _ObjContext:
-    lines: list[str]
-    rows: list[int]
+class _PlyContext:
+    data: Any  # plyfile.PlyData
+    header_len: int
+    text: bool
 
-    def line_of(self, index: tuple[int, ...]) -> int:
-        return self.rows[index[-2]] + 1
+    def line_of(self, frame: int, atom: int) -> str:
+        return f"vertex {atom}"
+
+    def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
+        raw = path.read_bytes()
+        header, body = raw[: self.header_len], raw[self.header_len :]
+        vertex = self.data["vertex"]
+        types = {p.name: p.val_dtype for p in vertex.properties}
+        ints = [a for a in "xyz" if types[a].lstrip("<>=|") not in _PLY_FLOAT]
+        pts = np.column_stack([vertex[a] for a in "xyz"]).astype(np.float64)
+        moved = np.asarray(transform(pts), dtype=np.float64)
+        note = None
+        if ints:
+            note = f"{path} holds integer coordinates ({', '.join(ints)}): written as double"
+        if self.text:
+            return self._render_text(header, body, moved, ints, types), note
+        import plyfile
+
+        vdata = vertex.data
+        if ints:
+            dtype = [
+                (n, self.data.byte_order + "f8" if n in ints else vdata.dtype[n])
+                for n in vdata.dtype.names
+            ]
+            new = np.empty(len(vdata), dtype=dtype)
+            for n in vdata.dtype.names:
+                new[n] = vdata[n]
+            vdata = new
+        else:
+            vdata = vdata.copy()
+        for k, a in enumerate("xyz"):
+            vdata[a] = moved[:, k]
+        out = plyfile.PlyData(
+            [_ply_element(plyfile, e, vdata) if e.name == "vertex" else e for e in self.data],
+            text=False,
+            byte_order=self.data.byte_order,
+            comments=self.data.comments,
+            obj_info=self.data.obj_info,
+        )
+        buf = io.BytesIO()
+        out.write(buf)
+        written = buf.getvalue()
+        if ints:
+            return written, note
+        # Only the body was rewritten; the original header stays byte for byte.
+        return header + written[_ply_header_length(written) :], None
+
+    def _render_text(self, header: bytes, body: bytes, moved, ints, types) -> bytes:
+        head = header.decode("ascii")
+        if ints:
+            out_lines, in_vertex = [], False
+            for line in head.split("\n"):
+                words = line.split()
+                if words[:1] == ["element"]:
+                    in_vertex = words[1:2] == ["vertex"]
+                if in_vertex and words[:1] == ["property"] and words[-1:] and words[-1] in ints:
+                    line = line.replace(words[1], "double", 1)
+                out_lines.append(line)
+            head = "\n".join(out_lines)
+        text = body.decode("ascii")
+        pieces, pos = [], 0
+        tokens = _TOKEN.finditer(text)
+        for element in self.data.elements:
+            for row in range(element.count):
+                for prop in element.properties:
+                    t = next(tokens)
+                    counted = [t]
+                    if hasattr(prop, "len_dtype"):  # a list: its length, then its items
+                        counted += [next(tokens) for _ in range(int(t.group()))]
+                    if element.name == "vertex" and prop.name in "xyz" and len(prop.name) == 1:
+                        k = "xyz".index(prop.name)
+                        size = _PLY_FLOAT.get(types[prop.name].lstrip("<>=|"), 8)
+                        digits = max(_FLOAT_DIGITS[size], _sig_digits(t.group()))
+                        pieces += [text[pos : t.start()], f"{moved[row, k]:.{digits}g}"]
+                        pos = t.end()
+        pieces.append(text[pos:])
+        return head.encode("ascii") + "".join(pieces).encode("ascii")
 
 
-def _read_obj(p: Path, frame: int, all_frames: bool, select: str | None):
-    lines = p.read_text().splitlines()
-    rows, values = [], []
-    for i, line in enumerate(lines):
-        fields = line.split()
-        if fields[:1] == ["v"]:
-            try:
-                values.append([float(x) for x in fields[1:4]])
-                if len(fields) < 4:
-                    raise ValueError
-            except ValueError:
-                raise PointFileError(f"{p}:{i + 1}: expected 'v x y z', got '{line}'") from None
-            rows.append(i)
-    pts = np.array(values, dtype=np.float64).reshape(-1, 3)
-    return (pts[None] if all_frames else pts), _ObjContext(lines, rows)
+def _ply_element(plyfile, element, data):
+    props = {p.name: p for p in element.properties}
+    len_types = {n: p.len_dtype for n, p in props.items() if hasattr(p, "len_dtype")}
+    val_types = {n: p.val_dtype for n, p in props.items() if hasattr(p, "len_dtype")}
+    return plyfile.PlyElement.describe(
+        data, element.name, len_types=len_types, val_types=val_types, comments=element.comments
+    )
+
+
+def _ply_header_length(raw: bytes) -> int:
+    end = raw.find(b"end_header")
+    if end < 0:
+        raise PointFileError("no end_header")
+    newline = raw.find(b"\n", end)
+    return (newline + 1) if newline >= 0 else len(raw)
+
+
+def _read_ply(p: Path):
+    plyfile = _need("plyfile", "ply")
+    raw = p.read_bytes()
+    try:
+        data = plyfile.PlyData.read(io.BytesIO(raw))
+        v = data["vertex"]
+        pts = np.column_stack([v["x"], v["y"], v["z"]])
+        header_len = _ply_header_length(raw)
+    except Exception as e:  # plyfile raises several kinds on malformed input
+        raise PointFileError(
+            f"{p}: not a readable PLY file with vertex x, y, z ({_one_line(e)})"
+        ) from None
+    return pts[None], _PlyContext(data, header_len, data.text)
 
 
 _READERS = {
@@ -317,84 +609,3 @@ _READERS = {
     "ply": _read_ply,
     "obj": _read_obj,
 }
-
-
-def _fmt(x: float) -> str:
-    return f"{x:.10g}"
-
-
-def write_points(path: str | os.PathLike[str], points: np.ndarray, like: PointFile) -> None:
-    """Write ``points`` (shaped like ``like.points``) to ``path`` in ``like``'s format,
-    atomically."""
-    p = Path(path)
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.shape != like.points.shape:
-        raise PointFileError(f"{p}: points of shape {pts.shape} do not fit {like.points.shape}")
-    if like.fmt == "npy":
-        atomic_write(p, lambda f: np.save(f, pts.astype(like.context)), binary=True)
-    elif like.fmt == "text":
-        ctx: _TextContext = like.context
-        lines = list(ctx.lines)
-        sep = ", " if ctx.sep == "," else " "
-        for row, x in zip(ctx.rows, pts):
-            lines[row] = sep.join(_fmt(v) for v in x)
-        atomic_write(p, lambda f: f.write("\n".join(lines) + "\n"))
-    elif like.fmt == "xyz":
-        xc: _XyzContext = like.context
-        lines = list(xc.lines)
-        frames = pts if pts.ndim == 3 else pts[None]
-        for f, block in zip(xc.chosen, frames):
-            first, _ = xc.frames[f]
-            for k, x in enumerate(block):
-                element = lines[first + k].split()[0]
-                lines[first + k] = f"{element} " + " ".join(_fmt(v) for v in x)
-        atomic_write(p, lambda f: f.write("\n".join(lines) + "\n"))
-    elif like.fmt == "obj":
-        oc: _ObjContext = like.context
-        lines = list(oc.lines)
-        for row, x in zip(oc.rows, pts.reshape(-1, 3)):
-            lines[row] = "v " + " ".join(_fmt(v) for v in x)
-        atomic_write(p, lambda f: f.write("\n".join(lines) + "\n"))
-    elif like.fmt == "pdb":
-        st, select, models = like.context
-        st = st.clone()
-        frames = pts if pts.ndim == 3 else pts[None]
-        gemmi = _need("gemmi", "pdb")
-        for m, block in zip(models, frames):
-            chosen = [
-                a
-                for ch in st[m]
-                for res in ch
-                for a in res
-                if select is None or (a.name == "CA" and not res.het_flag == "H")
-            ]
-            for a, x in zip(chosen, block):
-                a.pos = gemmi.Position(*x)
-        atomic_write(p, lambda f: f.write(st.make_pdb_string()))
-    elif like.fmt == "ply":
-        data = like.context
-        data["vertex"]["x"] = pts.reshape(-1, 3)[:, 0]
-        data["vertex"]["y"] = pts.reshape(-1, 3)[:, 1]
-        data["vertex"]["z"] = pts.reshape(-1, 3)[:, 2]
-        atomic_write(p, lambda f: data.write(f), binary=True)
-    else:  # pragma: no cover - _READERS and this list are the same set
-        raise PointFileError(f"{p}: cannot write format '{like.fmt}'")
-
-
-def atomic_write(path: Path, write, binary: bool = False) -> None:
-    """Write through a temporary file in the destination's folder, then rename over it."""
-    folder = path.parent if str(path.parent) else Path(".")
-    try:
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as e:
-        raise PointFileError(f"{path}: cannot write ({e.strerror or e})") from None
-    try:
-        with os.fdopen(fd, "wb" if binary else "w") as f:
-            write(f)
-        os.replace(tmp, path)
-    except OSError as e:
-        os.unlink(tmp)
-        raise PointFileError(f"{path}: cannot write ({e.strerror or e})") from None
-    except BaseException:
-        os.unlink(tmp)
-        raise

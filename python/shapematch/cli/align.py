@@ -1,0 +1,157 @@
+"""``shapematch align``: one source onto one target."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import click
+import numpy as np
+
+import shapematch as sm
+from shapematch.cli._common import (
+    Failure,
+    console,
+    fit_select_option,
+    note,
+    read,
+    read_weights,
+    select_option,
+    selections,
+)
+from shapematch.cli._output import STDOUT, Outputs
+from shapematch.io import PointFileError
+
+
+def angle_degrees(r: np.ndarray) -> float:
+    return math.degrees(math.atan2(float(r[1, 0]), float(r[0, 0])))
+
+
+def figure_writer(*args, **kw):
+    """A writer for ``Outputs.put_file`` drawing ``plot_alignment(*args)``."""
+
+    def write(path: str) -> None:
+        try:
+            from shapematch.plot import plot_alignment
+        except ImportError as e:
+            raise Failure(str(e)) from None
+        plot_alignment(*args[:3], [path], **kw)
+
+    return write
+
+
+@click.command()
+@click.argument("source", type=click.Path(dir_okay=False))
+@click.argument("target", type=click.Path(dir_okay=False))
+@click.option("--scale", is_flag=True, help="Also fit a uniform scale (Umeyama).")
+@click.option("--reflection", is_flag=True, help="Allow an improper rotation (a mirror).")
+@click.option("--weights", type=click.Path(dir_okay=False), help="One weight per fit atom (text).")
+@click.option(
+    "-o",
+    "--output",
+    help="Write SOURCE here with the transform applied to every atom ('-': stdout).",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
+@click.option("--plot", help="Write a before/after figure (PNG, SVG, PDF).")
+@click.option(
+    "--frame",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Frame (model) of SOURCE and TARGET in multi-frame files.",
+)
+@click.option("--source-frame", type=int, help="Frame of SOURCE (default: --frame).")
+@click.option("--target-frame", type=int, help="Frame of TARGET (default: --frame).")
+@select_option
+@fit_select_option
+@click.option("--force", is_flag=True, help="Allow an output to overwrite an input.")
+def align(
+    source,
+    target,
+    scale,
+    reflection,
+    weights,
+    output,
+    as_json,
+    plot,
+    frame,
+    source_frame,
+    target_frame,
+    select,
+    fit_select,
+    force,
+) -> None:
+    """Find the rotation, translation (and scale) moving SOURCE onto TARGET.
+
+    Points correspond by order. --fit-select chooses the atoms that decide the fit,
+    --select those the RMSD is reported on; -o writes SOURCE with the transform applied to
+    every atom and nothing but coordinates changed. Formats: text/CSV (x y [z] per line),
+    .npy, .xyz, .pdb, .ply, .obj.
+    """
+    if as_json and output == STDOUT:
+        raise Failure("--json and -o - both write to standard output")
+    inputs = [source, target] + ([weights] if weights else [])
+    outputs = Outputs(inputs, force)
+    out_key = outputs.plan(output, "-o") if output is not None else None
+    plot_key = outputs.plan(plot, "--plot") if plot is not None else None
+    src = read(source, frame=frame if source_frame is None else source_frame)
+    tgt = read(target, frame=frame if target_frame is None else target_frame)
+    s_sel = selections(src, select, fit_select)
+    t_sel = selections(tgt, select, fit_select)
+    for what, a, b in (("fit", s_sel.fit, t_sel.fit), ("RMSD", s_sel.report, t_sel.report)):
+        if len(a) != len(b) or src.points.shape[1] != tgt.points.shape[1]:
+            raise Failure(
+                f"{source} has {len(a)} {what} atoms of dimension {src.points.shape[1]}, "
+                f"{target} has {len(b)} of dimension {tgt.points.shape[1]}"
+            )
+    w = read_weights(weights, len(s_sel.fit)) if weights else None
+    s_fit, t_fit = src.points[s_sel.fit], tgt.points[t_sel.fit]
+    s_rep, t_rep = src.points[s_sel.report], tgt.points[t_sel.report]
+    try:
+        fit = sm.align(s_fit, t_fit, weights=w, scale=scale, reflection=reflection)
+    except ValueError as e:
+        raise Failure(str(e)) from None
+    # The fit's weights weigh the reported RMSD only where it is over the same atoms.
+    w_rep = w if np.array_equal(s_sel.fit, s_sel.report) else None
+    aligned = fit.apply(s_rep)
+    before = float(sm.rmsd(s_rep, t_rep, weights=w_rep, superpose=False))
+    after = float(sm.rmsd(aligned, t_rep, weights=w_rep, superpose=False))
+    if out_key is not None:
+        try:
+            data, dtype_note = src.render(fit.apply)
+        except PointFileError as e:
+            raise Failure(str(e)) from None
+        if dtype_note:
+            note(f"note: {dtype_note}")
+        outputs.put(out_key, data)
+    if plot_key is not None:
+        names = (Path(source).name, Path(target).name)
+        title = f"RMSD {before:.4g} → {after:.4g}"
+        outputs.put_file(plot_key, figure_writer(s_rep, t_rep, aligned, names=names, title=title))
+    outputs.commit()
+    note(f"fit on {len(s_fit)} atoms, RMSD on {len(s_rep)} atoms")
+    report = {
+        "rotation": fit.rotation.tolist(),
+        "translation": fit.translation.tolist(),
+        "scale": float(fit.scale),
+        "rmsd_before": before,
+        "rmsd_after": after,
+        "rank": int(fit.rank),
+        "fit_atoms": len(s_fit),
+        "rmsd_atoms": len(s_rep),
+    }
+    if src.points.shape[1] == 2:
+        report["angle_degrees"] = angle_degrees(fit.rotation)
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+        return
+    con = console(stderr=output == STDOUT)
+    con.print(f"rotation:\n{np.array2string(fit.rotation, precision=6, suppress_small=True)}")
+    if "angle_degrees" in report:
+        con.print(f"angle: {report['angle_degrees']:.4f} degrees")
+    con.print(f"translation: {np.array2string(fit.translation, precision=6)}")
+    con.print(f"scale: {float(fit.scale):.6g}   rank: {int(fit.rank)}")
+    con.print(f"RMSD before: {before:.6g}   after: {after:.6g}")
+    if output is not None and output != STDOUT:
+        con.print(f"aligned source written to {output}")

@@ -1,0 +1,120 @@
+"""``shapematch simulate``: a bundled soft-body scene, as an animation and metrics."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import click
+
+from shapematch.cli._common import Failure, console
+from shapematch.cli._output import Outputs
+
+#: The bundled scenes of `simulate` (shapematch.scenes.SCENES, named here so that the
+#: command line does not import the simulator until a scene runs).
+SCENE_NAMES = ("lion-unicorn", "cubes", "plastic", "inverted")
+
+
+@click.command()
+@click.argument(
+    "scene",
+    required=False,
+    default="lion-unicorn",
+    type=click.Choice(list(SCENE_NAMES)),
+)
+@click.option("--steps", type=click.IntRange(min=1), help="Number of steps (default: the scene's).")
+@click.option(
+    "--out",
+    "out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Animation file, .gif or .mp4 (default: SCENE.gif); metrics go beside it as .csv.",
+)
+@click.option(
+    "--every",
+    type=click.IntRange(min=1),
+    default=5,
+    show_default=True,
+    help="Steps between frames of the animation.",
+)
+@click.option("--force", is_flag=True, help="Replace files that were not named (the .csv).")
+def simulate(scene: str, steps: int | None, out: Path | None, every: int, force: bool) -> None:
+    """Run a bundled soft-body scene and write an animation and per-step metrics.
+
+    Scenes: lion-unicorn (2D, default) the seed's shapes dropped onto the ground and each
+    other; cubes (3D) rigid, linear and quadratic bars under the same load; plastic (3D) a
+    plastic cube pressed and released; inverted (3D) a body mirrored and flattened,
+    recovering.
+    """
+    named = out is not None
+    out = out or Path(f"{scene}.gif")
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise Failure(f"{out}: animations are .gif or .mp4")
+    if not out.parent.is_dir():
+        raise Failure(f"{out}: folder {out.parent} does not exist")
+    csv_path = out.with_suffix(".csv")
+    # A file the user did not name is not replaced without being asked.
+    for path, implicit in ((out, not named), (csv_path, True)):
+        if implicit and not force and os.path.lexists(path):
+            raise Failure(f"{path} exists and would be replaced; use --force to allow it")
+    outputs = Outputs([], force)
+    out_key = outputs.plan(out, "--out")
+    csv_key = outputs.plan(csv_path, "--out (metrics)")
+    if out.suffix.lower() == ".mp4":
+        from matplotlib import animation
+
+        if not animation.writers.is_available("ffmpeg"):
+            raise Failure(f"{out}: writing .mp4 needs ffmpeg on the PATH; write a .gif instead")
+
+    from rich.progress import Progress
+
+    from shapematch.scenes import SCENES
+
+    sc = SCENES[scene]()
+    n = steps or sc.steps
+    w = sc.world
+    frames = [w.positions]
+    header = ["step", "time", "kinetic", "potential", "energy", "max_speed"]
+    header += [f"p{a}" for a in "xyz"[: w.dim]] + ["Lx", "Ly", "Lz"]
+    rows = []
+    with Progress(console=console(stderr=True), transient=True) as progress:
+        task = progress.add_task(f"simulating {scene}", total=n)
+        for i in range(n):
+            if sc.action is not None:
+                sc.action(w, i)
+            w.step(sc.dt)
+            m = w.metrics(sc.dt)
+            rows.append(
+                [
+                    i + 1,
+                    (i + 1) * sc.dt,
+                    m["kinetic"],
+                    m["potential"],
+                    m["kinetic"] + m["potential"],
+                    m["max_speed"],
+                    *m["linear_momentum"],
+                    *m["angular_momentum"],
+                ]
+            )
+            if (i + 1) % every == 0:
+                frames.append(w.positions)
+            progress.advance(task)
+    lines = [",".join(header)] + [",".join(f"{v:.10g}" for v in r) for r in rows]
+    groups = [w.body_slice(b) for b in range(len(w.bodies))]
+    ground = 0.0 if scene in ("lion-unicorn", "plastic") else None
+
+    def animate(path: str) -> None:
+        try:
+            from shapematch.plot import write_animation
+        except ImportError as e:
+            raise Failure(str(e)) from None
+        write_animation(
+            frames, groups, path, colors=sc.colors, view=sc.view, title=scene, ground=ground
+        )
+
+    outputs.put_file(out_key, animate)
+    outputs.put(csv_key, ("\n".join(lines) + "\n").encode())
+    outputs.commit()
+    console().print(
+        f"{scene}: {n} steps of {sc.dt:.4g} s, {len(w)} particles; "
+        f"animation {out} ({len(frames)} frames), metrics {csv_path}"
+    )
