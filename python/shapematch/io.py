@@ -471,17 +471,16 @@ def _read_pdb(p: Path):
                         chosen[key] = (res, a)
         atoms = list(chosen.values())
         per_model.append(np.array([[a.pos.x, a.pos.y, a.pos.z] for _, a in atoms]).reshape(-1, 3))
-        # Alpha carbons are CA atoms that are carbon: modified residues (HETATM) count,
-        # calcium ions (also named CA) do not.
-        ca_flags.append(np.array([a.name == "CA" and a.element.name == "C" for _, a in atoms]))
+        # Alpha carbons are the CA atoms of any residue, modified ones written as HETATM
+        # too, but not calcium ions (residue CA). Not by element: CHARMM-style files
+        # left-align names, which makes gemmi read their alpha carbons as calcium.
+        ca_flags.append(np.array([a.name == "CA" and res.name != "CA" for res, a in atoms]))
     if len({len(x) for x in per_model}) != 1:
         raise PointFileError(f"{p}: models have different atom counts")
     return np.stack(per_model), _PdbContext(ca_flags[0])
 
 
 # --- PLY: plyfile reads; ASCII bodies are substituted token by token ---------------------
-
-_PLY_FLOAT = {"float": 4, "float32": 4, "double": 8, "float64": 8}
 
 
 @dataclass(frozen=True)
@@ -497,8 +496,8 @@ class _PlyContext:
         raw = path.read_bytes()
         header, body = raw[: self.header_len], raw[self.header_len :]
         vertex = self.data["vertex"]
-        types = {p.name: p.val_dtype for p in vertex.properties}
-        ints = [a for a in "xyz" if types[a].lstrip("<>=|") not in _PLY_FLOAT]
+        types = {p.name: np.dtype(p.val_dtype) for p in vertex.properties}
+        ints = [a for a in "xyz" if types[a].kind != "f"]
         pts = np.column_stack([vertex[a] for a in "xyz"]).astype(np.float64)
         moved = np.asarray(transform(pts), dtype=np.float64)
         note = None
@@ -561,7 +560,7 @@ class _PlyContext:
                         counted += [next(tokens) for _ in range(int(t.group()))]
                     if element.name == "vertex" and prop.name in "xyz" and len(prop.name) == 1:
                         k = "xyz".index(prop.name)
-                        size = _PLY_FLOAT.get(types[prop.name].lstrip("<>=|"), 8)
+                        size = types[prop.name].itemsize if prop.name not in ints else 8
                         digits = max(_FLOAT_DIGITS[size], _sig_digits(t.group()))
                         pieces += [text[pos : t.start()], f"{moved[row, k]:.{digits}g}"]
                         pos = t.end()
