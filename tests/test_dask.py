@@ -90,6 +90,40 @@ def test_errors():
         smd.rmsd(bad, np.zeros((4, 3))).compute()
 
 
+def test_nan_is_reported_at_its_global_index():
+    traj = np.zeros((2000, 4, 3))
+    traj[:] = np.arange(12.0).reshape(4, 3)
+    traj[1003, 2, 1] = np.nan
+    lazy = da.from_array(traj, chunks=(1000, 4, 3))
+    for fn in (smd.rmsd, lambda a, b: smd.align(a, b).rmsd):
+        with pytest.raises(ValueError, match=r"source\[1003, 2\]"):
+            fn(lazy, traj[0]).compute()
+
+
+def test_more_batch_axes_keep_their_lazy_shape():
+    rng = np.random.default_rng(3)
+    ref = rng.standard_normal((5, 3))
+    batch = rng.standard_normal((2, 6, 5, 3))
+    lazy = da.from_array(batch, chunks=(1, 3, 5, 3))
+    r = smd.rmsd(lazy, ref)
+    assert r.shape == (2, 6) and r.compute().shape == (2, 6)
+    np.testing.assert_allclose(r.compute(), sm.rmsd(batch, ref), rtol=1e-12)
+    fit = smd.align(lazy, ref)
+    assert fit.rotation.shape == (2, 6, 3, 3) and fit.rank.shape == (2, 6)
+    np.testing.assert_allclose(fit.rotation.compute(), sm.align(batch, ref).rotation, atol=1e-12)
+
+
+def test_zero_size_and_zero_chunk(tmp_path):
+    u, s, vh = smd.svd(da.zeros((0, 3, 3), chunks=(4, 3, 3)))
+    assert vh.compute().shape == (0, 3, 3)
+    assert u.compute().shape == (0, 3, 3) and s.compute().shape == (0, 3)
+    r, p = smd.polar(da.zeros((0, 2, 2), chunks=(4, 2, 2)))
+    assert r.compute().shape == p.compute().shape == (0, 2, 2)
+    np.save(tmp_path / "a.npy", np.zeros((3, 4, 3)))
+    with pytest.raises(ValueError, match="chunk must be a positive"):
+        smd.from_npy(str(tmp_path / "a.npy"), chunk=0)
+
+
 def _write_store(path, frames, chunk, seed=0):
     """A float32 (frames, ATOMS, 3) Zarr store written chunk by chunk (never whole in memory)."""
     zarr = pytest.importorskip("zarr")
