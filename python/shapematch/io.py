@@ -203,9 +203,6 @@ class _Spans:
     spans: list[tuple[int, int, int]]
     dims: int
     frame_count: int = 1
-    digits: int = 17
-    header: dict[int, tuple[str, str]] = field(default_factory=dict)  # line: (old, new)
-    note: str | None = None
 
     def line_of(self, frame: int, atom: int) -> int:
         n = len(self.spans) // self.dims // max(self.frame_count, 1)
@@ -213,8 +210,6 @@ class _Spans:
 
     def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
         lines = list(self.lines)
-        for i, (old, new) in self.header.items():
-            lines[i] = lines[i].replace(old, new, 1)
         originals = [lines[i][a:b] for i, a, b in self.spans]
         values = np.array([float(t) for t in originals]).reshape(-1, self.dims)
         moved = np.asarray(transform(values), dtype=np.float64).reshape(-1)
@@ -222,9 +217,10 @@ class _Spans:
         order = sorted(range(len(self.spans)), key=lambda k: (self.spans[k][0], -self.spans[k][1]))
         for k in order:
             i, a, b = self.spans[k]
-            digits = max(self.digits, _sig_digits(originals[k]))
+            # Text holds no dtype: its values are read as float64.
+            digits = max(_FLOAT_DIGITS[8], _sig_digits(originals[k]))
             lines[i] = lines[i][:a] + f"{moved[k]:.{digits}g}" + lines[i][b:]
-        return self.bom + "\n".join(lines).encode("utf-8"), self.note
+        return self.bom + "\n".join(lines).encode("utf-8"), None
 
 
 def _read_text(p: Path):
@@ -361,8 +357,9 @@ class _NpyContext:
         d = a.shape[-1]
         moved = np.asarray(transform(a.reshape(-1, d).astype(np.float64))).reshape(a.shape)
         if self.dtype.kind == "f":
-            order = "F" if self.fortran else "C"
-            return self.header + moved.astype(self.dtype).tobytes(order=order), None
+            data = moved.astype(self.dtype)
+            # A Fortran-ordered array's bytes are those of its transpose in C order.
+            return self.header + (data.T if self.fortran else data).tobytes(), None
         buf = io.BytesIO()
         np.save(buf, moved.astype(np.float64))
         note = f"{path} holds {self.dtype} coordinates: written as float64"

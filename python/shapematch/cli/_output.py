@@ -139,8 +139,9 @@ class Outputs:
             raise Failure(f"{out.path}: cannot write ({e.strerror or e})") from None
         finally:
             cleanup()
-        if STDOUT in self._planned and self._planned[STDOUT].data is not None:
-            sys.stdout.buffer.write(self._planned[STDOUT].data)
+        data = self._planned[STDOUT].data if STDOUT in self._planned else None
+        if data is not None:
+            sys.stdout.buffer.write(data)
             sys.stdout.flush()
 
     def _stage(self, out: _Planned) -> str:

@@ -28,15 +28,15 @@ def angle_degrees(r: np.ndarray) -> float:
     return math.degrees(math.atan2(float(r[1, 0]), float(r[0, 0])))
 
 
-def figure_writer(*args, **kw):
-    """A writer for ``Outputs.put_file`` drawing ``plot_alignment(*args)``."""
+def figure_writer(source, target, aligned, names: tuple[str, str], title: str):
+    """A writer for ``Outputs.put_file`` drawing the before/after figure."""
 
     def write(path: str) -> None:
         try:
             from shapematch.plot import plot_alignment
         except ImportError as e:
             raise Failure(str(e)) from None
-        plot_alignment(*args[:3], [path], **kw)
+        plot_alignment(source, target, aligned, [path], names=names, title=title)
 
     return write
 

@@ -146,7 +146,8 @@ def _rmsd_dask(ref: PointFile, frames: tuple[str, ...], scheduler: str | None) -
     if not path.exists():
         raise Failure(f"{path}: no such file or store")
     try:
-        lazy = smd.from_zarr(str(path)) if path.suffix.lower() == ".zarr" else smd.from_npy(path)
+        zarr = path.suffix.lower() == ".zarr"
+        lazy = smd.from_zarr(str(path)) if zarr else smd.from_npy(str(path))
     except Exception as e:  # the readers raise many kinds on a malformed store
         raise Failure(f"{path}: cannot read ({one_line(e)})") from None
     if lazy.dtype.kind not in "fiu":
