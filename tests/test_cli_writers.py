@@ -328,3 +328,24 @@ def test_ply_integer_coordinates_become_double(tmp_path, text):
 
     for x, y in zip(header(src.read_bytes()), header(out.read_bytes()), strict=True):
         assert x == y or (x.rsplit(" ", 1)[0] == "property int" and y == f"property double {x[-1]}")
+
+
+def test_pdb_anisou_is_rotated_with_the_atoms(tmp_path):
+    """A quarter turn about z: U11 and U22 swap, U13 and U23 swap (one changing sign) and
+    U12 changes sign; the atom line moves; the rest of each line stays."""
+    src = tmp_path / "u.pdb"
+    atoms = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 2.0, 0.0), (0.0, 0.0, 3.0)]
+    lines = []
+    for k, (x, y, z) in enumerate(atoms):
+        head = f"{k + 1:5d}  CA  ALA A{k + 1:4d}"
+        lines.append(f"ATOM  {head}    {x:8.3f}{y:8.3f}{z:8.3f}  1.00  0.00           C")
+        lines.append(f"ANISOU{head}  {100:7d}{200:7d}{300:7d}{10:7d}{20:7d}{30:7d}       C")
+    src.write_text("\n".join(lines) + "\n")
+    tgt = tmp_path / "t.npy"
+    np.save(tgt, np.array([[-y, x, z] for x, y, z in atoms]))  # x -> y, y -> -x
+    out = tmp_path / "o.pdb"
+    run("align", src, tgt, "-o", out)
+    for a, b in zip(src.read_text().splitlines(), out.read_text().splitlines()):
+        if a.startswith("ANISOU"):
+            assert a[:28] + a[70:] == b[:28] + b[70:]
+            assert [int(b[c : c + 7]) for c in range(28, 70, 7)] == [200, 100, 300, -10, -30, 20]

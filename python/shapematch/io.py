@@ -421,16 +421,42 @@ class _PdbContext:
         for i, x in zip(records, moved):
             field = "".join(f"{v:8.3f}" for v in x)
             if len(field) != 24:
-                line = lines[i]
-                atom = (
-                    f"{line[12:16].strip()} {line[17:20].strip()} {line[21]}{line[22:27].strip()}"
-                )
                 raise PointFileError(
-                    f"{path}:{i + 1}: atom {atom}: moved coordinates {x.round(3).tolist()} "
-                    "do not fit PDB columns 31-54"
+                    f"{path}:{i + 1}: atom {_pdb_atom(lines[i])}: moved coordinates "
+                    f"{x.round(3).tolist()} do not fit PDB columns 31-54"
                 )
             lines[i] = lines[i][:30] + field + lines[i][54:]
+        _rotate_anisou(path, lines, transform)
         return bom + "\n".join(lines).encode("utf-8", errors="surrogateescape"), None
+
+
+def _pdb_atom(line: str) -> str:
+    return f"{line[12:16].strip()} {line[17:20].strip()} {line[21]}{line[22:27].strip()}"
+
+
+def _rotate_anisou(path: Path, lines: list[str], transform: Transform) -> None:
+    """ANISOU tensors are in the coordinate frame: U becomes M U Mᵀ, with M the transform's
+    linear part (scale included), in the record's own columns 29-70 (integers, 1e-4 Å²)."""
+    anisou = [i for i, line in enumerate(lines) if line[:6] == "ANISOU"]
+    if not anisou:
+        return
+    basis = np.asarray(transform(np.vstack([np.zeros(3), np.eye(3)])), dtype=np.float64)
+    m = (basis[1:] - basis[0]).T  # column j: the image of axis j
+    for i in anisou:
+        try:
+            u11, u22, u33, u12, u13, u23 = (int(lines[i][c : c + 7]) for c in range(28, 70, 7))
+        except ValueError:
+            raise PointFileError(f"{path}:{i + 1}: ANISOU columns 29-70 do not parse") from None
+        u = np.array([[u11, u12, u13], [u12, u22, u23], [u13, u23, u33]], dtype=np.float64)
+        r = m @ u @ m.T
+        values = (r[0, 0], r[1, 1], r[2, 2], r[0, 1], r[0, 2], r[1, 2])
+        field = "".join(f"{round(v):7d}" for v in values)
+        if len(field) != 42:
+            raise PointFileError(
+                f"{path}:{i + 1}: atom {_pdb_atom(lines[i])}: the moved ANISOU tensor does "
+                "not fit PDB columns 29-70"
+            )
+        lines[i] = lines[i][:28] + field + lines[i][70:]
 
 
 def _read_pdb(p: Path):
