@@ -75,9 +75,9 @@ def _pair(source: Any, target: Any) -> tuple[Any, np.ndarray | None, bool]:
         raise TypeError("at least one of source and target must be a dask array")
     batched, other = (s, target) if s is not None else (t, source)
     other = np.asarray(other)
-    if batched.ndim != 3 or other.shape != batched.shape[1:]:
+    if batched.ndim < 3 or other.shape != batched.shape[-2:]:
         raise ValueError(
-            f"expected a (B, n, d) dask array and an (n, d) array, got {batched.shape} "
+            f"expected a (..., n, d) dask array and an (n, d) array, got {batched.shape} "
             f"and {other.shape}"
         )
     return batched, other, s is not None
