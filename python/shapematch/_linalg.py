@@ -140,7 +140,8 @@ def svd(
 def eigh(a: ArrayLike, *, out: tuple[np.ndarray, ...] | None = None) -> EighResult:
     """Eigendecomposition of a stack of symmetric 2x2 or 3x3 matrices.
 
-    Only the lower triangle is read, as :func:`numpy.linalg.eigh` with ``UPLO='L'``.
+    Only the lower triangle is read, as :func:`numpy.linalg.eigh` with ``UPLO='L'``: values
+    above the diagonal, NaN and infinities included, are ignored.
 
     Parameters
     ----------
