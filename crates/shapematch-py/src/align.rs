@@ -265,12 +265,14 @@ fn pair_typed<'py, T: Real + Element, const D: usize>(
 ) -> PyResult<Bound<'py, PyAny>>
 where
     shapematch::Mat<f64, D>: shapematch::Decompose<f64, D>,
+    shapematch::Mat<<f64 as Real>::Wide, D>: shapematch::Decompose<<f64 as Real>::Wide, D>,
 {
     let opts = match work {
         PairWork::Align(opts) => opts,
-        PairWork::Rmsd { superpose } => {
+        PairWork::Rmsd { superpose: true } => AlignOptions::default(),
+        PairWork::Rmsd { superpose: false } => {
             let one = |data| PointBatch { data, items: 1 };
-            let r = batch::rmsd::<T, D>(one(s), one(t), None, superpose)
+            let r = batch::rmsd::<T, D>(one(s), one(t), None, false)
                 .map_err(|e| value_error(py, e))?;
             return filled(py, &[], &r);
         }
@@ -284,6 +286,9 @@ where
         opts,
     )
     .map_err(|e| value_error(py, e))?;
+    if let PairWork::Rmsd { .. } = work {
+        return filled(py, &[], &[fit.rmsd]);
+    }
     let rotation: Vec<T> = fit.rotation.0.iter().flatten().copied().collect();
     tuple_any(
         py,

@@ -10,7 +10,7 @@
 //! structure-of-arrays [`crate::lane::Wide`] matrix and decomposed by the same generic code as
 //! the scalar reference, so every lane reproduces the scalar result.
 
-use crate::align::{affine_item, align_item, AffineAlignment, AlignOptions, Alignment};
+use crate::align::{affine_item, AffineAlignment, AlignOptions, Alignment};
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::{Real, WideLane};
@@ -687,14 +687,19 @@ pub fn rmsd<T: Real, const D: usize>(
     superpose: bool,
 ) -> Result<Vec<T>, Error>
 where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
     Mat<f64, D>: Decompose<f64, D>,
 {
-    pairs(D, (source, target, weights), !superpose, |s, t, w, i| {
-        if superpose {
-            Ok(align_item::<T, D>(s, t, w, AlignOptions::default(), i)?.rmsd)
-        } else {
-            Ok(crate::align::plain_rmsd::<T, D>(s, t, w))
-        }
+    if superpose {
+        // The pairs go through the alignment's groups of eight (one lane-parallel SVD for
+        // all), which is faster than one pair at a time.
+        let fits = align::<T, D>(source, target, weights, AlignOptions::default())?;
+        let mut out = with_capacity(fits.len())?;
+        out.extend(fits.iter().map(|f| f.rmsd));
+        return Ok(out);
+    }
+    pairs(D, (source, target, weights), true, |s, t, w, _| {
+        Ok(crate::align::plain_rmsd::<T, D>(s, t, w))
     })
 }
 
