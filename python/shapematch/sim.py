@@ -65,7 +65,14 @@ class Body:
     iterations : int
         Iterations per step for ``rotation="warm"``.
     plasticity : (yield, creep, max), optional
-        Plastic flow parameters (c_yield, c_creep in 1/s, c_max).
+        Plastic flow parameters (c_yield, c_creep in 1/s, c_max). The flow per step is the
+        fraction ``min(h·c_creep, 1)`` of the elastic stretch (at most all of it), and a flow
+        that would raise the body's shape-matching energy is not taken (plastic flow
+        dissipates).
+    damping : float
+        k in [0, 1] (Müller et al. 2007, §3.5): every step removes the fraction k of each
+        particle's velocity that departs from the body's rigid motion; linear and angular
+        momentum are unchanged. 0 (the default) keeps every oscillation.
     """
 
     positions: NDArray[np.float64]
@@ -78,6 +85,7 @@ class Body:
     rotation: str = "polar"
     iterations: int = 10
     plasticity: tuple[float, float, float] | None = None
+    damping: float = 0.0
 
     def __post_init__(self) -> None:
         p = np.ascontiguousarray(self.positions, dtype=np.float64)
@@ -172,17 +180,22 @@ class World:
     Parameters
     ----------
     dim : {2, 3}
-    gravity : sequence of d floats, optional
+    gravity : sequence of d finite floats, optional
     ground : float, optional
-        Height of the ground plane ``y = ground``.
+        Height of the ground plane ``y = ground`` (finite).
     walls : (lower, upper), optional
-        Box walls.
+        Box walls, finite, with ``lower < upper``.
     restitution, friction : float
-        Wall contact: normal velocity kept (reversed) and tangential velocity removed, in [0, 1].
+        Wall contact, in [0, 1]: the fraction of the speed of approach (at the start of the
+        step) kept, reversed, and of the tangential velocity removed. A particle resting on a
+        wall does not bounce.
     contact_radius : float, optional
-        Particle radius for contacts between bodies (off when None).
+        Particle radius for contacts between bodies (off when None); positive, with
+        ``2 * contact_radius`` finite.
     dtype : float32 or float64
         The dtype of the arrays returned; the state is float64.
+
+    Every setting is checked here: a bad one raises ``ValueError`` naming it.
     """
 
     def __init__(
@@ -200,6 +213,7 @@ class World:
         if np.dtype(dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
             raise TypeError(f"dtype must be float32 or float64, got {np.dtype(dtype)}")
         self._dtype = np.dtype(dtype)
+        self._gravity = np.zeros(dim) if gravity is None else np.array(gravity, dtype=float)
         w = None if walls is None else (list(map(float, walls[0])), list(map(float, walls[1])))
         self._w = _core.World(
             dim,
@@ -211,6 +225,8 @@ class World:
             contact_radius,
         )
         self.bodies: list[Body] = []
+        self._masses = np.zeros(0)
+        self._forces = np.zeros((0, dim))
 
     @property
     def dim(self) -> int:
@@ -238,12 +254,22 @@ class World:
             body.rotation,
             int(body.iterations),
             body.plasticity,
+            float(body.damping),
         )
         self.bodies.append(body)
+        n = len(body.positions)
+        m = np.ones(n) if body.masses is None else np.ravel(body.masses).astype(float)
+        self._masses = np.concatenate([self._masses, m])
+        self._forces = np.vstack([self._forces, np.zeros((n, self.dim))])
         return index
 
     def step(self, h: float, n: int = 1) -> None:
-        """Advance ``n`` steps of length ``h`` (the GIL is released meanwhile)."""
+        """Advance ``n`` steps of length ``h`` (the GIL is released meanwhile).
+
+        ``h`` must be a positive, finite, normal float (``ValueError`` naming ``h``). Ctrl-C
+        raises ``KeyboardInterrupt`` between two steps, with the world as the last whole step
+        left it. A step that would overflow a position or velocity raises ``OverflowError``
+        and leaves them as they were."""
         self._w.step(float(h), int(n))
 
     def _out(self, a: np.ndarray) -> np.ndarray:
@@ -279,8 +305,30 @@ class World:
     def pull(
         self, indices: Sequence[int] | np.ndarray, force: Sequence[float], drag: float = 0.0
     ) -> None:
-        """Apply a constant force and a drag ``−drag·v`` to particles (zero force to stop)."""
-        self._w.set_force([int(i) for i in np.ravel(indices)], list(map(float, force)), float(drag))
+        """Apply a constant force and a drag ``−drag·v`` to particles (zero force to stop).
+
+        The force must be finite and the drag non-negative and finite (``ValueError`` naming
+        them); drag is integrated implicitly, so it only removes energy."""
+        idx = [int(i) for i in np.ravel(indices)]
+        self._w.set_force(idx, list(map(float, force)), float(drag))
+        self._forces[idx] = force
+
+    @property
+    def masses(self) -> np.ndarray:
+        """The particle masses ``(n,)``, body after body (a copy)."""
+        return self._masses.copy()
+
+    @property
+    def forces(self) -> np.ndarray:
+        """The constant forces of :meth:`pull` on every particle ``(n, d)`` (a copy)."""
+        return self._forces.copy()
+
+    def energy(self, h: float) -> float:
+        """Mechanical energy: kinetic, shape-matching (see :meth:`metrics`) and gravity's
+        potential ``−Σ m g·x``. Without pulls it never grows beyond rounding (``tests``)."""
+        x, v, m = self._w.positions(), self._w.velocities(), self._masses
+        kinetic = 0.5 * float(m @ (v * v).sum(1))
+        return kinetic + self._w.metrics(float(h))["potential"] - float(m @ (x @ self._gravity))
 
     def goal_positions(self, h: float) -> np.ndarray:
         """The combined goal of every particle for the current state."""
@@ -291,5 +339,9 @@ class World:
         return self._w.plastic_deformations()
 
     def metrics(self, h: float) -> dict[str, Any]:
-        """Kinetic and shape-matching energy, linear and angular momentum, largest speed."""
+        """Kinetic and shape-matching energy, linear and angular momentum, largest speed.
+
+        ``potential`` is ``Σ_c Σ_i (α/2h²) w_i ‖g_ci − x_i‖²`` over clusters c with split masses
+        w_i and goals g_ci: the energy whose gradient a step follows. Gravity's potential is
+        not included."""
         return self._w.metrics(float(h))

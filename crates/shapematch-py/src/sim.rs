@@ -1,11 +1,24 @@
 //! The simulator as a Python class: `shapematch._core.World` (2D or 3D, f64 state).
 
 use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyOverflowError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use shapematch::sim::{self, BodyDesc, Mode, Plasticity, RotationMethod, WorldParams};
-use shapematch::Vector;
+use shapematch::{Error, Vector};
+use std::time::{Duration, Instant};
+
+/// The core's refusals as Python exceptions: a step that would overflow is an
+/// `OverflowError`, everything else a `ValueError`.
+fn py_err(e: Error) -> PyErr {
+    match e {
+        Error::Overflow { .. } => PyOverflowError::new_err(e.to_string()),
+        _ => PyValueError::new_err(e.to_string()),
+    }
+}
+
+/// How long a call to `step` runs without the GIL before it checks for signals (Ctrl-C).
+const SIGNAL_CHECK: Duration = Duration::from_millis(5);
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<World>()?;
@@ -121,14 +134,6 @@ impl World {
                     fixed::<D>(Some(hi), "walls")?.unwrap(),
                 )),
             };
-            if !(0.0..=1.0).contains(&restitution) || !(0.0..=1.0).contains(&friction) {
-                return Err(PyValueError::new_err(
-                    "restitution and friction must be in [0, 1]",
-                ));
-            }
-            if contact_radius.is_some_and(|r| r.is_nan() || r <= 0.0) {
-                return Err(PyValueError::new_err("contact_radius must be positive"));
-            }
             Ok(WorldParams {
                 gravity: fixed::<D>(gravity, "gravity")?.unwrap_or([0.0; D]),
                 ground,
@@ -139,22 +144,28 @@ impl World {
             })
         }
         let inner = match dim {
-            2 => Inner::D2(sim::World::new(params::<2>(
-                gravity,
-                ground,
-                walls,
-                restitution,
-                friction,
-                contact_radius,
-            )?)),
-            3 => Inner::D3(sim::World::new(params::<3>(
-                gravity,
-                ground,
-                walls,
-                restitution,
-                friction,
-                contact_radius,
-            )?)),
+            2 => Inner::D2(
+                sim::World::new(params::<2>(
+                    gravity,
+                    ground,
+                    walls,
+                    restitution,
+                    friction,
+                    contact_radius,
+                )?)
+                .map_err(py_err)?,
+            ),
+            3 => Inner::D3(
+                sim::World::new(params::<3>(
+                    gravity,
+                    ground,
+                    walls,
+                    restitution,
+                    friction,
+                    contact_radius,
+                )?)
+                .map_err(py_err)?,
+            ),
             _ => {
                 return Err(PyValueError::new_err(format!(
                     "dim must be 2 or 3, got {dim}"
@@ -165,7 +176,7 @@ impl World {
     }
 
     /// Add a body; returns its index.
-    #[pyo3(signature = (positions, velocities, masses, clusters, mode, beta, stiffness, rotation, iterations, plasticity))]
+    #[pyo3(signature = (positions, velocities, masses, clusters, mode, beta, stiffness, rotation, iterations, plasticity, damping))]
     #[allow(clippy::too_many_arguments)]
     fn add_body(
         &mut self,
@@ -179,6 +190,7 @@ impl World {
         rotation: &str,
         iterations: u32,
         plasticity: Option<(f64, f64, f64)>,
+        damping: f64,
     ) -> PyResult<usize> {
         let mode = match mode {
             "rigid" => Mode::Rigid,
@@ -215,24 +227,49 @@ impl World {
             b.stiffness = stiffness;
             b.rotation = rotation;
             b.plasticity = plasticity;
-            w.add_body(b).map_err(|e| PyValueError::new_err(e.to_string()))
+            b.damping = damping;
+            w.add_body(b).map_err(py_err)
         })
     }
 
-    /// Advance `n` steps of length `h`, with the GIL released.
+    /// Advance `n` steps of length `h`, with the GIL released; every few milliseconds, between
+    /// two steps, it checks for signals, so that Ctrl-C raises `KeyboardInterrupt` with the
+    /// world as the last whole step left it.
     #[pyo3(signature = (h, n=1))]
     fn step(&mut self, py: Python<'_>, h: f64, n: usize) -> PyResult<()> {
-        if !(h > 0.0 && h.is_finite()) {
-            return Err(PyValueError::new_err(format!(
-                "time step must be positive, got {h}"
-            )));
+        fn run<const D: usize>(
+            py: Python<'_>,
+            w: &mut sim::World<D>,
+            h: f64,
+            n: usize,
+        ) -> PyResult<()>
+        where
+            shapematch::Mat<f64, D>: shapematch::Decompose<f64, D>,
+        {
+            let mut done = 0;
+            while done < n {
+                done += py
+                    .detach(|| {
+                        let start = Instant::now();
+                        let mut k = 0;
+                        while done + k < n {
+                            w.step(h)?;
+                            k += 1;
+                            if start.elapsed() >= SIGNAL_CHECK {
+                                break;
+                            }
+                        }
+                        Ok::<usize, Error>(k)
+                    })
+                    .map_err(py_err)?;
+                py.check_signals()?;
+            }
+            Ok(())
         }
-        let inner = &mut self.inner;
-        py.detach(|| match inner {
-            Inner::D2(w) => (0..n).for_each(|_| w.step(h)),
-            Inner::D3(w) => (0..n).for_each(|_| w.step(h)),
-        });
-        Ok(())
+        match &mut self.inner {
+            Inner::D2(w) => run(py, w, h, n),
+            Inner::D3(w) => run(py, w, h, n),
+        }
     }
 
     /// Dimension of the world.
@@ -299,8 +336,7 @@ impl World {
             if let Some(&i) = indices.iter().find(|&&i| i >= w.len()) {
                 return Err(PyValueError::new_err(format!("no particle {i}")));
             }
-            indices.iter().for_each(|&i| w.set_force(i, f, drag));
-            Ok(())
+            indices.iter().try_for_each(|&i| w.set_force(i, f, drag)).map_err(py_err)
         })
     }
 

@@ -57,6 +57,19 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
+    /// A simulator parameter (world setting, time step, force) is out of range.
+    InvalidParameter {
+        /// The parameter's name (`"contact_radius"`, `"h"`, ...).
+        name: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A simulation step would have left a non-finite position or velocity (values near the
+    /// largest float); the world is left as it was before the step.
+    Overflow {
+        /// The first particle affected.
+        particle: usize,
+    },
 }
 
 impl fmt::Display for Error {
@@ -91,6 +104,12 @@ impl fmt::Display for Error {
             }
             Error::ZeroWeights { item } => write!(f, "weights of item {item} are all zero"),
             Error::InvalidBody { reason } => write!(f, "invalid body: {reason}"),
+            Error::InvalidParameter { name, reason } => write!(f, "{name} {reason}"),
+            Error::Overflow { particle } => write!(
+                f,
+                "the step would make particle {particle}'s position or velocity overflow; \
+                 the world is left as it was"
+            ),
             Error::InvalidThreadCount => write!(f, "the number of threads must be at least 1"),
         }
     }

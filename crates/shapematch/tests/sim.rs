@@ -69,7 +69,11 @@ fn random_body<const D: usize>(
     b
 }
 
-fn conservation<const D: usize>(pos: Vec<[f64; D]>, rotation: RotationMethod) -> (f64, f64)
+fn conservation<const D: usize>(
+    pos: Vec<[f64; D]>,
+    rotation: RotationMethod,
+    damping: f64,
+) -> (f64, f64)
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
@@ -78,7 +82,8 @@ where
         for clusters in [false, true] {
             let mut b = random_body(pos.clone(), mode, clusters, 42);
             b.rotation = rotation;
-            let mut w = World::<D>::new(WorldParams::default());
+            b.damping = damping;
+            let mut w = World::<D>::new(WorldParams::default()).unwrap();
             w.add_body(b).unwrap();
             let h = 1.0 / 60.0;
             let m0 = w.metrics(h);
@@ -89,7 +94,7 @@ where
                 .map(|i| w.masses()[i] * w.positions()[i].norm() * w.velocities()[i].norm())
                 .sum();
             for _ in 0..1000 {
-                w.step(h);
+                w.step(h).unwrap();
             }
             let m1 = w.metrics(h);
             let dp = (0..D)
@@ -107,19 +112,85 @@ where
 
 #[test]
 fn momentum_is_conserved_exactly_with_polar() {
-    let (p3, l3) = conservation::<3>(block3(4, 0.1), RotationMethod::Polar);
-    let (p2, l2) = conservation::<2>(block2(5, 4), RotationMethod::Polar);
-    for (dp, dl) in [(p3, l3), (p2, l2)] {
-        assert!(dp <= 1e-10, "linear momentum drift {dp:e}");
-        assert!(dl <= 1e-10, "angular momentum drift {dl:e}");
+    // Damping (Müller et al. 2007, §3.5) only removes velocity departing from rigid motion.
+    for damping in [0.0, 0.1] {
+        let (p3, l3) = conservation::<3>(block3(4, 0.1), RotationMethod::Polar, damping);
+        let (p2, l2) = conservation::<2>(block2(5, 4), RotationMethod::Polar, damping);
+        for (dp, dl) in [(p3, l3), (p2, l2)] {
+            assert!(
+                dp <= 1e-10,
+                "linear momentum drift {dp:e} (damping {damping})"
+            );
+            assert!(
+                dl <= 1e-10,
+                "angular momentum drift {dl:e} (damping {damping})"
+            );
+        }
     }
+}
+
+#[test]
+fn damping_brings_a_spinning_body_to_rigid_rotation() {
+    // A deformed body spinning freely: damping removes the deformation's motion, not the
+    // spin, so it ends turning rigidly with its angular momentum and no kinetic energy
+    // beyond that of the rigid rotation, L²/(2I).
+    let rest = block3(3, 0.1);
+    let mut b = random_body(rest, Mode::Linear { beta: 0.5 }, true, 7);
+    b.damping = 0.2;
+    let mut w = World::<3>::new(WorldParams::default()).unwrap();
+    w.add_body(b).unwrap();
+    let l0 = w.metrics(0.01).angular_momentum;
+    for _ in 0..3000 {
+        w.step(0.01).unwrap();
+    }
+    let m = w.metrics(0.01);
+    let n = w.len() as f64;
+    let (x, v, masses) = (w.positions(), w.velocities(), w.masses());
+    let total: f64 = masses.iter().sum();
+    let xc = x
+        .iter()
+        .zip(masses)
+        .fold(Vector::zero(), |a, (p, &mi)| a + *p * mi)
+        / total;
+    let vc = v
+        .iter()
+        .zip(masses)
+        .fold(Vector::zero(), |a, (p, &mi)| a + *p * mi)
+        / total;
+    // Inertia about the centre and angular momentum about it.
+    let mut inertia = Mat::<f64, 3>::zero();
+    let mut l = Vector::<f64, 3>::zero();
+    for i in 0..w.len() {
+        let (r, u) = (x[i] - xc, v[i] - vc);
+        inertia = inertia + (Mat::identity() * r.norm_squared() - r.outer(r)) * masses[i];
+        l = l + Vector([
+            r[1] * u[2] - r[2] * u[1],
+            r[2] * u[0] - r[0] * u[2],
+            r[0] * u[1] - r[1] * u[0],
+        ]) * masses[i];
+    }
+    let omega = inertia.inverse_or_zero() * l;
+    let rigid_ke = 0.5 * total * vc.norm_squared() + 0.5 * omega.dot(l);
+    assert!(
+        (m.kinetic - rigid_ke).abs() <= 1e-6 * rigid_ke,
+        "kinetic {} against rigid {rigid_ke}",
+        m.kinetic
+    );
+    for k in 0..3 {
+        assert!((m.angular_momentum[k] - l0[k]).abs() <= 1e-10 * n);
+    }
+    assert!(rigid_ke > 1e-3, "the spin was damped too: {rigid_ke}");
 }
 
 #[test]
 fn warm_started_rotation_drift_is_small() {
     // Iterative extraction is not exactly the polar rotation, so A_pq Rᵀ is only nearly
     // symmetric: angular momentum drifts; linear momentum stays exact.
-    let (dp, dl) = conservation::<3>(block3(4, 0.1), RotationMethod::WarmStart { iterations: 10 });
+    let (dp, dl) = conservation::<3>(
+        block3(4, 0.1),
+        RotationMethod::WarmStart { iterations: 10 },
+        0.0,
+    );
     eprintln!("warm start drift over 1000 steps: linear {dp:e}, angular {dl:e}");
     assert!(dp <= 1e-10);
     // Measured 7.5e-3 (grid clusters, rigid) with 10 iterations from the last rotation.
@@ -129,14 +200,14 @@ fn warm_started_rotation_drift_is_small() {
 #[test]
 fn alpha_one_rigid_reaches_goal_in_one_step() {
     let rest = block3(3, 0.2);
-    let mut w = World::<3>::new(WorldParams::default());
+    let mut w = World::<3>::new(WorldParams::default()).unwrap();
     w.add_body(BodyDesc::new(rest.clone())).unwrap();
     let mut s = 3;
     for p in w.positions_mut() {
         *p = *p + Vector(core::array::from_fn(|_| 0.05 * lcg(&mut s)));
     }
     let goals = w.goal_positions(0.01);
-    w.step(0.01);
+    w.step(0.01).unwrap();
     for (x, g) in w.positions().iter().zip(&goals) {
         assert!((*x - *g).norm() < 1e-14);
     }
@@ -155,7 +226,7 @@ where
     if !matches!(mode, Mode::Rigid) {
         b.clusters = grid_clusters(&pos, 0.15);
     }
-    let mut w = World::<D>::new(WorldParams::default());
+    let mut w = World::<D>::new(WorldParams::default()).unwrap();
     w.add_body(b).unwrap();
     // Displacements of ±1000 against a body 0.2–0.3 across.
     let mut s = 9;
@@ -164,7 +235,7 @@ where
     }
     let (mut first, mut later) = (0.0f64, 0.0f64);
     for step in 0..10_000 {
-        w.step(h);
+        w.step(h).unwrap();
         let m = w.metrics(h);
         let e = m.kinetic + m.potential;
         assert!(e.is_finite(), "NaN at step {step}");
@@ -197,14 +268,14 @@ fn inverted_bodies_recover() {
         let mut b = BodyDesc::new(rest.clone());
         b.mode = mode;
         b.stiffness = 0.5;
-        let mut w = World::<3>::new(WorldParams::default());
+        let mut w = World::<3>::new(WorldParams::default()).unwrap();
         w.add_body(b).unwrap();
         // Mirror through the x = 0.1 plane: the body is inside out.
         for p in w.positions_mut() {
             p[0] = 0.2 - p[0];
         }
         for _ in 0..1000 {
-            w.step(0.01);
+            w.step(0.01).unwrap();
             for v in w.velocities_mut() {
                 *v = *v * 0.98; // damping, so that it settles
             }
@@ -219,7 +290,7 @@ fn inverted_bodies_recover() {
     }
     // Flattened onto a plane (rank-deficient A_pq) also recovers.
     let rest = block3(3, 0.1);
-    let mut w = World::<3>::new(WorldParams::default());
+    let mut w = World::<3>::new(WorldParams::default()).unwrap();
     let mut b = BodyDesc::new(rest.clone());
     b.stiffness = 0.5;
     w.add_body(b).unwrap();
@@ -227,7 +298,7 @@ fn inverted_bodies_recover() {
         p[2] = 0.0;
     }
     for _ in 0..400 {
-        w.step(0.01);
+        w.step(0.01).unwrap();
         for v in w.velocities_mut() {
             *v = *v * 0.98;
         }
@@ -248,7 +319,7 @@ fn plasticity_persists_within_limits() {
     b.mode = Mode::Linear { beta: 0.8 };
     b.stiffness = 0.3;
     b.plasticity = Some(plastic);
-    let mut w = World::<3>::new(WorldParams::default());
+    let mut w = World::<3>::new(WorldParams::default()).unwrap();
     w.add_body(b).unwrap();
     let check = |w: &World<3>| {
         for sp in w.plastic_deformations() {
@@ -272,11 +343,11 @@ fn plasticity_persists_within_limits() {
         w.velocities_mut()
             .iter_mut()
             .for_each(|v| *v = Vector::zero());
-        w.step(0.01);
+        w.step(0.01).unwrap();
         check(&w);
     }
     for _ in 0..600 {
-        w.step(0.01);
+        w.step(0.01).unwrap();
         for v in w.velocities_mut() {
             *v = *v * 0.97;
         }
@@ -303,7 +374,7 @@ fn beta_one_reproduces_imposed_deformations() {
     assert!((f.determinant() - 1.0).abs() < 1e-15);
     let mut b = BodyDesc::new(rest.clone());
     b.mode = Mode::Linear { beta: 1.0 };
-    let mut w = World::<3>::new(WorldParams::default());
+    let mut w = World::<3>::new(WorldParams::default()).unwrap();
     w.add_body(b).unwrap();
     for p in w.positions_mut() {
         *p = f * *p + Vector([1.0, 2.0, 3.0]);
@@ -320,7 +391,7 @@ fn beta_one_reproduces_imposed_deformations() {
     // Quadratic: x = L q + Q (q², cross terms) is a goal exactly.
     let mut b = BodyDesc::new(rest.clone());
     b.mode = Mode::Quadratic { beta: 1.0 };
-    let mut w = World::<3>::new(WorldParams::default());
+    let mut w = World::<3>::new(WorldParams::default()).unwrap();
     w.add_body(b).unwrap();
     for p in w.positions_mut() {
         let [x, y, z] = p.0;
@@ -349,7 +420,7 @@ fn world_features_behave() {
         friction: 0.5,
         ..Default::default()
     };
-    let mut w = World::<2>::new(p);
+    let mut w = World::<2>::new(p).unwrap();
     let mut b = BodyDesc::new(block2(3, 3).iter().map(|q| [q[0], q[1] + 1.0]).collect());
     b.stiffness = 0.5;
     w.add_body(b).unwrap();
@@ -363,11 +434,11 @@ fn world_features_behave() {
     w.add_body(other).unwrap();
     let mut p = w.params().clone();
     p.contact_radius = Some(0.04);
-    w.set_params(p);
+    w.set_params(p).unwrap();
     w.set_pinned(0, true);
     let pinned_at = w.positions()[0];
     for _ in 0..300 {
-        w.step(1.0 / 120.0);
+        w.step(1.0 / 120.0).unwrap();
     }
     assert_eq!(w.positions()[0], pinned_at);
     assert!(
@@ -386,6 +457,7 @@ fn world_features_behave() {
     }
     assert!(closest > 0.04, "bodies interpenetrate: {closest}");
     let err = World::<2>::new(WorldParams::default())
+        .unwrap()
         .add_body(BodyDesc::new(vec![]))
         .unwrap_err();
     assert!(err.to_string().contains("no particles"));

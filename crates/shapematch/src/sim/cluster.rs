@@ -11,6 +11,7 @@ const KMAX: usize = 9;
 /// built from `q / scale` (the cluster's RMS radius), so that linear and quadratic moments
 /// are of the same size and a relative threshold can tell degenerate directions (a cluster
 /// only two particles thick has `x²` affine in `x`) from genuine ones.
+#[derive(Clone)]
 struct Quad {
     k: usize,
     scale: f64,
@@ -27,6 +28,7 @@ pub(super) struct Cluster<const D: usize> {
     total: f64,
     q0: Vec<Vector<f64, D>>,
     q: Vec<Vector<f64, D>>,
+    aqq: Mat<f64, D>,
     aqq_inv: Mat<f64, D>,
     quad: Option<Quad>,
     mode: Mode,
@@ -140,6 +142,7 @@ where
             total,
             q: q0.clone(),
             q0,
+            aqq: Mat::zero(),
             aqq_inv: Mat::zero(),
             quad: None,
             mode,
@@ -166,6 +169,7 @@ where
                 inv[k] = 1.0 / e.values[k];
             }
         }
+        self.aqq = aqq;
         self.aqq_inv = e.vectors * Mat::from_diagonal(inv) * e.vectors.transpose();
         if let Mode::Quadratic { .. } = self.mode {
             let var: f64 = self
@@ -218,8 +222,13 @@ where
         }
     }
 
+    /// The split masses of the members.
+    pub(super) fn weights(&self) -> &[f64] {
+        &self.w
+    }
+
     /// Goal positions of the members (into `out`), from the positions `x`. With
-    /// `update_state`, also advance the warm-start rotation and plastic flow.
+    /// `update_state`, first the plastic flow, then the warm-start rotation advance.
     pub(super) fn goals(
         &mut self,
         x: &[Vector<f64, D>],
@@ -232,11 +241,49 @@ where
             cm = cm + x[i] * w;
         }
         let cm = cm / self.total;
+        let mut apq = self.apq(x, cm);
+        let mut r = self.rotation_of(&apq);
+        if update_state {
+            if let Some(p) = self.plasticity {
+                if self.plastic_flow(x, cm, (apq, r), out, h, p) {
+                    apq = self.apq(x, cm);
+                    r = self.rotation_of(&apq);
+                }
+            }
+            self.rotation = r;
+        }
+        self.fill(x, cm, &apq, &r, out);
+    }
+
+    /// `A_pq = Σ wᵢ (xᵢ − c) qᵢᵀ`.
+    fn apq(&self, x: &[Vector<f64, D>], cm: Vector<f64, D>) -> Mat<f64, D> {
         let mut apq = Mat::<f64, D>::zero();
         for ((&i, &w), q) in self.members.iter().zip(&self.w).zip(&self.q) {
             apq = apq + (x[i] - cm).outer(*q) * w;
         }
-        let r = self.rotation_of(&apq);
+        apq
+    }
+
+    /// `Σ wᵢ ‖gᵢ − xᵢ‖²`: the cluster's shape-matching energy, up to the factor `α / 2h²`.
+    fn misfit(&self, x: &[Vector<f64, D>], goals: &[Vector<f64, D>]) -> f64 {
+        let mut e = 0.0;
+        for ((&i, &w), g) in self.members.iter().zip(&self.w).zip(goals) {
+            e += w * (*g - x[i]).norm_squared();
+        }
+        e
+    }
+
+    /// The goals for positions `x`, centre `cm`, moment `apq` and rotation `r`.
+    fn fill(
+        &self,
+        x: &[Vector<f64, D>],
+        cm: Vector<f64, D>,
+        apq: &Mat<f64, D>,
+        r: &Mat<f64, D>,
+        out: &mut [Vector<f64, D>],
+    ) {
+        let r = *r;
+        let apq = *apq;
         match self.mode {
             Mode::Rigid => {
                 for (g, q) in out.iter_mut().zip(&self.q) {
@@ -245,10 +292,9 @@ where
             }
             Mode::Linear { beta } => {
                 let a = apq * self.aqq_inv;
-                let t = if a.det() > 0.0 {
-                    volume_preserving(&a) * beta + r * (1.0 - beta)
-                } else {
-                    r
+                let t = match size_preserving(&a, &self.aqq) {
+                    Some(sized) if a.det() > 0.0 => sized * beta + r * (1.0 - beta),
+                    _ => r,
                 };
                 for (g, q) in out.iter_mut().zip(&self.q) {
                     *g = t * *q + cm;
@@ -290,75 +336,89 @@ where
                 }
             }
         }
-        if update_state {
-            self.rotation = r;
-            if let Some(p) = self.plasticity {
-                self.plastic_flow(apq * self.aqq_inv, h, p);
-            }
-        }
     }
 
-    /// Müller et al. 2005 eq. 16–17, with the clamp along the geodesic `S_p^t` (see mod.rs).
-    fn plastic_flow(&mut self, a: Mat<f64, D>, h: f64, p: Plasticity) {
+    /// Müller et al. 2005 eq. 16–17 with the flow per step limited to the whole elastic
+    /// stretch (`min(h c_creep, 1)`: beyond 1 the factor `I + h c_creep (S − I)` overshoots
+    /// and loses definiteness), normalised to `det S_p = 1`, clamped along the geodesic
+    /// `S_p^t` (see mod.rs). Plastic flow dissipates energy, so a new rest shape is kept only
+    /// if it does not raise the cluster's shape-matching energy at the current positions
+    /// (the normalisation and the clamp could, and a cluster held at `c_max` then pumped
+    /// energy into an undamped body). `rigid` is this step's `(A_pq, R)`; `out` is scratch.
+    /// Returns whether the rest shape changed.
+    fn plastic_flow(
+        &mut self,
+        x: &[Vector<f64, D>],
+        cm: Vector<f64, D>,
+        rigid: (Mat<f64, D>, Mat<f64, D>),
+        out: &mut [Vector<f64, D>],
+        h: f64,
+        p: Plasticity,
+    ) -> bool {
         let eye = Mat::<f64, D>::identity();
-        let s = a.polar().stretch;
+        let s = (rigid.0 * self.aqq_inv).polar().stretch;
         if spectral_deviation(&s) <= p.yield_limit {
-            return;
+            return false;
         }
-        let mut sp = ((eye + (s - eye) * (h * p.creep)) * self.sp).symmetric_part();
-        let det = sp.det();
-        if !(det > 0.0 && det.is_finite()) {
-            return;
+        let rate = (h * p.creep).min(1.0);
+        let e = ((eye + (s - eye) * rate) * self.sp).symmetric_part().eigh();
+        if !e.values.0.iter().all(|l| *l > 0.0 && l.is_finite()) {
+            return false;
         }
-        sp = sp * (1.0 / det.powf(1.0 / D as f64));
-        let e = sp.eigh();
-        let dev = e
-            .values
-            .0
-            .iter()
-            .map(|l| (l - 1.0).abs())
-            .fold(0.0, f64::max);
+        let det: f64 = e.values.0.iter().product();
+        let mut values = e.values.0.map(|l| l / det.powf(1.0 / D as f64));
+        let dev = values.iter().map(|l| (l - 1.0).abs()).fold(0.0, f64::max);
         if dev > p.max {
             let mut t: f64 = 1.0;
-            for &l in &e.values.0 {
+            for &l in &values {
                 if l > 1.0 {
                     t = t.min((1.0 + p.max).ln() / l.ln());
                 } else if l < 1.0 && p.max < 1.0 {
                     t = t.min((1.0 - p.max).ln() / l.ln());
                 }
             }
-            let powered = Vector(e.values.0.map(|l| l.powf(t)));
-            sp = (e.vectors * Mat::from_diagonal(powered) * e.vectors.transpose()).symmetric_part();
+            values = values.map(|l| l.powf(t));
         }
+        let sp = (e.vectors * Mat::from_diagonal(Vector(values)) * e.vectors.transpose())
+            .symmetric_part();
+        self.fill(x, cm, &rigid.0, &rigid.1, out);
+        let before = self.misfit(x, out);
+        let kept = (
+            self.sp,
+            self.q.clone(),
+            self.aqq,
+            self.aqq_inv,
+            self.quad.take(),
+        );
         self.sp = sp;
         self.q = self.q0.iter().map(|q| sp * *q).collect();
         self.precompute();
+        let apq = self.apq(x, cm);
+        self.fill(x, cm, &apq, &self.rotation_of(&apq), out);
+        if self.misfit(x, out) <= before {
+            return true;
+        }
+        (self.sp, self.q, self.aqq, self.aqq_inv, self.quad) = kept;
+        false
     }
 }
 
-/// Compression (log-strain per dimension) up to which the volume normalisation is exact.
-pub(super) const VOLUME_FULL: f64 = 0.25;
-
-/// `c·A` with `c = det(A)^(−1/d)` (Müller et al. 2005, eq. 9) for every expansion and for
-/// compressions down to `ℓ = ln det(A)/d = −VOLUME_FULL`; beyond that `ln c` ramps back
-/// linearly to 0 at `ℓ = −2·VOLUME_FULL` and stays 0. The paper's factor alone is unstable
-/// under compression: a cluster squashed nearly flat (det → 0) gets goals stretched without
-/// bound along its other axes, which feeds on itself (a soft body resting on the ground blows
-/// up within seconds). Expanded clusters keep the full factor (it shrinks their goals, which
-/// is what keeps wildly scrambled bodies stable). `c` is a continuous scalar, so `A_pq Tᵀ`
-/// stays symmetric and angular momentum is conserved, and every volume-preserving
-/// deformation is normalised exactly as in the paper.
-fn volume_preserving<const D: usize>(a: &Mat<f64, D>) -> Mat<f64, D>
-where
-    Mat<f64, D>: Decompose<f64, D>,
-{
-    let l = a.det().ln() / D as f64;
-    let log_gain = if l >= -VOLUME_FULL {
-        -l
-    } else {
-        (2.0 * VOLUME_FULL + l).max(0.0)
-    };
-    *a * log_gain.exp()
+/// `c·A` with `c = ‖Q‖ / ‖A Q‖` (mass-weighted norms, `‖A Q‖² = tr(A A_qq Aᵀ)`): the fitted
+/// shape scaled back to the size of the rest shape. This replaces the paper's
+/// `c = det(A)^(−1/d)` (eq. 9), which makes the simulator gain energy without bound: a goal
+/// `det(A)^(−1/d) A q` is the closest point of no set of shapes, so the pull toward it is no
+/// gradient of a potential, and every deformation cycle of a cluster can feed it work (a
+/// linear-mode body with grid clusters accelerated to 900 m/s resting on the ground). The
+/// goal `c A Q` is the closest shape to the current one among the linear images of the rest
+/// shape that have its size, so the pull is the gradient of half the squared distance
+/// to that set, as for the rigid goal `R Q`: shape matching conserves energy (and a step of
+/// α ≤ 1 does not add any). It also stays bounded where `det A → 0` (‖c A Q‖ = ‖Q‖ always),
+/// which the paper's factor does not. `c` is a scalar, so `A_pq (cA)ᵀ = c A_pq A_qq⁻¹ A_pqᵀ`
+/// stays symmetric and angular momentum is conserved.
+fn size_preserving<const D: usize>(a: &Mat<f64, D>, aqq: &Mat<f64, D>) -> Option<Mat<f64, D>> {
+    let fitted = (*a * *aqq * a.transpose()).trace();
+    let rest = aqq.trace();
+    (fitted > 0.0).then(|| *a * (rest / fitted).sqrt())
 }
 
 /// `‖S − I‖₂` for symmetric `S`: the largest `|λ − 1|`.
@@ -371,12 +431,20 @@ where
 }
 
 /// Müller, Bender, Chentanez & Macklin 2016, "A robust method to extract the rotational part
-/// of deformations": rotate `r` by `ω = Σₖ rₖ × aₖ / (|Σₖ rₖ·aₖ| + 10⁻⁹)` until `|ω|` is tiny.
+/// of deformations": rotate `r` by `ω = Σₖ rₖ × aₖ / (|Σₖ rₖ·aₖ| + 10⁻⁹)` until `|ω|` is tiny,
+/// on `a = A / max |Aᵢⱼ|`: the paper's `10⁻⁹` guards the division for `A` of order 1, and on
+/// the unscaled `A_pq` (mass × length²) it swamped small bodies (a 1 mm body of 1 mg
+/// particles hardly turned). `A` and `A / max |Aᵢⱼ|` have the same rotation.
 fn warm_rotation<const D: usize>(
     a: &Mat<f64, D>,
     mut r: Mat<f64, D>,
     iterations: u32,
 ) -> Mat<f64, D> {
+    let norm = a.0.iter().flatten().fold(0.0, |m: f64, x| m.max(x.abs()));
+    if !(norm > 0.0 && norm.is_finite()) {
+        return r;
+    }
+    let a = *a * (1.0 / norm);
     for _ in 0..iterations {
         let (mut num, mut den) = ([0.0; 3], 0.0);
         for k in 0..D {

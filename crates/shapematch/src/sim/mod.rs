@@ -99,10 +99,15 @@ pub struct BodyDesc<const D: usize> {
     pub rotation: RotationMethod,
     /// Plastic flow, if any.
     pub plasticity: Option<Plasticity>,
+    /// Damping `k` ∈ [0, 1] of Müller et al. 2007 ("Position based dynamics", §3.5): every
+    /// step removes the fraction `k` of each particle's velocity that departs from the body's
+    /// rigid motion (the velocity field `v_cm + ω × r` with the body's linear and angular
+    /// momentum), which conserves both momenta.
+    pub damping: f64,
 }
 
 impl<const D: usize> BodyDesc<D> {
-    /// A body of unit-mass particles at `positions`, one cluster, rigid, stiffness 1.
+    /// A body of unit-mass particles at `positions`, one cluster, rigid, stiffness 1, no damping.
     pub fn new(positions: Vec<[f64; D]>) -> Self {
         BodyDesc {
             positions,
@@ -113,6 +118,7 @@ impl<const D: usize> BodyDesc<D> {
             stiffness: 1.0,
             rotation: RotationMethod::Polar,
             plasticity: None,
+            damping: 0.0,
         }
     }
 }
@@ -126,12 +132,61 @@ pub struct WorldParams<const D: usize> {
     pub ground: Option<f64>,
     /// Box walls, lower and upper corner.
     pub walls: Option<([f64; D], [f64; D])>,
-    /// Normal velocity kept (reversed) on wall contact, ∈ [0, 1].
+    /// Fraction of the approach speed kept (reversed) on wall contact, ∈ [0, 1].
     pub restitution: f64,
     /// Fraction of tangential velocity removed on wall contact, ∈ [0, 1].
     pub friction: f64,
     /// Particle radius for contacts between bodies.
     pub contact_radius: Option<f64>,
+}
+
+impl<const D: usize> WorldParams<D> {
+    /// Check every setting.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] naming the first bad setting: non-finite gravity, ground or
+    /// walls, walls whose lower corner is not below the upper one, restitution or friction
+    /// outside [0, 1], a contact radius that is not positive or whose contact distance
+    /// `2 · contact_radius` is not finite.
+    pub fn validate(&self) -> Result<(), Error> {
+        let bad = |name: &str, reason: String| {
+            Err(Error::InvalidParameter {
+                name: name.into(),
+                reason,
+            })
+        };
+        if self.gravity.iter().any(|g| !g.is_finite()) {
+            return bad("gravity", format!("must be finite, got {:?}", self.gravity));
+        }
+        if let Some(g) = self.ground.filter(|g| !g.is_finite()) {
+            return bad("ground", format!("must be finite, got {g}"));
+        }
+        if let Some((lo, hi)) = self.walls {
+            if lo.iter().chain(&hi).any(|c| !c.is_finite()) || (0..D).any(|k| lo[k] >= hi[k]) {
+                return bad(
+                    "walls",
+                    format!("must be finite with lower < upper, got {lo:?}, {hi:?}"),
+                );
+            }
+        }
+        for (name, value) in [
+            ("restitution", self.restitution),
+            ("friction", self.friction),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return bad(name, format!("must be in [0, 1], got {value}"));
+            }
+        }
+        if let Some(r) = self.contact_radius {
+            if !(r > 0.0 && (2.0 * r).is_finite()) {
+                return bad(
+                    "contact_radius",
+                    format!("must be positive with 2 · contact_radius finite, got {r}"),
+                );
+            }
+        }
+        Ok(())
+    }
 }
 
 impl<const D: usize> Default for WorldParams<D> {
@@ -152,7 +207,8 @@ impl<const D: usize> Default for WorldParams<D> {
 pub struct Metrics<const D: usize> {
     /// `½ Σ mᵢ ‖vᵢ‖²`.
     pub kinetic: f64,
-    /// `Σ (αᵢ / 2h²) mᵢ ‖gᵢ − xᵢ‖²`, the shape-matching energy.
+    /// `Σ_c Σ_{i ∈ c} (αᵢ / 2h²) wᵢ ‖g_{c,i} − xᵢ‖²` over clusters `c` (split masses `wᵢ`,
+    /// goals `g_{c,i}`), the shape-matching energy: its gradient is the pull of a step.
     pub potential: f64,
     /// `Σ mᵢ vᵢ`.
     pub linear_momentum: [f64; D],
@@ -162,9 +218,18 @@ pub struct Metrics<const D: usize> {
     pub max_speed: f64,
 }
 
+/// Two overlapping particles of different bodies.
+struct Contact<const D: usize> {
+    i: usize,
+    j: usize,
+    normal: Vector<f64, D>,
+    depth: f64,
+}
+
 struct BodyInfo {
     first: usize,
     len: usize,
+    damping: f64,
 }
 
 /// A set of bodies stepped together.
@@ -193,8 +258,12 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     /// An empty world.
-    pub fn new(params: WorldParams<D>) -> Self {
-        World {
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] from [`WorldParams::validate`].
+    pub fn new(params: WorldParams<D>) -> Result<Self, Error> {
+        params.validate()?;
+        Ok(World {
             params,
             x: Vec::new(),
             v: Vec::new(),
@@ -210,7 +279,7 @@ where
             slots: Vec::new(),
             goals: Vec::new(),
             cluster_offset: vec![0],
-        }
+        })
     }
 
     /// The world's settings.
@@ -219,8 +288,13 @@ where
     }
 
     /// Change the world's settings.
-    pub fn set_params(&mut self, params: WorldParams<D>) {
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] from [`WorldParams::validate`]; the settings are unchanged.
+    pub fn set_params(&mut self, params: WorldParams<D>) -> Result<(), Error> {
+        params.validate()?;
         self.params = params;
+        Ok(())
     }
 
     /// Add a body; returns its index.
@@ -266,6 +340,9 @@ where
         if let Some(i) = masses.iter().position(|&m| !(m > 0.0 && m.is_finite())) {
             return bad(format!("mass {i} is not positive and finite"));
         }
+        if !(0.0..=1.0).contains(&body.damping) {
+            return bad(format!("damping {} is outside [0, 1]", body.damping));
+        }
         if !(0.0..=1.0).contains(&body.stiffness) {
             return bad(format!("stiffness {} is outside [0, 1]", body.stiffness));
         }
@@ -275,8 +352,11 @@ where
             }
         }
         if let Some(p) = body.plasticity {
-            if !(p.yield_limit >= 0.0 && p.creep >= 0.0 && p.max >= 0.0) {
-                return bad("plasticity parameters must be non-negative".into());
+            if ![p.yield_limit, p.creep, p.max]
+                .iter()
+                .all(|c| *c >= 0.0 && c.is_finite())
+            {
+                return bad("plasticity parameters must be non-negative and finite".into());
             }
         }
         let clusters = if body.clusters.is_empty() {
@@ -328,7 +408,11 @@ where
                 body.plasticity,
             ));
         }
-        self.bodies.push(BodyInfo { first, len: n });
+        self.bodies.push(BodyInfo {
+            first,
+            len: n,
+            damping: body.damping,
+        });
         self.rebuild_slots();
         Ok(index)
     }
@@ -408,10 +492,28 @@ where
     }
 
     /// An external force on particle `i` and a drag coefficient (force `−drag · v`), so that a
-    /// user can pull a body.
-    pub fn set_force(&mut self, i: usize, force: [f64; D], drag: f64) {
+    /// user can pull a body. Drag is integrated implicitly (`v / (1 + h · drag / m)`), so that
+    /// it only ever removes energy, however large.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for a non-finite force or a drag that is negative or not
+    /// finite; nothing is changed.
+    pub fn set_force(&mut self, i: usize, force: [f64; D], drag: f64) -> Result<(), Error> {
+        if force.iter().any(|f| !f.is_finite()) {
+            return Err(Error::InvalidParameter {
+                name: "force".into(),
+                reason: format!("must be finite, got {force:?}"),
+            });
+        }
+        if !(drag >= 0.0 && drag.is_finite()) {
+            return Err(Error::InvalidParameter {
+                name: "drag".into(),
+                reason: format!("must be non-negative and finite, got {drag}"),
+            });
+        }
         self.force[i] = Vector(force);
         self.drag[i] = drag;
+        Ok(())
     }
 
     /// The plastic deformation `S_p` of each cluster, cluster after cluster.
@@ -459,21 +561,38 @@ where
     }
 
     /// Advance by one step of length `h`.
-    pub fn step(&mut self, h: f64) {
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] when `h` is not a positive normal number (a subnormal `h`
+    /// has no finite reciprocal); [`Error::Overflow`] when the step would leave a non-finite
+    /// position or velocity. Either way positions and velocities are left as they were.
+    pub fn step(&mut self, h: f64) -> Result<(), Error> {
+        if !(h.is_normal() && h > 0.0) {
+            return Err(Error::InvalidParameter {
+                name: "h".into(),
+                reason: format!("(the time step) must be positive, finite and normal, got {h}"),
+            });
+        }
         self.compute_goals(h, true);
+        let pairs = match self.params.contact_radius {
+            Some(r) => self.contact_pairs(r),
+            None => Vec::new(),
+        };
+        let push = self.contact_pushes(&pairs);
         let gravity = Vector(self.params.gravity);
         let n = self.x.len();
         let update = |i: usize| {
             if self.pinned[i] {
-                return (self.x[i], Vector::zero());
+                return Vector::zero();
             }
             let g = self.goal_of(i);
-            let f = self.force[i] - self.v[i] * self.drag[i];
-            let v =
-                self.v[i] + (g - self.x[i]) * (self.alpha[i] / h) + (gravity + f / self.m[i]) * h;
-            (self.x[i] + v * h, v)
+            let v = self.v[i]
+                + (g - self.x[i]) * (self.alpha[i] / h)
+                + push[i] / h
+                + (gravity + self.force[i] / self.m[i]) * h;
+            v / (1.0 + h * self.drag[i] / self.m[i])
         };
-        let new: Vec<(Vector<f64, D>, Vector<f64, D>)> = if n <= PARALLEL_PARTICLES {
+        let mut v: Vec<Vector<f64, D>> = if n <= PARALLEL_PARTICLES {
             (0..n).map(update).collect()
         } else {
             crate::threads::install(|| {
@@ -484,17 +603,70 @@ where
                     .collect()
             })
         };
-        for (i, (x, v)) in new.into_iter().enumerate() {
-            self.x[i] = x;
-            self.v[i] = v;
+        self.contact_impulses(&pairs, &mut v);
+        self.damp(&mut v);
+        let x: Vec<Vector<f64, D>> = self.x.iter().zip(&v).map(|(x, v)| *x + *v * h).collect();
+        let finite = |p: &Vector<f64, D>| p.0.iter().all(|c| c.is_finite());
+        if let Some(i) = (0..n).find(|&i| !(finite(&x[i]) && finite(&v[i]))) {
+            // Goals, rotations and plastic state are recomputed from x next step; only the
+            // warm-start rotation and plastic flow of this step remain applied.
+            return Err(Error::Overflow { particle: i });
         }
-        self.walls();
-        if let Some(r) = self.params.contact_radius {
-            self.contacts(r);
+        self.x = x;
+        let before = std::mem::replace(&mut self.v, v);
+        self.walls(&before);
+        Ok(())
+    }
+
+    /// Müller et al. 2007, §3.5: per body with damping `k`, `vᵢ += k (v_cm + ω × rᵢ − vᵢ)`
+    /// with `rᵢ = xᵢ − x_cm` and `ω = I⁻¹ Σ mᵢ rᵢ × vᵢ` (pseudo-inverse for collinear
+    /// bodies). The correction carries no linear momentum (`Σ mᵢ (v_cm − vᵢ) = 0`,
+    /// `Σ mᵢ rᵢ = 0`) and no angular momentum (`Σ mᵢ rᵢ × (ω × rᵢ) = I ω`), and removes
+    /// kinetic energy (it moves `v` toward its mass-weighted projection on rigid motions).
+    /// Pinned particles are left out.
+    fn damp(&self, v: &mut [Vector<f64, D>]) {
+        for b in self.bodies.iter().filter(|b| b.damping > 0.0) {
+            let free: Vec<usize> = (b.first..b.first + b.len)
+                .filter(|&i| !self.pinned[i])
+                .collect();
+            let mass: f64 = free.iter().map(|&i| self.m[i]).sum();
+            if free.is_empty() {
+                continue;
+            }
+            let (mut xc, mut vc) = (Vector::<f64, D>::zero(), Vector::<f64, D>::zero());
+            for &i in &free {
+                xc = xc + self.x[i] * self.m[i];
+                vc = vc + v[i] * self.m[i];
+            }
+            let (xc, vc) = (xc / mass, vc / mass);
+            let (mut l, mut inertia) = ([0.0; 3], Mat::<f64, 3>::zero());
+            for &i in &free {
+                let r = embed(self.x[i] - xc);
+                let li = cross3(self.x[i] - xc, v[i]);
+                let r2 = r.norm_squared();
+                for a in 0..3 {
+                    l[a] += self.m[i] * li[a];
+                    for c in 0..3 {
+                        let delta = if a == c { r2 } else { 0.0 };
+                        inertia.0[a][c] += self.m[i] * (delta - r[a] * r[c]);
+                    }
+                }
+            }
+            let omega = pinv3(&inertia) * Vector(l);
+            for &i in &free {
+                let spin = cross3(Vector(omega.0), embed(self.x[i] - xc));
+                let rigid = vc + Vector(core::array::from_fn(|k| spin[k]));
+                v[i] = v[i] + (rigid - v[i]) * b.damping;
+            }
         }
     }
 
-    fn walls(&mut self) {
+    /// Particles behind a wall are put back on it; the normal velocity at which they came
+    /// (`before`, their velocity at the start of the step), if toward the wall, is reversed
+    /// and scaled by the restitution, any other normal velocity removed, and the tangential
+    /// velocity reduced by the friction. Bouncing the velocity of the step instead would give
+    /// a resting particle the bounce of one step of gravity every step, so it never settled.
+    fn walls(&mut self, before: &[Vector<f64, D>]) {
         let (e, mu) = (self.params.restitution, self.params.friction);
         let mut planes: Vec<(usize, f64, f64)> = Vec::new(); // (axis, position, side +1 lower / -1 upper)
         if let Some(g) = self.params.ground {
@@ -516,9 +688,8 @@ where
             for &(axis, pos, side) in &planes {
                 if (self.x[i][axis] - pos) * side < 0.0 {
                     self.x[i][axis] = pos;
-                    let vn = self.v[i][axis];
-                    if vn * side < 0.0 {
-                        self.v[i][axis] = -e * vn;
+                    if self.v[i][axis] * side < 0.0 {
+                        self.v[i][axis] = -e * (before[i][axis] * side).min(0.0) * side;
                     }
                     for k in 0..D {
                         if k != axis {
@@ -530,11 +701,11 @@ where
         }
     }
 
-    /// Particle–particle contacts between different bodies: positions pushed apart along the
-    /// contact normal (inverse-mass weighted), approaching normal velocity removed by equal
-    /// and opposite impulses. A broad phase on the bodies' bounding boxes leaves out every
-    /// body that touches no other, so separated bodies cost only their boxes.
-    fn contacts(&mut self, r: f64) {
+    /// Overlapping pairs of particles of different bodies at the current positions, with the
+    /// unit normal from the first to the second and the overlap. A broad phase on the bodies'
+    /// bounding boxes leaves out every body that touches no other, so separated bodies cost
+    /// only their boxes.
+    fn contact_pairs(&self, r: f64) -> Vec<Contact<D>> {
         let reach = 2.0 * r;
         let boxes: Vec<([f64; D], [f64; D])> = self
             .bodies
@@ -569,8 +740,9 @@ where
             .filter(|(_, &t)| t)
             .flat_map(|(b, _)| b.first..b.first + b.len)
             .collect();
+        let mut pairs = Vec::new();
         if candidates.is_empty() {
-            return;
+            return pairs;
         }
         let key = |p: &Vector<f64, D>| -> [i64; D] {
             core::array::from_fn(|k| (p[k] / reach).floor() as i64)
@@ -602,22 +774,60 @@ where
                     if dist >= reach || dist == 0.0 {
                         continue;
                     }
-                    let nrm = d / dist;
-                    let wi = if self.pinned[i] { 0.0 } else { 1.0 / self.m[i] };
-                    let wj = if self.pinned[j] { 0.0 } else { 1.0 / self.m[j] };
-                    if wi + wj == 0.0 {
+                    if self.pinned[i] && self.pinned[j] {
                         continue;
                     }
-                    let push = (reach - dist) / (wi + wj);
-                    self.x[i] = self.x[i] - nrm * (push * wi);
-                    self.x[j] = self.x[j] + nrm * (push * wj);
-                    let vn = (self.v[j] - self.v[i]).dot(nrm);
-                    if vn < 0.0 {
-                        let impulse = -vn / (wi + wj);
-                        self.v[i] = self.v[i] - nrm * (impulse * wi);
-                        self.v[j] = self.v[j] + nrm * (impulse * wj);
-                    }
+                    pairs.push(Contact {
+                        i,
+                        j,
+                        normal: d / dist,
+                        depth: reach - dist,
+                    });
                 }
+            }
+        }
+        pairs
+    }
+
+    /// Inverse mass, 0 for a pinned particle.
+    fn inverse_mass(&self, i: usize) -> f64 {
+        if self.pinned[i] {
+            0.0
+        } else {
+            1.0 / self.m[i]
+        }
+    }
+
+    /// The displacement of every particle that separates the contacts: each pair's overlap
+    /// split by inverse mass (equal and opposite momentum) and divided by the larger number
+    /// of contacts of its two particles, so that a particle in several contacts is not
+    /// pushed several times over (which would make the step unstable).
+    fn contact_pushes(&self, pairs: &[Contact<D>]) -> Vec<Vector<f64, D>> {
+        let mut count = vec![0u32; self.x.len()];
+        for c in pairs {
+            count[c.i] += 1;
+            count[c.j] += 1;
+        }
+        let mut push = vec![Vector::zero(); self.x.len()];
+        for c in pairs {
+            let (wi, wj) = (self.inverse_mass(c.i), self.inverse_mass(c.j));
+            let share = c.depth / ((wi + wj) * count[c.i].max(count[c.j]) as f64);
+            push[c.i] = push[c.i] - c.normal * (share * wi);
+            push[c.j] = push[c.j] + c.normal * (share * wj);
+        }
+        push
+    }
+
+    /// Removes the approaching normal velocity of every contact by equal and opposite
+    /// impulses (inelastic contact: it only removes kinetic energy), in pair order.
+    fn contact_impulses(&self, pairs: &[Contact<D>], v: &mut [Vector<f64, D>]) {
+        for c in pairs {
+            let vn = (v[c.j] - v[c.i]).dot(c.normal);
+            if vn < 0.0 {
+                let (wi, wj) = (self.inverse_mass(c.i), self.inverse_mass(c.j));
+                let impulse = -vn / (wi + wj);
+                v[c.i] = v[c.i] - c.normal * (impulse * wi);
+                v[c.j] = v[c.j] + c.normal * (impulse * wj);
             }
         }
     }
@@ -628,12 +838,23 @@ where
         (0..self.x.len()).map(|i| self.goal_of(i)).collect()
     }
 
+    /// The shape-matching energy of [`Metrics::potential`] (after [`Self::compute_goals`]).
+    fn shape_energy(&self, h: f64) -> f64 {
+        let mut e = 0.0;
+        for (c, k) in self.clusters.iter().zip(&self.cluster_offset) {
+            for ((&i, &w), g) in c.members.iter().zip(c.weights()).zip(&self.goals[*k..]) {
+                e += self.alpha[i] / (2.0 * h * h) * w * (*g - self.x[i]).norm_squared();
+            }
+        }
+        e
+    }
+
     /// Energy, momenta and the largest speed; the potential uses time step `h`.
     pub fn metrics(&mut self, h: f64) -> Metrics<D> {
-        let goals = self.goal_positions(h);
+        self.compute_goals(h, false);
         let mut out = Metrics {
             kinetic: 0.0,
-            potential: 0.0,
+            potential: self.shape_energy(h),
             linear_momentum: [0.0; D],
             angular_momentum: [0.0; 3],
             max_speed: 0.0,
@@ -641,7 +862,6 @@ where
         for i in 0..self.x.len() {
             let (m, x, v) = (self.m[i], self.x[i], self.v[i]);
             out.kinetic += 0.5 * m * v.norm_squared();
-            out.potential += self.alpha[i] / (2.0 * h * h) * m * (goals[i] - x).norm_squared();
             for k in 0..D {
                 out.linear_momentum[k] += m * v[k];
             }
@@ -664,6 +884,24 @@ fn cross3<const D: usize>(x: Vector<f64, D>, v: Vector<f64, D>) -> [f64; 3] {
         a[2] * b[0] - a[0] * b[2],
         a[0] * b[1] - a[1] * b[0],
     ]
+}
+
+/// A vector of the plane z = 0 (2D) or of space (3D) as a 3-vector.
+fn embed<const D: usize>(r: Vector<f64, D>) -> Vector<f64, 3> {
+    Vector(core::array::from_fn(|k| if k < D { r[k] } else { 0.0 }))
+}
+
+/// Pseudo-inverse of a symmetric positive semi-definite 3×3 matrix (an inertia tensor):
+/// eigenvalues at or below `1e-12 λ_max` are dropped (collinear bodies).
+fn pinv3(a: &Mat<f64, 3>) -> Mat<f64, 3> {
+    let e = a.eigh();
+    let top = e.values[2];
+    let inv = Vector(
+        e.values
+            .0
+            .map(|l| if l > 1e-12 * top { 1.0 / l } else { 0.0 }),
+    );
+    e.vectors * Mat::from_diagonal(inv) * e.vectors.transpose()
 }
 
 /// Below these sizes a step runs on the calling thread.
