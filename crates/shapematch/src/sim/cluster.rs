@@ -30,6 +30,8 @@ pub(super) struct Cluster<const D: usize> {
     q: Vec<Vector<f64, D>>,
     aqq: Mat<f64, D>,
     aqq_inv: Mat<f64, D>,
+    /// `‖Q‖² = Σ wᵢ ‖q⁰ᵢ‖²` of the original rest shape: the size of linear goals.
+    size0: f64,
     quad: Option<Quad>,
     mode: Mode,
     method: RotationMethod,
@@ -136,6 +138,7 @@ where
         }
         let cm = cm / total;
         let q0: Vec<Vector<f64, D>> = rest.iter().map(|r| *r - cm).collect();
+        let size0 = q0.iter().zip(&w).map(|(q, &wi)| wi * q.norm_squared()).sum();
         let mut c = Cluster {
             members,
             w,
@@ -144,6 +147,7 @@ where
             q0,
             aqq: Mat::zero(),
             aqq_inv: Mat::zero(),
+            size0,
             quad: None,
             mode,
             method,
@@ -292,7 +296,7 @@ where
             }
             Mode::Linear { beta } => {
                 let a = apq * self.aqq_inv;
-                let t = match size_preserving(&a, &self.aqq) {
+                let t = match size_preserving(&a, &self.aqq, self.size0) {
                     Some(sized) if a.det() > 0.0 => sized * beta + r * (1.0 - beta),
                     _ => r,
                 };
@@ -403,22 +407,27 @@ where
     }
 }
 
-/// `c·A` with `c = ‖Q‖ / ‖A Q‖` (mass-weighted norms, `‖A Q‖² = tr(A A_qq Aᵀ)`): the fitted
-/// shape scaled back to the size of the rest shape. This replaces the paper's
+/// `c·A` with `c = ‖Q⁰‖ / ‖A Q‖` (mass-weighted norms, `‖A Q‖² = tr(A A_qq Aᵀ)`): the
+/// fitted shape scaled back to the size `size0 = ‖Q⁰‖²` of the original rest shape (not of
+/// the plastic one, whose `det S_p = 1` makes it larger, so that plastic flow would always
+/// raise the energy of a squashed cluster). This replaces the paper's
 /// `c = det(A)^(−1/d)` (eq. 9), which makes the simulator gain energy without bound: a goal
 /// `det(A)^(−1/d) A q` is the closest point of no set of shapes, so the pull toward it is no
 /// gradient of a potential, and every deformation cycle of a cluster can feed it work (a
 /// linear-mode body with grid clusters accelerated to 900 m/s resting on the ground). The
 /// goal `c A Q` is the closest shape to the current one among the linear images of the rest
-/// shape that have its size, so the pull is the gradient of half the squared distance
-/// to that set, as for the rigid goal `R Q`: shape matching conserves energy (and a step of
-/// α ≤ 1 does not add any). It also stays bounded where `det A → 0` (‖c A Q‖ = ‖Q‖ always),
+/// shape of size `‖Q⁰‖`, so the pull is the gradient of half the squared distance to that
+/// set, as for the rigid goal `R Q`: shape matching conserves energy. It also stays bounded
+/// where `det A → 0` (‖c A Q‖ = ‖Q⁰‖ always),
 /// which the paper's factor does not. `c` is a scalar, so `A_pq (cA)ᵀ = c A_pq A_qq⁻¹ A_pqᵀ`
 /// stays symmetric and angular momentum is conserved.
-fn size_preserving<const D: usize>(a: &Mat<f64, D>, aqq: &Mat<f64, D>) -> Option<Mat<f64, D>> {
+fn size_preserving<const D: usize>(
+    a: &Mat<f64, D>,
+    aqq: &Mat<f64, D>,
+    size0: f64,
+) -> Option<Mat<f64, D>> {
     let fitted = (*a * *aqq * a.transpose()).trace();
-    let rest = aqq.trace();
-    (fitted > 0.0).then(|| *a * (rest / fitted).sqrt())
+    (fitted > 0.0).then(|| *a * (size0 / fitted).sqrt())
 }
 
 /// `‖S − I‖₂` for symmetric `S`: the largest `|λ − 1|`.
