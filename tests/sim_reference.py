@@ -67,11 +67,12 @@ class ReferenceWorld:
         lin = apq @ np.linalg.pinv(aqq, hermitian=True)
         det = np.linalg.det(lin)
         ok = det > 0
-        # Volume normalisation det^(-1/d), tapered off under strong compression as in the
-        # simulator (cluster.rs, volume_preserving).
-        ell = np.log(np.where(ok, det, 1.0)) / d
-        log_gain = np.where(ell >= -0.25, -ell, np.maximum(0.5 + ell, 0.0))
-        lin = lin * np.exp(log_gain)[:, None, None]
+        # The fitted shape scaled to the rest shape's size, sum w |q|^2, as in the simulator
+        # (cluster.rs, size_preserving).
+        fitted = self._sum(w * (np.einsum("mij,mj->mi", lin[cid], q) ** 2).sum(1))
+        rest = self._sum(w * (q**2).sum(1))
+        ok &= fitted > 0
+        lin = lin * np.sqrt(rest / np.where(ok, fitted, 1.0))[:, None, None]
         modes = np.array([m for m, _ in self.mode])
         beta = np.array([b for _, b in self.mode])[:, None, None]
         t = np.where(

@@ -36,7 +36,7 @@ class Scene:
 
 
 #: The damping of every bundled body: the fraction of its non-rigid velocity removed per step.
-DAMPING = 0.02
+DAMPING = 0.1
 
 
 def lion_unicorn() -> Scene:

@@ -470,3 +470,163 @@ fn world_features_behave() {
         .unwrap_err();
     assert!(err.to_string().contains("no particles"));
 }
+
+#[test]
+fn warm_started_rotation_is_scale_free() {
+    // A body turned by 90° about z: the warm-started goals (from the identity) scale with
+    // the body, whatever its size and particle mass, and match the exact polar goals.
+    let goals = |size: f64, mass: f64, rotation: RotationMethod| {
+        let rest: Vec<[f64; 3]> = block3(3, 0.1).iter().map(|p| p.map(|c| c * size)).collect();
+        let mut b = BodyDesc::new(rest);
+        b.masses = vec![mass; 27];
+        b.rotation = rotation;
+        let mut w = World::<3>::new(WorldParams::default()).unwrap();
+        w.add_body(b).unwrap();
+        for p in w.positions_mut() {
+            *p = Vector([-p[1], p[0], p[2]]);
+        }
+        let g = w.goal_positions(0.01);
+        g.iter().map(|v| *v * (1.0 / size)).collect::<Vec<_>>()
+    };
+    let warm = RotationMethod::WarmStart { iterations: 10 };
+    let off = |a: &[Vector<f64, 3>], b: &[Vector<f64, 3>]| {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| (*p - *q).norm())
+            .fold(0.0, f64::max)
+    };
+    let unit = goals(1.0, 1.0, warm);
+    // Ten iterations from the identity converge to a few 1e-6 of the exact rotation.
+    let exact = off(&unit, &goals(1.0, 1.0, RotationMethod::Polar));
+    assert!(exact < 1e-5, "warm start off the polar goals by {exact:e}");
+    for (size, mass) in [(1e-3, 1e-6), (1e-6, 1.0), (1e3, 1e3)] {
+        let d = off(&goals(size, mass, warm), &unit);
+        assert!(
+            d < 1e-12,
+            "size {size}, mass {mass}: goals differ by {d:e} × size"
+        );
+    }
+}
+
+#[test]
+fn plastic_flow_stays_finite_for_large_h_creep() {
+    // h·c_creep = 7 and 10 with a body squashed in two axes: the flow per step is limited to
+    // the whole elastic stretch, so S_p stays finite, det S_p = 1, within c_max.
+    for (h, creep) in [(1.0, 7.0), (1.0 / 60.0, 600.0)] {
+        let rest = block3(3, 0.1);
+        let mut b = BodyDesc::new(rest.clone());
+        b.mode = Mode::Linear { beta: 0.5 };
+        b.stiffness = 0.5;
+        b.plasticity = Some(Plasticity {
+            yield_limit: 0.01,
+            creep,
+            max: 0.5,
+        });
+        let mut w = World::<3>::new(WorldParams::default()).unwrap();
+        w.add_body(b).unwrap();
+        for p in w.positions_mut() {
+            *p = Vector([0.4 * p[0], 0.3 * p[1], p[2]]);
+        }
+        for _ in 0..50 {
+            w.step(h).unwrap();
+            assert!(w
+                .positions()
+                .iter()
+                .all(|p| p.0.iter().all(|c| c.is_finite())));
+            for sp in w.plastic_deformations() {
+                assert!((sp.determinant() - 1.0).abs() < 1e-9, "det S_p {sp:?}");
+                let e = (sp - Mat::identity()).symmetric_part().eigh();
+                let dev = e.values.0.iter().map(|l| l.abs()).fold(0.0, f64::max);
+                assert!(dev <= 0.5 + 1e-9, "‖S_p − I‖ = {dev}");
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_parameters_are_refused_by_name() {
+    let name_of = |e: shapematch::Error| match e {
+        shapematch::Error::InvalidParameter { name, .. } => name,
+        other => panic!("{other:?}"),
+    };
+    let ok = WorldParams::<2>::default();
+    let cases: Vec<(WorldParams<2>, &str)> = vec![
+        (
+            WorldParams {
+                gravity: [0.0, f64::NAN],
+                ..ok.clone()
+            },
+            "gravity",
+        ),
+        (
+            WorldParams {
+                ground: Some(f64::NAN),
+                ..ok.clone()
+            },
+            "ground",
+        ),
+        (
+            WorldParams {
+                contact_radius: Some(f64::INFINITY),
+                ..ok.clone()
+            },
+            "contact_radius",
+        ),
+        (
+            WorldParams {
+                contact_radius: Some(1e308),
+                ..ok.clone()
+            },
+            "contact_radius",
+        ),
+        (
+            WorldParams {
+                contact_radius: Some(0.0),
+                ..ok.clone()
+            },
+            "contact_radius",
+        ),
+        (
+            WorldParams {
+                restitution: f64::NAN,
+                ..ok.clone()
+            },
+            "restitution",
+        ),
+        (
+            WorldParams {
+                friction: 1.5,
+                ..ok.clone()
+            },
+            "friction",
+        ),
+        (
+            WorldParams {
+                walls: Some(([0.0, 1.0], [1.0, 1.0])),
+                ..ok.clone()
+            },
+            "walls",
+        ),
+    ];
+    for (p, name) in cases {
+        assert_eq!(name_of(World::new(p.clone()).err().unwrap()), name, "{p:?}");
+        let mut w = World::new(ok.clone()).unwrap();
+        assert_eq!(name_of(w.set_params(p).unwrap_err()), name);
+        assert_eq!(w.params(), &ok);
+    }
+    let mut w = World::new(ok).unwrap();
+    w.add_body(BodyDesc::new(block2(2, 2))).unwrap();
+    let before = w.positions().to_vec();
+    for h in [0.0, -1.0, 1e-310, f64::NAN, f64::INFINITY] {
+        assert_eq!(name_of(w.step(h).unwrap_err()), "h");
+    }
+    assert_eq!(w.positions(), &before[..]);
+    assert_eq!(
+        name_of(w.set_force(0, [f64::NAN, 0.0], 0.0).unwrap_err()),
+        "force"
+    );
+    assert_eq!(
+        name_of(w.set_force(0, [0.0, 0.0], -1.0).unwrap_err()),
+        "drag"
+    );
+}

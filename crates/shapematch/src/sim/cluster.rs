@@ -138,7 +138,11 @@ where
         }
         let cm = cm / total;
         let q0: Vec<Vector<f64, D>> = rest.iter().map(|r| *r - cm).collect();
-        let size0 = q0.iter().zip(&w).map(|(q, &wi)| wi * q.norm_squared()).sum();
+        let size0 = q0
+            .iter()
+            .zip(&w)
+            .map(|(q, &wi)| wi * q.norm_squared())
+            .sum();
         let mut c = Cluster {
             members,
             w,
