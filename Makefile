@@ -35,9 +35,11 @@ py-test: build
 
 test: lint rust-test py-test
 
-# The 2 GB bounded-memory Dask run (not part of `make test` or CI).
+# The 2 GB bounded-memory Dask run and the simulator's energy property test at 10⁴ steps with
+# more examples (not part of `make test` or CI).
 test-slow: build
 	SHAPEMATCH_SLOW=1 $(PY) -m pytest tests/test_dask.py -k 2gb
+	SHAPEMATCH_SLOW=1 $(PY) -m pytest tests/test_sim_energy.py -k no_example
 
 $(VENV)/.bench-installed: requirements-bench.txt $(VENV)/.installed
 	$(PY) -m pip install -q -r requirements-bench.txt

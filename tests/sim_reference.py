@@ -65,8 +65,7 @@ class ReferenceWorld:
         r = u @ (fix[:, :, None] * vt)  # polar rotation
         aqq = self._sum(w[:, None, None] * q[:, :, None] * q[:, None, :])
         lin = apq @ np.linalg.pinv(aqq, hermitian=True)
-        det = np.linalg.det(lin)
-        ok = det > 0
+        ok = np.ones(len(lin), bool)
         # The fitted shape scaled to the rest shape's size, sum w |q|^2, as in the simulator
         # (cluster.rs, size_preserving).
         fitted = self._sum(w * (np.einsum("mij,mj->mi", lin[cid], q) ** 2).sum(1))

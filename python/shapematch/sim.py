@@ -323,9 +323,16 @@ class World:
         """The constant forces of :meth:`pull` on every particle ``(n, d)`` (a copy)."""
         return self._forces.copy()
 
+    @property
+    def gravity(self) -> np.ndarray:
+        """The gravity vector ``(d,)`` (a copy)."""
+        return self._gravity.copy()
+
     def energy(self, h: float) -> float:
         """Mechanical energy: kinetic, shape-matching (see :meth:`metrics`) and gravity's
-        potential ``−Σ m g·x``. Without pulls it never grows beyond rounding (``tests``)."""
+        potential ``−Σ m g·x``. Shape matching conserves it, up to the swing of the
+        symplectic Euler step (``tests/test_sim_energy.py``); walls, contacts, drag, damping
+        and plastic flow only remove it."""
         x, v, m = self._w.positions(), self._w.velocities(), self._masses
         kinetic = 0.5 * float(m @ (v * v).sum(1))
         return kinetic + self._w.metrics(float(h))["potential"] - float(m @ (x @ self._gravity))

@@ -300,9 +300,11 @@ where
             }
             Mode::Linear { beta } => {
                 let a = apq * self.aqq_inv;
+                // Inverted clusters (det A ≤ 0) too: the paper's switch to R alone there
+                // makes the potential jump at det A = 0, and crossing it fed energy in.
                 let t = match size_preserving(&a, &self.aqq, self.size0) {
-                    Some(sized) if a.det() > 0.0 => sized * beta + r * (1.0 - beta),
-                    _ => r,
+                    Some(sized) => sized * beta + r * (1.0 - beta),
+                    None => r,
                 };
                 for (g, q) in out.iter_mut().zip(&self.q) {
                     *g = t * *q + cm;

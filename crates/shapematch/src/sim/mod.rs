@@ -5,9 +5,10 @@
 //! clusters. Every step, each cluster's rest shape `qᵢ = x⁰ᵢ − x⁰_cm` is matched to the
 //! current positions `pᵢ = xᵢ − x_cm` (mass-weighted, eq. 7): `A_pq = Σ mᵢ pᵢ qᵢᵀ`, `R` the
 //! rotation of its polar decomposition (a proper rotation even for an inverted cluster), and
-//! goal positions `gᵢ = T qᵢ + x_cm` with `T = R` (rigid), `β A + (1 − β) R` with
-//! `A = A_pq A_qq⁻¹ / det(·)^(1/d)` (linear, eq. 8–9; `R` alone where `det A ≤ 0`; the
-//! normalisation tapers off for compressions beyond 22 % per axis, see `cluster.rs`), or the
+//! goal positions `gᵢ = T qᵢ + x_cm` with `T = R` (rigid), `β c A + (1 − β) R` with
+//! `A = A_pq A_qq⁻¹` and `c = ‖Q⁰‖ / ‖A Q‖` (linear; the paper's eq. 9 has
+//! `c = det(A)^(−1/d)`, which is not conservative, and switches to `R` where `det A ≤ 0`,
+//! which makes the potential jump: both fed energy in, see `cluster.rs`), or the
 //! quadratic `β Ã + (1 − β) [R 0 0]` on `q̃ = [q, q², cross terms]` (eq. 12–15). Particles in
 //! several clusters take the mean of their goals. Integration (eq. 3):
 //! `vᵢ += α (gᵢ − xᵢ)/h + h fᵢ/mᵢ`, `xᵢ += h vᵢ`.
@@ -20,16 +21,26 @@
 //! same reason — the paper's uncentred `q̃` would move the centre of mass.
 //!
 //! Plasticity (eq. 16–17): per cluster, `S` the stretch of `A = A_pq A_qq⁻¹`; when
-//! `‖S − I‖₂ > c_yield`, `S_p ← sym((I + h c_creep (S − I)) S_p)` normalised to `det S_p = 1`;
+//! `‖S − I‖₂ > c_yield`, `S_p ← sym((I + min(h c_creep, 1) (S − I)) S_p)` normalised to
+//! `det S_p = 1`;
 //! when `‖S_p − I‖₂ > c_max`, `S_p` moves along the geodesic `S_p^t` (which keeps the
 //! determinant 1) to the largest `t` with `‖S_p^t − I‖₂ = c_max`; the rest shape becomes
 //! `S_p q⁰`.
 //!
-//! The world adds gravity, a ground plane and box walls (restitution, friction), pinned
-//! particles, per-particle forces and drag, and particle–particle contacts between bodies
-//! (spatial hash, position correction with momentum-conserving impulses). Steps are
-//! deterministic whatever the number of threads: clusters and particles are processed in
-//! parallel into their own slots, contacts serially in particle order. State is f64.
+//! Energy: every goal is the closest point to the current shape of a set of shapes (rigid
+//! copies, linear images of the rest size, quadratic images), so the pull
+//! `α (gᵢ − xᵢ)/h` is the gradient of `Σ (α/2h²) wᵢ ‖g − x‖²` and the step is symplectic
+//! Euler on a conservative system; contacts push as a velocity at the step's start (a
+//! spring, not a teleport, which fed elastic energy in), plastic flow is kept only when it
+//! lowers the elastic energy, drag is implicit, and walls, contact impulses and damping
+//! only remove energy.
+//!
+//! The world adds gravity, a ground plane and box walls (restitution of the approach
+//! speed, friction), pinned particles, per-particle forces and drag, particle–particle
+//! contacts between bodies (spatial hash, inverse-mass weighted pushes, momentum-conserving
+//! impulses) and the damping of position-based dynamics (Müller et al. 2007, §3.5). Steps
+//! are deterministic whatever the number of threads: clusters and particles are processed
+//! in parallel into their own slots, contacts serially in particle order. State is f64.
 
 mod cluster;
 
