@@ -30,10 +30,11 @@
 //! Energy: every goal is the closest point to the current shape of a set of shapes (rigid
 //! copies, linear images of the rest size, quadratic images), so the pull
 //! `α (gᵢ − xᵢ)/h` is the gradient of `Σ (α/2h²) wᵢ ‖g − x‖²` and the step is symplectic
-//! Euler on a conservative system; contacts push as a velocity at the step's start (a
-//! spring, not a teleport, which fed elastic energy in), plastic flow is kept only when it
-//! lowers the elastic energy, drag is implicit, and walls, contact impulses and damping
-//! only remove energy.
+//! Euler on a conservative system; contacts are resolved at the predicted positions through
+//! the velocity (position-based, Müller et al. 2007: the push cancels the approach that
+//! made the overlap; pushing positions without a velocity fed elastic energy in), plastic
+//! flow is kept only when it lowers the elastic energy, drag is implicit, and walls,
+//! contact impulses and damping only remove energy.
 //!
 //! The world adds gravity, a ground plane and box walls (restitution of the approach
 //! speed, friction), pinned particles, per-particle forces and drag, particle–particle
@@ -585,11 +586,6 @@ where
             });
         }
         self.compute_goals(h, true);
-        let pairs = match self.params.contact_radius {
-            Some(r) => self.contact_pairs(r),
-            None => Vec::new(),
-        };
-        let push = self.contact_pushes(&pairs);
         let gravity = Vector(self.params.gravity);
         let n = self.x.len();
         let update = |i: usize| {
@@ -599,7 +595,6 @@ where
             let g = self.goal_of(i);
             let v = self.v[i]
                 + (g - self.x[i]) * (self.alpha[i] / h)
-                + push[i] / h
                 + (gravity + self.force[i] / self.m[i]) * h;
             v / (1.0 + h * self.drag[i] / self.m[i])
         };
@@ -614,8 +609,22 @@ where
                     .collect()
             })
         };
-        self.contact_impulses(&pairs, &mut v);
+        // Damping before the contacts, as in Müller et al. 2007 (after, it would undo part of
+        // every push, and contacts would stay overlapped and jitter).
         self.damp(&mut v);
+        if let Some(r) = self.params.contact_radius {
+            // Position-based contacts: pairs overlapping at the predicted positions are
+            // pushed apart through the velocity, which cancels the approach that made the
+            // overlap (inelastic, as in Müller et al. 2007), then any approach left is
+            // removed by impulses.
+            let predicted: Vec<Vector<f64, D>> =
+                self.x.iter().zip(&v).map(|(x, v)| *x + *v * h).collect();
+            let pairs = self.contact_pairs(&predicted, r);
+            for (vi, p) in v.iter_mut().zip(self.contact_pushes(&pairs)) {
+                *vi = *vi + p / h;
+            }
+            self.contact_impulses(&pairs, &mut v);
+        }
         let x: Vec<Vector<f64, D>> = self.x.iter().zip(&v).map(|(x, v)| *x + *v * h).collect();
         let finite = |p: &Vector<f64, D>| p.0.iter().all(|c| c.is_finite());
         if let Some(i) = (0..n).find(|&i| !(finite(&x[i]) && finite(&v[i]))) {
@@ -712,18 +721,18 @@ where
         }
     }
 
-    /// Overlapping pairs of particles of different bodies at the current positions, with the
-    /// unit normal from the first to the second and the overlap. A broad phase on the bodies'
+    /// Overlapping pairs of particles of different bodies at positions `x`, with the unit
+    /// normal from the first to the second and the overlap. A broad phase on the bodies'
     /// bounding boxes leaves out every body that touches no other, so separated bodies cost
     /// only their boxes.
-    fn contact_pairs(&self, r: f64) -> Vec<Contact<D>> {
+    fn contact_pairs(&self, x: &[Vector<f64, D>], r: f64) -> Vec<Contact<D>> {
         let reach = 2.0 * r;
         let boxes: Vec<([f64; D], [f64; D])> = self
             .bodies
             .iter()
             .map(|b| {
                 let (mut lo, mut hi) = ([f64::INFINITY; D], [f64::NEG_INFINITY; D]);
-                for p in &self.x[b.first..b.first + b.len] {
+                for p in &x[b.first..b.first + b.len] {
                     for k in 0..D {
                         lo[k] = lo[k].min(p[k]);
                         hi[k] = hi[k].max(p[k]);
@@ -760,7 +769,7 @@ where
         };
         let mut grid: HashMap<[i64; D], Vec<usize>> = HashMap::new();
         for &i in &candidates {
-            grid.entry(key(&self.x[i])).or_default().push(i);
+            grid.entry(key(&x[i])).or_default().push(i);
         }
         let offsets: Vec<[i64; D]> = (0..3usize.pow(D as u32))
             .map(|mut c| {
@@ -772,7 +781,7 @@ where
             })
             .collect();
         for &i in &candidates {
-            let base = key(&self.x[i]);
+            let base = key(&x[i]);
             for off in &offsets {
                 let k: [i64; D] = core::array::from_fn(|d| base[d] + off[d]);
                 let Some(list) = grid.get(&k) else { continue };
@@ -780,7 +789,7 @@ where
                     if j <= i || self.body_of[i] == self.body_of[j] {
                         continue;
                     }
-                    let d = self.x[j] - self.x[i];
+                    let d = x[j] - x[i];
                     let dist = d.norm();
                     if dist >= reach || dist == 0.0 {
                         continue;
