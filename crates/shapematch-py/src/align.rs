@@ -272,8 +272,8 @@ where
         PairWork::Rmsd { superpose: true } => AlignOptions::default(),
         PairWork::Rmsd { superpose: false } => {
             let one = |data| PointBatch { data, items: 1 };
-            let r = batch::rmsd::<T, D>(one(s), one(t), None, false)
-                .map_err(|e| value_error(py, e))?;
+            let r =
+                batch::rmsd::<T, D>(one(s), one(t), None, false).map_err(|e| value_error(py, e))?;
             return filled(py, &[], &r);
         }
     };
