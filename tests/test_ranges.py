@@ -254,3 +254,11 @@ def test_decompositions_without_overflow():
     np.testing.assert_allclose(sm.det(big / 1e100), 1e200, rtol=1e-14)
     assert np.isinf(sm.det(big))
     assert sm.det(np.array([[1e300, 2e300], [2e300, 4e300]])) == 0.0
+
+
+def test_coordinates_near_the_largest_float():
+    """Differences of coordinates overflow (±1.5e308 apart): the item is recomputed scaled,
+    halving before it subtracts."""
+    src = np.array([[-1.5e308, 0, 0], [1.5e308, 0, 0], [0, 1e308, 0], [0, 0, 1e308], [0, 0, 0]])
+    for tgt in (src @ quarter_turn(3).T, src[::-1].copy()):
+        check(src, tgt, label="near max")

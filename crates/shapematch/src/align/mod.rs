@@ -237,8 +237,10 @@ const SAFE_HIGH: f64 = 1.0 / SAFE_LOW;
 
 impl<const D: usize> Moments<D> {
     fn in_safe_range(&self) -> bool {
+        // `max_abs` may pass over a NaN entry, hence the separate check.
         let h = self.h.max_abs();
-        (SAFE_LOW..=SAFE_HIGH).contains(&h) && (SAFE_LOW..=SAFE_HIGH).contains(&self.total)
+        let safe = SAFE_LOW..=SAFE_HIGH;
+        self.h.is_finite() && safe.contains(&h) && safe.contains(&self.total)
     }
 }
 

@@ -247,16 +247,12 @@ impl<const D: usize> Centre<D> {
     #[inline(always)]
     fn new(origin: Vector<f64, D>, offset: Vector<f64, D>) -> Self {
         let hi = origin + offset;
-        let lo: Vector<f64, D> = Vector(core::array::from_fn(|k| {
+        // NaN where the sum overflowed; such an item's `H` is then NaN too, so it is
+        // recomputed scaled, where these centres are not used.
+        let lo = Vector(core::array::from_fn(|k| {
             let (a, b, h) = (origin[k], offset[k], hi[k]);
             let bv = h - a;
-            let rest = (a - (h - bv)) + (b - bv);
-            // A non-finite sum has no rest (TwoSum would give NaN).
-            if rest.is_finite() {
-                rest
-            } else {
-                0.0
-            }
+            (a - (h - bv)) + (b - bv)
         }));
         Centre { hi, lo }
     }
