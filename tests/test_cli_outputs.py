@@ -130,7 +130,15 @@ def test_a_signal_while_writing_leaves_no_temporary(tmp_path, sig):
     out = tmp_path / "anim.gif"
     # Long enough to write that the signal lands while the temporary exists.
     cmd = [*CLI, "simulate", "--steps", "400", "--every", "1", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # The default SIGINT disposition in the child, even where the tests run with SIGINT
+    # ignored (a background job), which the child would inherit.
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 120
     while not any(n.endswith(".tmp.gif") for n in os.listdir(tmp_path)):
         assert proc.poll() is None and time.monotonic() < deadline, "no temporary seen"

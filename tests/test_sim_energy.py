@@ -146,12 +146,15 @@ def test_ctrl_c_interrupts_between_whole_steps():
     w.add(Body.from_box((0, 0), (0.2, 0.2), 0.1, stiffness=0.0))  # no rounding in v
     h = 2.0**-10
     timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
+    # Python's own handler, even where the test runs with SIGINT ignored (a background job).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer.start()
     try:
         with pytest.raises(KeyboardInterrupt):
             w.step(h, n=10**9)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     v = w.velocities
     n = -v[0, 1] / h
     assert n > 0 and n == round(n)
