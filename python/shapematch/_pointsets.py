@@ -119,7 +119,7 @@ def anisotropy(
     try:
         from scipy.spatial import cKDTree
     except ImportError:
-        raise ImportError("anisotropy needs scipy: pip install scipy") from None
+        raise ImportError("anisotropy needs scipy: pip install 'shapematch[apps]'") from None
     p = real_array(points, "points")
     if p.ndim != 2 or p.shape[1] not in (2, 3) or len(p) == 0:
         raise ValueError(f"points must have shape (n, 2) or (n, 3), got shape {p.shape}")
