@@ -260,3 +260,23 @@ def test_unaligned_buffers():
         fit, want = sm.align(a, b), sm.align(np.array(a), np.array(b))
         for got, expected in zip(fit, want):
             np.testing.assert_array_equal(got, expected)
+
+
+@pytest.mark.parametrize("batch", [(), (4,)])
+@pytest.mark.parametrize("weighted", [False, True])
+def test_every_field_is_an_array_of_the_batch_shape(batch, weighted):
+    """`scale`, `rmsd` and `rank` are arrays (0-d for one pair), never NumPy scalars, in
+    every result: the fast single-pair path, the general one and `inverse()` alike."""
+    rng = np.random.default_rng(5)
+    src = rng.standard_normal((*batch, 10, 3))
+    dst = rng.standard_normal((*batch, 10, 3))
+    w = np.ones(10) if weighted else None
+    fit = sm.align(src, dst, weights=w, scale=True)
+    affine = sm.align_affine(src, dst, weights=w)
+    for result in (fit, fit.inverse(), fit.inverse().inverse(), affine):
+        for name in ("scale", "rmsd", "rank"):
+            if hasattr(result, name):
+                value = getattr(result, name)
+                assert isinstance(value, np.ndarray) and value.shape == batch, (name, value)
+    rmsd = sm.rmsd(src, dst, weights=w)
+    assert isinstance(rmsd, np.ndarray) and rmsd.shape == batch

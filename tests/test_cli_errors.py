@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-CLI = [sys.executable, "-m", "shapematch.cli"]
+CLI = [sys.executable, "-m", "shapematch"]
 
 
 def make_corpus(d: Path) -> None:

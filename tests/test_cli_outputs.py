@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-CLI = [sys.executable, "-m", "shapematch.cli"]
+CLI = [sys.executable, "-m", "shapematch"]
 
 
 def run(*args, cwd=None, **kw):

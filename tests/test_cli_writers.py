@@ -18,7 +18,7 @@ import pytest
 
 from reference import rotation
 
-CLI = [sys.executable, "-m", "shapematch.cli"]
+CLI = [sys.executable, "-m", "shapematch"]
 SEP = re.compile(r"([\s,;]+)")
 
 
