@@ -15,7 +15,7 @@ import shapematch as sm
 from reference import rotation, umeyama
 from shapematch.io import read_points
 
-CLI = [sys.executable, "-m", "shapematch.cli"]
+CLI = [sys.executable, "-m", "shapematch"]
 
 
 def run(*args, cwd=None, ok=True):
@@ -85,10 +85,13 @@ def write_ply(path: Path, pts):
 
 
 def test_demo(tmp_path):
-    p = run("demo", "--out", tmp_path / "figs")
+    figs = tmp_path / ("figures-" * 12)  # a path longer than a terminal's 80 columns
+    p = run("demo", "--out", figs)
     assert "rotation angle" in p.stdout and "RMSD before" in p.stdout
+    # Piped output is never hard-wrapped: each path is whole on the line that names it.
+    assert str(figs / "unicorn_onto_lion_rigid.png") in p.stdout.splitlines()[-1]
     for tag in ("rigid", "similarity"):
-        png = tmp_path / "figs" / f"unicorn_onto_lion_{tag}.png"
+        png = figs / f"unicorn_onto_lion_{tag}.png"
         svg = png.with_suffix(".svg")
         assert svg.stat().st_size > 10_000
         image = pytest.importorskip("matplotlib.image").imread(png)

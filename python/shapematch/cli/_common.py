@@ -29,7 +29,9 @@ class Failure(click.ClickException):
 def console(stderr: bool = False):
     from rich.console import Console
 
-    return Console(stderr=stderr, highlight=False)
+    # soft_wrap: lines are never broken at the (guessed, 80 when piped) width, which would
+    # split paths and numbers.
+    return Console(stderr=stderr, highlight=False, soft_wrap=True)
 
 
 def note(message: str) -> None:
