@@ -1,8 +1,9 @@
 """Batched SVD: shapematch against numpy.linalg.svd on the same data, in one run.
 
-Prints ns per matrix for 2x2 and 3x3, float32 and float64, the ratio, the worst relative
-reconstruction error of each, the CPU model and NumPy's BLAS. Run: ``make bench`` or
-``python benchmarks/bench_svd.py [--count N] [--repeat R]``.
+Prints ns per matrix for 2x2 and 3x3, float32 and float64, the ratio np/sm (NumPy's time
+over shapematch's), the worst relative reconstruction error of each, the CPU model and
+NumPy's BLAS. Run: ``make bench`` or ``python benchmarks/bench_svd.py [--count N]
+[--repeat R]``.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ def main() -> None:
         f"{args.count:,} random matrices, best of {args.repeat}\n"
     )
     header = (
-        f"{'case':<12}{'shapematch ns':>15}{'numpy ns':>12}{'ratio':>9}{'sm err':>11}{'np err':>11}"
+        f"{'case':<12}{'shapematch ns':>15}{'numpy ns':>12}{'np/sm':>9}{'sm err':>11}{'np err':>11}"
     )
     print(header)
     print("-" * len(header))

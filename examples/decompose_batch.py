@@ -1,10 +1,11 @@
 """Decompose a generated batch of matrices and report the worst errors and the speed ratio.
 
-This is what ``make demo`` runs: 200,000 random 3x3 and 2x2 matrices (float32 and float64),
-with the adversarial classes mixed in (rank-deficient, repeated singular values, reflections,
-extreme scales), decomposed by shapematch; the script prints the worst error of each
-guarantee relative to its bound, and the time against a ``numpy.linalg.svd`` call on the
-same data.
+Run it as ``python examples/decompose_batch.py`` (``make demo`` runs ``shapematch demo``, the
+alignment of the bundled shapes, not this): 200,000 random 3x3 and 2x2 matrices (float32 and
+float64), with the adversarial classes mixed in (rank-deficient, repeated singular values,
+reflections, extreme scales), decomposed by shapematch; the script prints the worst error of
+each guarantee relative to its bound, and how many times as long a ``numpy.linalg.svd`` call
+takes on the same data.
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ def main() -> None:
             errs = worst(a)
             print(
                 f"{n}x{n} {np.dtype(dtype).name}: {t_sm / count * 1e9:6.1f} ns/matrix, "
-                f"{t_np / t_sm:5.1f}x numpy.linalg.svd"
+                f"numpy.linalg.svd takes {t_np / t_sm:5.1f}x as long"
             )
             for name, value in errs.items():
                 status = "ok" if value <= 100 else "OVER BOUND"
