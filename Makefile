@@ -1,4 +1,4 @@
-# The two set-up commands of the README: `make demo` and `make test`.
+# The set-up commands of the README: `make demo`, `make test` and `make docs`.
 # Everything installs into .venv from the package registries; nothing outside the tree.
 
 PYTHON ?= python3
@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: demo test test-slow lint rust-test py-test build bench dist clean
+.PHONY: demo test test-slow lint rust-test py-test build bench dist docs clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -20,11 +20,15 @@ build: $(VENV)/.installed
 demo: build
 	$(VENV)/bin/shapematch demo --out out/demo
 
+# Every picture in docs/ and the arrays beside it that tests/test_docs.py checks it by.
+docs: build
+	$(PY) scripts/make_docs.py
+
 lint: $(VENV)/.installed
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings
-	$(VENV)/bin/ruff check python tests benchmarks examples
-	$(VENV)/bin/ruff format --check python tests benchmarks examples
+	$(VENV)/bin/ruff check python tests benchmarks examples scripts
+	$(VENV)/bin/ruff format --check python tests benchmarks examples scripts
 
 rust-test:
 	cargo test -p shapematch --release

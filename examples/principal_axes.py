@@ -18,13 +18,22 @@ import shapematch as sm
 from shapematch._data import load_shape
 
 
-def main() -> None:
-    out = sys.argv[1] if len(sys.argv) > 1 else "principal_axes.png"
+def compute() -> dict[str, np.ndarray]:
+    """The outlines and their principal axes: the data the figure draws."""
     shapes = np.stack([load_shape("lion"), load_shape("unicorn")])
     fit = sm.principal_axes(shapes)  # both at once: (2, 96, 2) -> (2, 2), (2, 2, 2), (2, 2)
+    return {
+        "shapes": shapes,
+        "centroid": fit.centroid,
+        "axes": fit.axes,
+        "variances": fit.variances,
+    }
+
+
+def draw(data: dict[str, np.ndarray], out: str) -> None:
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
     for pts, c, axes, var, color in zip(
-        shapes, fit.centroid, fit.axes, fit.variances, ("#c0392b", "#2471a3")
+        data["shapes"], data["centroid"], data["axes"], data["variances"], ("#c0392b", "#2471a3")
     ):
         ax.plot(*np.vstack([pts, pts[:1]]).T, color=color, lw=1)
         for k in range(2):
@@ -35,6 +44,12 @@ def main() -> None:
     ax.set_aspect("equal")
     ax.set_title("principal axes (2·√variance)")
     fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    out = sys.argv[1] if len(sys.argv) > 1 else "principal_axes.png"
+    draw(compute(), out)
     print(f"wrote {out}")
 
 
