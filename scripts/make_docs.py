@@ -45,7 +45,7 @@ def unicorn_onto_lion() -> Data:
 
 
 def draw_unicorn_onto_lion(data: Data, out: Path) -> None:
-    from shapematch.plot import plot_alignment
+    from shapematch.plot import outline_edges, plot_alignment
 
     before, after = data["rmsd"]
     plot_alignment(
@@ -55,6 +55,7 @@ def draw_unicorn_onto_lion(data: Data, out: Path) -> None:
         [out],
         names=("unicorn", "lion"),
         title=f"similarity alignment: RMSD {before:.3f} → {after:.3f}",
+        edges=outline_edges(len(data["unicorn"])),
     )
 
 

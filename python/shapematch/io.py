@@ -82,6 +82,34 @@ class PointFile:
         and frame, and a note when the coordinates' type had to change (else None)."""
         return self.context.render(self.path, transform)
 
+    def edges(self, indices: np.ndarray) -> np.ndarray:
+        """The lines a figure of the atoms ``indices`` draws, as ``(k, 2)`` positions into
+        ``indices``: a PDB file's trace, consecutive atoms of a chain joined; a mesh's
+        (OBJ, PLY faces) edges between the atoms both ends of which are drawn; none for
+        bare points, whose order says nothing about which are neighbours."""
+        indices = np.asarray(indices)
+        if self.fmt == "pdb":
+            chain = self.context.chain[indices]
+            k = np.flatnonzero(chain[1:] == chain[:-1])
+            return np.column_stack([k, k + 1])
+        mesh = getattr(self.context, "edges", None)
+        if mesh is None or not len(mesh):
+            return np.zeros((0, 2), dtype=np.intp)
+        position = np.full(self.points.shape[-2], -1)
+        position[indices] = np.arange(len(indices))
+        kept = position[mesh]
+        return kept[np.all(kept >= 0, axis=1)]
+
+
+def _face_edges(faces: list[np.ndarray], n: int) -> np.ndarray:
+    """The undirected edges of polygons given as vertex-index arrays, each once."""
+    pairs = [np.column_stack([f, np.roll(f, -1)]) for f in faces if len(f) >= 2]
+    if not pairs:
+        return np.zeros((0, 2), dtype=np.intp)
+    e = np.sort(np.concatenate(pairs), axis=1)
+    e = e[(e[:, 0] != e[:, 1]) & (e >= 0).all(axis=1) & (e < n).all(axis=1)]
+    return np.unique(e, axis=0)
+
 
 def detect_format(path: str | os.PathLike[str]) -> str:
     """The format name for a path, from its extension."""
@@ -203,6 +231,7 @@ class _Spans:
     spans: list[tuple[int, int, int]]
     dims: int
     frame_count: int = 1
+    edges: np.ndarray | None = None  # OBJ faces' edges, for figures
 
     def line_of(self, frame: int, atom: int) -> int:
         n = len(self.spans) // self.dims // max(self.frame_count, 1)
@@ -320,8 +349,12 @@ def _read_obj(p: Path):
     bom, text = _decode(p)
     lines = text.split("\n")
     spans: list[tuple[int, int, int]] = []
+    faces: list[np.ndarray] = []
     for i, line in enumerate(lines):
         tokens = list(_TOKEN.finditer(line.split("#", 1)[0]))
+        if tokens and tokens[0].group() == "f":
+            faces.append(_obj_face(tokens[1:], len(spans) // 3))
+            continue
         if not tokens or tokens[0].group() != "v":
             continue
         xyz = tokens[1:4]
@@ -336,7 +369,22 @@ def _read_obj(p: Path):
             ) from None
         spans += [(i, t.start(), t.end()) for t in xyz]
     values = [float(lines[k][a:b]) for k, a, b in spans]
-    return np.array(values).reshape(1, -1, 3), _Spans(bom, lines, spans, 3)
+    n = len(values) // 3
+    edges = _face_edges(faces, n)
+    return np.array(values).reshape(1, -1, 3), _Spans(bom, lines, spans, 3, edges=edges)
+
+
+def _obj_face(tokens, seen: int) -> np.ndarray:
+    """Vertex indices (0-based) of an OBJ face ``f v[/vt[/vn]] ...``; negative indices
+    count back from the vertices read so far. A malformed face draws nothing."""
+    out = []
+    for t in tokens:
+        try:
+            k = int(t.group().split("/", 1)[0])
+        except ValueError:
+            return np.zeros(0, dtype=np.intp)
+        out.append(k - 1 if k > 0 else seen + k)
+    return np.array(out, dtype=np.intp)
 
 
 # --- .npy: the original header and order, the transformed data -------------------------
@@ -407,6 +455,7 @@ def _pdb_records(lines: list[str]) -> list[int]:
 @dataclass(frozen=True)
 class _PdbContext:
     is_ca: np.ndarray  # per atom of a model
+    chain: np.ndarray  # chain name per atom, for the figures' traces
 
     def line_of(self, frame: int, atom: int) -> str:
         return f"model {frame + 1}, atom {atom + 1}"  # the record scan names lines first
@@ -481,6 +530,7 @@ def _read_pdb(p: Path):
         if not np.all(np.isfinite(xyz)):
             raise PointFileError(f"{p}:{i + 1}: coordinate is NaN or infinite")
     per_model, ca_flags = [], []
+    chains: list[str] = []
     for model in st:
         # One atom per (chain, residue, name): the alternate location of highest occupancy,
         # the first of them on a tie.
@@ -498,9 +548,11 @@ def _read_pdb(p: Path):
         # too, but not calcium ions (residue CA). Not by element: CHARMM-style files
         # left-align names, which makes gemmi read their alpha carbons as calcium.
         ca_flags.append(np.array([a.name == "CA" and res.name != "CA" for res, a in atoms]))
+        if not chains:
+            chains = [key[0] for key in chosen]
     if len({len(x) for x in per_model}) != 1:
         raise PointFileError(f"{p}: models have different atom counts")
-    return np.stack(per_model), _PdbContext(ca_flags[0])
+    return np.stack(per_model), _PdbContext(ca_flags[0], np.array(chains))
 
 
 # --- PLY: plyfile reads; ASCII bodies are substituted token by token ---------------------
@@ -511,6 +563,7 @@ class _PlyContext:
     data: Any  # plyfile.PlyData
     header_len: int
     text: bool
+    edges: np.ndarray | None = None  # the faces' edges, for figures
 
     def line_of(self, frame: int, atom: int) -> str:
         return f"vertex {atom}"
@@ -620,7 +673,20 @@ def _read_ply(p: Path):
         raise PointFileError(
             f"{p}: not a readable PLY file with vertex x, y, z ({_one_line(e)})"
         ) from None
-    return pts[None], _PlyContext(data, header_len, data.text)
+    return pts[None], _PlyContext(data, header_len, data.text, _ply_edges(data, len(pts)))
+
+
+def _ply_edges(data, n: int) -> np.ndarray:
+    names = [e.name for e in data.elements]
+    if "face" not in names:
+        return np.zeros((0, 2), dtype=np.intp)
+    face = data["face"]
+    prop = next(
+        (q.name for q in face.properties if q.name in ("vertex_indices", "vertex_index")), None
+    )
+    if prop is None:
+        return np.zeros((0, 2), dtype=np.intp)
+    return _face_edges([np.asarray(f, dtype=np.intp) for f in face[prop]], n)
 
 
 _READERS = {

@@ -9,7 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_alignment", "plot_rmsd", "write_animation"]
+__all__ = ["outline_edges", "plot_alignment", "plot_rmsd", "write_animation"]
+
+
+def outline_edges(n: int) -> np.ndarray:
+    """The ``(n, 2)`` edges of a closed outline of ``n`` points in order (point i to i+1,
+    the last to the first), for :func:`plot_alignment`."""
+    i = np.arange(n)
+    return np.column_stack([i, np.roll(i, -1)])
 
 
 def _pyplot():
@@ -23,16 +30,23 @@ def _pyplot():
     return plt
 
 
-def _draw(ax, source, target, *, labels, correspondences: bool, dims=(0, 1)):
+def _draw(ax, source, target, *, labels, correspondences: bool, edges, dims=(0, 1)):
+    from matplotlib.collections import LineCollection
+
     a, b = dims
     s, t = source[:, [a, b]], target[:, [a, b]]
     if correspondences:
-        for p, q in zip(s, t):
-            ax.plot([p[0], q[0]], [p[1], q[1]], color="0.75", lw=0.6, zorder=1)
+        ax.add_collection(
+            LineCollection(np.stack([s, t], axis=1), colors="0.75", linewidths=0.6, zorder=1)
+        )
+    # Many points: smaller dots, so that a structure stays readable.
+    size = 9 if len(s) <= 500 else 2
     for pts, color, label in ((t, "#c0392b", labels[1]), (s, "#2471a3", labels[0])):
-        closed = np.vstack([pts, pts[:1]]) if len(pts) > 2 else pts
-        ax.plot(closed[:, 0], closed[:, 1], "-", color=color, lw=1.2, alpha=0.6, zorder=2)
-        ax.scatter(pts[:, 0], pts[:, 1], s=9, color=color, label=label, zorder=3)
+        if len(edges):
+            ax.add_collection(
+                LineCollection(pts[edges], colors=color, linewidths=1.2, alpha=0.6, zorder=2)
+            )
+        ax.scatter(pts[:, 0], pts[:, 1], s=size, color=color, label=label, zorder=3)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("xyz"[a])
     ax.set_ylabel("xyz"[b])
@@ -46,24 +60,37 @@ def plot_alignment(
     *,
     names: tuple[str, str] = ("source", "target"),
     title: str = "",
+    edges: np.ndarray | None = None,
 ) -> list[Path]:
     """Before (source and target, with correspondences) and after (aligned source on the
-    target), side by side; 3D point sets as their xy and xz projections. Writes each of
-    ``paths`` (the format from the extension: PNG, SVG, PDF ...) and returns them."""
+    target), side by side; 3D point sets as their xy and xz projections. ``edges``, ``(k, 2)``
+    indices of points, are drawn as lines (an outline, a chain's trace, a mesh's edges);
+    without them the points alone. Writes each of ``paths`` (the format from the extension:
+    PNG, SVG, PDF ...) and returns them."""
     plt = _pyplot()
+    edges = np.zeros((0, 2), dtype=np.intp) if edges is None else np.asarray(edges)
     d = source.shape[-1]
     views = [(0, 1)] if d == 2 else [(0, 1), (0, 2)]
     fig, axes = plt.subplots(
         len(views), 2, figsize=(10, 4.6 * len(views)), squeeze=False, constrained_layout=True
     )
     for row, dims in enumerate(views):
-        _draw(axes[row, 0], source, target, labels=names, correspondences=True, dims=dims)
+        _draw(
+            axes[row, 0],
+            source,
+            target,
+            labels=names,
+            correspondences=True,
+            edges=edges,
+            dims=dims,
+        )
         _draw(
             axes[row, 1],
             aligned,
             target,
             labels=(f"{names[0]}, aligned", names[1]),
             correspondences=True,
+            edges=edges,
             dims=dims,
         )
         axes[row, 0].set_title("before")

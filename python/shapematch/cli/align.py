@@ -28,7 +28,7 @@ def angle_degrees(r: np.ndarray) -> float:
     return math.degrees(math.atan2(float(r[1, 0]), float(r[0, 0])))
 
 
-def figure_writer(source, target, aligned, names: tuple[str, str], title: str):
+def figure_writer(source, target, aligned, names: tuple[str, str], title: str, edges=None):
     """A writer for ``Outputs.put_file`` drawing the before/after figure."""
 
     def write(path: str) -> None:
@@ -36,9 +36,19 @@ def figure_writer(source, target, aligned, names: tuple[str, str], title: str):
             from shapematch.plot import plot_alignment
         except ImportError as e:
             raise Failure(str(e)) from None
-        plot_alignment(source, target, aligned, [path], names=names, title=title)
+        plot_alignment(source, target, aligned, [path], names=names, title=title, edges=edges)
 
     return write
+
+
+def plotted_atoms(src, tgt, select: str, s_report, t_report):
+    """The atoms a figure draws: those the RMSD is on, except that two PDB files with every
+    atom selected are drawn as their CA traces (every atom is an unreadable blob)."""
+    if select == "all" and src.fmt == tgt.fmt == "pdb":
+        s_ca, t_ca = np.flatnonzero(src.context.is_ca), np.flatnonzero(tgt.context.is_ca)
+        if len(s_ca) and len(s_ca) == len(t_ca):
+            return s_ca, t_ca
+    return s_report, t_report
 
 
 @click.command()
@@ -128,7 +138,18 @@ def align(
     if plot_key is not None:
         names = (Path(source).name, Path(target).name)
         title = f"RMSD {before:.4g} → {after:.4g}"
-        outputs.put_file(plot_key, figure_writer(s_rep, t_rep, aligned, names=names, title=title))
+        s_plot, t_plot = plotted_atoms(src, tgt, select, s_sel.report, t_sel.report)
+        if len(s_plot) != len(s_sel.report):
+            title += f" (on {len(s_sel.report)} atoms; drawn: the CA trace)"
+        writer = figure_writer(
+            src.points[s_plot],
+            tgt.points[t_plot],
+            fit.apply(src.points[s_plot]),
+            names=names,
+            title=title,
+            edges=src.edges(s_plot),
+        )
+        outputs.put_file(plot_key, writer)
     outputs.commit()
     note(f"fit on {len(s_fit)} atoms, RMSD on {len(s_rep)} atoms")
     report = {

@@ -24,6 +24,7 @@ from shapematch.cli.align import angle_degrees, figure_writer
 def demo(out_dir: Path) -> None:
     """Align the bundled unicorn onto the bundled lion and draw before/after figures."""
     from shapematch._data import load_shape
+    from shapematch.plot import outline_edges
 
     unicorn, lion = load_shape("unicorn"), load_shape("lion")
     rigid = sm.align(unicorn, lion)
@@ -56,7 +57,12 @@ def demo(out_dir: Path) -> None:
             path = out_dir / f"unicorn_onto_lion_{tag}.{ext}"
             key = outputs.plan(path, "--out")
             writer = figure_writer(
-                unicorn, lion, fit.apply(unicorn), names=("unicorn", "lion"), title=title
+                unicorn,
+                lion,
+                fit.apply(unicorn),
+                names=("unicorn", "lion"),
+                title=title,
+                edges=outline_edges(len(unicorn)),
             )
             outputs.put_file(key, writer)
             written.append(path)
