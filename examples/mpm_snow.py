@@ -175,11 +175,19 @@ def main() -> None:
                 f"(SVD alone {ts / len(f) * 1e9:6.1f} ns/particle)"
             )
         return
-    snow, frames = run(args.steps, every=max(1, args.steps // 150))
+    every = max(1, args.steps // 150)
+    snow, frames = run(args.steps, every=every)
     from shapematch.plot import write_animation
 
     write_animation(
-        frames, [slice(None)], args.out, colors=["#5d6d7e"], view=(0, 1, 0, 1), title="MPM snowball"
+        frames,
+        [slice(None)],
+        args.out,
+        colors=["#5d6d7e"],
+        view=(0, 1, 0, 1),
+        title="MPM snowball",
+        labels=("snow",),
+        times=[k * every * DT for k in range(len(frames))],
     )
     print(f"wrote {args.out}: {len(snow.x)} particles, {args.steps} steps of {DT} s")
 

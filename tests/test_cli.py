@@ -283,3 +283,15 @@ def test_scene_names_match_the_scenes():
     from shapematch.scenes import SCENES
 
     assert tuple(SCENES) == SCENE_NAMES
+
+
+def test_every_body_is_named_in_the_legend():
+    from shapematch.cli.simulate import BODY_LABELS, GROUND
+    from shapematch.scenes import SCENES
+
+    for name, scene in SCENES.items():
+        world = scene().world
+        assert len(BODY_LABELS[name]) == len(world.bodies), name
+        # A scene with a ground has every particle above it at the start.
+        if name in GROUND:
+            assert world.positions[:, 1].min() >= GROUND[name], name

@@ -118,3 +118,58 @@ def test_align_plot_of_pdbs_draws_the_ca_trace(tmp_path):
     )
     assert p.returncode == 0, p.stderr
     assert Path(fig).stat().st_size > 10_000
+
+
+def _gif_frames(path):
+    from PIL import Image
+
+    im = Image.open(path)
+    out = []
+    for k in range(im.n_frames):
+        im.seek(k)
+        out.append(np.asarray(im.convert("RGB")))
+    return out
+
+
+def test_animation_frames_progress_and_legend(tmp_path):
+    from shapematch.plot import write_animation
+
+    rng = np.random.default_rng(0)
+    frames = [rng.uniform(0, 1, (40, 2)) + np.array([0, 0.1 * k]) for k in range(6)]
+    calls = []
+    out = write_animation(
+        frames,
+        [slice(0, 20), slice(20, 40)],
+        tmp_path / "a.gif",
+        colors=["#ff0000", "#0000ff"],
+        view=(0, 1, 0, 2),
+        ground=0.0,
+        labels=("red", "blue"),
+        times=[0.1 * k for k in range(6)],
+        progress=lambda: calls.append(1),
+    )
+    images = _gif_frames(out)
+    assert len(images) == 6 and len(calls) == 6  # progress covers every rendered frame
+    for im in images:
+        colours = {tuple(c) for c in im.reshape(-1, 3)}
+        assert (255, 0, 0) in colours and (0, 0, 255) in colours
+    # The bodies rise between frames: the red pixels' mean height moves up the image.
+    red = [np.argwhere(np.all(im == (255, 0, 0), axis=-1))[:, 0].mean() for im in images]
+    assert all(a > b for a, b in zip(red, red[1:]))
+
+
+def test_3d_animation_shows_depth(tmp_path):
+    """Of two equal particles, the one nearer the viewer is drawn larger and in full colour,
+    the far one smaller and faded toward the background."""
+    from shapematch.plot import project, write_animation
+
+    near_far = np.array([[0.0, 0.5, 0.0], [0.0, 0.5, 0.0]])
+    toward = project(np.array([[0.0, 0.0, 1.0]]), np.zeros(3))[1][0]
+    assert toward > 0  # +z is toward the viewer in this view
+    frames = [near_far + np.array([[0, 0, 1.0], [2.0, 0, -1.0]])]
+    write_animation(frames, [slice(0, 1), slice(1, 2)], tmp_path / "d.gif", colors=["k", "k"])
+    (im,) = _gif_frames(tmp_path / "d.gif")
+    dark = im.sum(axis=-1) < 3 * 255
+    near_pixels = np.count_nonzero(np.all(im == 0, axis=-1))
+    far_pixels = np.count_nonzero(dark) - near_pixels
+    assert near_pixels > far_pixels > 0

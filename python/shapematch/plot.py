@@ -4,12 +4,19 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["outline_edges", "plot_alignment", "plot_rmsd", "write_animation"]
+__all__ = [
+    "ffmpeg_path",
+    "outline_edges",
+    "plot_alignment",
+    "plot_rmsd",
+    "project",
+    "write_animation",
+]
 
 
 def outline_edges(n: int) -> np.ndarray:
@@ -120,6 +127,42 @@ def plot_rmsd(values: np.ndarray, path: str | os.PathLike[str], *, title: str = 
     return Path(path)
 
 
+#: The 3D view: turned about the vertical axis, then seen from above (degrees).
+AZIMUTH, ELEVATION = -30.0, 20.0
+#: Depth shades per colour: far particles fade toward the background, near ones are full.
+SHADES = 12
+_BACKGROUND, _GROUND, _GRID, _TEXT = (255, 255, 255), (228, 226, 220), (200, 197, 188), (0, 0, 0)
+
+
+def ffmpeg_path() -> str | None:
+    """The ffmpeg that writes ``.mp4`` animations, or None."""
+    import shutil
+
+    return shutil.which("ffmpeg")
+
+
+def project(points: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Screen coordinates ``(n, 2)`` (right, up) and depth ``(n,)`` (toward the viewer) of
+    points: 2D ones as they are (depth 0), 3D ones in the oblique view of :data:`AZIMUTH`
+    and :data:`ELEVATION` about ``centre``, orthographic."""
+    if points.shape[-1] == 2:
+        return points - centre, np.zeros(points.shape[:-1])
+    a, e = np.radians(AZIMUTH), np.radians(ELEVATION)
+    x, y, z = np.moveaxis(points - centre, -1, 0)
+    right = np.cos(a) * x + np.sin(a) * z
+    toward = -np.sin(a) * x + np.cos(a) * z
+    up = np.cos(e) * y - np.sin(e) * toward  # seen from above: nearer is lower
+    depth = np.sin(e) * y + np.cos(e) * toward
+    return np.stack([right, up], axis=-1), depth
+
+
+def _rgb(color: str) -> tuple[int, int, int]:
+    from matplotlib.colors import to_rgb
+
+    r, g, b = to_rgb(color)
+    return round(255 * r), round(255 * g), round(255 * b)
+
+
 def write_animation(
     frames: Sequence[np.ndarray],
     groups: Sequence[slice],
@@ -130,44 +173,165 @@ def write_animation(
     title: str = "",
     fps: int = 30,
     ground: float | None = None,
+    labels: Sequence[str] = (),
+    times: Sequence[float] | None = None,
+    progress: Callable[[], None] | None = None,
+    size: tuple[int, int] = (640, 480),
 ) -> Path:
     """Particles over time as an animation (``.gif`` with Pillow, ``.mp4`` with ffmpeg),
-    each group of rows in its colour; 3D positions are shown from the side (x, y)."""
-    plt = _pyplot()
-    from matplotlib import animation
+    each group of rows in its colour, named in a legend by ``labels``, with the simulated
+    time ``times[i]`` (seconds) of each frame and the ``ground`` plane ``y = ground``.
+
+    2D positions are drawn as they are; 3D ones in an oblique view from above (see
+    :func:`project`), farther particles smaller and faded and drawn first, the ground a
+    gridded plane. ``view`` is ``(xmin, xmax, ymin, ymax)`` of the x-y plane (default: the
+    particles' extent). Particles are drawn straight into palette images (no figure per
+    frame), which makes rendering cost about as much as writing the file; ``progress`` is
+    called after each frame."""
+    try:
+        from PIL import Image, ImageDraw, ImageFont
+    except ImportError:
+        raise ImportError("animations need Pillow: pip install 'shapematch[plot]'") from None
 
     out = Path(path)
     suffix = out.suffix.lower()
-    writer: animation.AbstractMovieWriter
-    if suffix == ".gif":
-        writer = animation.PillowWriter(fps=fps)
-    elif suffix == ".mp4":
-        if not animation.writers.is_available("ffmpeg"):
-            raise ValueError("writing .mp4 needs ffmpeg on the PATH; write a .gif instead")
-        writer = animation.FFMpegWriter(fps=fps)
-    else:
+    if suffix not in (".gif", ".mp4"):
         raise ValueError(f"animations are .gif or .mp4, not '{suffix or out.name}'")
-    fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    if suffix == ".mp4" and ffmpeg_path() is None:
+        raise ValueError("writing .mp4 needs ffmpeg on the PATH; write a .gif instead")
+    stack = [np.asarray(f, dtype=np.float64) for f in frames]
+    dim = stack[0].shape[-1]
+    every = np.concatenate(stack)
+    lo, hi = every.min(axis=0), every.max(axis=0)
     if view is not None:
-        ax.set_xlim(view[0], view[1])
-        ax.set_ylim(view[2], view[3])
-    ax.set_aspect("equal")
+        lo[:2], hi[:2] = (view[0], view[2]), (view[1], view[3])
     if ground is not None:
-        ax.axhline(ground, color="0.4", lw=1)
-    palette = list(colors) or ["C0", "C1", "C2", "C3"]
-    dots = [
-        ax.scatter(frames[0][g, 0], frames[0][g, 1], s=6, color=palette[k % len(palette)])
-        for k, g in enumerate(groups)
-    ]
-    label = ax.set_title(title)
+        lo[1] = min(lo[1], ground)
+    pad = 0.05 * (hi - lo).max()
+    if dim == 3:
+        lo[2], hi[2] = lo[2] - pad, hi[2] + pad
+    centre = (lo + hi) / 2
+    # Screen extent: the projected corners of the box the particles stay in.
+    corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(dim, -1).T
+    flat, _ = project(corners, centre)
+    depth_all = project(every, centre)[1]
+    d_lo, d_hi = depth_all.min(), depth_all.max()
+    s_lo, s_hi = flat.min(axis=0), flat.max(axis=0)
+    width, height = size
+    top = 28 + 16 * max(len(labels), 1)  # title and legend
+    scale = min((width - 20) / (s_hi[0] - s_lo[0]), (height - top - 10) / (s_hi[1] - s_lo[1]))
 
-    def update(i):
-        for dot, g in zip(dots, groups):
-            dot.set_offsets(frames[i][g, :2])
-        label.set_text(f"{title}  (frame {i + 1}/{len(frames)})")
-        return dots
+    def pixels(screen: np.ndarray) -> np.ndarray:
+        x = 10 + (screen[..., 0] - s_lo[0]) * scale
+        y = height - 10 - (screen[..., 1] - s_lo[1]) * scale
+        return np.stack([x, y], axis=-1)
 
-    anim = animation.FuncAnimation(fig, update, frames=len(frames), blit=False)
-    anim.save(str(out), writer=writer)
-    plt.close(fig)
+    # Palette: 4 fixed entries, then SHADES depth shades of each group's colour.
+    names = list(colors) or ["C0", "C1", "C2", "C3"]
+    bases = [_rgb(names[k % len(names)]) for k in range(len(groups))]
+    palette = [*_BACKGROUND, *_GROUND, *_GRID, *_TEXT]
+    for base in bases:
+        for j in range(SHADES):
+            fade = 0.45 * (1 - j / (SHADES - 1)) if dim == 3 else 0.0
+            palette += [round(c + fade * (b - c)) for c, b in zip(base, _BACKGROUND)]
+    font = ImageFont.load_default(size=13)
+    count = len(stack[0])
+    # A particle's radius: a fraction of the mean spacing, so that bodies read as solids.
+    first = pixels(project(stack[0], centre)[0])
+    area = sum(np.prod(np.ptp(first[g], axis=0) + 1) for g in groups if len(first[g]))
+    radius = float(np.clip(0.3 * np.sqrt(area / max(count, 1)), 1.2, 6.0))
+
+    def base_image() -> Image.Image:
+        im = Image.new("P", size, 0)
+        im.putpalette(palette)
+        draw = ImageDraw.Draw(im)
+        if ground is not None and dim == 2:
+            y = pixels(np.array([0.0, ground - centre[1]]))[1]
+            draw.line([(0, y), (width, y)], fill=2, width=2)
+        elif ground is not None:
+            xs, zs = np.linspace(lo[0], hi[0], 9), np.linspace(lo[2], hi[2], 9)
+            quad = np.array(
+                [
+                    [lo[0], ground, lo[2]],
+                    [hi[0], ground, lo[2]],
+                    [hi[0], ground, hi[2]],
+                    [lo[0], ground, hi[2]],
+                ]
+            )
+            draw.polygon([tuple(p) for p in pixels(project(quad, centre)[0])], fill=1)
+            for x in xs:
+                ends = np.array([[x, ground, lo[2]], [x, ground, hi[2]]])
+                draw.line([tuple(p) for p in pixels(project(ends, centre)[0])], fill=2)
+            for z in zs:
+                ends = np.array([[lo[0], ground, z], [hi[0], ground, z]])
+                draw.line([tuple(p) for p in pixels(project(ends, centre)[0])], fill=2)
+        draw.text((10, 6), title, fill=3, font=font)
+        for k, label in enumerate(labels[: len(groups)]):
+            y = 26 + 16 * k
+            draw.rectangle([10, y + 2, 20, y + 12], fill=4 + SHADES * k + SHADES - 1)
+            draw.text((26, y), label, fill=3, font=font)
+        return im
+
+    owner = np.zeros(count, dtype=np.intp)
+    for k, g in enumerate(groups):
+        owner[g] = k
+    background = base_image()
+
+    def render(i: int) -> Image.Image:
+        im = background.copy()
+        draw = ImageDraw.Draw(im)
+        screen, depth = project(stack[i], centre)
+        xy = pixels(screen)
+        rel = (depth - d_lo) / (d_hi - d_lo) if d_hi > d_lo else np.ones(count)
+        shade = np.rint(rel * (SHADES - 1)).astype(np.intp)
+        r = radius * (0.7 + 0.6 * rel) if dim == 3 else np.full(count, radius)
+        fill = 4 + SHADES * owner + shade
+        for j in np.argsort(depth, kind="stable"):  # far first, near over them
+            x, y, rj = xy[j, 0], xy[j, 1], r[j]
+            draw.ellipse([x - rj, y - rj, x + rj, y + rj], fill=int(fill[j]))
+        if times is not None:
+            stamp = f"t = {times[i]:.3f} s"
+            draw.text((width - 10 - draw.textlength(stamp, font=font), 6), stamp, fill=3, font=font)
+        if progress is not None:
+            progress()
+        return im
+
+    duration = round(1000 / fps)
+    if suffix == ".gif":
+        first_image = render(0)
+        rest = (render(i) for i in range(1, len(stack)))
+        first_image.save(out, save_all=True, append_images=rest, duration=duration, loop=0)
+    else:
+        _write_mp4(out, (render(i) for i in range(len(stack))), size, fps)
     return out
+
+
+def _write_mp4(out: Path, images, size: tuple[int, int], fps: int) -> None:
+    import subprocess
+
+    cmd = [
+        str(ffmpeg_path()),
+        "-y",
+        "-loglevel",
+        "error",
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "rgb24",
+        "-s",
+        f"{size[0]}x{size[1]}",
+        "-r",
+        str(fps),
+        "-i",
+        "-",
+        "-pix_fmt",
+        "yuv420p",
+        str(out),
+    ]
+    with subprocess.Popen(cmd, stdin=subprocess.PIPE) as proc:
+        assert proc.stdin is not None
+        for im in images:
+            proc.stdin.write(im.convert("RGB").tobytes())
+        proc.stdin.close()
+        if proc.wait() != 0:
+            raise ValueError(f"ffmpeg could not write {out}")

@@ -14,6 +14,16 @@ from shapematch.cli._output import Outputs
 #: command line does not import the simulator until a scene runs).
 SCENE_NAMES = ("lion-unicorn", "cubes", "plastic", "inverted")
 
+#: What the animations name each scene's bodies in their legends, in the scene's order.
+BODY_LABELS = {
+    "lion-unicorn": ("lion", "unicorn"),
+    "cubes": ("rigid", "linear", "quadratic"),
+    "plastic": ("plastic cube",),
+    "inverted": ("inverted block",),
+}
+#: The ground height of the scenes that have one (the World keeps it in the core).
+GROUND = {"lion-unicorn": 0.0, "cubes": 0.0, "plastic": 0.0}
+
 
 @click.command()
 @click.argument(
@@ -60,9 +70,9 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
     out_key = outputs.plan(out, "--out")
     csv_key = outputs.plan(csv_path, "--out (metrics)")
     if out.suffix.lower() == ".mp4":
-        from matplotlib import animation
+        from shapematch.plot import ffmpeg_path
 
-        if not animation.writers.is_available("ffmpeg"):
+        if ffmpeg_path() is None:
             raise Failure(f"{out}: writing .mp4 needs ffmpeg on the PATH; write a .gif instead")
 
     from rich.progress import Progress
@@ -72,12 +82,14 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
     sc = SCENES[scene]()
     n = steps or sc.steps
     w = sc.world
-    frames = [w.positions]
+    frames, times = [w.positions], [0.0]
     header = ["step", "time", "kinetic", "potential", "energy", "max_speed"]
     header += [f"p{a}" for a in "xyz"[: w.dim]] + ["Lx", "Ly", "Lz"]
     rows = []
+    # One progress display for the two phases: stepping, then rendering (at commit).
     with Progress(console=console(stderr=True), transient=True) as progress:
         task = progress.add_task(f"simulating {scene}", total=n)
+        render_task = progress.add_task("rendering the animation", total=None, start=False)
         for i in range(n):
             if sc.action is not None:
                 sc.action(w, i)
@@ -97,23 +109,35 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
             )
             if (i + 1) % every == 0:
                 frames.append(w.positions)
+                times.append((i + 1) * sc.dt)
             progress.advance(task)
-    lines = [",".join(header)] + [",".join(f"{v:.10g}" for v in r) for r in rows]
-    groups = [w.body_slice(b) for b in range(len(w.bodies))]
-    ground = 0.0 if scene in ("lion-unicorn", "plastic") else None
+        lines = [",".join(header)] + [",".join(f"{v:.10g}" for v in r) for r in rows]
+        groups = [w.body_slice(b) for b in range(len(w.bodies))]
 
-    def animate(path: str) -> None:
-        try:
-            from shapematch.plot import write_animation
-        except ImportError as e:
-            raise Failure(str(e)) from None
-        write_animation(
-            frames, groups, path, colors=sc.colors, view=sc.view, title=scene, ground=ground
-        )
+        def animate(path: str) -> None:
+            progress.start_task(render_task)
+            progress.update(render_task, total=len(frames))
+            try:
+                from shapematch.plot import write_animation
 
-    outputs.put_file(out_key, animate)
-    outputs.put(csv_key, ("\n".join(lines) + "\n").encode())
-    outputs.commit()
+                write_animation(
+                    frames,
+                    groups,
+                    path,
+                    colors=sc.colors,
+                    view=sc.view,
+                    title=f"{scene} ({w.dim}D)",
+                    ground=GROUND.get(scene),
+                    labels=BODY_LABELS[scene],
+                    times=times,
+                    progress=lambda: progress.advance(render_task),
+                )
+            except ImportError as e:
+                raise Failure(str(e)) from None
+
+        outputs.put_file(out_key, animate)
+        outputs.put(csv_key, ("\n".join(lines) + "\n").encode())
+        outputs.commit()
     console().print(
         f"{scene}: {n} steps of {sc.dt:.4g} s, {len(w)} particles; "
         f"animation {out} ({len(frames)} frames), metrics {csv_path}"
