@@ -220,7 +220,7 @@ def test_cli_rmsd_dask(tmp_path):
     cmd = [
         sys.executable,
         "-m",
-        "shapematch.cli",
+        "shapematch",
         "rmsd",
         str(ref_path),
         str(tmp_path / "t.zarr"),

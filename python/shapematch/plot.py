@@ -44,14 +44,14 @@ def _draw(ax, source, target, *, labels, correspondences: bool, edges, dims=(0, 
     s, t = source[:, [a, b]], target[:, [a, b]]
     if correspondences:
         ax.add_collection(
-            LineCollection(np.stack([s, t], axis=1), colors="0.75", linewidths=0.6, zorder=1)
+            LineCollection(list(np.stack([s, t], axis=1)), colors="0.75", linewidths=0.6, zorder=1)
         )
     # Many points: smaller dots, so that a structure stays readable.
     size = 9 if len(s) <= 500 else 2
     for pts, color, label in ((t, "#c0392b", labels[1]), (s, "#2471a3", labels[0])):
         if len(edges):
             ax.add_collection(
-                LineCollection(pts[edges], colors=color, linewidths=1.2, alpha=0.6, zorder=2)
+                LineCollection(list(pts[edges]), colors=color, linewidths=1.2, alpha=0.6, zorder=2)
             )
         ax.scatter(pts[:, 0], pts[:, 1], s=size, color=color, label=label, zorder=3)
     ax.set_aspect("equal", adjustable="datalim")
