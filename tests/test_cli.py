@@ -269,6 +269,15 @@ def test_simulate_scenes(tmp_path, scene):
     assert len(rows) == 21
     values = np.array([[float(v) for v in r.split(",")] for r in rows[1:]])
     assert np.all(np.isfinite(values))
+    # The energy column is the simulator's mechanical energy, gravity's potential included.
+    from shapematch.scenes import SCENES
+
+    sc = SCENES[scene]()
+    for i in range(20):
+        if sc.action is not None:
+            sc.action(sc.world, i)
+        sc.world.step(sc.dt)
+        np.testing.assert_allclose(values[i, 4], sc.world.energy(sc.dt), rtol=1e-9, atol=1e-9)
 
 
 def test_simulate_errors(tmp_path):

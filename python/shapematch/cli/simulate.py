@@ -83,6 +83,7 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
     n = steps or sc.steps
     w = sc.world
     frames, times = [w.positions], [0.0]
+    # "potential" is the shape-matching energy; "energy" adds gravity's (World.energy).
     header = ["step", "time", "kinetic", "potential", "energy", "max_speed"]
     header += [f"p{a}" for a in "xyz"[: w.dim]] + ["Lx", "Ly", "Lz"]
     rows = []
@@ -101,7 +102,7 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
                     (i + 1) * sc.dt,
                     m["kinetic"],
                     m["potential"],
-                    m["kinetic"] + m["potential"],
+                    w.energy(sc.dt),
                     m["max_speed"],
                     *m["linear_momentum"],
                     *m["angular_momentum"],
