@@ -20,6 +20,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import shapematch as sm
 from shapematch._data import load_shape
 from shapematch.scenes import SCENES
 from shapematch.sim import Body, World
@@ -255,3 +256,20 @@ def test_no_example_gains_energy(ex):
     # linear goals leaves it swinging by up to 0.3 of the energy at α = 1 (measured), while
     # the energy growth of issue 14 multiplied it by 10⁴.
     run_checking_energy(w, h, 10_000 if SLOW else 1_000, modified=True, tol=0.5, scale=scale)
+
+
+def test_cubes_scene_shows_three_different_modes():
+    # Under the same load: the rigid cube keeps its shape, the linear one deforms (and
+    # only affinely), the quadratic one also bulges beyond any affine map.
+    sc = SCENES["cubes"]()
+    rest = [sc.world.positions[sc.world.body_slice(b)] for b in range(3)]
+    for i in range(sc.quiet):
+        sc.action(sc.world, i)
+        sc.world.step(sc.dt)
+    now = [sc.world.positions[sc.world.body_slice(b)] for b in range(3)]
+    rigid_dev = [float(sm.align(r, x).rmsd) for r, x in zip(rest, now)]
+    affine_dev = [float(sm.align_affine(r, x).rmsd) for r, x in zip(rest, now)]
+    size = 0.4
+    assert rigid_dev[0] < 0.02 * size
+    assert rigid_dev[1] > 5 * rigid_dev[0] and affine_dev[1] < 0.2 * rigid_dev[1]
+    assert affine_dev[2] > 3 * affine_dev[1] and rigid_dev[2] > 0.05 * size

@@ -73,7 +73,8 @@ def lion_unicorn() -> Scene:
 def cubes() -> Scene:
     """A row of cubes on the ground pressed by the same load on their top faces: rigid
     (keeps its shape), linear (squashes evenly) and quadratic (bulges) (after Müller et al.
-    2005, Fig. 4)."""
+    2005, Fig. 4). One cluster per cube, so that each mode shows its own family of shapes
+    (overlapping grid clusters would let every mode bend alike)."""
     world = World(3, gravity=(0.0, -9.81, 0.0), ground=0.0, friction=0.8)
     loaded = []
     for k, mode in enumerate(("rigid", "linear", "quadratic")):
@@ -82,11 +83,11 @@ def cubes() -> Scene:
             (0.4, 0.4, 0.4),
             0.1,
             mode=mode,
-            beta=0.8,
-            stiffness=0.5,
+            beta=0.95,
+            stiffness=0.3,
             damping=DAMPING,
         )
-        first = world.add(cube.with_grid_clusters(0.2).moved((0.7 * k, 0.0, 0.0)))
+        first = world.add(cube.moved((0.7 * k, 0.0, 0.0)))
         s = world.body_slice(first)
         x = world.positions[s]
         loaded.append(
@@ -96,7 +97,7 @@ def cubes() -> Scene:
 
     def load(w: World, step: int) -> None:
         if step == 0:
-            w.pull(top, force=(0.0, -120.0, 0.0))
+            w.pull(top, force=(0.0, -240.0, 0.0))
         elif step == 480:
             w.pull(top, force=(0.0, 0.0, 0.0))
 
@@ -108,7 +109,7 @@ def cubes() -> Scene:
         960,
         action=load,
         quiet=480,
-        view=(-0.2, 1.9, -0.05, 0.7),
+        view=(-0.3, 2.3, -0.05, 0.8),
         colors=["#7f8c8d", "#2471a3", "#c0392b"],
     )
 
