@@ -128,8 +128,9 @@ def test_modes_follow_the_umask_and_replaced_files_keep_theirs(tmp_path, pair):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_while_writing_leaves_no_temporary(tmp_path, sig):
     out = tmp_path / "anim.gif"
-    # Long enough to write that the signal lands while the temporary exists.
-    cmd = [*CLI, "simulate", "--steps", "400", "--every", "1", "--out", str(out)]
+    # Long enough to write (2001 frames) that the signal lands while the temporary exists,
+    # also on a loaded machine.
+    cmd = [*CLI, "simulate", "--steps", "2000", "--every", "1", "--out", str(out)]
     # The default SIGINT disposition in the child, even where the tests run with SIGINT
     # ignored (a background job), which the child would inherit.
     proc = subprocess.Popen(
