@@ -147,8 +147,16 @@ class Outputs:
     def _stage(self, out: _Planned) -> str:
         folder, name = os.path.split(out.real)
         suffix = Path(name).suffix
-        fd, tmp = tempfile.mkstemp(dir=folder or ".", prefix=f".{name}.", suffix=f".tmp{suffix}")
-        _PENDING.add(tmp)
+        # A signal between creating the temporary and registering it would leave it behind
+        # (the CLI tests signal the moment the file appears): hold them off until then.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            fd, tmp = tempfile.mkstemp(
+                dir=folder or ".", prefix=f".{name}.", suffix=f".tmp{suffix}"
+            )
+            _PENDING.add(tmp)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         try:
             mode = stat.S_IMODE(os.stat(out.real).st_mode)
         except FileNotFoundError:
