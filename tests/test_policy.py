@@ -80,9 +80,7 @@ def test_core_errors_keep_their_own_message():
     with pytest.raises(ValueError, match="all zero"):
         sm.align(np.ones((4, 3)), np.ones((4, 3)), weights=np.zeros(4))
     with pytest.raises(ValueError, match="must be C-contiguous"):
-        sm._core.align(
-            np.zeros((1, 4, 3)).transpose(0, 1, 2)[:, ::2], np.zeros((1, 2, 3)), None, False, False
-        )
+        sm._core.align(np.zeros((1, 4, 3))[:, ::2], np.zeros((1, 2, 3)), None, False, False)
     with pytest.raises(ValueError, match="must be C-contiguous"):
         sm._core.svd(np.asfortranarray(np.zeros((2, 3, 3))), False)
 

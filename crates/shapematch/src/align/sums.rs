@@ -108,25 +108,30 @@ impl Quad for Lanes {
     }
 }
 
-/// Runs `$pass::<T, D, W, Q>(args…, w)` with `W` [`Unit`] or the weight slice as `$w` is,
-/// and `Q` the AVX registers inside a copy of the pass compiled for AVX2 where the level in
+/// Runs `$pass::<T, D, [C,] W, Q>(args…, w)` with `W` [`Unit`] or the weight slice as `$w`
+/// is, and `Q` the AVX registers inside a copy of the pass compiled for AVX2 where the level in
 /// use has it (so callers compiled for any level get the fast sums), the plain arrays
-/// otherwise.
+/// otherwise; `C`, where given, is the pass's [`Centring`]. It returns from the function it
+/// is in.
 macro_rules! dispatch {
-    ($w:ident, $pass:ident::<$t:ident, $d:ident>($($arg:ident: $ty:ty),*) -> $ret:ty) => {{
+    ($w:ident, $pass:ident::<$t:ident, $d:ident $(; $c:ident)?>($($arg:ident: $ty:ty),*) -> $ret:ty) => {{
         #[cfg(target_arch = "x86_64")]
         {
             #[target_feature(enable = "avx2,fma")]
-            fn avx2<$t: Real, const $d: usize, W: Weights>($($arg: $ty,)* w: W) -> $ret {
-                $pass::<$t, $d, W, avx::Avx>($($arg,)* w)
+            fn avx2<$t: Real, const $d: usize, $($c: Centring,)? W: Weights>(
+                $($arg: $ty,)* w: W
+            ) -> $ret {
+                $pass::<$t, $d, $($c,)? W, avx::Avx>($($arg,)* w)
             }
 
             // The same four-lane code with AVX-512VL's 32 registers, where the passes' constants
             // and blocks do not fit in AVX2's 16 (the residual pass holds M, two centres and
             // the block's six values).
             #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-            fn avx512<$t: Real, const $d: usize, W: Weights>($($arg: $ty,)* w: W) -> $ret {
-                $pass::<$t, $d, W, avx::Avx>($($arg,)* w)
+            fn avx512<$t: Real, const $d: usize, $($c: Centring,)? W: Weights>(
+                $($arg: $ty,)* w: W
+            ) -> $ret {
+                $pass::<$t, $d, $($c,)? W, avx::Avx>($($arg,)* w)
             }
 
             let level = crate::simd::simd_level();
@@ -134,22 +139,22 @@ macro_rules! dispatch {
                 // SAFETY: `simd_level` reports AVX-512 only when the CPU has AVX-512F and VL.
                 #[allow(unsafe_code)]
                 return match $w {
-                    None => unsafe { avx512::<$t, $d, Unit>($($arg,)* Unit) },
-                    Some(w) => unsafe { avx512::<$t, $d, &[$t]>($($arg,)* w) },
+                    None => unsafe { avx512::<$t, $d, $($c,)? Unit>($($arg,)* Unit) },
+                    Some(w) => unsafe { avx512::<$t, $d, $($c,)? &[$t]>($($arg,)* w) },
                 };
             }
             if level >= crate::simd::SimdLevel::Avx2 {
                 // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
                 #[allow(unsafe_code)]
                 return match $w {
-                    None => unsafe { avx2::<$t, $d, Unit>($($arg,)* Unit) },
-                    Some(w) => unsafe { avx2::<$t, $d, &[$t]>($($arg,)* w) },
+                    None => unsafe { avx2::<$t, $d, $($c,)? Unit>($($arg,)* Unit) },
+                    Some(w) => unsafe { avx2::<$t, $d, $($c,)? &[$t]>($($arg,)* w) },
                 };
             }
         }
         match $w {
-            None => $pass::<$t, $d, Unit, Lanes>($($arg,)* Unit),
-            Some(w) => $pass::<$t, $d, &[$t], Lanes>($($arg,)* w),
+            None => $pass::<$t, $d, $($c,)? Unit, Lanes>($($arg,)* Unit),
+            Some(w) => $pass::<$t, $d, $($c,)? &[$t], Lanes>($($arg,)* w),
         }
     }};
 }
@@ -416,46 +421,23 @@ pub(crate) fn source_variance<T: Real, const D: usize>(
     cs: &Centre<D>,
     total: f64,
 ) -> f64 {
-    let a = source_variance_by_hi::<T, D>(s, w, cs);
+    let a = source_variance_pass::<T, D, ByHi>(s, w, cs);
     unbiased(a, total, cs.lo.norm_squared())
-        .unwrap_or_else(|| source_variance_exactly::<T, D>(s, w, cs))
+        .unwrap_or_else(|| source_variance_pass::<T, D, Exactly>(s, w, cs))
 }
 
+/// `Σ wᵢ ‖sᵢ − s̄‖²` with the source centred as `C` says, on the instruction set in use.
 #[inline(always)]
-fn source_variance_by_hi<T: Real, const D: usize>(s: &[T], w: Option<&[T]>, cs: &Centre<D>) -> f64 {
-    dispatch!(w, source_variance_in::<T, D>(s: &[T], cs: &Centre<D>) -> f64)
-}
-
-#[cold]
-#[inline(never)]
-fn source_variance_exactly<T: Real, const D: usize>(
+fn source_variance_pass<T: Real, const D: usize, C: Centring>(
     s: &[T],
     w: Option<&[T]>,
     cs: &Centre<D>,
 ) -> f64 {
-    dispatch!(w, source_variance_exact::<T, D>(s: &[T], cs: &Centre<D>) -> f64)
+    dispatch!(w, source_variance_with::<T, D; C>(s: &[T], cs: &Centre<D>) -> f64)
 }
 
 #[inline(always)]
-fn source_variance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
-    s: &[T],
-    cs: &Centre<D>,
-    w: W,
-) -> f64 {
-    source_variance_with::<T, D, W, Q, ByHi>(s, cs, w)
-}
-
-#[inline(always)]
-fn source_variance_exact<T: Real, const D: usize, W: Weights, Q: Quad>(
-    s: &[T],
-    cs: &Centre<D>,
-    w: W,
-) -> f64 {
-    source_variance_with::<T, D, W, Q, Exactly>(s, cs, w)
-}
-
-#[inline(always)]
-fn source_variance_with<T: Real, const D: usize, W: Weights, Q: Quad, C: Centring>(
+fn source_variance_with<T: Real, const D: usize, C: Centring, W: Weights, Q: Quad>(
     s: &[T],
     cs: &Centre<D>,
     w: W,
@@ -484,14 +466,15 @@ pub(crate) fn residual<T: Real, const D: usize>(
     (cs, ct): (&Centre<D>, &Centre<D>),
     total: f64,
 ) -> f64 {
-    let a = residual_by_hi::<T, D>(s, t, w, m, cs, ct);
+    let a = residual_pass::<T, D, ByHi>(s, t, w, m, cs, ct);
     // Centred by `hi`, every residual is off by `lo_t − M lo_s`.
     let bias = (ct.lo - *m * cs.lo).norm_squared();
-    unbiased(a, total, bias).unwrap_or_else(|| residual_exactly::<T, D>(s, t, w, m, cs, ct))
+    unbiased(a, total, bias).unwrap_or_else(|| residual_pass::<T, D, Exactly>(s, t, w, m, cs, ct))
 }
 
+/// The residual sum with the points centred as `C` says, on the instruction set in use.
 #[inline(always)]
-fn residual_by_hi<T: Real, const D: usize>(
+fn residual_pass<T: Real, const D: usize, C: Centring>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,
@@ -499,26 +482,7 @@ fn residual_by_hi<T: Real, const D: usize>(
     cs: &Centre<D>,
     ct: &Centre<D>,
 ) -> f64 {
-    dispatch!(w, residual_in::<T, D>(
-        s: &[T],
-        t: &[T],
-        m: &Mat<f64, D>,
-        cs: &Centre<D>,
-        ct: &Centre<D>
-    ) -> f64)
-}
-
-#[cold]
-#[inline(never)]
-fn residual_exactly<T: Real, const D: usize>(
-    s: &[T],
-    t: &[T],
-    w: Option<&[T]>,
-    m: &Mat<f64, D>,
-    cs: &Centre<D>,
-    ct: &Centre<D>,
-) -> f64 {
-    dispatch!(w, residual_exact::<T, D>(
+    dispatch!(w, residual_with::<T, D; C>(
         s: &[T],
         t: &[T],
         m: &Mat<f64, D>,
@@ -528,35 +492,12 @@ fn residual_exactly<T: Real, const D: usize>(
 }
 
 #[inline(always)]
-fn residual_in<T: Real, const D: usize, W: Weights, Q: Quad>(
+fn residual_with<T: Real, const D: usize, C: Centring, W: Weights, Q: Quad>(
     s: &[T],
     t: &[T],
     m: &Mat<f64, D>,
     cs: &Centre<D>,
     ct: &Centre<D>,
-    w: W,
-) -> f64 {
-    residual_with::<T, D, W, Q, ByHi>(s, t, m, (cs, ct), w)
-}
-
-#[inline(always)]
-fn residual_exact<T: Real, const D: usize, W: Weights, Q: Quad>(
-    s: &[T],
-    t: &[T],
-    m: &Mat<f64, D>,
-    cs: &Centre<D>,
-    ct: &Centre<D>,
-    w: W,
-) -> f64 {
-    residual_with::<T, D, W, Q, Exactly>(s, t, m, (cs, ct), w)
-}
-
-#[inline(always)]
-fn residual_with<T: Real, const D: usize, W: Weights, Q: Quad, C: Centring>(
-    s: &[T],
-    t: &[T],
-    m: &Mat<f64, D>,
-    (cs, ct): (&Centre<D>, &Centre<D>),
     w: W,
 ) -> f64 {
     let m: [[Q; D]; D] = core::array::from_fn(|a| core::array::from_fn(|c| Q::splat(m.0[a][c])));
