@@ -27,6 +27,12 @@ trait Weights: Copy {
     fn block(self, first: usize) -> Lanes;
     /// The weight of point `i`.
     fn at(self, i: usize) -> f64;
+    /// The weights of run `j` of the block of points `first .. first + P`, one per value
+    /// as [`coordinate_of`] lays them out.
+    #[inline(always)]
+    fn spread<const D: usize>(self, first: usize, j: usize) -> Lanes {
+        core::array::from_fn(|k| self.at(first + (j * P + k) / D))
+    }
 }
 
 #[derive(Clone, Copy)]
@@ -35,6 +41,10 @@ struct Unit;
 impl Weights for Unit {
     #[inline(always)]
     fn block(self, _first: usize) -> Lanes {
+        [1.0; P]
+    }
+    #[inline(always)]
+    fn spread<const D: usize>(self, _first: usize, _j: usize) -> Lanes {
         [1.0; P]
     }
     #[inline(always)]
@@ -71,6 +81,12 @@ trait Quad: Copy {
     #[inline(always)]
     fn block<T: Real, const D: usize>(c: &[T]) -> [Self; D] {
         by_value(c)
+    }
+    /// The first `P` values of `c`, as they lie.
+    #[inline(always)]
+    fn run<T: Real>(c: &[T]) -> Self {
+        let c = &c[..P];
+        Self::from_lanes(core::array::from_fn(|k| c[k].to_f64()))
     }
 }
 
@@ -320,6 +336,18 @@ pub(crate) fn centroids<T: Real, const D: usize>(
     dispatch!(w, centroids_in::<T, D>(s: &[T], t: &[T]) -> (Centre<D>, Centre<D>, f64))
 }
 
+/// The coordinate of `D`-dimensional points that value `k` of run `j` of a block holds:
+/// a block's `P·D` values, taken as they lie in memory, `P` at a time (`x₀ y₀ z₀ x₁`,
+/// `y₁ z₁ x₂ y₂`, `z₂ x₃ y₃ z₃` in 3D).
+#[inline(always)]
+const fn coordinate_of<const D: usize>(j: usize, k: usize) -> usize {
+    (j * P + k) % D
+}
+
+/// The centroid sums take the values as they lie in memory, `P` consecutive values to a
+/// quad, with each lane's shift and weight laid out to match ([`coordinate_of`]): sums need
+/// no point's coordinates side by side, and the shuffles that would put them there cost as
+/// much as the sums.
 #[inline(always)]
 fn centroids_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     s: &[T],
@@ -327,25 +355,52 @@ fn centroids_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     w: W,
 ) -> (Centre<D>, Centre<D>, f64) {
     let (os, ot) = (first_point::<T, D>(s), first_point::<T, D>(t));
-    let qs: [Q; D] = core::array::from_fn(|a| Q::splat(os[a]));
-    let qt: [Q; D] = core::array::from_fn(|a| Q::splat(ot[a]));
+    let laid_out = |o: Vector<f64, D>| -> [Q; D] {
+        core::array::from_fn(|j| {
+            Q::from_lanes(core::array::from_fn(|k| o[coordinate_of::<D>(j, k)]))
+        })
+    };
+    let (qs, qt) = (laid_out(os), laid_out(ot));
     let zero = Q::splat(0.0);
     let (mut ss, mut st, mut sw) = ([zero; D], [zero; D], zero);
-    for_blocks!(false, T, D, Q, s, t, w, |bs, bt, bw| {
-        for a in 0..D {
-            ss[a] = ss[a].add(bs[a].sub(qs[a]).mul(bw));
-            st[a] = st[a].add(bt[a].sub(qt[a]).mul(bw));
+    let n = s.len() / D;
+    let full = n / P;
+    for b in 0..full {
+        let (bs, bt) = (&s[b * P * D..][..P * D], &t[b * P * D..][..P * D]);
+        for j in 0..D {
+            let wj = Q::from_lanes(w.spread::<D>(b * P, j));
+            ss[j] = ss[j].add(Q::run(&bs[j * P..]).sub(qs[j]).mul(wj));
+            st[j] = st[j].add(Q::run(&bt[j * P..]).sub(qt[j]).mul(wj));
         }
-        sw = sw.add(bw);
-    });
-    let total = sum(sw);
-    let centre = |origin, acc: [Q; D]| {
-        Centre::new(
-            origin,
-            Vector(core::array::from_fn(|a| sum(acc[a]))) / total,
-        )
+        sw = sw.add(Q::from_lanes(w.block(b * P)));
+    }
+    // The last points, fewer than a block, one at a time (the same on every level).
+    let (mut rs, mut rt, mut rw) = ([0.0; D], [0.0; D], 0.0);
+    for i in full * P..n {
+        let wi = w.at(i);
+        for a in 0..D {
+            rs[a] += (s[i * D + a].to_f64() - os[a]) * wi;
+            rt[a] += (t[i * D + a].to_f64() - ot[a]) * wi;
+        }
+        rw += wi;
+    }
+    let total = sum(sw) + rw;
+    let centre = |origin, acc: [Q; D], rest: [f64; D]| {
+        let lanes = acc.map(Q::lanes);
+        let offset = Vector(core::array::from_fn(|a| {
+            let mut x = 0.0;
+            for (j, l) in lanes.iter().enumerate() {
+                for (k, v) in l.iter().enumerate() {
+                    if coordinate_of::<D>(j, k) == a {
+                        x += v;
+                    }
+                }
+            }
+            x + rest[a]
+        }));
+        Centre::new(origin, offset / total)
     };
-    (centre(os, ss), centre(ot, st), total)
+    (centre(os, ss, rs), centre(ot, st, rt), total)
 }
 
 /// `H = Σ wᵢ (sᵢ − s̄)(tᵢ − t̄)ᵀ` for centres of total weight `total`.
@@ -590,6 +645,17 @@ mod avx {
         #[inline(always)]
         fn mul(self, o: Self) -> Self {
             Avx(unsafe { _mm256_mul_pd(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn run<T: Real>(c: &[T]) -> Self {
+            let (t, p) = (TypeId::of::<T>(), c[..P].as_ptr());
+            if t == TypeId::of::<f64>() {
+                Avx(unsafe { _mm256_loadu_pd(p.cast::<f64>()) })
+            } else if t == TypeId::of::<f32>() {
+                Avx(unsafe { _mm256_cvtps_pd(_mm_loadu_ps(p.cast::<f32>())) })
+            } else {
+                Self::from_lanes(core::array::from_fn(|k| c[k].to_f64()))
+            }
         }
         /// 3-D blocks of f32 or f64 by whole-register loads and shuffles; others lane by lane.
         #[inline(always)]
