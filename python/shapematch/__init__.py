@@ -23,6 +23,12 @@ from shapematch._pointsets import (
     covariance,
     principal_axes,
 )
+from shapematch._procrustes import (
+    ProcrustesResult,
+    procrustes,
+    procrustes_distance,
+    procrustes_tangent,
+)
 
 __all__ = [
     "AffineAlignment",
@@ -31,6 +37,7 @@ __all__ = [
     "EighResult",
     "PolarResult",
     "PrincipalAxes",
+    "ProcrustesResult",
     "SVDResult",
     "__version__",
     "align",
@@ -43,6 +50,9 @@ __all__ = [
     "num_threads",
     "polar",
     "principal_axes",
+    "procrustes",
+    "procrustes_distance",
+    "procrustes_tangent",
     "rmsd",
     "set_num_threads",
     "simd_level",

@@ -8,12 +8,13 @@ bits as a C-contiguous copy of the same values.
 
 from __future__ import annotations
 
+import math
 import operator
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["c_aligned", "flag", "real_array"]
+__all__ = ["c_aligned", "choice", "count", "flag", "real_array", "tolerance"]
 
 
 def real_array(a: ArrayLike, name: str) -> np.ndarray:
@@ -51,3 +52,36 @@ def flag(value: object, name: str) -> bool:
     if i not in (0, 1):
         raise TypeError(f"{name} must be a bool (or 0 or 1), got {i}")
     return bool(i)
+
+
+def count(value: object, name: str, minimum: int = 1) -> int:
+    """An integer option of at least ``minimum`` (anything with ``__index__``; not a bool)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    try:
+        i = operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}") from None
+    if i < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {i}")
+    return i
+
+
+def tolerance(value: object, name: str) -> float:
+    """A finite, non-negative real option (a tolerance)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    if isinstance(value, np.complexfloating):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    x = float(value)
+    if not math.isfinite(x) or x < 0:
+        raise ValueError(f"{name} must be finite and >= 0, got {x}")
+    return x
+
+
+def choice(value: object, name: str, options: tuple[str, ...]) -> str:
+    """One of the strings ``options``."""
+    if not isinstance(value, str) or value not in options:
+        listed = ", ".join(repr(o) for o in options)
+        raise ValueError(f"{name} must be one of {listed}, got {value!r}")
+    return value
