@@ -201,6 +201,46 @@ def _alignment_cases() -> list[Case]:
     return cases
 
 
+def _procrustes_cases() -> list[Case]:
+    cases = []
+    for dtype in (np.float32, np.float64):
+        for d in (2, 3):
+            rng = _rng(12)
+            base = _points(6, d, dtype, 13)
+            shapes = np.stack(
+                [
+                    (base + 0.1 * rng.standard_normal((6, d)))
+                    @ sm.polar(rng.standard_normal((d, d))).rotation.T
+                    + k
+                    for k in range(4)
+                ]
+            ).astype(dtype)
+            w = _rng(14).uniform(0.5, 2.0, 6).astype(dtype)
+            result = sm.procrustes(shapes)
+            tag = f"{np.dtype(dtype).name}-{d}d"
+            cases += [
+                Case(f"procrustes-{tag}", sm.procrustes, {"shapes": shapes}),
+                Case(
+                    f"procrustes-weighted-{tag}",
+                    lambda s, w: sm.procrustes(s, weights=w, scale=False),
+                    {"s": shapes, "w": w},
+                ),
+                Case(
+                    f"procrustes_distance-{tag}",
+                    lambda a, b, w: sm.procrustes_distance(a, b, weights=w, distance="partial"),
+                    {"a": shapes, "b": shapes[0], "w": w},
+                ),
+                Case(
+                    f"procrustes_tangent-{tag}",
+                    lambda a, m, r=result: sm.procrustes_tangent(
+                        r._replace(aligned=a, consensus=m)
+                    ),
+                    {"a": result.aligned, "m": result.consensus},
+                ),
+            ]
+    return cases
+
+
 def _decomposition_cases() -> list[Case]:
     cases = []
     for dtype in (np.float32, np.float64):
@@ -287,7 +327,9 @@ def _sim_cases() -> list[Case]:
     ]
 
 
-CASES = _alignment_cases() + _decomposition_cases() + _dask_cases() + _sim_cases()
+CASES = (
+    _alignment_cases() + _procrustes_cases() + _decomposition_cases() + _dask_cases() + _sim_cases()
+)
 
 # Public names that take no array arguments (result types whose arrays come from the
 # functions above, settings, file readers, constants).
@@ -297,6 +339,7 @@ NO_ARRAYS = {
         "EighResult",
         "PolarResult",
         "PrincipalAxes",
+        "ProcrustesResult",
         "SVDResult",
         "__version__",
         "num_threads",
