@@ -304,3 +304,38 @@ def test_every_body_is_named_in_the_legend():
         # A scene with a ground has every particle above it at the start.
         if name in GROUND:
             assert world.positions[:, 1].min() >= GROUND[name], name
+
+
+def test_procrustes_command(tmp_path):
+    rng = np.random.default_rng(5)
+    base = rng.standard_normal((9, 3))
+    shapes = [
+        rng.uniform(0.5, 2) * (base + 0.05 * rng.standard_normal((9, 3))) @ rotation(3, rng).T
+        + rng.normal(0, 3, 3)
+        for _ in range(6)
+    ]
+    traj = tmp_path / "traj.xyz"
+    write_xyz(traj, shapes[:4])
+    singles = [tmp_path / "a.txt", tmp_path / "b.npy"]
+    write_text(singles[0], shapes[4])
+    np.save(singles[1], shapes[5])
+    files = [traj, *singles]
+    stack = np.concatenate([read_points(f, all_frames=True).points for f in files])
+    want = sm.procrustes(stack)
+    out, fig = tmp_path / "aligned.npy", tmp_path / "fig.png"
+    p = run("procrustes", *files, "-o", out, "--plot", fig)
+    rows = p.stdout.strip().splitlines()
+    assert rows[0] == "shape,source,frame,distance,centroid_size" and len(rows) == 7
+    assert [r.split(",")[2] for r in rows[1:]] == ["0", "1", "2", "3", "0", "0"]
+    np.testing.assert_allclose([float(r.split(",")[3]) for r in rows[1:]], want.distances)
+    np.testing.assert_array_equal(np.load(out), want.aligned)
+    assert fig.stat().st_size > 5_000
+    assert f"6 shapes of 9 points, {want.iterations} iterations" in p.stderr
+    report = json.loads(run("procrustes", *files, "--no-scale", "--json").stdout)
+    rigid = sm.procrustes(stack, scale=False)
+    np.testing.assert_allclose(report["consensus"], rigid.consensus)
+    np.testing.assert_allclose(report["distances"], rigid.distances)
+    assert report["distance"] == "size-and-shape" and report["frames"] == [0, 1, 2, 3, 0, 0]
+    # Not converged: a one-line warning, and the result all the same.
+    p = run("procrustes", *files, "--max-iter", "1", "--distance", "partial")
+    assert "warning: procrustes did not converge in 1 iterations" in p.stderr

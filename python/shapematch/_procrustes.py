@@ -330,10 +330,13 @@ def procrustes(
     _check_sizes(x, sizes, "shapes")
     run = gpa(x, scale=scale, reflection=reflection, weights=w, tol=tol, max_iter=max_iter)
     if not run.converged:
-        change = abs(run.objective[-1] - run.objective[-2]) if len(run.objective) > 1 else math.inf
+        last = run.objective[-2:]
+        change = (
+            f"; last change of the objective {abs(last[1] - last[0]):.3g}" if len(last) == 2 else ""
+        )
         warnings.warn(
-            f"procrustes did not converge in {max_iter} iterations (last change of the "
-            f"objective {change:.3g}, tol {tol:g}); raise max_iter or tol",
+            f"procrustes did not converge in {max_iter} iterations (tol {tol:g}{change}); "
+            "raise max_iter or tol",
             RuntimeWarning,
             stacklevel=2,
         )

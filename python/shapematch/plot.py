@@ -13,6 +13,7 @@ __all__ = [
     "ffmpeg_path",
     "outline_edges",
     "plot_alignment",
+    "plot_procrustes",
     "plot_rmsd",
     "project",
     "write_animation",
@@ -104,6 +105,62 @@ def plot_alignment(
         axes[row, 1].set_title("after")
     axes[0, 1].legend(loc="best", fontsize=8)
     axes[0, 0].legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    out = [Path(p) for p in paths]
+    for p in out:
+        fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_procrustes(
+    aligned: np.ndarray,
+    consensus: np.ndarray,
+    paths: Sequence[str | os.PathLike[str]],
+    *,
+    edges: np.ndarray | None = None,
+    groups: np.ndarray | None = None,
+    labels: Sequence[str] = (),
+    title: str = "",
+) -> list[Path]:
+    """The shapes of a generalized Procrustes analysis: every aligned shape ``(K, n, d)``
+    thin and faint, coloured by its group (``groups``, K integers, named by ``labels``), and
+    the consensus ``(n, d)`` bold on top; 3D as the xy and xz projections. ``edges`` join
+    points as in :func:`plot_alignment`. Writes each of ``paths`` and returns them."""
+    plt = _pyplot()
+    from matplotlib.collections import LineCollection
+
+    edges = np.zeros((0, 2), dtype=np.intp) if edges is None else np.asarray(edges)
+    groups = np.zeros(len(aligned), dtype=np.intp) if groups is None else np.asarray(groups)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    views = [(0, 1)] if aligned.shape[-1] == 2 else [(0, 1), (0, 2)]
+    fig, axes = plt.subplots(
+        1, len(views), figsize=(6 * len(views), 5.4), squeeze=False, constrained_layout=True
+    )
+    alpha = float(np.clip(15 / max(len(aligned), 1), 0.15, 0.8))
+    for ax, (a, b) in zip(axes[0], views):
+        for g in np.unique(groups):
+            pts = aligned[groups == g][..., [a, b]]
+            color = colors[int(g) % len(colors)]
+            if len(edges):
+                segments = pts[:, edges].reshape(-1, 2, 2)
+                ax.add_collection(
+                    LineCollection(list(segments), colors=color, linewidths=0.6, alpha=alpha)
+                )
+            label = labels[int(g)] if int(g) < len(labels) else None
+            flat = pts.reshape(-1, 2)
+            ax.scatter(flat[:, 0], flat[:, 1], s=6, color=color, alpha=alpha, lw=0)
+            ax.scatter([], [], s=12, color=color, label=label)
+        m = consensus[:, [a, b]]
+        if len(edges):
+            ax.add_collection(LineCollection(list(m[edges]), colors="k", linewidths=1.8))
+        ax.scatter(m[:, 0], m[:, 1], s=14, color="k", zorder=3, label="consensus")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.autoscale_view()
+        ax.set_xlabel("xyz"[a])
+        ax.set_ylabel("xyz"[b])
+        ax.legend(loc="best", fontsize=8)
     if title:
         fig.suptitle(title)
     out = [Path(p) for p in paths]

@@ -1,4 +1,5 @@
-"""The ``shapematch`` command line: ``demo``, ``align``, ``rmsd`` and ``simulate``.
+"""The ``shapematch`` command line: ``demo``, ``align``, ``rmsd``, ``procrustes`` and
+``simulate``.
 
 One module per command; the rules every command follows are shared: selections and
 one-line failures in ``_common``, outputs (checked against inputs, all-or-nothing, modes,
@@ -17,6 +18,7 @@ from shapematch.cli import _output
 from shapematch.cli._common import FAIL, one_line
 from shapematch.cli.align import align
 from shapematch.cli.demo import demo
+from shapematch.cli.procrustes import procrustes
 from shapematch.cli.rmsd import rmsd
 from shapematch.cli.simulate import SCENE_NAMES, simulate
 
@@ -54,5 +56,5 @@ def main() -> None:
     """Fast, accurate shape matching: align point sets, measure RMSD."""
 
 
-for _command in (demo, align, rmsd, simulate):
+for _command in (demo, align, rmsd, procrustes, simulate):
     main.add_command(_command)
