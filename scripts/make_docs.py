@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT / "examples"))
 import anisotropic_kernels  # noqa: E402  (the examples are scripts, found by path)
 import mpm_snow  # noqa: E402
 import principal_axes  # noqa: E402
+import procrustes_shapes  # noqa: E402
 
 import shapematch as sm  # noqa: E402
 from shapematch._data import load_shape  # noqa: E402
@@ -134,6 +135,7 @@ PICTURES: dict[str, tuple[Callable[[], Data], Callable[[Data, Path], None]]] = {
     "unicorn_onto_lion": (unicorn_onto_lion, draw_unicorn_onto_lion),
     "lion_unicorn_simulation": (lion_unicorn_simulation, draw_lion_unicorn_simulation),
     "principal_axes": (principal_axes.compute, principal_axes.draw),
+    "procrustes_shapes": (procrustes_shapes.compute, procrustes_shapes.draw),
     "anisotropic_kernels": (anisotropic_kernels.compute, anisotropic_kernels.draw),
     "mpm_snow": (mpm_snow_data, draw_mpm_snow),
 }
