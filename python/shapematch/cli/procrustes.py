@@ -96,7 +96,10 @@ def procrustes(
     outputs = Outputs(inputs, force)
     out_key = outputs.plan(output, "-o") if output is not None else None
     plot_key = outputs.plan(plot, "--plot") if plot is not None else None
-    stacks, sources, frames, edges = [], [], [], None
+    stacks: list[np.ndarray] = []
+    sources: list[str] = []
+    frames: list[int] = []
+    edges = None
     for f in files:
         pf = read(f, all_frames=True)
         idx = selections(pf, select, None).report
