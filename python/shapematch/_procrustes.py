@@ -10,6 +10,7 @@ frame onto the reference, average, superpose onto the average, ...), the same co
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
 from typing import NamedTuple
@@ -143,6 +144,20 @@ def _shapes(shapes: ArrayLike, name: str = "shapes") -> np.ndarray:
     return c_aligned(x)
 
 
+def _one_blas_thread(size: int):
+    """A context with BLAS on one thread for large batches (where BLAS would start its own
+    threads): the threads it leaves spinning after each mean took the cores from the next
+    batched alignment (measured 2-4x slower on 10⁵ shapes on two loaded cores). Uses
+    threadpoolctl where it is installed; otherwise changes nothing."""
+    if size < 1 << 18:
+        return contextlib.nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
 def gpa(
     x: np.ndarray,
     *,
@@ -193,26 +208,27 @@ def gpa(
     stacked = None
     history: list[float] = []
     converged = False
-    for it in range(max_iter):
-        fit = align(x, m.astype(dtype), weights=w_fit, scale=scale, reflection=reflection)
-        m_size = float(_centre_size(m, weights)[1])
-        # Ratios before squaring: no overflow for coordinates near the largest float.
-        history.append(total * float(np.sum((fit.rmsd.astype(np.float64) / m_size) ** 2)))
-        if len(history) >= 2 and abs(history[-2] - history[-1]) <= tol:
-            converged = True
-            break
-        if it + 1 == max_iter:
-            break
-        if stacked is None:
-            stacked = np.ascontiguousarray(x.transpose(2, 0, 1), dtype=np.float64)
-            stacked = stacked.reshape(d * k, n)
-        linear = fit.rotation.astype(np.float64) * fit.scale.astype(np.float64)[:, None, None]
-        mean = (linear.transpose(1, 2, 0).reshape(d, d * k) @ stacked).T / k
-        mean += fit.translation.astype(np.float64).mean(axis=0)
-        centre, size = _centre_size(mean, weights)
-        m = mean - centre
-        if scale:
-            m = m / size
+    with _one_blas_thread(x.size):
+        for it in range(max_iter):
+            fit = align(x, m.astype(dtype), weights=w_fit, scale=scale, reflection=reflection)
+            m_size = float(_centre_size(m, weights)[1])
+            # Ratios before squaring: no overflow for coordinates near the largest float.
+            history.append(total * float(np.sum((fit.rmsd.astype(np.float64) / m_size) ** 2)))
+            if len(history) >= 2 and abs(history[-2] - history[-1]) <= tol:
+                converged = True
+                break
+            if it + 1 == max_iter:
+                break
+            if stacked is None:
+                stacked = np.ascontiguousarray(x.transpose(2, 0, 1), dtype=np.float64)
+                stacked = stacked.reshape(d * k, n)
+            linear = fit.rotation.astype(np.float64) * fit.scale.astype(np.float64)[:, None, None]
+            mean = (linear.transpose(1, 2, 0).reshape(d, d * k) @ stacked).T / k
+            mean += fit.translation.astype(np.float64).mean(axis=0)
+            centre, size = _centre_size(mean, weights)
+            m = mean - centre
+            if scale:
+                m = m / size
     turn = align(m, reference, weights=weights, reflection=reflection).rotation
     consensus = m @ turn.T
     t = turn.astype(dtype)
