@@ -416,8 +416,12 @@ def procrustes_distance(
     --------
     >>> import numpy as np, shapematch
     >>> square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-    >>> float(shapematch.procrustes_distance(square, 2 * square[::-1] + 1))
-    0.0
+    >>> turned = 2 * square @ np.array([[0.0, 1.0], [-1.0, 0.0]]) + 1
+    >>> bool(shapematch.procrustes_distance(square, turned) < 1e-15)
+    True
+    >>> mirrored = square * [-1.0, 1.0]
+    >>> bool(shapematch.procrustes_distance(square, mirrored, reflection=True) < 1e-15)
+    True
     """
     kind = choice(distance, "distance", DISTANCES)
     reflection = flag(reflection, "reflection")
