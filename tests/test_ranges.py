@@ -172,9 +172,15 @@ def test_scales(dtype, d):
             src, t = (base * f).astype(dtype), (tgt * f).astype(dtype)
             for scale in (False, True):
                 check(src, t, scale=scale, label=f"scale 2^{k} scale={scale}")
-        # Source and target at opposite ends of the range.
-        if dtype == np.float64 and abs(k) >= 300:
-            check((base * f).astype(dtype), (other / f).astype(dtype), label=f"2^{k} vs 2^{-k}")
+        # Source and target at opposite ends of the range, with and without fitting a scale
+        # (which maps the source to the target's size: the residual must not be taken in
+        # the source's units, where the target underflows).
+        if abs(k) >= (300 if dtype == np.float64 else 60):
+            s, t = (base * f).astype(dtype), (other / f).astype(dtype)
+            # The scale, about 2^-2k, is finite in the dtype only up to |k| of 500 (60).
+            finite_scale = 2 * abs(k) < (1000 if dtype == np.float64 else 120)
+            for scale in (False, True) if finite_scale else (False,):
+                check(s, t, scale=scale, label=f"2^{k} vs 2^{-k} scale={scale}")
 
 
 @pytest.mark.parametrize("dtype", DTYPES)

@@ -408,8 +408,9 @@ fn scaled_copy<T: Real, const D: usize>(
 /// 1e±45, weights near the ends of the range): recomputed from copies of the centred source
 /// and target each scaled by a power of two to values below 2, and weights to a largest
 /// weight in [1, 2), all exact. Scaling source and target separately keeps both in range for
-/// the rotation and scale whatever their ratio; the residual then takes both in the larger
-/// set's units, where the smaller one is negligible where it underflows.
+/// the rotation and scale whatever their ratio; the residual then takes both in the target's
+/// units where the source is scaled to fit, otherwise in the larger set's units, where the
+/// smaller one is negligible where it underflows.
 #[cold]
 #[inline(never)]
 fn rescaled<T: Real, const D: usize>(
@@ -439,11 +440,20 @@ where
     let (fit, _) = solve::<f64, D>((&ps, &pt, w), &m, &svd, opts, (eps, unit, true));
     // The scale in the caller's units: c_sc maps 2⁻ᵃ-scaled sources onto 2⁻ᵇ-scaled targets.
     let c = if opts.scale { ldexp(fit.c, b - a) } else { 1.0 };
-    let big = ea.max(eb).unwrap_or(0);
-    let (qs, _, _) = scaled_copy::<T, D>(s, Some(big));
-    let (qt, _, _) = scaled_copy::<T, D>(t, Some(big));
-    let (qcs, qct, qtotal) = centroids::<f64, D>(&qs, &qt, w);
-    let sum = residual::<f64, D>(&qs, &qt, w, &(fit.r * c), (&qcs, &qct), qtotal);
+    let rmsd = if opts.scale && fit.rank > 0 {
+        // The optimal scale maps the source to at most the target's size (Cauchy–Schwarz),
+        // so both sides of the residual are in the target's units, whatever the ratio of the
+        // inputs' sizes (in the larger input's units the target could underflow).
+        let sum = residual::<f64, D>(&ps, &pt, w, &(fit.r * fit.c), (&m.cs, &m.ct), total);
+        ldexp((sum / total).sqrt(), b)
+    } else {
+        let big = ea.max(eb).unwrap_or(0);
+        let (qs, _, _) = scaled_copy::<T, D>(s, Some(big));
+        let (qt, _, _) = scaled_copy::<T, D>(t, Some(big));
+        let (qcs, qct, qtotal) = centroids::<f64, D>(&qs, &qt, w);
+        let sum = residual::<f64, D>(&qs, &qt, w, &(fit.r * c), (&qcs, &qct), qtotal);
+        ldexp((sum / qtotal).sqrt(), big)
+    };
     let centroid = |origin: Vector<f64, D>, centre: &Centre<D>, e: i32| {
         Vector(core::array::from_fn(|k| origin[k] + ldexp(centre.hi[k], e)))
     };
@@ -453,7 +463,7 @@ where
         rotation: Mat(fit.r.0.map(|row| row.map(cast))),
         translation: Vector(tr.0.map(cast)),
         scale: cast(c),
-        rmsd: cast(ldexp((sum / qtotal).sqrt(), big)),
+        rmsd: cast(rmsd),
         rank: fit.rank,
     }
 }
