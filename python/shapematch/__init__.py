@@ -23,19 +23,29 @@ from shapematch._pointsets import (
     covariance,
     principal_axes,
 )
+from shapematch._trajectory import (
+    AverageStructure,
+    Superposition,
+    average_structure,
+    rmsf,
+    superpose,
+)
 
 __all__ = [
     "AffineAlignment",
     "Alignment",
     "AnisotropyResult",
+    "AverageStructure",
     "EighResult",
     "PolarResult",
     "PrincipalAxes",
     "SVDResult",
+    "Superposition",
     "__version__",
     "align",
     "align_affine",
     "anisotropy",
+    "average_structure",
     "covariance",
     "det",
     "eigh",
@@ -44,7 +54,9 @@ __all__ = [
     "polar",
     "principal_axes",
     "rmsd",
+    "rmsf",
     "set_num_threads",
     "simd_level",
+    "superpose",
     "svd",
 ]

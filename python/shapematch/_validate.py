@@ -13,7 +13,7 @@ import operator
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["c_aligned", "flag", "real_array"]
+__all__ = ["atom_indices", "c_aligned", "flag", "real_array"]
 
 
 def real_array(a: ArrayLike, name: str) -> np.ndarray:
@@ -51,3 +51,31 @@ def flag(value: object, name: str) -> bool:
     if i not in (0, 1):
         raise TypeError(f"{name} must be a bool (or 0 or 1), got {i}")
     return bool(i)
+
+
+def atom_indices(atoms: ArrayLike | None, n: int, name: str) -> np.ndarray | None:
+    """Atoms picked by ``atoms`` among ``n``: integer indices (negative ones count from the
+    end, each atom at most once) or a boolean mask of length ``n``; ``None`` (all atoms)
+    stays ``None``. Returns the indices as ``intp``, in the order given."""
+    if atoms is None:
+        return None
+    a = np.asarray(atoms)
+    if a.dtype == np.bool_:
+        if a.shape != (n,):
+            raise ValueError(f"{name} as a boolean mask must have shape ({n},), got {a.shape}")
+        idx = np.flatnonzero(a)
+    elif a.dtype.kind in "iu":
+        if a.ndim != 1:
+            raise ValueError(f"{name} must be 1-d atom indices, got shape {a.shape}")
+        idx = a.astype(np.intp)
+        bad = np.flatnonzero((idx < -n) | (idx >= n))
+        if len(bad):
+            raise ValueError(f"{name}[{bad[0]}] = {a[bad[0]]} is out of range for {n} atoms")
+        idx = np.where(idx < 0, idx + n, idx)
+        if len(np.unique(idx)) != len(idx):
+            raise ValueError(f"{name} names an atom more than once")
+    else:
+        raise TypeError(f"{name} must be atom indices or a boolean mask, got dtype {a.dtype}")
+    if not len(idx):
+        raise ValueError(f"{name} selects no atoms")
+    return idx

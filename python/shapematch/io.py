@@ -21,14 +21,24 @@ from __future__ import annotations
 import io
 import os
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["FORMATS", "SELECTIONS", "PointFile", "PointFileError", "read_points"]
+__all__ = [
+    "FORMATS",
+    "MD_COORDINATES_ONLY",
+    "MD_SUFFIXES",
+    "SELECTIONS",
+    "PointFile",
+    "PointFileError",
+    "md_suffix",
+    "needs_md",
+    "read_points",
+]
 
 #: Format names and the file extensions that select them.
 FORMATS = {
@@ -42,6 +52,37 @@ FORMATS = {
 
 #: Atom selections: every atom, or (PDB) alpha carbons.
 SELECTIONS = ("all", "ca")
+
+#: Trajectory formats without a topology (read by :mod:`shapematch.md`, with one).
+MD_COORDINATES_ONLY = (".dcd", ".xtc", ".trr", ".nc", ".ncdf")
+
+#: Suffixes only :mod:`shapematch.md` (MDAnalysis) reads; gzipped files go there too.
+MD_SUFFIXES = (
+    *MD_COORDINATES_ONLY,
+    ".gro",
+    ".cif",
+    ".mmcif",
+    ".pdbx",
+    ".psf",
+    ".tpr",
+    ".prmtop",
+    ".parm7",
+)
+
+
+def md_suffix(path: str | os.PathLike[str]) -> str:
+    """The format suffix of a path, lower case, ``.gz`` looked through."""
+    suffixes = [s.lower() for s in Path(path).suffixes]
+    if suffixes and suffixes[-1] == ".gz":
+        suffixes = suffixes[:-1]
+    return suffixes[-1] if suffixes else ""
+
+
+def needs_md(path: str | os.PathLike[str]) -> bool:
+    """Whether only :mod:`shapematch.md` reads ``path`` (a trajectory, GRO, mmCIF, a
+    topology, or any gzipped file)."""
+    return md_suffix(path) in MD_SUFFIXES or str(path).lower().endswith(".gz")
+
 
 Transform = Callable[[np.ndarray], np.ndarray]
 
@@ -461,13 +502,35 @@ class _PdbContext:
         return f"model {frame + 1}, atom {atom + 1}"  # the record scan names lines first
 
     def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
-        raw = path.read_bytes()
-        bom = _BOM if raw.startswith(_BOM) else b""
-        lines = raw[len(bom) :].decode("utf-8", errors="surrogateescape").split("\n")
-        records = _pdb_records(lines)
-        xyz = np.array([[float(lines[i][c : c + 8]) for c in (30, 38, 46)] for i in records])
+        return _render_pdb(path, lambda model: transform), None
+
+    def render_models(self, path: Path, transforms: Sequence[Transform]) -> bytes:
+        """The file with the records of model ``k`` (ATOM, HETATM, ANISOU) moved by
+        ``transforms[k]``: a superposed trajectory in the file's own layout."""
+        return _render_pdb(path, lambda model: transforms[model], len(transforms))
+
+
+def _pdb_models(lines: list[str]) -> np.ndarray:
+    """The model (0, 1, ...) each line is in: MODEL records start the next one."""
+    starts = np.array([line[:6] == "MODEL " for line in lines])
+    return np.maximum(np.cumsum(starts) - 1, 0)
+
+
+def _render_pdb(path: Path, transform_of: Callable[[int], Transform], models=None) -> bytes:
+    raw = path.read_bytes()
+    bom = _BOM if raw.startswith(_BOM) else b""
+    lines = raw[len(bom) :].decode("utf-8", errors="surrogateescape").split("\n")
+    model = _pdb_models(lines)
+    records = _pdb_records(lines)
+    found = int(model[records].max()) + 1 if records else 0
+    if models is not None and found != models:
+        raise PointFileError(f"{path}: {found} models, {models} frames to write")
+    for m in range(found):
+        mine = [i for i in records if model[i] == m]
+        transform = transform_of(m)
+        xyz = np.array([[float(lines[i][c : c + 8]) for c in (30, 38, 46)] for i in mine])
         moved = np.asarray(transform(xyz.reshape(-1, 3)), dtype=np.float64)
-        for i, x in zip(records, moved):
+        for i, x in zip(mine, moved):
             field = "".join(f"{v:8.3f}" for v in x)
             if len(field) != 24:
                 raise PointFileError(
@@ -475,18 +538,18 @@ class _PdbContext:
                     f"{x.round(3).tolist()} do not fit PDB columns 31-54"
                 )
             lines[i] = lines[i][:30] + field + lines[i][54:]
-        _rotate_anisou(path, lines, transform)
-        return bom + "\n".join(lines).encode("utf-8", errors="surrogateescape"), None
+        anisou = [i for i, line in enumerate(lines) if line[:6] == "ANISOU" and model[i] == m]
+        _rotate_anisou(path, lines, anisou, transform)
+    return bom + "\n".join(lines).encode("utf-8", errors="surrogateescape")
 
 
 def _pdb_atom(line: str) -> str:
     return f"{line[12:16].strip()} {line[17:20].strip()} {line[21]}{line[22:27].strip()}"
 
 
-def _rotate_anisou(path: Path, lines: list[str], transform: Transform) -> None:
+def _rotate_anisou(path: Path, lines: list[str], anisou: list[int], transform: Transform) -> None:
     """ANISOU tensors are in the coordinate frame: U becomes M U Mᵀ, with M the transform's
     linear part (scale included), in the record's own columns 29-70 (integers, 1e-4 Å²)."""
-    anisou = [i for i, line in enumerate(lines) if line[:6] == "ANISOU"]
     if not anisou:
         return
     basis = np.asarray(transform(np.vstack([np.zeros(3), np.eye(3)])), dtype=np.float64)

@@ -8,7 +8,14 @@ from dataclasses import dataclass
 import click
 import numpy as np
 
-from shapematch.io import SELECTIONS, PointFile, PointFileError, read_points
+from shapematch.io import (
+    MD_COORDINATES_ONLY,
+    SELECTIONS,
+    PointFile,
+    PointFileError,
+    md_suffix,
+    read_points,
+)
 
 FAIL = 2
 
@@ -96,3 +103,111 @@ def read_weights(path: str, count: int) -> np.ndarray:
     if len(w) != count:
         raise Failure(f"{path}: {len(w)} weights for {count} fit atoms")
     return w
+
+
+# --- trajectories through MDAnalysis (shapematch.md, the extra shapematch[md]) ----------
+
+MD_SELECT_HELP = (
+    "all, ca, backbone, heavy, protein, or an MDAnalysis selection string (ca: PDB alpha "
+    "carbons without MDAnalysis)"
+)
+
+md_select_option = click.option(
+    "--select", default="all", show_default=True, help=f"Atoms the RMSD is on: {MD_SELECT_HELP}."
+)
+md_fit_select_option = click.option(
+    "--fit-select", help="Atoms that decide the fit (default: --select); as --select."
+)
+top_option = click.option(
+    "--top",
+    type=click.Path(dir_okay=False),
+    help="Topology (PSF, TPR, PDB, GRO, ...) of coordinate-only files (DCD, XTC, TRR, "
+    "NetCDF); default: REFERENCE, where it is one.",
+)
+ref_frame_option = click.option(
+    "--ref-frame", type=int, default=0, show_default=True, help="Frame of REFERENCE to fit onto."
+)
+mass_option = click.option(
+    "--mass-weighted", is_flag=True, help="Weigh atoms by the topology's masses."
+)
+unwrap_option = click.option(
+    "--unwrap",
+    is_flag=True,
+    help="Make molecules whole across periodic boundaries first (needs bonds in the topology).",
+)
+
+
+def default_top(reference: str, top: str | None) -> str | None:
+    """--top, or else REFERENCE where it is a topology itself (PDB, GRO, mmCIF, ...)."""
+    if top is not None or md_suffix(reference) in MD_COORDINATES_ONLY:
+        return top
+    return reference
+
+
+def md():
+    """``shapematch.md``, or a one-line failure naming the extra."""
+    try:
+        import shapematch.md as smd
+    except ImportError as e:
+        raise Failure(str(e)) from None
+    return smd
+
+
+def md_load(path: str, top: str | None, unwrap: bool = False, more: tuple[str, ...] = ()):
+    smd = md()
+    try:
+        return smd.load(path, *more, top=top, unwrap=unwrap)
+    except PointFileError as e:
+        raise Failure(str(e)) from None
+
+
+def md_select(universe, name: str, path: str) -> np.ndarray:
+    try:
+        return md().select(universe, name)
+    except PointFileError as e:
+        raise Failure(f"{path}: {e}") from None
+
+
+def md_frame(universe, frame: int, path: str) -> np.ndarray:
+    """Every atom's position (float64) in one frame of ``universe``."""
+    count = len(universe.trajectory)
+    if not 0 <= frame < count:
+        raise Failure(
+            f"{path}: frame {frame} out of range: the file has {count} frame"
+            + ("s" if count != 1 else "")
+        )
+    universe.trajectory[frame]
+    return universe.atoms.positions.astype(np.float64)
+
+
+def md_masses(universe, idx: np.ndarray, path: str) -> np.ndarray:
+    masses = getattr(universe.atoms, "masses", None)
+    if masses is None or not np.all(masses[idx] > 0):
+        raise Failure(f"{path}: --mass-weighted needs a positive mass for every atom")
+    return np.asarray(masses[idx], dtype=np.float64)
+
+
+class progress_bar:
+    """A transient rich progress bar on stderr for long work (``total`` frames or files at
+    least ``minimum``); ``advance(k)`` moves it on, and does nothing for short work."""
+
+    def __init__(self, total: int, label: str, minimum: int = 500) -> None:
+        self._bar = None
+        if total >= minimum:
+            from rich.progress import Progress
+
+            self._bar = Progress(console=console(stderr=True), transient=True)
+            self._task = self._bar.add_task(label, total=total)
+
+    def __enter__(self) -> progress_bar:
+        if self._bar is not None:
+            self._bar.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+    def advance(self, k: int = 1) -> None:
+        if self._bar is not None:
+            self._bar.advance(self._task, k)

@@ -1,0 +1,390 @@
+"""Trajectories in memory: superposition onto a reference, RMSF and average structures.
+
+Every function takes frames ``(..., n, d)`` whose atoms correspond by index, and picks its
+fit atoms with ``fit_atoms=`` (an index array or a boolean mask over the ``n`` atoms); the
+fit is :func:`shapematch.align` on those atoms, and the transform moves every atom.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from shapematch._align import Alignment, align, rmsd
+from shapematch._validate import atom_indices, c_aligned, flag, real_array
+
+__all__ = [
+    "AverageStructure",
+    "Superposition",
+    "average_structure",
+    "iterate_average",
+    "rmsf",
+    "superpose",
+]
+
+#: Items a block of the transform's application holds (about 8 MB of float64), so that
+#: moving a trajectory in place needs no second trajectory-sized buffer.
+_BLOCK_VALUES = 1 << 20
+
+
+class Superposition(NamedTuple):
+    """Frames moved onto a reference by :func:`superpose`.
+
+    Attributes
+    ----------
+    coordinates : (..., n, d)
+        Every atom of every frame, moved by its frame's fit.
+    fit : Alignment
+        The transform of each frame (batch shape ``...``); ``fit.rmsd`` is over the fit
+        atoms.
+    """
+
+    coordinates: NDArray[np.floating]
+    fit: Alignment
+
+
+class AverageStructure(NamedTuple):
+    """The mean structure of superposed frames, from :func:`average_structure`.
+
+    Attributes
+    ----------
+    positions : (n, d)
+        The mean of every atom over the superposed frames.
+    fits : Alignment
+        Each frame's transform onto the last reference (batch shape ``(frames,)``).
+    iterations : int
+        Superpose-and-average passes made: 1 unless ``iterative=True``.
+    """
+
+    positions: NDArray[np.floating]
+    fits: Alignment
+    iterations: int
+
+
+def _frames(frames: ArrayLike, name: str = "frames", stack: bool = False) -> np.ndarray:
+    f = real_array(frames, name)
+    if f.ndim < 2 or f.shape[-1] not in (2, 3) or (stack and f.ndim != 3):
+        want = "(frames, n, 2|3)" if stack else "(..., n, 2) or (..., n, 3)"
+        raise ValueError(f"{name} must have shape {want}, got shape {f.shape}")
+    if f.shape[-2] == 0:
+        raise ValueError(f"{name} have no atoms")
+    if stack and f.shape[0] == 0:
+        raise ValueError(f"{name} hold no frames")
+    return c_aligned(f)
+
+
+def _reference_fit(
+    reference: ArrayLike,
+    n: int,
+    d: int,
+    fit_idx: np.ndarray | None,
+    ref_atoms: ArrayLike | None = None,
+) -> np.ndarray:
+    """The reference's fit atoms: ``reference[ref_atoms]`` when given, else the fit atoms of
+    an all-atom reference ``(n, d)``, or a reference that holds the fit atoms only."""
+    ref = real_array(reference, "reference")
+    if ref.ndim != 2 or ref.shape[1] != d:
+        raise ValueError(f"reference must have shape (m, {d}), got shape {ref.shape}")
+    k = n if fit_idx is None else len(fit_idx)
+    if ref_atoms is not None:
+        r_idx = atom_indices(ref_atoms, len(ref), "ref_atoms")
+        if len(r_idx) != k:
+            raise ValueError(f"ref_atoms selects {len(r_idx)} atoms for {k} fit atoms")
+        return ref[r_idx]
+    if len(ref) == n:
+        return ref if fit_idx is None else ref[fit_idx]
+    if len(ref) == k:
+        return ref
+    raise ValueError(
+        f"reference has {len(ref)} atoms: expected all {n} atoms of the frames or their "
+        f"{k} fit atoms (or ref_atoms= to say which reference atoms are fitted)"
+    )
+
+
+def _fit_part(f: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
+    return f if idx is None else f[..., idx, :]
+
+
+def _apply_into(fit: Alignment, f: np.ndarray, out: np.ndarray) -> None:
+    """``out[i] = fit[i].apply(f[i])`` block by block, so that ``out`` may be ``f``."""
+    n, d = f.shape[-2:]
+    lin = fit.rotation * np.asarray(fit.scale)[..., None, None]
+    lin_t = np.swapaxes(lin, -1, -2).reshape(-1, d, d)
+    shift = np.asarray(fit.translation).reshape(-1, 1, d)
+    src, dst = f.reshape(-1, n, d), out.reshape(-1, n, d)
+    step = max(1, _BLOCK_VALUES // (n * d))
+    tmp = np.empty((min(step, len(src)), n, d), dtype=lin.dtype)
+    for s in range(0, len(src), step):
+        e = min(s + step, len(src))
+        block = tmp[: e - s]
+        np.matmul(src[s:e], lin_t[s:e], out=block)
+        block += shift[s:e]
+        dst[s:e] = block
+
+
+def _mean_moved(fit: Alignment, f: np.ndarray) -> np.ndarray:
+    """The mean over frames of every moved atom, accumulated in float64 block by block."""
+    n, d = f.shape[-2:]
+    lin = fit.rotation * np.asarray(fit.scale)[..., None, None]
+    lin_t = np.swapaxes(lin, -1, -2)
+    step = max(1, _BLOCK_VALUES // (n * d))
+    total = np.zeros((n, d))
+    for s in range(0, len(f), step):
+        moved = f[s : s + step] @ lin_t[s : s + step] + fit.translation[s : s + step, None, :]
+        total += moved.sum(axis=0, dtype=np.float64)
+    return total / len(f)
+
+
+def _out(out: object, frames: object, f: np.ndarray) -> np.ndarray:
+    """``out`` checked: ``frames`` itself (moved in place), or an array of the result's
+    shape and dtype sharing no memory with ``frames``."""
+    if not isinstance(out, np.ndarray):
+        raise TypeError(f"out must be a NumPy array, got {type(out).__name__}")
+    if out.dtype != f.dtype:
+        raise TypeError(f"out must have dtype {f.dtype}, got {out.dtype}")
+    if out.shape != f.shape:
+        raise ValueError(f"out must have shape {f.shape}, got {out.shape}")
+    if not (out.flags.c_contiguous and out.flags.aligned):
+        raise ValueError("out must be C-contiguous and aligned")
+    if not out.flags.writeable:
+        raise ValueError("out is read-only")
+    if out is not frames and np.may_share_memory(out, np.asarray(frames)):
+        raise ValueError("out overlaps frames: pass out=frames itself to move them in place")
+    return out
+
+
+def superpose(
+    frames: ArrayLike,
+    reference: ArrayLike,
+    *,
+    fit_atoms: ArrayLike | None = None,
+    ref_atoms: ArrayLike | None = None,
+    weights: ArrayLike | None = None,
+    scale: bool = False,
+    out: np.ndarray | None = None,
+) -> Superposition:
+    """Move every frame onto ``reference`` by the fit of its ``fit_atoms``.
+
+    Parameters
+    ----------
+    frames : array_like, shape (..., n, d), d in {2, 3}
+        The frames (one structure ``(n, d)`` or any batch of them).
+    reference : array_like, shape (n, d), (k, d) or (m, d)
+        All ``n`` atoms of one structure, or only its ``k`` fit atoms; with ``ref_atoms``,
+        any structure, ``reference[ref_atoms]`` being the fit atoms' counterparts.
+    fit_atoms : array_like of int or bool, optional
+        The atoms that decide the fit (indices or a mask over the ``n`` atoms); all by
+        default.
+    ref_atoms : array_like of int or bool, optional
+        The reference's atoms matching ``fit_atoms``, in order.
+    weights : array_like, shape (..., k), optional
+        One non-negative weight per fit atom (masses, for a mass-weighted fit).
+    scale : bool
+        Also fit a uniform scale.
+    out : ndarray, optional
+        Where to write the coordinates: ``frames`` itself (the very same array) moves the
+        frames in place; any other array must share no memory with ``frames``.
+
+    Returns
+    -------
+    Superposition
+        ``coordinates`` (the moved frames, float32 for float32 frames) and ``fit`` (each
+        frame's :class:`Alignment`, its ``rmsd`` over the fit atoms).
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch as sm
+    >>> ref = np.random.default_rng(0).standard_normal((5, 3))
+    >>> frames = np.stack([ref + 1.0, ref - 2.0])
+    >>> moved, fit = sm.superpose(frames, ref, fit_atoms=[0, 1, 2, 3])
+    >>> bool(np.allclose(moved, ref))
+    True
+    """
+    scale = flag(scale, "scale")
+    f = _frames(frames)
+    n, d = f.shape[-2:]
+    fit_idx = atom_indices(fit_atoms, n, "fit_atoms")
+    ref_fit = _reference_fit(reference, n, d, fit_idx, ref_atoms)
+    result = np.empty(f.shape, f.dtype) if out is None else _out(out, frames, f)
+    fit = align(_fit_part(f, fit_idx), ref_fit, weights=weights, scale=scale)
+    if math.prod(f.shape[:-2]):
+        _apply_into(fit, f, result)
+    return Superposition(result, fit)
+
+
+def _positive(value: object, name: str) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise ValueError(f"{name} must be positive and finite, got {value}")
+    return v
+
+
+def _count(value: object, name: str) -> int:
+    try:
+        i = operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}") from None
+    if i < 1:
+        raise ValueError(f"{name} must be at least 1, got {i}")
+    return i
+
+
+def iterate_average(
+    step: Callable[[np.ndarray], np.ndarray],
+    ref: np.ndarray,
+    weights: ArrayLike | None,
+    tol: float,
+    max_iter: int,
+) -> tuple[np.ndarray, int]:
+    """The loop of the iterative average, whatever holds the frames: ``step(ref)`` is the
+    mean of the fit atoms superposed onto ``ref``; it becomes the reference until it moves
+    by less than ``tol`` (its plain RMSD from the reference). Returns the last reference,
+    the one whose fits gave the converged mean, and the passes made."""
+    for it in range(1, max_iter + 1):
+        mean = step(ref)
+        change = float(rmsd(mean, ref, weights=weights, superpose=False))
+        if change < tol:
+            return ref, it
+        ref = mean
+    raise RuntimeError(
+        f"average_structure: no convergence in {max_iter} iterations (the average last "
+        f"moved by {change:.3g}, tol {tol:.3g})"
+    )
+
+
+def average_structure(
+    frames: ArrayLike,
+    *,
+    reference: ArrayLike | None = None,
+    fit_atoms: ArrayLike | None = None,
+    weights: ArrayLike | None = None,
+    iterative: bool = False,
+    tol: float = 1e-6,
+    max_iter: int = 100,
+) -> AverageStructure:
+    """The mean structure of ``frames`` superposed on their ``fit_atoms``.
+
+    With ``iterative=False`` every frame is fitted onto ``reference`` (default: the first
+    frame) and the moved frames are averaged. With ``iterative=True`` that average becomes
+    the reference and the pass repeats until the average moves by less than ``tol`` (the
+    plain RMSD between consecutive averages, over the fit atoms, weighted), at most
+    ``max_iter`` passes; ``RuntimeError`` if it has not converged by then.
+
+    Parameters
+    ----------
+    frames : array_like, shape (frames, n, d)
+    reference : array_like, shape (n, d) or (k, d), optional
+        All atoms, or the fit atoms only; the first frame by default.
+    fit_atoms : array_like of int or bool, optional
+        Indices or mask of the atoms that decide the fits; all by default.
+    weights : array_like, shape (k,), optional
+        One weight per fit atom (masses for a mass-weighted fit).
+    iterative : bool
+    tol : float
+    max_iter : int
+
+    Returns
+    -------
+    AverageStructure
+        ``positions`` (n, d) of every atom, ``fits`` (each frame's transform) and
+        ``iterations``.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch as sm
+    >>> rng = np.random.default_rng(0)
+    >>> shape = rng.standard_normal((6, 3))
+    >>> turns = sm.polar(rng.standard_normal((4, 3, 3))).rotation
+    >>> frames = shape @ np.swapaxes(turns, -1, -2)
+    >>> avg = sm.average_structure(frames, iterative=True)
+    >>> float(sm.rmsd(avg.positions, shape)) < 1e-12, avg.iterations
+    (True, 1)
+    """
+    iterative = flag(iterative, "iterative")
+    tol, max_iter = _positive(tol, "tol"), _count(max_iter, "max_iter")
+    f = _frames(frames, stack=True)
+    n, d = f.shape[-2:]
+    fit_idx = atom_indices(fit_atoms, n, "fit_atoms")
+    ref = f[0] if reference is None else reference
+    ref_fit = _reference_fit(ref, n, d, fit_idx)
+    mobile = _fit_part(f, fit_idx)
+    iterations = 1
+    if iterative:
+
+        def step(r: np.ndarray) -> np.ndarray:
+            return _mean_moved(align(mobile, r, weights=weights), mobile).astype(r.dtype)
+
+        ref_fit, iterations = iterate_average(step, ref_fit, weights, tol, max_iter)
+    fit = align(mobile, ref_fit, weights=weights)
+    positions = _mean_moved(fit, f).astype(fit.rotation.dtype)
+    return AverageStructure(positions, fit, iterations)
+
+
+def rmsf(
+    frames: ArrayLike,
+    *,
+    atoms: ArrayLike | None = None,
+    weights: ArrayLike | None = None,
+    superpose: bool = True,
+    reference: ArrayLike | None = None,
+) -> NDArray[np.floating]:
+    """Root-mean-square fluctuation of each atom about its mean position over the frames,
+    ``√(mean_t ‖x_t − x̄‖²)``.
+
+    With ``superpose=False`` the frames are taken as given. With ``superpose=True`` (the
+    default) they are first superposed on ``atoms``: onto ``reference`` when given, else
+    onto their iterative average structure (:func:`average_structure` with
+    ``iterative=True``).
+
+    Parameters
+    ----------
+    frames : array_like, shape (frames, n, d)
+    atoms : array_like of int or bool, optional
+        The atoms fitted and reported (indices or a mask); all by default.
+    weights : array_like, shape (k,), optional
+        One weight per atom of ``atoms``, for the superposition (the fluctuation of each
+        atom is its own).
+    superpose : bool
+    reference : array_like, shape (n, d) or (k, d), optional
+        All atoms or the ``atoms`` only.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        One value per atom of ``atoms``, float32 for float32 frames; accumulated in float64.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch as sm
+    >>> frames = np.zeros((2, 4, 3)); frames[1, 0] = 2.0
+    >>> sm.rmsf(frames, superpose=False)
+    array([1.73205081, 0.        , 0.        , 0.        ])
+    """
+    superpose = flag(superpose, "superpose")
+    f = _frames(frames, stack=True)
+    n, d = f.shape[-2:]
+    idx = atom_indices(atoms, n, "atoms")
+    sel = _fit_part(f, idx)
+    if superpose:
+        if reference is None:
+            ref = average_structure(sel, weights=weights, iterative=True).positions
+        else:
+            ref = _reference_fit(reference, n, d, idx)
+        fit = align(sel, ref, weights=weights)
+        moved = np.empty_like(sel)
+        _apply_into(fit, sel, moved)
+        sel = moved
+    elif weights is not None:
+        raise ValueError("weights weigh the superposition: they need superpose=True")
+    # Two passes in float64: the mean, then the squared deviations from it.
+    mean = sel.mean(axis=0, dtype=np.float64)
+    dev = sel - mean
+    return np.sqrt(np.einsum("fij,fij->i", dev, dev) / len(sel)).astype(f.dtype)

@@ -1,0 +1,365 @@
+"""Molecular structures and trajectories, read and written through MDAnalysis (the extra
+``shapematch[md]``); the fitting is shapematch's own (:func:`shapematch.superpose`,
+:func:`shapematch.align`, :func:`shapematch.rmsd`).
+
+MDAnalysis reads PDB (gzipped too, models as frames), PDBx/mmCIF, GRO, PSF, TPR and PRMTOP
+topologies and DCD, XTC, TRR and NetCDF trajectories, picks atoms with its selection
+language, and writes XTC, DCD, TRR and NetCDF. Selections are MDAnalysis strings or the
+aliases of :data:`ALIASES`; every selection keeps one atom per (chain, residue, insertion
+code, name) where a file has alternate locations: the one of highest occupancy, the first
+on a tie (the rule of :mod:`shapematch.io`'s PDB reader).
+
+Frames are read in chunks (:func:`chunk_size`: about 32 MiB of float32 coordinates of the
+atoms a pass needs), so the memory a pass holds is a small multiple of one chunk, plus the
+topology: the RMSD and RMSF passes hold the chunk of the atoms they read; writing a
+superposed trajectory holds two chunks of every atom (the frames as read, with their
+velocities and forces where the format has them, and the moved coordinates).
+
+Examples
+--------
+>>> import shapematch.md as smd
+>>> smd.ALIASES["ca"]
+'name CA and not resname CA'
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+import shapematch as sm
+from shapematch._trajectory import _count, _positive, iterate_average
+from shapematch.io import MD_COORDINATES_ONLY as COORDINATES_ONLY
+from shapematch.io import MD_SUFFIXES as SUFFIXES
+from shapematch.io import PointFileError
+from shapematch.io import md_suffix as _suffix
+
+try:
+    import MDAnalysis as mda
+except ImportError:  # pragma: no cover - the extra is a dev requirement
+    raise ImportError(
+        "shapematch.md reads trajectories with MDAnalysis: pip install 'shapematch[md]'"
+    ) from None
+
+__all__ = [
+    "ALIASES",
+    "COORDINATES_ONLY",
+    "SUFFIXES",
+    "Block",
+    "chunk_size",
+    "load",
+    "read_chunks",
+    "rmsd_trace",
+    "rmsf",
+    "select",
+    "selection",
+    "superposed_chunks",
+    "write_frames",
+]
+
+#: Short names and the MDAnalysis selections they stand for. ``ca``: atoms named CA of any
+#: residue (modified ones, HETATM, included) but calcium ions (residue CA); ``backbone``:
+#: N, CA, C and O of the residues that have such a CA; ``protein``: MDAnalysis's protein
+#: residues and those; ``heavy``: every atom but hydrogens (by element where the file has
+#: elements, else by name: H…, or a digit then H).
+ALIASES = {
+    "ca": "name CA and not resname CA",
+    "backbone": "name N CA C O and byres (name CA and not resname CA)",
+    "protein": "protein or byres (name CA and not resname CA)",
+    "heavy": "not element H",
+}
+_HEAVY_BY_NAME = "not (name H* or name [1-9]H*)"
+
+#: MDAnalysis's format name where it does not tell by the suffix itself.
+_FORMATS = {".pdbx": "MMCIF"}
+
+_CHUNK_BYTES = 32 << 20
+
+
+def _one_line(msg: object) -> str:
+    return " ".join(str(msg).split())
+
+
+def load(
+    path: str | os.PathLike[str],
+    *more: str | os.PathLike[str],
+    top: str | os.PathLike[str] | None = None,
+    unwrap: bool = False,
+) -> Any:
+    """An MDAnalysis ``Universe`` of ``path`` (and ``more`` trajectory files after it, read
+    as one trajectory). ``top`` is the topology of coordinate-only files (DCD, XTC, TRR,
+    NetCDF) and is not used for files that are their own topology. ``unwrap`` makes
+    molecules whole in every frame (MDAnalysis's ``unwrap`` transformation), which needs
+    bonds in the topology (TPR, PSF, PRMTOP, a PDB with CONECT records). Errors are
+    :class:`~shapematch.io.PointFileError`, one line naming the file."""
+    paths = [Path(p) for p in (path, *more)]
+    for p in [*paths, *([Path(top)] if top is not None else [])]:
+        if p.is_dir():
+            raise PointFileError(f"{p}: is a directory")
+        if not p.exists():
+            raise PointFileError(f"{p}: no such file")
+    if _suffix(paths[0]) in COORDINATES_ONLY:
+        if top is None:
+            raise PointFileError(
+                f"{paths[0]}: holds coordinates only; give its topology with --top (top=)"
+            )
+        topology = Path(top)
+    else:
+        topology = paths[0]
+    # The topology file's own coordinates are frames only where it is one of the paths.
+    trajectory = [] if paths == [topology] else paths
+    kw: dict[str, str] = {}
+    if _suffix(topology) in _FORMATS:
+        kw["topology_format"] = _FORMATS[_suffix(topology)]
+    if _suffix(paths[0]) in _FORMATS:
+        kw["format"] = _FORMATS[_suffix(paths[0])]
+    where = ", ".join(str(p) for p in dict.fromkeys([topology, *paths]))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # missing elements, dt and the like
+            u = mda.Universe(str(topology), *map(str, trajectory), **kw)
+    except Exception as e:  # MDAnalysis raises many kinds on a malformed file
+        raise PointFileError(f"{where}: cannot read ({_one_line(e)})") from None
+    if not len(u.atoms):
+        raise PointFileError(f"{where}: no atoms")
+    if unwrap:
+        if not hasattr(u, "bonds") or not len(u.bonds):
+            raise PointFileError(
+                f"{topology}: --unwrap needs bonds in the topology (TPR, PSF, PRMTOP, or "
+                "PDB CONECT records); give one with --top"
+            )
+        from MDAnalysis import transformations
+
+        u.trajectory.add_transformations(transformations.unwrap(u.atoms))
+    return u
+
+
+def selection(name: str, universe: Any = None) -> str:
+    """The MDAnalysis selection string of ``name``: an alias of :data:`ALIASES` expanded
+    (``heavy`` by atom names where ``universe`` has no elements), anything else as is."""
+    key = name.strip().lower()
+    if key == "heavy" and universe is not None:
+        elements = getattr(universe.atoms, "elements", None)
+        if elements is None or not all(elements):
+            return _HEAVY_BY_NAME
+    return ALIASES.get(key, name)
+
+
+def _one_altloc(universe: Any) -> np.ndarray | None:
+    """Mask of the atoms kept where alternate locations exist: one per (chain, residue,
+    insertion code, name), highest occupancy, first on a tie; ``None`` where there are
+    none (files without alternate locations keep every atom)."""
+    atoms = universe.atoms
+    alt = getattr(atoms, "altLocs", None)
+    if alt is None or not any(alt):
+        return None
+    chain = getattr(atoms, "chainIDs", None)
+    chain = atoms.segids if chain is None else chain
+    icode = getattr(atoms, "icodes", np.full(len(atoms), ""))
+    occ = getattr(atoms, "occupancies", np.zeros(len(atoms)))
+    keys = np.unique(
+        np.array([chain, atoms.resids.astype(str), icode, atoms.names], dtype=str).T,
+        axis=0,
+        return_inverse=True,
+    )[1].ravel()
+    order = np.lexsort((np.arange(len(atoms)), -np.asarray(occ, dtype=np.float64), keys))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = keys[order[1:]] != keys[order[:-1]]
+    keep = np.zeros(len(atoms), dtype=bool)
+    keep[order[first]] = True
+    return keep
+
+
+def select(universe: Any, name: str) -> np.ndarray:
+    """Indices (ascending) of the atoms of ``universe`` that ``name`` selects: ``all``, an
+    alias or an MDAnalysis selection string, one atom per alternate-location group."""
+    text = selection(name, universe)
+    try:
+        idx = universe.select_atoms(text).indices
+    except Exception as e:  # MDAnalysis's SelectionError and the errors of attributes
+        raise PointFileError(f"selection '{name}': {_one_line(e)}") from None
+    keep = _one_altloc(universe)
+    if keep is not None:
+        idx = idx[keep[idx]]
+    if not len(idx):
+        raise PointFileError(f"no atoms in selection '{name}'")
+    return np.asarray(idx, dtype=np.intp)
+
+
+def chunk_size(atoms: int) -> int:
+    """Frames per chunk: about 32 MiB of float32 coordinates of ``atoms`` atoms."""
+    return max(1, _CHUNK_BYTES // max(1, 12 * atoms))
+
+
+class Block(NamedTuple):
+    """A chunk of frames: the first frame's index, each frame's time (ps; ``None`` where the
+    format has none) and the coordinates ``(frames, k, 3)`` of each atom set asked for."""
+
+    start: int
+    times: np.ndarray | None
+    coordinates: list[np.ndarray]
+
+
+Progress = Callable[[int], None]
+
+
+def read_chunks(
+    universe: Any,
+    *atom_sets: np.ndarray,
+    size: int | None = None,
+    progress: Progress | None = None,
+) -> Iterator[Block]:
+    """The frames of ``universe``, chunk by chunk, as float32 coordinates of each index
+    array in ``atom_sets``; ``progress(frames)`` is called after each chunk."""
+    traj = universe.trajectory
+    size = _count(size, "size") if size is not None else chunk_size(sum(map(len, atom_sets)))
+    has_time = "time" in traj.ts.data
+    for start in range(0, len(traj), size):
+        stop = min(start + size, len(traj))
+        out = [np.empty((stop - start, len(a), 3), dtype=np.float32) for a in atom_sets]
+        times = np.empty(stop - start)
+        for j, ts in enumerate(traj[start:stop]):
+            for buf, a in zip(out, atom_sets):
+                buf[j] = ts.positions[a]
+            times[j] = ts.time
+        if progress is not None:
+            progress(stop - start)
+        yield Block(start, times if has_time else None, out)
+
+
+def rmsd_trace(
+    universe: Any,
+    reference: np.ndarray,
+    fit_atoms: np.ndarray,
+    atoms: np.ndarray,
+    *,
+    ref_fit: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
+    rmsd_weights: np.ndarray | None = None,
+    fit: bool = True,
+    size: int | None = None,
+    progress: Progress | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per-frame RMSD of ``atoms`` against ``reference`` (their reference positions,
+    ``(k, 3)``) after the fit of ``fit_atoms`` onto ``ref_fit`` (weighted by ``weights``);
+    with ``fit=False`` as the frames are, neither superposed nor centred. Returns the values
+    and the frames' times (``None`` where the format has none)."""
+    same = np.array_equal(fit_atoms, atoms)
+    values, times = [], []
+    sets = (atoms,) if same or not fit else (fit_atoms, atoms)
+    for block in read_chunks(universe, *sets, size=size, progress=progress):
+        rep = block.coordinates[-1]
+        if not fit:
+            v = sm.rmsd(rep, reference, weights=rmsd_weights, superpose=False)
+        elif same:
+            v = sm.rmsd(rep, reference, weights=weights)
+        else:
+            f = sm.align(block.coordinates[0], ref_fit, weights=weights)
+            v = sm.rmsd(f.apply(rep), reference, weights=rmsd_weights, superpose=False)
+        values.append(np.asarray(v, dtype=np.float64))
+        times.append(block.times)
+    stamps = None if any(t is None for t in times) else np.concatenate(times)
+    return np.concatenate(values), stamps
+
+
+def superposed_chunks(
+    universe: Any,
+    reference: np.ndarray,
+    fit_atoms: np.ndarray,
+    *,
+    weights: np.ndarray | None = None,
+    size: int | None = None,
+    progress: Progress | None = None,
+) -> Iterator[tuple[list[Any], sm.Alignment]]:
+    """Every frame of ``universe`` moved onto ``reference`` (the fit atoms' positions) by
+    the fit of ``fit_atoms``, chunk by chunk: copies of the frames' MDAnalysis timesteps
+    (time, step, box kept; velocities and forces turned with the atoms) and their fits."""
+    traj = universe.trajectory
+    n = len(universe.atoms)
+    size = _count(size, "size") if size is not None else chunk_size(n)
+    for start in range(0, len(traj), size):
+        frames = [ts.copy() for ts in traj[start : min(start + size, len(traj))]]
+        block = np.stack([ts.positions for ts in frames])
+        moved = sm.superpose(block, reference, fit_atoms=fit_atoms, weights=weights, out=block)
+        turn = np.swapaxes(moved.fit.rotation, -1, -2)
+        for k, ts in enumerate(frames):
+            ts.positions = block[k]
+            if ts.has_velocities:
+                ts.velocities = ts.velocities @ turn[k]
+            if ts.has_forces:
+                ts.forces = ts.forces @ turn[k]
+        if progress is not None:
+            progress(len(frames))
+        yield frames, moved.fit
+
+
+class _Frame(NamedTuple):
+    """What MDAnalysis's writers take a frame from: an object with a ``ts``."""
+
+    ts: Any
+
+
+def write_frames(writer: Any, frames: Sequence[Any]) -> None:
+    """Write timesteps (from :func:`superposed_chunks`) with an MDAnalysis writer."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # DCD without a box, and the like
+        for ts in frames:
+            writer.write(_Frame(ts))
+
+
+def rmsf(
+    universe: Any,
+    atoms: np.ndarray,
+    *,
+    weights: np.ndarray | None = None,
+    superpose: bool = True,
+    reference: np.ndarray | None = None,
+    tol: float = 1e-6,
+    max_iter: int = 100,
+    size: int | None = None,
+    progress: Progress | None = None,
+) -> np.ndarray:
+    """:func:`shapematch.rmsf` of the ``atoms`` of a trajectory, streamed: one pass over
+    the frames as given (``superpose=False``) or fitted onto ``reference`` (their
+    positions), else a pass per iteration of the average structure and one more."""
+    tol, max_iter = _positive(tol, "tol"), _count(max_iter, "max_iter")
+
+    def chunks():
+        for block in read_chunks(universe, atoms, size=size, progress=progress):
+            yield block.coordinates[0]
+
+    def moved(ref):
+        for c in chunks():
+            yield c if ref is None else sm.superpose(c, ref, weights=weights, out=c).coordinates
+
+    def mean(ref) -> np.ndarray:
+        total, count = np.zeros((len(atoms), 3)), 0
+        for c in moved(ref):
+            total += c.sum(axis=0, dtype=np.float64)
+            count += len(c)
+        return total / count
+
+    ref = None
+    if superpose:
+        if reference is None:
+            first = next(iter(read_chunks(universe, atoms, size=1))).coordinates[0][0]
+            reference, _ = iterate_average(mean, first.astype(np.float64), weights, tol, max_iter)
+        ref = np.asarray(reference, dtype=np.float64)
+    # Sums of deviations from a fixed point near the mean (the first frame), so that the
+    # variance does not cancel for atoms far from the origin.
+    origin = None
+    s1, s2, count = np.zeros((len(atoms), 3)), np.zeros(len(atoms)), 0
+    for c in moved(ref):
+        if origin is None:
+            origin = c[0].astype(np.float64)
+        dev = c - origin
+        s1 += dev.sum(axis=0, dtype=np.float64)
+        s2 += np.einsum("fij,fij->i", dev, dev, dtype=np.float64)
+        count += len(c)
+    m = s1 / count
+    return np.sqrt(np.maximum(s2 / count - np.einsum("ij,ij->i", m, m), 0.0))
