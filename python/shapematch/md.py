@@ -53,6 +53,7 @@ __all__ = [
     "Block",
     "chunk_size",
     "load",
+    "make_whole",
     "read_chunks",
     "rmsd_trace",
     "rmsf",
@@ -128,15 +129,26 @@ def load(
     if not len(u.atoms):
         raise PointFileError(f"{where}: no atoms")
     if unwrap:
-        if not hasattr(u, "bonds") or not len(u.bonds):
-            raise PointFileError(
-                f"{topology}: --unwrap needs bonds in the topology (TPR, PSF, PRMTOP, or "
-                "PDB CONECT records); give one with --top"
-            )
-        from MDAnalysis import transformations
-
-        u.trajectory.add_transformations(transformations.unwrap(u.atoms))
+        make_whole(u)
     return u
+
+
+def make_whole(universe: Any, atoms: np.ndarray | None = None) -> None:
+    """Make whole, in every frame read from now on, the molecules (bonded fragments) that
+    hold ``atoms`` (all by default), with MDAnalysis's ``unwrap`` transformation; it needs
+    bonds in the topology (TPR, PSF, PRMTOP, PDB CONECT records). Only those fragments are
+    unwrapped: all of a solvated system's water costs far more and moves no fitted atom."""
+    if not hasattr(universe, "bonds") or not len(universe.bonds):
+        raise PointFileError(
+            f"{universe.filename}: --unwrap needs bonds in the topology (TPR, PSF, PRMTOP, "
+            "or PDB CONECT records); give one with --top"
+        )
+    from MDAnalysis import transformations
+
+    group = universe.atoms if atoms is None else universe.atoms[atoms].fragments
+    if not isinstance(group, type(universe.atoms)):
+        group = sum(group[1:], group[0])
+    universe.trajectory.add_transformations(transformations.unwrap(group))
 
 
 def selection(name: str, universe: Any = None) -> str:

@@ -1,4 +1,5 @@
-"""The ``shapematch`` command line: ``demo``, ``align``, ``rmsd`` and ``simulate``.
+"""The ``shapematch`` command line: ``demo``, ``align``, ``rmsd``, ``superpose``, ``rmsf``
+and ``simulate``.
 
 One module per command; the rules every command follows are shared: selections and
 one-line failures in ``_common``, outputs (checked against inputs, all-or-nothing, modes,
@@ -18,7 +19,9 @@ from shapematch.cli._common import FAIL, one_line
 from shapematch.cli.align import align
 from shapematch.cli.demo import demo
 from shapematch.cli.rmsd import rmsd
+from shapematch.cli.rmsf import rmsf
 from shapematch.cli.simulate import SCENE_NAMES, simulate
+from shapematch.cli.superpose import superpose
 
 __all__ = ["SCENE_NAMES", "main"]
 
@@ -51,8 +54,8 @@ class _Group(click.Group):
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(sm.__version__, prog_name="shapematch")
 def main() -> None:
-    """Fast, accurate shape matching: align point sets, measure RMSD."""
+    """Fast, accurate shape matching: align point sets and trajectories, measure RMSD."""
 
 
-for _command in (demo, align, rmsd, simulate):
+for _command in (demo, align, rmsd, superpose, rmsf, simulate):
     main.add_command(_command)

@@ -133,7 +133,8 @@ mass_option = click.option(
 unwrap_option = click.option(
     "--unwrap",
     is_flag=True,
-    help="Make molecules whole across periodic boundaries first (needs bonds in the topology).",
+    help="Make the molecules of the selected atoms whole across periodic boundaries first "
+    "(needs bonds in the topology).",
 )
 
 
@@ -154,11 +155,23 @@ def md():
 
 
 def md_load(path: str, top: str | None, unwrap: bool = False, more: tuple[str, ...] = ()):
+    """A universe; with ``unwrap``, checked for bonds (``md_unwrap`` picks the atoms)."""
     smd = md()
     try:
-        return smd.load(path, *more, top=top, unwrap=unwrap)
+        u = smd.load(path, *more, top=top)
     except PointFileError as e:
         raise Failure(str(e)) from None
+    if unwrap and (not hasattr(u, "bonds") or not len(u.bonds)):
+        raise Failure(
+            f"{path}: --unwrap needs bonds in the topology (TPR, PSF, PRMTOP, or PDB CONECT "
+            "records); give one with --top"
+        )
+    return u
+
+
+def md_unwrap(universe, *atom_sets: np.ndarray) -> None:
+    """Make whole the molecules that hold the atoms a command fits and measures."""
+    md().make_whole(universe, np.unique(np.concatenate(atom_sets)))
 
 
 def md_select(universe, name: str, path: str) -> np.ndarray:

@@ -24,6 +24,7 @@ from shapematch.cli._common import (
     md_masses,
     md_select,
     md_select_option,
+    md_unwrap,
     note,
     one_line,
     progress_bar,
@@ -175,13 +176,17 @@ def _rmsd_md(reference, frames, top, ref_frame, select, fit_select, mass_weighte
     fit_select = fit_select or select
     top = default_top(reference, top)
     ref_u = md_load(reference, top, unwrap)
-    ref_pos = md_frame(ref_u, ref_frame, reference)
     r_fit = md_select(ref_u, fit_select, reference)
     r_rep = md_select(ref_u, select, reference)
+    if unwrap:
+        md_unwrap(ref_u, r_fit, r_rep)
+    ref_pos = md_frame(ref_u, ref_frame, reference)
     universes = []
     for f in frames:
         u = md_load(f, top, unwrap)
         fit_idx, rep_idx = md_select(u, fit_select, f), md_select(u, select, f)
+        if unwrap:
+            md_unwrap(u, fit_idx, rep_idx)
         for what, a, b in (("fit", fit_idx, r_fit), ("RMSD", rep_idx, r_rep)):
             if len(a) != len(b):
                 raise Failure(f"{f} has {len(a)} {what} atoms, the reference {len(b)}")
