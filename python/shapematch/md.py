@@ -11,9 +11,11 @@ on a tie (the rule of :mod:`shapematch.io`'s PDB reader).
 
 Frames are read in chunks (:func:`chunk_size`: about 32 MiB of float32 coordinates of the
 atoms a pass needs), so the memory a pass holds is a small multiple of one chunk, plus the
-topology: the RMSD and RMSF passes hold the chunk of the atoms they read; writing a
-superposed trajectory holds two chunks of every atom (the frames as read, with their
-velocities and forces where the format has them, and the moved coordinates).
+topology: the RMSD and RMSF passes hold about two chunks of the atoms they read; writing a
+superposed trajectory at most six chunks of every atom (the timesteps as read, with their
+velocities and forces where the format has them, their stacked coordinates, the transform's
+working block, and the chunk before, which the writer still holds): measured 5.2 chunks
+in ``tests/test_md.py`` on a trajectory of 20 chunks.
 
 Examples
 --------

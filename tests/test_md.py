@@ -1,0 +1,289 @@
+"""Structures and trajectories end to end, against MDAnalysis's own numbers on its own data
+(MDAnalysisTests, a dev requirement: a missing package fails here, it never skips)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import tracemalloc
+import warnings
+from pathlib import Path
+
+import MDAnalysis as mda
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from MDAnalysis.analysis import align, rms
+from MDAnalysisTests.datafiles import (
+    DCD,
+    GRO,
+    PDB_full,
+    PDB_multiframe,
+    PDB_small,
+    PSF,
+    TRR,
+    XTC,
+    rmsfArray,
+)
+
+import shapematch as sm
+import shapematch.md as smd
+from shapematch.cli import main
+from shapematch.io import read_points
+
+PDBX = str(Path(PSF).parent / "4x8u.pdbx")
+CA = smd.ALIASES["ca"]
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning", "ignore::DeprecationWarning")
+
+
+def cli(*args, ok=True):
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    if ok:
+        assert result.exit_code == 0, result.output
+    else:
+        assert result.exit_code == 2, result.output
+        assert len(result.stderr.splitlines()) == 1, result.stderr
+        assert "Traceback" not in result.output
+    return result
+
+
+def table(text: str) -> list[dict[str, str]]:
+    return list(csv.DictReader(io.StringIO(text)))
+
+
+def frames_of(u, idx=None) -> np.ndarray:
+    atoms = u.atoms if idx is None else u.atoms[idx]
+    return np.stack([atoms.positions.copy() for _ in u.trajectory])
+
+
+def test_rmsd_fit_and_measurement_selections_match_mdanalysis():
+    """Fit on CA, RMSD on the backbone: MDAnalysis's RMSD with groupselections."""
+    rows = table(cli("rmsd", PDB_small, DCD, "--top", PSF, "--fit-select", "ca",
+                     "--select", "backbone").stdout)  # fmt: skip
+    u, ref = mda.Universe(PSF, DCD), mda.Universe(PDB_small)
+    want = rms.RMSD(u, ref, select=CA, groupselections=[smd.ALIASES["backbone"]]).run()
+    got = np.array([float(r["rmsd"]) for r in rows])
+    np.testing.assert_allclose(got, want.results.rmsd[:, 3], atol=1e-6)
+    np.testing.assert_allclose([float(r["time"]) for r in rows], want.results.rmsd[:, 1])
+    assert [int(r["frame"]) for r in rows] == list(range(98))
+    assert {(r["fit_atoms"], r["rmsd_atoms"]) for r in rows} == {("214", "855")}
+    # The backbone alias is MDAnalysis's own backbone on a plain protein.
+    assert len(u.select_atoms("backbone")) == 855
+
+
+def test_no_fit_ref_frame_and_mass_weights():
+    u = mda.Universe(PSF, DCD)
+    report = json.loads(cli("rmsd", DCD, DCD, "--top", PSF, "--ref-frame", 5, "--select", "ca",
+                            "--no-fit", "--json").stdout)  # fmt: skip
+    ca = u.select_atoms(CA)
+    u.trajectory[5]
+    ref = ca.positions.copy()
+    want = [rms.rmsd(ca.positions, ref, superposition=False, center=False) for _ in u.trajectory]
+    np.testing.assert_allclose([f["rmsd"] for f in report["frames"]], want, atol=1e-9)
+    assert report["frames"][5]["rmsd"] == 0 and not report["fit"]
+    rows = table(cli("rmsd", DCD, DCD, "--top", PSF, "--select", "backbone",
+                     "--mass-weighted").stdout)  # fmt: skip
+    bb = smd.ALIASES["backbone"]
+    want = rms.RMSD(u, u, select=bb, weights="mass").run().results.rmsd[:, 2]
+    np.testing.assert_allclose([float(r["rmsd"]) for r in rows], want, atol=1e-6)
+
+
+def test_rmsf_as_given_is_the_shipped_mdanalysis_rmsf():
+    """adk_oplsaa_CA_rmsf.npy: MDAnalysis's RMSF of the CA atoms of GRO/XTC, no fit."""
+    want = np.load(rmsfArray)
+    rows = table(cli("rmsf", XTC, "--top", GRO, "--no-superpose").stdout)
+    np.testing.assert_allclose([float(r["rmsf"]) for r in rows], want, atol=1e-6)
+    assert (rows[0]["resid"], rows[0]["resname"], rows[0]["name"]) == ("1", "MET", "CA")
+    u = mda.Universe(GRO, XTC)
+    got = sm.rmsf(frames_of(u, smd.select(u, "ca")).astype(np.float64), superpose=False)
+    np.testing.assert_allclose(got, want, atol=1e-9)
+    # TRR: the same frames at full precision, against MDAnalysis on them.
+    trr = rms.RMSF(mda.Universe(GRO, TRR).select_atoms(CA)).run().results.rmsf
+    got = smd.rmsf(smd.load(TRR, top=GRO), smd.select(u, "ca"), superpose=False)
+    np.testing.assert_allclose(got, trr, atol=1e-6)
+
+
+def test_rmsf_superposed_is_mdanalysis_align_then_rmsf():
+    """Onto a reference, and onto the iterative average (the recipe of MDAnalysis's
+    documentation: average, AlignTraj onto it, RMSF)."""
+    mobile, ref = mda.Universe(GRO, XTC), mda.Universe(GRO)
+    align.AlignTraj(mobile, ref, select=CA, in_memory=True).run()
+    want = rms.RMSF(mobile.select_atoms(CA)).run().results.rmsf
+    rows = table(cli("rmsf", XTC, "--top", GRO, "--reference", GRO).stdout)
+    np.testing.assert_allclose([float(r["rmsf"]) for r in rows], want, atol=1e-5)
+    avg = align.iterative_average(mda.Universe(GRO, XTC), select=CA, eps=1e-4)
+    mobile = mda.Universe(GRO, XTC)
+    align.AlignTraj(mobile, avg.results.universe, select=CA, in_memory=True).run()
+    want = rms.RMSF(mobile.select_atoms(CA)).run().results.rmsf
+    rows = table(cli("rmsf", XTC, "--top", GRO).stdout)
+    np.testing.assert_allclose([float(r["rmsf"]) for r in rows], want, atol=1e-4)
+    u = mda.Universe(GRO, XTC)
+    ca = smd.select(u, "ca")
+    np.testing.assert_allclose(sm.rmsf(frames_of(u), atoms=ca), want, atol=1e-4)
+
+
+def test_average_structures_match_mdanalysis():
+    u = mda.Universe(GRO, XTC)
+    ca = smd.select(u, "ca")
+    frames = frames_of(u)
+    want = align.AverageStructure(mda.Universe(GRO, XTC), select=CA, ref_frame=0).run()
+    avg = sm.average_structure(frames, fit_atoms=ca)
+    np.testing.assert_allclose(avg.positions[ca], want.results.positions, atol=1e-4)
+    assert avg.iterations == 1 and avg.fits.rotation.shape == (10, 3, 3)
+    it = align.iterative_average(mda.Universe(GRO, XTC), select=CA, eps=1e-4)
+    avg = sm.average_structure(frames[:, ca], iterative=True, tol=1e-4)
+    np.testing.assert_allclose(avg.positions, it.results.positions, atol=1e-4)
+    # The converged average is the mean of the frames fitted onto it.
+    again = sm.average_structure(frames[:, ca], reference=avg.positions)
+    np.testing.assert_allclose(again.positions, avg.positions, atol=1e-3)
+    with pytest.raises(RuntimeError, match="no convergence in 1 iterations"):
+        sm.average_structure(frames[:, ca], iterative=True, max_iter=1, tol=1e-9)
+
+
+def test_superposed_xtc_is_aligntraj(tmp_path):
+    """Read back by MDAnalysis, within one XTC quantum (0.001 nm) of AlignTraj with the
+    same selection and reference frame."""
+    ours, theirs = tmp_path / "ours.xtc", tmp_path / "theirs.xtc"
+    cli("superpose", XTC, XTC, "--top", GRO, "--fit-select", "ca", "--ref-frame", 3, "-o", ours)
+    mobile, ref = mda.Universe(GRO, XTC), mda.Universe(GRO, XTC)
+    ref.trajectory[3]  # AlignTraj fits onto the reference's current frame
+    align.AlignTraj(mobile, ref, select=CA, filename=str(theirs)).run()
+    a, b = mda.Universe(GRO, str(ours)), mda.Universe(GRO, str(theirs))
+    assert len(a.trajectory) == len(b.trajectory) == 10
+    for _ in zip(a.trajectory, b.trajectory):
+        assert (
+            np.abs(a.atoms.positions - b.atoms.positions).max() <= 0.01 + 2e-5
+        )  # float32 spacing at 60 Å
+        assert a.trajectory.ts.time == b.trajectory.ts.time
+    # DCD, npy: the same frames.
+    cli("superpose", PDB_small, DCD, "--top", PSF, "--fit-select", "ca", "-o", tmp_path / "s.dcd")
+    cli("superpose", PDB_small, DCD, "--top", PSF, "--fit-select", "ca", "-o", tmp_path / "s.npy")
+    moved = np.load(tmp_path / "s.npy")
+    back = frames_of(mda.Universe(PSF, str(tmp_path / "s.dcd")))
+    np.testing.assert_allclose(back, moved, atol=1e-4)
+    u, ref = mda.Universe(PSF, DCD), mda.Universe(PDB_small)
+    ca = smd.select(u, "ca")
+    want = sm.superpose(frames_of(u), ref.atoms.positions[smd.select(ref, "ca")], fit_atoms=ca)
+    np.testing.assert_allclose(moved, want.coordinates, atol=1e-4)
+
+
+def test_pdb_output_keeps_the_layout_model_by_model(tmp_path):
+    out = tmp_path / "moved.pdb"
+    cli("superpose", PDB_multiframe, PDB_multiframe, "--ref-frame", 2, "--select", "ca", "-o", out)
+    before, after = Path(PDB_multiframe).read_text(), out.read_text()
+    strip = [line[:30] + line[54:] for line in before.splitlines()]
+    assert [line[:30] + line[54:] for line in after.splitlines()] == strip
+    u = mda.Universe(PDB_multiframe)
+    ca = smd.select(u, "ca")
+    frames = frames_of(u).astype(np.float64)
+    want = sm.superpose(frames, frames[2, ca], fit_atoms=ca).coordinates
+    np.testing.assert_allclose(frames_of(mda.Universe(str(out))), want, atol=1.5e-3)
+
+
+def test_selections_follow_the_pdb_rule():
+    """One atom per alternate-location group and the CA of modified residues, as the PDB
+    reader (gemmi) has them; mmCIF through MDAnalysis (4x8u.pdbx)."""
+    u = smd.load(PDB_full)
+
+    def rows(x):  # gemmi groups a chain's atoms together; the file's order may not
+        return x[np.lexsort(x.T)]
+
+    for name in ("ca", "all"):
+        want = rows(read_points(PDB_full, select=name).points)
+        got = rows(u.atoms.positions[smd.select(u, name)])
+        np.testing.assert_allclose(got, want, atol=1e-5)
+    assert len(smd.select(u, "heavy")) == len(smd.select(u, "all"))  # no hydrogens in 4E43
+    import gemmi
+
+    # The CIF table itself: every CA row of the first model.
+    loop = (
+        gemmi.cif.read(PDBX)
+        .sole_block()
+        .find(
+            "_atom_site.", ["auth_atom_id", "Cartn_x", "Cartn_y", "Cartn_z", "pdbx_PDB_model_num"]
+        )
+    )
+    ca = [[float(r[i]) for i in (1, 2, 3)] for r in loop if r[0] == "CA" and r[4] == "1"]
+    x = smd.load(PDBX)
+    np.testing.assert_allclose(x.atoms.positions[smd.select(x, "ca")], ca, atol=1e-5)
+    value = float(table(cli("rmsd", PDBX, PDBX, "--select", "backbone").stdout)[0]["rmsd"])
+    assert value == 0.0
+    adk = smd.load(GRO)
+    assert len(smd.select(adk, "heavy")) == len(adk.select_atoms("not name H*"))
+    assert len(smd.select(adk, "protein")) == len(adk.select_atoms("protein"))
+
+
+def test_errors_are_one_line(tmp_path):
+    cli("rmsd", GRO, XTC, "--select", "name ZZZ", "--top", GRO, ok=False)
+    assert "no atoms in selection" in cli("rmsd", GRO, XTC, "--select", "name ZZZ",
+                                          ok=False).stderr  # fmt: skip
+    assert "coordinates only" in cli("rmsd", DCD, DCD, ok=False).stderr
+    assert "needs bonds" in cli("rmsd", GRO, XTC, "--unwrap", ok=False).stderr
+    assert "out of range" in cli("rmsd", GRO, XTC, "--ref-frame", 3, ok=False).stderr
+    assert "selection 'resid x'" in cli("rmsf", GRO, "--select", "resid x", ok=False).stderr
+    assert "unknown trajectory format" in cli("superpose", GRO, XTC, "-o", tmp_path / "a.txt",
+                                              ok=False).stderr  # fmt: skip
+    assert "atoms, the reference" in cli("rmsd", PDB_small, XTC, "--top", GRO,
+                                         ok=False).stderr  # fmt: skip
+    assert "atoms, the reference" in cli("superpose", GRO, DCD, "--top", PSF, "-o",
+                                         tmp_path / "x.npy", ok=False).stderr  # fmt: skip
+
+
+def test_streaming_memory_is_bounded_by_the_chunk(tmp_path):
+    """A 400-frame DCD in chunks of 20 frames: the superposing pass holds a few chunks of
+    every atom (the bound stated in shapematch.md: six), never the trajectory (20)."""
+    u = mda.Universe(PSF, DCD)
+    path = tmp_path / "long.dcd"
+    with warnings.catch_warnings(), mda.Writer(str(path), len(u.atoms)) as w:
+        warnings.simplefilter("ignore")
+        for _ in range(5):
+            for _ in u.trajectory[:80]:
+                w.write(u.atoms)
+    long = smd.load(path, top=PSF)
+    ca = smd.select(long, "ca")
+    ref = frames_of(u, ca)[0]
+    chunk_bytes = 20 * len(long.atoms) * 12
+    trajectory_bytes = 400 * len(long.atoms) * 12
+    tracemalloc.start()
+    try:
+        frames = 0
+        with mda.Writer(str(tmp_path / "out.dcd"), len(long.atoms)) as w:
+            for tss, fit in smd.superposed_chunks(long, ref, ca, size=20):
+                smd.write_frames(w, tss)
+                frames += len(tss)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert frames == 400
+    assert peak < 6 * chunk_bytes < trajectory_bytes / 3, (peak, chunk_bytes)
+
+
+def test_python_api_contract():
+    rng = np.random.default_rng(0)
+    ref = rng.standard_normal((8, 3))
+    turns = sm.polar(rng.standard_normal((5, 3, 3))).rotation
+    frames = ref @ np.swapaxes(turns, -1, -2) + rng.standard_normal((5, 1, 3))
+    mask = np.arange(8) < 5
+    a = sm.superpose(frames, ref, fit_atoms=mask)
+    b = sm.superpose(frames, ref[:5], fit_atoms=np.arange(5))
+    c = sm.superpose(frames, ref[::-1], fit_atoms=np.arange(5), ref_atoms=np.arange(7, 2, -1))
+    np.testing.assert_array_equal(a.coordinates, b.coordinates)
+    np.testing.assert_array_equal(a.coordinates, c.coordinates)
+    np.testing.assert_allclose(a.coordinates, np.broadcast_to(ref, frames.shape), atol=1e-12)
+    inplace = frames.copy()
+    moved = sm.superpose(inplace, ref, out=inplace)
+    assert moved.coordinates is inplace
+    np.testing.assert_array_equal(inplace, sm.superpose(frames, ref).coordinates)
+    with pytest.raises(ValueError, match="overlaps frames"):
+        sm.superpose(frames[:4], ref, out=frames[1:])
+    with pytest.raises(ValueError, match="reference has 6 atoms"):
+        sm.superpose(frames, ref[:6], fit_atoms=mask)
+    with pytest.raises(ValueError, match="out of range"):
+        sm.superpose(frames, ref, fit_atoms=[0, 9])
+    with pytest.raises(ValueError, match="weights must have shape"):
+        sm.superpose(frames, ref, fit_atoms=mask, weights=np.ones(8))
+    with pytest.raises(ValueError, match="need superpose=True"):
+        sm.rmsf(frames, weights=np.ones(8), superpose=False)
+    np.testing.assert_allclose(sm.rmsf(frames), 0, atol=1e-12)
