@@ -287,17 +287,66 @@ def _sim_cases() -> list[Case]:
     ]
 
 
-CASES = _alignment_cases() + _decomposition_cases() + _dask_cases() + _sim_cases()
+def _trajectory_cases() -> list[Case]:
+    cases = []
+    for dtype in (np.float32, np.float64):
+        ref = _points(9, 3, dtype, 12)
+        turns = sm.polar(_rng(13).standard_normal((4, 3, 3))).rotation
+        frames = ref @ np.swapaxes(turns, -1, -2) + 0.05 * _rng(14).standard_normal((4, 9, 3))
+        frames = frames.astype(dtype)
+        fit = np.array([0, 2, 3, 5, 8])
+        w = _rng(15).uniform(0.5, 2.0, 5).astype(dtype)
+        tag = np.dtype(dtype).name
+        cases += [
+            Case(
+                f"superpose-{tag}",
+                lambda f, r, i, w: sm.superpose(f, r, fit_atoms=i, weights=w),
+                {"f": frames, "r": ref, "i": fit, "w": w},
+            ),
+            Case(
+                f"superpose-ref_atoms-{tag}",
+                lambda f, r, j, i=fit: sm.superpose(f, r, fit_atoms=i, ref_atoms=j),
+                {"f": frames, "r": ref[::-1].copy(), "j": 8 - fit},
+            ),
+            Case(
+                f"rmsf-{tag}",
+                lambda f, i, w: sm.rmsf(f, atoms=i, weights=w),
+                {"f": frames, "i": fit, "w": w},
+            ),
+            Case(
+                f"rmsf-reference-{tag}",
+                lambda f, r: sm.rmsf(f, reference=r),
+                {"f": frames, "r": ref},
+            ),
+            Case(
+                f"average_structure-{tag}",
+                lambda f, r, i: sm.average_structure(f, reference=r, fit_atoms=i),
+                {"f": frames, "r": ref, "i": fit},
+            ),
+            Case(
+                f"average_structure-iterative-{tag}",
+                lambda f, w, i=fit: sm.average_structure(f, fit_atoms=i, weights=w, iterative=True),
+                {"f": frames, "w": w},
+            ),
+        ]
+    return cases
+
+
+CASES = (
+    _alignment_cases() + _decomposition_cases() + _dask_cases() + _sim_cases() + _trajectory_cases()
+)
 
 # Public names that take no array arguments (result types whose arrays come from the
 # functions above, settings, file readers, constants).
 NO_ARRAYS = {
     "shapematch": {
         "AnisotropyResult",
+        "AverageStructure",
         "EighResult",
         "PolarResult",
         "PrincipalAxes",
         "SVDResult",
+        "Superposition",
         "__version__",
         "num_threads",
         "set_num_threads",

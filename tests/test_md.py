@@ -18,12 +18,12 @@ from MDAnalysis.analysis import align, rms
 from MDAnalysisTests.datafiles import (
     DCD,
     GRO,
-    PDB_full,
-    PDB_multiframe,
-    PDB_small,
     PSF,
     TRR,
     XTC,
+    PDB_full,
+    PDB_multiframe,
+    PDB_small,
     rmsfArray,
 )
 
@@ -250,7 +250,7 @@ def test_streaming_memory_is_bounded_by_the_chunk(tmp_path):
     try:
         frames = 0
         with mda.Writer(str(tmp_path / "out.dcd"), len(long.atoms)) as w:
-            for tss, fit in smd.superposed_chunks(long, ref, ca, size=20):
+            for tss, _ in smd.superposed_chunks(long, ref, ca, size=20):
                 smd.write_frames(w, tss)
                 frames += len(tss)
         _, peak = tracemalloc.get_traced_memory()
