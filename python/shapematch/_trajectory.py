@@ -93,6 +93,7 @@ def _reference_fit(
     k = n if fit_idx is None else len(fit_idx)
     if ref_atoms is not None:
         r_idx = atom_indices(ref_atoms, len(ref), "ref_atoms")
+        assert r_idx is not None  # ref_atoms is not None
         if len(r_idx) != k:
             raise ValueError(f"ref_atoms selects {len(r_idx)} atoms for {k} fit atoms")
         return ref[r_idx]

@@ -260,11 +260,14 @@ def rmsd_trace(
     progress: Progress | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Per-frame RMSD of ``atoms`` against ``reference`` (their reference positions,
-    ``(k, 3)``) after the fit of ``fit_atoms`` onto ``ref_fit`` (weighted by ``weights``);
+    ``(k, 3)``) after the fit of ``fit_atoms`` onto ``ref_fit`` (their reference positions;
+    ``reference`` by default, for the same atoms), weighted by ``weights``;
     with ``fit=False`` as the frames are, neither superposed nor centred. Returns the values
     and the frames' times (``None`` where the format has none)."""
     same = np.array_equal(fit_atoms, atoms)
-    values, times = [], []
+    target = reference if ref_fit is None else ref_fit
+    values: list[np.ndarray] = []
+    times: list[np.ndarray | None] = []
     sets = (atoms,) if same or not fit else (fit_atoms, atoms)
     for block in read_chunks(universe, *sets, size=size, progress=progress):
         rep = block.coordinates[-1]
@@ -273,12 +276,12 @@ def rmsd_trace(
         elif same:
             v = sm.rmsd(rep, reference, weights=weights)
         else:
-            f = sm.align(block.coordinates[0], ref_fit, weights=weights)
+            f = sm.align(block.coordinates[0], target, weights=weights)
             v = sm.rmsd(f.apply(rep), reference, weights=rmsd_weights, superpose=False)
         values.append(np.asarray(v, dtype=np.float64))
         times.append(block.times)
-    stamps = None if any(t is None for t in times) else np.concatenate(times)
-    return np.concatenate(values), stamps
+    stamps = [t for t in times if t is not None]
+    return np.concatenate(values), np.concatenate(stamps) if len(stamps) == len(times) else None
 
 
 def superposed_chunks(
