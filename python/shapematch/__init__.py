@@ -29,20 +29,30 @@ from shapematch._procrustes import (
     procrustes_distance,
     procrustes_tangent,
 )
+from shapematch._trajectory import (
+    AverageStructure,
+    Superposition,
+    average_structure,
+    rmsf,
+    superpose,
+)
 
 __all__ = [
     "AffineAlignment",
     "Alignment",
     "AnisotropyResult",
+    "AverageStructure",
     "EighResult",
     "PolarResult",
     "PrincipalAxes",
     "ProcrustesResult",
     "SVDResult",
+    "Superposition",
     "__version__",
     "align",
     "align_affine",
     "anisotropy",
+    "average_structure",
     "covariance",
     "det",
     "eigh",
@@ -54,7 +64,9 @@ __all__ = [
     "procrustes_distance",
     "procrustes_tangent",
     "rmsd",
+    "rmsf",
     "set_num_threads",
     "simd_level",
+    "superpose",
     "svd",
 ]

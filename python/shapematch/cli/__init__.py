@@ -1,5 +1,5 @@
-"""The ``shapematch`` command line: ``demo``, ``align``, ``rmsd``, ``procrustes`` and
-``simulate``.
+"""The ``shapematch`` command line: ``demo``, ``align``, ``rmsd``, ``superpose``, ``rmsf``,
+``procrustes`` and ``simulate``.
 
 One module per command; the rules every command follows are shared: selections and
 one-line failures in ``_common``, outputs (checked against inputs, all-or-nothing, modes,
@@ -20,7 +20,9 @@ from shapematch.cli.align import align
 from shapematch.cli.demo import demo
 from shapematch.cli.procrustes import procrustes
 from shapematch.cli.rmsd import rmsd
+from shapematch.cli.rmsf import rmsf
 from shapematch.cli.simulate import SCENE_NAMES, simulate
+from shapematch.cli.superpose import superpose
 
 __all__ = ["SCENE_NAMES", "main"]
 
@@ -53,8 +55,8 @@ class _Group(click.Group):
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(sm.__version__, prog_name="shapematch")
 def main() -> None:
-    """Fast, accurate shape matching: align point sets, measure RMSD."""
+    """Fast, accurate shape matching: align point sets and trajectories, measure RMSD."""
 
 
-for _command in (demo, align, rmsd, procrustes, simulate):
+for _command in (demo, align, rmsd, superpose, rmsf, procrustes, simulate):
     main.add_command(_command)
