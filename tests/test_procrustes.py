@@ -93,8 +93,11 @@ def test_same_as_ktch_up_to_one_rotation(dataset, scale):
         theirs = peer.fit_transform(x.reshape(len(x), -1)).reshape(x.shape)
     ours = sm.procrustes(x, scale=scale, tol=1e-15, max_iter=200)
     q = best_rotation(ours.consensus, peer.mu_)
-    np.testing.assert_allclose(ours.consensus @ q.T, peer.mu_, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(ours.aligned @ q.T, theirs, rtol=0, atol=1e-8)
+    # 1e-8 of the shapes' size: unit size with scaling, the data's units (trilobite landmarks
+    # run to ~150) without.
+    atol = 1e-8 * max(1.0, float(np.sqrt((theirs**2).sum(-1).mean())))
+    np.testing.assert_allclose(ours.consensus @ q.T, peer.mu_, rtol=0, atol=atol)
+    np.testing.assert_allclose(ours.aligned @ q.T, theirs, rtol=0, atol=atol)
     # ktch fits by orthogonal_procrustes, which allows mirror images: here none fits better.
     again = sm.procrustes(x, scale=scale, reflection=True, tol=1e-15, max_iter=200)
     np.testing.assert_allclose(again.aligned, ours.aligned, rtol=0, atol=1e-8)

@@ -88,11 +88,19 @@ def check(src, tgt, w=None, scale=False, label=""):
     eps = EPS[dtype]
     r_ex, t_ex, c_ex, rmsd_ex, kappa, rho, ns, nt, rms_s = exact_fit(src, tgt, w, scale)
     fits = [sm.align(src, tgt, weights=w, scale=scale)]
-    # The same pair inside a batch, where pairs go through the eight-lane group path.
+    # The same pair inside a batch, where pairs go through the eight-lane group path: frames
+    # against one broadcast reference (float32 frames take the one-pass sums), and a batch of
+    # distinct pairs.
     batch = np.stack([src] * 9)
     fb = sm.align(batch, tgt, weights=w, scale=scale)
     fits.append(sm.Alignment(*(np.asarray(f)[4] for f in fb)))
+    pairs = sm.align(batch, np.stack([tgt] * 9), weights=w, scale=scale)
+    fits.append(sm.Alignment(*(np.asarray(f)[4] for f in pairs)))
     rmsds = [float(sm.rmsd(src, tgt, weights=w))] if not scale else []
+    if not scale:
+        rmsds.append(float(sm.rmsd(batch, tgt, weights=w)[4]))
+        # The reference as the source: the frames are the targets.
+        rmsds.append(float(sm.rmsd(src, np.stack([tgt] * 9), weights=w)[4]))
     for fit in fits:
         rmsds.append(float(fit.rmsd))
         assert fit.rotation.dtype == dtype

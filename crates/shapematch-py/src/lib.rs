@@ -41,11 +41,19 @@ fn simd_level() -> &'static str {
     }
 }
 
+/// Float32 frames aligned against one reference that took the two-pass way instead of the
+/// one-pass sums, since the process started (a diagnostic for benchmarks and tests).
+#[pyfunction]
+fn frame_fallbacks() -> usize {
+    shapematch::batch::frame_fallbacks()
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(simd_level, m)?)?;
+    m.add_function(wrap_pyfunction!(frame_fallbacks, m)?)?;
     linalg::register(m)?;
     align::register(m)?;
     sim::register(m)?;

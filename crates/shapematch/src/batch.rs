@@ -10,7 +10,8 @@
 //! structure-of-arrays [`crate::lane::Wide`] matrix and decomposed by the same generic code as
 //! the scalar reference, so every lane reproduces the scalar result.
 
-use crate::align::{affine_item, AffineAlignment, AlignOptions, Alignment};
+use crate::align::frames::{frame_fit, frame_moments};
+use crate::align::{affine_item, AffineAlignment, AlignOptions, Alignment, Reference};
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::{Real, WideLane};
@@ -635,6 +636,136 @@ where
         Mat<f64, D>: Decompose<f64, D>,)
 }
 
+/// Frames against one reference: which side the frames are, and the reference centred once.
+struct Frames<'a, T, const D: usize> {
+    frames: PointBatch<'a, T>,
+    reference: &'a [T],
+    centred: Reference<D>,
+    weights: Option<&'a [T]>,
+    frame_is_source: bool,
+}
+
+impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
+    /// The one-pass way of [`crate::align::frames`] where it applies: float32 items against
+    /// one broadcast set, with weights shared by all or none.
+    fn of(batches: Batches<'a, T>, count: usize) -> Result<Option<Self>, Error> {
+        let (source, target, weights) = batches;
+        let shared = weights.is_none_or(|w| w.items == 1);
+        if size_of::<T>() != 4 || count < 2 || !shared || (source.items == 1) == (target.items == 1)
+        {
+            return Ok(None);
+        }
+        let weights = weights.map(|w| w.data);
+        crate::align::validate_weights(weights, 0)?;
+        let frame_is_source = target.items == 1;
+        let (frames, reference) = if frame_is_source {
+            (source, target.data)
+        } else {
+            (target, source.data)
+        };
+        Ok(Some(Frames {
+            frames,
+            reference,
+            centred: Reference::new(reference, weights)?,
+            weights,
+            frame_is_source,
+        }))
+    }
+}
+
+/// Frames that took the two-pass way, counted since the process started ([`frame_fallbacks`]).
+static FRAME_FALLBACKS: AtomicUsize = AtomicUsize::new(0);
+
+/// How many frames aligned against one reference (float32 items against a broadcast set) took
+/// the two-pass way instead of the one-pass sums, since the process started: a diagnostic for
+/// benchmarks and tests (see [`crate::align::frames`]).
+pub fn frame_fallbacks() -> usize {
+    FRAME_FALLBACKS.load(Ordering::Relaxed)
+}
+
+/// [`align_group`] for frames: one pass over each frame for its moments, the SVDs of all
+/// their `H` at once, then each fit from its moments, or the two-pass way where the one-pass
+/// sums cannot promise the bounds (see [`crate::align::frames`]).
+#[inline(always)]
+fn frames_group<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    first: usize,
+    out: &mut [Option<Alignment<T, D>>],
+    opts: AlignOptions,
+) -> Result<(), Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let per = f.reference.len();
+    let mut moments = [None; ALIGN_GROUP];
+    let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
+    for l in 0..out.len() {
+        let x = item(f.frames, first + l, per);
+        let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
+        for i in 0..D {
+            for j in 0..D {
+                h.0[i][j].set_lane(l, m.h.0[i][j]);
+            }
+        }
+        moments[l] = Some(m);
+    }
+    let svd = h.svd_rotations();
+    for (l, slot) in out.iter_mut().enumerate() {
+        let lane = |m: &Mat<<f64 as Real>::Wide, D>| {
+            Mat(core::array::from_fn(|i| {
+                core::array::from_fn(|j| m.0[i][j].lane(l))
+            }))
+        };
+        let one = crate::decomp::Svd {
+            u: lane(&svd.u),
+            s: Vector(core::array::from_fn(|k| svd.s.0[k].lane(l))),
+            v: lane(&svd.v),
+        };
+        let m = moments[l].expect("moments of every frame");
+        let x = item(f.frames, first + l, per);
+        let fit = if x == f.reference {
+            None
+        } else {
+            frame_fit::<T, D>(&m, &f.centred, &one, opts, f.frame_is_source, per / D)
+        };
+        *slot = Some(match fit {
+            Some(fit) => fit,
+            None => {
+                FRAME_FALLBACKS.fetch_add(1, Ordering::Relaxed);
+                let (s, t) = if f.frame_is_source {
+                    (x, f.reference)
+                } else {
+                    (f.reference, x)
+                };
+                crate::align::align_item::<T, D>(s, t, f.weights, opts, first + l)?
+            }
+        });
+    }
+    Ok(())
+}
+
+/// [`frames_group`] compiled for AVX2 where the CPU has it.
+fn frames_group_kernel<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    first: usize,
+    out: &mut [Option<Alignment<T, D>>],
+    opts: AlignOptions,
+) -> Result<(), Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    crate::simd::avx2_or_baseline!(frames_group::<T, D>(
+        f: &Frames<'_, T, D>,
+        first: usize,
+        out: &mut [Option<Alignment<T, D>>],
+        opts: AlignOptions
+    ) -> Result<(), Error> where
+        Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+        Mat<f64, D>: Decompose<f64, D>,)
+}
+
 /// [`crate::align::align`] for every item of a batch.
 pub fn align<T: Real, const D: usize>(
     source: PointBatch<'_, T>,
@@ -650,9 +781,14 @@ where
     let (count, n) = check_pairs(D, source, target, weights)?;
     let mut out: Vec<Option<Alignment<T, D>>> = with_capacity(count)?;
     out.resize(count, None);
+    let frames = Frames::<T, D>::of(batches, count)?;
     let run = |first: usize, chunk: &mut [Option<Alignment<T, D>>]| -> Result<(), Error> {
         for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
             let i0 = first + g * ALIGN_GROUP;
+            if let Some(f) = &frames {
+                frames_group_kernel::<T, D>(f, i0, slots, opts)?;
+                continue;
+            }
             let mut group = [(&[][..], &[][..], None); ALIGN_GROUP];
             for (k, p) in group.iter_mut().take(slots.len()).enumerate() {
                 *p = pair(D, n, batches, i0 + k, false)?;

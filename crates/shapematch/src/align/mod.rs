@@ -28,6 +28,7 @@
 //! scale is 1 at rank 0.
 
 mod affine;
+pub(crate) mod frames;
 mod sums;
 
 use crate::decomp::{Decompose, Svd};
@@ -37,6 +38,7 @@ use crate::mat::{Mat, Vector};
 
 pub(crate) use affine::affine_item;
 pub use affine::{align_affine, AffineAlignment};
+pub(crate) use sums::Reference;
 use sums::{centroids, covariance, residual, source_variance, Centre};
 
 /// Which transformations [`align`] may use.
@@ -232,8 +234,9 @@ pub(crate) struct Moments<const D: usize> {
 /// weight inside them leave every product of centred values and weights far from overflow
 /// and underflow. Outside (f64 coordinates beyond about 1e±45, extreme weights, or `H = 0`),
 /// the item is recomputed from scaled copies ([`rescaled`]).
-const SAFE_LOW: f64 = 1.0 / (1u128 << 100) as f64 / (1u128 << 100) as f64 / (1u128 << 100) as f64;
-const SAFE_HIGH: f64 = 1.0 / SAFE_LOW;
+pub(crate) const SAFE_LOW: f64 =
+    1.0 / (1u128 << 100) as f64 / (1u128 << 100) as f64 / (1u128 << 100) as f64;
+pub(crate) const SAFE_HIGH: f64 = 1.0 / SAFE_LOW;
 
 impl<const D: usize> Moments<D> {
     fn in_safe_range(&self) -> bool {
@@ -273,6 +276,29 @@ struct Solution<const D: usize> {
     rank: u32,
 }
 
+/// The optimal `R` from `svd = H.svd_rotations()` and the rank of `H`.
+#[inline(always)]
+pub(crate) fn rotation_of<const D: usize>(
+    svd: &Svd<f64, D>,
+    rank: u32,
+    opts: AlignOptions,
+) -> Mat<f64, D> {
+    let d = D as u32;
+    if rank + 1 < d {
+        degenerate_rotation(&svd.u, &svd.v, rank)
+    } else if opts.reflection && rank == d && svd.s[D - 1] < 0.0 {
+        // Improper fits better: flip the sign of the smallest singular direction (eq. 39 with
+        // S = I instead of diag(1, …, −1)).
+        let mut v = svd.v;
+        for i in 0..D {
+            v.0[i][D - 1] = -v.0[i][D - 1];
+        }
+        v * svd.u.transpose()
+    } else {
+        svd.v * svd.u.transpose()
+    }
+}
+
 /// Solve one item (see [`Solution`]) whose source is in units `unit` times the target's (the
 /// rigid scale in the sums' units); `eps` is the precision the rank is measured in. With
 /// `scaled` (the sums of [`rescaled`]) the residual is left to the caller; otherwise the
@@ -286,21 +312,8 @@ fn solve<U: Real, const D: usize>(
     opts: AlignOptions,
     (eps, unit, scaled): (f64, f64, bool),
 ) -> (Solution<D>, bool) {
-    let d = D as u32;
     let rank = rank_of(eps, &svd.s);
-    let r = if rank + 1 < d {
-        degenerate_rotation(&svd.u, &svd.v, rank)
-    } else if opts.reflection && rank == d && svd.s[D - 1] < 0.0 {
-        // Improper fits better: flip the sign of the smallest singular direction (eq. 39 with
-        // S = I instead of diag(1, …, −1)).
-        let mut v = svd.v;
-        for i in 0..D {
-            v.0[i][D - 1] = -v.0[i][D - 1];
-        }
-        v * svd.u.transpose()
-    } else {
-        svd.v * svd.u.transpose()
-    };
+    let r = rotation_of(svd, rank, opts);
     let (mut c, mut in_range) = (unit, true);
     if opts.scale && rank > 0 {
         let var = source_variance::<U, D>(s, w, &m.cs, m.total);
@@ -476,7 +489,7 @@ pub(crate) fn plain_rmsd<T: Real, const D: usize>(s: &[T], t: &[T], w: Option<&[
 
 /// The number of singular values above `d·eps·σ₁`.
 #[inline(always)]
-fn rank_of<const D: usize>(eps: f64, s: &Vector<f64, D>) -> u32 {
+pub(crate) fn rank_of<const D: usize>(eps: f64, s: &Vector<f64, D>) -> u32 {
     let tol = D as f64 * eps * s[0];
     s.0.iter().filter(|x| x.abs() > tol).count() as u32
 }

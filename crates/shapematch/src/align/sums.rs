@@ -603,6 +603,112 @@ fn plain_residual_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     (sum(acc), sum(sw))
 }
 
+/// A reference point set centred once for many frames: its weighted, centred coordinates
+/// `wᵢ r′ᵢ` in f64, full blocks side by side by coordinate (`P` values of `x`, then of `y`,
+/// …: the lanes the frame's blocks meet), then the last points row by row.
+#[derive(Clone, Debug)]
+pub(crate) struct Reference<const D: usize> {
+    pub(crate) weighted: Vec<f64>,
+    pub(crate) centre: Centre<D>,
+    pub(crate) total: f64,
+    /// `Σ wᵢ ‖r′ᵢ‖²`.
+    pub(crate) variance: f64,
+    /// `Σ wᵢ r′ᵢ`: zero but for rounding, which the frames' `H` takes out.
+    pub(crate) first: Vector<f64, D>,
+}
+
+impl<const D: usize> Reference<D> {
+    /// `r′ᵢ = (rᵢ − hi) − lo`, accurate to the rounding of the centred value itself.
+    pub(crate) fn new<T: Real>(r: &[T], w: Option<&[T]>) -> Result<Self, crate::error::Error> {
+        let (centre, _, total) = centroids::<T, D>(r, r, w);
+        let n = r.len() / D;
+        let full = n / P;
+        let mut weighted = crate::batch::with_capacity(n * D)?;
+        weighted.resize(n * D, 0.0);
+        let (mut variance, mut first) = (0.0, Vector::<f64, D>::zero());
+        for i in 0..n {
+            let wi = weight(w, i);
+            for a in 0..D {
+                let c = (r[i * D + a].to_f64() - centre.hi[a]) - centre.lo[a];
+                let slot = if i < full * P {
+                    (i / P * D + a) * P + i % P
+                } else {
+                    i * D + a
+                };
+                weighted[slot] = wi * c;
+                variance += wi * c * c;
+                first.0[a] += wi * c;
+            }
+        }
+        Ok(Reference {
+            weighted,
+            centre,
+            total,
+            variance,
+            first,
+        })
+    }
+}
+
+/// The sums of one frame `x` against a [`Reference`]: `(Σ wᵢ xᵢ, Σ wᵢ ‖xᵢ‖², Σ xᵢ (wᵢ r′ᵢ)ᵀ)`,
+/// in one pass over the frame, uncentred (the caller bounds what that costs).
+#[inline(always)]
+pub(crate) fn frame_sums<T: Real, const D: usize>(
+    x: &[T],
+    w: Option<&[T]>,
+    reference: &[f64],
+) -> (Vector<f64, D>, f64, Mat<f64, D>) {
+    dispatch!(w, frame_sums_in::<T, D>(x: &[T], reference: &[f64]) -> (Vector<f64, D>, f64, Mat<f64, D>))
+}
+
+#[inline(always)]
+fn frame_sums_in<T: Real, const D: usize, W: Weights, Q: Quad>(
+    x: &[T],
+    reference: &[f64],
+    w: W,
+) -> (Vector<f64, D>, f64, Mat<f64, D>) {
+    let zero = Q::splat(0.0);
+    let (mut sx, mut sq, mut h) = ([zero; D], zero, [[zero; D]; D]);
+    let n = x.len() / D;
+    let full = n / P;
+    for b in 0..full {
+        let bx = Q::block::<T, D>(&x[b * P * D..]);
+        let bw = Q::from_lanes(w.block(b * P));
+        let r = &reference[b * P * D..][..P * D];
+        let mut q = zero;
+        for a in 0..D {
+            sx[a] = sx[a].add(bx[a].mul(bw));
+            q = q.add(bx[a].mul(bx[a]));
+            for c in 0..D {
+                h[a][c] = h[a][c].add(bx[a].mul(Q::run(&r[c * P..])));
+            }
+        }
+        sq = sq.add(q.mul(bw));
+    }
+    // The last points, fewer than a block, one at a time (the same on every level).
+    let (mut rx, mut rq, mut rh) = ([0.0; D], 0.0, [[0.0; D]; D]);
+    for i in full * P..n {
+        let wi = w.at(i);
+        let mut q = 0.0;
+        for a in 0..D {
+            let v = x[i * D + a].to_f64();
+            rx[a] += v * wi;
+            q += v * v;
+            for c in 0..D {
+                rh[a][c] += v * reference[i * D + c];
+            }
+        }
+        rq += q * wi;
+    }
+    (
+        Vector(core::array::from_fn(|a| sum(sx[a]) + rx[a])),
+        sum(sq) + rq,
+        Mat(core::array::from_fn(|a| {
+            core::array::from_fn(|c| sum(h[a][c]) + rh[a][c])
+        })),
+    )
+}
+
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 mod avx {

@@ -1,0 +1,117 @@
+//! Many float32 frames against one reference (a trajectory and its reference structure): one
+//! pass over each frame.
+//!
+//! The reference is centred once, in f64 ([`Reference`]); a frame `x` then needs only
+//! `Σ wᵢ xᵢ`, `Σ wᵢ ‖xᵢ‖²` and `Σ xᵢ (wᵢ r′ᵢ)ᵀ`, from which
+//!
+//! - `x̄ = Σ wᵢ xᵢ / W` and `E_x = Σ wᵢ ‖xᵢ − x̄‖² = Σ wᵢ ‖xᵢ‖² − W ‖x̄‖²`;
+//! - `H = Σ (xᵢ − x̄)(wᵢ r′ᵢ)ᵀ = Σ xᵢ (wᵢ r′ᵢ)ᵀ − x̄ (Σ wᵢ r′ᵢ)ᵀ`;
+//! - the residual `E_t − 2c tr(RH) + c² E_s` (`c = 1`, or `tr(RH) / E_s` with a scale),
+//!
+//! with no centring pass and no residual pass. The frame's sums are uncentred, so each is off
+//! by up to `γ = 2(n + 16)ε₆₄` of the sum of its terms' magnitudes (`S = Σ wᵢ ‖xᵢ‖²`, which
+//! carries the frame's offset from the origin): `E_x` by `γS`, `H` by `γ√(S E_r)` (Cauchy–
+//! Schwarz), and the residual by `γ(S_t + c²S_s) + 2|c| d γ√(S E_r)` (R and c are optimal, so
+//! their own errors enter it only to second order). Each frame is checked against those
+//! bounds: the result is kept only where the RMSD is within `4ε·ρ` of the exact one (ε of
+//! float32, ρ the RMS size of the centred sets, as in the README's guarantee of `100ε·ρ`),
+//! `H` within `4ε·σ₁` and `E_s` within `4ε·E_s`. Everything else (frames identical to the
+//! reference, near-perfect fits far from the origin, rank-deficient `H`, sums outside the
+//! safe range, non-finite values) is aligned the two-pass way, [`super::align_item`]. Float32
+//! coordinates leave 29 bits between the two epsilons, so fallbacks are rare: a fit far
+//! closer than the coordinates' own spread times 2⁻¹⁹ or so. Float64 input always takes the
+//! two-pass way.
+
+use super::sums::{frame_sums, Reference};
+use super::{rank_of, rotation_of, AlignOptions, Alignment, SAFE_HIGH, SAFE_LOW};
+use crate::decomp::Svd;
+use crate::lane::Real;
+use crate::mat::{Mat, Vector};
+
+/// What a frame's one pass gives.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct FrameMoments<const D: usize> {
+    mean: Vector<f64, D>,
+    /// `Σ wᵢ ‖xᵢ‖²`: the size of the sums' rounding.
+    squares: f64,
+    /// `E_x`.
+    variance: f64,
+    /// `H`, source by target.
+    pub(crate) h: Mat<f64, D>,
+}
+
+/// The moments of frame `x` against `r`; `frame_is_source` says which way `H` goes.
+#[inline(always)]
+pub(crate) fn frame_moments<T: Real, const D: usize>(
+    x: &[T],
+    w: Option<&[T]>,
+    r: &Reference<D>,
+    frame_is_source: bool,
+) -> FrameMoments<D> {
+    let (first, squares, cross) = frame_sums::<T, D>(x, w, &r.weighted);
+    let mean = first / r.total;
+    let h = cross - mean.outer(r.first);
+    FrameMoments {
+        mean,
+        squares,
+        variance: squares - r.total * mean.norm_squared(),
+        h: if frame_is_source { h } else { h.transpose() },
+    }
+}
+
+/// The alignment of a frame of `n` points from its moments and `svd = h.svd_rotations()`,
+/// or `None` where the one-pass sums cannot promise the bounds (see the module docs).
+#[inline(always)]
+pub(crate) fn frame_fit<T: Real, const D: usize>(
+    m: &FrameMoments<D>,
+    r: &Reference<D>,
+    svd: &Svd<f64, D>,
+    opts: AlignOptions,
+    frame_is_source: bool,
+    n: usize,
+) -> Option<Alignment<T, D>> {
+    let safe = SAFE_LOW..=SAFE_HIGH;
+    let finite = m.h.is_finite() && m.mean.0.iter().all(|x| x.is_finite());
+    if !(finite && safe.contains(&m.h.max_abs()) && safe.contains(&m.squares)) {
+        return None;
+    }
+    let eps = T::epsilon().to_f64();
+    let rank = rank_of(eps, &svd.s);
+    // Finite: `squares` is in the safe range and `mean` finite.
+    if rank < D as u32 || m.variance <= 0.0 {
+        return None;
+    }
+    let rot = rotation_of(svd, rank, opts);
+    let (var_s, var_t, raw_s, raw_t) = if frame_is_source {
+        (m.variance, r.variance, m.squares, r.variance)
+    } else {
+        (r.variance, m.variance, r.variance, m.squares)
+    };
+    let trh = (rot * m.h).trace();
+    let c = if opts.scale { trh / var_s } else { 1.0 };
+    let sum = var_t - 2.0 * c * trh + c * c * var_s;
+    let gamma = 2.0 * (n as f64 + 16.0) * f64::EPSILON;
+    let dh = gamma * (raw_s * raw_t).sqrt();
+    let bound = gamma * (raw_t + c * c * raw_s) + 2.0 * c.abs() * D as f64 * dh;
+    let rho = (var_t.max(c * c * var_s) / r.total).sqrt();
+    let (tau, m2, b) = (4.0 * eps * rho, sum.max(0.0) / r.total, bound / r.total);
+    let rmsd_ok = b.sqrt() <= tau || (m2 > 0.0 && b / m2.sqrt() <= tau);
+    let fit_ok = dh <= 4.0 * eps * svd.s[0] && gamma * raw_s <= 4.0 * eps * var_s;
+    if !(rmsd_ok && fit_ok && c > 0.0 && c.is_finite()) {
+        return None;
+    }
+    let (cs, ct) = if frame_is_source {
+        (m.mean, r.centre.centroid())
+    } else {
+        (r.centre.centroid(), m.mean)
+    };
+    let tr = ct - rot * cs * c;
+    let cast = |x: f64| T::splat(x);
+    Some(Alignment {
+        rotation: Mat(rot.0.map(|row| row.map(cast))),
+        translation: Vector(tr.0.map(cast)),
+        scale: cast(c),
+        rmsd: cast(m2.sqrt()),
+        rank,
+    })
+}

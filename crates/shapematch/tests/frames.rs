@@ -1,0 +1,200 @@
+//! Float32 frames against one reference (the one-pass sums of `align::frames`): each frame
+//! agrees with the two-pass alignment of its float64 copy within the README's bounds, the
+//! levels agree bit for bit, and the frames the one-pass sums cannot promise (identical,
+//! near-perfect far from the origin, degenerate) are right too.
+
+mod common;
+
+use common::rotation;
+use shapematch::batch::{self, PointBatch};
+use shapematch::simd::{force_simd_level, SimdLevel};
+use shapematch::{AlignOptions, Alignment, Mat, Vector};
+
+fn lcg(seed: &mut u64) -> f64 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+}
+
+const N: usize = 37;
+
+/// A reference 10 units across at `offset` from the origin, and frames of it: turned and
+/// moved with noise of `noise`, plus the frames the one-pass sums must hand on (the reference
+/// itself, all points equal, all on a line, a mirror image, one 1e-6 of a unit from it).
+fn frames(offset: f64, noise: f64, count: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut seed = 7;
+    let reference: Vec<f32> = (0..N * 3)
+        .map(|_| (offset + 5.0 * lcg(&mut seed)) as f32)
+        .collect();
+    let mut out = Vec::new();
+    for i in 0..count {
+        let r: Mat<f64, 3> = rotation([0.3 * i as f64, -0.5, 0.2 + 0.1 * i as f64]);
+        let frame: Vec<f32> = match i % 7 {
+            1 => reference.clone(),
+            2 => vec![offset as f32; N * 3],
+            3 => (0..N * 3)
+                .map(|k| (offset + (k / 3) as f64 * [1.0, 2.0, -1.0][k % 3]) as f32)
+                .collect(),
+            4 => reference
+                .iter()
+                .enumerate()
+                .map(|(k, &x)| if k % 3 == 2 { -x } else { x })
+                .collect(),
+            5 => reference
+                .iter()
+                .map(|&x| (x as f64 + 1e-6 * lcg(&mut seed)) as f32)
+                .collect(),
+            _ => reference
+                .chunks(3)
+                .flat_map(|p| {
+                    let c = Vector([p[0] as f64, p[1] as f64, p[2] as f64]) - Vector([offset; 3]);
+                    let m = r * c;
+                    (0..3)
+                        .map(|a| (m[a] + offset + 2.0 + noise * lcg(&mut seed)) as f32)
+                        .collect::<Vec<_>>()
+                })
+                .collect(),
+        };
+        out.extend(frame);
+    }
+    (reference, out)
+}
+
+fn widen(x: &[f32]) -> Vec<f64> {
+    x.iter().map(|&v| v as f64).collect()
+}
+
+fn run(
+    frames: &[f32],
+    reference: &[f32],
+    w: Option<&[f32]>,
+    opts: AlignOptions,
+    frame_is_source: bool,
+) -> Vec<Alignment<f32, 3>> {
+    let count = frames.len() / (N * 3);
+    let f = PointBatch {
+        data: frames,
+        items: count,
+    };
+    let r = PointBatch {
+        data: reference,
+        items: 1,
+    };
+    let w = w.map(|data| PointBatch { data, items: 1 });
+    let (s, t) = if frame_is_source { (f, r) } else { (r, f) };
+    batch::align::<f32, 3>(s, t, w, opts).unwrap()
+}
+
+// One test, so that the count of fallbacks it reads is its own.
+#[test]
+fn frames_one_pass_and_fallbacks() {
+    agree_with_the_two_pass_alignment_and_across_levels();
+    near_perfect_fits_fall_back_far_from_the_origin_only();
+}
+
+fn agree_with_the_two_pass_alignment_and_across_levels() {
+    let eps = f32::EPSILON as f64;
+    let count = 8 * 3 + 5;
+    let mut seed = 3;
+    let weights: Vec<f32> = (0..N).map(|_| (1.5 + lcg(&mut seed)) as f32).collect();
+    for offset in [0.0, 1000.0, 3e5] {
+        let (reference, fr) = frames(offset, 0.5, count);
+        for w in [None, Some(&weights[..])] {
+            for opts in [
+                AlignOptions::default(),
+                AlignOptions {
+                    scale: true,
+                    reflection: true,
+                },
+            ] {
+                for frame_is_source in [true, false] {
+                    let mut by_level = Vec::new();
+                    for level in [SimdLevel::Baseline, SimdLevel::Avx2, SimdLevel::Avx512] {
+                        force_simd_level(Some(level));
+                        by_level.push(run(&fr, &reference, w, opts, frame_is_source));
+                    }
+                    force_simd_level(None);
+                    assert!(by_level.windows(2).all(|p| p[0] == p[1]), "levels differ");
+                    let wide = w.map(widen);
+                    for (i, got) in by_level[0].iter().enumerate() {
+                        let frame = widen(&fr[i * N * 3..][..N * 3]);
+                        let r = widen(&reference);
+                        let (s, t) = if frame_is_source {
+                            (&frame, &r)
+                        } else {
+                            (&r, &frame)
+                        };
+                        let p = |coords| shapematch::Points {
+                            coords,
+                            weights: wide.as_deref(),
+                        };
+                        let want = shapematch::align::<f64, 3>(p(s), t, opts).unwrap();
+                        // ρ, the RMS size of the centred sets, bounds the RMSD's error.
+                        let rho = 5.0 * (c_or_one(&want) + 1.0);
+                        let label = format!("offset {offset} frame {i} {opts:?} w {}", w.is_some());
+                        let err = (got.rmsd as f64 - want.rmsd).abs();
+                        assert!(err <= 100.0 * eps * rho, "{label}: rmsd error {err}");
+                        if i % 7 == 1 {
+                            assert_eq!(got.rmsd, 0.0, "{label}: identical inputs");
+                        }
+                        if want.rank == 3 && i % 7 != 4 {
+                            for a in 0..3 {
+                                for b in 0..3 {
+                                    let e =
+                                        (got.rotation.0[a][b] as f64 - want.rotation.0[a][b]).abs();
+                                    assert!(e <= 1e-4, "{label}: R error {e}");
+                                }
+                            }
+                            let c = (got.scale as f64 - want.scale).abs() / want.scale;
+                            assert!(c <= 1e-4, "{label}: scale error {c}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn c_or_one(a: &Alignment<f64, 3>) -> f64 {
+    a.scale.max(1.0)
+}
+
+/// Frames 1e-3 from the reference: near the origin the one-pass sums are accurate enough,
+/// at 1000 units from it they are not (their rounding, 2(n + 16)ε₆₄ of ‖x‖², is then above
+/// the float32 bound on the RMSD), and those frames must take the two-pass way.
+fn near_perfect_fits_fall_back_far_from_the_origin_only() {
+    for (offset, expect) in [(0.0, 0), (1000.0, 9)] {
+        let mut seed = 11;
+        let reference: Vec<f32> = (0..N * 3)
+            .map(|_| (offset + 5.0 * lcg(&mut seed)) as f32)
+            .collect();
+        let fr: Vec<f32> = (0..9)
+            .flat_map(|_| {
+                let noisy: Vec<f32> = reference
+                    .iter()
+                    .map(|&x| (x as f64 + 1e-3 * lcg(&mut seed)) as f32)
+                    .collect();
+                noisy
+            })
+            .collect();
+        let before = batch::frame_fallbacks();
+        let got = run(&fr, &reference, None, AlignOptions::default(), true);
+        assert_eq!(batch::frame_fallbacks() - before, expect, "offset {offset}");
+        for (i, g) in got.iter().enumerate() {
+            let frame = widen(&fr[i * N * 3..][..N * 3]);
+            let p = |coords| shapematch::Points {
+                coords,
+                weights: None,
+            };
+            let want =
+                shapematch::align::<f64, 3>(p(&frame), &widen(&reference), AlignOptions::default())
+                    .unwrap();
+            let err = (g.rmsd as f64 - want.rmsd).abs();
+            assert!(
+                err <= 100.0 * f32::EPSILON as f64 * 5.0,
+                "offset {offset}: rmsd error {err}"
+            );
+        }
+    }
+}
