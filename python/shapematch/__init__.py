@@ -23,6 +23,7 @@ from shapematch._pointsets import (
     covariance,
     principal_axes,
 )
+from shapematch._reorder import Reordering, reorder
 
 __all__ = [
     "AffineAlignment",
@@ -31,6 +32,7 @@ __all__ = [
     "EighResult",
     "PolarResult",
     "PrincipalAxes",
+    "Reordering",
     "SVDResult",
     "__version__",
     "align",
@@ -43,6 +45,7 @@ __all__ = [
     "num_threads",
     "polar",
     "principal_axes",
+    "reorder",
     "rmsd",
     "set_num_threads",
     "simd_level",

@@ -77,10 +77,35 @@ class PointFile:
         """Indices into ``points`` (axis -2) of ``selection`` ("all", "ca")."""
         return _selection(self, selection)
 
-    def render(self, transform: Transform) -> tuple[bytes, str | None]:
+    @property
+    def elements(self) -> np.ndarray | None:
+        """The element of each atom of the file (XYZ: the species column, capitalised as
+        ``Cl``; PDB: gemmi's element), or None for formats without elements."""
+        return getattr(self.context, "elements", None)
+
+    def render(
+        self, transform: Transform, order: np.ndarray | None = None
+    ) -> tuple[bytes, str | None]:
         """The file's bytes with ``transform`` applied to every coordinate of every atom
-        and frame, and a note when the coordinates' type had to change (else None)."""
-        return self.context.render(self.path, transform)
+        and frame, and a note when the coordinates' type had to change (else None).
+
+        ``order`` (indices into the file's atoms) lists the atoms in another order: the
+        written file's atom ``j`` is this file's atom ``order[j]``, its whole line (record)
+        moved, in every frame. Text, ``.npy``, XYZ and PDB files only (mesh faces refer to
+        their vertices by position)."""
+        if order is None:
+            return self.context.render(self.path, transform)
+        order = np.asarray(order)
+        n = self.points.shape[-2]
+        if order.shape != (n,) or not np.array_equal(np.sort(order), np.arange(n)):
+            raise ValueError(f"order must be a permutation of the {n} atoms")
+        reordered = getattr(self.context, "render_reordered", None)
+        if reordered is None or getattr(self.context, "edges", None) is not None:
+            raise PointFileError(
+                f"{self.path}: atoms are written in another order for text, .npy, XYZ and "
+                f"PDB files only, not {self.fmt.upper()}"
+            )
+        return reordered(self.path, transform, order)
 
     def edges(self, indices: np.ndarray) -> np.ndarray:
         """The lines a figure of the atoms ``indices`` draws, as ``(k, 2)`` positions into
@@ -232,6 +257,7 @@ class _Spans:
     dims: int
     frame_count: int = 1
     edges: np.ndarray | None = None  # OBJ faces' edges, for figures
+    elements: np.ndarray | None = None  # XYZ species
 
     def line_of(self, frame: int, atom: int) -> int:
         n = len(self.spans) // self.dims // max(self.frame_count, 1)
@@ -250,6 +276,24 @@ class _Spans:
             digits = max(_FLOAT_DIGITS[8], _sig_digits(originals[k]))
             lines[i] = lines[i][:a] + f"{moved[k]:.{digits}g}" + lines[i][b:]
         return self.bom + "\n".join(lines).encode("utf-8"), None
+
+    def render_reordered(
+        self, path: Path, transform: Transform, order: np.ndarray
+    ) -> tuple[bytes, str | None]:
+        """As :meth:`render`, then each frame's atom lines (one atom per line in text and
+        XYZ) put in ``order``."""
+        data, note = self.render(path, transform)
+        lines = data[len(self.bom) :].decode("utf-8").split("\n")
+        atom_lines = np.array([i for i, _, _ in self.spans[:: self.dims]])
+        moved = list(lines)
+        for frame in atom_lines.reshape(self.frame_count, -1):
+            for slot, k in zip(frame, order):
+                moved[slot] = lines[frame[k]]
+        return self.bom + "\n".join(moved).encode("utf-8"), note
+
+
+def _capitalised(symbol: str) -> str:
+    return symbol[:1].upper() + symbol[1:].lower()
 
 
 def _read_text(p: Path):
@@ -287,19 +331,20 @@ def _read_text(p: Path):
     return pts, _Spans(bom, lines, spans, ncols or 2)
 
 
-def _xyz_pos_column(comment: str) -> int:
-    """The first column of the positions: after the columns that extended XYZ's
-    Properties= lists before ``pos``; 1 (after the element) in plain XYZ."""
+def _xyz_columns(comment: str) -> tuple[int, int | None]:
+    """The first column of the positions and the column of the species (None where there
+    is none): after the columns that extended XYZ's Properties= lists before each; 1 and 0
+    (the element first) in plain XYZ."""
     m = re.search(r"Properties=([^\s\"']+)", comment, re.IGNORECASE)
     if not m:
-        return 1
+        return 1, 0
     parts = m.group(1).split(":")
     col = 0
+    found: dict[str, int] = {}
     for name, count in zip(parts[0::3], parts[2::3]):
-        if name.lower() == "pos":
-            return col
+        found.setdefault(name.lower(), col)
         col += int(count) if count.isdigit() else 1
-    return 1
+    return found.get("pos", 1), found.get("species")
 
 
 def _read_xyz(p: Path):
@@ -307,6 +352,7 @@ def _read_xyz(p: Path):
     lines = text.split("\n")
     spans: list[tuple[int, int, int]] = []
     counts: list[int] = []
+    elements: list[str | None] = []
     i = 0
     while i < len(lines):
         if not lines[i].strip():
@@ -321,9 +367,10 @@ def _read_xyz(p: Path):
         first = i + 2
         if first + count > len(lines):
             raise PointFileError(f"{p}:{i + 1}: frame announces {count} atoms, file ends early")
-        col = _xyz_pos_column(lines[i + 1])
+        col, species = _xyz_columns(lines[i + 1])
         for k in range(first, first + count):
-            tokens = list(_TOKEN.finditer(lines[k]))[col : col + 3]
+            words = list(_TOKEN.finditer(lines[k]))
+            tokens = words[col : col + 3]
             try:
                 if len(tokens) < 3:
                     raise ValueError
@@ -334,6 +381,9 @@ def _read_xyz(p: Path):
                     f"{p}:{k + 1}: expected 'element x y z', got '{_one_line(lines[k])}'"
                 ) from None
             spans += [(k, t.start(), t.end()) for t in tokens]
+            if not counts:  # the first frame names the atoms
+                has = species is not None and species < len(words)
+                elements.append(_capitalised(words[species].group()) if has else None)
         counts.append(count)
         i = first + count
     if not counts:
@@ -341,7 +391,8 @@ def _read_xyz(p: Path):
     if len(set(counts)) != 1:
         raise PointFileError(f"{p}: frames have different atom counts {sorted(set(counts))}")
     values = [float(lines[k][a:b]) for k, a, b in spans]
-    ctx = _Spans(bom, lines, spans, 3, frame_count=len(counts))
+    named = np.array(elements) if None not in elements else None
+    ctx = _Spans(bom, lines, spans, 3, frame_count=len(counts), elements=named)
     return np.array(values).reshape(len(counts), counts[0], 3), ctx
 
 
@@ -413,6 +464,16 @@ class _NpyContext:
         note = f"{path} holds {self.dtype} coordinates: written as float64"
         return buf.getvalue(), note
 
+    def render_reordered(
+        self, path: Path, transform: Transform, order: np.ndarray
+    ) -> tuple[bytes, str | None]:
+        def moved_in_order(points: np.ndarray) -> np.ndarray:
+            # Rows come frame by frame: each frame's atoms put in order.
+            p = np.asarray(transform(points)).reshape(-1, len(order), points.shape[-1])
+            return p[:, order].reshape(points.shape)
+
+        return self.render(path, moved_in_order)
+
 
 def _read_npy(p: Path):
     with open(p, "rb") as fh:
@@ -456,6 +517,10 @@ def _pdb_records(lines: list[str]) -> list[int]:
 class _PdbContext:
     is_ca: np.ndarray  # per atom of a model
     chain: np.ndarray  # chain name per atom, for the figures' traces
+    elements: np.ndarray  # gemmi's element per atom
+    # Whether the ATOM/HETATM records are the atoms, model by model, in order (no
+    # alternate locations or repeated names): then atoms can be written in another order.
+    one_record_per_atom: bool
 
     def line_of(self, frame: int, atom: int) -> str:
         return f"model {frame + 1}, atom {atom + 1}"  # the record scan names lines first
@@ -478,6 +543,37 @@ class _PdbContext:
         _rotate_anisou(path, lines, transform)
         return bom + "\n".join(lines).encode("utf-8", errors="surrogateescape"), None
 
+    def render_reordered(
+        self, path: Path, transform: Transform, order: np.ndarray
+    ) -> tuple[bytes, str | None]:
+        """As :meth:`render`, then each model's atom records put in ``order``, each with
+        the ANISOU record that follows it; serial numbers stay with their atoms (so CONECT
+        records still hold), every other record stays where it is."""
+        if not self.one_record_per_atom:
+            raise PointFileError(
+                f"{path}: atoms in alternate locations (or repeated): their records cannot "
+                "be written in another order"
+            )
+        data, note = self.render(path, transform)
+        bom = _BOM if data.startswith(_BOM) else b""
+        lines = data[len(bom) :].decode("utf-8", errors="surrogateescape").split("\n")
+        records = np.array(_pdb_records(lines)).reshape(-1, len(order))
+        follows = {i + 1 for i in records.flat if i + 1 < len(lines) and _anisou(lines[i + 1])}
+        block = {i: lines[i : i + 2 if i + 1 in follows else i + 1] for i in records.flat}
+        slot = {i: (m, j) for m, model in enumerate(records) for j, i in enumerate(model)}
+        out: list[str] = []
+        for i, line in enumerate(lines):
+            if i in slot:
+                m, j = slot[i]
+                out += block[records[m, order[j]]]
+            elif i not in follows:
+                out.append(line)
+        return bom + "\n".join(out).encode("utf-8", errors="surrogateescape"), note
+
+
+def _anisou(line: str) -> bool:
+    return line[:6] == "ANISOU"
+
 
 def _pdb_atom(line: str) -> str:
     return f"{line[12:16].strip()} {line[17:20].strip()} {line[21]}{line[22:27].strip()}"
@@ -486,7 +582,7 @@ def _pdb_atom(line: str) -> str:
 def _rotate_anisou(path: Path, lines: list[str], transform: Transform) -> None:
     """ANISOU tensors are in the coordinate frame: U becomes M U Mᵀ, with M the transform's
     linear part (scale included), in the record's own columns 29-70 (integers, 1e-4 Å²)."""
-    anisou = [i for i, line in enumerate(lines) if line[:6] == "ANISOU"]
+    anisou = [i for i, line in enumerate(lines) if _anisou(line)]
     if not anisou:
         return
     basis = np.asarray(transform(np.vstack([np.zeros(3), np.eye(3)])), dtype=np.float64)
@@ -520,6 +616,7 @@ def _read_pdb(p: Path):
         raise PointFileError(f"{p}: no atoms")
     # The writer reads every record's columns 31-54: a bad one is named by its line here.
     lines = p.read_bytes().decode("utf-8", errors="surrogateescape").split("\n")
+    recorded = []
     for i in _pdb_records(lines):
         try:
             xyz = [float(lines[i][c : c + 8]) for c in (30, 38, 46)]
@@ -529,8 +626,10 @@ def _read_pdb(p: Path):
             ) from None
         if not np.all(np.isfinite(xyz)):
             raise PointFileError(f"{p}:{i + 1}: coordinate is NaN or infinite")
+        recorded.append(xyz)
     per_model, ca_flags = [], []
     chains: list[str] = []
+    elements: list[str] = []
     for model in st:
         # One atom per (chain, residue, name): the alternate location of highest occupancy,
         # the first of them on a tie.
@@ -550,9 +649,16 @@ def _read_pdb(p: Path):
         ca_flags.append(np.array([a.name == "CA" and res.name != "CA" for res, a in atoms]))
         if not chains:
             chains = [key[0] for key in chosen]
+            elements = [a.element.name for _, a in atoms]
     if len({len(x) for x in per_model}) != 1:
         raise PointFileError(f"{p}: models have different atom counts")
-    return np.stack(per_model), _PdbContext(ca_flags[0], np.array(chains))
+    stack = np.stack(per_model)
+    recorded_xyz = np.array(recorded).reshape(-1, 3)
+    in_order = len(recorded_xyz) == len(stack) * stack.shape[1] and np.allclose(
+        recorded_xyz.reshape(stack.shape), stack, rtol=0, atol=1e-6
+    )
+    context = _PdbContext(ca_flags[0], np.array(chains), np.array(elements), bool(in_order))
+    return stack, context
 
 
 # --- PLY: plyfile reads; ASCII bodies are substituted token by token ---------------------

@@ -12,6 +12,7 @@ import numpy as np
 import shapematch as sm
 from shapematch.cli._common import (
     Failure,
+    Selections,
     console,
     fit_select_option,
     note,
@@ -51,11 +52,37 @@ def plotted_atoms(src, tgt, select: str, s_report, t_report):
     return s_report, t_report
 
 
+def matched(src, tgt, reflection: bool):
+    """``sm.reorder`` of two files' atoms, by element where both files name them."""
+    elements = None
+    if src.elements is not None and tgt.elements is not None:
+        elements = (src.elements, tgt.elements)
+    else:
+        without = src.path if src.elements is None else tgt.path
+        note(f"note: {without} names no elements: atoms are matched by position alone")
+    try:
+        found = sm.reorder(src.points, tgt.points, elements=elements, reflection=reflection)
+    except (ValueError, ImportError) as e:
+        raise Failure(str(e)) from None
+    moved = int(np.count_nonzero(found.permutation != np.arange(len(found.permutation))))
+    note(f"reordered: {moved} of {len(found.permutation)} atoms matched to another position")
+    return found.permutation, found.alignment
+
+
 @click.command()
 @click.argument("source", type=click.Path(dir_okay=False))
 @click.argument("target", type=click.Path(dir_okay=False))
 @click.option("--scale", is_flag=True, help="Also fit a uniform scale (Umeyama).")
 @click.option("--reflection", is_flag=True, help="Allow an improper rotation (a mirror).")
+@click.option(
+    "--reorder",
+    "reorder_atoms",
+    is_flag=True,
+    help="Match atoms by position (and element, where both files name them) before "
+    "aligning: for files listing the same atoms in different orders. -o writes SOURCE in "
+    "TARGET's atom order; --json gives the permutation (SOURCE atom i is TARGET atom "
+    "permutation[i], from 0).",
+)
 @click.option("--weights", type=click.Path(dir_okay=False), help="One weight per fit atom (text).")
 @click.option(
     "-o",
@@ -81,6 +108,7 @@ def align(
     target,
     scale,
     reflection,
+    reorder_atoms,
     weights,
     output,
     as_json,
@@ -94,13 +122,26 @@ def align(
 ) -> None:
     """Find the rotation, translation (and scale) moving SOURCE onto TARGET.
 
-    Points correspond by order. --fit-select chooses the atoms that decide the fit,
+    Points correspond by order (by position and element with --reorder). --fit-select chooses the atoms that decide the fit,
     --select those the RMSD is reported on; -o writes SOURCE with the transform applied to
     every atom and nothing but coordinates changed. Formats: text/CSV (x y [z] per line),
     .npy, .xyz, .pdb, .ply, .obj.
     """
     if as_json and output == STDOUT:
         raise Failure("--json and -o - both write to standard output")
+    if reorder_atoms:
+        refused = [
+            name
+            for name, given in (
+                ("--scale", scale),
+                ("--weights", weights),
+                ("--select", select != "all"),
+                ("--fit-select", fit_select not in (None, "all")),
+            )
+            if given
+        ]
+        if refused:
+            raise Failure(f"--reorder matches every atom: {', '.join(refused)} cannot go with it")
     inputs = [source, target] + ([weights] if weights else [])
     outputs = Outputs(inputs, force)
     out_key = outputs.plan(output, "-o") if output is not None else None
@@ -116,20 +157,28 @@ def align(
                 f"{target} has {len(b)} of dimension {tgt.points.shape[1]}"
             )
     w = read_weights(weights, len(s_sel.fit)) if weights else None
+    permutation = None
+    if reorder_atoms:
+        permutation, fit = matched(src, tgt, reflection)
+        t_sel = Selections(permutation, permutation)  # the target's atoms in matched order
     s_fit, t_fit = src.points[s_sel.fit], tgt.points[t_sel.fit]
     s_rep, t_rep = src.points[s_sel.report], tgt.points[t_sel.report]
-    try:
-        fit = sm.align(s_fit, t_fit, weights=w, scale=scale, reflection=reflection)
-    except ValueError as e:
-        raise Failure(str(e)) from None
+    if permutation is None:
+        try:
+            fit = sm.align(s_fit, t_fit, weights=w, scale=scale, reflection=reflection)
+        except ValueError as e:
+            raise Failure(str(e)) from None
     # The fit's weights weigh the reported RMSD only where it is over the same atoms.
     w_rep = w if np.array_equal(s_sel.fit, s_sel.report) else None
     aligned = fit.apply(s_rep)
     before = float(sm.rmsd(s_rep, t_rep, weights=w_rep, superpose=False))
     after = float(sm.rmsd(aligned, t_rep, weights=w_rep, superpose=False))
     if out_key is not None:
+        # Reordered, the source is written in the target's order: its atom inverse[j] is
+        # matched to the target's atom j.
+        inverse = None if permutation is None else np.argsort(permutation)
         try:
-            data, dtype_note = src.render(fit.apply)
+            data, dtype_note = src.render(fit.apply, inverse)
         except PointFileError as e:
             raise Failure(str(e)) from None
         if dtype_note:
@@ -138,7 +187,11 @@ def align(
     if plot_key is not None:
         names = (Path(source).name, Path(target).name)
         title = f"RMSD {before:.4g} → {after:.4g}"
-        s_plot, t_plot = plotted_atoms(src, tgt, select, s_sel.report, t_sel.report)
+        s_plot, t_plot = (
+            (s_sel.report, t_sel.report)
+            if permutation is not None
+            else plotted_atoms(src, tgt, select, s_sel.report, t_sel.report)
+        )
         if len(s_plot) != len(s_sel.report):
             title += f" (on {len(s_sel.report)} atoms; drawn: the CA trace)"
         writer = figure_writer(
@@ -162,6 +215,8 @@ def align(
         "fit_atoms": len(s_fit),
         "rmsd_atoms": len(s_rep),
     }
+    if permutation is not None:
+        report["permutation"] = permutation.tolist()
     if src.points.shape[1] == 2:
         report["angle_degrees"] = angle_degrees(fit.rotation)
     if as_json:

@@ -1,0 +1,432 @@
+"""Atom reordering: the matching and the alignment of two point sets listed in different
+orders (two conformers of a molecule written by different programs).
+
+``reorder(source, target)`` finds a permutation ``p`` and the rigid transform that moves
+``source`` onto ``target[p]``, trying several starting rotations: from each start it
+alternates an optimal assignment (``scipy.optimize.linear_sum_assignment``, per element)
+with a Kabsch fit of the assigned pairs until the assignment repeats, and keeps the start
+that ends with the lowest RMSD.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from shapematch._align import Alignment, _empty, _prepare, align
+from shapematch._pointsets import principal_axes
+from shapematch._validate import flag, real_array
+
+__all__ = ["Reordering", "reorder"]
+
+#: Principal moments closer than this (relative) leave the inertia frame undetermined;
+DEGENERATE = 1e-3
+#: so do moments closer than this many times their change between source and target: noise
+#: splits equal moments about as much as it moves them (0.01 Å of noise splits adamantane's
+#: by a few tenths of a percent, which the 1e-3 rule alone misses).
+SPLIT = 10.0
+#: Rotations tried about the unique axis of a symmetric top (and in a 2D circle): every 15°.
+_TOP_ANGLES = 24
+#: Rotations tried for a spherical top (every frame is an inertia frame).
+_SPHERE_ROTATIONS = 200
+#: Assignment and Kabsch rounds per start, at most.
+MAX_ITERATIONS = 50
+#: A start whose atoms are farther from their nearest partners than this many times the
+#: best RMSD found so far is given up.
+PRUNE = 4.0
+_SEED = 20261217
+
+
+class Reordering(NamedTuple):
+    """The matching found by :func:`reorder`: ``target[..., permutation[..., i], :]`` is
+    matched to ``source[..., i, :]``.
+
+    Attributes
+    ----------
+    permutation : (..., n) int64
+        Indices into the target's atoms, one per source atom, so that ``source`` aligns
+        onto ``target[permutation]``.
+    alignment : Alignment
+        :func:`~shapematch.align` of ``source`` onto ``target[permutation]``.
+    """
+
+    permutation: NDArray[np.int64]
+    alignment: Alignment
+
+
+def _rotation_2d(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+def _quaternion_matrices(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def _sphere_rotations(count: int) -> np.ndarray:
+    """A deterministic, nearly uniform set of rotations: the super-Fibonacci spiral of unit
+    quaternions (Alexa 2022); 200 of them leave no rotation farther than about 38° away."""
+    s = np.arange(count) + 0.5
+    t = s / count
+    psi = 1.533751168755204288118041  # the real root of ψ⁴ = ψ + 4
+    a, b = 2 * np.pi * s / math.sqrt(2), 2 * np.pi * s / psi
+    inner, outer = np.sqrt(t), np.sqrt(1 - t)
+    q = np.column_stack(
+        [inner * np.sin(a), inner * np.cos(a), outer * np.sin(b), outer * np.cos(b)]
+    )
+    return _quaternion_matrices(q)
+
+
+def _sign_frames(d: int, reflection: bool) -> np.ndarray:
+    """The sign combinations ``diag(±1, …)``: the proper ones first, the improper ones after
+    them only with ``reflection``."""
+    signs = np.array(np.meshgrid(*[[1.0, -1.0]] * d, indexing="ij")).reshape(d, -1).T
+    proper = np.prod(signs, axis=1) > 0
+    chosen = np.concatenate([signs[proper], signs[~proper]]) if reflection else signs[proper]
+    return np.stack([np.diag(s) for s in chosen])
+
+
+def _degenerate_frames(variances: np.ndarray, reflection: bool) -> np.ndarray:
+    """Rotations of the principal frame sampling what the moments leave undetermined: about
+    the unique axis of a symmetric top (both ends of it), anything for a spherical top (and
+    a 2D set with equal moments); none when the moments differ. ``variances`` holds the
+    descending moments of source and target, ``(2, d)``."""
+    d = variances.shape[1]
+    gap = np.min(variances[:, :-1] - variances[:, 1:], axis=0)
+    change = np.abs(variances[0] - variances[1])
+    close = (gap <= DEGENERATE * variances[:, :-1].max(axis=0)) | (
+        gap <= SPLIT * np.maximum(change[:-1], change[1:])
+    )
+    mirror = np.diag([-1.0] + [1.0] * (d - 1))
+    if not close.any():
+        return np.zeros((0, d, d))
+    if d == 2:
+        frames = np.stack([_rotation_2d(2 * np.pi * k / _TOP_ANGLES) for k in range(_TOP_ANGLES)])
+    elif close.all():
+        frames = _sphere_rotations(_SPHERE_ROTATIONS)
+    else:
+        # The unique axis u is the one outside the close pair; turn about it, and flip it by a
+        # half turn about one of the other two.
+        u = 2 if close[0] else 0
+        a, b = [k for k in range(3) if k != u]
+        turns = []
+        for k in range(_TOP_ANGLES):
+            angle = 2 * np.pi * k / _TOP_ANGLES
+            r = np.eye(3)
+            r[np.ix_([a, b], [a, b])] = _rotation_2d(angle)
+            flip = np.eye(3)
+            flip[u, u] = flip[b, b] = -1.0
+            turns += [r, r @ flip]
+        frames = np.stack(turns)
+    if reflection:
+        frames = np.concatenate([frames, frames @ mirror])
+    return frames
+
+
+def _random_rotations(count: int, d: int, reflection: bool) -> np.ndarray:
+    """``count`` orthogonal matrices, uniformly distributed (Haar) over rotations, or over
+    all orthogonal matrices with ``reflection``, from a fixed seed: the first k are the same
+    for every count >= k."""
+    g = np.random.default_rng(_SEED).standard_normal((count, d, d))
+    q, r = np.linalg.qr(g)
+    q = q * np.sign(np.diagonal(r, axis1=-2, axis2=-1))[:, None, :]
+    if not reflection:
+        q[np.linalg.det(q) < 0, :, 0] *= -1
+    return q
+
+
+def _given_starts(starts: ArrayLike, d: int, reflection: bool) -> np.ndarray:
+    s = real_array(starts, "starts").astype(np.float64)
+    if s.ndim != 3 or s.shape[1:] != (d, d):
+        raise ValueError(f"starts must have shape (k, {d}, {d}), got shape {s.shape}")
+    if not np.all(np.isfinite(s)):
+        raise ValueError("starts contain NaN or infinite entries")
+    err = np.abs(np.swapaxes(s, 1, 2) @ s - np.eye(d)).max(axis=(1, 2), initial=0.0)
+    if np.any(err > 1e-6):
+        i = int(np.argmax(err > 1e-6))
+        raise ValueError(f"starts[{i}] is not a rotation (RᵀR differs from I by {err[i]:.3g})")
+    improper = np.linalg.det(s) < 0
+    if improper.any() and not reflection:
+        i = int(np.argmax(improper))
+        raise ValueError(f"starts[{i}] is a reflection (det −1); pass reflection=True")
+    return s
+
+
+def _extra_starts(starts: object, d: int, reflection: bool) -> np.ndarray:
+    if starts is None:
+        return np.zeros((0, d, d))
+    if isinstance(starts, (bool, np.bool_)):
+        raise TypeError("starts must be None, a count or an array of rotations, got a bool")
+    try:
+        count = operator.index(starts)  # type: ignore[arg-type]
+    except TypeError:
+        return _given_starts(starts, d, reflection)  # type: ignore[arg-type]
+    if count < 0:
+        raise ValueError(f"starts must be >= 0 when a count, got {count}")
+    return _random_rotations(count, d, reflection)
+
+
+def _element_keys(elements: object, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Source and target elements as arrays of one kind (strings or integers), checked to be
+    the same multiset."""
+    try:
+        src_el, tgt_el = elements  # type: ignore[misc]
+    except (TypeError, ValueError):
+        raise TypeError(
+            "elements must be a pair (source elements, target elements), one per atom each"
+        ) from None
+    keys = []
+    for name, e in (("source", src_el), ("target", tgt_el)):
+        a = np.asarray(e)
+        if a.dtype.kind == "O" and a.size and all(isinstance(x, str) for x in a.flat):
+            a = a.astype(str)
+        if a.dtype.kind == "S":
+            a = np.char.decode(a, "ascii")
+        if a.dtype.kind not in "Uiu":
+            raise TypeError(f"{name} elements must be strings or integers, got dtype {a.dtype}")
+        if a.shape != (n,):
+            raise ValueError(f"{name} elements must have shape ({n},), got shape {a.shape}")
+        keys.append(a.astype(np.int64) if a.dtype.kind in "iu" else a.astype(str))
+    if (keys[0].dtype.kind == "U") != (keys[1].dtype.kind == "U"):
+        raise TypeError("source and target elements must both be strings or both integers")
+    values_s, counts_s = np.unique(keys[0], return_counts=True)
+    values_t, counts_t = np.unique(keys[1], return_counts=True)
+    count_s = dict(zip(values_s.tolist(), counts_s.tolist()))
+    count_t = dict(zip(values_t.tolist(), counts_t.tolist()))
+    for el in sorted(set(count_s) | set(count_t)):
+        if count_s.get(el, 0) != count_t.get(el, 0):
+            raise ValueError(
+                f"elements differ: source has {count_s.get(el, 0)} atoms of element {el!r}, "
+                f"target has {count_t.get(el, 0)}"
+            )
+    return keys[0], keys[1]
+
+
+def _groups(elements: object, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(source indices, target indices) of each element, in sorted element order."""
+    if elements is None:
+        everything = np.arange(n)
+        return [(everything, everything)]
+    src_el, tgt_el = _element_keys(elements, n)
+    return [
+        (np.flatnonzero(src_el == el), np.flatnonzero(tgt_el == el)) for el in np.unique(src_el)
+    ]
+
+
+def _check_finite(a: np.ndarray, name: str) -> None:
+    bad = ~np.isfinite(a).all(axis=-1)
+    if bad.any():
+        where = ", ".join(str(int(i)) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{name}[{where}]: point is NaN or infinite")
+
+
+def _costs(moved: np.ndarray, target: np.ndarray, groups, cdist) -> list[np.ndarray]:
+    """Squared distances between ``moved`` (the rotated, centred source) and ``target``
+    (centred), one matrix per element group (scipy's ``cdist``: differences squared, no
+    cancellation, and a fifth of the time of the same through a matrix product)."""
+    return [cdist(moved[s], target[t], "sqeuclidean") for s, t in groups]
+
+
+def _nearest(costs: list[np.ndarray]) -> float:
+    """Sum of each atom's squared distance to its nearest partner: no assignment costs less."""
+    return float(sum(c.min(axis=1).sum() for c in costs))
+
+
+def _assign(costs: list[np.ndarray], groups, n: int, lsa) -> tuple[np.ndarray, float]:
+    """The optimal matching within each element group (``perm[i]``: source atom i's target
+    atom) and its summed squared distance."""
+    perm = np.empty(n, dtype=np.int64)
+    total = 0.0
+    for cost, (src_idx, tgt_idx) in zip(costs, groups):
+        rows = np.arange(len(cost))
+        cols = np.argmin(cost, axis=1)
+        # Every row at its minimum reaches the lower bound, so it is optimal: no solver needed
+        # (the common case once a start has converged).
+        if len(np.unique(cols)) != len(cols):
+            rows, cols = lsa(cost)
+        perm[src_idx] = tgt_idx[cols]
+        total += float(cost[rows, cols].sum())
+    return perm, total
+
+
+def _search(
+    source: np.ndarray,
+    target: np.ndarray,
+    rotations: np.ndarray,
+    groups,
+    reflection: bool,
+    scipy,
+) -> np.ndarray:
+    """The best permutation for one centred float64 pair from each start rotation: assignment
+    and Kabsch in turn until the assignment repeats; the lowest final RMSD wins, the first
+    start on a tie.
+
+    Two shortcuts: a start reaching an assignment another start already reached shares its
+    future and is dropped; a start whose atoms lie, on root-mean-square, farther than
+    :data:`PRUNE` times the best RMSD found so far from their nearest partners is given up
+    before its assignment is solved (each round takes the starts nearest first, so the
+    hopeless ones cost a distance matrix, not a solve)."""
+    n = len(source)
+    perms: list[np.ndarray | None] = [None] * len(rotations)
+    rmsds = np.full(len(rotations), np.inf)
+    active = list(range(len(rotations)))
+    seen: set[bytes] = set()
+    best = np.inf  # an RMSD some assignment reaches: the result is no worse
+    for _ in range(MAX_ITERATIONS):
+        lsa, cdist = scipy
+        bounds = [_nearest(_costs(source @ rotations[j].T, target, groups, cdist)) for j in active]
+        moving = []
+        for _, j in sorted(zip(bounds, active)):  # nearest first, start order on ties
+            costs = _costs(source @ rotations[j].T, target, groups, cdist)
+            if math.sqrt(_nearest(costs) / n) > PRUNE * best:
+                continue
+            perm, total = _assign(costs, groups, n, lsa)
+            best = min(best, math.sqrt(total / n))
+            if perms[j] is not None and np.array_equal(perm, perms[j]):
+                continue  # converged: the last fit is of this very assignment
+            key = perm.tobytes()
+            if key in seen:
+                perms[j], rmsds[j] = None, np.inf  # another start's path from here on
+                continue
+            seen.add(key)
+            perms[j] = perm
+            moving.append(j)
+        if not moving:
+            break
+        # One batched Kabsch for every start that moved.
+        fit = align(source, np.stack([target[perms[j]] for j in moving]), reflection=reflection)
+        rotations[moving] = fit.rotation
+        rmsds[moving] = fit.rmsd
+        best = min(best, float(fit.rmsd.min()))
+        active = moving
+    return perms[int(np.argmin(rmsds))]  # type: ignore[return-value]
+
+
+def reorder(
+    source: ArrayLike,
+    target: ArrayLike,
+    *,
+    elements: tuple[ArrayLike, ArrayLike] | None = None,
+    reflection: bool = False,
+    starts: int | ArrayLike | None = None,
+) -> Reordering:
+    """Match the atoms of ``source`` to those of ``target`` (listed in another order) and
+    align them.
+
+    Tries starting rotations of the centred source: the inertia (principal-axes) frames of
+    both put on each other with every proper sign combination of the axes (the improper
+    ones too with ``reflection=True``); where two principal moments of either set are within
+    a relative 1e-3 of each other, or closer than ten times their change from source to
+    target (noise splits equal moments), so that the frames are not unique, also rotations
+    sampling the freedom left (every 15° about the unique axis of a
+    symmetric top, both ends of it; 200 nearly uniform rotations for a spherical top; every
+    15° in 2D). From each start it alternates an optimal assignment on squared distances
+    within each element (``scipy.optimize.linear_sum_assignment``, skipped when every atom's
+    nearest partner is already a one-to-one matching) with a Kabsch fit of the assigned pairs,
+    until the assignment repeats (at most :data:`MAX_ITERATIONS` rounds); each round fits
+    every start at once (one batched :func:`~shapematch.align`). The lowest final RMSD
+    wins, the earliest start on a tie, so the result is deterministic. The search finds the
+    best of these local optima, not necessarily the global one.
+
+    Parameters
+    ----------
+    source, target : array_like, shape (..., n, d), d in {2, 3}
+        The two point sets; leading dimensions broadcast (one reference against a
+        ``(B, n, d)`` stack of conformers, or the reverse).
+    elements : pair of array_like, shape (n,), optional
+        ``(source elements, target elements)``: strings or integers, one per atom, the
+        same multiset on both sides; atoms are matched only to atoms of the same element.
+        A batch shares them.
+    reflection : bool
+        Allow an improper (mirror) alignment, as :func:`~shapematch.align` does.
+    starts : None, int or array_like (k, d, d)
+        Starts beyond the automatic ones (None: those only): a count of random rotations
+        (uniform, from a fixed seed; with ``reflection`` random orthogonal matrices), or the
+        rotations themselves, each applied to the centred source as a first guess.
+
+    Returns
+    -------
+    Reordering
+        ``permutation`` (``(..., n)`` int64, ``target[..., permutation[..., i], :]`` is
+        matched to ``source[..., i, :]``) and ``alignment``, the :class:`Alignment` of
+        ``source`` onto ``target[permutation]`` (float32 when both are float32). The search
+        itself runs in float64.
+
+    Raises
+    ------
+    ValueError
+        Mismatched shapes, d not 2 or 3, no points, NaN/Inf coordinates (naming the first bad
+        index), elements of the wrong length or different multisets (naming the element),
+        starts that are not rotations.
+    ImportError
+        scipy is missing (the extra ``shapematch[apps]``).
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])
+    >>> found = shapematch.reorder(square, square[[2, 0, 3, 1]] + 5.0)
+    >>> found.permutation
+    array([1, 3, 0, 2])
+    >>> float(found.alignment.rmsd) < 1e-12
+    True
+    """
+    try:
+        from scipy.optimize import linear_sum_assignment
+        from scipy.spatial.distance import cdist
+    except ImportError:
+        raise ImportError("reorder needs scipy: pip install 'shapematch[apps]'") from None
+    if reflection.__class__ is not bool:
+        reflection = flag(reflection, "reflection")
+    src, tgt = real_array(source, "source"), real_array(target, "target")
+    prep = _prepare(src, tgt, None)
+    n, d = prep.source.shape[-2:]
+    _check_finite(src, "source")
+    _check_finite(tgt, "target")
+    groups = _groups(elements, n)
+    extra = _extra_starts(starts, d, reflection)
+    items = math.prod(prep.batch)
+    if items == 0:
+        empty = np.zeros((*prep.batch, n), dtype=np.int64)
+        return Reordering(empty, Alignment(*_empty(prep, (d, d), (d,), (), ())))
+    x = prep.source.astype(np.float64)
+    y = prep.target.astype(np.float64)
+    x = x - x.mean(axis=1, keepdims=True)
+    y = y - y.mean(axis=1, keepdims=True)
+    frames_x, frames_y = principal_axes(x), principal_axes(y)
+    signs = _sign_frames(d, reflection)
+    scipy = (linear_sum_assignment, cdist)
+    perms = np.empty((items, n), dtype=np.int64)
+    for b in range(items):
+        bx, by = min(b, len(x) - 1), min(b, len(y) - 1)
+        ax, ay = frames_x.axes[bx], frames_y.axes[by]
+        moments = np.stack([frames_x.variances[bx], frames_y.variances[by]])
+        frames = np.concatenate([signs, _degenerate_frames(moments, reflection)])
+        # A frame change Q in the principal bases is the rotation A_y Q A_xᵀ of the source.
+        rotations = np.concatenate([ay @ frames @ ax.T, extra])
+        perms[b] = _search(x[bx], y[by], rotations, groups, reflection, scipy)
+    # The input dtype's alignment of the chosen matchings, every item in one call.
+    tgt_items = prep.target[np.minimum(np.arange(items), len(prep.target) - 1)]
+    matched = np.take_along_axis(tgt_items, perms[..., None], axis=1)
+    fit = align(prep.source, matched, reflection=reflection)
+    b = prep.batch
+    alignment = Alignment(
+        fit.rotation.reshape((*b, d, d)),
+        fit.translation.reshape((*b, d)),
+        fit.scale.reshape(b),
+        fit.rmsd.reshape(b),
+        fit.rank.reshape(b),
+    )
+    return Reordering(perms.reshape((*b, n)), alignment)
