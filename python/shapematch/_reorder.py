@@ -36,8 +36,9 @@ _SPHERE_ROTATIONS = 200
 #: Assignment and Kabsch rounds per start, at most.
 MAX_ITERATIONS = 50
 #: A start whose atoms are farther from their nearest partners than this many times the
-#: best RMSD found so far is given up.
+#: best RMSD found so far is given up: once fitted, and as given.
 PRUNE = 4.0
+PRUNE_START = 20.0
 _SEED = 20261217
 
 
@@ -284,13 +285,17 @@ def _search(
     active = list(range(len(rotations)))
     seen: set[bytes] = set()
     best = np.inf  # an RMSD some assignment reaches: the result is no worse
-    for _ in range(MAX_ITERATIONS):
-        lsa, cdist = scipy
+    lsa, cdist = scipy
+    for round_ in range(MAX_ITERATIONS):
+        # Starts as given are judged leniently (one close to a symmetric copy of the answer
+        # has a far lower bound than one a few degrees farther off, which may still end
+        # lower), fitted ones strictly.
+        factor = PRUNE if round_ else PRUNE_START
         bounds = [_nearest(_costs(source @ rotations[j].T, target, groups, cdist)) for j in active]
         moving = []
         for _, j in sorted(zip(bounds, active)):  # nearest first, start order on ties
             costs = _costs(source @ rotations[j].T, target, groups, cdist)
-            if math.sqrt(_nearest(costs) / n) > PRUNE * best:
+            if math.sqrt(_nearest(costs) / n) > factor * best:
                 continue
             perm, total = _assign(costs, groups, n, lsa)
             best = min(best, math.sqrt(total / n))

@@ -80,7 +80,8 @@ class PointFile:
     @property
     def elements(self) -> np.ndarray | None:
         """The element of each atom of the file (XYZ: the species column, capitalised as
-        ``Cl``; PDB: gemmi's element), or None for formats without elements."""
+        ``Cl``, atomic numbers as symbols; PDB: gemmi's element), or None for formats
+        without elements."""
         return getattr(self.context, "elements", None)
 
     def render(
@@ -292,8 +293,20 @@ class _Spans:
         return self.bom + "\n".join(moved).encode("utf-8"), note
 
 
-def _capitalised(symbol: str) -> str:
-    return symbol[:1].upper() + symbol[1:].lower()
+# Element symbols by atomic number, for XYZ files that give numbers.
+_SYMBOLS = (
+    "H He Li Be B C N O F Ne Na Mg Al Si P S Cl Ar K Ca Sc Ti V Cr Mn Fe Co Ni Cu Zn Ga Ge "
+    "As Se Br Kr Rb Sr Y Zr Nb Mo Tc Ru Rh Pd Ag Cd In Sn Sb Te I Xe Cs Ba La Ce Pr Nd Pm Sm "
+    "Eu Gd Tb Dy Ho Er Tm Yb Lu Hf Ta W Re Os Ir Pt Au Hg Tl Pb Bi Po At Rn Fr Ra Ac Th Pa U "
+    "Np Pu Am Cm Bk Cf Es Fm Md No Lr Rf Db Sg Bh Hs Mt Ds Rg Cn Nh Fl Mc Lv Ts Og"
+).split()
+
+
+def _element(token: str) -> str:
+    """An XYZ species as a symbol capitalised like ``Cl``; atomic numbers become symbols."""
+    if token.isdigit() and 1 <= int(token) <= len(_SYMBOLS):
+        return _SYMBOLS[int(token) - 1]
+    return token[:1].upper() + token[1:].lower()
 
 
 def _read_text(p: Path):
@@ -383,7 +396,7 @@ def _read_xyz(p: Path):
             spans += [(k, t.start(), t.end()) for t in tokens]
             if not counts:  # the first frame names the atoms
                 has = species is not None and species < len(words)
-                elements.append(_capitalised(words[species].group()) if has else None)
+                elements.append(_element(words[species].group()) if has else None)
         counts.append(count)
         i = first + count
     if not counts:
