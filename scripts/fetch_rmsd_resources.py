@@ -29,11 +29,8 @@ def fetch(dest: Path = DEFAULT) -> Path:
     if (dest / _DONE).exists():
         return dest
     with tempfile.TemporaryDirectory() as tmp:
-        subprocess.run(
-            [sys.executable, "-m", "pip", "download", "-q", "--no-deps", "--no-binary", ":all:"]
-            + ["-d", tmp, f"rmsd=={VERSION}"],
-            check=True,
-        )
+        pip = [sys.executable, "-m", "pip", "download", "-q", "--no-deps"]
+        subprocess.run([*pip, "--no-binary", ":all:", "-d", tmp, f"rmsd=={VERSION}"], check=True)
         sdist = Path(tmp) / f"rmsd-{VERSION}.tar.gz"
         digest = hashlib.sha256(sdist.read_bytes()).hexdigest()
         if digest != SHA256:

@@ -209,8 +209,8 @@ def _element_keys(elements: object, n: int) -> tuple[np.ndarray, np.ndarray]:
     for el in sorted(set(count_s) | set(count_t)):
         if count_s.get(el, 0) != count_t.get(el, 0):
             raise ValueError(
-                f"elements differ: source has {count_s.get(el, 0)} atoms of element {el!r}, "
-                f"target has {count_t.get(el, 0)}"
+                f"elements differ: {el!r} is the element of {count_s.get(el, 0)} source atoms "
+                f"and {count_t.get(el, 0)} target atoms"
             )
     return keys[0], keys[1]
 

@@ -100,13 +100,23 @@ class PointFile:
         n = self.points.shape[-2]
         if order.shape != (n,) or not np.array_equal(np.sort(order), np.arange(n)):
             raise ValueError(f"order must be a permutation of the {n} atoms")
-        reordered = getattr(self.context, "render_reordered", None)
-        if reordered is None or getattr(self.context, "edges", None) is not None:
+        self.check_reorderable()
+        return self.context.render_reordered(self.path, transform, order)
+
+    def check_reorderable(self) -> None:
+        """Raise :class:`PointFileError` unless :meth:`render` can write the atoms in
+        another order: text, ``.npy``, XYZ, and PDB files whose records are their atoms
+        (no alternate locations)."""
+        if self.fmt not in ("text", "npy", "xyz", "pdb"):
             raise PointFileError(
                 f"{self.path}: atoms are written in another order for text, .npy, XYZ and "
                 f"PDB files only, not {self.fmt.upper()}"
             )
-        return reordered(self.path, transform, order)
+        if self.fmt == "pdb" and not self.context.one_record_per_atom:
+            raise PointFileError(
+                f"{self.path}: atoms in alternate locations: their records cannot be "
+                "written in another order"
+            )
 
     def edges(self, indices: np.ndarray) -> np.ndarray:
         """The lines a figure of the atoms ``indices`` draws, as ``(k, 2)`` positions into
@@ -532,7 +542,7 @@ class _PdbContext:
     chain: np.ndarray  # chain name per atom, for the figures' traces
     elements: np.ndarray  # gemmi's element per atom
     # Whether the ATOM/HETATM records are the atoms, model by model, in order (no
-    # alternate locations or repeated names): then atoms can be written in another order.
+    # alternate locations): then atoms can be written in another order.
     one_record_per_atom: bool
 
     def line_of(self, frame: int, atom: int) -> str:
@@ -562,11 +572,6 @@ class _PdbContext:
         """As :meth:`render`, then each model's atom records put in ``order``, each with
         the ANISOU record that follows it; serial numbers stay with their atoms (so CONECT
         records still hold), every other record stays where it is."""
-        if not self.one_record_per_atom:
-            raise PointFileError(
-                f"{path}: atoms in alternate locations (or repeated): their records cannot "
-                "be written in another order"
-            )
         data, note = self.render(path, transform)
         bom = _BOM if data.startswith(_BOM) else b""
         lines = data[len(bom) :].decode("utf-8", errors="surrogateescape").split("\n")
@@ -644,13 +649,17 @@ def _read_pdb(p: Path):
     chains: list[str] = []
     elements: list[str] = []
     for model in st:
-        # One atom per (chain, residue, name): the alternate location of highest occupancy,
-        # the first of them on a tie.
+        # One atom per (chain, residue, name) among alternate locations: the one of highest
+        # occupancy, the first of them on a tie. Atoms without an alternate location are
+        # all kept, also under a repeated name (small-molecule files often name every
+        # hydrogen H).
         chosen: dict[tuple, Any] = {}
         for ch in model:
             for res in ch:
                 for a in res:
                     key = (ch.name, res.seqid.num, res.seqid.icode, a.name)
+                    if a.altloc == "\0":
+                        key += (len(chosen),)
                     best = chosen.get(key)
                     if best is None or a.occ > best[1].occ:
                         chosen[key] = (res, a)

@@ -54,16 +54,15 @@ def plotted_atoms(src, tgt, select: str, s_report, t_report):
 
 def matched(src, tgt, reflection: bool):
     """``sm.reorder`` of two files' atoms, by element where both files name them."""
-    elements = None
-    if src.elements is not None and tgt.elements is not None:
-        elements = (src.elements, tgt.elements)
-    else:
-        without = src.path if src.elements is None else tgt.path
-        note(f"note: {without} names no elements: atoms are matched by position alone")
+    named = src.elements is not None and tgt.elements is not None
+    elements = (src.elements, tgt.elements) if named else None
     try:
         found = sm.reorder(src.points, tgt.points, elements=elements, reflection=reflection)
     except (ValueError, ImportError) as e:
         raise Failure(str(e)) from None
+    if not named:
+        without = src.path if src.elements is None else tgt.path
+        note(f"note: {without} names no elements: atoms were matched by position alone")
     moved = int(np.count_nonzero(found.permutation != np.arange(len(found.permutation))))
     note(f"reordered: {moved} of {len(found.permutation)} atoms matched to another position")
     return found.permutation, found.alignment
@@ -149,6 +148,11 @@ def align(
     plot_key = outputs.plan(plot, "--plot") if plot is not None else None
     src = read(source, frame=frame if source_frame is None else source_frame)
     tgt = read(target, frame=frame if target_frame is None else target_frame)
+    if reorder_atoms and out_key is not None:
+        try:
+            src.check_reorderable()
+        except PointFileError as e:
+            raise Failure(str(e)) from None
     s_sel = selections(src, select, fit_select)
     t_sel = selections(tgt, select, fit_select)
     for what, a, b in (("fit", s_sel.fit, t_sel.fit), ("RMSD", s_sel.report, t_sel.report)):
