@@ -198,6 +198,34 @@ def _alignment_cases() -> list[Case]:
                     {"p": _points(30, d, dtype, 4)},
                 ),
             ]
+            # Reordering: the target's points in another order, with elements (integers for
+            # float64, strings for float32), a batch, and given starts. (Fewer cases: the
+            # broadcast layout makes all points coincide, every frame an inertia frame.)
+            order = _rng(12).permutation(7)
+            els = np.array([6, 1, 1, 8, 1, 6, 1])
+            names = np.array(["C", "H", "H", "O", "H", "C", "H"])
+            starts = np.stack([np.eye(d), rot]).astype(dtype)
+            labels = els if dtype == np.float64 else names
+            cases += [
+                Case(
+                    f"reorder-elements-{tag}",
+                    lambda s, t, es, et: sm.reorder(s, t, elements=(es, et)),
+                    {"s": src, "t": tgt[order], "es": labels, "et": labels[order]},
+                ),
+                Case(
+                    f"reorder-starts-{tag}",
+                    lambda s, t, r: sm.reorder(s, t, starts=r),
+                    {"s": src, "t": tgt[order], "r": starts},
+                ),
+            ]
+            if d == 2:
+                cases.append(
+                    Case(
+                        f"reorder-batch-{tag}",
+                        lambda s, t: sm.reorder(s, t, reflection=True),
+                        {"s": batch_src, "t": tgt[order]},
+                    )
+                )
     return cases
 
 
@@ -297,6 +325,7 @@ NO_ARRAYS = {
         "EighResult",
         "PolarResult",
         "PrincipalAxes",
+        "Reordering",
         "SVDResult",
         "__version__",
         "num_threads",

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch._align import Alignment, _empty, _prepare, align
-from shapematch._pointsets import principal_axes
+from shapematch._pointsets import PrincipalAxes, principal_axes
 from shapematch._validate import flag, real_array
 
 __all__ = ["Reordering", "reorder"]
@@ -148,6 +148,29 @@ def _random_rotations(count: int, d: int, reflection: bool) -> np.ndarray:
     return q
 
 
+def _frames(x: np.ndarray, y: np.ndarray, groups) -> tuple[PrincipalAxes, PrincipalAxes]:
+    """The principal axes of centred ``(items, n, d)`` sources and targets, each element
+    weighing the same (every atom 1/its element's count): a rare element's atoms, placed
+    unevenly, give frames where the shape alone has none."""
+    wx, wy = np.empty(x.shape[1]), np.empty(y.shape[1])
+    for src_idx, tgt_idx in groups:
+        wx[src_idx] = wy[tgt_idx] = 1 / len(src_idx)
+    return principal_axes(x, weights=wx), principal_axes(y, weights=wy)
+
+
+def _inertia_starts(
+    frames_x: PrincipalAxes, frames_y: PrincipalAxes, bx: int, by: int, reflection: bool
+) -> np.ndarray:
+    """The automatic start rotations of source item ``bx`` onto target item ``by``: each
+    frame change Q in the principal bases (sign combinations, degenerate samples) is the
+    rotation ``A_y Q A_xᵀ`` of the centred source."""
+    ax, ay = frames_x.axes[bx], frames_y.axes[by]
+    moments = np.stack([frames_x.variances[bx], frames_y.variances[by]])
+    d = ax.shape[-1]
+    changes = np.concatenate([_sign_frames(d, reflection), _degenerate_frames(moments, reflection)])
+    return ay @ changes @ ax.T
+
+
 def _given_starts(starts: ArrayLike, d: int, reflection: bool) -> np.ndarray:
     s = real_array(starts, "starts").astype(np.float64)
     if s.ndim != 3 or s.shape[1:] != (d, d):
@@ -274,48 +297,60 @@ def _search(
     and Kabsch in turn until the assignment repeats; the lowest final RMSD wins, the first
     start on a tie.
 
-    Two shortcuts: a start reaching an assignment another start already reached shares its
-    future and is dropped; a start whose atoms lie, on root-mean-square, farther than
-    :data:`PRUNE` times the best RMSD found so far from their nearest partners is given up
-    before its assignment is solved (each round takes the starts nearest first, so the
-    hopeless ones cost a distance matrix, not a solve)."""
+    Shortcuts: a start reaching an assignment another start already reached shares its
+    future and is dropped; a start whose atoms lie, on root-mean-square, farther from their
+    nearest partners than :data:`PRUNE` times the best RMSD found so far (:data:`PRUNE_START`
+    times, before its first fit) is given up before its assignment is solved. The start
+    nearest its partners is followed to its end first, and each round takes the starts
+    nearest first, so that hopeless ones cost a distance matrix, not a solve."""
     n = len(source)
+    lsa, cdist = scipy
     perms: list[np.ndarray | None] = [None] * len(rotations)
     rmsds = np.full(len(rotations), np.inf)
-    active = list(range(len(rotations)))
     seen: set[bytes] = set()
     best = np.inf  # an RMSD some assignment reaches: the result is no worse
-    lsa, cdist = scipy
-    for round_ in range(MAX_ITERATIONS):
-        # Starts as given are judged leniently (one close to a symmetric copy of the answer
-        # has a far lower bound than one a few degrees farther off, which may still end
-        # lower), fitted ones strictly.
-        factor = PRUNE if round_ else PRUNE_START
-        bounds = [_nearest(_costs(source @ rotations[j].T, target, groups, cdist)) for j in active]
-        moving = []
-        for _, j in sorted(zip(bounds, active)):  # nearest first, start order on ties
-            costs = _costs(source @ rotations[j].T, target, groups, cdist)
-            if math.sqrt(_nearest(costs) / n) > factor * best:
-                continue
-            perm, total = _assign(costs, groups, n, lsa)
-            best = min(best, math.sqrt(total / n))
-            if perms[j] is not None and np.array_equal(perm, perms[j]):
-                continue  # converged: the last fit is of this very assignment
-            key = perm.tobytes()
-            if key in seen:
-                perms[j], rmsds[j] = None, np.inf  # another start's path from here on
-                continue
-            seen.add(key)
-            perms[j] = perm
-            moving.append(j)
-        if not moving:
-            break
-        # One batched Kabsch for every start that moved.
-        fit = align(source, np.stack([target[perms[j]] for j in moving]), reflection=reflection)
-        rotations[moving] = fit.rotation
-        rmsds[moving] = fit.rmsd
-        best = min(best, float(fit.rmsd.min()))
-        active = moving
+
+    def nearest(j: int) -> float:
+        return _nearest(_costs(source @ rotations[j].T, target, groups, cdist))
+
+    def descend(active: list[int], bounds: list[float]) -> None:
+        nonlocal best
+        for round_ in range(MAX_ITERATIONS):
+            # Starts as given are judged leniently (one close to a symmetric copy of the
+            # answer has a far lower bound than one a few degrees farther off, which may
+            # still end lower), fitted ones strictly.
+            factor = PRUNE if round_ else PRUNE_START
+            moving = []
+            for bound, j in sorted(zip(bounds, active)):  # nearest first, then start order
+                if math.sqrt(bound / n) > factor * best:
+                    continue
+                perm, total = _assign(
+                    _costs(source @ rotations[j].T, target, groups, cdist), groups, n, lsa
+                )
+                best = min(best, math.sqrt(total / n))
+                if perms[j] is not None and np.array_equal(perm, perms[j]):
+                    continue  # converged: the last fit is of this very assignment
+                key = perm.tobytes()
+                if key in seen:
+                    perms[j], rmsds[j] = None, np.inf  # another start's path from here on
+                    continue
+                seen.add(key)
+                perms[j] = perm
+                moving.append(j)
+            if not moving:
+                return
+            # One batched Kabsch for every start that moved.
+            fit = align(source, np.stack([target[perms[j]] for j in moving]), reflection=reflection)
+            rotations[moving] = fit.rotation
+            rmsds[moving] = fit.rmsd
+            best = min(best, float(fit.rmsd.min()))
+            active, bounds = moving, [nearest(j) for j in moving]
+
+    bounds = [nearest(j) for j in range(len(rotations))]
+    first = int(np.argmin(bounds))
+    descend([first], [bounds[first]])
+    others = [j for j in range(len(rotations)) if j != first]
+    descend(others, [bounds[j] for j in others])
     return perms[int(np.argmin(rmsds))]  # type: ignore[return-value]
 
 
@@ -410,17 +445,12 @@ def reorder(
     y = prep.target.astype(np.float64)
     x = x - x.mean(axis=1, keepdims=True)
     y = y - y.mean(axis=1, keepdims=True)
-    frames_x, frames_y = principal_axes(x), principal_axes(y)
-    signs = _sign_frames(d, reflection)
+    frames_x, frames_y = _frames(x, y, groups)
     scipy = (linear_sum_assignment, cdist)
     perms = np.empty((items, n), dtype=np.int64)
     for b in range(items):
         bx, by = min(b, len(x) - 1), min(b, len(y) - 1)
-        ax, ay = frames_x.axes[bx], frames_y.axes[by]
-        moments = np.stack([frames_x.variances[bx], frames_y.variances[by]])
-        frames = np.concatenate([signs, _degenerate_frames(moments, reflection)])
-        # A frame change Q in the principal bases is the rotation A_y Q A_xᵀ of the source.
-        rotations = np.concatenate([ay @ frames @ ax.T, extra])
+        rotations = np.concatenate([_inertia_starts(frames_x, frames_y, bx, by, reflection), extra])
         perms[b] = _search(x[bx], y[by], rotations, groups, reflection, scipy)
     # The input dtype's alignment of the chosen matchings, every item in one call.
     tgt_items = prep.target[np.minimum(np.arange(items), len(prep.target) - 1)]
