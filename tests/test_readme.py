@@ -74,12 +74,21 @@ def test_python_blocks_run(md_files, monkeypatch):
             checked.add("shape")
             fit = sm.align(namespace["source"], namespace["target"], scale=True)
             assert np.allclose(fit.apply(namespace["source"]), namespace["target"])
+        if "backwards" in namespace and "reorder" not in checked:
+            checked.add("reorder")
+            found, other = namespace["found"], namespace["other"]
+            assert sorted(found.permutation) == list(range(5)) and found.permutation[0] == 1
+            assert float(found.alignment.rmsd) < 1e-12
+            moved = found.alignment.apply(namespace["methane"])
+            assert np.allclose(moved, other[found.permutation])
+            rows = namespace["backwards"].permutation
+            assert rows.shape == (50, 100) and np.all(rows == np.arange(100)[::-1])
         if "values" in namespace and "dask" not in checked:
             checked.add("dask")
             frames, reference = namespace["frames"], namespace["reference"]
             in_memory = sm.rmsd(frames.compute(), reference)
             assert np.array_equal(namespace["values"].compute(), in_memory)
-    assert checked == {"shape", "dask"}
+    assert checked == {"shape", "reorder", "dask"}
     z = namespace["z"]  # the recipe's store: every CA of every frame
     assert z.shape[0] == 10 and z.shape[1:] == (214, 3)
     assert not np.any(np.asarray(z[:]) == 0)
