@@ -26,8 +26,8 @@ properly). On the rmsd package's own 36 XYZ molecules (5 copies each), ours reco
 noise level on all; it fails on 2-4 of 5 copies of each of the four ethane files (worst
 1.28 Å), both butanes (1.32 Å) and the six C6H7 files (0.98 Å), and on none of the
 others. With noise on both copies (the frames then split by noise) ours still recovers
-the noise level everywhere (`test_noise_on_both_copies`). `test_peer_failures` checks the table (NumPy 2.4.6 with
-OpenBLAS, on the project's machine).
+the noise level everywhere (`test_noise_on_both_copies`). `test_peer_failures` checks the
+table (measured with NumPy 2.4.6 and OpenBLAS on the project's machine).
 """
 
 from __future__ import annotations
