@@ -439,9 +439,12 @@ def test_missing_scipy_names_the_extra(monkeypatch):
 # --- command line -------------------------------------------------------------------------
 
 
-def write_xyz(path: Path, elements, x):
-    rows = [f"{e} {a:.6f} {b:.6f} {c:.6f}" for e, (a, b, c) in zip(elements, x)]
-    path.write_text("\n".join([str(len(x)), "a molecule", *rows]) + "\n")
+def write_xyz(path: Path, elements, *frames):
+    out = []
+    for x in frames:
+        rows = [f"{e} {a:.6f} {b:.6f} {c:.6f}" for e, (a, b, c) in zip(elements, x)]
+        out += [str(len(x)), "a molecule", *rows]
+    path.write_text("\n".join(out) + "\n")
 
 
 def test_cli_xyz(tmp_path):
@@ -449,7 +452,7 @@ def test_cli_xyz(tmp_path):
 
     elements, x = adamantane()
     te, y, _ = scrambled(elements, x, 2)
-    write_xyz(tmp_path / "a.xyz", elements, x)
+    write_xyz(tmp_path / "a.xyz", elements, x, x + 0.5)  # two frames, both written
     write_xyz(tmp_path / "b.xyz", te, y)
     p = run("align", tmp_path / "a.xyz", tmp_path / "b.xyz", "--reorder", "--json")
     report = json.loads(p.stdout)
@@ -465,6 +468,8 @@ def test_cli_xyz(tmp_path):
     assert np.abs(out.points - tgt.points).max() < 5 * NOISE
     inverse = np.argsort(found.permutation)
     np.testing.assert_allclose(out.points, found.alignment.apply(src.points)[inverse], atol=1e-12)
+    second = read_points(tmp_path / "o.xyz", frame=1).points
+    np.testing.assert_allclose(second, found.alignment.apply(src.points + 0.5)[inverse], atol=1e-9)
 
 
 def test_cli_pdb_moves_whole_records(tmp_path):

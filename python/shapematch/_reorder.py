@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import operator
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -202,11 +202,11 @@ def _extra_starts(starts: object, d: int, reflection: bool) -> np.ndarray:
     return _random_rotations(count, d, reflection)
 
 
-def _element_keys(elements: object, n: int) -> tuple[np.ndarray, np.ndarray]:
+def _element_keys(elements: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Source and target elements as arrays of one kind (strings or integers), checked to be
     the same multiset."""
     try:
-        src_el, tgt_el = elements  # type: ignore[misc]
+        src_el, tgt_el = elements
     except (TypeError, ValueError):
         raise TypeError(
             "elements must be a pair (source elements, target elements), one per atom each"
@@ -238,7 +238,7 @@ def _element_keys(elements: object, n: int) -> tuple[np.ndarray, np.ndarray]:
     return keys[0], keys[1]
 
 
-def _groups(elements: object, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+def _groups(elements: Any, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """(source indices, target indices) of each element, in sorted element order."""
     if elements is None:
         everything = np.arange(n)
@@ -328,7 +328,8 @@ def _search(
                     _costs(source @ rotations[j].T, target, groups, cdist), groups, n, lsa
                 )
                 best = min(best, math.sqrt(total / n))
-                if perms[j] is not None and np.array_equal(perm, perms[j]):
+                last = perms[j]
+                if last is not None and np.array_equal(perm, last):
                     continue  # converged: the last fit is of this very assignment
                 key = perm.tobytes()
                 if key in seen:
@@ -456,12 +457,12 @@ def reorder(
     tgt_items = prep.target[np.minimum(np.arange(items), len(prep.target) - 1)]
     matched = np.take_along_axis(tgt_items, perms[..., None], axis=1)
     fit = align(prep.source, matched, reflection=reflection)
-    b = prep.batch
+    shape = prep.batch
     alignment = Alignment(
-        fit.rotation.reshape((*b, d, d)),
-        fit.translation.reshape((*b, d)),
-        fit.scale.reshape(b),
-        fit.rmsd.reshape(b),
-        fit.rank.reshape(b),
+        fit.rotation.reshape((*shape, d, d)),
+        fit.translation.reshape((*shape, d)),
+        fit.scale.reshape(shape),
+        fit.rmsd.reshape(shape),
+        fit.rank.reshape(shape),
     )
-    return Reordering(perms.reshape((*b, n)), alignment)
+    return Reordering(perms.reshape((*shape, n)), alignment)

@@ -114,8 +114,8 @@ class PointFile:
             )
         if self.fmt == "pdb" and not self.context.one_record_per_atom:
             raise PointFileError(
-                f"{self.path}: atoms in alternate locations: their records cannot be "
-                "written in another order"
+                f"{self.path}: its ATOM/HETATM records are not its atoms one by one, in order "
+                "(alternate locations): they cannot be written in another order"
             )
 
     def edges(self, indices: np.ndarray) -> np.ndarray:
@@ -405,8 +405,10 @@ def _read_xyz(p: Path):
                 ) from None
             spans += [(k, t.start(), t.end()) for t in tokens]
             if not counts:  # the first frame names the atoms
-                has = species is not None and species < len(words)
-                elements.append(_element(words[species].group()) if has else None)
+                if species is not None and species < len(words):
+                    elements.append(_element(words[species].group()))
+                else:
+                    elements.append(None)
         counts.append(count)
         i = first + count
     if not counts:
@@ -657,7 +659,7 @@ def _read_pdb(p: Path):
         for ch in model:
             for res in ch:
                 for a in res:
-                    key = (ch.name, res.seqid.num, res.seqid.icode, a.name)
+                    key: tuple = (ch.name, res.seqid.num, res.seqid.icode, a.name)
                     if a.altloc == "\0":
                         key += (len(chosen),)
                     best = chosen.get(key)
