@@ -367,19 +367,23 @@ def reorder(
     align them.
 
     Tries starting rotations of the centred source: the inertia (principal-axes) frames of
-    both put on each other with every proper sign combination of the axes (the improper
-    ones too with ``reflection=True``); where two principal moments of either set are within
-    a relative 1e-3 of each other, or closer than ten times their change from source to
-    target (noise splits equal moments), so that the frames are not unique, also rotations
-    sampling the freedom left (every 15° about the unique axis of a
-    symmetric top, both ends of it; 200 nearly uniform rotations for a spherical top; every
-    15° in 2D). From each start it alternates an optimal assignment on squared distances
-    within each element (``scipy.optimize.linear_sum_assignment``, skipped when every atom's
-    nearest partner is already a one-to-one matching) with a Kabsch fit of the assigned pairs,
-    until the assignment repeats (at most :data:`MAX_ITERATIONS` rounds); each round fits
-    every start at once (one batched :func:`~shapematch.align`). The lowest final RMSD
-    wins, the earliest start on a tie, so the result is deterministic. The search finds the
-    best of these local optima, not necessarily the global one.
+    both, each element weighing the same, put on each other with every proper sign
+    combination of the axes (the improper ones too with ``reflection=True``); where two
+    principal moments of either set are within a relative 1e-3 of each other, or closer
+    than ten times their change from source to target (noise splits equal moments), so that
+    the frames are not unique, also rotations sampling the freedom left (every 15° about the
+    unique axis of a symmetric top, both ends of it; 200 nearly uniform rotations for a
+    spherical top; every 15° in 2D). From each start it alternates an optimal assignment on
+    squared distances within each element (``scipy.optimize.linear_sum_assignment``,
+    skipped when every atom's nearest partner is already a one-to-one matching) with a
+    Kabsch fit of the assigned pairs, until the assignment repeats (at most
+    :data:`MAX_ITERATIONS` rounds); each round fits its starts at once (one batched
+    :func:`~shapematch.align`). The lowest final RMSD wins, the earliest start on a tie, so
+    the result is deterministic. The start nearest its partners goes first, and a start
+    whose atoms lie, on root-mean-square, farther from their nearest partners than 4 times
+    the best RMSD found so far (20 times before its first fit) is given up: a heuristic, like
+    the search itself, which finds the best of these local optima, not necessarily the
+    global one.
 
     Parameters
     ----------
@@ -417,8 +421,8 @@ def reorder(
     Examples
     --------
     >>> import numpy as np, shapematch
-    >>> square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])
-    >>> found = shapematch.reorder(square, square[[2, 0, 3, 1]] + 5.0)
+    >>> kite = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 1.0], [0.0, 2.0]])
+    >>> found = shapematch.reorder(kite, kite[[2, 0, 3, 1]] + 5.0)
     >>> found.permutation
     array([1, 3, 0, 2])
     >>> float(found.alignment.rmsd) < 1e-12
