@@ -38,7 +38,7 @@ def test_all_covers_every_extra():
 
 
 def test_scipy_is_in_an_extra():
-    """`sm.anisotropy` needs scipy."""
+    """`sm.anisotropy` and `sm.reorder` need scipy."""
     extras = _extras()
     assert any(
         re.match(r"scipy\b", r) for name, reqs in extras.items() if name != "all" for r in reqs
