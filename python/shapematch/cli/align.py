@@ -124,8 +124,7 @@ def align(
     Points correspond by order (by position and element with --reorder). --fit-select
     chooses the atoms that decide the fit, --select those the RMSD is reported on; -o
     writes SOURCE with the transform applied to every atom and nothing but coordinates
-    changed. Formats: text/CSV (x y [z] per line),
-    .npy, .xyz, .pdb, .ply, .obj.
+    changed. Formats: text/CSV (x y [z] per line), .npy, .xyz, .pdb, .ply, .obj.
     """
     if as_json and output == STDOUT:
         raise Failure("--json and -o - both write to standard output")
