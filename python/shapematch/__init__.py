@@ -23,21 +23,38 @@ from shapematch._pointsets import (
     covariance,
     principal_axes,
 )
+from shapematch._procrustes import (
+    ProcrustesResult,
+    procrustes,
+    procrustes_distance,
+    procrustes_tangent,
+)
 from shapematch._reorder import Reordering, reorder
+from shapematch._trajectory import (
+    AverageStructure,
+    Superposition,
+    average_structure,
+    rmsf,
+    superpose,
+)
 
 __all__ = [
     "AffineAlignment",
     "Alignment",
     "AnisotropyResult",
+    "AverageStructure",
     "EighResult",
     "PolarResult",
     "PrincipalAxes",
+    "ProcrustesResult",
     "Reordering",
     "SVDResult",
+    "Superposition",
     "__version__",
     "align",
     "align_affine",
     "anisotropy",
+    "average_structure",
     "covariance",
     "det",
     "eigh",
@@ -45,9 +62,14 @@ __all__ = [
     "num_threads",
     "polar",
     "principal_axes",
+    "procrustes",
+    "procrustes_distance",
+    "procrustes_tangent",
     "reorder",
     "rmsd",
+    "rmsf",
     "set_num_threads",
     "simd_level",
+    "superpose",
     "svd",
 ]

@@ -8,12 +8,13 @@ bits as a C-contiguous copy of the same values.
 
 from __future__ import annotations
 
+import math
 import operator
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["c_aligned", "flag", "real_array"]
+__all__ = ["atom_indices", "c_aligned", "choice", "count", "flag", "real_array", "tolerance"]
 
 
 def real_array(a: ArrayLike, name: str) -> np.ndarray:
@@ -51,3 +52,64 @@ def flag(value: object, name: str) -> bool:
     if i not in (0, 1):
         raise TypeError(f"{name} must be a bool (or 0 or 1), got {i}")
     return bool(i)
+
+
+def count(value: object, name: str, minimum: int = 1) -> int:
+    """An integer option of at least ``minimum`` (anything with ``__index__``; not a bool)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    try:
+        i = operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}") from None
+    if i < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {i}")
+    return i
+
+
+def tolerance(value: object, name: str) -> float:
+    """A finite, non-negative real option (a tolerance)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    if isinstance(value, np.complexfloating):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    x = float(value)
+    if not math.isfinite(x) or x < 0:
+        raise ValueError(f"{name} must be finite and >= 0, got {x}")
+    return x
+
+
+def choice(value: object, name: str, options: tuple[str, ...]) -> str:
+    """One of the strings ``options``."""
+    if not isinstance(value, str) or value not in options:
+        listed = ", ".join(repr(o) for o in options)
+        raise ValueError(f"{name} must be one of {listed}, got {value!r}")
+    return value
+
+
+def atom_indices(atoms: ArrayLike | None, n: int, name: str) -> np.ndarray | None:
+    """Atoms picked by ``atoms`` among ``n``: integer indices (negative ones count from the
+    end, each atom at most once) or a boolean mask of length ``n``; ``None`` (all atoms)
+    stays ``None``. Returns the indices as ``intp``, in the order given."""
+    if atoms is None:
+        return None
+    a = np.asarray(atoms)
+    if a.dtype == np.bool_:
+        if a.shape != (n,):
+            raise ValueError(f"{name} as a boolean mask must have shape ({n},), got {a.shape}")
+        idx = np.flatnonzero(a)
+    elif a.dtype.kind in "iu":
+        if a.ndim != 1:
+            raise ValueError(f"{name} must be 1-d atom indices, got shape {a.shape}")
+        idx = a.astype(np.intp)
+        bad = np.flatnonzero((idx < -n) | (idx >= n))
+        if len(bad):
+            raise ValueError(f"{name}[{bad[0]}] = {a[bad[0]]} is out of range for {n} atoms")
+        idx = np.where(idx < 0, idx + n, idx)
+        if len(np.unique(idx)) != len(idx):
+            raise ValueError(f"{name} names an atom more than once")
+    else:
+        raise TypeError(f"{name} must be atom indices or a boolean mask, got dtype {a.dtype}")
+    if not len(idx):
+        raise ValueError(f"{name} selects no atoms")
+    return idx
