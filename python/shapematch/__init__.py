@@ -29,6 +29,7 @@ from shapematch._procrustes import (
     procrustes_distance,
     procrustes_tangent,
 )
+from shapematch._reorder import Reordering, reorder
 from shapematch._trajectory import (
     AverageStructure,
     Superposition,
@@ -46,6 +47,7 @@ __all__ = [
     "PolarResult",
     "PrincipalAxes",
     "ProcrustesResult",
+    "Reordering",
     "SVDResult",
     "Superposition",
     "__version__",
@@ -63,6 +65,7 @@ __all__ = [
     "procrustes",
     "procrustes_distance",
     "procrustes_tangent",
+    "reorder",
     "rmsd",
     "rmsf",
     "set_num_threads",
