@@ -12,6 +12,7 @@ __all__ = [
     "align_pair",
     "det",
     "eigh",
+    "frame_fallbacks",
     "grid_clusters",
     "inv",
     "num_threads",
