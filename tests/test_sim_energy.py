@@ -74,7 +74,7 @@ def test_bundled_scenes_never_gain_energy(name):
     run_checking_energy(sc.world, sc.dt, sc.steps, sc.action, tol=TOL.get(name, 1e-9))
 
 
-@pytest.mark.parametrize("name", ["cubes", "plastic", "inverted"])
+@pytest.mark.parametrize("name", sorted(SCENES))
 def test_bundled_scenes_come_to_rest(name):
     # 5 simulated seconds after the last force, the largest speed stays below 1 mm/s.
     sc = SCENES[name]()

@@ -37,6 +37,10 @@ class Scene:
 
 #: The damping of every bundled body: the fraction of its non-rigid velocity removed per step.
 DAMPING = 0.1
+#: The lion and unicorn's: two soft bodies of 300 particles resting on each other and the
+#: ground keep wobbling at 0.1 (still above 1 mm/s after 9 s); at 0.5 both are still within
+#: 1 mm/s 4.5 s after the drop.
+SOFT_DAMPING = 0.5
 
 
 def lion_unicorn() -> Scene:
@@ -56,7 +60,7 @@ def lion_unicorn() -> Scene:
     unicorn = unicorn - unicorn.min(0) + (0.35, 1.2)
     for outline in (lion, unicorn):
         body = Body.from_polygon(
-            outline, 0.035, mode="linear", beta=0.3, stiffness=0.8, damping=DAMPING
+            outline, 0.035, mode="linear", beta=0.3, stiffness=0.8, damping=SOFT_DAMPING
         )
         world.add(body.with_grid_clusters(0.12))
     return Scene(

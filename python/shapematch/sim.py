@@ -194,9 +194,10 @@ class World:
     walls : (lower, upper), optional
         Box walls, finite, with ``lower < upper``.
     restitution, friction : float
-        Wall contact, in [0, 1]: the fraction of the speed of approach (at the start of the
-        step) kept, reversed, and of the tangential velocity removed. A particle resting on a
-        wall does not bounce.
+        In [0, 1]: on wall contact, the fraction of the speed of approach (at the start of
+        the step) kept, reversed, and of the tangential velocity removed (a particle resting
+        on a wall does not bounce); ``friction`` also removes that fraction of the relative
+        tangential velocity of two bodies' particles in contact, per step.
     contact_radius : float, optional
         Particle radius for contacts between bodies (off when None); positive, with
         ``2 * contact_radius`` finite.

@@ -146,7 +146,8 @@ pub struct WorldParams<const D: usize> {
     pub walls: Option<([f64; D], [f64; D])>,
     /// Fraction of the approach speed kept (reversed) on wall contact, ∈ [0, 1].
     pub restitution: f64,
-    /// Fraction of tangential velocity removed on wall contact, ∈ [0, 1].
+    /// Fraction of tangential velocity removed on wall contact, and of the relative tangential
+    /// velocity of particles of two bodies in contact, per step, ∈ [0, 1].
     pub friction: f64,
     /// Particle radius for contacts between bodies.
     pub contact_radius: Option<f64>,
@@ -839,15 +840,26 @@ where
     }
 
     /// Removes the approaching normal velocity of every contact by equal and opposite
-    /// impulses (inelastic contact: it only removes kinetic energy), in pair order.
+    /// impulses (inelastic contact), then the fraction `friction` of the pair's relative
+    /// tangential velocity, as the walls do: bodies resting on each other stop sliding.
+    /// Equal and opposite, each impulse keeps the linear momentum and only removes kinetic
+    /// energy (it shrinks a relative velocity); in pair order.
     fn contact_impulses(&self, pairs: &[Contact<D>], v: &mut [Vector<f64, D>]) {
+        let mu = self.params.friction;
         for c in pairs {
+            let (wi, wj) = (self.inverse_mass(c.i), self.inverse_mass(c.j));
             let vn = (v[c.j] - v[c.i]).dot(c.normal);
             if vn < 0.0 {
-                let (wi, wj) = (self.inverse_mass(c.i), self.inverse_mass(c.j));
                 let impulse = -vn / (wi + wj);
                 v[c.i] = v[c.i] - c.normal * (impulse * wi);
                 v[c.j] = v[c.j] + c.normal * (impulse * wj);
+            }
+            if mu > 0.0 {
+                let rel = v[c.j] - v[c.i];
+                let tangential = rel - c.normal * rel.dot(c.normal);
+                let impulse = tangential * (mu / (wi + wj));
+                v[c.i] = v[c.i] + impulse * wi;
+                v[c.j] = v[c.j] - impulse * wj;
             }
         }
     }
