@@ -53,6 +53,7 @@ $(VENV)/.bench-installed: requirements-bench.txt $(VENV)/.installed
 bench: build $(VENV)/.bench-installed
 	$(PY) benchmarks/bench_svd.py
 	$(PY) benchmarks/bench_align.py
+	$(PY) benchmarks/bench_frames.py
 	$(PY) benchmarks/bench_reorder.py
 	$(PY) benchmarks/bench_memory.py
 	cd benchmarks && ../$(PY) bench_peers.py

@@ -9,24 +9,29 @@
 //! - the residual `E_t − 2c tr(RH) + c² E_s` (`c = 1`, or `tr(RH) / E_s` with a scale),
 //!
 //! with no centring pass and no residual pass. The frame's sums are uncentred, so each is off
-//! by up to `γ = 2(n + 16)ε₆₄` of the sum of its terms' magnitudes (`S = Σ wᵢ ‖xᵢ‖²`, which
+//! by up to `γ = 2(K + n/4K + 8)ε₆₄` of the sum of its terms' magnitudes (runs of `K = 64`
+//! blocks of four points summed apart, then added up) (`S = Σ wᵢ ‖xᵢ‖²`, which
 //! carries the frame's offset from the origin): `E_x` by `γS`, `H` by `γ√(S E_r)` (Cauchy–
 //! Schwarz), and the residual by `γ(S_t + c²S_s) + 2|c| d γ√(S E_r)` (R and c are optimal, so
 //! their own errors enter it only to second order). Each frame is checked against those
-//! bounds: the result is kept only where the RMSD is within `4ε·ρ` of the exact one (ε of
+//! bounds: the result is kept only where the RMSD is within `16ε·ρ` of the exact one (ε of
 //! float32, ρ the RMS size of the centred sets, as in the README's guarantee of `100ε·ρ`),
-//! `H` within `4ε·σ₁` and `E_s` within `4ε·E_s`. Everything else (frames identical to the
+//! `H` within `16ε·σ₁` and `E_s` within `16ε·E_s`. Everything else (frames identical to the
 //! reference, near-perfect fits far from the origin, rank-deficient `H`, sums outside the
 //! safe range, non-finite values) is aligned the two-pass way, [`super::align_item`]. Float32
 //! coordinates leave 29 bits between the two epsilons, so fallbacks are rare: a fit far
 //! closer than the coordinates' own spread times 2⁻¹⁹ or so. Float64 input always takes the
 //! two-pass way.
 
-use super::sums::{frame_sums, Reference};
+use super::sums::{frame_sums, Reference, FRAME_RUN};
 use super::{rank_of, rotation_of, AlignOptions, Alignment, SAFE_HIGH, SAFE_LOW};
 use crate::decomp::Svd;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
+
+/// The share of the README's bounds (100ε) the one-pass sums may take up: where their
+/// rounding could exceed `MARGIN·ε`, the frame takes the two-pass way.
+const MARGIN: f64 = 16.0;
 
 /// What a frame's one pass gives.
 #[derive(Clone, Copy, Debug)]
@@ -90,13 +95,14 @@ pub(crate) fn frame_fit<T: Real, const D: usize>(
     let trh = (rot * m.h).trace();
     let c = if opts.scale { trh / var_s } else { 1.0 };
     let sum = var_t - 2.0 * c * trh + c * c * var_s;
-    let gamma = 2.0 * (n as f64 + 16.0) * f64::EPSILON;
+    let terms = (FRAME_RUN.min(n / 4 + 1) + n / (4 * FRAME_RUN) + 8) as f64;
+    let gamma = 2.0 * terms * f64::EPSILON;
     let dh = gamma * (raw_s * raw_t).sqrt();
     let bound = gamma * (raw_t + c * c * raw_s) + 2.0 * c.abs() * D as f64 * dh;
     let rho = (var_t.max(c * c * var_s) / r.total).sqrt();
-    let (tau, m2, b) = (4.0 * eps * rho, sum.max(0.0) / r.total, bound / r.total);
+    let (tau, m2, b) = (MARGIN * eps * rho, sum.max(0.0) / r.total, bound / r.total);
     let rmsd_ok = b.sqrt() <= tau || (m2 > 0.0 && b / m2.sqrt() <= tau);
-    let fit_ok = dh <= 4.0 * eps * svd.s[0] && gamma * raw_s <= 4.0 * eps * var_s;
+    let fit_ok = dh <= MARGIN * eps * svd.s[0] && gamma * raw_s <= MARGIN * eps * var_s;
     if !(rmsd_ok && fit_ok && c > 0.0 && c.is_finite()) {
         return None;
     }

@@ -650,6 +650,9 @@ impl<const D: usize> Reference<D> {
     }
 }
 
+/// Blocks summed apart in [`frame_sums`] before they are added to the totals.
+pub(crate) const FRAME_RUN: usize = 64;
+
 /// The sums of one frame `x` against a [`Reference`]: `(Σ wᵢ xᵢ, Σ wᵢ ‖xᵢ‖², Σ xᵢ (wᵢ r′ᵢ)ᵀ)`,
 /// in one pass over the frame, uncentred (the caller bounds what that costs).
 #[inline(always)]
@@ -671,19 +674,32 @@ fn frame_sums_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     let (mut sx, mut sq, mut h) = ([zero; D], zero, [[zero; D]; D]);
     let n = x.len() / D;
     let full = n / P;
-    for b in 0..full {
-        let bx = Q::block::<T, D>(&x[b * P * D..]);
-        let bw = Q::from_lanes(w.block(b * P));
-        let r = &reference[b * P * D..][..P * D];
-        let mut q = zero;
+    // Runs of FRAME_RUN blocks are summed apart and then added up, so that each sum rounds
+    // to (FRAME_RUN + n / (P·FRAME_RUN) + 8) ε of its terms rather than to n ε: the bound the
+    // frames check their results against (`align::frames`).
+    for start in (0..full).step_by(FRAME_RUN) {
+        let (mut rx, mut rq, mut rh) = ([zero; D], zero, [[zero; D]; D]);
+        for b in start..full.min(start + FRAME_RUN) {
+            let bx = Q::block::<T, D>(&x[b * P * D..]);
+            let bw = Q::from_lanes(w.block(b * P));
+            let r = &reference[b * P * D..][..P * D];
+            let mut q = zero;
+            for a in 0..D {
+                rx[a] = rx[a].add(bx[a].mul(bw));
+                q = q.add(bx[a].mul(bx[a]));
+                for c in 0..D {
+                    rh[a][c] = rh[a][c].add(bx[a].mul(Q::run(&r[c * P..])));
+                }
+            }
+            rq = rq.add(q.mul(bw));
+        }
         for a in 0..D {
-            sx[a] = sx[a].add(bx[a].mul(bw));
-            q = q.add(bx[a].mul(bx[a]));
+            sx[a] = sx[a].add(rx[a]);
             for c in 0..D {
-                h[a][c] = h[a][c].add(bx[a].mul(Q::run(&r[c * P..])));
+                h[a][c] = h[a][c].add(rh[a][c]);
             }
         }
-        sq = sq.add(q.mul(bw));
+        sq = sq.add(rq);
     }
     // The last points, fewer than a block, one at a time (the same on every level).
     let (mut rx, mut rq, mut rh) = ([0.0; D], 0.0, [[0.0; D]; D]);
