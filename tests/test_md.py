@@ -135,11 +135,22 @@ def test_average_structures_match_mdanalysis():
     it = align.iterative_average(mda.Universe(GRO, XTC), select=CA, eps=1e-4)
     avg = sm.average_structure(frames[:, ca], iterative=True, tol=1e-4)
     np.testing.assert_allclose(avg.positions, it.results.positions, atol=1e-4)
-    # The converged average is the mean of the frames fitted onto it.
-    again = sm.average_structure(frames[:, ca], reference=avg.positions)
-    np.testing.assert_allclose(again.positions, avg.positions, atol=1e-3)
+    # Mass-weighted, every atom moved by the fits of the CA atoms.
+    masses = u.atoms.masses[ca]
+    it = align.iterative_average(mda.Universe(GRO, XTC), select=CA, eps=1e-5, weights="mass")
+    avg = sm.average_structure(frames, fit_atoms=ca, weights=masses, iterative=True, tol=1e-5)
+    np.testing.assert_allclose(avg.positions[ca], it.results.positions, atol=2e-5)
+    # The converged average is the mean of the frames fitted onto it (float64: MDAnalysis
+    # rounds its reference to float32 and cannot converge this far).
+    f64 = frames[:, ca].astype(np.float64)
+    avg = sm.average_structure(f64, iterative=True, tol=1e-9)
+    again = sm.average_structure(f64, reference=avg.positions)
+    np.testing.assert_allclose(again.positions, avg.positions, atol=1e-8)
     with pytest.raises(RuntimeError, match="no convergence in 1 iterations"):
         sm.average_structure(frames[:, ca], iterative=True, max_iter=1, tol=1e-9)
+    # Streamed in chunks of 3 frames, the same iteration as in memory.
+    streamed = smd.rmsf(smd.load(XTC, top=GRO), ca, size=3)
+    np.testing.assert_allclose(streamed, sm.rmsf(frames, atoms=ca), atol=1e-5)
 
 
 def test_superposed_xtc_is_aligntraj(tmp_path):

@@ -316,6 +316,36 @@ def test_kernel_is_the_iterative_average_structure():
     assert len(run.objective) == 5 and not run.converged
 
 
+def test_kernel_stops_when_the_reference_stops_moving():
+    """``until="reference"``, MDAnalysis's rule: the plain loop stops at the first average
+    that moved from its reference by less than ``tol`` (plain weighted RMSD); the consensus
+    is that last reference, not turned (``orient=False``), and the fits are onto it."""
+    frames = sample(k=12, n=20, d=3, spread=0.3, seed=9)
+    frames = np.array([f / wsize(f) * 4 for f in frames])
+    masses = np.random.default_rng(3).uniform(1, 16, 20)
+    ref = frames[5] + 0.1
+    avg = ref - masses @ ref / masses.sum()
+    tol, moves = 1e-9, []
+    while not moves or moves[-1] >= tol:
+        moved = []
+        for f in frames:
+            r, t, _, _ = umeyama(f, avg, w=masses)
+            moved.append(f @ r.T + t)
+        new = np.mean(moved, axis=0)
+        new -= masses @ new / masses.sum()
+        moves.append(np.sqrt(masses @ ((new - avg) ** 2).sum(-1) / masses.sum()))
+        last, avg = avg, new
+    run = gpa(frames, scale=False, reflection=False, weights=masses, tol=tol, max_iter=100,
+              init=ref, until="reference", orient=False)  # fmt: skip
+    assert run.converged and len(run.objective) == len(moves) > 2
+    np.testing.assert_allclose(run.moves, moves, rtol=1e-6, atol=1e-14)
+    np.testing.assert_allclose(run.consensus, last, atol=1e-12)
+    np.testing.assert_allclose(run.fits.apply(frames), moved, atol=1e-12)
+    short = gpa(frames, scale=False, reflection=False, weights=masses, tol=tol, max_iter=2,
+                init=ref, until="reference", orient=False)  # fmt: skip
+    assert not short.converged and len(short.objective) == len(short.moves) == 2
+
+
 def test_bad_input():
     x = sample(k=5, n=6, d=3)
     cases = [

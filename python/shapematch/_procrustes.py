@@ -5,7 +5,9 @@ aligns all K shapes onto the current consensus, then one matrix product that ave
 aligned shapes without forming them; there is no loop over shapes. The iteration itself is
 :func:`gpa`, which also takes the reference to start from: with ``scale=False`` and a
 reference frame it is the iterative average structure of molecular dynamics (superpose every
-frame onto the reference, average, superpose onto the average, ...), the same code.
+frame onto the reference, average, superpose onto the average, ...), the same code. The loop
+is :func:`iterate`, whatever holds the shapes: :func:`gpa` gives it the shapes in memory,
+:func:`shapematch.md.rmsf` a trajectory streamed chunk by chunk.
 """
 
 from __future__ import annotations
@@ -13,12 +15,13 @@ from __future__ import annotations
 import contextlib
 import math
 import warnings
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shapematch._align import Alignment, align
+from shapematch._align import Alignment, align, rmsd
 from shapematch._validate import c_aligned, choice, count, flag, real_array, tolerance
 
 __all__ = ["ProcrustesResult", "procrustes", "procrustes_distance", "procrustes_tangent"]
@@ -64,14 +67,46 @@ class ProcrustesResult(NamedTuple):
     iterations: int
 
 
+#: When :func:`iterate` stops: ``"objective"`` when the objective changed by at most ``tol``
+#: (ktch's and geomorph's test), ``"reference"`` when the new reference moved by less than
+#: ``tol`` (the plain RMSD between consecutive references: MDAnalysis's ``iterative_average``).
+CRITERIA = ("objective", "reference")
+
+
 class GPA(NamedTuple):
-    """What :func:`gpa` found: ``consensus`` (n, d) float64, centred and turned onto the
-    starting reference; ``fits`` of every shape onto it (in the shapes' dtype); the objective
-    of every iteration; whether the change of the objective fell to ``tol``."""
+    """What :func:`gpa` found: ``consensus`` (n, d) float64, centred (and, with ``orient``,
+    turned onto the starting reference); ``fits`` of every shape onto it (in the shapes'
+    dtype); the objective of every iteration; how far each new reference moved (with
+    ``until="reference"``, else empty); whether the iteration met its criterion."""
 
     consensus: np.ndarray
     fits: Alignment
     objective: np.ndarray
+    moves: np.ndarray
+    converged: bool
+
+
+class Pass(NamedTuple):
+    """One pass of :func:`iterate`, every shape aligned onto the reference: ``rmsd`` of each
+    fit (K,); ``mean()`` the mean of the aligned shapes (n, d) in float64, asked only when
+    the iteration goes on; ``fits`` the fits themselves where the shapes are in memory."""
+
+    rmsd: np.ndarray
+    mean: Callable[[], np.ndarray]
+    fits: Alignment | None = None
+
+
+class Iteration(NamedTuple):
+    """What :func:`iterate` found: the last ``reference`` (n, d) float64, centred; the
+    ``last`` pass, onto it; ``mean`` its next reference (the mean of that pass, centred)
+    where it was computed, else None; ``objective``, ``moves`` and ``converged`` as in
+    :class:`GPA`."""
+
+    reference: np.ndarray
+    last: Pass
+    mean: np.ndarray | None
+    objective: np.ndarray
+    moves: np.ndarray
     converged: bool
 
 
@@ -118,13 +153,14 @@ def _check_sizes(x: np.ndarray, sizes: np.ndarray, name: str) -> None:
         )
 
 
-def _weights(weights: ArrayLike | None, n: int) -> np.ndarray | None:
-    """Per-landmark weights ``(n,)`` as float64, checked as :func:`align` checks them."""
+def _weights(weights: ArrayLike | None, n: int, per: str = "landmark") -> np.ndarray | None:
+    """Weights ``(n,)``, one ``per`` landmark (or fit atom), as float64, checked as
+    :func:`align` checks them."""
     if weights is None:
         return None
     w = real_array(weights, "weights")
     if w.shape != (n,):
-        raise ValueError(f"weights must have shape ({n},), one per landmark, got {w.shape}")
+        raise ValueError(f"weights must have shape ({n},), one per {per}, got {w.shape}")
     w = c_aligned(w, np.float64)
     bad = np.flatnonzero(~np.isfinite(w))
     if len(bad):
@@ -158,6 +194,62 @@ def _one_blas_thread(size: int):
     return threadpool_limits(1, user_api="blas")
 
 
+def _normalised(x: np.ndarray, weights: np.ndarray | None, scale: bool) -> np.ndarray:
+    """``x`` (n, d) in float64, centred and, with ``scale``, of unit centroid size."""
+    centre, size = _centre_size(x, weights)
+    y = x.astype(np.float64) - centre
+    return y / size if scale else y
+
+
+def iterate(
+    step: Callable[[np.ndarray], Pass],
+    start: np.ndarray,
+    *,
+    scale: bool,
+    weights: np.ndarray | None,
+    tol: float,
+    max_iter: int,
+    until: str = "objective",
+) -> Iteration:
+    """The Procrustes iteration, whatever holds the shapes: ``step(m)`` aligns every shape
+    onto the reference ``m`` (n, d) and returns the :class:`Pass`.
+
+    The reference starts as ``start`` centred (and, with ``scale``, of unit size); each pass
+    records the objective ``Σₖ ‖alignedₖ − M‖² / ‖M‖²`` (weighted norms; infinite for a
+    reference of size 0, a single atom), and the mean of the aligned shapes, normalised as
+    the start, becomes the next reference. ``until`` picks the stopping rule of
+    :data:`CRITERIA`: the objective changed by at most ``tol``, or the new reference moved by
+    less than ``tol`` (then the last reference is the one before it: the one the last fits
+    are onto). At most ``max_iter`` passes; ``converged`` says whether the rule was met.
+    """
+    total = float(len(start) if weights is None else weights.sum())
+    m = _normalised(start, weights, scale)
+    history: list[float] = []
+    moves: list[float] = []
+    new = None
+    converged = False
+    for it in range(max_iter):
+        last = step(m)
+        m_size = float(_centre_size(m, weights)[1])
+        # Ratios before squaring: no overflow for coordinates near the largest float.
+        ratio = last.rmsd.astype(np.float64) / m_size if m_size > 0 else np.inf
+        history.append(total * float(np.sum(ratio**2)))
+        if until == "objective":
+            converged = len(history) >= 2 and abs(history[-2] - history[-1]) <= tol
+            if converged or it + 1 == max_iter:
+                break
+        new = _normalised(last.mean(), weights, scale)
+        if until == "reference":
+            moves.append(float(rmsd(new, m, weights=weights, superpose=False)))
+            converged = moves[-1] < tol
+            if converged or it + 1 == max_iter:
+                break
+        m = new
+    if until == "objective":
+        new = None
+    return Iteration(m, last, new, np.array(history), np.array(moves), converged)
+
+
 def gpa(
     x: np.ndarray,
     *,
@@ -167,75 +259,72 @@ def gpa(
     tol: float,
     max_iter: int,
     init: np.ndarray | None = None,
+    until: str = "objective",
+    orient: bool = True,
 ) -> GPA:
-    """Generalized Procrustes iteration on validated input.
+    """Generalized Procrustes iteration (:func:`iterate`) on validated input in memory.
 
     ``x`` is ``(K, n, d)``, C-ordered float32 or float64 with finite coordinates; ``weights``
     None or ``(n,)`` float64 as :func:`_weights` gives; ``init`` the ``(n, d)`` reference to
-    start from (default the first shape), of nonzero size. Each iteration aligns every shape
-    onto the reference M (similarity with ``scale``, else rigid), records the objective
-    ``Σₖ ‖alignedₖ − M‖² / ‖M‖²`` (weighted norms; with ``scale`` exactly ktch's and
-    geomorph's sum of squared full Procrustes distances), and stops when it changed by at
-    most ``tol`` or after ``max_iter`` passes; otherwise M becomes the mean of the aligned
-    shapes, centred and, with ``scale``, of unit size. Both objectives are non-increasing:
-    with ``scale`` each mean is a power-iteration step on Σ yₖyₖᵀ (yₖ the unit-size fits),
-    without it the mean only grows in size while the residuals only shrink.
+    start from (default the first shape), of nonzero size where ``scale`` or
+    ``until="objective"``. Each pass is one batched alignment of every shape onto the
+    reference M (similarity with ``scale``, else rigid) and one matrix product for their
+    mean. With ``scale`` the objective is exactly ktch's and geomorph's sum of squared full
+    Procrustes distances. Both objectives are non-increasing: with ``scale`` each mean is a
+    power-iteration step on Σ yₖyₖᵀ (yₖ the unit-size fits), without it the mean only grows
+    in size while the residuals only shrink.
 
-    The consensus returned is the last reference, turned about the origin by the rotation
-    (improper too, with ``reflection``) that best superposes it onto the centred start.
+    With ``orient`` the consensus returned is the last reference turned about the origin by
+    the rotation (improper too, with ``reflection``) that best superposes it onto the
+    centred start, and the fits are onto it; without, the last reference as it is.
     """
     k, n, d = x.shape
     dtype = x.dtype
     w_fit = None if weights is None else c_aligned(weights, dtype)
-    total = float(n if weights is None else weights.sum())
     start = x[0] if init is None else init
-    centre, size = _centre_size(start, weights)
-    reference = start.astype(np.float64) - centre
     shift = 0
     if scale:
-        reference = reference / size
         # The core's similarity fit loses its residual when the source is more than about
         # 2⁵⁰⁰ times the target's size (or less than 2⁻⁵⁰⁰): such shapes are fitted scaled
         # by a power of two (exact), and the fits' scales scaled back.
-        shift = int(np.round(np.log2(float(size))))
+        shift = int(np.round(np.log2(float(_centre_size(start, weights)[1]))))
         if abs(shift) > 256:
             x = x * np.asarray(2.0**-shift, dtype=dtype)
         else:
             shift = 0
-    m = reference
     # (d·K, n): coordinate b of every shape as one block of rows, so that the mean of the
     # aligned shapes is one matrix product, Σₖ cₖRₖxₖ = [cR as (d, d·K)] @ stacked.
     stacked = None
-    history: list[float] = []
-    converged = False
-    with _one_blas_thread(x.size):
-        for it in range(max_iter):
-            fit = align(x, m.astype(dtype), weights=w_fit, scale=scale, reflection=reflection)
-            m_size = float(_centre_size(m, weights)[1])
-            # Ratios before squaring: no overflow for coordinates near the largest float.
-            history.append(total * float(np.sum((fit.rmsd.astype(np.float64) / m_size) ** 2)))
-            if len(history) >= 2 and abs(history[-2] - history[-1]) <= tol:
-                converged = True
-                break
-            if it + 1 == max_iter:
-                break
+
+    def step(m: np.ndarray) -> Pass:
+        fit = align(x, m.astype(dtype), weights=w_fit, scale=scale, reflection=reflection)
+
+        def mean() -> np.ndarray:
+            nonlocal stacked
             if stacked is None:
                 stacked = np.ascontiguousarray(x.transpose(2, 0, 1), dtype=np.float64)
                 stacked = stacked.reshape(d * k, n)
             linear = fit.rotation.astype(np.float64) * fit.scale.astype(np.float64)[:, None, None]
-            mean = (linear.transpose(1, 2, 0).reshape(d, d * k) @ stacked).T / k
-            mean += fit.translation.astype(np.float64).mean(axis=0)
-            centre, size = _centre_size(mean, weights)
-            m = mean - centre
-            if scale:
-                m = m / size
-    turn = align(m, reference, weights=weights, reflection=reflection).rotation
-    consensus = m @ turn.T
-    t = turn.astype(dtype)
-    fits = fit._replace(rotation=t @ fit.rotation, translation=fit.translation @ t.T)
+            total = (linear.transpose(1, 2, 0).reshape(d, d * k) @ stacked).T / k
+            return total + fit.translation.astype(np.float64).mean(axis=0)
+
+        return Pass(fit.rmsd, mean, fit)
+
+    with _one_blas_thread(x.size):
+        run = iterate(
+            step, start, scale=scale, weights=weights, tol=tol, max_iter=max_iter, until=until
+        )
+    m, fits = run.reference, run.last.fits
+    assert fits is not None  # every pass of step has its fits
+    if orient:
+        reference = _normalised(start, weights, scale)
+        turn = align(m, reference, weights=weights, reflection=reflection).rotation
+        m = m @ turn.T
+        t = turn.astype(dtype)
+        fits = fits._replace(rotation=t @ fits.rotation, translation=fits.translation @ t.T)
     if shift:
         fits = fits._replace(scale=fits.scale * np.asarray(2.0**-shift, dtype=dtype))
-    return GPA(consensus, fits, np.array(history), converged)
+    return GPA(m, fits, run.objective, run.moves, run.converged)
 
 
 def _distance_kind(distance: str | None, scale: bool) -> str | None:

@@ -9,20 +9,19 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shapematch._align import Alignment, align, rmsd
+from shapematch._align import Alignment, align
+from shapematch._procrustes import _centre_size, _weights, gpa
 from shapematch._validate import atom_indices, c_aligned, flag, real_array
 
 __all__ = [
     "AverageStructure",
     "Superposition",
     "average_structure",
-    "iterate_average",
     "rmsf",
     "superpose",
 ]
@@ -238,26 +237,11 @@ def _count(value: object, name: str) -> int:
     return i
 
 
-def iterate_average(
-    step: Callable[[np.ndarray], np.ndarray],
-    ref: np.ndarray,
-    weights: ArrayLike | None,
-    tol: float,
-    max_iter: int,
-) -> tuple[np.ndarray, int]:
-    """The loop of the iterative average, whatever holds the frames: ``step(ref)`` is the
-    mean of the fit atoms superposed onto ``ref``; it becomes the reference until it moves
-    by less than ``tol`` (its plain RMSD from the reference). Returns the last reference,
-    the one whose fits gave the converged mean, and the passes made."""
-    for it in range(1, max_iter + 1):
-        mean = step(ref)
-        change = float(rmsd(mean, ref, weights=weights, superpose=False))
-        if change < tol:
-            return ref, it
-        ref = mean
-    raise RuntimeError(
+def unconverged(moves: np.ndarray, tol: float, max_iter: int) -> RuntimeError:
+    """The error of an iterative average that did not converge in ``max_iter`` passes."""
+    return RuntimeError(
         f"average_structure: no convergence in {max_iter} iterations (the average last "
-        f"moved by {change:.3g}, tol {tol:.3g})"
+        f"moved by {moves[-1]:.3g}, tol {tol:.3g})"
     )
 
 
@@ -277,7 +261,15 @@ def average_structure(
     frame) and the moved frames are averaged. With ``iterative=True`` that average becomes
     the reference and the pass repeats until the average moves by less than ``tol`` (the
     plain RMSD between consecutive averages, over the fit atoms, weighted), at most
-    ``max_iter`` passes; ``RuntimeError`` if it has not converged by then.
+    ``max_iter`` passes; ``RuntimeError`` if it has not converged by then. This is
+    MDAnalysis's ``align.iterative_average`` (its ``eps`` and ``niter``), computed as
+    generalized Procrustes analysis without scaling from ``reference``
+    (:func:`shapematch.procrustes`'s own iteration), with two differences: MDAnalysis
+    compares the average with its previous one rounded to float32, which can keep the move
+    above a ``tol`` near the float32 spacing of the coordinates, while here both are
+    float64; and MDAnalysis needs convergence within ``niter - 1`` passes, here within
+    ``max_iter``. The positions are the mean of the frames fitted onto the last reference,
+    whose fit atoms have the centroid of ``reference``'s, as in MDAnalysis.
 
     Parameters
     ----------
@@ -316,15 +308,29 @@ def average_structure(
     fit_idx = atom_indices(fit_atoms, n, "fit_atoms")
     ref = f[0] if reference is None else reference
     ref_fit = _reference_fit(ref, n, d, fit_idx)
-    mobile = _fit_part(f, fit_idx)
-    iterations = 1
+    mobile = c_aligned(_fit_part(f, fit_idx))
     if iterative:
-
-        def step(r: np.ndarray) -> np.ndarray:
-            return _mean_moved(align(mobile, r, weights=weights), mobile).astype(r.dtype)
-
-        ref_fit, iterations = iterate_average(step, ref_fit, weights, tol, max_iter)
-    fit = align(mobile, ref_fit, weights=weights)
+        w = _weights(weights, len(ref_fit), "fit atom")
+        run = gpa(
+            mobile,
+            scale=False,
+            reflection=False,
+            weights=w,
+            tol=tol,
+            max_iter=max_iter,
+            init=ref_fit,
+            until="reference",
+            orient=False,
+        )
+        if not run.converged:
+            raise unconverged(run.moves, tol, max_iter)
+        # gpa's references are centred: back into the frame of the reference.
+        centre = _centre_size(ref_fit, w)[0].astype(run.fits.translation.dtype)
+        fit = run.fits._replace(translation=run.fits.translation + centre)
+        iterations = len(run.objective)
+    else:
+        fit = align(mobile, ref_fit, weights=weights)
+        iterations = 1
     positions = _mean_moved(fit, f).astype(fit.rotation.dtype)
     return AverageStructure(positions, fit, iterations)
 

@@ -35,7 +35,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 import shapematch as sm
-from shapematch._trajectory import _count, _positive, iterate_average
+from shapematch._procrustes import Pass, _weights, iterate
+from shapematch._trajectory import _count, _positive, unconverged
 from shapematch.io import MD_COORDINATES_ONLY as COORDINATES_ONLY
 from shapematch.io import MD_SUFFIXES as SUFFIXES
 from shapematch.io import PointFileError
@@ -354,18 +355,28 @@ def rmsf(
         for c in chunks():
             yield c if ref is None else sm.superpose(c, ref, weights=weights, out=c).coordinates
 
-    def mean(ref) -> np.ndarray:
-        total, count = np.zeros((len(atoms), 3)), 0
-        for c in moved(ref):
+    def step(ref: np.ndarray) -> Pass:
+        """One pass of the iterative average: every chunk fitted onto ``ref``."""
+        total, rmsds = np.zeros((len(atoms), 3)), []
+        for c in chunks():
+            rmsds.append(sm.superpose(c, ref, weights=weights, out=c).fit.rmsd)
             total += c.sum(axis=0, dtype=np.float64)
-            count += len(c)
-        return total / count
+        mean = total / sum(map(len, rmsds))
+        return Pass(np.concatenate(rmsds), lambda: mean)
 
     ref = None
     if superpose:
         if reference is None:
+            # The iterative average structure (shapematch.average_structure's iteration,
+            # streamed), then the frames fitted onto it, as MDAnalysis's recipe does.
+            w = _weights(weights, len(atoms), "fit atom")
             first = next(iter(read_chunks(universe, atoms, size=1))).coordinates[0][0]
-            reference, _ = iterate_average(mean, first.astype(np.float64), weights, tol, max_iter)
+            run = iterate(
+                step, first, scale=False, weights=w, tol=tol, max_iter=max_iter, until="reference"
+            )
+            if not run.converged:
+                raise unconverged(run.moves, tol, max_iter)
+            reference = run.mean
         ref = np.asarray(reference, dtype=np.float64)
     # Sums of deviations from a fixed point near the mean (the first frame), so that the
     # variance does not cancel for atoms far from the origin.
