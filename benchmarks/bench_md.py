@@ -68,8 +68,8 @@ def main() -> None:
                 ca = smd.select(u, "ca")
                 target = ref.atoms.positions[smd.select(ref, "ca")]
                 with mda.Writer(out, len(u.atoms)) as w:
-                    for frames, _ in smd.superposed_chunks(u, target, ca):
-                        smd.write_frames(w, frames)
+                    for chunk in smd.superposed_chunks(u, target, ca):
+                        smd.write_frames(w, chunk)
 
             def peer(path: str = path, out: str = out) -> None:
                 u = mda.Universe(PSF, path)

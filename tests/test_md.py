@@ -180,6 +180,33 @@ def test_superposed_xtc_is_aligntraj(tmp_path):
     np.testing.assert_allclose(moved, want.coordinates, atol=1e-4)
 
 
+def test_superposed_trr_keeps_time_step_box_and_turns_velocities(tmp_path):
+    """TRR in, TRR out (velocities on every other frame only): positions and velocities
+    moved by each frame's own fit (as sm.superpose computes it in memory), time, step and
+    box as read, frames without velocities still without."""
+    u = mda.Universe(GRO, TRR)
+    gappy = tmp_path / "gappy.trr"
+    with mda.Writer(str(gappy), len(u.atoms)) as w:
+        for ts in u.trajectory:
+            ts.has_velocities = ts.frame % 2 == 0
+            w.write(u.atoms)
+    out = tmp_path / "moved.trr"
+    cli("superpose", GRO, gappy, "--top", GRO, "--fit-select", "ca", "-o", out)
+    src, back = mda.Universe(GRO, str(gappy)), mda.Universe(GRO, str(out))
+    ca = smd.select(src, "ca")
+    ref = mda.Universe(GRO).atoms.positions[ca]
+    want = sm.superpose(frames_of(src), ref, fit_atoms=ca)
+    assert len(back.trajectory) == len(src.trajectory) == 10
+    for k, (a, b) in enumerate(zip(src.trajectory, back.trajectory)):
+        # float32 in Å, stored in nm: a few units of the last place at 90 Å.
+        np.testing.assert_allclose(b.positions, want.coordinates[k], rtol=1e-6, atol=1e-5)
+        assert (b.time, b.data["step"], b.has_velocities) == (a.time, a.data["step"], k % 2 == 0)
+        np.testing.assert_array_equal(b.dimensions, a.dimensions)
+        if k % 2 == 0:
+            turned = a.velocities @ want.fit.rotation[k].T
+            np.testing.assert_allclose(b.velocities, turned, rtol=1e-6, atol=1e-5)
+
+
 def test_pdb_output_keeps_the_layout_model_by_model(tmp_path):
     out = tmp_path / "moved.pdb"
     cli("superpose", PDB_multiframe, PDB_multiframe, "--ref-frame", 2, "--select", "ca", "-o", out)
@@ -244,7 +271,8 @@ def test_errors_are_one_line(tmp_path):
 
 def test_streaming_memory_is_bounded_by_the_chunk(tmp_path):
     """A 400-frame DCD in chunks of 20 frames: the superposing pass holds a few chunks of
-    every atom (the bound stated in shapematch.md: six), never the trajectory (20)."""
+    every atom (the bound stated in shapematch.md: two, and the transform's block, here a
+    third), never the trajectory (20)."""
     u = mda.Universe(PSF, DCD)
     path = tmp_path / "long.dcd"
     with warnings.catch_warnings(), mda.Writer(str(path), len(u.atoms)) as w:
@@ -261,14 +289,14 @@ def test_streaming_memory_is_bounded_by_the_chunk(tmp_path):
     try:
         frames = 0
         with mda.Writer(str(tmp_path / "out.dcd"), len(long.atoms)) as w:
-            for tss, _ in smd.superposed_chunks(long, ref, ca, size=20):
-                smd.write_frames(w, tss)
-                frames += len(tss)
+            for chunk in smd.superposed_chunks(long, ref, ca, size=20):
+                smd.write_frames(w, chunk)
+                frames += len(chunk.positions)
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
     assert frames == 400
-    assert peak < 6 * chunk_bytes < trajectory_bytes / 3, (peak, chunk_bytes)
+    assert peak < 3.5 * chunk_bytes < trajectory_bytes / 5, (peak, chunk_bytes)
 
 
 def test_python_api_contract():
@@ -298,3 +326,11 @@ def test_python_api_contract():
     with pytest.raises(ValueError, match="need superpose=True"):
         sm.rmsf(frames, weights=np.ones(8), superpose=False)
     np.testing.assert_allclose(sm.rmsf(frames), 0, atol=1e-12)
+    # Frames of 64·k + 5 atoms (translations are added 64 points at a time), in blocks:
+    # each frame moved by its own fit, as NumPy moves it.
+    for n in (5, 64, 1221):  # the last in two blocks
+        many = rng.standard_normal((300, n, 3)).astype(np.float32)
+        moved = sm.superpose(many, many[0], fit_atoms=np.arange(4))
+        fit = moved.fit
+        want = np.einsum("fij,fnj->fni", fit.rotation, many) + fit.translation[:, None, :]
+        np.testing.assert_allclose(moved.coordinates, want, atol=1e-5)

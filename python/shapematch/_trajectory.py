@@ -30,6 +30,9 @@ __all__ = [
 #: moving a trajectory in place needs no second trajectory-sized buffer.
 _BLOCK_VALUES = 1 << 20
 
+#: Points per row where translations are added (:func:`_add_shifts`).
+_ROW = 64
+
 
 class Superposition(NamedTuple):
     """Frames moved onto a reference by :func:`superpose`.
@@ -110,12 +113,28 @@ def _fit_part(f: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
     return f if idx is None else f[..., idx, :]
 
 
-def _apply_into(fit: Alignment, f: np.ndarray, out: np.ndarray) -> None:
-    """``out[i] = fit[i].apply(f[i])`` block by block, so that ``out`` may be ``f``."""
+def _add_shifts(block: np.ndarray, shift: np.ndarray) -> None:
+    """``block[k] += shift[k]`` for a C-ordered block ``(B, n, d)`` and shifts ``(B, d)``,
+    ``_ROW`` points at a time as rows of ``_ROW·d`` values: NumPy adds a broadcast
+    ``d``-vector to every point at half the speed (its inner loop is ``d`` long). Frame by
+    frame: on the whole block (not contiguous once the last points are cut off) NumPy
+    buffers a copy of it."""
+    b, n, d = block.shape
+    body = n - n % _ROW
+    rows = np.tile(shift, _ROW)
+    for k in range(b):
+        frame = block[k, :body].reshape(-1, _ROW * d)  # a view: the frame is contiguous
+        frame += rows[k]
+    block[:, body:] += shift[:, None, :]
+
+
+def _apply_into(fit: Alignment, f: np.ndarray, out: np.ndarray, translate: bool = True) -> None:
+    """``out[i] = fit[i].apply(f[i])`` block by block, so that ``out`` may be ``f``; without
+    ``translate``, the linear part only (velocities and forces)."""
     n, d = f.shape[-2:]
     lin = fit.rotation * np.asarray(fit.scale)[..., None, None]
     lin_t = np.swapaxes(lin, -1, -2).reshape(-1, d, d)
-    shift = np.asarray(fit.translation).reshape(-1, 1, d)
+    shift = np.asarray(fit.translation, dtype=lin.dtype).reshape(-1, d)
     src, dst = f.reshape(-1, n, d), out.reshape(-1, n, d)
     step = max(1, _BLOCK_VALUES // (n * d))
     tmp = np.empty((min(step, len(src)), n, d), dtype=lin.dtype)
@@ -123,21 +142,22 @@ def _apply_into(fit: Alignment, f: np.ndarray, out: np.ndarray) -> None:
         e = min(s + step, len(src))
         block = tmp[: e - s]
         np.matmul(src[s:e], lin_t[s:e], out=block)
-        block += shift[s:e]
+        if translate:
+            _add_shifts(block, shift[s:e])
         dst[s:e] = block
 
 
 def _mean_moved(fit: Alignment, f: np.ndarray) -> np.ndarray:
-    """The mean over frames of every moved atom, accumulated in float64 block by block."""
+    """The mean over frames of every moved atom, accumulated in float64 block by block (the
+    translations summed once: the mean of ``Rx + t`` is the mean of ``Rx`` plus that of ``t``)."""
     n, d = f.shape[-2:]
     lin = fit.rotation * np.asarray(fit.scale)[..., None, None]
     lin_t = np.swapaxes(lin, -1, -2)
     step = max(1, _BLOCK_VALUES // (n * d))
     total = np.zeros((n, d))
     for s in range(0, len(f), step):
-        moved = f[s : s + step] @ lin_t[s : s + step] + fit.translation[s : s + step, None, :]
-        total += moved.sum(axis=0, dtype=np.float64)
-    return total / len(f)
+        total += (f[s : s + step] @ lin_t[s : s + step]).sum(axis=0, dtype=np.float64)
+    return (total + np.asarray(fit.translation).sum(axis=0, dtype=np.float64)) / len(f)
 
 
 def _out(out: object, frames: object, f: np.ndarray) -> np.ndarray:

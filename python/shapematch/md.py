@@ -12,10 +12,11 @@ on a tie (the rule of :mod:`shapematch.io`'s PDB reader).
 Frames are read in chunks (:func:`chunk_size`: about 32 MiB of float32 coordinates of the
 atoms a pass needs), so the memory a pass holds is a small multiple of one chunk, plus the
 topology: the RMSD and RMSF passes hold about two chunks of the atoms they read; writing a
-superposed trajectory at most six chunks of every atom (the timesteps as read, with their
-velocities and forces where the format has them, their stacked coordinates, the transform's
-working block, and the chunk before, which the writer still holds): measured 5.2 chunks
-in ``tests/test_md.py`` on a trajectory of 20 chunks.
+superposed trajectory two chunks of every atom (the one being read, its positions read
+straight into one array and moved in place, and the one before, which the caller still
+holds; velocities and forces as much again each, where the format has them), plus the
+transform's working block (at most 2²⁰ values, a chunk where chunks are smaller): measured
+3.3 chunks in ``tests/test_md.py`` on a trajectory of 20 chunks of 20 frames.
 
 Examples
 --------
@@ -28,7 +29,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -36,7 +37,7 @@ import numpy as np
 
 import shapematch as sm
 from shapematch._procrustes import Pass, _weights, iterate
-from shapematch._trajectory import _count, _positive, unconverged
+from shapematch._trajectory import _apply_into, _count, _positive, unconverged
 from shapematch.io import MD_COORDINATES_ONLY as COORDINATES_ONLY
 from shapematch.io import MD_SUFFIXES as SUFFIXES
 from shapematch.io import PointFileError
@@ -54,6 +55,8 @@ __all__ = [
     "COORDINATES_ONLY",
     "SUFFIXES",
     "Block",
+    "MovedChunk",
+    "Stamp",
     "chunk_size",
     "load",
     "make_whole",
@@ -285,6 +288,45 @@ def rmsd_trace(
     return np.concatenate(values), np.concatenate(stamps) if len(stamps) == len(times) else None
 
 
+class Stamp(NamedTuple):
+    """What a frame's timestep holds besides its coordinates, kept for the writers: the
+    frame index, its ``data`` (time, step, dt, ...), its box (``None`` where it has none)
+    and whether it has velocities and forces."""
+
+    frame: int
+    data: dict[str, Any]
+    dimensions: np.ndarray | None
+    has_velocities: bool
+    has_forces: bool
+
+
+class MovedChunk(NamedTuple):
+    """A chunk of frames moved onto the reference, from :func:`superposed_chunks`.
+
+    ``start`` is the first frame's index; ``positions`` ``(frames, atoms, 3)`` float32, every
+    atom moved by its frame's ``fit``; ``velocities`` and ``forces`` turned with the atoms
+    (``None`` where no frame has them; rows of frames without them are zeros); ``stamps``
+    each frame's :class:`Stamp`; ``timestep`` the one MDAnalysis timestep that
+    :func:`write_frames` fills with each frame in turn (shared by the chunks)."""
+
+    start: int
+    positions: np.ndarray
+    fit: sm.Alignment
+    velocities: np.ndarray | None
+    forces: np.ndarray | None
+    stamps: list[Stamp]
+    timestep: Any
+
+
+def _stamp(ts: Any) -> Stamp:
+    box = ts.dimensions
+    # The values are numbers, but arrays are copied too: a reader may refill them in place.
+    data = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in ts.data.items()}
+    return Stamp(
+        ts.frame, data, None if box is None else box.copy(), ts.has_velocities, ts.has_forces
+    )
+
+
 def superposed_chunks(
     universe: Any,
     reference: np.ndarray,
@@ -293,27 +335,42 @@ def superposed_chunks(
     weights: np.ndarray | None = None,
     size: int | None = None,
     progress: Progress | None = None,
-) -> Iterator[tuple[list[Any], sm.Alignment]]:
+) -> Iterator[MovedChunk]:
     """Every frame of ``universe`` moved onto ``reference`` (the fit atoms' positions) by
-    the fit of ``fit_atoms``, chunk by chunk: copies of the frames' MDAnalysis timesteps
-    (time, step, box kept; velocities and forces turned with the atoms) and their fits."""
+    the fit of ``fit_atoms``, chunk by chunk (:class:`MovedChunk`): the positions are read
+    straight into the chunk's array and moved in place; time, step and box are kept, and
+    velocities and forces turned with the atoms."""
     traj = universe.trajectory
     n = len(universe.atoms)
     size = _count(size, "size") if size is not None else chunk_size(n)
+    timestep = traj.ts.copy()
     for start in range(0, len(traj), size):
-        frames = [ts.copy() for ts in traj[start : min(start + size, len(traj))]]
-        block = np.stack([ts.positions for ts in frames])
-        moved = sm.superpose(block, reference, fit_atoms=fit_atoms, weights=weights, out=block)
-        turn = np.swapaxes(moved.fit.rotation, -1, -2)
-        for k, ts in enumerate(frames):
-            ts.positions = block[k]
-            if ts.has_velocities:
-                ts.velocities = ts.velocities @ turn[k]
-            if ts.has_forces:
-                ts.forces = ts.forces @ turn[k]
+        stop = min(start + size, len(traj))
+        positions = np.empty((stop - start, n, 3), dtype=np.float32)
+        extra: dict[str, np.ndarray] = {}
+        stamps = []
+        for j, ts in enumerate(traj[start:stop]):
+            positions[j] = ts.positions
+            for name, present in (("velocities", ts.has_velocities), ("forces", ts.has_forces)):
+                if present:
+                    extra.setdefault(name, np.zeros_like(positions))[j] = getattr(ts, name)
+            stamps.append(_stamp(ts))
+        fit = sm.superpose(
+            positions, reference, fit_atoms=fit_atoms, weights=weights, out=positions
+        ).fit
+        for values in extra.values():
+            _apply_into(fit, values, values, translate=False)
         if progress is not None:
-            progress(len(frames))
-        yield frames, moved.fit
+            progress(stop - start)
+        yield MovedChunk(
+            start,
+            positions,
+            fit,
+            extra.get("velocities"),
+            extra.get("forces"),
+            stamps,
+            timestep,
+        )
 
 
 class _Frame(NamedTuple):
@@ -322,12 +379,24 @@ class _Frame(NamedTuple):
     ts: Any
 
 
-def write_frames(writer: Any, frames: Sequence[Any]) -> None:
-    """Write timesteps (from :func:`superposed_chunks`) with an MDAnalysis writer."""
+def write_frames(writer: Any, chunk: MovedChunk) -> None:
+    """Write a chunk from :func:`superposed_chunks` with an MDAnalysis writer, frame by
+    frame through the chunk's one timestep (its positions copied in, a copy the writers
+    make again; no timestep per frame)."""
+    ts = chunk.timestep
+    frame = _Frame(ts)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # DCD without a box, and the like
-        for ts in frames:
-            writer.write(_Frame(ts))
+        for k, stamp in enumerate(chunk.stamps):
+            ts.frame, ts.data, ts.dimensions = stamp.frame, stamp.data, stamp.dimensions
+            ts.positions = chunk.positions[k]
+            ts.has_velocities = stamp.has_velocities
+            if stamp.has_velocities:
+                ts.velocities = chunk.velocities[k]  # type: ignore[index]
+            ts.has_forces = stamp.has_forces
+            if stamp.has_forces:
+                ts.forces = chunk.forces[k]  # type: ignore[index]
+            writer.write(frame)
 
 
 def rmsf(

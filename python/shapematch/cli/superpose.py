@@ -93,9 +93,9 @@ def superpose(
         n_atoms, n_frames = len(u.atoms), len(u.trajectory)
         if layout is not None:
             fits = []
-            for tss, fit in chunks:
-                values.append(_rmsd(tss, rep_idx, ref_pos[r_rep]))
-                fits += [_frame_fit(fit, k) for k in range(len(tss))]
+            for chunk in chunks:
+                values.append(_rmsd(chunk, rep_idx, ref_pos[r_rep]))
+                fits += [_frame_fit(chunk.fit, k) for k in range(len(chunk.positions))]
             try:
                 Path(path).write_bytes(layout.context.render_models(layout.path, fits))
             except PointFileError as e:
@@ -104,19 +104,18 @@ def superpose(
             with open(path, "wb") as fh:
                 header = {"descr": "<f4", "fortran_order": False, "shape": (n_frames, n_atoms, 3)}
                 np.lib.format.write_array_header_2_0(fh, header)
-                for tss, _ in chunks:
-                    values.append(_rmsd(tss, rep_idx, ref_pos[r_rep]))
-                    for ts in tss:
-                        fh.write(ts.positions.astype("<f4").tobytes())
+                for chunk in chunks:
+                    values.append(_rmsd(chunk, rep_idx, ref_pos[r_rep]))
+                    fh.write(chunk.positions.astype("<f4", copy=False).data)
         else:
             import MDAnalysis as mda
 
             fmt = WRITERS[suffix] or "PDB"
             multi = {"multiframe": True} if fmt == "PDB" else {}
             with mda.Writer(path, n_atoms, format=fmt, **multi) as writer:
-                for tss, _ in chunks:
-                    values.append(_rmsd(tss, rep_idx, ref_pos[r_rep]))
-                    md().write_frames(writer, tss)
+                for chunk in chunks:
+                    values.append(_rmsd(chunk, rep_idx, ref_pos[r_rep]))
+                    md().write_frames(writer, chunk)
 
     with progress_bar(len(u.trajectory), "superposing") as bar:
         outputs.put_file(key, write)
@@ -133,6 +132,8 @@ def _frame_fit(fit: sm.Alignment, k: int):
     return one.apply
 
 
-def _rmsd(frames, idx: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    moved = np.stack([ts.positions[idx] for ts in frames])
+def _rmsd(chunk, idx: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    # Selections are ascending: all of them (the default) are the chunk itself, no copy.
+    every = len(idx) == chunk.positions.shape[1]
+    moved = chunk.positions if every else chunk.positions[:, idx]
     return np.atleast_1d(sm.rmsd(moved, reference, superpose=False))
