@@ -55,6 +55,8 @@ bench: build $(VENV)/.bench-installed
 	$(PY) benchmarks/bench_align.py
 	$(PY) benchmarks/bench_memory.py
 	cd benchmarks && ../$(PY) bench_peers.py
+	cd benchmarks && ../$(PY) bench_procrustes.py
+	cd benchmarks && ../$(PY) bench_md.py
 	cargo bench -p shapematch --bench kernels
 
 # An abi3 wheel and an sdist in dist/, then the wheel installed into a fresh venv with

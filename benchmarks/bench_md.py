@@ -6,7 +6,11 @@ floor), and against MDAnalysis's ``AlignTraj``, in one run on the same files.
 The trajectory is MDAnalysisTests' adenylate kinase (PSF/DCD, 3341 atoms, 98 frames)
 repeated to ``--frames`` frames and written once as XTC and DCD; the fit is on the CA atoms.
 
-    python benchmarks/bench_md.py [--frames 2940] [--repeat 3]
+    python benchmarks/bench_md.py [--frames 2940] [--repeat 5]
+
+The three runs of a round follow each other, round after round, and each keeps its best
+wall-clock and its best CPU time (this process's, all threads): on a shared machine the
+CPU time moves less with the other jobs' load.
 """
 
 from __future__ import annotations
@@ -26,19 +30,22 @@ import shapematch.md as smd
 warnings.simplefilter("ignore")
 
 
-def best(f, repeat: int) -> float:
-    times = []
+def best(fs, repeat: int) -> list[tuple[float, float]]:
+    """The best (wall, CPU) seconds of each function, run in turn ``repeat`` times."""
+    wall, cpu = [float("inf")] * len(fs), [float("inf")] * len(fs)
     for _ in range(repeat):
-        t = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t)
-    return min(times)
+        for i, f in enumerate(fs):
+            t, c = time.perf_counter(), time.process_time()
+            f()
+            wall[i] = min(wall[i], time.perf_counter() - t)
+            cpu[i] = min(cpu[i], time.process_time() - c)
+    return list(zip(wall, cpu))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=2940)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     src = mda.Universe(PSF, DCD)
     with tempfile.TemporaryDirectory() as tmp:
@@ -53,7 +60,7 @@ def main() -> None:
         ref = mda.Universe(PSF, DCD)
         print(f"{args.frames} frames of {len(src.atoms)} atoms, fit on CA; best of {args.repeat}")
         print(f"{'format':<6} {'read+write':>11} {'shapematch':>11} {'AlignTraj':>11} "
-              f"{'sm/floor':>9} {'AlignTraj/sm':>13}")  # fmt: skip
+              f"{'sm/floor':>9} {'AlignTraj/sm':>13}   (wall; CPU)")  # fmt: skip
         for ext in ("xtc", "dcd"):
             path, out = str(d / f"in.{ext}"), str(d / f"out.{ext}")
 
@@ -75,9 +82,11 @@ def main() -> None:
                 u = mda.Universe(PSF, path)
                 align.AlignTraj(u, ref, select=smd.ALIASES["ca"], filename=out).run()
 
-            t_floor, t_ours, t_peer = (best(f, args.repeat) for f in (floor, ours, peer))
-            print(f"{ext:<6} {t_floor:>10.3f}s {t_ours:>10.3f}s {t_peer:>10.3f}s "
-                  f"{t_ours / t_floor:>9.3f} {t_peer / t_ours:>13.2f}")  # fmt: skip
+            for kind, (t_floor, t_ours, t_peer) in zip(
+                ("wall", "CPU"), zip(*best((floor, ours, peer), args.repeat))
+            ):
+                print(f"{ext:<6} {t_floor:>10.3f}s {t_ours:>10.3f}s {t_peer:>10.3f}s "
+                      f"{t_ours / t_floor:>9.3f} {t_peer / t_ours:>13.2f}   {kind}")  # fmt: skip
 
 
 if __name__ == "__main__":
