@@ -18,12 +18,16 @@ from MDAnalysis.analysis import align, rms
 from MDAnalysisTests.datafiles import (
     DCD,
     GRO,
+    NCDF,
     PSF,
     TRR,
     XTC,
     PDB_full,
     PDB_multiframe,
     PDB_small,
+    PFncdf_Top,
+    PFncdf_Trj,
+    PRMncdf,
     rmsfArray,
 )
 
@@ -205,6 +209,53 @@ def test_superposed_trr_keeps_time_step_box_and_turns_velocities(tmp_path):
         if k % 2 == 0:
             turned = a.velocities @ want.fit.rotation[k].T
             np.testing.assert_allclose(b.velocities, turned, rtol=1e-6, atol=1e-5)
+
+
+def test_chunk_sizes_give_the_same_results(tmp_path):
+    """--chunk 3 on 10 frames (chunks of 3, 3, 3 and 1) against the default single chunk."""
+    for cmd in (("rmsd", GRO, XTC, "--top", GRO, "--select", "ca"), ("rmsf", XTC, "--top", GRO)):
+        default = table(cli(*cmd).stdout)
+        small = table(cli(*cmd, "--chunk", 3).stdout)
+        assert [r.keys() for r in small] == [r.keys() for r in default]
+        col = cmd[0]
+        np.testing.assert_allclose(
+            [float(r[col]) for r in small], [float(r[col]) for r in default], rtol=1e-8
+        )
+    for size in ("", 3):
+        chunk = ("--chunk", size) if size else ()
+        cli("superpose", GRO, XTC, "--fit-select", "ca", *chunk, "-o", tmp_path / f"s{size}.npy")
+    np.testing.assert_array_equal(np.load(tmp_path / "s3.npy"), np.load(tmp_path / "s.npy"))
+    assert "--chunk" in cli("rmsf", XTC, "--top", GRO, "--chunk", 0, ok=False).stderr
+
+
+def test_netcdf_trajectories(tmp_path):
+    """AMBER NetCDF: RMSD against MDAnalysis's on the same file (bala.ncdf, 30 frames);
+    superposed to TRR with their forces (posfor.ncdf) turned by each frame's fit."""
+    rows = table(cli("rmsd", NCDF, NCDF, "--top", PRMncdf, "--select", "protein",
+                     "--chunk", 7).stdout)  # fmt: skip
+    want = rms.RMSD(mda.Universe(PRMncdf, NCDF), select="protein").run().results.rmsd[:, 2]
+    assert len(rows) == 30
+    np.testing.assert_allclose([float(r["rmsd"]) for r in rows], want, atol=1e-6)
+    # Onto a turned copy of the first frame (its two frames are nearly the same), written
+    # through shapematch.md, a chunk per frame.
+    src = smd.load(PFncdf_Trj, top=PFncdf_Top)
+    fit_atoms = smd.select(src, "protein")
+    frames = frames_of(src)
+    turn = sm.polar(np.random.default_rng(5).standard_normal((3, 3))).rotation
+    ref = frames[0, fit_atoms] @ turn.T.astype(np.float32) + 10
+    want = sm.superpose(frames, ref, fit_atoms=fit_atoms)
+    out = tmp_path / "moved.trr"
+    with mda.Writer(str(out), len(src.atoms)) as w:
+        for chunk in smd.superposed_chunks(src, ref, fit_atoms, size=1):
+            smd.write_frames(w, chunk)
+    back = mda.Universe(PFncdf_Top, str(out), format="TRR")
+    assert len(back.trajectory) == len(src.trajectory) == 2
+    for k, (a, b) in enumerate(zip(src.trajectory, back.trajectory)):
+        np.testing.assert_allclose(b.positions, want.coordinates[k], rtol=1e-6, atol=1e-5)
+        assert b.has_forces and not b.has_velocities
+        turned = a.forces @ want.fit.rotation[k].T
+        assert np.abs(turned - a.forces).max() > 1  # a real turn
+        np.testing.assert_allclose(b.forces, turned, rtol=1e-5, atol=1e-4)
 
 
 def test_pdb_output_keeps_the_layout_model_by_model(tmp_path):

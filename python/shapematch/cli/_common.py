@@ -130,6 +130,14 @@ ref_frame_option = click.option(
 mass_option = click.option(
     "--mass-weighted", is_flag=True, help="Weigh atoms by the topology's masses."
 )
+chunk_option = click.option(
+    "--chunk",
+    "per_chunk",
+    type=click.IntRange(min=1),
+    metavar="N",
+    help="Frames read at a time through MDAnalysis (default: about 32 MiB of coordinates); "
+    "memory grows with it.",
+)
 unwrap_option = click.option(
     "--unwrap",
     is_flag=True,

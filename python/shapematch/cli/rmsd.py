@@ -14,6 +14,7 @@ import numpy as np
 import shapematch as sm
 from shapematch.cli._common import (
     Failure,
+    chunk_option,
     console,
     default_top,
     mass_option,
@@ -48,6 +49,7 @@ from shapematch.io import SELECTIONS, PointFile, needs_md
 @mass_option
 @click.option("--no-fit", is_flag=True, help="Measure as the frames are: no superposition.")
 @unwrap_option
+@chunk_option
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 @click.option("-o", "--output", help="Write the CSV here instead of stdout.")
 @click.option("--plot", help="Write a figure of RMSD over frames.")
@@ -73,6 +75,7 @@ def rmsd(
     mass_weighted,
     no_fit,
     unwrap,
+    per_chunk,
     as_json,
     output,
     plot,
@@ -88,7 +91,7 @@ def rmsd(
     .npy file that need not fit in memory. The fit uses the --fit-select atoms, the RMSD
     the --select atoms. Prints CSV: frame,source,rmsd for point files;
     file,frame,time,rmsd,fit_atoms,rmsd_atoms for what MDAnalysis reads (trajectories,
-    --top, --mass-weighted, --unwrap, selections beyond all and ca).
+    --top, --mass-weighted, --unwrap, --chunk, selections beyond all and ca).
     """
     if scheduler is not None and not use_dask:
         raise Failure("--scheduler needs --dask")
@@ -101,6 +104,7 @@ def rmsd(
         top is not None
         or mass_weighted
         or unwrap
+        or per_chunk is not None
         or not light
         or any(needs_md(p) for p in (reference, *frames))
     )
@@ -111,7 +115,16 @@ def rmsd(
     plot_key = outputs.plan(plot, "--plot") if plot is not None else None
     if use_md:
         rows, fit_count, rep_count = _rmsd_md(
-            reference, frames, top, ref_frame, select, fit_select, mass_weighted, no_fit, unwrap
+            reference,
+            frames,
+            top,
+            ref_frame,
+            select,
+            fit_select,
+            mass_weighted,
+            no_fit,
+            unwrap,
+            per_chunk,
         )
     else:
         rows, fit_count, rep_count = _rmsd_light(
@@ -170,7 +183,9 @@ def _rmsd_light(reference, frames, ref_frame, select, fit_select, no_fit, use_da
     return rows, fit_count, rep_count
 
 
-def _rmsd_md(reference, frames, top, ref_frame, select, fit_select, mass_weighted, no_fit, unwrap):
+def _rmsd_md(
+    reference, frames, top, ref_frame, select, fit_select, mass_weighted, no_fit, unwrap, per_chunk
+):
     """Through MDAnalysis, file by file, chunk by chunk: rows of file, frame, time, rmsd
     and the atom counts."""
     fit_select = fit_select or select
@@ -207,6 +222,7 @@ def _rmsd_md(reference, frames, top, ref_frame, select, fit_select, mass_weighte
                     weights=w,
                     rmsd_weights=w_rep,
                     fit=not no_fit,
+                    size=per_chunk,
                     progress=bar.advance,
                 )
             except ValueError as e:

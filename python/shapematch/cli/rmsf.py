@@ -12,6 +12,7 @@ import numpy as np
 from shapematch.cli._common import (
     MD_SELECT_HELP,
     Failure,
+    chunk_option,
     mass_option,
     md,
     md_frame,
@@ -47,10 +48,21 @@ from shapematch.cli._output import Outputs
 @click.option("--ref-frame", type=int, default=0, show_default=True, help="Frame of --reference.")
 @mass_option
 @unwrap_option
+@chunk_option
 @click.option("-o", "--output", help="Write the CSV here instead of stdout.")
 @click.option("--force", is_flag=True, help="Allow an output to overwrite an input.")
 def rmsf(
-    frames, top, select, superpose, reference, ref_frame, mass_weighted, unwrap, output, force
+    frames,
+    top,
+    select,
+    superpose,
+    reference,
+    ref_frame,
+    mass_weighted,
+    unwrap,
+    per_chunk,
+    output,
+    force,
 ) -> None:
     """Root-mean-square fluctuation of each --select atom over FRAMES (one trajectory, file
     after file), read chunk by chunk through MDAnalysis.
@@ -84,7 +96,13 @@ def rmsf(
     with progress_bar(passes * len(u.trajectory), "RMSF") as bar:
         try:
             values = md().rmsf(
-                u, idx, weights=weights, superpose=superpose, reference=ref, progress=bar.advance
+                u,
+                idx,
+                weights=weights,
+                superpose=superpose,
+                reference=ref,
+                size=per_chunk,
+                progress=bar.advance,
             )
         except (ValueError, RuntimeError) as e:
             raise Failure(f"{frames[0]}: {one_line(e)}") from None

@@ -10,6 +10,7 @@ import numpy as np
 import shapematch as sm
 from shapematch.cli._common import (
     Failure,
+    chunk_option,
     default_top,
     mass_option,
     md,
@@ -46,9 +47,20 @@ WRITERS = {".xtc": "XTC", ".dcd": "DCD", ".trr": "TRR", ".pdb": None, ".ent": No
 @md_fit_select_option
 @mass_option
 @unwrap_option
+@chunk_option
 @click.option("--force", is_flag=True, help="Allow an output to overwrite an input.")
 def superpose(
-    reference, frames, output, top, ref_frame, select, fit_select, mass_weighted, unwrap, force
+    reference,
+    frames,
+    output,
+    top,
+    ref_frame,
+    select,
+    fit_select,
+    mass_weighted,
+    unwrap,
+    per_chunk,
+    force,
 ) -> None:
     """Move every frame of FRAMES (one trajectory, file after file) onto frame --ref-frame
     of REFERENCE, and write them to -o.
@@ -88,7 +100,7 @@ def superpose(
 
     def write(path: str) -> None:
         chunks = md().superposed_chunks(
-            u, ref_pos[r_fit], fit_idx, weights=weights, progress=bar.advance
+            u, ref_pos[r_fit], fit_idx, weights=weights, size=per_chunk, progress=bar.advance
         )
         n_atoms, n_frames = len(u.atoms), len(u.trajectory)
         if layout is not None:
