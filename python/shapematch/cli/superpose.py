@@ -10,6 +10,7 @@ import numpy as np
 import shapematch as sm
 from shapematch.cli._common import (
     Failure,
+    chunk_option,
     default_top,
     mass_option,
     md,
@@ -46,9 +47,20 @@ WRITERS = {".xtc": "XTC", ".dcd": "DCD", ".trr": "TRR", ".pdb": None, ".ent": No
 @md_fit_select_option
 @mass_option
 @unwrap_option
+@chunk_option
 @click.option("--force", is_flag=True, help="Allow an output to overwrite an input.")
 def superpose(
-    reference, frames, output, top, ref_frame, select, fit_select, mass_weighted, unwrap, force
+    reference,
+    frames,
+    output,
+    top,
+    ref_frame,
+    select,
+    fit_select,
+    mass_weighted,
+    unwrap,
+    per_chunk,
+    force,
 ) -> None:
     """Move every frame of FRAMES (one trajectory, file after file) onto frame --ref-frame
     of REFERENCE, and write them to -o.
@@ -88,14 +100,14 @@ def superpose(
 
     def write(path: str) -> None:
         chunks = md().superposed_chunks(
-            u, ref_pos[r_fit], fit_idx, weights=weights, progress=bar.advance
+            u, ref_pos[r_fit], fit_idx, weights=weights, size=per_chunk, progress=bar.advance
         )
         n_atoms, n_frames = len(u.atoms), len(u.trajectory)
         if layout is not None:
             fits = []
-            for tss, fit in chunks:
-                values.append(_rmsd(tss, rep_idx, ref_pos[r_rep]))
-                fits += [_frame_fit(fit, k) for k in range(len(tss))]
+            for chunk in chunks:
+                values.append(_rmsd(chunk, rep_idx, ref_pos[r_rep]))
+                fits += [_frame_fit(chunk.fit, k) for k in range(len(chunk.positions))]
             try:
                 Path(path).write_bytes(layout.context.render_models(layout.path, fits))
             except PointFileError as e:
@@ -104,19 +116,18 @@ def superpose(
             with open(path, "wb") as fh:
                 header = {"descr": "<f4", "fortran_order": False, "shape": (n_frames, n_atoms, 3)}
                 np.lib.format.write_array_header_2_0(fh, header)
-                for tss, _ in chunks:
-                    values.append(_rmsd(tss, rep_idx, ref_pos[r_rep]))
-                    for ts in tss:
-                        fh.write(ts.positions.astype("<f4").tobytes())
+                for chunk in chunks:
+                    values.append(_rmsd(chunk, rep_idx, ref_pos[r_rep]))
+                    fh.write(chunk.positions.astype("<f4", copy=False).data)
         else:
             import MDAnalysis as mda
 
             fmt = WRITERS[suffix] or "PDB"
             multi = {"multiframe": True} if fmt == "PDB" else {}
             with mda.Writer(path, n_atoms, format=fmt, **multi) as writer:
-                for tss, _ in chunks:
-                    values.append(_rmsd(tss, rep_idx, ref_pos[r_rep]))
-                    md().write_frames(writer, tss)
+                for chunk in chunks:
+                    values.append(_rmsd(chunk, rep_idx, ref_pos[r_rep]))
+                    md().write_frames(writer, chunk)
 
     with progress_bar(len(u.trajectory), "superposing") as bar:
         outputs.put_file(key, write)
@@ -133,6 +144,8 @@ def _frame_fit(fit: sm.Alignment, k: int):
     return one.apply
 
 
-def _rmsd(frames, idx: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    moved = np.stack([ts.positions[idx] for ts in frames])
+def _rmsd(chunk, idx: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    # Selections are ascending: all of them (the default) are the chunk itself, no copy.
+    every = len(idx) == chunk.positions.shape[1]
+    moved = chunk.positions if every else chunk.positions[:, idx]
     return np.atleast_1d(sm.rmsd(moved, reference, superpose=False))
