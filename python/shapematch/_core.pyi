@@ -22,6 +22,7 @@ __all__ = [
     "set_num_threads",
     "simd_level",
     "svd",
+    "transform",
 ]
 
 __version__: str
@@ -126,3 +127,9 @@ def num_threads() -> int: ...
 def set_num_threads(n: int) -> None: ...
 def simd_level() -> str: ...
 def frame_fallbacks() -> int: ...
+def transform(
+    dst: NDArray[np.floating],
+    linear: NDArray[np.floating],
+    translation: NDArray[np.floating],
+    src: NDArray[np.floating] | None = None,
+) -> None: ...

@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from shapematch import _core
 from shapematch._align import Alignment, align
 from shapematch._procrustes import _centre_size, _weights, gpa
 from shapematch._validate import atom_indices, c_aligned, flag, real_array
@@ -26,12 +27,9 @@ __all__ = [
     "superpose",
 ]
 
-#: Items a block of the transform's application holds (about 8 MB of float64), so that
-#: moving a trajectory in place needs no second trajectory-sized buffer.
+#: Values a block of moved frames holds while their mean is summed (about 8 MB of float64),
+#: so that averaging a trajectory needs no second trajectory-sized buffer.
 _BLOCK_VALUES = 1 << 20
-
-#: Points per row where translations are added (:func:`_add_shifts`).
-_ROW = 64
 
 
 class Superposition(NamedTuple):
@@ -113,38 +111,24 @@ def _fit_part(f: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
     return f if idx is None else f[..., idx, :]
 
 
-def _add_shifts(block: np.ndarray, shift: np.ndarray) -> None:
-    """``block[k] += shift[k]`` for a C-ordered block ``(B, n, d)`` and shifts ``(B, d)``,
-    ``_ROW`` points at a time as rows of ``_ROW·d`` values: NumPy adds a broadcast
-    ``d``-vector to every point at half the speed (its inner loop is ``d`` long). Frame by
-    frame: on the whole block (not contiguous once the last points are cut off) NumPy
-    buffers a copy of it."""
-    b, n, d = block.shape
-    body = n - n % _ROW
-    rows = np.tile(shift, _ROW)
-    for k in range(b):
-        frame = block[k, :body].reshape(-1, _ROW * d)  # a view: the frame is contiguous
-        frame += rows[k]
-    block[:, body:] += shift[:, None, :]
-
-
 def _apply_into(fit: Alignment, f: np.ndarray, out: np.ndarray, translate: bool = True) -> None:
-    """``out[i] = fit[i].apply(f[i])`` block by block, so that ``out`` may be ``f``; without
-    ``translate``, the linear part only (velocities and forces)."""
+    """``out[i] = fit[i].apply(f[i])``, ``out`` being ``f`` itself or sharing no memory with
+    it; without ``translate``, the linear part only (velocities and forces). The core moves
+    the points in one read and one write of the coordinates (in float64, rounded once)."""
     n, d = f.shape[-2:]
     lin = fit.rotation * np.asarray(fit.scale)[..., None, None]
-    lin_t = np.swapaxes(lin, -1, -2).reshape(-1, d, d)
-    shift = np.asarray(fit.translation, dtype=lin.dtype).reshape(-1, d)
-    src, dst = f.reshape(-1, n, d), out.reshape(-1, n, d)
-    step = max(1, _BLOCK_VALUES // (n * d))
-    tmp = np.empty((min(step, len(src)), n, d), dtype=lin.dtype)
-    for s in range(0, len(src), step):
-        e = min(s + step, len(src))
-        block = tmp[: e - s]
-        np.matmul(src[s:e], lin_t[s:e], out=block)
-        if translate:
-            _add_shifts(block, shift[s:e])
-        dst[s:e] = block
+    lin = np.ascontiguousarray(lin.reshape(-1, d, d), dtype=f.dtype)
+    shift = np.asarray(fit.translation).reshape(-1, d) if translate else np.zeros((1, d))
+    shift = np.ascontiguousarray(shift, dtype=f.dtype)
+    src = np.ascontiguousarray(f).reshape(-1, n, d)
+    dst = out if out.flags.c_contiguous and out.dtype == f.dtype else np.empty_like(src)
+    view = dst.reshape(-1, n, d)
+    if np.shares_memory(view, src):
+        _core.transform(view, lin, shift)  # `out` is `f`: moved in place
+    else:
+        _core.transform(view, lin, shift, src)
+    if dst is not out:
+        out[...] = dst.reshape(out.shape)
 
 
 def _mean_moved(fit: Alignment, f: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rmsd_pair, m)?)?;
     m.add_function(wrap_pyfunction!(rmsd, m)?)?;
     m.add_function(wrap_pyfunction!(align_affine, m)?)?;
+    m.add_function(wrap_pyfunction!(transform, m)?)?;
     Ok(())
 }
 
@@ -472,4 +473,67 @@ fn align_affine<'py>(
     weights: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     dispatch!(affine_typed, py, source, target, weights)
+}
+
+/// `x ↦ M x + t` for every point of a C-contiguous `(B, n, d)` batch `dst`, in place, or
+/// written from `src` (same shape and dtype, sharing no memory); `linear` `(B or 1, d, d)`,
+/// `translation` `(B or 1, d)` in the coordinates' dtype.
+#[pyfunction]
+#[pyo3(signature = (dst, linear, translation, src=None))]
+fn transform<'py>(
+    py: Python<'py>,
+    dst: &Bound<'py, PyAny>,
+    linear: &Bound<'py, PyAny>,
+    translation: &Bound<'py, PyAny>,
+    src: Option<&Bound<'py, PyAny>>,
+) -> PyResult<()> {
+    dispatch!(transform_typed, py, dst, linear, translation, src)
+}
+
+fn transform_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    dst: &Bound<'py, PyAny>,
+    linear: &Bound<'py, PyAny>,
+    translation: &Bound<'py, PyAny>,
+    src: Option<&Bound<'py, PyAny>>,
+) -> PyResult<()> {
+    let linear: PyReadonlyArrayDyn<'py, T> = linear.extract()?;
+    let translation: PyReadonlyArrayDyn<'py, T> = translation.extract()?;
+    let src: Option<PyReadonlyArrayDyn<'py, T>> = src.map(|s| s.extract()).transpose()?;
+    let dst = dst.cast::<numpy::PyArrayDyn<T>>()?;
+    let mut rw = dst.try_readwrite().map_err(|e| {
+        PyValueError::new_err(match e {
+            numpy::BorrowError::NotWriteable => "the output is read-only".to_string(),
+            _ => "the output overlaps the input".to_string(),
+        })
+    })?;
+    let shape = rw.shape().to_vec();
+    let (n, d) = match shape[..] {
+        [_, n, d] if d == 2 || d == 3 => (n, d),
+        _ => {
+            return Err(PyValueError::new_err(
+                "coordinates must have shape (B, n, 2 or 3)",
+            ))
+        }
+    };
+    if !rw.is_c_contiguous() {
+        return Err(PyValueError::new_err("the output must be C-contiguous"));
+    }
+    let linear = c_order(&linear, "linear")?;
+    let translation = c_order(&translation, "translation")?;
+    let src = match &src {
+        Some(s) if s.shape() != &shape[..] => {
+            return Err(PyValueError::new_err("source and output shapes differ"))
+        }
+        Some(s) => Some(c_order(s, "source")?),
+        None => None,
+    };
+    let out = rw
+        .as_slice_mut()
+        .map_err(|_| PyValueError::new_err("the output must be C-contiguous"))?;
+    py.detach(|| match d {
+        2 => batch::transform::<T, 2>(src, out, n, linear, translation),
+        _ => batch::transform::<T, 3>(src, out, n, linear, translation),
+    })
+    .map_err(|e| to_py_err(py, e))
 }

@@ -852,3 +852,87 @@ where
         Ok(affine_item::<T, D>(s, t, w))
     })
 }
+
+/// `x ↦ M x + t` for every point of every item: `dst` holds `items·n·D` coordinates (moved in
+/// place, or written from `src` of the same length), `linear` the `D×D` matrices `M`
+/// (row-major) and `translation` the `t`, one per item or one for all. Computed in f64 and
+/// rounded once: one read and one write of the coordinates, in parallel for large batches.
+///
+/// # Errors
+/// [`Error::BufferLength`] when the buffers do not match `n` and each other.
+pub fn transform<T: Real, const D: usize>(
+    src: Option<&[T]>,
+    dst: &mut [T],
+    n: usize,
+    linear: &[T],
+    translation: &[T],
+) -> Result<(), Error> {
+    let per = n * D;
+    let items = dst.len().checked_div(per).unwrap_or(0);
+    let length = |buffer: &str, got: usize, one: usize| {
+        if got == one || got == items * one {
+            Ok(())
+        } else {
+            Err(Error::BufferLength {
+                buffer: buffer.into(),
+                expected: items * one,
+                got,
+            })
+        }
+    };
+    length("coordinates", dst.len(), per)?;
+    if let Some(src) = src {
+        length("source", src.len(), dst.len())?;
+    }
+    length("linear", linear.len(), D * D)?;
+    length("translation", translation.len(), D)?;
+    if per == 0 || items == 0 {
+        return Ok(());
+    }
+    let work = |(i, out): (usize, &mut [T])| {
+        let k = if linear.len() == D * D { 0 } else { i };
+        let j = if translation.len() == D { 0 } else { i };
+        let m: [[f64; D]; D] = core::array::from_fn(|a| {
+            core::array::from_fn(|c| linear[(k * D + a) * D + c].to_f64())
+        });
+        let t: [f64; D] = core::array::from_fn(|a| translation[j * D + a].to_f64());
+        let moved = |p: &[T]| -> [T; D] {
+            let x: [f64; D] = core::array::from_fn(|c| p[c].to_f64());
+            core::array::from_fn(|a| {
+                let mut y = t[a];
+                for c in 0..D {
+                    y += m[a][c] * x[c];
+                }
+                T::splat(y)
+            })
+        };
+        match src {
+            Some(src) => {
+                for (p, q) in src[i * per..][..per]
+                    .chunks_exact(D)
+                    .zip(out.chunks_exact_mut(D))
+                {
+                    q.copy_from_slice(&moved(p));
+                }
+            }
+            None => {
+                for q in out.chunks_exact_mut(D) {
+                    let y = moved(q);
+                    q.copy_from_slice(&y);
+                }
+            }
+        }
+    };
+    let min_len = items_per_job(n);
+    if items <= min_len {
+        dst.chunks_mut(per).enumerate().for_each(work);
+    } else {
+        crate::threads::install(|| {
+            dst.par_chunks_mut(per)
+                .enumerate()
+                .with_min_len(min_len)
+                .for_each(work)
+        });
+    }
+    Ok(())
+}

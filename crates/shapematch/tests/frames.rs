@@ -198,3 +198,41 @@ fn near_perfect_fits_fall_back_far_from_the_origin_only() {
         }
     }
 }
+
+/// `batch::transform` moves every point by its item's `M x + t` (or the one shared), in place
+/// or from a source, as the same arithmetic in f64 point by point does, and refuses buffers
+/// that do not match.
+#[test]
+fn transform_moves_every_point_by_its_item() {
+    let (items, n) = (9, 37);
+    let mut seed = 5;
+    let src: Vec<f32> = (0..items * n * 3)
+        .map(|_| (100.0 * lcg(&mut seed)) as f32)
+        .collect();
+    let linear: Vec<f32> = (0..items * 9).map(|_| lcg(&mut seed) as f32).collect();
+    let translation: Vec<f32> = (0..items * 3).map(|_| lcg(&mut seed) as f32).collect();
+    let expect = |shared: bool| -> Vec<f32> {
+        let mut out = vec![0.0; src.len()];
+        for i in 0..items {
+            let k = if shared { 0 } else { i };
+            for p in 0..n {
+                for a in 0..3 {
+                    let mut y = translation[k * 3 + a] as f64;
+                    for c in 0..3 {
+                        y += linear[(k * 3 + a) * 3 + c] as f64 * src[(i * n + p) * 3 + c] as f64;
+                    }
+                    out[(i * n + p) * 3 + a] = y as f32;
+                }
+            }
+        }
+        out
+    };
+    let mut dst = vec![0.0f32; src.len()];
+    batch::transform::<f32, 3>(Some(&src), &mut dst, n, &linear, &translation).unwrap();
+    assert_eq!(dst, expect(false));
+    let mut moved = src.clone();
+    batch::transform::<f32, 3>(None, &mut moved, n, &linear[..9], &translation[..3]).unwrap();
+    assert_eq!(moved, expect(true));
+    let err = batch::transform::<f32, 3>(None, &mut moved, n, &linear[..18], &translation);
+    assert!(matches!(err, Err(shapematch::Error::BufferLength { .. })));
+}
