@@ -7,8 +7,9 @@ reference of unit-variance coordinates 500 Å from the origin, frames of it with
 where MDAnalysisTests is installed, the adk CA trajectory (``adk_dims.dcd``, 98 frames × 214
 atoms) tiled to 100,000 frames with noise. Prints ms per call, ns per atom per core, ratios
 from the same run, each method's largest RMSD error against a float64 NumPy reference on
-the first 2,000 frames, the fraction of frames that took the two-pass fallback and, on the large workloads,
-``sm.superpose`` in place against a copy of the frames and mdtraj's ``Trajectory.superpose``.
+the first 2,000 frames, the fraction of frames that took the two-pass fallback and, on the
+large workloads, ``sm.superpose`` in place against a copy of the frames and mdtraj's
+``Trajectory.superpose``.
 Run:
 ``python benchmarks/bench_frames.py [--threads 2]``.
 """
@@ -107,7 +108,8 @@ def main() -> None:
             buf = frames.copy()
             copy = best(np.copyto, buf, frames)
             sup = best(sm.superpose, buf, ref, out=buf)
-            line = f"  superpose in place {sup * 1e3:.1f} ms, {sup / copy:.2f}x a copy ({copy * 1e3:.1f} ms)"
+            line = f"  superpose in place {sup * 1e3:.1f} ms, {sup / copy:.2f}x a copy"
+            line += f" ({copy * 1e3:.1f} ms)"
             if md is not None:
                 moved = md.Trajectory(frames / 10, top)
                 line += f", mdtraj Trajectory.superpose {best(moved.superpose, r) * 1e3:.1f} ms"
