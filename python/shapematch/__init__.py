@@ -30,6 +30,7 @@ from shapematch._procrustes import (
     procrustes_tangent,
 )
 from shapematch._reorder import Reordering, reorder
+from shapematch._rmsd_matrix import rmsd_matrix
 from shapematch._trajectory import (
     AverageStructure,
     Superposition,
@@ -67,6 +68,7 @@ __all__ = [
     "procrustes_tangent",
     "reorder",
     "rmsd",
+    "rmsd_matrix",
     "rmsf",
     "set_num_threads",
     "simd_level",

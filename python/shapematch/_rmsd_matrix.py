@@ -1,0 +1,215 @@
+"""The all-vs-all RMSD matrix of a set of frames, or of two sets against each other.
+
+A first cut on the batched :func:`shapematch.rmsd`: one batched call per row (row ``i``
+against frames ``i + 1, …``), so Python loops over rows while the core does each row's
+pairs in parallel. The tiled kernel (per-frame moments once, pair cross sums from cache-sized
+tiles as in a matrix product) is future work.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from shapematch._align import rmsd
+from shapematch._validate import atom_indices, c_aligned, flag, real_array
+
+__all__ = ["condensed_start", "matrix_row", "rmsd_matrix"]
+
+#: Frames checked for NaN and infinity at a time (a boolean temporary of this many frames).
+_CHECK_FRAMES = 4096
+
+
+def _stack(a: ArrayLike, name: str) -> np.ndarray:
+    f = real_array(a, name)
+    if f.ndim != 3 or f.shape[-1] not in (2, 3):
+        raise ValueError(f"{name} must have shape (frames, n, 2|3), got shape {f.shape}")
+    if f.shape[1] == 0:
+        raise ValueError(f"{name} has no atoms")
+    return f
+
+
+def check_finite(frames: np.ndarray, name: str, atoms: np.ndarray | None = None) -> None:
+    """Raise ``ValueError`` naming the first frame (and atom) of ``frames`` with a NaN or
+    infinite coordinate; ``atoms`` maps the columns back to the caller's atom indices."""
+    for start in range(0, len(frames), _CHECK_FRAMES):
+        ok = np.isfinite(frames[start : start + _CHECK_FRAMES]).all(axis=2)
+        bad = np.argwhere(~ok)
+        if len(bad):
+            f, k = bad[0]
+            atom = int(k if atoms is None else atoms[k])
+            raise ValueError(
+                f"{name}[{start + f}] (frame {start + f}, atom {atom}) is NaN or infinite"
+            )
+
+
+def check_weights(weights: ArrayLike | None, k: int, dtype) -> np.ndarray | None:
+    """One non-negative, finite weight per fitted atom, not all zero, in ``dtype``."""
+    if weights is None:
+        return None
+    w = real_array(weights, "weights")
+    if w.shape != (k,):
+        raise ValueError(f"weights must have shape ({k},): one per fitted atom, got {w.shape}")
+    if not np.isfinite(w).all():
+        raise ValueError(f"weights[{np.flatnonzero(~np.isfinite(w))[0]}] is NaN or infinite")
+    if (w < 0).any():
+        raise ValueError(f"weights[{np.flatnonzero(w < 0)[0]}] is negative; weights must be >= 0")
+    if not (w > 0).any():
+        raise ValueError("weights are all zero; at least one weight must be positive")
+    return c_aligned(w, dtype)
+
+
+def matrix_row(frames: np.ndarray, reference: np.ndarray, weights: np.ndarray | None):
+    """``rmsd(frames, reference)``, every pair the same way whatever the batch's size: the
+    core takes one frame alone the two-pass way and two or more the one-pass way (float32),
+    so a single frame is given twice. This keeps blocks of any size bit-identical."""
+    if len(frames) == 1:
+        return rmsd(np.concatenate([frames, frames]), reference, weights=weights)[:1]
+    if len(frames) == 0:
+        return np.zeros(0, dtype=frames.dtype)
+    return rmsd(frames, reference, weights=weights)
+
+
+def condensed_start(i: int, count: int) -> int:
+    """Where row ``i``'s pairs ``(i, i + 1), …, (i, count − 1)`` begin in the condensed
+    (``scipy.spatial.distance.pdist``) order."""
+    return i * (2 * count - i - 1) // 2
+
+
+def _check_out(out: object, shape: tuple[int, ...], dtype, inputs: tuple) -> np.ndarray:
+    if not isinstance(out, np.ndarray):
+        raise TypeError(f"out must be a NumPy array, got {type(out).__name__}")
+    if out.dtype != dtype:
+        raise TypeError(f"out must have dtype {np.dtype(dtype)}, got {out.dtype}")
+    if out.shape != shape:
+        raise ValueError(f"out must have shape {shape}, got {out.shape}")
+    if not out.flags.writeable:
+        raise ValueError("out is read-only")
+    if any(isinstance(x, np.ndarray) and np.may_share_memory(out, x) for x in inputs):
+        raise ValueError("out overlaps an input")
+    return out
+
+
+def rmsd_matrix(
+    a: ArrayLike,
+    b: ArrayLike | None = None,
+    *,
+    weights: ArrayLike | None = None,
+    atoms: ArrayLike | None = None,
+    condensed: bool | None = None,
+    out: np.ndarray | None = None,
+) -> NDArray[np.floating]:
+    """The RMSD after optimal superposition of every pair of frames.
+
+    ``b=None`` gives the pairs within ``a``: by default condensed, in the order of
+    ``scipy.spatial.distance.pdist`` (``(0, 1), (0, 2), …, (1, 2), …``), which
+    ``scipy.spatial.distance.squareform`` and ``scipy.cluster.hierarchy.linkage`` take;
+    ``condensed=False`` gives the square ``(len(a), len(a))`` matrix. With ``b``, the full
+    ``(len(a), len(b))`` block ``M[i, j] = rmsd(b[j], a[i])``.
+
+    Parameters
+    ----------
+    a, b : array_like, shape (frames, n, d), d in {2, 3}
+        Frames whose atoms correspond by index (the same ``n`` and ``d`` in both).
+    weights : array_like, shape (k,), optional
+        One non-negative weight per atom of ``atoms`` (all ``n`` by default), not all zero.
+    atoms : array_like of int or bool, optional
+        The atoms fitted and measured (indices or a mask over the ``n`` atoms); all by
+        default.
+    condensed : bool, optional
+        Condensed (the default without ``b``) or square; ``True`` with ``b`` is an error.
+    out : ndarray, optional
+        Where to write the result: the result's shape and dtype, writeable, overlapping no
+        input.
+
+    Returns
+    -------
+    ndarray
+        float32 when every input is float32, else float64 (sums in float64 in any case).
+        The square form's diagonal is exactly 0 and it is exactly symmetric: each pair is
+        computed once and written to both places.
+
+    Raises
+    ------
+    ValueError
+        Shapes that differ or are not ``(frames, n, 2|3)``, a NaN or infinite frame (naming
+        the array, frame and atom, before any pair is computed), bad weights, ``condensed``
+        with ``b``, an ``out`` of the wrong shape, read-only or overlapping an input.
+
+    Notes
+    -----
+    Each pair's error is that of :func:`shapematch.rmsd` (README, "Guarantees of
+    alignment"): ``|rmsd − exact| ≤ 100ε·ρ``, ρ the pair's RMS size about its centroids and ε
+    the output's epsilon, at any offset from the origin; identical frames give exactly 0.
+    For float32 frames the one-pass sums are kept only within ``4ε·ρ`` of exact (else
+    recomputed the two-pass way), which is inside the tiled kernel's target of ``1e-4 +
+    1e-5·rmsd`` Å for molecules within 1,000 Å of the origin (measured in
+    ``tests/test_rmsd_matrix.py``); the worst-case ``100ε·ρ`` is inside it for ρ up to 8 Å.
+
+    Memory: the output, one copy of the frames where they need one (another dtype or
+    layout, an ``atoms`` selection) and one row. Time: one batched :func:`shapematch.rmsd`
+    call per row, parallel within the row; a tiled kernel is future work.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch as sm
+    >>> base = np.random.default_rng(0).standard_normal((10, 3))
+    >>> frames = np.stack([base, base + 1.0, base * 2.0])
+    >>> m = sm.rmsd_matrix(frames)
+    >>> m.shape, bool(m[0] < 1e-12)
+    ((3,), True)
+    """
+    fa = _stack(a, "a")
+    fb = None if b is None else _stack(b, "b")
+    n, d = fa.shape[1:]
+    if fb is not None and fb.shape[1:] != (n, d):
+        raise ValueError(
+            f"a and b must have the same atoms and dimension, got {fa.shape[1:]} and "
+            f"{fb.shape[1:]}"
+        )
+    if condensed is None:
+        condensed = b is None
+    else:
+        condensed = flag(condensed, "condensed")
+        if condensed and b is not None:
+            raise ValueError("condensed=True needs b=None: pairs across a and b form a block")
+    idx = atom_indices(atoms, n, "atoms")
+    f32 = fa.dtype == np.float32 and (fb is None or fb.dtype == np.float32)
+    dtype = np.float32 if f32 else np.float64
+    sets = [("a", fa)] + ([] if fb is None else [("b", fb)])
+    for k, (name, f) in enumerate(sets):
+        if idx is not None:
+            f = f[:, idx]
+        sets[k] = (name, c_aligned(f, dtype))
+    k = n if idx is None else len(idx)
+    w = check_weights(weights, k, dtype)
+    for name, f in sets:
+        check_finite(f, name, idx)
+    fa = sets[0][1]
+    count = len(fa)
+    if fb is not None:
+        fb = sets[1][1]
+        shape: tuple[int, ...] = (count, len(fb))
+    elif condensed:
+        shape = (count * (count - 1) // 2,)
+    else:
+        shape = (count, count)
+    if out is None:
+        out = np.empty(shape, dtype=dtype)
+    else:
+        out = _check_out(out, shape, dtype, (a, b, weights))
+    if fb is not None:
+        for i in range(count):
+            out[i] = matrix_row(fb, fa[i], w)
+        return out
+    if not condensed:
+        np.fill_diagonal(out, 0)
+    for i in range(count - 1):
+        row = matrix_row(fa[i + 1 :], fa[i], w)
+        if condensed:
+            start = condensed_start(i, count)
+            out[start : start + len(row)] = row
+        else:
+            out[i, i + 1 :] = row
+            out[i + 1 :, i] = row
+    return out
