@@ -269,6 +269,26 @@ def _procrustes_cases() -> list[Case]:
     return cases
 
 
+def _matrix_cases() -> list[Case]:
+    cases = []
+    for dtype in (np.float32, np.float64):
+        for d in (2, 3):
+            a = _rng(15).standard_normal((5, 6, d)).astype(dtype)
+            b = _rng(16).standard_normal((3, 6, d)).astype(dtype)
+            w = _rng(17).uniform(0.5, 2.0, 4).astype(dtype)
+            tag = f"{np.dtype(dtype).name}-{d}d"
+            cases += [
+                Case(f"rmsd_matrix-{tag}", sm.rmsd_matrix, {"a": a}),
+                Case(f"rmsd_matrix-block-{tag}", sm.rmsd_matrix, {"a": a, "b": b}),
+                Case(
+                    f"rmsd_matrix-atoms-{tag}",
+                    lambda a, w, i: sm.rmsd_matrix(a, weights=w, atoms=i, condensed=False),
+                    {"a": a, "w": w, "i": np.array([5, 0, 2, 3])},
+                ),
+            ]
+    return cases
+
+
 def _decomposition_cases() -> list[Case]:
     cases = []
     for dtype in (np.float32, np.float64):
@@ -403,6 +423,7 @@ def _trajectory_cases() -> list[Case]:
 CASES = (
     _alignment_cases()
     + _procrustes_cases()
+    + _matrix_cases()
     + _decomposition_cases()
     + _dask_cases()
     + _sim_cases()

@@ -164,8 +164,7 @@ def rmsd_matrix(
     n, d = fa.shape[1:]
     if fb is not None and fb.shape[1:] != (n, d):
         raise ValueError(
-            f"a and b must have the same atoms and dimension, got {fa.shape[1:]} and "
-            f"{fb.shape[1:]}"
+            f"a and b must have the same atoms and dimension, got {fa.shape[1:]} and {fb.shape[1:]}"
         )
     if condensed is None:
         condensed = b is None

@@ -1,0 +1,185 @@
+"""sm.rmsd_matrix against an independent float64 NumPy Kabsch, scipy's pdist conventions, the
+issue's float32 bound, its exact diagonal and symmetry, and its errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.cluster.hierarchy import linkage
+from scipy.spatial.distance import pdist, squareform
+
+import shapematch as sm
+from reference import rotation, umeyama
+
+
+def _frames(count, n, d, dtype, seed=0, offset=0.0, noise=0.3):
+    """Noisy, rotated, shifted copies of one shape (so the RMSDs are spread and small)."""
+    rng = np.random.default_rng(seed)
+    base = rng.standard_normal((n, d)) * 3.0
+    out = []
+    for _ in range(count):
+        x = base + noise * rng.uniform(0.1, 1.0) * rng.standard_normal((n, d))
+        out.append(x @ rotation(d, rng).T + offset + rng.uniform(-1, 1, d))
+    return np.array(out).reshape(count, n, d).astype(dtype)
+
+
+def _reference(a, b=None, w=None):
+    """The float64 square matrix M[i, j] = rmsd(b[j] onto a[i]) by NumPy's SVD."""
+    a = np.asarray(a, dtype=np.float64)
+    b = a if b is None else np.asarray(b, dtype=np.float64)
+    return np.array([[umeyama(y, x, w)[3] for y in b] for x in a])
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("d", [2, 3])
+def test_against_numpy_kabsch(dtype, d):
+    a = _frames(9, 11, d, dtype, seed=d)
+    b = _frames(4, 11, d, dtype, seed=10 + d)
+    tol = 1e-5 if dtype == np.float32 else 1e-12
+    want = _reference(a)
+    square = sm.rmsd_matrix(a, condensed=False)
+    assert square.dtype == dtype
+    np.testing.assert_allclose(square, want, rtol=tol, atol=tol)
+    block = sm.rmsd_matrix(a, b)
+    assert block.shape == (9, 4) and block.dtype == dtype
+    np.testing.assert_allclose(block, _reference(a, b), rtol=tol, atol=tol)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_weights_and_atoms(dtype):
+    a = _frames(7, 12, 3, dtype, seed=3)
+    idx = np.array([11, 0, 4, 5, 7, 2])
+    w = np.random.default_rng(4).uniform(0.2, 3.0, len(idx))
+    got = sm.rmsd_matrix(a, weights=w, atoms=idx, condensed=False)
+    want = _reference(a[:, idx], w=w)
+    tol = 1e-5 if dtype == np.float32 else 1e-12
+    np.testing.assert_allclose(got, want, rtol=tol, atol=tol)
+    mask = np.zeros(12, dtype=bool)
+    mask[idx] = True
+    # A mask keeps the atoms in their own order: the same pairs, the same RMSDs.
+    by_mask = sm.rmsd_matrix(a, weights=w[np.argsort(idx)], atoms=mask, condensed=False)
+    np.testing.assert_allclose(by_mask, want, rtol=tol, atol=tol)
+
+
+def test_pdist_order_squareform_and_linkage():
+    a = _frames(8, 10, 3, np.float64, seed=5)
+    flat = a.reshape(len(a), -1)
+    # pdist's own order, with the optimal-superposition RMSD as its metric.
+    want = pdist(flat, lambda x, y: umeyama(y.reshape(10, 3), x.reshape(10, 3))[3])
+    got = sm.rmsd_matrix(a)
+    assert got.shape == want.shape == (28,)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    square = squareform(got)
+    np.testing.assert_array_equal(square, sm.rmsd_matrix(a, condensed=False))
+    np.testing.assert_array_equal(squareform(square), got)
+    z = linkage(got, method="average")
+    assert z.shape == (7, 4)
+    np.testing.assert_allclose(z, linkage(want, method="average"), rtol=1e-10)
+
+
+@pytest.mark.parametrize("count", [0, 1, 2])
+def test_few_frames(count):
+    a = _frames(count, 5, 3, np.float32)
+    assert sm.rmsd_matrix(a).shape == (count * (count - 1) // 2,)
+    square = sm.rmsd_matrix(a, condensed=False)
+    assert square.shape == (count, count) and (np.diag(square) == 0).all()
+    if count == 2:
+        assert square[0, 1] == square[1, 0] == sm.rmsd_matrix(a)[0] > 0
+
+
+def test_float32_bound_within_1000_angstrom():
+    """The issue's bound: |error| ≤ 1e-4 Å + 1e-5 × rmsd against float64, for float32
+    coordinates within 1,000 Å of the origin: protein-sized sets (214 atoms, ~15 Å across)
+    from tiny to large deviations, near the origin and at its far edge."""
+    rng = np.random.default_rng(6)
+    for offset, noise in [(0.0, 1.0), (990.0, 1.0), (990.0, 1e-3), (500.0, 0.05), (-700, 3.0)]:
+        a = _frames(12, 214, 3, np.float32, seed=int(rng.integers(1 << 30)), noise=noise)
+        a = (a + offset / np.sqrt(3)).astype(np.float32)
+        assert np.abs(a).max() < 1000
+        want = _reference(a)
+        got = sm.rmsd_matrix(a, condensed=False).astype(np.float64)
+        err = np.abs(got - want)
+        assert (err <= 1e-4 + 1e-5 * want).all(), (offset, noise, err.max())
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_diagonal_zero_and_exact_symmetry(dtype):
+    a = _frames(10, 30, 3, dtype, seed=7, offset=200.0)
+    a[6] = a[2]  # identical frames: exactly 0 there too
+    m = sm.rmsd_matrix(a, condensed=False)
+    assert (np.diag(m) == 0).all()
+    assert (m == m.T).all()
+    assert m[2, 6] == 0 and (m[~np.eye(10, dtype=bool)] > 0).sum() == 88
+
+
+def test_rows_of_any_length_agree_bit_for_bit():
+    """A pair's bits do not depend on the row it is computed in (the core's one-frame and
+    many-frame paths differ: a lone frame is given twice)."""
+    a = _frames(6, 40, 3, np.float32, seed=8, offset=300.0)
+    m = sm.rmsd_matrix(a, condensed=False)
+    for i in range(6):
+        for j in range(i + 1, 6):
+            assert sm.rmsd_matrix(a[[i, j]])[0] == m[i, j]
+    np.testing.assert_array_equal(sm.rmsd_matrix(a[:3], a[3:]), m[:3, 3:])
+
+
+def test_out():
+    a = _frames(5, 6, 3, np.float32, seed=9)
+    out = np.full(10, np.nan, dtype=np.float32)
+    got = sm.rmsd_matrix(a, out=out)
+    assert got is out
+    np.testing.assert_array_equal(out, sm.rmsd_matrix(a))
+    square = np.full((5, 5), np.nan, dtype=np.float32, order="F")
+    sm.rmsd_matrix(a, condensed=False, out=square)
+    np.testing.assert_array_equal(square, squareform(out))
+    with pytest.raises(ValueError, match=r"out must have shape \(10,\), got \(5, 5\)"):
+        sm.rmsd_matrix(a, out=square)
+    with pytest.raises(TypeError, match="out must have dtype float32, got float64"):
+        sm.rmsd_matrix(a, out=np.zeros(10))
+    with pytest.raises(TypeError, match="out must be a NumPy array"):
+        sm.rmsd_matrix(a, out=[0.0] * 10)
+    ro = np.zeros(10, dtype=np.float32)
+    ro.flags.writeable = False
+    with pytest.raises(ValueError, match="out is read-only"):
+        sm.rmsd_matrix(a, out=ro)
+    buf = np.zeros((5, 6, 3), dtype=np.float32)
+    buf[:] = a
+    with pytest.raises(ValueError, match="out overlaps an input"):
+        sm.rmsd_matrix(buf, out=buf.reshape(-1)[:10])
+
+
+def test_errors():
+    a = _frames(6, 7, 3, np.float64, seed=10)
+    bad = a.copy()
+    bad[4, 2, 1] = np.nan
+    with pytest.raises(ValueError, match=r"a\[4\] \(frame 4, atom 2\) is NaN or infinite"):
+        sm.rmsd_matrix(bad)
+    with pytest.raises(ValueError, match=r"b\[4\] \(frame 4, atom 2\) is NaN or infinite"):
+        sm.rmsd_matrix(a, np.where(np.isnan(bad), np.inf, bad))
+    # An unselected atom's NaN does not matter; a selected one is named by its own index.
+    assert sm.rmsd_matrix(bad, atoms=[0, 1, 3]).shape == (15,)
+    with pytest.raises(ValueError, match=r"a\[4\] \(frame 4, atom 2\)"):
+        sm.rmsd_matrix(bad, atoms=[0, 2])
+    with pytest.raises(ValueError, match="condensed=True needs b=None"):
+        sm.rmsd_matrix(a, a, condensed=True)
+    with pytest.raises(ValueError, match=r"a must have shape \(frames, n, 2\|3\)"):
+        sm.rmsd_matrix(a[0])
+    with pytest.raises(ValueError, match="same atoms and dimension"):
+        sm.rmsd_matrix(a, a[:, :5])
+    with pytest.raises(ValueError, match=r"weights must have shape \(3,\)"):
+        sm.rmsd_matrix(a, atoms=[0, 1, 2], weights=np.ones(7))
+    with pytest.raises(ValueError, match=r"weights\[1\] is negative"):
+        sm.rmsd_matrix(a, weights=[1, -1, 1, 1, 1, 1, 1])
+    with pytest.raises(ValueError, match="all zero"):
+        sm.rmsd_matrix(a, weights=np.zeros(7))
+    with pytest.raises(ValueError, match="names an atom more than once"):
+        sm.rmsd_matrix(a, atoms=[1, 1])
+    with pytest.raises(TypeError, match="condensed must be a bool"):
+        sm.rmsd_matrix(a, condensed="yes")
+
+
+def test_mixed_dtypes_give_float64():
+    a = _frames(4, 6, 3, np.float32, seed=11)
+    m = sm.rmsd_matrix(a, a.astype(np.float64))
+    assert m.dtype == np.float64
+    np.testing.assert_array_equal(m, sm.rmsd_matrix(a.astype(np.float64), a.astype(np.float64)))
