@@ -11,6 +11,7 @@ that argument. Arguments of two or more dimensions given as 0-d or 1-d must rais
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -324,6 +325,17 @@ def _dask_cases() -> list[Case]:
                 {"frames_": frames, "ref_": ref},
             ),
             Case(f"dask.rmsd-{tag}", lazy(dask.rmsd), {"frames_": frames, "ref_": ref}),
+            Case(
+                f"dask.rmsd_matrix-{tag}",
+                lambda frames_, w: dask.rmsd_matrix(
+                    da.from_array(frames_, chunks=2),
+                    chunk=2,
+                    store=tempfile.mkdtemp(suffix=".zarr"),
+                    weights=w,
+                    overwrite=True,
+                ),
+                {"frames_": frames, "w": _rng(9).uniform(0.5, 2.0, 6).astype(dtype)},
+            ),
             Case(f"dask.svd-{tag}", lambda m: dask.svd(da.from_array(m, chunks=2)), {"m": mats}),
             Case(
                 f"dask.polar-{tag}", lambda m: dask.polar(da.from_array(m, chunks=2)), {"m": mats}

@@ -183,3 +183,69 @@ def test_mixed_dtypes_give_float64():
     m = sm.rmsd_matrix(a, a.astype(np.float64))
     assert m.dtype == np.float64
     np.testing.assert_array_equal(m, sm.rmsd_matrix(a.astype(np.float64), a.astype(np.float64)))
+
+
+def test_dask_store_bit_identical(tmp_path):
+    smd = pytest.importorskip("shapematch.dask")
+    da = pytest.importorskip("dask.array")
+    a = _frames(47, 30, 3, np.float32, seed=12, offset=400.0)
+    a[30] = a[3]
+    w = np.random.default_rng(13).uniform(0.5, 2.0, 20)
+    atoms = np.arange(0, 30, 3)[::-1]
+    for chunk, lazy_chunk in [(10, 7), (16, 47), (47, 5), (100, 47)]:
+        lazy = da.from_array(a, chunks=(lazy_chunk, 30, 3))
+        path = str(tmp_path / f"m{chunk}.zarr")
+        m = smd.rmsd_matrix(lazy, chunk=chunk, store=path)
+        assert m.shape == (47, 47) and m.dtype == np.float32
+        assert m.chunks[0][0] == min(chunk, 47)
+        np.testing.assert_array_equal(m.compute(), sm.rmsd_matrix(a, condensed=False))
+    sel = smd.rmsd_matrix(
+        a.astype(np.float64), chunk=9, store=str(tmp_path / "w.zarr"), weights=w[:10], atoms=atoms
+    )
+    want = sm.rmsd_matrix(a.astype(np.float64), weights=w[:10], atoms=atoms, condensed=False)
+    assert sel.dtype == np.float64
+    np.testing.assert_array_equal(sel.compute(), want)
+
+
+def test_dask_on_a_local_cluster(tmp_path):
+    smd = pytest.importorskip("shapematch.dask")
+    distributed = pytest.importorskip("distributed")
+    zarr = pytest.importorskip("zarr")
+    a = _frames(60, 214, 3, np.float32, seed=14, offset=50.0)
+    frames = zarr.create_array(
+        str(tmp_path / "f.zarr"), shape=a.shape, chunks=(16, 214, 3), dtype=a.dtype
+    )
+    frames[:] = a
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        with distributed.Client(cluster):
+            m = smd.rmsd_matrix(
+                smd.from_zarr(str(tmp_path / "f.zarr")), chunk=16, store=str(tmp_path / "m.zarr")
+            )
+    stored = zarr.open_array(str(tmp_path / "m.zarr"), mode="r")
+    assert stored.chunks == (16, 16)
+    np.testing.assert_array_equal(stored[:], sm.rmsd_matrix(a, condensed=False))
+    assert m.shape == (60, 60)
+
+
+def test_dask_errors(tmp_path):
+    smd = pytest.importorskip("shapematch.dask")
+    a = _frames(20, 8, 3, np.float64, seed=15)
+    a[13, 5, 0] = np.inf
+    store = str(tmp_path / "m.zarr")
+    with pytest.raises(ValueError, match=r"a\[13\] \(frame 13, atom 5\) is NaN or infinite"):
+        smd.rmsd_matrix(a, chunk=4, store=store)
+    with pytest.raises(ValueError, match=r"a\[13\] \(frame 13, atom 5\)"):
+        smd.rmsd_matrix(a, chunk=4, store=store, atoms=[5, 6])
+    a[13, 5, 0] = 0.0
+    smd.rmsd_matrix(a, chunk=4, store=store)
+    with pytest.raises(ValueError, match="already holds Zarr data; overwrite=True replaces it"):
+        smd.rmsd_matrix(a, chunk=4, store=store)
+    smd.rmsd_matrix(a[:5], chunk=4, store=store, overwrite=True)
+    with pytest.raises(ValueError, match="chunk must be a positive"):
+        smd.rmsd_matrix(a, chunk=0, store=store)
+    with pytest.raises(ValueError, match=r"a must have shape \(frames, n, 2\|3\)"):
+        smd.rmsd_matrix(a[0], chunk=4, store=store)
+    with pytest.raises(ValueError, match=r"weights must have shape \(8,\)"):
+        smd.rmsd_matrix(a, chunk=4, store=store, weights=[1.0], overwrite=True)

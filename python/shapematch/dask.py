@@ -33,14 +33,25 @@ from typing import Any, NamedTuple
 import numpy as np
 
 import shapematch as sm
-from shapematch._validate import flag
+from shapematch._rmsd_matrix import check_weights
+from shapematch._validate import atom_indices, flag
 
 try:
     import dask.array as da
 except ImportError:  # pragma: no cover - exercised only without the extra
     raise ImportError("shapematch.dask needs dask: pip install 'shapematch[dask]'") from None
 
-__all__ = ["AlignmentArrays", "align", "from_hdf5", "from_npy", "from_zarr", "polar", "rmsd", "svd"]
+__all__ = [
+    "AlignmentArrays",
+    "align",
+    "from_hdf5",
+    "from_npy",
+    "from_zarr",
+    "polar",
+    "rmsd",
+    "rmsd_matrix",
+    "svd",
+]
 
 
 class AlignmentArrays(NamedTuple):
@@ -248,6 +259,101 @@ def polar(a: Any) -> tuple[Any, Any]:
     )
     b = a.shape[0]
     return packed[:, : n * n].reshape(b, n, n), packed[:, n * n :].reshape(b, n, n)
+
+
+def _matrix_block(rows, cols, weights, store, i0, j0):
+    """Write the block of pairs (frames ``i0 + …`` of ``rows``, frames ``j0 + …`` of
+    ``cols``) of the square matrix, and its transpose across the diagonal. The NumPy call
+    computes every pair the way :func:`shapematch.rmsd_matrix` does, so the bits agree."""
+    import zarr
+
+    z = zarr.open_array(store, mode="r+")
+    if i0 == j0:
+        z[i0 : i0 + len(rows), i0 : i0 + len(rows)] = sm.rmsd_matrix(
+            rows, weights=weights, condensed=False
+        )
+        return
+    block = sm.rmsd_matrix(rows, cols, weights=weights)
+    z[i0 : i0 + len(rows), j0 : j0 + len(cols)] = block
+    z[j0 : j0 + len(cols), i0 : i0 + len(rows)] = block.T
+
+
+def rmsd_matrix(
+    a: Any,
+    *,
+    chunk: int,
+    store: str,
+    weights: Any = None,
+    atoms: Any = None,
+    overwrite: bool = False,
+) -> Any:
+    """:func:`shapematch.rmsd_matrix` of frames bigger than memory, into a Zarr store.
+
+    The square ``(B, B)`` matrix is cut into ``(chunk, chunk)`` blocks, the Zarr store's
+    chunks: one task per block on or above the diagonal computes it from two chunks of
+    frames and writes it and its mirror image, so a worker holds two chunks of frames and
+    two blocks. Runs on the active scheduler (a ``dask.distributed`` client if one is set)
+    and returns the stored matrix as a lazy dask array; its values are bit-identical to
+    ``sm.rmsd_matrix(a, condensed=False)`` in memory at the same SIMD level.
+
+    Parameters
+    ----------
+    a : dask or NumPy array, shape (B, n, d)
+        The frames (rechunked to ``chunk`` frames along B).
+    chunk : int
+        Frames per block side.
+    store : str
+        Path of the Zarr store to create.
+    weights, atoms
+        As in :func:`shapematch.rmsd_matrix`.
+    overwrite : bool
+        Replace an existing store (else an existing one is an error).
+
+    Raises
+    ------
+    ValueError
+        As :func:`shapematch.rmsd_matrix`; a NaN or infinite frame is named after one pass
+        over the frames and before any pair is computed.
+    """
+    import dask
+    import zarr
+
+    _check_chunk(chunk)
+    overwrite = flag(overwrite, "overwrite")
+    frames = a if isinstance(a, da.Array) else da.from_array(np.asarray(a))
+    if frames.ndim != 3 or frames.shape[-1] not in (2, 3) or frames.shape[1] == 0:
+        raise ValueError(f"a must have shape (frames, n, 2|3), got shape {frames.shape}")
+    if np.dtype(frames.dtype).kind not in "fiub":
+        raise TypeError(f"a must be a real numeric array, got dtype {frames.dtype}")
+    count, n = frames.shape[:2]
+    idx = atom_indices(atoms, n, "atoms")
+    if idx is not None:
+        frames = frames[:, idx]
+    # Either byte order: float32 stays float32, as in memory.
+    f32 = np.dtype(frames.dtype).newbyteorder("=") == np.float32
+    dtype = np.float32 if f32 else np.float64
+    frames = frames.astype(dtype).rechunk((chunk, -1, -1))
+    w = check_weights(weights, frames.shape[1], dtype)
+    bad = np.flatnonzero((~da.isfinite(frames)).any(axis=(1, 2)).compute())
+    if len(bad):
+        atom = int(np.flatnonzero(~np.isfinite(frames[bad[0]].compute()).all(axis=1))[0])
+        atom = atom if idx is None else int(idx[atom])
+        raise ValueError(f"a[{bad[0]}] (frame {bad[0]}, atom {atom}) is NaN or infinite")
+    try:
+        zarr.create_array(
+            store, shape=(count, count), chunks=(chunk, chunk), dtype=dtype, overwrite=overwrite
+        )
+    except (zarr.errors.ContainsArrayError, zarr.errors.ContainsGroupError):
+        raise ValueError(f"{store} already holds Zarr data; overwrite=True replaces it") from None
+    write = dask.delayed(_matrix_block, pure=False)
+    blocks = frames.to_delayed().ravel()
+    tasks = [
+        write(blocks[bi], None if bj == bi else blocks[bj], w, store, bi * chunk, bj * chunk)
+        for bi in range(len(blocks))
+        for bj in range(bi, len(blocks))
+    ]
+    dask.compute(*tasks)
+    return da.from_zarr(store)
 
 
 def _check_chunk(chunk: int) -> None:
