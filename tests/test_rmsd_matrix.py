@@ -249,3 +249,89 @@ def test_dask_errors(tmp_path):
         smd.rmsd_matrix(a[0], chunk=4, store=store)
     with pytest.raises(ValueError, match=r"weights must have shape \(8,\)"):
         smd.rmsd_matrix(a, chunk=4, store=store, weights=[1.0], overwrite=True)
+
+
+def _cli(*args, ok=True):
+    from click.testing import CliRunner
+
+    from shapematch.cli import main
+
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    if ok:
+        assert result.exit_code == 0, result.output
+    else:
+        assert result.exit_code == 2, result.output
+        assert len(result.stderr.splitlines()) == 1, result.stderr
+        assert "Traceback" not in result.output
+    return result
+
+
+def test_cli_npy_and_zarr(tmp_path):
+    zarr = pytest.importorskip("zarr")
+    a = _frames(30, 12, 3, np.float32, seed=16, offset=20.0)
+    np.save(tmp_path / "a.npy", a[:18])
+    np.save(tmp_path / "b.npy", a[18:])
+    inputs = (tmp_path / "a.npy", tmp_path / "b.npy")
+    result = _cli("rmsd-matrix", *inputs, "-o", tmp_path / "m.npy")
+    assert "30 frames of 12 atoms, 435 pairs" in result.stderr
+    square = np.load(tmp_path / "m.npy")
+    assert square.dtype == np.float32
+    np.testing.assert_array_equal(square, sm.rmsd_matrix(a, condensed=False))
+    _cli("rmsd-matrix", *inputs, "--condensed", "-o", tmp_path / "c.npy")
+    np.testing.assert_array_equal(np.load(tmp_path / "c.npy"), sm.rmsd_matrix(a))
+    _cli("rmsd-matrix", *inputs, "--chunk", "8", "-o", tmp_path / "m.zarr")
+    stored = zarr.open_array(str(tmp_path / "m.zarr"), mode="r")
+    assert stored.chunks == (8, 8)
+    np.testing.assert_array_equal(stored[:], square)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "a.npy",
+        "b.npy",
+        "c.npy",
+        "m.npy",
+        "m.zarr",
+    ]
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_cli_trajectory_through_mdanalysis(tmp_path):
+    pytest.importorskip("MDAnalysis")
+    import MDAnalysis as mda
+    from MDAnalysis.analysis import rms
+    from MDAnalysisTests.datafiles import DCD, PSF
+
+    out = tmp_path / "m.npy"
+    _cli("rmsd-matrix", DCD, "--top", PSF, "--select", "name CA", "-o", out)
+    m = np.load(out)
+    u = mda.Universe(PSF, DCD)
+    ca = u.select_atoms("name CA")
+    pos = np.stack([ca.positions.copy() for _ in u.trajectory]).astype(np.float64)
+    assert m.shape == (len(pos), len(pos))
+    # MDAnalysis's own RMSD of a few pairs (its QCP in float64).
+    for i, j in [(0, 1), (0, 97), (40, 41), (10, 70)]:
+        want = rms.rmsd(pos[j], pos[i], center=True, superposition=True)
+        assert abs(m[i, j] - want) <= 1e-4 + 1e-5 * want
+
+
+def test_cli_errors(tmp_path):
+    a = _frames(6, 5, 3, np.float64, seed=17)
+    np.save(tmp_path / "a.npy", a)
+    np.save(tmp_path / "short.npy", a[:, :4])
+    bad = a.copy()
+    bad[3, 1, 2] = np.nan
+    np.save(tmp_path / "bad.npy", bad)
+    (tmp_path / "m.zarr").mkdir()
+    a_npy = tmp_path / "a.npy"
+    for args, pattern in [
+        ((a_npy, "-o", tmp_path / "m.csv"), "goes to a .npy file or a .zarr store"),
+        ((a_npy, "-o", tmp_path / "m.zarr"), "exists; a store is never replaced"),
+        ((a_npy, "--condensed", "-o", tmp_path / "n.zarr"), "--condensed writes .npy"),
+        ((a_npy, "-o", a_npy), "would overwrite the input"),
+        ((a_npy, tmp_path / "short.npy", "-o", tmp_path / "m.npy"), "has frames of 4 atoms"),
+        ((tmp_path / "bad.npy", "-o", tmp_path / "m.npy"), "bad.npy:[3, 1]: coordinate is NaN"),
+        ((tmp_path / "bad.npy", "-o", tmp_path / "n.zarr"), "bad.npy:[3, 1]: coordinate is NaN"),
+        ((tmp_path / "none.npy", "-o", tmp_path / "m.npy"), "no such file"),
+    ]:
+        result = _cli("rmsd-matrix", *args, ok=False)
+        assert pattern in result.stderr, (args, result.stderr)
+    # Nothing written, no temporaries left behind.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npy", "bad.npy", "m.zarr", "short.npy"]

@@ -8,13 +8,22 @@ tiles as in a matrix product) is future work.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch._align import rmsd
 from shapematch._validate import atom_indices, c_aligned, flag, real_array
 
-__all__ = ["condensed_start", "matrix_row", "rmsd_matrix"]
+__all__ = [
+    "check_finite",
+    "check_weights",
+    "compute",
+    "condensed_start",
+    "matrix_row",
+    "rmsd_matrix",
+]
 
 #: Frames checked for NaN and infinity at a time (a boolean temporary of this many frames).
 _CHECK_FRAMES = 4096
@@ -159,6 +168,20 @@ def rmsd_matrix(
     >>> m.shape, bool(m[0] < 1e-12)
     ((3,), True)
     """
+    return compute(a, b, weights, atoms, condensed, out)
+
+
+def compute(
+    a: ArrayLike,
+    b: ArrayLike | None,
+    weights: ArrayLike | None,
+    atoms: ArrayLike | None,
+    condensed: bool | None,
+    out: np.ndarray | None,
+    progress: Callable[[int], None] | None = None,
+) -> NDArray[np.floating]:
+    """:func:`rmsd_matrix`, calling ``progress(pairs)`` after each row (the command line's
+    progress bar)."""
     fa = _stack(a, "a")
     fb = None if b is None else _stack(b, "b")
     n, d = fa.shape[1:]
@@ -200,6 +223,8 @@ def rmsd_matrix(
     if fb is not None:
         for i in range(count):
             out[i] = matrix_row(fb, fa[i], w)
+            if progress is not None:
+                progress(len(fb))
         return out
     if not condensed:
         np.fill_diagonal(out, 0)
@@ -211,4 +236,6 @@ def rmsd_matrix(
         else:
             out[i, i + 1 :] = row
             out[i + 1 :, i] = row
+        if progress is not None:
+            progress(len(row))
     return out

@@ -1,5 +1,5 @@
-"""The ``shapematch`` command line: ``demo``, ``align``, ``rmsd``, ``superpose``, ``rmsf``,
-``procrustes`` and ``simulate``.
+"""The ``shapematch`` command line: ``demo``, ``align``, ``rmsd``, ``rmsd-matrix``,
+``superpose``, ``rmsf``, ``procrustes`` and ``simulate``.
 
 One module per command; the rules every command follows are shared: selections and
 one-line failures in ``_common``, outputs (checked against inputs, all-or-nothing, modes,
@@ -20,6 +20,7 @@ from shapematch.cli.align import align
 from shapematch.cli.demo import demo
 from shapematch.cli.procrustes import procrustes
 from shapematch.cli.rmsd import rmsd
+from shapematch.cli.rmsd_matrix import rmsd_matrix
 from shapematch.cli.rmsf import rmsf
 from shapematch.cli.simulate import SCENE_NAMES, simulate
 from shapematch.cli.superpose import superpose
@@ -58,5 +59,5 @@ def main() -> None:
     """Fast, accurate shape matching: align point sets and trajectories, measure RMSD."""
 
 
-for _command in (demo, align, rmsd, superpose, rmsf, procrustes, simulate):
+for _command in (demo, align, rmsd, rmsd_matrix, superpose, rmsf, procrustes, simulate):
     main.add_command(_command)

@@ -8,11 +8,14 @@
   (a symlink is written through), and only when all are complete are they renamed, all.
 - Temporaries are removed on any failure, on SIGINT and on SIGTERM.
 - A new file gets the mode the umask gives; a replaced file keeps its mode.
+- A store (a folder, such as Zarr's) is staged as a temporary folder and renamed the same
+  way; it is never replaced: one that exists already is refused.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import stat
 import sys
@@ -41,7 +44,10 @@ def install_signal_handlers() -> None:
 def cleanup() -> None:
     for tmp in list(_PENDING):
         try:
-            os.unlink(tmp)
+            if os.path.isdir(tmp) and not os.path.islink(tmp):
+                shutil.rmtree(tmp)
+            else:
+                os.unlink(tmp)
         except OSError:
             pass
         _PENDING.discard(tmp)
@@ -60,6 +66,7 @@ class _Planned:
     real: str
     data: bytes | None = None
     write: Callable[[str], None] | None = None
+    store: bool = False
 
 
 class Outputs:
@@ -71,9 +78,12 @@ class Outputs:
         self._force = force
         self._planned: dict[str, _Planned] = {}
 
-    def plan(self, path: str | os.PathLike[str], option: str) -> str:
-        """Check one output; returns the key to give its content under."""
+    def plan(self, path: str | os.PathLike[str], option: str, store: bool = False) -> str:
+        """Check one output (with ``store``, a folder that must not exist yet); returns the
+        key to give its content under."""
         p = os.fspath(path)
+        if store and os.path.lexists(p):
+            raise Failure(f"{option} {p}: exists; a store is never replaced, remove it first")
         if p == STDOUT:
             if any(o.path == STDOUT for o in self._planned.values()):
                 raise Failure(f"{option} -: standard output is already an output")
@@ -100,7 +110,7 @@ class Outputs:
                     raise Failure(
                         f"{option} {p}: would overwrite the input {inp}; use --force to allow it"
                     )
-        self._planned[p] = _Planned(p, option, real)
+        self._planned[p] = _Planned(p, option, real, store=store)
         return p
 
     @staticmethod
@@ -147,6 +157,8 @@ class Outputs:
     def _stage(self, out: _Planned) -> str:
         folder, name = os.path.split(out.real)
         suffix = Path(name).suffix
+        if out.store:
+            return self._stage_store(out, folder, name, suffix)
         # A signal between creating the temporary and registering it would leave it behind
         # (the CLI tests signal the moment the file appears): hold them off until then.
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
@@ -165,6 +177,22 @@ class Outputs:
         with os.fdopen(fd, "wb") as fh:
             if out.data is not None:
                 fh.write(out.data)
+        if out.write is not None:
+            try:
+                out.write(tmp)
+            except (OSError, ValueError) as e:
+                raise Failure(f"{out.path}: cannot write ({_reason(e)})") from None
+        return tmp
+
+    @staticmethod
+    def _stage_store(out: _Planned, folder: str, name: str, suffix: str) -> str:
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            tmp = tempfile.mkdtemp(dir=folder or ".", prefix=f".{name}.", suffix=f".tmp{suffix}")
+            _PENDING.add(tmp)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        os.chmod(tmp, 0o777 & ~_umask())
         if out.write is not None:
             try:
                 out.write(tmp)

@@ -1,0 +1,141 @@
+"""``shapematch rmsd-matrix``: the RMSD of every pair of frames, to .npy or a Zarr store."""
+
+from __future__ import annotations
+
+import io
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+from shapematch._rmsd_matrix import compute
+from shapematch.cli._common import (
+    Failure,
+    md,
+    md_load,
+    md_select,
+    md_select_option,
+    note,
+    one_line,
+    progress_bar,
+    read,
+    selections,
+    top_option,
+)
+from shapematch.cli._output import Outputs
+from shapematch.io import SELECTIONS, needs_md
+
+
+@click.command("rmsd-matrix")
+@click.argument("frames", nargs=-1, required=True, type=click.Path())
+@top_option
+@md_select_option
+@click.option("-o", "--output", required=True, help="M.npy (in memory) or M.zarr (with Dask).")
+@click.option(
+    "--condensed",
+    is_flag=True,
+    help="Write .npy in scipy's pdist order (for linkage) rather than the square matrix.",
+)
+@click.option(
+    "--chunk",
+    type=click.IntRange(min=1),
+    default=1000,
+    show_default=True,
+    help="Frames per side of a block (a Zarr chunk) with -o M.zarr.",
+)
+@click.option("--force", is_flag=True, help="Allow an output to overwrite an input.")
+def rmsd_matrix(frames, top, select, output, condensed, chunk, force) -> None:
+    """The RMSD after optimal superposition of every pair of FRAMES, on the --select atoms.
+
+    FRAMES are files or multi-frame files (XYZ, PDB models, a (frames, n, d) .npy, and
+    through MDAnalysis DCD, XTC, TRR, NetCDF, GRO, mmCIF), all frames of all files in
+    order. -o M.npy writes the square (frames, frames) matrix (or, with --condensed, pdist's
+    order); -o M.zarr computes it block by block with Dask into a new Zarr store of
+    (--chunk, --chunk) chunks. float32 coordinates give a float32 matrix.
+    """
+    suffix = Path(output).suffix.lower()
+    if suffix not in (".npy", ".zarr"):
+        raise Failure(f"-o {output}: the matrix goes to a .npy file or a .zarr store")
+    if condensed and suffix == ".zarr":
+        raise Failure("--condensed writes .npy: a Zarr store holds the square matrix")
+    outputs = Outputs([*frames, *([top] if top else [])], force)
+    key = outputs.plan(output, "-o", store=suffix == ".zarr")
+    light = top is None and select.lower() in SELECTIONS and not any(map(needs_md, frames))
+    stack = _read_light(frames, select.lower()) if light else _read_md(frames, top, select)
+    count = len(stack)
+    pairs = count * (count - 1) // 2
+    if suffix == ".npy":
+        with progress_bar(pairs, "RMSD matrix", minimum=1_000_000) as bar:
+            try:
+                m = compute(stack, None, None, None, condensed, None, bar.advance)
+            except ValueError as e:
+                raise Failure(str(e)) from None
+        buf = io.BytesIO()
+        np.save(buf, m)
+        outputs.put(key, buf.getvalue())
+    else:
+        outputs.put_file(key, lambda path: _to_zarr(stack, chunk, path))
+    outputs.commit()
+    note(f"{count} frames of {stack.shape[1]} atoms, {pairs} pairs")
+
+
+def _to_zarr(stack: np.ndarray, chunk: int, path: str) -> None:
+    try:
+        from dask.diagnostics import ProgressBar
+
+        import shapematch.dask as smd
+    except ImportError as e:
+        raise Failure(str(e)) from None
+    try:
+        with ProgressBar(out=sys.stderr, minimum=1.0):
+            smd.rmsd_matrix(stack, chunk=chunk, store=path, overwrite=True)
+    except ValueError as e:
+        raise Failure(str(e)) from None
+
+
+def _read_light(frames, select: str) -> np.ndarray:
+    """Every frame of every point file, on the selected atoms."""
+    parts, first = [], None
+    with progress_bar(len(frames), "reading frames", minimum=20) as bar:
+        for f in frames:
+            pf = read(f, all_frames=True)
+            pts = pf.points[:, selections(pf, select, None).report]
+            if getattr(pf.context, "dtype", None) == np.float32:
+                pts = pts.astype(np.float32)  # a float32 .npy, read as float64: exact
+            if first is None:
+                first = (f, pts.shape[1:])
+            elif pts.shape[1:] != first[1]:
+                raise Failure(
+                    f"{f} has frames of {pts.shape[1]} atoms of dimension {pts.shape[2]}, "
+                    f"{first[0]} {first[1][0]} of dimension {first[1][1]}"
+                )
+            parts.append(pts)
+            bar.advance()
+    return _one_dtype(parts)
+
+
+def _read_md(frames, top, select: str) -> np.ndarray:
+    """Every frame of every file through MDAnalysis, on the selected atoms (float32)."""
+    universes = []
+    for f in frames:
+        u = md_load(f, top)
+        idx = md_select(u, select, f)
+        if universes and len(idx) != len(universes[0][2]):
+            raise Failure(f"{f} selects {len(idx)} atoms, {universes[0][0]} {len(universes[0][2])}")
+        universes.append((f, u, idx))
+    parts = []
+    total = sum(len(u.trajectory) for _, u, _ in universes)
+    with progress_bar(total, "reading frames") as bar:
+        for f, u, idx in universes:
+            try:
+                parts += [b.coordinates[0] for b in md().read_chunks(u, idx, progress=bar.advance)]
+            except (OSError, ValueError) as e:
+                raise Failure(f"{f}: {one_line(e)}") from None
+    return _one_dtype(parts)
+
+
+def _one_dtype(parts: list[np.ndarray]) -> np.ndarray:
+    """The frames as one array: float32 where every file is float32, else float64."""
+    f32 = all(p.dtype == np.float32 for p in parts)
+    return np.concatenate(parts).astype(np.float32 if f32 else np.float64, copy=False)
