@@ -55,6 +55,7 @@ bench: build $(VENV)/.bench-installed
 	$(PY) benchmarks/bench_align.py
 	$(PY) benchmarks/bench_reorder.py
 	$(PY) benchmarks/bench_memory.py
+	$(PY) benchmarks/bench_rmsd_matrix.py
 	cd benchmarks && ../$(PY) bench_peers.py
 	cargo bench -p shapematch --bench kernels
 
