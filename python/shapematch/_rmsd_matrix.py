@@ -144,16 +144,21 @@ def rmsd_matrix(
         Shapes that differ or are not ``(frames, n, 2|3)``, a NaN or infinite frame (naming
         the array, frame and atom, before any pair is computed), bad weights, ``condensed``
         with ``b``, an ``out`` of the wrong shape, read-only or overlapping an input.
+    TypeError
+        ``out`` not a NumPy array or of another dtype, ``condensed`` not a bool, non-numeric
+        frames.
 
     Notes
     -----
     Each pair's error is that of :func:`shapematch.rmsd` (README, "Guarantees of
     alignment"): ``|rmsd − exact| ≤ 100ε·ρ``, ρ the pair's RMS size about its centroids and ε
     the output's epsilon, at any offset from the origin; identical frames give exactly 0.
-    For float32 frames the one-pass sums are kept only within ``4ε·ρ`` of exact (else
-    recomputed the two-pass way), which is inside the tiled kernel's target of ``1e-4 +
-    1e-5·rmsd`` Å for molecules within 1,000 Å of the origin (measured in
-    ``tests/test_rmsd_matrix.py``); the worst-case ``100ε·ρ`` is inside it for ρ up to 8 Å.
+    For float32 this implies the tiled kernel's target, ``1e-4 Å + 1e-5·rmsd``, where
+    ``100ε·ρ ≤ 1e-4 Å`` (ρ up to about 8 Å); beyond that the target is measured, not
+    promised: the one-pass float32 sums are kept only where their own bound is within
+    ``4ε·ρ`` (else the pair is recomputed the two-pass way), and
+    ``tests/test_rmsd_matrix.py`` checks the target on 214-atom sets within 1,000 Å of the
+    origin.
 
     Memory: the output, one copy of the frames where they need one (another dtype or
     layout, an ``atoms`` selection) and one row. Time: one batched :func:`shapematch.rmsd`

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 import numpy as np
@@ -117,7 +118,7 @@ def _read_light(frames, select: str) -> np.ndarray:
 
 def _read_md(frames, top, select: str) -> np.ndarray:
     """Every frame of every file through MDAnalysis, on the selected atoms (float32)."""
-    universes = []
+    universes: list[tuple[str, Any, np.ndarray]] = []
     for f in frames:
         u = md_load(f, top)
         idx = md_select(u, select, f)
