@@ -53,10 +53,13 @@ $(VENV)/.bench-installed: requirements-bench.txt $(VENV)/.installed
 bench: build $(VENV)/.bench-installed
 	$(PY) benchmarks/bench_svd.py
 	$(PY) benchmarks/bench_align.py
+	$(PY) benchmarks/bench_frames.py
 	$(PY) benchmarks/bench_reorder.py
 	$(PY) benchmarks/bench_memory.py
 	$(PY) benchmarks/bench_rmsd_matrix.py
 	cd benchmarks && ../$(PY) bench_peers.py
+	cd benchmarks && ../$(PY) bench_procrustes.py
+	cd benchmarks && ../$(PY) bench_md.py
 	cargo bench -p shapematch --bench kernels
 
 # An abi3 wheel and an sdist in dist/, then the wheel installed into a fresh venv with

@@ -18,12 +18,16 @@ from MDAnalysis.analysis import align, rms
 from MDAnalysisTests.datafiles import (
     DCD,
     GRO,
+    NCDF,
     PSF,
     TRR,
     XTC,
     PDB_full,
     PDB_multiframe,
     PDB_small,
+    PFncdf_Top,
+    PFncdf_Trj,
+    PRMncdf,
     rmsfArray,
 )
 
@@ -135,11 +139,22 @@ def test_average_structures_match_mdanalysis():
     it = align.iterative_average(mda.Universe(GRO, XTC), select=CA, eps=1e-4)
     avg = sm.average_structure(frames[:, ca], iterative=True, tol=1e-4)
     np.testing.assert_allclose(avg.positions, it.results.positions, atol=1e-4)
-    # The converged average is the mean of the frames fitted onto it.
-    again = sm.average_structure(frames[:, ca], reference=avg.positions)
-    np.testing.assert_allclose(again.positions, avg.positions, atol=1e-3)
+    # Mass-weighted, every atom moved by the fits of the CA atoms.
+    masses = u.atoms.masses[ca]
+    it = align.iterative_average(mda.Universe(GRO, XTC), select=CA, eps=1e-5, weights="mass")
+    avg = sm.average_structure(frames, fit_atoms=ca, weights=masses, iterative=True, tol=1e-5)
+    np.testing.assert_allclose(avg.positions[ca], it.results.positions, atol=2e-5)
+    # The converged average is the mean of the frames fitted onto it (float64: MDAnalysis
+    # rounds its reference to float32 and cannot converge this far).
+    f64 = frames[:, ca].astype(np.float64)
+    avg = sm.average_structure(f64, iterative=True, tol=1e-9)
+    again = sm.average_structure(f64, reference=avg.positions)
+    np.testing.assert_allclose(again.positions, avg.positions, atol=1e-8)
     with pytest.raises(RuntimeError, match="no convergence in 1 iterations"):
         sm.average_structure(frames[:, ca], iterative=True, max_iter=1, tol=1e-9)
+    # Streamed in chunks of 3 frames, the same iteration as in memory.
+    streamed = smd.rmsf(smd.load(XTC, top=GRO), ca, size=3)
+    np.testing.assert_allclose(streamed, sm.rmsf(frames, atoms=ca), atol=1e-5)
 
 
 def test_superposed_xtc_is_aligntraj(tmp_path):
@@ -167,6 +182,80 @@ def test_superposed_xtc_is_aligntraj(tmp_path):
     ca = smd.select(u, "ca")
     want = sm.superpose(frames_of(u), ref.atoms.positions[smd.select(ref, "ca")], fit_atoms=ca)
     np.testing.assert_allclose(moved, want.coordinates, atol=1e-4)
+
+
+def test_superposed_trr_keeps_time_step_box_and_turns_velocities(tmp_path):
+    """TRR in, TRR out (velocities on every other frame only): positions and velocities
+    moved by each frame's own fit (as sm.superpose computes it in memory), time, step and
+    box as read, frames without velocities still without."""
+    u = mda.Universe(GRO, TRR)
+    gappy = tmp_path / "gappy.trr"
+    with mda.Writer(str(gappy), len(u.atoms)) as w:
+        for ts in u.trajectory:
+            ts.has_velocities = ts.frame % 2 == 0
+            w.write(u.atoms)
+    out = tmp_path / "moved.trr"
+    cli("superpose", GRO, gappy, "--top", GRO, "--fit-select", "ca", "-o", out)
+    src, back = mda.Universe(GRO, str(gappy)), mda.Universe(GRO, str(out))
+    ca = smd.select(src, "ca")
+    ref = mda.Universe(GRO).atoms.positions[ca]
+    want = sm.superpose(frames_of(src), ref, fit_atoms=ca)
+    assert len(back.trajectory) == len(src.trajectory) == 10
+    for k, (a, b) in enumerate(zip(src.trajectory, back.trajectory)):
+        # float32 in Å, stored in nm: a few units of the last place at 90 Å.
+        np.testing.assert_allclose(b.positions, want.coordinates[k], rtol=1e-6, atol=1e-5)
+        assert (b.time, b.data["step"], b.has_velocities) == (a.time, a.data["step"], k % 2 == 0)
+        np.testing.assert_array_equal(b.dimensions, a.dimensions)
+        if k % 2 == 0:
+            turned = a.velocities @ want.fit.rotation[k].T
+            np.testing.assert_allclose(b.velocities, turned, rtol=1e-6, atol=1e-5)
+
+
+def test_chunk_sizes_give_the_same_results(tmp_path):
+    """--chunk 3 on 10 frames (chunks of 3, 3, 3 and 1) against the default single chunk."""
+    for cmd in (("rmsd", GRO, XTC, "--top", GRO, "--select", "ca"), ("rmsf", XTC, "--top", GRO)):
+        default = table(cli(*cmd).stdout)
+        small = table(cli(*cmd, "--chunk", 3).stdout)
+        assert [r.keys() for r in small] == [r.keys() for r in default]
+        col = cmd[0]
+        np.testing.assert_allclose(
+            [float(r[col]) for r in small], [float(r[col]) for r in default], rtol=1e-8
+        )
+    for size in ("", 3):
+        chunk = ("--chunk", size) if size else ()
+        cli("superpose", GRO, XTC, "--fit-select", "ca", *chunk, "-o", tmp_path / f"s{size}.npy")
+    np.testing.assert_array_equal(np.load(tmp_path / "s3.npy"), np.load(tmp_path / "s.npy"))
+    assert "--chunk" in cli("rmsf", XTC, "--top", GRO, "--chunk", 0, ok=False).stderr
+
+
+def test_netcdf_trajectories(tmp_path):
+    """AMBER NetCDF: RMSD against MDAnalysis's on the same file (bala.ncdf, 30 frames);
+    superposed to TRR with their forces (posfor.ncdf) turned by each frame's fit."""
+    rows = table(cli("rmsd", NCDF, NCDF, "--top", PRMncdf, "--select", "protein",
+                     "--chunk", 7).stdout)  # fmt: skip
+    want = rms.RMSD(mda.Universe(PRMncdf, NCDF), select="protein").run().results.rmsd[:, 2]
+    assert len(rows) == 30
+    np.testing.assert_allclose([float(r["rmsd"]) for r in rows], want, atol=1e-6)
+    # Onto a turned copy of the first frame (its two frames are nearly the same), written
+    # through shapematch.md, a chunk per frame.
+    src = smd.load(PFncdf_Trj, top=PFncdf_Top)
+    fit_atoms = smd.select(src, "protein")
+    frames = frames_of(src)
+    turn = sm.polar(np.random.default_rng(5).standard_normal((3, 3))).rotation
+    ref = frames[0, fit_atoms] @ turn.T.astype(np.float32) + 10
+    want = sm.superpose(frames, ref, fit_atoms=fit_atoms)
+    out = tmp_path / "moved.trr"
+    with mda.Writer(str(out), len(src.atoms)) as w:
+        for chunk in smd.superposed_chunks(src, ref, fit_atoms, size=1):
+            smd.write_frames(w, chunk)
+    back = mda.Universe(PFncdf_Top, str(out), format="TRR")
+    assert len(back.trajectory) == len(src.trajectory) == 2
+    for k, (a, b) in enumerate(zip(src.trajectory, back.trajectory)):
+        np.testing.assert_allclose(b.positions, want.coordinates[k], rtol=1e-6, atol=1e-5)
+        assert b.has_forces and not b.has_velocities
+        turned = a.forces @ want.fit.rotation[k].T
+        assert np.abs(turned - a.forces).max() > 1  # a real turn
+        np.testing.assert_allclose(b.forces, turned, rtol=1e-5, atol=1e-4)
 
 
 def test_pdb_output_keeps_the_layout_model_by_model(tmp_path):
@@ -233,7 +322,8 @@ def test_errors_are_one_line(tmp_path):
 
 def test_streaming_memory_is_bounded_by_the_chunk(tmp_path):
     """A 400-frame DCD in chunks of 20 frames: the superposing pass holds a few chunks of
-    every atom (the bound stated in shapematch.md: six), never the trajectory (20)."""
+    every atom (the bound stated in shapematch.md: two, and the transform's block, here a
+    third), never the trajectory (20)."""
     u = mda.Universe(PSF, DCD)
     path = tmp_path / "long.dcd"
     with warnings.catch_warnings(), mda.Writer(str(path), len(u.atoms)) as w:
@@ -250,14 +340,14 @@ def test_streaming_memory_is_bounded_by_the_chunk(tmp_path):
     try:
         frames = 0
         with mda.Writer(str(tmp_path / "out.dcd"), len(long.atoms)) as w:
-            for tss, _ in smd.superposed_chunks(long, ref, ca, size=20):
-                smd.write_frames(w, tss)
-                frames += len(tss)
+            for chunk in smd.superposed_chunks(long, ref, ca, size=20):
+                smd.write_frames(w, chunk)
+                frames += len(chunk.positions)
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
     assert frames == 400
-    assert peak < 6 * chunk_bytes < trajectory_bytes / 3, (peak, chunk_bytes)
+    assert peak < 3.5 * chunk_bytes < trajectory_bytes / 5, (peak, chunk_bytes)
 
 
 def test_python_api_contract():
@@ -287,3 +377,11 @@ def test_python_api_contract():
     with pytest.raises(ValueError, match="need superpose=True"):
         sm.rmsf(frames, weights=np.ones(8), superpose=False)
     np.testing.assert_allclose(sm.rmsf(frames), 0, atol=1e-12)
+    # Frames of 64·k + 5 atoms (translations are added 64 points at a time), in blocks:
+    # each frame moved by its own fit, as NumPy moves it.
+    for n in (5, 64, 1221):  # the last in two blocks
+        many = rng.standard_normal((300, n, 3)).astype(np.float32)
+        moved = sm.superpose(many, many[0], fit_atoms=np.arange(4))
+        fit = moved.fit
+        want = np.einsum("fij,fnj->fni", fit.rotation, many) + fit.translation[:, None, :]
+        np.testing.assert_allclose(moved.coordinates, want, atol=1e-5)
