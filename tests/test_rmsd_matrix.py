@@ -279,7 +279,7 @@ def test_cli_npy_and_zarr(tmp_path):
     np.testing.assert_array_equal(square, sm.rmsd_matrix(a, condensed=False))
     _cli("rmsd-matrix", *inputs, "--condensed", "-o", tmp_path / "c.npy")
     np.testing.assert_array_equal(np.load(tmp_path / "c.npy"), sm.rmsd_matrix(a))
-    _cli("rmsd-matrix", *inputs, "--chunk", "8", "-o", tmp_path / "m.zarr")
+    _cli("rmsd-matrix", *inputs, "--block", "8", "-o", tmp_path / "m.zarr")
     stored = zarr.open_array(str(tmp_path / "m.zarr"), mode="r")
     assert stored.chunks == (8, 8)
     np.testing.assert_array_equal(stored[:], square)
@@ -302,6 +302,8 @@ def test_cli_trajectory_through_mdanalysis(tmp_path):
     out = tmp_path / "m.npy"
     _cli("rmsd-matrix", DCD, "--top", PSF, "--select", "name CA", "-o", out)
     m = np.load(out)
+    _cli("rmsd-matrix", DCD, "--top", PSF, "--select", "name CA", "--chunk", "7", "-o", out)
+    np.testing.assert_array_equal(np.load(out), m)  # frames read 7 at a time: the same
     u = mda.Universe(PSF, DCD)
     ca = u.select_atoms("name CA")
     pos = np.stack([ca.positions.copy() for _ in u.trajectory]).astype(np.float64)
@@ -330,6 +332,7 @@ def test_cli_errors(tmp_path):
         ((tmp_path / "bad.npy", "-o", tmp_path / "m.npy"), "bad.npy:[3, 1]: coordinate is NaN"),
         ((tmp_path / "bad.npy", "-o", tmp_path / "n.zarr"), "bad.npy:[3, 1]: coordinate is NaN"),
         ((tmp_path / "none.npy", "-o", tmp_path / "m.npy"), "no such file"),
+        ((a_npy, "--chunk", "4", "-o", tmp_path / "m.npy"), "--chunk sets how MDAnalysis reads"),
     ]:
         result = _cli("rmsd-matrix", *args, ok=False)
         assert pattern in result.stderr, (args, result.stderr)

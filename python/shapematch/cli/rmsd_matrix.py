@@ -13,6 +13,7 @@ import numpy as np
 from shapematch._rmsd_matrix import compute
 from shapematch.cli._common import (
     Failure,
+    chunk_option,
     md,
     md_load,
     md_select,
@@ -39,21 +40,23 @@ from shapematch.io import SELECTIONS, needs_md
     help="Write .npy in scipy's pdist order (for linkage) rather than the square matrix.",
 )
 @click.option(
-    "--chunk",
+    "--block",
     type=click.IntRange(min=1),
     default=1000,
     show_default=True,
-    help="Frames per side of a block (a Zarr chunk) with -o M.zarr.",
+    metavar="T",
+    help="With -o M.zarr: frames per side of a block (one Dask task, one Zarr chunk).",
 )
+@chunk_option
 @click.option("--force", is_flag=True, help="Allow an output to overwrite an input.")
-def rmsd_matrix(frames, top, select, output, condensed, chunk, force) -> None:
+def rmsd_matrix(frames, top, select, output, condensed, block, per_chunk, force) -> None:
     """The RMSD after optimal superposition of every pair of FRAMES, on the --select atoms.
 
     FRAMES are files or multi-frame files (XYZ, PDB models, a (frames, n, d) .npy, and
     through MDAnalysis DCD, XTC, TRR, NetCDF, GRO, mmCIF), all frames of all files in
     order. -o M.npy writes the square (frames, frames) matrix (or, with --condensed, pdist's
     order); -o M.zarr computes it block by block with Dask into a new Zarr store of
-    (--chunk, --chunk) chunks. float32 coordinates give a float32 matrix.
+    (--block, --block) chunks. float32 coordinates give a float32 matrix.
     """
     suffix = Path(output).suffix.lower()
     if suffix not in (".npy", ".zarr"):
@@ -63,7 +66,12 @@ def rmsd_matrix(frames, top, select, output, condensed, chunk, force) -> None:
     outputs = Outputs([*frames, *([top] if top else [])], force)
     key = outputs.plan(output, "-o", store=suffix == ".zarr")
     light = top is None and select.lower() in SELECTIONS and not any(map(needs_md, frames))
-    stack = _read_light(frames, select.lower()) if light else _read_md(frames, top, select)
+    if light and per_chunk is not None:
+        raise Failure("--chunk sets how MDAnalysis reads: these inputs are point files")
+    if light:
+        stack = _read_light(frames, select.lower())
+    else:
+        stack = _read_md(frames, top, select, per_chunk)
     count = len(stack)
     pairs = count * (count - 1) // 2
     if suffix == ".npy":
@@ -76,12 +84,12 @@ def rmsd_matrix(frames, top, select, output, condensed, chunk, force) -> None:
         np.save(buf, m)
         outputs.put(key, buf.getvalue())
     else:
-        outputs.put_file(key, lambda path: _to_zarr(stack, chunk, path))
+        outputs.put_file(key, lambda path: _to_zarr(stack, block, path))
     outputs.commit()
     note(f"{count} frames of {stack.shape[1]} atoms, {pairs} pairs")
 
 
-def _to_zarr(stack: np.ndarray, chunk: int, path: str) -> None:
+def _to_zarr(stack: np.ndarray, block: int, path: str) -> None:
     try:
         from dask.diagnostics import ProgressBar
 
@@ -90,7 +98,7 @@ def _to_zarr(stack: np.ndarray, chunk: int, path: str) -> None:
         raise Failure(str(e)) from None
     try:
         with ProgressBar(out=sys.stderr, minimum=1.0):
-            smd.rmsd_matrix(stack, chunk=chunk, store=path, overwrite=True)
+            smd.rmsd_matrix(stack, chunk=block, store=path, overwrite=True)
     except ValueError as e:
         raise Failure(str(e)) from None
 
@@ -116,7 +124,7 @@ def _read_light(frames, select: str) -> np.ndarray:
     return _one_dtype(parts)
 
 
-def _read_md(frames, top, select: str) -> np.ndarray:
+def _read_md(frames, top, select: str, per_chunk: int | None) -> np.ndarray:
     """Every frame of every file through MDAnalysis, on the selected atoms (float32)."""
     universes: list[tuple[str, Any, np.ndarray]] = []
     for f in frames:
@@ -130,7 +138,8 @@ def _read_md(frames, top, select: str) -> np.ndarray:
     with progress_bar(total, "reading frames") as bar:
         for f, u, idx in universes:
             try:
-                parts += [b.coordinates[0] for b in md().read_chunks(u, idx, progress=bar.advance)]
+                chunks = md().read_chunks(u, idx, size=per_chunk, progress=bar.advance)
+                parts += [b.coordinates[0] for b in chunks]
             except (OSError, ValueError) as e:
                 raise Failure(f"{f}: {one_line(e)}") from None
     return _one_dtype(parts)
