@@ -10,12 +10,19 @@ times, the worst difference between the two matrices, and shapematch's fraction 
 arithmetic floor (9 multiply-adds per atom per pair at the cores' peak of float32 fused
 multiply-adds for the SIMD level: two FMA units each, at the clock /proc/cpuinfo reports).
 Run: ``python benchmarks/bench_rmsd_matrix.py [--frames N] [--peer-frames M] [--repeat R]``.
+
+``--dask N`` instead runs N frames through ``shapematch.dask.rmsd_matrix`` on a LocalCluster
+of two single-thread worker processes, from a Zarr store of frames into a Zarr store of the
+matrix (``--block`` frames a side), and prints the time and each worker's peak anonymous
+memory (RssAnon, sampled every 10 ms) above its value before the run.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
+import tempfile
 import time
 
 import numpy as np
@@ -70,12 +77,88 @@ def floor_fraction(pairs_per_s: float) -> str:
     )
 
 
+def _rss_anon() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("RssAnon:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+def _watch(dask_worker) -> None:
+    import threading
+
+    state = {"base": _rss_anon(), "peak": 0, "stop": False}
+
+    def loop() -> None:
+        while not state["stop"]:
+            state["peak"] = max(state["peak"], _rss_anon())
+            time.sleep(0.01)
+
+    dask_worker._sm_memory = state
+    threading.Thread(target=loop, daemon=True).start()
+
+
+def _peak(dask_worker) -> int:
+    state = dask_worker._sm_memory
+    state["stop"] = True
+    return state["peak"] - state["base"]
+
+
+def on_cluster(count: int, block: int) -> None:
+    import distributed
+    import zarr
+
+    import shapematch.dask as smd
+
+    folder = tempfile.mkdtemp(prefix="bench_rmsd_matrix.")
+    try:
+        x = frames(count, np.random.default_rng(0))
+        z = zarr.create_array(
+            f"{folder}/f.zarr", shape=x.shape, chunks=(block, ATOMS, 3), dtype=x.dtype
+        )
+        z[:] = x
+        del x
+        pairs = count * (count - 1) // 2
+        print(f"{count:,} frames x {ATOMS} atoms, float32, blocks of {block}: {pairs:,} pairs")
+        with (
+            distributed.LocalCluster(
+                n_workers=2,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                memory_limit=0,
+            ) as cluster,
+            distributed.Client(cluster) as client,
+        ):
+            client.run(_watch)
+            t0 = time.perf_counter()
+            smd.rmsd_matrix(
+                smd.from_zarr(f"{folder}/f.zarr"), chunk=block, store=f"{folder}/m.zarr"
+            )
+            t = time.perf_counter() - t0
+            peaks = list(client.run(_peak).values())
+        print(f"  shapematch.dask.rmsd_matrix {t:9.2f} s  {pairs / t / 1e6:7.2f} M pairs/s")
+        print(
+            "  peak RssAnon per worker above its start: "
+            + ", ".join(f"{p / 1e6:.0f} MB" for p in peaks)
+            + f" (the square matrix in memory: {count * count * 4 / 1e6:,.0f} MB)"
+        )
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=5_000)
     parser.add_argument("--peer-frames", type=int, default=None)
     parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--dask", type=int, metavar="N", default=None)
+    parser.add_argument("--block", type=int, default=1000)
     args = parser.parse_args()
+    if args.dask is not None:
+        on_cluster(args.dask, args.block)
+        return
     x = frames(args.frames, np.random.default_rng(0))
     n = len(x)
     print(f"CPU: {cpu_model()} ({os.cpu_count()} logical cores), SIMD {sm.simd_level()}")
