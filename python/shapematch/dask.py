@@ -4,8 +4,9 @@
 axis — frames ``(B, n, d)`` against a reference ``(n, d)``, or the reverse, or two
 ``(B, n, d)`` arrays — and return lazy dask arrays of the same shapes and dtypes as the NumPy
 API. Each chunk is one task that runs the compiled batch kernel (which releases the GIL, so
-the threaded scheduler uses every core); nothing loops over items in Python. Needs the extra
-``shapematch[dask]``.
+the threaded scheduler uses every core); nothing loops over items in Python.
+:func:`rmsd_matrix` writes the all-vs-all RMSD matrix of a trajectory to a Zarr store, one
+task per block. Needs the extra ``shapematch[dask]``.
 
 Reading big inputs lazily: :func:`from_npy` (memory-mapped), :func:`from_zarr`,
 :func:`from_hdf5`. For MDAnalysis or mdtraj trajectories, write the coordinates once to Zarr
