@@ -56,6 +56,7 @@ bench: build $(VENV)/.bench-installed
 	$(PY) benchmarks/bench_frames.py
 	$(PY) benchmarks/bench_reorder.py
 	$(PY) benchmarks/bench_memory.py
+	$(PY) benchmarks/bench_rmsd_matrix.py
 	cd benchmarks && ../$(PY) bench_peers.py
 	cd benchmarks && ../$(PY) bench_procrustes.py
 	cd benchmarks && ../$(PY) bench_md.py
