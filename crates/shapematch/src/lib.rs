@@ -3,7 +3,8 @@
 //! Small-matrix linear algebra for 2 and 3 dimensions, written for accuracy first: the seed's
 //! 2x2 algebra ([`Mat`], [`Vector`]), the SVD in two conventions, the symmetric
 //! eigendecomposition and the polar decomposition ([`Decompose`]), for one matrix or for
-//! batches of millions ([`batch`]).
+//! batches of millions ([`batch`]); point-set alignment with known correspondences
+//! ([`align`]) and without them ([`icp`]).
 //!
 //! ```
 //! use shapematch::{Decompose, DMat3};
@@ -21,6 +22,7 @@ pub mod align;
 pub mod batch;
 pub mod decomp;
 mod error;
+pub mod icp;
 pub mod lane;
 pub mod mat;
 pub mod sim;
@@ -31,5 +33,6 @@ mod transpose;
 pub use align::{align, align_affine, AffineAlignment, AlignOptions, Alignment, Points};
 pub use decomp::{Decompose, Eigh, Polar, Svd};
 pub use error::Error;
+pub use icp::{icp, IcpOptions, Pose, Registration, Starts, Target};
 pub use lane::{Lane, Mask, Real};
 pub use mat::{DMat2, DMat3, DVec2, DVec3, Mat, Mat2, Mat3, Vec2, Vec3, Vector};

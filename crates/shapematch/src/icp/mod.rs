@@ -1,0 +1,644 @@
+//! Registration without known correspondences: iterative closest points (Besl & McKay 1992;
+//! point-to-plane after Chen & Medioni 1992, linearised as in Low 2004).
+//!
+//! [`icp`] finds the pose `x ↦ c R x + t` of a source point set on a [`Target`]: each
+//! iteration pairs every moved source point with its nearest target point (a k-d tree built
+//! once per target), keeps the pairs at most `max_distance` apart (the correspondences), and
+//! solves for the pose that minimises their residuals: the weighted Kabsch/Umeyama fit of
+//! [`crate::align`] (point-to-point), or one Gauss–Newton step on the distances to the target
+//! points' tangent planes (point-to-plane). Both decrease the objective
+//!
+//! ```text
+//! f(pose) = (1/n) Σᵢ min(ρ(rᵢ²), ρ(δ²))
+//! ```
+//!
+//! over all `n` source points, `rᵢ` the residual to the nearest target point (its distance,
+//! or its distance to that point's tangent plane) and `δ = max_distance`: a point without a
+//! partner costs as much as one at the cut, so dropping points never pays. `ρ(s) = s`
+//! without a kernel; with one, the iterations are reweighted least squares (weights
+//! `ρ'(r²)`), each of which decreases `f` too:
+//!
+//! * Huber, with threshold `k = δ/3` (the median spacing at the default `δ`):
+//!   `ρ(s) = s` for `s ≤ k²`, `2k√s − k²` beyond; weight `min(1, k/r)`.
+//! * Tukey's biweight, with `c = δ`: `ρ(s) = (c²/3)(1 − (1 − s/c²)³)`; weight `(1 − r²/c²)²`,
+//!   which falls to zero exactly where pairs stop being correspondences.
+//!
+//! The iterations stop when `|Δf| ≤ tolerance · f`, or after `max_iterations` steps. Several
+//! starts run in parallel (see [`Starts`]); the lowest objective wins, ties to the lower
+//! index, and two starts that end within 1 % of each other's objective but more than 5°
+//! apart make the result [`Status::Ambiguous`].
+//!
+//! Everything is computed in f64. Queries run in parallel in fixed chunks, each into its own
+//! slot, and every sum runs in one fixed order, so the result does not depend on the number
+//! of threads.
+
+mod plane;
+mod starts;
+mod target;
+
+pub use target::{Search, Target, Tree, NORMAL_NEIGHBOURS};
+
+use crate::align::{align_item, AlignOptions};
+use crate::decomp::Decompose;
+use crate::error::Error;
+use crate::lane::Real;
+use crate::mat::{Mat, Vector};
+use rayon::prelude::*;
+use target::{as_points, CHUNK};
+
+/// What the residuals measure.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Method {
+    /// The distance to the nearest target point.
+    #[default]
+    Point,
+    /// The distance to the nearest target point's tangent plane (needs the target's normals).
+    Plane,
+}
+
+/// A robust loss on the residuals (see the module docs for their scales).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kernel {
+    /// Huber's loss, quadratic to `max_distance / 3` and linear beyond.
+    Huber,
+    /// Tukey's biweight, flat from `max_distance` on.
+    Tukey,
+}
+
+/// Options of [`icp`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IcpOptions {
+    /// Point-to-point or point-to-plane residuals.
+    pub method: Method,
+    /// Also fit a uniform scale (point-to-point only).
+    pub scale: bool,
+    /// Pairs farther apart are not correspondences; `None` for 3× the target's median
+    /// nearest-neighbour spacing.
+    pub max_distance: Option<f64>,
+    /// A robust loss, or `None` for least squares.
+    pub kernel: Option<Kernel>,
+    /// At most this many pose updates per start.
+    pub max_iterations: usize,
+    /// Stop when the objective changes by at most this fraction of itself.
+    pub tolerance: f64,
+}
+
+impl Default for IcpOptions {
+    fn default() -> Self {
+        IcpOptions {
+            method: Method::Point,
+            scale: false,
+            max_distance: None,
+            kernel: None,
+            max_iterations: 30,
+            tolerance: 1e-6,
+        }
+    }
+}
+
+/// The similarity transform `x ↦ scale · rotation · x + translation`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose<const D: usize> {
+    /// A proper rotation.
+    pub rotation: Mat<f64, D>,
+    /// The translation.
+    pub translation: Vector<f64, D>,
+    /// The scale, positive.
+    pub scale: f64,
+}
+
+impl<const D: usize> Pose<D> {
+    /// The identity.
+    pub fn identity() -> Self {
+        Pose {
+            rotation: Mat::identity(),
+            translation: Vector::zero(),
+            scale: 1.0,
+        }
+    }
+
+    #[inline(always)]
+    fn apply(&self, x: &[f64; D]) -> Vector<f64, D> {
+        self.rotation * Vector(*x) * self.scale + self.translation
+    }
+}
+
+/// Where the iterations start.
+#[derive(Clone, Copy, Debug)]
+pub enum Starts<'a, const D: usize> {
+    /// Up to this many (at least 1): the initial pose (or the identity rotation about the
+    /// centroids), then every proper principal-axes frame (each sign combination of the axes
+    /// with determinant +1: 4 in 3D, 2 in 2D), then seeded random rotations, all but the
+    /// first about the centroids.
+    Count(usize),
+    /// These rotations, each about the centroids (source centroid onto target centroid).
+    Rotations(&'a [Mat<f64, D>]),
+}
+
+/// How a registration ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Status {
+    /// The objective's relative change fell to the tolerance.
+    Converged,
+    /// The iterations ran out first.
+    MaxIterations,
+    /// Another start ended within 1 % of the objective but more than 5° away.
+    Ambiguous,
+    /// Too few correspondences (fewer than `d + 1`) to fit a pose.
+    NoOverlap,
+}
+
+impl Status {
+    /// The status as the Python layer names it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Converged => "converged",
+            Status::MaxIterations => "max_iterations",
+            Status::Ambiguous => "ambiguous",
+            Status::NoOverlap => "no_overlap",
+        }
+    }
+}
+
+/// The result of [`icp`]: the winning start's final pose and its correspondences.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Registration<T, const D: usize> {
+    /// A proper rotation.
+    pub rotation: Mat<T, D>,
+    /// The translation.
+    pub translation: Vector<T, D>,
+    /// The scale (1 unless fitted).
+    pub scale: T,
+    /// `√(Σ wᵢ dᵢ² / Σ wᵢ)` over the final correspondences, `dᵢ` their distances and `wᵢ`
+    /// the kernel's weights (1 without one); NaN without correspondences.
+    pub rmsd: T,
+    /// `√(Σ dᵢ² / m)` over the `m` final correspondences; NaN without any.
+    pub inlier_rmse: T,
+    /// The fraction of source points with a partner.
+    pub fitness: T,
+    /// The objective `f` at the final pose (see the module docs).
+    pub objective: T,
+    /// Each source point's partner in the target, or −1.
+    pub correspondences: Vec<i64>,
+    /// Pose updates the winning start made.
+    pub iterations: usize,
+    /// Whether the winning start met the tolerance.
+    pub converged: bool,
+    /// How the registration ended.
+    pub status: Status,
+    /// Index of the winning start.
+    pub start: usize,
+    /// The `max_distance` used.
+    pub max_distance: T,
+}
+
+/// Angle beyond which two starts' rotations count as different poses.
+const AMBIGUOUS_DEGREES: f64 = 5.0;
+/// Relative objective difference within which two starts count as equally good.
+const AMBIGUOUS_OBJECTIVE: f64 = 0.01;
+
+/// The robust loss `ρ` of squared residuals, cut at `max_distance`.
+#[derive(Clone, Copy, Debug)]
+struct Loss {
+    kernel: Option<Kernel>,
+    cut2: f64,
+    /// The kernel's scale squared (Huber's `k²`, Tukey's `c²`).
+    k2: f64,
+}
+
+impl Loss {
+    fn new(kernel: Option<Kernel>, max_distance: f64) -> Self {
+        let k = match kernel {
+            Some(Kernel::Huber) => max_distance / 3.0,
+            _ => max_distance,
+        };
+        Loss {
+            kernel,
+            cut2: max_distance * max_distance,
+            k2: k * k,
+        }
+    }
+
+    /// `ρ(s)` for a squared residual `s ≤ cut2`.
+    #[inline(always)]
+    fn rho(&self, s: f64) -> f64 {
+        match self.kernel {
+            None => s,
+            Some(Kernel::Huber) if s <= self.k2 => s,
+            Some(Kernel::Huber) => 2.0 * (self.k2 * s).sqrt() - self.k2,
+            Some(Kernel::Tukey) => {
+                let u = 1.0 - (s / self.k2).min(1.0);
+                self.k2 / 3.0 * (1.0 - u * u * u)
+            }
+        }
+    }
+
+    /// The cost of a point without a partner.
+    fn cap(&self) -> f64 {
+        self.rho(self.cut2)
+    }
+
+    /// The reweighting `ρ'(s)`.
+    #[inline(always)]
+    fn weight(&self, s: f64) -> f64 {
+        match self.kernel {
+            None => 1.0,
+            Some(Kernel::Huber) if s <= self.k2 => 1.0,
+            Some(Kernel::Huber) => (self.k2 / s).sqrt(),
+            Some(Kernel::Tukey) => {
+                let u = 1.0 - (s / self.k2).min(1.0);
+                u * u
+            }
+        }
+    }
+}
+
+/// A source point's nearest target point: its index, squared distance, and the squared
+/// residual the objective takes (the distance, or the distance to the tangent plane).
+#[derive(Clone, Copy, Debug, Default)]
+struct Match {
+    j: u32,
+    d2: f64,
+    r2: f64,
+}
+
+/// One start's end.
+struct Run<const D: usize> {
+    pose: Pose<D>,
+    objective: f64,
+    matches: Vec<Match>,
+    pairs: usize,
+    iterations: usize,
+    converged: bool,
+    status: Status,
+}
+
+/// What every start shares.
+struct Problem<'a, const D: usize>
+where
+    Tree<D>: Search<D>,
+{
+    source: &'a [[f64; D]],
+    target: &'a Target<D>,
+    loss: Loss,
+    opts: &'a IcpOptions,
+    /// The source's centroid and RMS radius (the plane step's frame).
+    centre: (Vector<f64, D>, f64),
+}
+
+impl<const D: usize> Problem<'_, D>
+where
+    Tree<D>: Search<D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    /// Every source point's nearest target point under `pose`, in parallel.
+    fn correspond(&self, pose: &Pose<D>, out: &mut [Match]) {
+        let (src, tgt) = (self.source, self.target);
+        let normals = match self.opts.method {
+            Method::Plane => tgt.normals.as_deref(),
+            Method::Point => None,
+        };
+        let job = |(c, slots): (usize, &mut [Match])| {
+            for (l, m) in slots.iter_mut().enumerate() {
+                let y = pose.apply(&src[c * CHUNK + l]);
+                let (d2, j) = tgt.tree.nearest(&y.0);
+                let r2 = match normals {
+                    Some(nv) => {
+                        let r = (y - Vector(tgt.points[j as usize])).dot(nv[j as usize]);
+                        r * r
+                    }
+                    None => d2,
+                };
+                *m = Match { j, d2, r2 };
+            }
+        };
+        if out.len() <= CHUNK {
+            out.chunks_mut(CHUNK).enumerate().for_each(job);
+        } else {
+            crate::threads::install(|| out.par_chunks_mut(CHUNK).enumerate().for_each(job));
+        }
+    }
+
+    /// The objective and the number of correspondences.
+    fn objective(&self, matches: &[Match]) -> (f64, usize) {
+        let (cap, cut2) = (self.loss.cap(), self.loss.cut2);
+        let mut sum = 0.0;
+        let mut pairs = 0;
+        for m in matches {
+            if m.d2 <= cut2 {
+                sum += self.loss.rho(m.r2);
+                pairs += 1;
+            } else {
+                sum += cap;
+            }
+        }
+        (sum / matches.len() as f64, pairs)
+    }
+
+    /// The point-to-point step: the weighted Kabsch/Umeyama fit of the source onto its
+    /// partners; `None` when the weights vanish.
+    fn point_step(&self, matches: &[Match], buf: &mut Buffers) -> Option<Pose<D>> {
+        buf.s.clear();
+        buf.t.clear();
+        buf.w.clear();
+        let weighted = self.loss.kernel.is_some();
+        for (i, m) in matches.iter().enumerate() {
+            if m.d2 > self.loss.cut2 {
+                continue;
+            }
+            let w = self.loss.weight(m.r2);
+            if w == 0.0 {
+                continue;
+            }
+            buf.s.extend_from_slice(&self.source[i]);
+            buf.t.extend_from_slice(&self.target.points[m.j as usize]);
+            if weighted {
+                buf.w.push(w);
+            }
+        }
+        if buf.s.is_empty() {
+            return None;
+        }
+        let w = weighted.then_some(&buf.w[..]);
+        let opts = AlignOptions {
+            scale: self.opts.scale,
+            reflection: false,
+        };
+        let fit = align_item::<f64, D>(&buf.s, &buf.t, w, opts, 0).ok()?;
+        Some(Pose {
+            rotation: fit.rotation,
+            translation: fit.translation,
+            scale: fit.scale,
+        })
+    }
+
+    /// Iterate from `start` (see the module docs).
+    fn run(&self, start: Pose<D>) -> Result<Run<D>, Error> {
+        let n = self.source.len();
+        let mut matches = crate::batch::with_capacity(n)?;
+        matches.resize(n, Match::default());
+        let mut next = crate::batch::with_capacity(n)?;
+        next.resize(n, Match::default());
+        let mut buf = Buffers::default();
+        let mut pose = start;
+        self.correspond(&pose, &mut matches);
+        let (mut f, mut pairs) = self.objective(&matches);
+        let (mut iterations, mut converged) = (0, false);
+        let mut stuck = false;
+        while iterations < self.opts.max_iterations {
+            if pairs <= D {
+                break;
+            }
+            let step = match self.opts.method {
+                Method::Point => self.point_step(&matches, &mut buf).map(Update::Pose),
+                Method::Plane => plane::step(self, &pose, &matches).map(Update::Plane),
+            };
+            let Some(step) = step else {
+                stuck = true;
+                break;
+            };
+            let prev = f;
+            let mut fraction = 1.0;
+            let (new, f_new, pairs_new) = loop {
+                let new = match &step {
+                    Update::Pose(p) => *p,
+                    Update::Plane(s) => s.apply(&pose, fraction),
+                };
+                self.correspond(&new, &mut next);
+                let (f_new, pairs_new) = self.objective(&next);
+                if f_new <= prev || fraction < HALVINGS || matches!(step, Update::Pose(_)) {
+                    break (new, f_new, pairs_new);
+                }
+                fraction /= 2.0;
+            };
+            if f_new > prev && matches!(step, Update::Plane(_)) {
+                // No fraction of the linearised step descends: the pose is as good as it gets.
+                converged = true;
+                break;
+            }
+            iterations += 1;
+            pose = new;
+            (f, pairs) = (f_new, pairs_new);
+            core::mem::swap(&mut matches, &mut next);
+            if (prev - f).abs() <= self.opts.tolerance * prev {
+                converged = true;
+                break;
+            }
+        }
+        let status = if pairs <= D || stuck {
+            Status::NoOverlap
+        } else if converged {
+            Status::Converged
+        } else {
+            Status::MaxIterations
+        };
+        Ok(Run {
+            pose,
+            objective: f,
+            matches,
+            pairs,
+            iterations,
+            converged,
+            status,
+        })
+    }
+}
+
+/// The smallest fraction of a point-to-plane step tried (after four halvings).
+const HALVINGS: f64 = 1.0 / 16.0;
+
+/// A step's result: the pose itself (point-to-point), or an increment to scale back should
+/// it overshoot (point-to-plane).
+enum Update<const D: usize> {
+    Pose(Pose<D>),
+    Plane(plane::Step<D>),
+}
+
+/// Scratch of the point-to-point step: the paired points and their weights.
+#[derive(Default)]
+struct Buffers {
+    s: Vec<f64>,
+    t: Vec<f64>,
+    w: Vec<f64>,
+}
+
+/// The angle between two rotations, in degrees: `‖A − B‖_F = 2√2 sin(θ/2)` in 2D and 3D,
+/// accurate for small angles too (unlike the arccosine of the trace).
+fn angle_between<const D: usize>(a: &Mat<f64, D>, b: &Mat<f64, D>) -> f64 {
+    let half = ((*a - *b).frobenius_norm() / (2.0 * core::f64::consts::SQRT_2)).min(1.0);
+    2.0 * half.asin().to_degrees()
+}
+
+/// Check that every value is finite, naming the first bad point.
+pub(crate) fn check_finite<T: Real>(c: &[T], d: usize, name: &str) -> Result<(), Error> {
+    match c.iter().position(|x| !x.is_finite()) {
+        Some(k) => Err(Error::NonFinite {
+            argument: name.into(),
+            item: 0,
+            point: k / d,
+        }),
+        None => Ok(()),
+    }
+}
+
+fn invalid(name: &str, reason: &str) -> Error {
+    Error::InvalidParameter {
+        name: name.into(),
+        reason: reason.into(),
+    }
+}
+
+fn check_options<const D: usize>(opts: &IcpOptions, target: &Target<D>) -> Result<(), Error>
+where
+    Tree<D>: Search<D>,
+{
+    if let Some(md) = opts.max_distance {
+        if !(md.is_finite() && md > 0.0) {
+            return Err(invalid("max_distance", "must be finite and positive"));
+        }
+    }
+    if !(opts.tolerance.is_finite() && opts.tolerance >= 0.0) {
+        return Err(invalid("tolerance", "must be finite and non-negative"));
+    }
+    if opts.method == Method::Plane {
+        if opts.scale {
+            return Err(invalid(
+                "scale",
+                "cannot be fitted point-to-plane (the linearised step has no scale)",
+            ));
+        }
+        if target.normals.is_none() {
+            return Err(invalid(
+                "normals",
+                "are needed point-to-plane: set or estimate the target's normals first",
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Register `source` (`n·D` row-major coordinates) onto `target` (see the module docs), from
+/// `init` (or the identity rotation about the centroids) and the other `starts`.
+///
+/// # Errors
+/// [`Error::NoPoints`], [`Error::PartialItem`], [`Error::NonFinite`] for the source;
+/// [`Error::InvalidParameter`] for options out of range, point-to-plane without normals or
+/// with a scale, no starts, and a default `max_distance` of a target whose points all
+/// coincide; [`Error::OutOfMemory`].
+pub fn icp<T: Real, const D: usize>(
+    source: &[T],
+    target: &Target<D>,
+    init: Option<Pose<D>>,
+    starts: Starts<'_, D>,
+    opts: &IcpOptions,
+) -> Result<Registration<T, D>, Error>
+where
+    Tree<D>: Search<D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    check_options(opts, target)?;
+    let src = as_points::<T, D>(source, "source")?;
+    let max_distance = match opts.max_distance {
+        Some(md) => md,
+        None => {
+            let spacing = target.median_spacing().ok_or_else(|| {
+                invalid(
+                    "max_distance",
+                    "has no default: all target points coincide, so give one",
+                )
+            })?;
+            3.0 * spacing
+        }
+    };
+    let poses = starts::poses(&src, &target.points, init, starts, opts.scale)?;
+    let problem = Problem {
+        source: &src,
+        target,
+        loss: Loss::new(opts.kernel, max_distance),
+        opts,
+        centre: starts::centre(&src),
+    };
+    let runs: Vec<Result<Run<D>, Error>> = if poses.len() == 1 {
+        vec![problem.run(poses[0])]
+    } else {
+        crate::threads::install(|| poses.par_iter().map(|&p| problem.run(p)).collect())
+    };
+    let runs = runs.into_iter().collect::<Result<Vec<_>, _>>()?;
+    Ok(finish(runs, &problem, max_distance))
+}
+
+/// The winning run as a [`Registration`]: those with a fit first, then the lowest
+/// objective, then the lowest index.
+fn finish<T: Real, const D: usize>(
+    runs: Vec<Run<D>>,
+    problem: &Problem<'_, D>,
+    max_distance: f64,
+) -> Registration<T, D>
+where
+    Tree<D>: Search<D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let rank = |r: &Run<D>| (r.status == Status::NoOverlap, r.objective);
+    let mut best = 0;
+    for (k, r) in runs.iter().enumerate() {
+        let (a, b) = (rank(r), rank(&runs[best]));
+        if a.0 < b.0 || (a.0 == b.0 && a.1 < b.1) {
+            best = k;
+        }
+    }
+    let win = &runs[best];
+    // Objectives of exact fits are rounding noise, so differences below a 10⁻¹² part of the
+    // cut's cost count as none.
+    let floor = 1e-12 * problem.loss.cap();
+    let ambiguous = win.status != Status::NoOverlap
+        && runs.iter().enumerate().any(|(k, r)| {
+            k != best
+                && r.status != Status::NoOverlap
+                && (r.objective - win.objective).abs()
+                    <= AMBIGUOUS_OBJECTIVE * r.objective.max(win.objective) + floor
+                && angle_between(&r.pose.rotation, &win.pose.rotation) > AMBIGUOUS_DEGREES
+        });
+    let status = if ambiguous {
+        Status::Ambiguous
+    } else {
+        win.status
+    };
+    let loss = &problem.loss;
+    let (mut wsum, mut wd2, mut d2) = (0.0, 0.0, 0.0);
+    let correspondences = win
+        .matches
+        .iter()
+        .map(|m| {
+            if m.d2 > loss.cut2 {
+                return -1;
+            }
+            let w = loss.weight(m.r2);
+            wsum += w;
+            wd2 += w * m.d2;
+            d2 += m.d2;
+            i64::from(m.j)
+        })
+        .collect();
+    let cast = |x: f64| T::splat(x);
+    let nan = f64::NAN;
+    let n = win.matches.len() as f64;
+    Registration {
+        rotation: Mat(win.pose.rotation.0.map(|row| row.map(cast))),
+        translation: Vector(win.pose.translation.0.map(cast)),
+        scale: cast(win.pose.scale),
+        rmsd: cast(if wsum > 0.0 { (wd2 / wsum).sqrt() } else { nan }),
+        inlier_rmse: cast(if win.pairs > 0 {
+            (d2 / win.pairs as f64).sqrt()
+        } else {
+            nan
+        }),
+        fitness: cast(win.pairs as f64 / n),
+        objective: cast(win.objective),
+        correspondences,
+        iterations: win.iterations,
+        converged: win.converged,
+        status,
+        start: best,
+        max_distance: cast(max_distance),
+    }
+}

@@ -1,0 +1,255 @@
+//! The registration's target: its points, the k-d tree over them (built once, then shared by
+//! every iteration and every start), its normals and its median point spacing.
+
+use super::check_finite;
+use crate::batch;
+use crate::error::Error;
+use crate::lane::Real;
+use crate::mat::Vector;
+use core::num::NonZeroUsize;
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rayon::prelude::*;
+
+/// Queries per parallel job: fixed, so the work (and every result) does not depend on the
+/// thread count.
+pub(crate) const CHUNK: usize = 1024;
+
+/// Neighbours (the point itself included) whose covariance gives a point's normal.
+pub const NORMAL_NEIGHBOURS: usize = 10;
+
+/// A k-d tree over `D`-dimensional f64 points: [`kiddo`]'s immutable tree (the fastest to
+/// query, and a target never changes), for the two dimensions the core supports.
+pub struct Tree<const D: usize>(ImmutableKdTree<f64, D>);
+
+/// The queries of a [`Tree`].
+pub trait Search<const D: usize>: Sized + Send + Sync {
+    /// A tree over `points` (at most 2³² − 1 of them).
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] when the points are too many for the tree's indices.
+    fn build(points: &[[f64; D]]) -> Result<Self, Error>;
+    /// The squared distance to the nearest point and its index.
+    fn nearest(&self, q: &[f64; D]) -> (f64, u32);
+    /// The indices and squared distances of the `k ≥ 1` nearest points, nearest first.
+    fn nearest_k(&self, q: &[f64; D], k: NonZeroUsize) -> Vec<(u32, f64)>;
+}
+
+macro_rules! impl_search {
+    ($d:literal) => {
+        impl Search<$d> for Tree<$d> {
+            fn build(points: &[[f64; $d]]) -> Result<Self, Error> {
+                ImmutableKdTree::new_from_slice(points)
+                    .map(Tree)
+                    .map_err(|e| Error::InvalidParameter {
+                        name: "target".into(),
+                        reason: format!("cannot be indexed: {e}"),
+                    })
+            }
+            #[inline]
+            fn nearest(&self, q: &[f64; $d]) -> (f64, u32) {
+                let r = self
+                    .0
+                    .query(q)
+                    .nearest_one::<SquaredEuclidean<f64>>()
+                    .execute();
+                (r.distance, r.item)
+            }
+            fn nearest_k(&self, q: &[f64; $d], k: NonZeroUsize) -> Vec<(u32, f64)> {
+                self.0
+                    .query(q)
+                    .nearest_n::<SquaredEuclidean<f64>>(k)
+                    .execute()
+                    .into_iter()
+                    .map(|r| (r.item, r.distance))
+                    .collect()
+            }
+        }
+    };
+}
+impl_search!(2);
+impl_search!(3);
+
+/// The point set registered onto, indexed for nearest-neighbour queries.
+pub struct Target<const D: usize>
+where
+    Tree<D>: Search<D>,
+{
+    pub(crate) points: Vec<[f64; D]>,
+    pub(crate) tree: Tree<D>,
+    /// Unit normals, one per point, when known.
+    pub(crate) normals: Option<Vec<Vector<f64, D>>>,
+}
+
+impl<const D: usize> Target<D>
+where
+    Tree<D>: Search<D>,
+{
+    /// Index the `n·D` row-major coordinates `points` (converted to f64, exactly).
+    ///
+    /// # Errors
+    /// [`Error::NoPoints`], [`Error::PartialItem`], [`Error::NonFinite`] naming `target`.
+    pub fn new<T: Real>(points: &[T]) -> Result<Self, Error> {
+        let points = as_points::<T, D>(points, "target")?;
+        let tree = crate::threads::install(|| Tree::<D>::build(&points))?;
+        Ok(Target {
+            points,
+            tree,
+            normals: None,
+        })
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// Whether the target has no points (never: [`Target::new`] refuses an empty set).
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Use the given normals (`n·D` values, one vector per point, any non-zero length).
+    ///
+    /// # Errors
+    /// [`Error::BufferLength`] for a wrong count, [`Error::NonFinite`] naming `normals`, and
+    /// [`Error::InvalidParameter`] for a zero normal.
+    pub fn set_normals<T: Real>(&mut self, normals: &[T]) -> Result<(), Error> {
+        if normals.len() != self.points.len() * D {
+            return Err(Error::BufferLength {
+                buffer: "normals".into(),
+                expected: self.points.len() * D,
+                got: normals.len(),
+            });
+        }
+        let raw = as_points::<T, D>(normals, "normals")?;
+        let mut unit = batch::with_capacity(raw.len())?;
+        for (j, v) in raw.iter().enumerate() {
+            let v = Vector(*v);
+            let len = v.norm();
+            if len == 0.0 || !len.is_finite() {
+                return Err(Error::InvalidParameter {
+                    name: format!("normals[{j}]"),
+                    reason: "has no direction (zero, or too long to normalise)".into(),
+                });
+            }
+            unit.push(v / len);
+        }
+        self.normals = Some(unit);
+        Ok(())
+    }
+
+    /// Estimate every point's normal, unless known: the eigenvector of the smallest
+    /// eigenvalue of the covariance of its [`NORMAL_NEIGHBOURS`] nearest points (itself
+    /// included), from the batched `eigh`. Its sign is arbitrary, which point-to-plane
+    /// residuals do not see.
+    pub fn estimate_normals(&mut self) -> Result<(), Error>
+    where
+        crate::mat::Mat<<f64 as Real>::Wide, D>: crate::Decompose<<f64 as Real>::Wide, D>,
+        crate::mat::Mat<<f64 as Real>::Wide512, D>: crate::Decompose<<f64 as Real>::Wide512, D>,
+    {
+        if self.normals.is_some() {
+            return Ok(());
+        }
+        let m = self.points.len();
+        let k = NonZeroUsize::new(NORMAL_NEIGHBOURS.min(m)).unwrap_or(NonZeroUsize::MIN);
+        let mut cov = vec![0.0; m * D * D];
+        crate::threads::install(|| {
+            cov.par_chunks_mut(CHUNK * D * D)
+                .enumerate()
+                .for_each(|(c, block)| {
+                    for (l, out) in block.chunks_exact_mut(D * D).enumerate() {
+                        let p = &self.points[c * CHUNK + l];
+                        let nb = self.tree.nearest_k(p, k);
+                        local_covariance::<D>(&self.points, p, &nb, out);
+                    }
+                })
+        });
+        let mut values = vec![0.0; m * D];
+        let mut vectors = vec![0.0; m * D * D];
+        batch::eigh::<f64, D>(&cov, &mut values, &mut vectors)?;
+        let normals = vectors
+            .chunks_exact(D * D)
+            // Eigenvalues ascend, so column 0 belongs to the smallest.
+            .map(|v| Vector(core::array::from_fn(|i| v[i * D])))
+            .collect();
+        self.normals = Some(normals);
+        Ok(())
+    }
+
+    /// The median distance from a point to its nearest other point (duplicates skipped
+    /// where fewer than half the points are duplicates), or `None` when all points coincide.
+    pub fn median_spacing(&self) -> Option<f64> {
+        let two = NonZeroUsize::MIN.saturating_add(1);
+        let mut gaps: Vec<f64> = crate::threads::install(|| {
+            self.points
+                .par_iter()
+                .with_min_len(CHUNK)
+                .map(|p| {
+                    let nb = self.tree.nearest_k(p, two);
+                    nb.get(1).map_or(0.0, |&(_, d2)| d2.sqrt())
+                })
+                .collect()
+        });
+        let median = |v: &mut [f64]| {
+            let mid = v.len() / 2;
+            v.select_nth_unstable_by(mid, f64::total_cmp).1.to_owned()
+        };
+        let all = median(&mut gaps);
+        if all > 0.0 {
+            return Some(all);
+        }
+        let mut positive: Vec<f64> = gaps.into_iter().filter(|&g| g > 0.0).collect();
+        (!positive.is_empty()).then(|| median(&mut positive))
+    }
+}
+
+/// `Σ (x − x̄)(x − x̄)ᵀ` of the neighbours `nb` of `p`, row-major into `out` (centred on `p`
+/// first: differences of nearby points are exact).
+fn local_covariance<const D: usize>(
+    points: &[[f64; D]],
+    p: &[f64; D],
+    nb: &[(u32, f64)],
+    out: &mut [f64],
+) {
+    let k = nb.len().max(1) as f64;
+    let diff = |j: u32| -> [f64; D] { core::array::from_fn(|a| points[j as usize][a] - p[a]) };
+    let mut mean = [0.0; D];
+    for &(j, _) in nb {
+        let x = diff(j);
+        for a in 0..D {
+            mean[a] += x[a] / k;
+        }
+    }
+    out.fill(0.0);
+    for &(j, _) in nb {
+        let x = diff(j);
+        for a in 0..D {
+            for b in 0..D {
+                out[a * D + b] += (x[a] - mean[a]) * (x[b] - mean[b]);
+            }
+        }
+    }
+}
+
+/// `n·D` row-major coordinates as f64 points, checked finite.
+pub(crate) fn as_points<T: Real, const D: usize>(
+    c: &[T],
+    name: &str,
+) -> Result<Vec<[f64; D]>, Error> {
+    if c.is_empty() {
+        return Err(Error::NoPoints);
+    }
+    if !c.len().is_multiple_of(D) {
+        return Err(Error::PartialItem {
+            len: c.len(),
+            item_len: D,
+        });
+    }
+    check_finite(c, D, name)?;
+    let mut out = batch::with_capacity(c.len() / D)?;
+    out.extend(
+        c.chunks_exact(D)
+            .map(|p| core::array::from_fn(|a| p[a].to_f64())),
+    );
+    Ok(out)
+}

@@ -1,0 +1,478 @@
+//! Registration without correspondences: known motions recovered, correspondences equal to a
+//! brute-force nearest-neighbour search, an objective that never increases, starts that
+//! reach a half turn, the statuses, and the same bits on any thread count.
+
+use shapematch::icp::{icp, IcpOptions, Kernel, Method, Pose, Registration, Starts, Status};
+use shapematch::{threads, Error, Mat, Target, Vector};
+
+fn lcg(seed: &mut u64) -> f64 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (*seed >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// `n` points on a bumpy egg: no rotation maps it onto itself.
+fn egg(n: usize, seed: u64) -> Vec<f64> {
+    let mut s = seed;
+    let mut out = Vec::with_capacity(3 * n);
+    for _ in 0..n {
+        let u = lcg(&mut s) * core::f64::consts::TAU;
+        let z = lcg(&mut s) * 2.0 - 1.0;
+        let rho = (1.0 - z * z).sqrt();
+        let (x, y) = (rho * u.cos(), rho * u.sin());
+        let r = 1.0 + 0.15 * (3.0 * u).sin() * z + 0.1 * x;
+        out.extend([1.6 * r * x * (1.0 + 0.25 * x), r * y, 0.6 * r * z]);
+    }
+    out
+}
+
+/// `n` points on an asymmetric closed curve in the plane.
+fn curve(n: usize) -> Vec<f64> {
+    (0..n)
+        .flat_map(|k| {
+            let t = k as f64 / n as f64 * core::f64::consts::TAU;
+            let r = 1.0 + 0.3 * (2.0 * t).cos() + 0.15 * (3.0 * t).sin();
+            [1.5 * r * t.cos(), r * t.sin()]
+        })
+        .collect()
+}
+
+fn rotation3(axis: [f64; 3], degrees: f64) -> Mat<f64, 3> {
+    let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
+    let k = axis.map(|a| a / n);
+    let (s, c) = degrees.to_radians().sin_cos();
+    Mat(core::array::from_fn(|i| {
+        core::array::from_fn(|j| {
+            let cross = [[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]];
+            let id = if i == j { 1.0 } else { 0.0 };
+            c * id + s * cross[i][j] + (1.0 - c) * k[i] * k[j]
+        })
+    }))
+}
+
+fn rotation2(degrees: f64) -> Mat<f64, 2> {
+    let (s, c) = degrees.to_radians().sin_cos();
+    Mat([[c, -s], [s, c]])
+}
+
+fn moved<const D: usize>(p: &[f64], pose: &Pose<D>) -> Vec<f64> {
+    p.chunks_exact(D)
+        .flat_map(|x| {
+            let v = Vector(core::array::from_fn(|a| x[a]));
+            (pose.rotation * v * pose.scale + pose.translation).0
+        })
+        .collect()
+}
+
+/// `‖A − B‖_F = 2√2 sin(θ/2)` for rotations `θ` apart, in 2D and 3D.
+fn degrees_apart<const D: usize>(a: &Mat<f64, D>, b: &Mat<f64, D>) -> f64 {
+    let half = ((*a - *b).frobenius_norm() / (2.0 * 2f64.sqrt())).min(1.0);
+    2.0 * half.asin().to_degrees()
+}
+
+fn pose3(degrees: f64, scale: f64) -> Pose<3> {
+    Pose {
+        rotation: rotation3([0.3, -1.0, 0.5], degrees),
+        translation: Vector([0.4, -0.2, 1.1]),
+        scale,
+    }
+}
+
+fn run<const D: usize>(
+    source: &[f64],
+    target: &Target<D>,
+    starts: Starts<'_, D>,
+    opts: IcpOptions,
+) -> Registration<f64, D>
+where
+    shapematch::icp::Tree<D>: shapematch::icp::Search<D>,
+    Mat<f64, D>: shapematch::Decompose<f64, D>,
+{
+    icp::<f64, D>(source, target, None, starts, &opts).expect("registration runs")
+}
+
+#[test]
+fn recovers_a_rigid_motion_in_3d() {
+    let src = egg(2000, 1);
+    for degrees in [10.0, 30.0] {
+        let truth = pose3(degrees, 1.0);
+        let target = Target::<3>::new(&moved(&src, &truth)).unwrap();
+        // A cut beyond the start's displacements: the default (3× the spacing) creeps.
+        let opts = IcpOptions {
+            max_distance: Some(0.3),
+            ..IcpOptions::default()
+        };
+        let fit = run(&src, &target, Starts::Count(1), opts);
+        assert_eq!(fit.status, Status::Converged, "{degrees}°");
+        assert!(degrees_apart(&fit.rotation, &truth.rotation) < 1e-6);
+        assert!(fit.inlier_rmse < 1e-9 && fit.fitness == 1.0);
+        assert!(fit
+            .correspondences
+            .iter()
+            .enumerate()
+            .all(|(i, &j)| j == i as i64));
+    }
+}
+
+#[test]
+fn recovers_a_rigid_motion_in_2d() {
+    let src = curve(500);
+    let truth = Pose {
+        rotation: rotation2(25.0),
+        translation: Vector([0.3, -0.5]),
+        scale: 1.0,
+    };
+    let target = Target::<2>::new(&moved(&src, &truth)).unwrap();
+    for method in [Method::Point, Method::Plane] {
+        let mut target = Target::<2>::new(&moved(&src, &truth)).unwrap();
+        target.estimate_normals().unwrap();
+        let opts = IcpOptions {
+            method,
+            max_distance: Some(0.5),
+            max_iterations: 100,
+            ..IcpOptions::default()
+        };
+        let fit = run(&src, &target, Starts::Count(1), opts);
+        assert!(fit.converged, "{method:?}");
+        // Point-to-point pairs a dense curve's points with their neighbours along it, and
+        // stops where those pairs are stable, a fraction of a degree short; point-to-plane
+        // slides along the curve to the exact pose.
+        let limit = if method == Method::Point { 1.0 } else { 1e-6 };
+        assert!(
+            degrees_apart(&fit.rotation, &truth.rotation) < limit,
+            "{method:?}"
+        );
+    }
+    assert_eq!(target.len(), 500);
+}
+
+#[test]
+fn correspondences_are_the_nearest_points_within_the_cut() {
+    let src = egg(800, 2);
+    let mut s = 7;
+    let noisy: Vec<f64> = moved(&src, &pose3(20.0, 1.0))
+        .iter()
+        .map(|x| x + 0.02 * (lcg(&mut s) - 0.5))
+        .collect();
+    let target = Target::<3>::new(&noisy).unwrap();
+    let md = 0.05;
+    let opts = IcpOptions {
+        max_distance: Some(md),
+        max_iterations: 2,
+        ..IcpOptions::default()
+    };
+    let fit = run(&src, &target, Starts::Count(1), opts);
+    let pose = Pose {
+        rotation: fit.rotation,
+        translation: fit.translation,
+        scale: fit.scale,
+    };
+    let y = moved(&src, &pose);
+    let (mut pairs, mut sum) = (0, 0.0);
+    for (i, &j) in fit.correspondences.iter().enumerate() {
+        let d2 = |k: usize| {
+            (0..3)
+                .map(|a| (y[3 * i + a] - noisy[3 * k + a]).powi(2))
+                .sum()
+        };
+        let best: f64 = (0..noisy.len() / 3).map(d2).fold(f64::INFINITY, f64::min);
+        if best > md * md {
+            assert_eq!(j, -1, "point {i}");
+        } else {
+            assert!(
+                j >= 0 && d2(j as usize) <= best * (1.0 + 1e-12),
+                "point {i}"
+            );
+            pairs += 1;
+            sum += best;
+        }
+    }
+    assert_eq!(fit.fitness, pairs as f64 / 800.0);
+    assert!((fit.inlier_rmse - (sum / pairs as f64).sqrt()).abs() < 1e-12);
+    // Without a kernel the objective is the mean of the squared distances cut at md.
+    let objective = (sum + (800 - pairs) as f64 * md * md) / 800.0;
+    assert!((fit.objective - objective).abs() <= 1e-12 * objective);
+}
+
+#[test]
+fn the_objective_never_increases() {
+    let src = egg(600, 3);
+    let mut s = 11;
+    let mut tgt = moved(&src, &pose3(35.0, 1.0));
+    for x in tgt.iter_mut() {
+        *x += 0.03 * (lcg(&mut s) - 0.5);
+    }
+    // Outliers.
+    tgt.extend((0..180).map(|_| 4.0 * lcg(&mut s) - 2.0));
+    let target = Target::<3>::new(&tgt).unwrap();
+    for (kernel, scale) in [
+        (None, false),
+        (Some(Kernel::Huber), false),
+        (Some(Kernel::Tukey), false),
+        (None, true),
+    ] {
+        let mut last = f64::INFINITY;
+        for k in 0..12 {
+            let opts = IcpOptions {
+                kernel,
+                scale,
+                max_distance: Some(0.3),
+                max_iterations: k,
+                tolerance: 0.0,
+                ..IcpOptions::default()
+            };
+            let fit = run(&src, &target, Starts::Count(1), opts);
+            assert!(
+                fit.objective <= last * (1.0 + 1e-12),
+                "{kernel:?} scale {scale}: {} after {} steps, {last} before",
+                fit.objective,
+                fit.iterations
+            );
+            last = fit.objective;
+        }
+    }
+}
+
+#[test]
+fn starts_reach_a_half_turn() {
+    let src = egg(1500, 4);
+    let truth = pose3(179.0, 1.0);
+    let target = Target::<3>::new(&moved(&src, &truth)).unwrap();
+    let one = run(&src, &target, Starts::Count(1), IcpOptions::default());
+    assert!(degrees_apart(&one.rotation, &truth.rotation) > 1.0);
+    let opts = IcpOptions {
+        max_iterations: 60,
+        ..IcpOptions::default()
+    };
+    let many = run(&src, &target, Starts::Count(12), opts);
+    assert!(degrees_apart(&many.rotation, &truth.rotation) < 1e-6);
+    assert!(many.start > 0 && many.objective < 1e-18);
+    assert_eq!(many.status, Status::Converged);
+}
+
+#[test]
+fn given_rotations_are_the_starts() {
+    let src = egg(1000, 5);
+    let truth = pose3(150.0, 1.0);
+    let target = Target::<3>::new(&moved(&src, &truth)).unwrap();
+    let rotations = [Mat::identity(), rotation3([0.3, -1.0, 0.5], 140.0)];
+    let fit = run(
+        &src,
+        &target,
+        Starts::Rotations(&rotations),
+        IcpOptions::default(),
+    );
+    assert_eq!(fit.start, 1);
+    assert!(degrees_apart(&fit.rotation, &truth.rotation) < 1e-6);
+}
+
+/// A box of points with three different sides maps onto itself under a half turn about each
+/// axis: the principal-axes starts find all four poses, equally good.
+#[test]
+fn a_symmetric_shape_is_ambiguous() {
+    let mut src = Vec::new();
+    for i in 0..9 {
+        for j in 0..6 {
+            for k in 0..3 {
+                src.extend([i as f64 * 0.5, j as f64 * 0.5, k as f64 * 0.5]);
+            }
+        }
+    }
+    let target = Target::<3>::new(&moved(&src, &pose3(10.0, 1.0))).unwrap();
+    let fit = run(&src, &target, Starts::Count(5), IcpOptions::default());
+    assert_eq!(fit.status, Status::Ambiguous);
+    assert!(fit.converged && fit.objective < 1e-20);
+}
+
+#[test]
+fn disjoint_sets_have_no_overlap() {
+    let src = egg(300, 6);
+    let far = moved(
+        &src,
+        &Pose {
+            translation: Vector([50.0, 0.0, 0.0]),
+            ..Pose::identity()
+        },
+    );
+    let target = Target::<3>::new(&far).unwrap();
+    let opts = IcpOptions {
+        max_distance: Some(0.5),
+        ..IcpOptions::default()
+    };
+    let fit = icp::<f64, 3>(
+        &src,
+        &target,
+        Some(Pose::identity()),
+        Starts::Count(1),
+        &opts,
+    )
+    .unwrap();
+    assert_eq!(fit.status, Status::NoOverlap);
+    assert!(!fit.converged && fit.iterations == 0 && fit.fitness == 0.0);
+    assert!(fit.rmsd.is_nan() && fit.inlier_rmse.is_nan());
+    assert!(fit.correspondences.iter().all(|&j| j == -1));
+}
+
+#[test]
+fn scale_from_a_fifth_to_five_times() {
+    let src = egg(1500, 7);
+    for c in [0.2, 5.0] {
+        let truth = pose3(10.0, c);
+        let target = Target::<3>::new(&moved(&src, &truth)).unwrap();
+        let opts = IcpOptions {
+            scale: true,
+            max_iterations: 60,
+            ..IcpOptions::default()
+        };
+        let fit = run(&src, &target, Starts::Count(1), opts);
+        assert!((fit.scale / c - 1.0).abs() < 1e-9, "{c}: {}", fit.scale);
+        assert!(degrees_apart(&fit.rotation, &truth.rotation) < 1e-6);
+    }
+}
+
+#[test]
+fn point_to_plane_recovers_a_rigid_motion() {
+    let src = egg(3000, 8);
+    let truth = pose3(20.0, 1.0);
+    // A different sampling of the same surface: point-to-plane's home ground.
+    let mut target = Target::<3>::new(&moved(&egg(6000, 9), &truth)).unwrap();
+    target.estimate_normals().unwrap();
+    let fit = |method| {
+        let opts = IcpOptions {
+            method,
+            max_distance: Some(0.3),
+            max_iterations: 100,
+            ..IcpOptions::default()
+        };
+        run(&src, &target, Starts::Count(1), opts)
+    };
+    let (plane, point) = (fit(Method::Plane), fit(Method::Point));
+    assert!(plane.converged && plane.iterations < point.iterations);
+    let error = |f: &Registration<f64, 3>| degrees_apart(&f.rotation, &truth.rotation);
+    assert!(error(&plane) < 0.05 && error(&plane) < error(&point));
+}
+
+#[test]
+fn normals_of_a_sphere_are_radial() {
+    let n = 3000;
+    let golden = core::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let pts: Vec<f64> = (0..n)
+        .flat_map(|k| {
+            let z = 1.0 - 2.0 * (k as f64 + 0.5) / n as f64;
+            let r = (1.0 - z * z).sqrt();
+            let t = golden * k as f64;
+            [r * t.cos(), r * t.sin(), z]
+        })
+        .collect();
+    let mut target = Target::<3>::new(&pts).unwrap();
+    target.estimate_normals().unwrap();
+    // Through the plane method: a sphere's tangent planes make every pure rotation free, so
+    // a rotated start stays where it is, while a translation is corrected.
+    let opts = IcpOptions {
+        method: Method::Plane,
+        max_distance: Some(0.5),
+        max_iterations: 100,
+        ..IcpOptions::default()
+    };
+    let shift = Pose {
+        translation: Vector([0.05, -0.03, 0.02]),
+        ..Pose::identity()
+    };
+    let fit = icp::<f64, 3>(&pts, &target, Some(shift), Starts::Count(1), &opts).unwrap();
+    assert!(fit.translation.norm() < 2e-3, "{:?}", fit.translation);
+}
+
+#[test]
+fn median_spacing_of_a_grid_is_its_step() {
+    let pts: Vec<f64> = (0..400)
+        .flat_map(|k| [(k % 20) as f64 * 0.25, (k / 20) as f64 * 0.25])
+        .collect();
+    let target = Target::<2>::new(&pts).unwrap();
+    assert_eq!(target.median_spacing(), Some(0.25));
+    let fit = run(&pts, &target, Starts::Count(1), IcpOptions::default());
+    assert_eq!(fit.max_distance, 0.75);
+}
+
+#[test]
+fn same_bits_on_any_thread_count() {
+    let src = egg(5000, 10);
+    let mut target = Target::<3>::new(&moved(&egg(4000, 11), &pose3(60.0, 1.0))).unwrap();
+    target.estimate_normals().unwrap();
+    let fits = |threads: usize| {
+        threads::set_num_threads(threads).unwrap();
+        [Method::Point, Method::Plane].map(|method| {
+            let opts = IcpOptions {
+                method,
+                kernel: Some(Kernel::Huber),
+                ..IcpOptions::default()
+            };
+            run(&src, &target, Starts::Count(6), opts)
+        })
+    };
+    let one = fits(1);
+    for t in [2, 3] {
+        assert_eq!(fits(t), one, "{t} threads");
+    }
+}
+
+#[test]
+fn float32_input_gives_float32_results() {
+    let src = egg(1000, 12);
+    let truth = pose3(15.0, 1.0);
+    let tgt32: Vec<f32> = moved(&src, &truth).iter().map(|&x| x as f32).collect();
+    let src32: Vec<f32> = src.iter().map(|&x| x as f32).collect();
+    let target = Target::<3>::new(&tgt32).unwrap();
+    let fit = icp::<f32, 3>(
+        &src32,
+        &target,
+        None,
+        Starts::Count(1),
+        &IcpOptions::default(),
+    )
+    .unwrap();
+    let r = Mat(fit.rotation.0.map(|row| row.map(f64::from)));
+    assert!(degrees_apart(&r, &truth.rotation) < 1e-3);
+}
+
+#[test]
+fn refuses_bad_inputs() {
+    let src = egg(50, 13);
+    let target = Target::<3>::new(&src).unwrap();
+    let go = |s: &[f64], opts: IcpOptions, starts: Starts<'_, 3>| {
+        icp::<f64, 3>(s, &target, None, starts, &opts).unwrap_err()
+    };
+    let d = IcpOptions::default();
+    assert_eq!(go(&[], d, Starts::Count(1)), Error::NoPoints);
+    let mut bad = src.clone();
+    bad[7] = f64::NAN;
+    assert!(matches!(
+        go(&bad, d, Starts::Count(1)),
+        Error::NonFinite { point: 2, .. }
+    ));
+    let name = |e: Error| match e {
+        Error::InvalidParameter { name, .. } => name,
+        other => panic!("{other:?}"),
+    };
+    let plane = IcpOptions {
+        method: Method::Plane,
+        ..d
+    };
+    assert_eq!(name(go(&src, plane, Starts::Count(1))), "normals");
+    let scaled = IcpOptions {
+        scale: true,
+        ..plane
+    };
+    assert_eq!(name(go(&src, scaled, Starts::Count(1))), "scale");
+    let md = IcpOptions {
+        max_distance: Some(0.0),
+        ..d
+    };
+    assert_eq!(name(go(&src, md, Starts::Count(1))), "max_distance");
+    assert_eq!(name(go(&src, d, Starts::Count(0))), "starts");
+    assert_eq!(name(go(&src, d, Starts::Rotations(&[]))), "starts");
+    assert!(Target::<3>::new(&[1.0, 2.0]).is_err());
+    let same = Target::<3>::new(&[1.0; 30]).unwrap();
+    let e = icp::<f64, 3>(&src, &same, None, Starts::Count(1), &d).unwrap_err();
+    assert_eq!(name(e), "max_distance");
+}
