@@ -6,6 +6,7 @@ stays float32, float64 stays float64, and other real dtypes become float64.
 
 from shapematch._align import AffineAlignment, Alignment, align, align_affine, rmsd
 from shapematch._core import __version__, num_threads, set_num_threads, simd_level
+from shapematch._icp import Registration, icp
 from shapematch._linalg import (
     EighResult,
     PolarResult,
@@ -46,6 +47,7 @@ __all__ = [
     "PolarResult",
     "PrincipalAxes",
     "ProcrustesResult",
+    "Registration",
     "SVDResult",
     "Superposition",
     "__version__",
@@ -56,6 +58,7 @@ __all__ = [
     "covariance",
     "det",
     "eigh",
+    "icp",
     "inv",
     "num_threads",
     "polar",

@@ -72,15 +72,7 @@ class Alignment(NamedTuple):
     def quaternion(self) -> NDArray[np.floating]:
         """The rotation as a unit quaternion ``(..., 4)``, scalar last ``(x, y, z, w)`` as
         scipy's; in 2D, the rotation about the z axis. NaN where ``rotation`` is improper."""
-        r = np.asarray(self.rotation, dtype=np.float64)
-        if r.shape[-1] == 2:
-            half = 0.5 * np.arctan2(r[..., 1, 0], r[..., 0, 0])
-            zeros = np.zeros_like(half)
-            q = np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=-1)
-        else:
-            q = _quaternion_3d(r)
-        q[np.linalg.det(r) < 0] = np.nan
-        return q.astype(self.rotation.dtype)
+        return _quaternion(self.rotation)
 
     def apply(self, points: ArrayLike) -> NDArray[np.floating]:
         """``scale · rotation · p + translation`` for points ``(..., n, d)``."""
@@ -97,6 +89,20 @@ class Alignment(NamedTuple):
         t = -(rt @ self.translation[..., None])[..., 0] * inv_scale[..., None]
         rmsd = np.asarray(np.asarray(self.rmsd) * inv_scale)
         return Alignment(rt, t, inv_scale, rmsd, self.rank)
+
+
+def _quaternion(rotation: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(..., 4)``, scalar last, of rotations ``(..., d, d)`` (in 2D about
+    the z axis), in their dtype; NaN for improper ones."""
+    r = np.asarray(rotation, dtype=np.float64)
+    if r.shape[-1] == 2:
+        half = 0.5 * np.arctan2(r[..., 1, 0], r[..., 0, 0])
+        zeros = np.zeros_like(half)
+        q = np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=-1)
+    else:
+        q = _quaternion_3d(r)
+    q[np.linalg.det(r) < 0] = np.nan
+    return q.astype(rotation.dtype)
 
 
 def _quaternion_3d(r: np.ndarray) -> np.ndarray:

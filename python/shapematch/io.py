@@ -123,6 +123,17 @@ class PointFile:
         and frame, and a note when the coordinates' type had to change (else None)."""
         return self.context.render(self.path, transform)
 
+    def normals(self) -> np.ndarray | None:
+        """The file's own per-point normals ``(n, 3)`` (a PLY's vertex ``nx``, ``ny``,
+        ``nz``), or None where it has none."""
+        data = getattr(self.context, "data", None)
+        if self.fmt != "ply" or data is None:
+            return None
+        v = data["vertex"]
+        if not {"nx", "ny", "nz"} <= {prop.name for prop in v.properties}:
+            return None
+        return np.column_stack([v["nx"], v["ny"], v["nz"]]).astype(np.float64)
+
     def edges(self, indices: np.ndarray) -> np.ndarray:
         """The lines a figure of the atoms ``indices`` draws, as ``(k, 2)`` positions into
         ``indices``: a PDB file's trace, consecutive atoms of a chain joined; a mesh's

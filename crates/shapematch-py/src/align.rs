@@ -21,7 +21,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 /// Value errors of the inputs carry `(message, argument, item, point)` so that the Python
 /// layer can name the index in the caller's own shapes; `point` is -1 where it does not
 /// apply. Every other error keeps its own type and message.
-fn value_error(py: Python<'_>, e: Error) -> PyErr {
+pub(crate) fn value_error(py: Python<'_>, e: Error) -> PyErr {
     let msg = e.to_string();
     let (arg, item, point): (&str, i64, i64) = match &e {
         Error::NonFinite {

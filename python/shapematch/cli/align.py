@@ -20,6 +20,7 @@ from shapematch.cli._common import (
     select_option,
     selections,
 )
+from shapematch.cli._icp import register
 from shapematch.cli._output import STDOUT, Outputs
 from shapematch.io import PointFileError
 
@@ -55,6 +56,28 @@ def plotted_atoms(src, tgt, select: str, s_report, t_report):
 @click.argument("source", type=click.Path(dir_okay=False))
 @click.argument("target", type=click.Path(dir_okay=False))
 @click.option("--scale", is_flag=True, help="Also fit a uniform scale (Umeyama).")
+@click.option(
+    "--icp",
+    is_flag=True,
+    help="Points do not correspond: iterative closest points (any counts).",
+)
+@click.option(
+    "--plane",
+    is_flag=True,
+    help="With --icp: point-to-plane (the target file's normals, else estimated ones).",
+)
+@click.option(
+    "--max-distance",
+    type=click.FloatRange(min=0, min_open=True),
+    help="With --icp: pairs farther apart do not count (default 3× the target's spacing).",
+)
+@click.option(
+    "--starts",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="With --icp: starting poses (principal axes, then random rotations).",
+)
 @click.option("--reflection", is_flag=True, help="Allow an improper rotation (a mirror).")
 @click.option("--weights", type=click.Path(dir_okay=False), help="One weight per fit atom (text).")
 @click.option(
@@ -80,6 +103,10 @@ def align(
     source,
     target,
     scale,
+    icp,
+    plane,
+    max_distance,
+    starts,
     reflection,
     weights,
     output,
@@ -94,13 +121,19 @@ def align(
 ) -> None:
     """Find the rotation, translation (and scale) moving SOURCE onto TARGET.
 
-    Points correspond by order. --fit-select chooses the atoms that decide the fit,
+    Points correspond by order; with --icp they need not (nor be as many), and each
+    source point pairs with its nearest target point (--json then also reports fitness,
+    inlier_rmse and status). --fit-select chooses the atoms that decide the fit,
     --select those the RMSD is reported on; -o writes SOURCE with the transform applied to
     every atom and nothing but coordinates changed. Formats: text/CSV (x y [z] per line),
     .npy, .xyz, .pdb, .ply, .obj.
     """
     if as_json and output == STDOUT:
         raise Failure("--json and -o - both write to standard output")
+    if not icp and (plane or max_distance is not None or starts != 1):
+        raise Failure("--plane, --max-distance and --starts need --icp")
+    if icp and (weights or reflection):
+        raise Failure("--icp takes neither --weights nor --reflection")
     inputs = [source, target] + ([weights] if weights else [])
     outputs = Outputs(inputs, force)
     out_key = outputs.plan(output, "-o") if output is not None else None
@@ -109,6 +142,20 @@ def align(
     tgt = read(target, frame=frame if target_frame is None else target_frame)
     s_sel = selections(src, select, fit_select)
     t_sel = selections(tgt, select, fit_select)
+    if icp:
+        fit, report = register(
+            src,
+            tgt,
+            s_sel.fit,
+            t_sel.fit,
+            plane=plane,
+            max_distance=max_distance,
+            scale=scale,
+            starts=starts,
+        )
+        _finish_icp(src, tgt, (s_sel.fit, t_sel.fit), fit, report, outputs, (out_key, plot_key))
+        _print_icp(fit, report, as_json, output)
+        return
     for what, a, b in (("fit", s_sel.fit, t_sel.fit), ("RMSD", s_sel.report, t_sel.report)):
         if len(a) != len(b) or src.points.shape[1] != tgt.points.shape[1]:
             raise Failure(
@@ -174,5 +221,57 @@ def align(
     con.print(f"translation: {np.array2string(fit.translation, precision=6)}")
     con.print(f"scale: {float(fit.scale):.6g}   rank: {int(fit.rank)}")
     con.print(f"RMSD before: {before:.6g}   after: {after:.6g}")
+    if output is not None and output != STDOUT:
+        con.print(f"aligned source written to {output}")
+
+
+def _finish_icp(src, tgt, fit_atoms, fit, report, outputs: Outputs, keys) -> None:
+    """Write the outputs of ``align --icp``: SOURCE transformed, and a figure of the source
+    points that found a partner, with their partners."""
+    out_key, plot_key = keys
+    if out_key is not None:
+        try:
+            data, dtype_note = src.render(fit.apply)
+        except PointFileError as e:
+            raise Failure(str(e)) from None
+        if dtype_note:
+            note(f"note: {dtype_note}")
+        outputs.put(out_key, data)
+    if plot_key is not None:
+        s_fit, t_fit = fit_atoms
+        paired = fit.correspondences >= 0
+        s_plot, t_plot = s_fit[paired], t_fit[fit.correspondences[paired]]
+        title = f"ICP: fitness {report['fitness']:.3g}, {report['status']}"
+        names = (Path(src.path).name, Path(tgt.path).name)
+        writer = figure_writer(
+            src.points[s_plot], tgt.points[t_plot], fit.apply(src.points[s_plot]), names, title
+        )
+        outputs.put_file(plot_key, writer)
+    outputs.commit()
+    note(f"ICP of {len(fit.correspondences)} source atoms onto {len(fit_atoms[1])} target atoms")
+
+
+def _print_icp(fit, report, as_json: bool, output) -> None:
+    full = {
+        "rotation": fit.rotation.tolist(),
+        "translation": fit.translation.tolist(),
+        "scale": float(fit.scale),
+        **report,
+    }
+    if fit.rotation.shape == (2, 2):
+        full["angle_degrees"] = angle_degrees(fit.rotation)
+    if as_json:
+        click.echo(json.dumps(full, indent=2))
+        return
+    con = console(stderr=output == STDOUT)
+    con.print(f"rotation:\n{np.array2string(fit.rotation, precision=6, suppress_small=True)}")
+    if "angle_degrees" in full:
+        con.print(f"angle: {full['angle_degrees']:.4f} degrees")
+    con.print(f"translation: {np.array2string(fit.translation, precision=6)}")
+    con.print(f"scale: {float(fit.scale):.6g}")
+    con.print(
+        f"fitness: {full['fitness']:.6g}   inlier RMSE: {full['inlier_rmse']}   "
+        f"status: {full['status']} after {full['iterations']} iterations"
+    )
     if output is not None and output != STDOUT:
         con.print(f"aligned source written to {output}")

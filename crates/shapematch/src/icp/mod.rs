@@ -6,7 +6,7 @@
 //! once per target), keeps the pairs at most `max_distance` apart (the correspondences), and
 //! solves for the pose that minimises their residuals: the weighted Kabsch/Umeyama fit of
 //! [`crate::align`] (point-to-point), or one Gauss–Newton step on the distances to the target
-//! points' tangent planes (point-to-plane). Both decrease the objective
+//! points' tangent planes (point-to-plane). They minimise the objective
 //!
 //! ```text
 //! f(pose) = (1/n) Σᵢ min(ρ(rᵢ²), ρ(δ²))
@@ -16,14 +16,18 @@
 //! or its distance to that point's tangent plane) and `δ = max_distance`: a point without a
 //! partner costs as much as one at the cut, so dropping points never pays. `ρ(s) = s`
 //! without a kernel; with one, the iterations are reweighted least squares (weights
-//! `ρ'(r²)`), each of which decreases `f` too:
+//! `ρ'(r²)`). Every point-to-point step decreases `f` (the fit for fixed pairs, then each
+//! point's nearest partner, can only lower it, also under the kernels below); a
+//! point-to-plane step, a linearisation, is halved while it raises `f` (see the `plane`
+//! module). The kernels and their scales:
 //!
 //! * Huber, with threshold `k = δ/3` (the median spacing at the default `δ`):
 //!   `ρ(s) = s` for `s ≤ k²`, `2k√s − k²` beyond; weight `min(1, k/r)`.
 //! * Tukey's biweight, with `c = δ`: `ρ(s) = (c²/3)(1 − (1 − s/c²)³)`; weight `(1 − r²/c²)²`,
 //!   which falls to zero exactly where pairs stop being correspondences.
 //!
-//! The iterations stop when `|Δf| ≤ tolerance · f`, or after `max_iterations` steps. Several
+//! The iterations stop when `|Δf| ≤ tolerance · f` (or `Δf` is rounding: at most 2⁻⁵² of
+//! `ρ(δ²)`), or after `max_iterations` steps. Several
 //! starts run in parallel (see [`Starts`]); the lowest objective wins, ties to the lower
 //! index, and two starts that end within 1 % of each other's objective but more than 5°
 //! apart make the result [`Status::Ambiguous`].
@@ -127,9 +131,10 @@ impl<const D: usize> Pose<D> {
 #[derive(Clone, Copy, Debug)]
 pub enum Starts<'a, const D: usize> {
     /// Up to this many (at least 1): the initial pose (or the identity rotation about the
-    /// centroids), then every proper principal-axes frame (each sign combination of the axes
-    /// with determinant +1: 4 in 3D, 2 in 2D), then seeded random rotations, all but the
-    /// first about the centroids.
+    /// centroids), then the principal-axes frames (every proper rotation taking the
+    /// source's principal axes onto the target's, axes in their order first: 4 sign
+    /// combinations, then the 20 that permute the axes; 2 and 2 in 2D), then seeded random
+    /// rotations, all but the first about the centroids. A larger count only adds starts.
     Count(usize),
     /// These rotations, each about the centroids (source centroid onto target centroid).
     Rotations(&'a [Mat<f64, D>]),
@@ -385,6 +390,7 @@ where
         let (mut f, mut pairs) = self.objective(&matches);
         let (mut iterations, mut converged) = (0, false);
         let mut stuck = false;
+        let mut best: Option<Best<D>> = None;
         while iterations < self.opts.max_iterations {
             if pairs <= D {
                 break;
@@ -398,32 +404,51 @@ where
                 break;
             };
             let prev = f;
-            let mut fraction = 1.0;
-            let (new, f_new, pairs_new) = loop {
-                let new = match &step {
-                    Update::Pose(p) => *p,
-                    Update::Plane(s) => s.apply(&pose, fraction),
-                };
+            let from = pose;
+            // The step, then (point-to-plane) halves of it while they raise the objective.
+            let mut accepted = None;
+            for fraction in [1.0, 0.5, 0.25, 0.125, 0.0625] {
+                let new = step.at(&from, fraction);
                 self.correspond(&new, &mut next);
                 let (f_new, pairs_new) = self.objective(&next);
-                if f_new <= prev || fraction < HALVINGS || matches!(step, Update::Pose(_)) {
-                    break (new, f_new, pairs_new);
+                if f_new <= prev || matches!(step, Update::Pose(_)) {
+                    accepted = Some((new, f_new, pairs_new));
+                    break;
                 }
-                fraction /= 2.0;
+            }
+            (pose, f, pairs) = match accepted {
+                Some(a) => a,
+                None => {
+                    // No fraction descends: the full step is taken after all, as Gauss–Newton
+                    // would (past a change of pairs that raises the objective on the way), and
+                    // the best pose seen so far is kept.
+                    if best.as_ref().is_none_or(|b| prev < b.objective) {
+                        let mut kept = crate::batch::with_capacity(n)?;
+                        kept.extend_from_slice(&matches);
+                        best = Some(Best {
+                            pose: from,
+                            objective: prev,
+                            pairs,
+                            matches: kept,
+                        });
+                    }
+                    let new = step.at(&from, 1.0);
+                    self.correspond(&new, &mut next);
+                    let (f_new, pairs_new) = self.objective(&next);
+                    (new, f_new, pairs_new)
+                }
             };
-            if f_new > prev && matches!(step, Update::Plane(_)) {
-                // No fraction of the linearised step descends: the pose is as good as it gets.
-                converged = true;
-                break;
-            }
             iterations += 1;
-            pose = new;
-            (f, pairs) = (f_new, pairs_new);
             core::mem::swap(&mut matches, &mut next);
-            if (prev - f).abs() <= self.opts.tolerance * prev {
+            // Below a 2⁻⁵² part of the cut's cost, changes are rounding (an exact fit).
+            if (prev - f).abs() <= self.opts.tolerance * prev + f64::EPSILON * self.loss.cap() {
                 converged = true;
                 break;
             }
+        }
+        if let Some(b) = best.filter(|b| b.objective < f) {
+            // An earlier pose was better than where the iterations ended.
+            (pose, f, pairs, matches, converged) = (b.pose, b.objective, b.pairs, b.matches, false);
         }
         let status = if pairs <= D || stuck {
             Status::NoOverlap
@@ -444,14 +469,29 @@ where
     }
 }
 
-/// The smallest fraction of a point-to-plane step tried (after four halvings).
-const HALVINGS: f64 = 1.0 / 16.0;
-
 /// A step's result: the pose itself (point-to-point), or an increment to scale back should
 /// it overshoot (point-to-plane).
 enum Update<const D: usize> {
     Pose(Pose<D>),
     Plane(plane::Step<D>),
+}
+
+impl<const D: usize> Update<D> {
+    /// The pose after the fraction `t` of the step from `from`.
+    fn at(&self, from: &Pose<D>, t: f64) -> Pose<D> {
+        match self {
+            Update::Pose(p) => *p,
+            Update::Plane(s) => s.apply(from, t),
+        }
+    }
+}
+
+/// The best pose a point-to-plane run has left behind, and its pairs.
+struct Best<const D: usize> {
+    pose: Pose<D>,
+    objective: f64,
+    pairs: usize,
+    matches: Vec<Match>,
 }
 
 /// Scratch of the point-to-point step: the paired points and their weights.

@@ -10,7 +10,8 @@
 //! `|ω|` about `ω` (Rodrigues), not the linearisation, so every pose stays a rotation.
 //!
 //! The linearised step can overshoot (and then cycle between two poses), so a step that
-//! raises the objective is halved until it does not ([`super::Problem::run`]).
+//! raises the objective is halved, up to four times, until it does not; should none descend
+//! the full step is taken, and the best pose seen is the result ([`super::Problem::run`]).
 
 use super::{Match, Pose, Problem, Search, Tree};
 use crate::decomp::Decompose;

@@ -34,8 +34,27 @@ fn covariance<const D: usize>(points: &[[f64; D]], c: Vector<f64, D>) -> Mat<f64
     m
 }
 
-/// The proper rotations taking the source's principal axes onto the target's: `V_t S V_sᵀ`
-/// for every sign matrix `S` that makes the determinant +1 (4 in 3D, 2 in 2D).
+/// The permutations of `0..D` (D = 2 or 3) in lexicographic order, the identity first.
+fn permutations<const D: usize>() -> Vec<[usize; D]> {
+    let all: &[[usize; 3]] = if D == 2 {
+        &[[0, 1, 2], [1, 0, 2]]
+    } else {
+        &[
+            [0, 1, 2],
+            [0, 2, 1],
+            [1, 0, 2],
+            [1, 2, 0],
+            [2, 0, 1],
+            [2, 1, 0],
+        ]
+    };
+    all.iter().map(|p| core::array::from_fn(|k| p[k])).collect()
+}
+
+/// The proper rotations taking the source's principal axes onto the target's: `V_t P V_sᵀ`
+/// for every signed permutation `P` that makes the determinant +1 (24 in 3D, 4 in 2D). The
+/// axes' own order comes first (its sign combinations); the others follow, for shapes whose
+/// variances are close enough that sampling or noise swaps the axes.
 fn principal_frames<const D: usize>(
     source: &[[f64; D]],
     target: &[[f64; D]],
@@ -49,19 +68,32 @@ where
     let vt = covariance(target, ct).eigh().vectors;
     let det = |m: &Mat<f64, D>| m.det().signum();
     let parity = det(&vs) * det(&vt);
-    // The first D − 1 signs are free; the last one makes det S = det V_s det V_t.
-    (0..1usize << (D - 1))
-        .map(|bits| {
+    let mut out = Vec::new();
+    for perm in permutations::<D>() {
+        // The sign of the permutation: its number of inversions.
+        let inversions = (0..D)
+            .flat_map(|i| (i + 1..D).map(move |j| (i, j)))
+            .filter(|&(i, j)| perm[i] > perm[j])
+            .count();
+        let sign = if inversions % 2 == 0 { 1.0 } else { -1.0 };
+        // The first D − 1 signs are free; the last one makes det P = det V_s det V_t.
+        for bits in 0..1usize << (D - 1) {
             let mut s = [1.0; D];
             for (k, sk) in s.iter_mut().take(D - 1).enumerate() {
                 if bits >> k & 1 == 1 {
                     *sk = -1.0;
                 }
             }
-            s[D - 1] = parity * s[..D - 1].iter().product::<f64>();
-            vt * Mat::from_diagonal(Vector(s)) * vs.transpose()
-        })
-        .collect()
+            s[D - 1] = parity * sign * s[..D - 1].iter().product::<f64>();
+            // Column j of P is s_j times the unit vector perm[j].
+            let mut p = Mat::zero();
+            for j in 0..D {
+                p.0[perm[j]][j] = s[j];
+            }
+            out.push(vt * p * vs.transpose());
+        }
+    }
+    out
 }
 
 /// SplitMix64 (Steele, Lea & Flood 2014): a small, fixed generator, so the random starts are
