@@ -112,7 +112,7 @@ def main() -> None:
         )
         nrm = normals if method == "plane" else None
 
-        def ours(iterations, tol):
+        def ours(iterations, tol, method=method, nrm=nrm):
             return sm.icp(
                 src,
                 tgt,
@@ -124,7 +124,7 @@ def main() -> None:
                 tolerance=tol,
             )
 
-        def theirs(iterations, tol):
+        def theirs(iterations, tol, est=est):
             criteria = reg.ICPConvergenceCriteria(tol, tol, iterations)
             return reg.registration_icp(o_src, o_tgt, md, init, est, criteria)
 

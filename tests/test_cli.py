@@ -339,3 +339,69 @@ def test_procrustes_command(tmp_path):
     # Not converged: a one-line warning, and the result all the same.
     p = run("procrustes", *files, "--max-iter", "1", "--distance", "partial")
     assert "warning: procrustes did not converge in 1 iterations" in p.stderr
+
+
+def test_align_icp(tmp_path):
+    """--icp registers point sets of different sizes and orders; --json reports fitness,
+    inlier_rmse and status, and -o writes the moved source."""
+    rng = np.random.default_rng(5)
+    src = rng.standard_normal((400, 3)) * [3.0, 2.0, 1.0]
+    rot = rotation(3, rng)
+    tgt = src[rng.permutation(400)[:300]] @ rot.T + [1.0, 2.0, 3.0]
+    np.savetxt(tmp_path / "s.txt", src)
+    np.save(tmp_path / "t.npy", tgt)
+    p = run(
+        "align",
+        tmp_path / "s.txt",
+        tmp_path / "t.npy",
+        "--icp",
+        "--starts",
+        "32",
+        "--max-distance",
+        "0.5",
+        "--json",
+        "-o",
+        tmp_path / "out.txt",
+    )
+    report = json.loads(p.stdout)
+    fit = sm.icp(src, tgt, starts=32, max_distance=0.5)
+    assert report["status"] == fit.status
+    assert report["fitness"] == float(fit.fitness)
+    assert report["inlier_rmse"] == float(fit.inlier_rmse)
+    assert np.allclose(report["rotation"], fit.rotation)
+    assert np.allclose(np.loadtxt(tmp_path / "out.txt"), fit.apply(src))
+    text = run("align", tmp_path / "s.txt", tmp_path / "t.npy", "--icp", "--plane").stdout
+    assert "fitness" in text and "status" in text
+
+
+def test_align_icp_errors(tmp_path, pair3d):
+    src, tgt, _ = pair3d
+    np.savetxt(tmp_path / "s.txt", src)
+    np.savetxt(tmp_path / "t.txt", tgt)
+    fail("align", tmp_path / "s.txt", tmp_path / "t.txt", "--plane", pattern="need --icp")
+    fail(
+        "align",
+        tmp_path / "s.txt",
+        tmp_path / "t.txt",
+        "--icp",
+        "--reflection",
+        pattern="--icp takes",
+    )
+    fail(
+        "align",
+        tmp_path / "s.txt",
+        tmp_path / "t.txt",
+        "--icp",
+        "--plane",
+        "--scale",
+        pattern="scale=True",
+    )
+    fail(
+        "align",
+        tmp_path / "s.txt",
+        tmp_path / "t.txt",
+        "--icp",
+        "--max-distance",
+        "0",
+        pattern="max-distance",
+    )

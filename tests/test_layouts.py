@@ -241,6 +241,48 @@ def _procrustes_cases() -> list[Case]:
     return cases
 
 
+def _registration_cases() -> list[Case]:
+    cases = []
+    for dtype in (np.float32, np.float64):
+        for d in (2, 3):
+            src = _points(40, d, dtype, 20) * np.array([3.0, 2.0, 1.0][:d], dtype=dtype)
+            rot = sm.polar(np.eye(d) + 0.2 * _rng(21).standard_normal((d, d))).rotation
+            tgt = (src[5:] @ rot.T + 0.3).astype(dtype)
+            normals = _points(35, d, dtype, 22)
+            turns = sm.polar(_rng(23).standard_normal((3, d, d))).rotation
+            init = np.eye(d + 1)
+            init[:d, d] = 0.3
+            tag = f"{np.dtype(dtype).name}-{d}d"
+            cases += [
+                Case(
+                    f"icp-{tag}",
+                    lambda s, t: sm.icp(s, t, starts=3, max_distance=1.0),
+                    {"s": src, "t": tgt},
+                ),
+                Case(
+                    f"icp-plane-{tag}",
+                    lambda s, t, n: sm.icp(s, t, method="plane", normals=n, max_distance=1.0),
+                    {"s": src, "t": tgt, "n": normals},
+                ),
+                Case(
+                    f"icp-starts-{tag}",
+                    lambda s, t, r: sm.icp(s, t, starts=r, kernel="huber"),
+                    {"s": src, "t": tgt, "r": turns},
+                ),
+                Case(
+                    f"icp-init-{tag}",
+                    lambda s, t, m: sm.icp(s, t, init=m, scale=True, max_distance=1.0),
+                    {"s": src, "t": tgt, "m": init},
+                ),
+                Case(
+                    f"icp.apply-{tag}",
+                    lambda p, s=src, t=tgt: sm.icp(s, t, max_distance=1.0).apply(p),
+                    {"p": src},
+                ),
+            ]
+    return cases
+
+
 def _decomposition_cases() -> list[Case]:
     cases = []
     for dtype in (np.float32, np.float64):
@@ -374,6 +416,7 @@ def _trajectory_cases() -> list[Case]:
 
 CASES = (
     _alignment_cases()
+    + _registration_cases()
     + _procrustes_cases()
     + _decomposition_cases()
     + _dask_cases()
@@ -391,6 +434,7 @@ NO_ARRAYS = {
         "PolarResult",
         "PrincipalAxes",
         "ProcrustesResult",
+        "Registration",
         "SVDResult",
         "Superposition",
         "__version__",

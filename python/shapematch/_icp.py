@@ -148,7 +148,7 @@ def _init(init: object, d: int, scale: bool) -> tuple[np.ndarray, np.ndarray, fl
     return c_aligned(linear / c), c_aligned(m[:d, d]), c
 
 
-def _starts(starts: object, d: int, init: object) -> tuple[int, np.ndarray | None]:
+def _starts(starts: int | ArrayLike, d: int, init: object) -> tuple[int, np.ndarray | None]:
     if isinstance(starts, (int, np.integer)) and not isinstance(starts, (bool, np.bool_)):
         return count(starts, "starts"), None
     r = real_array(starts, "starts").astype(np.float64)

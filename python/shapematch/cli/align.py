@@ -143,7 +143,7 @@ def align(
     s_sel = selections(src, select, fit_select)
     t_sel = selections(tgt, select, fit_select)
     if icp:
-        fit, report = register(
+        reg, report = register(
             src,
             tgt,
             s_sel.fit,
@@ -153,8 +153,8 @@ def align(
             scale=scale,
             starts=starts,
         )
-        _finish_icp(src, tgt, (s_sel.fit, t_sel.fit), fit, report, outputs, (out_key, plot_key))
-        _print_icp(fit, report, as_json, output)
+        _finish_icp(src, tgt, (s_sel.fit, t_sel.fit), reg, report, outputs, (out_key, plot_key))
+        _print_icp(reg, report, as_json, output)
         return
     for what, a, b in (("fit", s_sel.fit, t_sel.fit), ("RMSD", s_sel.report, t_sel.report)):
         if len(a) != len(b) or src.points.shape[1] != tgt.points.shape[1]:
