@@ -618,7 +618,7 @@ where
     Tree<D>: Search<D>,
     Mat<f64, D>: Decompose<f64, D>,
 {
-    let rank = |r: &Run<D>| (r.status == Status::NoOverlap, r.objective);
+    let rank = |r: &Run<D>| (u8::from(r.status == Status::NoOverlap), r.objective);
     let mut best = 0;
     for (k, r) in runs.iter().enumerate() {
         let (a, b) = (rank(r), rank(&runs[best]));
