@@ -253,9 +253,12 @@ def icp(
     >>> t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
     >>> curve = np.c_[1.5 * np.cos(t) * (1 + 0.3 * np.cos(2 * t)), np.sin(t)]
     >>> turn = np.array([[np.cos(0.2), -np.sin(0.2)], [np.sin(0.2), np.cos(0.2)]])
-    >>> fit = shapematch.icp(curve, curve @ turn.T + [0.1, 0.0], max_distance=0.3)
-    >>> fit.status, bool(np.allclose(fit.rotation, turn, atol=1e-2))
+    >>> fit = shapematch.icp(curve, curve @ turn.T + [0.1, 0.0], max_distance=0.3, method="plane")
+    >>> fit.status, bool(np.allclose(fit.rotation, turn, atol=1e-6))
     ('converged', True)
+
+    Point-to-point stops where its nearest partners stop changing: on this curve of 200
+    points that is 0.17 rad of the 0.2, closer with denser sampling (0.197 at 2,000).
     """
     src, tgt = _cloud(source, "source"), _cloud(target, "target")
     d = src.shape[1]
