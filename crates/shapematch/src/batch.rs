@@ -12,7 +12,7 @@
 
 use crate::align::frames::{frame_fit, frame_moments};
 use crate::align::{affine_item, AffineAlignment, AlignOptions, Alignment, Reference};
-use crate::decomp::Decompose;
+use crate::decomp::{Decompose, Svd};
 use crate::error::Error;
 use crate::lane::{Real, WideLane};
 use crate::mat::{Mat, Vector};
@@ -571,6 +571,34 @@ fn first_error<T: Real>(d: usize, n: usize, batches: Batches<'_, T>, count: usiz
 /// Pairs aligned together: the lanes of one lane-parallel SVD of their `H` matrices.
 const ALIGN_GROUP: usize = <<f64 as Real>::Wide as WideLane>::LANES;
 
+/// Lane `l` of a group's matrix set to `m`.
+#[inline(always)]
+fn set_lane<const D: usize>(h: &mut Mat<<f64 as Real>::Wide, D>, l: usize, m: &Mat<f64, D>) {
+    for i in 0..D {
+        for j in 0..D {
+            h.0[i][j].set_lane(l, m.0[i][j]);
+        }
+    }
+}
+
+/// Lane `l` of a group's SVD: the SVD of the matrix set in that lane.
+#[inline(always)]
+fn svd_lane<const D: usize>(svd: &Svd<<f64 as Real>::Wide, D>, l: usize) -> Svd<f64, D> {
+    let mut one = Svd {
+        u: Mat::<f64, D>::zero(),
+        s: Vector::<f64, D>::zero(),
+        v: Mat::<f64, D>::zero(),
+    };
+    for i in 0..D {
+        for j in 0..D {
+            one.u.0[i][j] = svd.u.0[i][j].lane(l);
+            one.v.0[i][j] = svd.v.0[i][j].lane(l);
+        }
+        one.s.0[i] = svd.s.0[i].lane(l);
+    }
+    one
+}
+
 /// Align `pairs` (at most [`ALIGN_GROUP`]; pair `l` is item `first + l`, its weights valid)
 /// into `out`: moments one pair at a time (checking the coordinates), the SVDs of all their
 /// `H` at once, then the rest one pair at a time. Every lane of the SVD equals the scalar
@@ -590,25 +618,12 @@ where
     let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
     for (l, &(s, t, w)) in pairs.iter().enumerate() {
         let m = crate::align::moments::<T, D>(s, t, w, first + l)?;
-        for i in 0..D {
-            for j in 0..D {
-                h.0[i][j].set_lane(l, m.h.0[i][j]);
-            }
-        }
+        set_lane(&mut h, l, &m.h);
         moments[l] = Some(m);
     }
     let svd = h.svd_rotations();
     for (l, (&(s, t, w), slot)) in pairs.iter().zip(out.iter_mut()).enumerate() {
-        let lane = |m: &Mat<<f64 as Real>::Wide, D>| {
-            Mat(core::array::from_fn(|i| {
-                core::array::from_fn(|j| m.0[i][j].lane(l))
-            }))
-        };
-        let one = crate::decomp::Svd {
-            u: lane(&svd.u),
-            s: Vector(core::array::from_fn(|k| svd.s.0[k].lane(l))),
-            v: lane(&svd.v),
-        };
+        let one = svd_lane(&svd, l);
         let m = moments[l].expect("moments of every pair");
         *slot = Some(crate::align::finish::<T, D>(s, t, w, &m, &one, opts));
     }
@@ -703,25 +718,12 @@ where
     for l in 0..out.len() {
         let x = item(f.frames, first + l, per);
         let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
-        for i in 0..D {
-            for j in 0..D {
-                h.0[i][j].set_lane(l, m.h.0[i][j]);
-            }
-        }
+        set_lane(&mut h, l, &m.h);
         moments[l] = Some(m);
     }
     let svd = h.svd_rotations();
     for (l, slot) in out.iter_mut().enumerate() {
-        let lane = |m: &Mat<<f64 as Real>::Wide, D>| {
-            Mat(core::array::from_fn(|i| {
-                core::array::from_fn(|j| m.0[i][j].lane(l))
-            }))
-        };
-        let one = crate::decomp::Svd {
-            u: lane(&svd.u),
-            s: Vector(core::array::from_fn(|k| svd.s.0[k].lane(l))),
-            v: lane(&svd.v),
-        };
+        let one = svd_lane(&svd, l);
         let m = moments[l].expect("moments of every frame");
         let x = item(f.frames, first + l, per);
         let fit = if x == f.reference {

@@ -273,15 +273,22 @@ def align(
     if as_json:
         click.echo(json.dumps(report, indent=2))
         return
+    con = _print_pose(fit, report, output)
+    con.print(f"scale: {float(fit.scale):.6g}   rank: {int(fit.rank)}")
+    con.print(f"RMSD before: {before:.6g}   after: {after:.6g}")
+    if output is not None and output != STDOUT:
+        con.print(f"aligned source written to {output}")
+
+
+def _print_pose(fit, report: dict, output):
+    """Print the rotation (and its angle in 2D) and translation for people; returns the
+    console, on stderr when the aligned source goes to stdout."""
     con = console(stderr=output == STDOUT)
     con.print(f"rotation:\n{np.array2string(fit.rotation, precision=6, suppress_small=True)}")
     if "angle_degrees" in report:
         con.print(f"angle: {report['angle_degrees']:.4f} degrees")
     con.print(f"translation: {np.array2string(fit.translation, precision=6)}")
-    con.print(f"scale: {float(fit.scale):.6g}   rank: {int(fit.rank)}")
-    con.print(f"RMSD before: {before:.6g}   after: {after:.6g}")
-    if output is not None and output != STDOUT:
-        con.print(f"aligned source written to {output}")
+    return con
 
 
 def _finish_icp(src, tgt, fit_atoms, fit, report, outputs: Outputs, keys) -> None:
@@ -322,11 +329,7 @@ def _print_icp(fit, report, as_json: bool, output) -> None:
     if as_json:
         click.echo(json.dumps(full, indent=2))
         return
-    con = console(stderr=output == STDOUT)
-    con.print(f"rotation:\n{np.array2string(fit.rotation, precision=6, suppress_small=True)}")
-    if "angle_degrees" in full:
-        con.print(f"angle: {full['angle_degrees']:.4f} degrees")
-    con.print(f"translation: {np.array2string(fit.translation, precision=6)}")
+    con = _print_pose(fit, full, output)
     con.print(f"scale: {float(fit.scale):.6g}")
     con.print(
         f"fitness: {full['fitness']:.6g}   inlier RMSE: {full['inlier_rmse']}   "
