@@ -106,6 +106,32 @@ def test_linear_mode_with_grid_clusters_keeps_its_energy():
     assert np.all(extent < 1.2 * (rest.max(0) - rest.min(0)))
 
 
+@pytest.mark.parametrize("seed", [0, 9, 38])
+def test_large_steps_of_a_rigid_body_keep_their_energy(seed):
+    # `make test-slow`'s counterexample: 4 particles, rigid, α = 1, h = 1 s, moving about their
+    # own size per step. Symplectic Euler on the rotating shape is chaotic there, like a
+    # kicked rotor, and E − offset drifted to 17.8, 2.1 and 3.3 times its start in 10⁴ steps
+    # for these seeds; the step's energy budget holds it, and keeps both momenta.
+    rng = np.random.default_rng(seed)
+    box = Body.from_box((0.0, 2.0), (1.0, 3.0), 1.0)
+    w = World(2)
+    w.add(Body(box.positions, masses=rng.uniform(0.5, 2.0, 4), stiffness=1.0))
+    x = w.positions
+    x[:, 1] = 2.0 + 0.5 * (x[:, 1] - 2.0)
+    w.positions = x + 0.1 * rng.standard_normal(x.shape)
+    w.velocities = rng.standard_normal(x.shape)
+    before = w.metrics(1.0)
+    run_checking_energy(w, 1.0, 10_000, modified=True, tol=0.05)
+    after = w.metrics(1.0)
+    # The body drifts ~10⁴ sizes away, where each step rounds g − x (and x × v) at that
+    # size: the bound is 64ε of those terms per step. A budget that touched the rigid motion
+    # would move the momenta by the order of themselves.
+    m, x, v = w.masses, np.abs(w.positions).max(), np.abs(w.velocities).max()
+    per_step = 64 * np.finfo(float).eps * m.sum() * (v + x)
+    for k, size in (("linear_momentum", 1.0), ("angular_momentum", x)):
+        np.testing.assert_allclose(after[k], before[k], rtol=0, atol=10_000 * per_step * size)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "name"),
     [

@@ -34,7 +34,9 @@
 //! the velocity (position-based, Müller et al. 2007: the push cancels the approach that
 //! made the overlap; pushing positions without a velocity fed elastic energy in), plastic
 //! flow is kept only when it lowers the elastic energy, drag is implicit, and walls,
-//! contact impulses and damping only remove energy.
+//! contact impulses and damping only remove energy. Symplectic Euler keeps the modified
+//! energy only approximately where the potential is not quadratic (rotations), and at large
+//! steps not at all, so each step ends with an energy budget (`World::keep_energy`).
 //!
 //! The world adds gravity, a ground plane and box walls (restitution of the approach
 //! speed, friction), pinned particles, per-particle forces and drag, particle–particle
@@ -264,6 +266,14 @@ pub struct World<const D: usize> {
     /// Goal of each (cluster, member), cluster after cluster.
     goals: Vec<Vector<f64, D>>,
     cluster_offset: Vec<usize>,
+    /// `goals` belong to the current positions (and plastic state): a step ends by computing
+    /// them for its new positions, and the next step, [`World::metrics`] and
+    /// [`World::goal_positions`] reuse them; overwriting positions or adding a body clears it.
+    goals_fresh: bool,
+    /// How far the modified energy `Ẽ` lies below what it may reach: its value when the
+    /// state was last set (positions, velocities, bodies, pins or settings) plus the work
+    /// of the pulls since (see [`World::keep_energy`]).
+    slack: f64,
 }
 
 impl<const D: usize> World<D>
@@ -292,6 +302,8 @@ where
             slots: Vec::new(),
             goals: Vec::new(),
             cluster_offset: vec![0],
+            goals_fresh: false,
+            slack: 0.0,
         })
     }
 
@@ -307,6 +319,7 @@ where
     pub fn set_params(&mut self, params: WorldParams<D>) -> Result<(), Error> {
         params.validate()?;
         self.params = params;
+        self.slack = 0.0;
         Ok(())
     }
 
@@ -449,6 +462,8 @@ where
             self.slot_start.push(self.slots.len());
         }
         self.goals = vec![Vector::zero(); slot];
+        self.goals_fresh = false;
+        self.slack = 0.0;
     }
 
     /// Number of particles.
@@ -488,16 +503,20 @@ where
 
     /// Overwrite positions (for example to start from a deformed state).
     pub fn positions_mut(&mut self) -> &mut [Vector<f64, D>] {
+        self.goals_fresh = false;
+        self.slack = 0.0;
         &mut self.x
     }
 
     /// Overwrite velocities.
     pub fn velocities_mut(&mut self) -> &mut [Vector<f64, D>] {
+        self.slack = 0.0;
         &mut self.v
     }
 
     /// Pin (or release) particle `i`: a pinned particle does not move.
     pub fn set_pinned(&mut self, i: usize, pinned: bool) {
+        self.slack = 0.0;
         self.pinned[i] = pinned;
         if pinned {
             self.v[i] = Vector::zero();
@@ -573,12 +592,25 @@ where
         g / s.len() as f64
     }
 
+    /// Goals for the current positions, unless the last step left them (see `goals_fresh`).
+    fn ensure_goals(&mut self, h: f64) {
+        if !self.goals_fresh {
+            self.compute_goals(h, false);
+            self.goals_fresh = true;
+        }
+    }
+
     /// Advance by one step of length `h`.
+    ///
+    /// The step ends by matching the clusters to the new positions (the plastic flow and
+    /// warm-start rotation of this step), and then holds the modified energy `Ẽ` (see
+    /// [`Self::keep_energy`]) to at most its value when the state was last set plus the work
+    /// of the pull forces since.
     ///
     /// # Errors
     /// [`Error::InvalidParameter`] when `h` is not a positive normal number (a subnormal `h`
     /// has no finite reciprocal); [`Error::Overflow`] when the step would leave a non-finite
-    /// position or velocity. Either way positions and velocities are left as they were.
+    /// position or velocity. Either way the world is left as it was.
     pub fn step(&mut self, h: f64) -> Result<(), Error> {
         if !(h.is_normal() && h > 0.0) {
             return Err(Error::InvalidParameter {
@@ -586,7 +618,8 @@ where
                 reason: format!("(the time step) must be positive, finite and normal, got {h}"),
             });
         }
-        self.compute_goals(h, true);
+        self.ensure_goals(h);
+        let start = self.shadow_energy(h, &self.gradients(h));
         let gravity = Vector(self.params.gravity);
         let n = self.x.len();
         let update = |i: usize| {
@@ -629,14 +662,113 @@ where
         let x: Vec<Vector<f64, D>> = self.x.iter().zip(&v).map(|(x, v)| *x + *v * h).collect();
         let finite = |p: &Vector<f64, D>| p.0.iter().all(|c| c.is_finite());
         if let Some(i) = (0..n).find(|&i| !(finite(&x[i]) && finite(&v[i]))) {
-            // Goals, rotations and plastic state are recomputed from x next step; only the
-            // warm-start rotation and plastic flow of this step remain applied.
             return Err(Error::Overflow { particle: i });
         }
-        self.x = x;
+        let x0 = std::mem::replace(&mut self.x, x);
         let before = std::mem::replace(&mut self.v, v);
         self.walls(&before);
+        let work: f64 = (0..n).map(|i| self.force[i].dot(self.x[i] - x0[i])).sum();
+        self.compute_goals(h, true);
+        self.goals_fresh = true;
+        self.keep_energy(h, start, work);
         Ok(())
+    }
+
+    /// `∇ᵢU = (αᵢ mᵢ / h²)(xᵢ − ḡᵢ) − mᵢ g − fᵢ`, the gradient of the potential whose negative
+    /// drives a step (shape matching, gravity, pulls), at the current positions and goals;
+    /// zero for pinned particles.
+    fn gradients(&self, h: f64) -> Vec<Vector<f64, D>> {
+        let gravity = Vector(self.params.gravity);
+        (0..self.x.len())
+            .map(|i| {
+                if self.pinned[i] {
+                    return Vector::zero();
+                }
+                (self.x[i] - self.goal_of(i)) * (self.alpha[i] * self.m[i] / (h * h))
+                    - gravity * self.m[i]
+                    - self.force[i]
+            })
+            .collect()
+    }
+
+    /// The modified energy `Ẽ = E − (h/2) Σ vᵢ·∇ᵢU` of the current state, with
+    /// `E = ½ Σ mᵢ ‖vᵢ‖² + U_shape − Σ mᵢ g·xᵢ` (`grad` from [`Self::gradients`]): symplectic
+    /// Euler (`v⁺ = v − h ∇U(x) / m`, `x⁺ = x + h v⁺`) conserves it exactly when `U` is
+    /// quadratic, while `E` itself swings by up to the whole energy in play at α = 1. Also
+    /// the sum of the terms' magnitudes, which bounds its rounding.
+    fn shadow_energy(&self, h: f64, grad: &[Vector<f64, D>]) -> (f64, f64) {
+        let gravity = Vector(self.params.gravity);
+        let shape = self.shape_energy(h);
+        let (mut e, mut size) = (shape, shape);
+        for i in 0..self.x.len() {
+            let (m, v) = (self.m[i], self.v[i]);
+            let terms = [
+                0.5 * m * v.norm_squared(),
+                -m * gravity.dot(self.x[i]),
+                -0.5 * h * v.dot(grad[i]),
+            ];
+            for t in terms {
+                e += t;
+                size += t.abs();
+            }
+        }
+        (e, size)
+    }
+
+    /// Hold the modified energy `Ẽ` of the state the step leaves to at most `start` (its
+    /// value and magnitude when the step began) plus `work`, the work of the pull forces,
+    /// plus the slack: `Ẽ` may come back to its value when the state was last set (plus
+    /// the work since), so that its swings below that level pass untouched.
+    ///
+    /// Symplectic Euler on the non-quadratic potential of rotating shapes keeps `Ẽ` only
+    /// approximately, with an error that grows with the step: at α = 1 and steps where a
+    /// body turns by a radian or more, the map is chaotic and `Ẽ` drifts without bound, as
+    /// in Chirikov's kicked rotor (measured: a 4-particle rigid body at h = 1 s reached 18
+    /// times its starting energy in 10⁴ steps). Where `Ẽ` would rise, the velocities that
+    /// depart from each body's rigid motion are scaled by the largest `s ∈ [0, 1]` that
+    /// keeps it (the energy budget of Dinev et al. 2018, "Stabilizing integrators for
+    /// real-time physics"); `Ẽ` is quadratic in `s`. Rigid motions are untouched, so linear
+    /// and angular momentum are kept, and so is a state that `Ẽ` already allows. Where no
+    /// `s` is enough, the one that lowers `Ẽ` most is taken.
+    fn keep_energy(&mut self, h: f64, start: (f64, f64), work: f64) {
+        let grad = self.gradients(h);
+        let end = self.shadow_energy(h, &grad);
+        let budget = start.0 + work + self.slack;
+        let tol = 64.0 * f64::EPSILON * (start.1.max(end.1) + work.abs());
+        if !(budget.is_finite() && end.0.is_finite()) {
+            self.slack = 0.0;
+            return;
+        }
+        if end.0 <= budget + tol {
+            self.slack = (budget - end.0).max(0.0);
+            return;
+        }
+        self.slack = 0.0;
+        let mut rigid = self.v.clone();
+        for b in &self.bodies {
+            self.rigid_part(b, &self.v, &mut rigid);
+        }
+        // Ẽ(s) = Ẽ(0) + b s + a s² for v = r + s u, u = v − r.
+        let (mut a, mut b) = (0.0, 0.0);
+        for i in 0..self.x.len() {
+            let u = self.v[i] - rigid[i];
+            a += 0.5 * self.m[i] * u.norm_squared();
+            b += self.m[i] * rigid[i].dot(u) - 0.5 * h * u.dot(grad[i]);
+        }
+        if !a.is_finite() || a <= 0.0 {
+            return;
+        }
+        let c = end.0 - a - b - budget; // Ẽ(0) − budget
+        let disc = b * b - 4.0 * a * c;
+        let largest = (-b + disc.max(0.0).sqrt()) / (2.0 * a);
+        let s = if disc >= 0.0 && largest >= 0.0 {
+            largest.min(1.0)
+        } else {
+            (-b / (2.0 * a)).clamp(0.0, 1.0)
+        };
+        for (v, r) in self.v.iter_mut().zip(&rigid) {
+            *v = *r + (*v - *r) * s;
+        }
     }
 
     /// Müller et al. 2007, §3.5: per body with damping `k`, `vᵢ += k (v_cm + ω × rᵢ − vᵢ)`
@@ -646,39 +778,50 @@ where
     /// kinetic energy (it moves `v` toward its mass-weighted projection on rigid motions).
     /// Pinned particles are left out.
     fn damp(&self, v: &mut [Vector<f64, D>]) {
+        let mut rigid = vec![Vector::zero(); v.len()];
         for b in self.bodies.iter().filter(|b| b.damping > 0.0) {
-            let free: Vec<usize> = (b.first..b.first + b.len)
-                .filter(|&i| !self.pinned[i])
-                .collect();
-            let mass: f64 = free.iter().map(|&i| self.m[i]).sum();
-            if free.is_empty() {
-                continue;
+            self.rigid_part(b, v, &mut rigid);
+            for i in (b.first..b.first + b.len).filter(|&i| !self.pinned[i]) {
+                v[i] = v[i] + (rigid[i] - v[i]) * b.damping;
             }
-            let (mut xc, mut vc) = (Vector::<f64, D>::zero(), Vector::<f64, D>::zero());
-            for &i in &free {
-                xc = xc + self.x[i] * self.m[i];
-                vc = vc + v[i] * self.m[i];
-            }
-            let (xc, vc) = (xc / mass, vc / mass);
-            let (mut l, mut inertia) = ([0.0; 3], Mat::<f64, 3>::zero());
-            for &i in &free {
-                let r = embed(self.x[i] - xc);
-                let li = cross3(self.x[i] - xc, v[i]);
-                let r2 = r.norm_squared();
-                for a in 0..3 {
-                    l[a] += self.m[i] * li[a];
-                    for c in 0..3 {
-                        let delta = if a == c { r2 } else { 0.0 };
-                        inertia.0[a][c] += self.m[i] * (delta - r[a] * r[c]);
-                    }
+        }
+    }
+
+    /// The rigid motion `v_cm + ω × rᵢ` of body `b`'s free particles under velocities `v`
+    /// (`rᵢ = xᵢ − x_cm`, `ω = I⁻¹ Σ mᵢ rᵢ × vᵢ`, pseudo-inverse for collinear bodies): the
+    /// mass-weighted projection of `v` onto rigid motions, which has the same linear and
+    /// angular momentum. Written into `out` at the free particles' indices.
+    fn rigid_part(&self, b: &BodyInfo, v: &[Vector<f64, D>], out: &mut [Vector<f64, D>]) {
+        let free: Vec<usize> = (b.first..b.first + b.len)
+            .filter(|&i| !self.pinned[i])
+            .collect();
+        let mass: f64 = free.iter().map(|&i| self.m[i]).sum();
+        if free.is_empty() {
+            return;
+        }
+        let (mut xc, mut vc) = (Vector::<f64, D>::zero(), Vector::<f64, D>::zero());
+        for &i in &free {
+            xc = xc + self.x[i] * self.m[i];
+            vc = vc + v[i] * self.m[i];
+        }
+        let (xc, vc) = (xc / mass, vc / mass);
+        let (mut l, mut inertia) = ([0.0; 3], Mat::<f64, 3>::zero());
+        for &i in &free {
+            let r = embed(self.x[i] - xc);
+            let li = cross3(self.x[i] - xc, v[i]);
+            let r2 = r.norm_squared();
+            for a in 0..3 {
+                l[a] += self.m[i] * li[a];
+                for c in 0..3 {
+                    let delta = if a == c { r2 } else { 0.0 };
+                    inertia.0[a][c] += self.m[i] * (delta - r[a] * r[c]);
                 }
             }
-            let omega = pinv3(&inertia) * Vector(l);
-            for &i in &free {
-                let spin = cross3(Vector(omega.0), embed(self.x[i] - xc));
-                let rigid = vc + Vector(core::array::from_fn(|k| spin[k]));
-                v[i] = v[i] + (rigid - v[i]) * b.damping;
-            }
+        }
+        let omega = pinv3(&inertia) * Vector(l);
+        for &i in &free {
+            let spin = cross3(Vector(omega.0), embed(self.x[i] - xc));
+            out[i] = vc + Vector(core::array::from_fn(|k| spin[k]));
         }
     }
 
@@ -866,7 +1009,7 @@ where
 
     /// The combined goal position of every particle for the current state (no plastic update).
     pub fn goal_positions(&mut self, h: f64) -> Vec<Vector<f64, D>> {
-        self.compute_goals(h, false);
+        self.ensure_goals(h);
         (0..self.x.len()).map(|i| self.goal_of(i)).collect()
     }
 
@@ -883,7 +1026,7 @@ where
 
     /// Energy, momenta and the largest speed; the potential uses time step `h`.
     pub fn metrics(&mut self, h: f64) -> Metrics<D> {
-        self.compute_goals(h, false);
+        self.ensure_goals(h);
         let mut out = Metrics {
             kinetic: 0.0,
             potential: self.shape_energy(h),
