@@ -234,6 +234,23 @@ def examples(draw):
 )
 @given(examples())
 def test_no_example_gains_energy(ex):
+    check_example(ex, 10_000 if SLOW else 1_000)
+
+
+def test_a_bouncing_body_does_not_regain_what_impacts_took():
+    # `make test-slow`'s example: a rigid 5x5x5 body thrown at ~60 m/s onto the ground.
+    # With the slack of the energy budget growing in impact steps too, it regained what each
+    # impact took, and the levels that no velocity scaling could reach ratcheted E − offset
+    # up to 1.6 times its start by step 2,571.
+    ex = {
+        "d": 3, "size": 1.0, "spacing": 0.25, "mass": 1.0, "mode": "rigid", "cells": None,
+        "beta": 0.0, "stiffness": 0.6875, "rotation": "polar", "plasticity": (0.0, 0.0, 0.0),
+        "damping": 0.0, "h": 1 / 240, "gravity": True, "ground": True, "squash": 1.0, "seed": 0,
+    }  # fmt: skip
+    check_example(ex, 3_000)
+
+
+def check_example(ex, steps):
     d, size = ex["d"], ex["size"]
     rng = np.random.default_rng(ex["seed"])
     body = Body.from_box(
@@ -281,7 +298,7 @@ def test_no_example_gains_energy(ex):
     # E − offset is exact only for quadratic potentials: the rotation in the rigid and
     # linear goals leaves it swinging by up to 0.3 of the energy at α = 1 (measured), while
     # the energy growth of issue 14 multiplied it by 10⁴.
-    run_checking_energy(w, h, 10_000 if SLOW else 1_000, modified=True, tol=0.5, scale=scale)
+    run_checking_energy(w, h, steps, modified=True, tol=0.5, scale=scale)
 
 
 def test_cubes_scene_shows_three_different_modes():

@@ -236,14 +236,16 @@ where
     }
 
     /// Goal positions of the members (into `out`), from the positions `x`. With
-    /// `update_state`, first the plastic flow, then the warm-start rotation advance.
+    /// `update_state`, first the plastic flow, then the warm-start rotation advance. Returns
+    /// `[Σ wᵢ ‖xᵢ − gᵢ‖², Σ wᵢ vᵢ·(xᵢ − gᵢ)]` with the velocities `v` (of all particles).
     pub(super) fn goals(
         &mut self,
         x: &[Vector<f64, D>],
+        v: &[Vector<f64, D>],
         out: &mut [Vector<f64, D>],
         h: f64,
         update_state: bool,
-    ) {
+    ) -> [f64; 2] {
         let mut cm = Vector::zero();
         for (&i, &w) in self.members.iter().zip(&self.w) {
             cm = cm + x[i] * w;
@@ -261,6 +263,13 @@ where
             self.rotation = r;
         }
         self.fill(x, cm, &apq, &r, out);
+        let mut sums = [0.0; 2];
+        for ((&i, &w), g) in self.members.iter().zip(&self.w).zip(&*out) {
+            let d = x[i] - *g;
+            sums[0] += w * d.norm_squared();
+            sums[1] += w * v[i].dot(d);
+        }
+        sums
     }
 
     /// `A_pq = Σ wᵢ (xᵢ − c) qᵢᵀ`.

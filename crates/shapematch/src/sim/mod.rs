@@ -265,15 +265,22 @@ pub struct World<const D: usize> {
     slots: Vec<usize>,
     /// Goal of each (cluster, member), cluster after cluster.
     goals: Vec<Vector<f64, D>>,
+    /// `[Σ wᵢ ‖xᵢ − gᵢ‖², Σ wᵢ vᵢ·(xᵢ − gᵢ)]` of each cluster, with its goals; the second is
+    /// stale where `velocities_stale` says so.
+    misfits: Vec<[f64; 2]>,
+    velocities_stale: bool,
     cluster_offset: Vec<usize>,
     /// `goals` belong to the current positions (and plastic state): a step ends by computing
     /// them for its new positions, and the next step, [`World::metrics`] and
     /// [`World::goal_positions`] reuse them; overwriting positions or adding a body clears it.
     goals_fresh: bool,
-    /// How far the modified energy `Ẽ` lies below what it may reach: its value when the
-    /// state was last set (positions, velocities, bodies, pins or settings) plus the work
-    /// of the pulls since (see [`World::keep_energy`]).
+    /// How far the modified energy `Ẽ` lies below what it may reach (see
+    /// [`World::keep_energy`]); zero when the state is set (positions, velocities, bodies,
+    /// pins or settings).
     slack: f64,
+    /// `(h, (Ẽ, magnitude))` of the current state as the last step left it, which the next
+    /// step of the same `h` starts from; anything that changes the state clears it.
+    energy: Option<(f64, (f64, f64))>,
 }
 
 impl<const D: usize> World<D>
@@ -301,9 +308,12 @@ where
             slot_start: vec![0],
             slots: Vec::new(),
             goals: Vec::new(),
+            misfits: Vec::new(),
+            velocities_stale: false,
             cluster_offset: vec![0],
             goals_fresh: false,
             slack: 0.0,
+            energy: None,
         })
     }
 
@@ -320,6 +330,7 @@ where
         params.validate()?;
         self.params = params;
         self.slack = 0.0;
+        self.energy = None;
         Ok(())
     }
 
@@ -462,8 +473,10 @@ where
             self.slot_start.push(self.slots.len());
         }
         self.goals = vec![Vector::zero(); slot];
+        self.misfits = vec![[0.0; 2]; self.clusters.len()];
         self.goals_fresh = false;
         self.slack = 0.0;
+        self.energy = None;
     }
 
     /// Number of particles.
@@ -505,18 +518,23 @@ where
     pub fn positions_mut(&mut self) -> &mut [Vector<f64, D>] {
         self.goals_fresh = false;
         self.slack = 0.0;
+        self.energy = None;
         &mut self.x
     }
 
     /// Overwrite velocities.
     pub fn velocities_mut(&mut self) -> &mut [Vector<f64, D>] {
         self.slack = 0.0;
+        self.energy = None;
+        self.velocities_stale = true;
         &mut self.v
     }
 
     /// Pin (or release) particle `i`: a pinned particle does not move.
     pub fn set_pinned(&mut self, i: usize, pinned: bool) {
         self.slack = 0.0;
+        self.energy = None;
+        self.velocities_stale = true;
         self.pinned[i] = pinned;
         if pinned {
             self.v[i] = Vector::zero();
@@ -544,6 +562,7 @@ where
             });
         }
         self.force[i] = Vector(force);
+        self.energy = None;
         self.drag[i] = drag;
         Ok(())
     }
@@ -555,7 +574,7 @@ where
 
     /// Compute every cluster's goals from the current positions.
     fn compute_goals(&mut self, h: f64, update_state: bool) {
-        let x = &self.x;
+        let (x, v) = (&self.x, &self.v);
         let (offsets, goals) = (&self.cluster_offset, &mut self.goals);
         let mut chunks: Vec<&mut [Vector<f64, D>]> = Vec::with_capacity(self.clusters.len());
         let mut rest: &mut [Vector<f64, D>] = goals;
@@ -564,11 +583,11 @@ where
             chunks.push(head);
             rest = tail;
         }
-        let clusters = &mut self.clusters;
+        let (clusters, misfits) = (&mut self.clusters, &mut self.misfits);
         if clusters.len() <= PARALLEL_CLUSTERS {
             // Small worlds: a hand-off to the pool costs more than the work.
-            for (c, out) in clusters.iter_mut().zip(chunks) {
-                c.goals(x, out, h, update_state);
+            for ((c, out), e) in clusters.iter_mut().zip(chunks).zip(misfits) {
+                *e = c.goals(x, v, out, h, update_state);
             }
             return;
         }
@@ -576,8 +595,9 @@ where
             clusters
                 .par_iter_mut()
                 .zip(chunks.into_par_iter())
+                .zip(misfits.par_iter_mut())
                 .with_min_len(PARALLEL_CLUSTERS / 2)
-                .for_each(|(c, out)| c.goals(x, out, h, update_state))
+                .for_each(|((c, out), e)| *e = c.goals(x, v, out, h, update_state))
         });
     }
 
@@ -597,7 +617,26 @@ where
         if !self.goals_fresh {
             self.compute_goals(h, false);
             self.goals_fresh = true;
+            self.velocities_stale = false;
         }
+    }
+
+    /// The clusters' `Σ wᵢ vᵢ·(xᵢ − gᵢ)` for the current velocities (after
+    /// [`Self::ensure_goals`]).
+    fn ensure_velocity_sums(&mut self) {
+        if self.velocities_stale {
+            for (k, c) in self.clusters.iter().enumerate() {
+                let goals = &self.goals[self.cluster_offset[k]..];
+                self.misfits[k][1] = c
+                    .members
+                    .iter()
+                    .zip(c.weights())
+                    .zip(goals)
+                    .map(|((&i, &w), g)| w * self.v[i].dot(self.x[i] - *g))
+                    .sum();
+            }
+        }
+        self.velocities_stale = false;
     }
 
     /// Advance by one step of length `h`.
@@ -619,7 +658,13 @@ where
             });
         }
         self.ensure_goals(h);
-        let start = self.shadow_energy(h, &self.gradients(h));
+        let start = match self.energy {
+            Some((at, e)) if at == h => e,
+            _ => {
+                self.ensure_velocity_sums();
+                self.shadow_energy(h)
+            }
+        };
         let gravity = Vector(self.params.gravity);
         let n = self.x.len();
         let update = |i: usize| {
@@ -646,6 +691,9 @@ where
         // Damping before the contacts, as in Müller et al. 2007 (after, it would undo part of
         // every push, and contacts would stay overlapped and jitter).
         self.damp(&mut v);
+        // Whether anything but the conservative step acted (see `keep_energy`).
+        let mut dissipated = self.bodies.iter().any(|b| b.damping > 0.0)
+            || (0..n).any(|i| self.drag[i] > 0.0 && !self.pinned[i]);
         if let Some(r) = self.params.contact_radius {
             // Position-based contacts: pairs overlapping at the predicted positions are
             // pushed apart through the velocity, which cancels the approach that made the
@@ -654,6 +702,7 @@ where
             let predicted: Vec<Vector<f64, D>> =
                 self.x.iter().zip(&v).map(|(x, v)| *x + *v * h).collect();
             let pairs = self.contact_pairs(&predicted, r);
+            dissipated |= !pairs.is_empty();
             for (vi, p) in v.iter_mut().zip(self.contact_pushes(&pairs)) {
                 *vi = *vi + p / h;
             }
@@ -666,59 +715,64 @@ where
         }
         let x0 = std::mem::replace(&mut self.x, x);
         let before = std::mem::replace(&mut self.v, v);
-        self.walls(&before);
+        dissipated |= self.walls(&before);
         let work: f64 = (0..n).map(|i| self.force[i].dot(self.x[i] - x0[i])).sum();
         self.compute_goals(h, true);
         self.goals_fresh = true;
-        self.keep_energy(h, start, work);
+        self.velocities_stale = false;
+        self.keep_energy(h, start, work, dissipated);
         Ok(())
     }
 
     /// `∇ᵢU = (αᵢ mᵢ / h²)(xᵢ − ḡᵢ) − mᵢ g − fᵢ`, the gradient of the potential whose negative
     /// drives a step (shape matching, gravity, pulls), at the current positions and goals;
-    /// zero for pinned particles.
-    fn gradients(&self, h: f64) -> Vec<Vector<f64, D>> {
-        let gravity = Vector(self.params.gravity);
-        (0..self.x.len())
-            .map(|i| {
-                if self.pinned[i] {
-                    return Vector::zero();
-                }
-                (self.x[i] - self.goal_of(i)) * (self.alpha[i] * self.m[i] / (h * h))
-                    - gravity * self.m[i]
-                    - self.force[i]
-            })
-            .collect()
+    /// zero for a pinned particle.
+    #[inline(always)]
+    fn gradient(&self, i: usize, h: f64) -> Vector<f64, D> {
+        if self.pinned[i] {
+            return Vector::zero();
+        }
+        (self.x[i] - self.goal_of(i)) * (self.alpha[i] * self.m[i] / (h * h))
+            - Vector(self.params.gravity) * self.m[i]
+            - self.force[i]
     }
 
-    /// The modified energy `Ẽ = E − (h/2) Σ vᵢ·∇ᵢU` of the current state, with
-    /// `E = ½ Σ mᵢ ‖vᵢ‖² + U_shape − Σ mᵢ g·xᵢ` (`grad` from [`Self::gradients`]): symplectic
+    /// The modified energy `Ẽ = E − (h/2) Σ vᵢ·∇ᵢU` of the current state (after
+    /// [`Self::ensure_goals`]), with `E = ½ Σ mᵢ ‖vᵢ‖² + U_shape − Σ mᵢ g·xᵢ`: symplectic
     /// Euler (`v⁺ = v − h ∇U(x) / m`, `x⁺ = x + h v⁺`) conserves it exactly when `U` is
     /// quadratic, while `E` itself swings by up to the whole energy in play at α = 1. Also
     /// the sum of the terms' magnitudes, which bounds its rounding.
-    fn shadow_energy(&self, h: f64, grad: &[Vector<f64, D>]) -> (f64, f64) {
+    fn shadow_energy(&self, h: f64) -> (f64, f64) {
+        // The shape-matching part of `vᵢ·∇ᵢU` summed over clusters: each particle's mass is
+        // split evenly among its clusters and its goal is their mean, so `mᵢ (xᵢ − ḡᵢ)` is
+        // `Σ_c w_c (xᵢ − g_c)`.
         let gravity = Vector(self.params.gravity);
-        let shape = self.shape_energy(h);
-        let (mut e, mut size) = (shape, shape);
-        for i in 0..self.x.len() {
+        let particle = |i: usize| {
             let (m, v) = (self.m[i], self.v[i]);
             let terms = [
                 0.5 * m * v.norm_squared(),
                 -m * gravity.dot(self.x[i]),
-                -0.5 * h * v.dot(grad[i]),
+                0.5 * h * v.dot(gravity * m + self.force[i]),
             ];
-            for t in terms {
-                e += t;
-                size += t.abs();
-            }
+            [terms.iter().sum(), terms.iter().map(|t| t.abs()).sum()]
+        };
+        let [mut e, mut size] = chunked_sum(self.x.len(), PARALLEL_PARTICLES, particle);
+        // A cluster lies within one body, whose particles share α.
+        let alpha = |c: &Cluster<D>| c.members.first().map_or(0.0, |&i| self.alpha[i]);
+        for (c, [misfit, cross]) in self.clusters.iter().zip(&self.misfits) {
+            let k = alpha(c) / (h * h);
+            let terms = [0.5 * k * misfit, -0.5 * h * k * cross];
+            e += terms[0] + terms[1];
+            size += terms[0].abs() + terms[1].abs();
         }
         (e, size)
     }
 
     /// Hold the modified energy `Ẽ` of the state the step leaves to at most `start` (its
     /// value and magnitude when the step began) plus `work`, the work of the pull forces,
-    /// plus the slack: `Ẽ` may come back to its value when the state was last set (plus
-    /// the work since), so that its swings below that level pass untouched.
+    /// plus the slack: what the conservative steps since the state was last set lowered it
+    /// by (steps where walls, contacts, damping or drag acted add none), so that its swings
+    /// below that level pass untouched.
     ///
     /// Symplectic Euler on the non-quadratic potential of rotating shapes keeps `Ẽ` only
     /// approximately, with an error that grows with the step: at α = 1 and steps where a
@@ -730,9 +784,9 @@ where
     /// real-time physics"); `Ẽ` is quadratic in `s`. Rigid motions are untouched, so linear
     /// and angular momentum are kept, and so is a state that `Ẽ` already allows. Where no
     /// `s` is enough, the one that lowers `Ẽ` most is taken.
-    fn keep_energy(&mut self, h: f64, start: (f64, f64), work: f64) {
-        let grad = self.gradients(h);
-        let end = self.shadow_energy(h, &grad);
+    fn keep_energy(&mut self, h: f64, start: (f64, f64), work: f64, dissipated: bool) {
+        let end = self.shadow_energy(h);
+        self.energy = Some((h, end));
         let budget = start.0 + work + self.slack;
         let tol = 64.0 * f64::EPSILON * (start.1.max(end.1) + work.abs());
         if !(budget.is_finite() && end.0.is_finite()) {
@@ -740,7 +794,12 @@ where
             return;
         }
         if end.0 <= budget + tol {
-            self.slack = (budget - end.0).max(0.0);
+            // A dip of the conservative step is slack for a later swing; energy that walls,
+            // contacts, damping or drag took is gone for good (with slack for it, a bouncing
+            // body regained what each impact took). Such a step leaves the slack as it was.
+            if !dissipated {
+                self.slack = (budget - end.0).max(0.0);
+            }
             return;
         }
         self.slack = 0.0;
@@ -753,7 +812,7 @@ where
         for i in 0..self.x.len() {
             let u = self.v[i] - rigid[i];
             a += 0.5 * self.m[i] * u.norm_squared();
-            b += self.m[i] * rigid[i].dot(u) - 0.5 * h * u.dot(grad[i]);
+            b += self.m[i] * rigid[i].dot(u) - 0.5 * h * u.dot(self.gradient(i, h));
         }
         if !a.is_finite() || a <= 0.0 {
             return;
@@ -769,6 +828,8 @@ where
         for (v, r) in self.v.iter_mut().zip(&rigid) {
             *v = *r + (*v - *r) * s;
         }
+        self.velocities_stale = true;
+        self.energy = Some((h, (end.0 - a - b + (b + a * s) * s, end.1)));
     }
 
     /// Müller et al. 2007, §3.5: per body with damping `k`, `vᵢ += k (v_cm + ω × rᵢ − vᵢ)`
@@ -830,7 +891,8 @@ where
     /// and scaled by the restitution, any other normal velocity removed, and the tangential
     /// velocity reduced by the friction. Bouncing the velocity of the step instead would give
     /// a resting particle the bounce of one step of gravity every step, so it never settled.
-    fn walls(&mut self, before: &[Vector<f64, D>]) {
+    /// Returns whether any particle was behind a wall.
+    fn walls(&mut self, before: &[Vector<f64, D>]) -> bool {
         let (e, mu) = (self.params.restitution, self.params.friction);
         let mut planes: Vec<(usize, f64, f64)> = Vec::new(); // (axis, position, side +1 lower / -1 upper)
         if let Some(g) = self.params.ground {
@@ -842,8 +904,9 @@ where
                 planes.push((k, hi[k], -1.0));
             }
         }
+        let mut acted = false;
         if planes.is_empty() {
-            return;
+            return acted;
         }
         for i in 0..self.x.len() {
             if self.pinned[i] {
@@ -851,6 +914,7 @@ where
             }
             for &(axis, pos, side) in &planes {
                 if (self.x[i][axis] - pos) * side < 0.0 {
+                    acted = true;
                     self.x[i][axis] = pos;
                     if self.v[i][axis] * side < 0.0 {
                         self.v[i][axis] = -e * (before[i][axis] * side).min(0.0) * side;
@@ -863,6 +927,7 @@ where
                 }
             }
         }
+        acted
     }
 
     /// Overlapping pairs of particles of different bodies at positions `x`, with the unit
@@ -1015,13 +1080,13 @@ where
 
     /// The shape-matching energy of [`Metrics::potential`] (after [`Self::compute_goals`]).
     fn shape_energy(&self, h: f64) -> f64 {
-        let mut e = 0.0;
-        for (c, k) in self.clusters.iter().zip(&self.cluster_offset) {
-            for ((&i, &w), g) in c.members.iter().zip(c.weights()).zip(&self.goals[*k..]) {
-                e += self.alpha[i] / (2.0 * h * h) * w * (*g - self.x[i]).norm_squared();
-            }
-        }
-        e
+        // A cluster lies within one body, whose particles share α.
+        let alpha = |c: &Cluster<D>| c.members.first().map_or(0.0, |&i| self.alpha[i]);
+        self.clusters
+            .iter()
+            .zip(&self.misfits)
+            .map(|(c, e)| alpha(c) / (2.0 * h * h) * e[0])
+            .sum()
     }
 
     /// Energy, momenta and the largest speed; the potential uses time step `h`.
@@ -1077,6 +1142,28 @@ fn pinv3(a: &Mat<f64, 3>) -> Mat<f64, 3> {
             .map(|l| if l > 1e-12 * top { 1.0 / l } else { 0.0 }),
     );
     e.vectors * Mat::from_diagonal(inv) * e.vectors.transpose()
+}
+
+/// `Σ f(i)` over `0..n`, summed in runs of `run` terms in parallel where there are several,
+/// then the runs' sums in order: the same rounding whatever the number of threads.
+fn chunked_sum(n: usize, run: usize, f: impl Fn(usize) -> [f64; 2] + Sync) -> [f64; 2] {
+    let part = |k: usize| {
+        let mut acc = [0.0; 2];
+        for i in k * run..n.min((k + 1) * run) {
+            let t = f(i);
+            acc = [acc[0] + t[0], acc[1] + t[1]];
+        }
+        acc
+    };
+    let runs = n.div_ceil(run);
+    let parts: Vec<[f64; 2]> = if runs <= 1 {
+        (0..runs).map(part).collect()
+    } else {
+        crate::threads::install(|| (0..runs).into_par_iter().map(part).collect())
+    };
+    parts
+        .iter()
+        .fold([0.0; 2], |a, p| [a[0] + p[0], a[1] + p[1]])
 }
 
 /// Below these sizes a step runs on the calling thread.
