@@ -602,15 +602,13 @@ fn svd_lane<const D: usize>(svd: &Svd<<f64 as Real>::Wide, D>, l: usize) -> Svd<
 /// Align `pairs` (at most [`ALIGN_GROUP`]; pair `l` is item `first + l`, its weights valid)
 /// into `out`: moments one pair at a time (checking the coordinates), the SVDs of all their
 /// `H` at once, then the rest one pair at a time. Every lane of the SVD equals the scalar
-/// one, so the results are those of [`align_item`]. `kept` holds [`ALIGN_GROUP`] equal
-/// parts, one for each pair's centred blocks, or is empty.
+/// one, so the results are those of [`align_item`].
 #[inline(always)]
 fn align_group<T: Real, const D: usize>(
     pairs: &[Pair<'_, T>],
     first: usize,
     out: &mut [Option<Alignment<T, D>>],
     opts: AlignOptions,
-    kept: &mut [f64],
 ) -> Result<(), Error>
 where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
@@ -618,10 +616,8 @@ where
 {
     let mut moments = [None; ALIGN_GROUP];
     let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
-    let part = kept.len() / ALIGN_GROUP;
     for (l, &(s, t, w)) in pairs.iter().enumerate() {
-        let keep = &mut kept[l * part..][..part];
-        let m = crate::align::moments::<T, D>(s, t, w, first + l, keep)?;
+        let m = crate::align::moments::<T, D>(s, t, w, first + l)?;
         set_lane(&mut h, l, &m.h);
         moments[l] = Some(m);
     }
@@ -629,8 +625,7 @@ where
     for (l, (&(s, t, w), slot)) in pairs.iter().zip(out.iter_mut()).enumerate() {
         let one = svd_lane(&svd, l);
         let m = moments[l].expect("moments of every pair");
-        let kept = &kept[l * part..][..part];
-        *slot = Some(crate::align::finish::<T, D>(s, t, w, &m, &one, opts, kept));
+        *slot = Some(crate::align::finish::<T, D>(s, t, w, &m, &one, opts));
     }
     Ok(())
 }
@@ -641,7 +636,6 @@ fn align_group_kernel<T: Real, const D: usize>(
     first: usize,
     out: &mut [Option<Alignment<T, D>>],
     opts: AlignOptions,
-    kept: &mut [f64],
 ) -> Result<(), Error>
 where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
@@ -651,8 +645,7 @@ where
         pairs: &[Pair<'_, T>],
         first: usize,
         out: &mut [Option<Alignment<T, D>>],
-        opts: AlignOptions,
-        kept: &mut [f64]
+        opts: AlignOptions
     ) -> Result<(), Error> where
         Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
         Mat<f64, D>: Decompose<f64, D>,)
@@ -792,12 +785,6 @@ where
     out.resize(count, None);
     let frames = Frames::<T, D>::of(batches, count)?;
     let run = |first: usize, chunk: &mut [Option<Alignment<T, D>>]| -> Result<(), Error> {
-        let len = match frames {
-            Some(_) => 0,
-            None => ALIGN_GROUP * crate::align::kept_len::<D>(n),
-        };
-        let mut kept = with_capacity(len)?;
-        kept.resize(len, 0.0);
         for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
             let i0 = first + g * ALIGN_GROUP;
             if let Some(f) = &frames {
@@ -808,7 +795,7 @@ where
             for (k, p) in group.iter_mut().take(slots.len()).enumerate() {
                 *p = pair(D, n, batches, i0 + k, false)?;
             }
-            align_group_kernel::<T, D>(&group[..slots.len()], i0, slots, opts, &mut kept)?;
+            align_group_kernel::<T, D>(&group[..slots.len()], i0, slots, opts)?;
         }
         Ok(())
     };

@@ -74,7 +74,7 @@ where
     let pinv = e.vectors * Mat::from_diagonal(inv_diag) * e.vectors.transpose();
     let m = cts * pinv;
     let b = ct.centroid() - m * cs.centroid();
-    let sum = residual::<T, D>(s, t, w, &m, (&cs, &ct), total, &[]);
+    let sum = residual::<T, D>(s, t, w, &m, (&cs, &ct), total);
     let cast = |x: f64| T::splat(x);
     AffineAlignment {
         linear: Mat(m.0.map(|r| r.map(cast))),

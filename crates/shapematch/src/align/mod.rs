@@ -38,7 +38,6 @@ use crate::mat::{Mat, Vector};
 
 pub(crate) use affine::affine_item;
 pub use affine::{align_affine, AffineAlignment};
-pub(crate) use sums::kept_len;
 pub(crate) use sums::Reference;
 use sums::{centroids, covariance, residual, source_variance, Centre};
 
@@ -217,34 +216,8 @@ pub(crate) fn align_item<T: Real, const D: usize>(
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    let len = kept_len::<D>(s.len() / D);
-    KEPT.with(|kept| {
-        let mut guard = kept.try_borrow_mut();
-        let keep: &mut [f64] = match &mut guard {
-            Ok(v) => {
-                if v.len() < len {
-                    v.resize(len, 0.0);
-                }
-                &mut v[..len]
-            }
-            Err(_) => &mut [],
-        };
-        let m = moments::<T, D>(s, t, w, item, keep)?;
-        Ok(finish::<T, D>(
-            s,
-            t,
-            w,
-            &m,
-            &m.h.svd_rotations(),
-            opts,
-            keep,
-        ))
-    })
-}
-
-thread_local! {
-    /// The centred blocks of the pair [`align_item`] is aligning (see [`kept_len`]).
-    static KEPT: core::cell::RefCell<Vec<f64>> = const { core::cell::RefCell::new(Vec::new()) };
+    let m = moments::<T, D>(s, t, w, item)?;
+    Ok(finish::<T, D>(s, t, w, &m, &m.h.svd_rotations(), opts))
 }
 
 /// Centroids, total weight and cross-covariance of one item: everything before the SVD.
@@ -278,23 +251,19 @@ impl<const D: usize> Moments<D> {
 /// way: a NaN or an infinity makes the centroid sums non-finite, so the first pass over the
 /// points doubles as the check, and only then are they searched for the culprit (finite
 /// coordinates whose sums overflowed go on, as they would after a separate check).
-///
-/// The centred blocks go into `keep` for [`finish`], unless it is empty (else it is
-/// [`kept_len`] long).
 #[inline(always)]
 pub(crate) fn moments<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,
     item: usize,
-    keep: &mut [f64],
 ) -> Result<Moments<D>, Error> {
     let (cs, ct, total) = centroids::<T, D>(s, t, w);
     let offsets = cs.hi.0.iter().chain(&ct.hi.0);
     if !(offsets.chain([&total]).all(|x| x.is_finite())) {
         validate_coordinates(s, t, D, item)?;
     }
-    let h = covariance::<T, D>(s, t, w, (&cs, &ct), total, keep);
+    let h = covariance::<T, D>(s, t, w, &cs, &ct, total);
     Ok(Moments { cs, ct, total, h })
 }
 
@@ -342,7 +311,6 @@ fn solve<U: Real, const D: usize>(
     svd: &Svd<f64, D>,
     opts: AlignOptions,
     (eps, unit, scaled): (f64, f64, bool),
-    kept: &[f64],
 ) -> (Solution<D>, bool) {
     let rank = rank_of(eps, &svd.s);
     let r = rotation_of(svd, rank, opts);
@@ -355,14 +323,14 @@ fn solve<U: Real, const D: usize>(
     let sum = if scaled || !in_range {
         0.0
     } else {
-        residual::<U, D>(s, t, w, &(r * c), (&m.cs, &m.ct), m.total, kept)
+        residual::<U, D>(s, t, w, &(r * c), (&m.cs, &m.ct), m.total)
     };
     in_range &= sum <= SAFE_HIGH;
     (Solution { r, c, sum, rank }, in_range)
 }
 
 /// The alignment of one item from its moments and `svd = H.svd_rotations()`: everything
-/// after the SVD. `kept` is what [`moments`] kept.
+/// after the SVD.
 #[inline(always)]
 pub(crate) fn finish<T: Real, const D: usize>(
     s: &[T],
@@ -371,7 +339,6 @@ pub(crate) fn finish<T: Real, const D: usize>(
     m: &Moments<D>,
     svd: &Svd<f64, D>,
     opts: AlignOptions,
-    kept: &[f64],
 ) -> Alignment<T, D>
 where
     Mat<f64, D>: Decompose<f64, D>,
@@ -391,7 +358,7 @@ where
         return rescaled::<T, D>(s, t, w, opts);
     }
     let eps = T::epsilon().to_f64();
-    let (fit, in_range) = solve::<T, D>((s, t, w), m, svd, opts, (eps, 1.0, false), kept);
+    let (fit, in_range) = solve::<T, D>((s, t, w), m, svd, opts, (eps, 1.0, false));
     if !in_range {
         return rescaled::<T, D>(s, t, w, opts);
     }
@@ -478,26 +445,26 @@ where
     // A set whose points all coincide is all zeros at any scale.
     let (a, b) = (ea.unwrap_or(0), eb.unwrap_or(0));
     let (cs, ct, total) = centroids::<f64, D>(&ps, &pt, w);
-    let h = covariance::<f64, D>(&ps, &pt, w, (&cs, &ct), total, &mut []);
+    let h = covariance::<f64, D>(&ps, &pt, w, &cs, &ct, total);
     let m = Moments { cs, ct, total, h };
     let svd = h.svd_rotations();
     let eps = T::epsilon().to_f64();
     let unit = ldexp(1.0, a - b);
-    let (fit, _) = solve::<f64, D>((&ps, &pt, w), &m, &svd, opts, (eps, unit, true), &[]);
+    let (fit, _) = solve::<f64, D>((&ps, &pt, w), &m, &svd, opts, (eps, unit, true));
     // The scale in the caller's units: c_sc maps 2⁻ᵃ-scaled sources onto 2⁻ᵇ-scaled targets.
     let c = if opts.scale { ldexp(fit.c, b - a) } else { 1.0 };
     let rmsd = if opts.scale && fit.rank > 0 {
         // The optimal scale maps the source to at most the target's size (Cauchy–Schwarz),
         // so both sides of the residual are in the target's units, whatever the ratio of the
         // inputs' sizes (in the larger input's units the target could underflow).
-        let sum = residual::<f64, D>(&ps, &pt, w, &(fit.r * fit.c), (&m.cs, &m.ct), total, &[]);
+        let sum = residual::<f64, D>(&ps, &pt, w, &(fit.r * fit.c), (&m.cs, &m.ct), total);
         ldexp((sum / total).sqrt(), b)
     } else {
         let big = ea.max(eb).unwrap_or(0);
         let (qs, _, _) = scaled_copy::<T, D>(s, Some(big));
         let (qt, _, _) = scaled_copy::<T, D>(t, Some(big));
         let (qcs, qct, qtotal) = centroids::<f64, D>(&qs, &qt, w);
-        let sum = residual::<f64, D>(&qs, &qt, w, &(fit.r * c), (&qcs, &qct), qtotal, &[]);
+        let sum = residual::<f64, D>(&qs, &qt, w, &(fit.r * c), (&qcs, &qct), qtotal);
         ldexp((sum / qtotal).sqrt(), big)
     };
     let centroid = |origin: Vector<f64, D>, centre: &Centre<D>, e: i32| {

@@ -403,34 +403,17 @@ fn centroids_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     (centre(os, ss, rs), centre(ot, st, rt), total)
 }
 
-/// Points up to which an item's centred blocks are kept from the covariance pass for the
-/// residual pass (see [`kept_len`]): a group of items' blocks then stay in the L2 cache.
-pub(crate) const KEEP_MAX: usize = 512;
-
-/// The length of the buffer that keeps the centred blocks of an item of `n` points (each
-/// block's `D` source lanes, then its `D` target lanes, centred by `hi`): the residual pass
-/// reads them instead of loading, rearranging and centring the points again (the same values,
-/// so the same sums). Zero above [`KEEP_MAX`] points, where the points are read again.
-pub(crate) const fn kept_len<const D: usize>(n: usize) -> usize {
-    if n > KEEP_MAX {
-        0
-    } else {
-        n.div_ceil(P) * 2 * D * P
-    }
-}
-
-/// `H = Σ wᵢ (sᵢ − s̄)(tᵢ − t̄)ᵀ` for centres of total weight `total`; the centred blocks go
-/// into `keep` unless it is empty (else it is [`kept_len`] long).
+/// `H = Σ wᵢ (sᵢ − s̄)(tᵢ − t̄)ᵀ` for centres of total weight `total`.
 #[inline(always)]
 pub(crate) fn covariance<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,
-    (cs, ct): (&Centre<D>, &Centre<D>),
+    cs: &Centre<D>,
+    ct: &Centre<D>,
     total: f64,
-    keep: &mut [f64],
 ) -> Mat<f64, D> {
-    covariance_by_hi::<T, D>(s, t, w, cs, ct, keep) - cs.lo.outer(ct.lo) * total
+    covariance_by_hi::<T, D>(s, t, w, cs, ct) - cs.lo.outer(ct.lo) * total
 }
 
 /// The passes, each with its instruction set chosen (`dispatch!` returns from the function
@@ -442,14 +425,12 @@ fn covariance_by_hi<T: Real, const D: usize>(
     w: Option<&[T]>,
     cs: &Centre<D>,
     ct: &Centre<D>,
-    keep: &mut [f64],
 ) -> Mat<f64, D> {
     dispatch!(w, covariance_in::<T, D>(
         s: &[T],
         t: &[T],
         cs: &Centre<D>,
-        ct: &Centre<D>,
-        keep: &mut [f64]
+        ct: &Centre<D>
     ) -> Mat<f64, D>)
 }
 
@@ -459,22 +440,14 @@ fn covariance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
     t: &[T],
     cs: &Centre<D>,
     ct: &Centre<D>,
-    keep: &mut [f64],
     w: W,
 ) -> Mat<f64, D> {
     let (hs, _) = cs.quads::<Q>();
     let (ht, _) = ct.quads::<Q>();
     let mut acc = [[Q::splat(0.0); D]; D];
-    let mut kept = keep.chunks_exact_mut(2 * D * P);
     for_blocks!(true, T, D, Q, s, t, w, |bs, bt, bw| {
-        let ds: [Q; D] = core::array::from_fn(|a| bs[a].sub(hs[a]));
+        let ds: [Q; D] = core::array::from_fn(|a| bs[a].sub(hs[a]).mul(bw));
         let dt: [Q; D] = core::array::from_fn(|b| bt[b].sub(ht[b]));
-        if let Some(slot) = kept.next() {
-            for (a, v) in ds.iter().chain(&dt).enumerate() {
-                slot[a * P..][..P].copy_from_slice(&v.lanes());
-            }
-        }
-        let ds: [Q; D] = core::array::from_fn(|a| ds[a].mul(bw));
         for a in 0..D {
             for b in 0..D {
                 acc[a][b] = acc[a][b].add(ds[a].mul(dt[b]));
@@ -539,7 +512,6 @@ fn source_variance_with<T: Real, const D: usize, C: Centring, W: Weights, Q: Qua
 
 /// `Σ wᵢ ‖(tᵢ − t̄) − M (sᵢ − s̄)‖²`: the residual of `x ↦ M x + b` with the optimal
 /// `b = t̄ − M s̄`, from centred coordinates (uncentred ones would cancel far from the origin).
-/// `kept` holds the centred blocks from [`covariance`], or is empty.
 #[inline(always)]
 pub(crate) fn residual<T: Real, const D: usize>(
     s: &[T],
@@ -548,13 +520,8 @@ pub(crate) fn residual<T: Real, const D: usize>(
     m: &Mat<f64, D>,
     (cs, ct): (&Centre<D>, &Centre<D>),
     total: f64,
-    kept: &[f64],
 ) -> f64 {
-    let a = if kept.is_empty() {
-        residual_pass::<T, D, ByHi>(s, t, w, m, cs, ct)
-    } else {
-        residual_kept::<T, D>(kept, s.len() / D, w, m)
-    };
+    let a = residual_pass::<T, D, ByHi>(s, t, w, m, cs, ct);
     // Centred by `hi`, every residual is off by `lo_t − M lo_s`.
     let bias = (ct.lo - *m * cs.lo).norm_squared();
     unbiased(a, total, bias).unwrap_or_else(|| residual_pass::<T, D, Exactly>(s, t, w, m, cs, ct))
@@ -604,55 +571,6 @@ fn residual_with<T: Real, const D: usize, C: Centring, W: Weights, Q: Quad>(
         }
         acc = acc.add(sq.mul(bw));
     });
-    sum(acc)
-}
-
-/// [`residual_with`] centred by `hi`, from the blocks [`covariance`] kept, on the
-/// instruction set in use.
-#[inline(always)]
-fn residual_kept<T: Real, const D: usize>(
-    kept: &[f64],
-    n: usize,
-    w: Option<&[T]>,
-    m: &Mat<f64, D>,
-) -> f64 {
-    dispatch!(w, residual_kept_in::<T, D>(kept: &[f64], n: usize, m: &Mat<f64, D>) -> f64)
-}
-
-#[inline(always)]
-fn residual_kept_in<T: Real, const D: usize, W: Weights, Q: Quad>(
-    kept: &[f64],
-    n: usize,
-    m: &Mat<f64, D>,
-    w: W,
-) -> f64 {
-    let m: [[Q; D]; D] = core::array::from_fn(|a| core::array::from_fn(|c| Q::splat(m.0[a][c])));
-    let mut acc = Q::splat(0.0);
-    for (b, block) in kept.chunks_exact(2 * D * P).take(n.div_ceil(P)).enumerate() {
-        // The weights of `for_blocks!`: 0 for the lanes past the end.
-        let first = b * P;
-        let bw = if first + P <= n {
-            Q::from_lanes(w.block(first))
-        } else {
-            Q::from_lanes(core::array::from_fn(|k| {
-                if first + k < n {
-                    w.at(first + k)
-                } else {
-                    0.0
-                }
-            }))
-        };
-        let ds: [Q; D] = core::array::from_fn(|c| Q::run(&block[c * P..]));
-        let mut sq = Q::splat(0.0);
-        for a in 0..D {
-            let mut e = Q::run(&block[(D + a) * P..]);
-            for c in 0..D {
-                e = e.sub(m[a][c].mul(ds[c]));
-            }
-            sq = sq.add(e.mul(e));
-        }
-        acc = acc.add(sq.mul(bw));
-    }
     sum(acc)
 }
 
