@@ -237,17 +237,20 @@ def test_no_example_gains_energy(ex):
     check_example(ex, 10_000 if SLOW else 1_000)
 
 
-def test_a_bouncing_body_does_not_regain_what_impacts_took():
-    # `make test-slow`'s example: a rigid 5x5x5 body thrown at ~60 m/s onto the ground.
-    # With the slack of the energy budget growing in impact steps too, it regained what each
-    # impact took, and the levels that no velocity scaling could reach ratcheted E − offset
-    # up to 1.6 times its start by step 2,571.
+@pytest.mark.parametrize(("spacing", "h", "steps"), [(0.25, 1 / 240, 3_000), (0.2, 1 / 960, 5_000)])
+def test_a_bouncing_body_does_not_regain_what_impacts_took(spacing, h, steps):
+    # `make test-slow`'s examples: rigid 5x5x5 and 6x6x6 bodies thrown at ~60 m/s onto the
+    # ground. With the slack of the energy budget growing in impact steps too, the first
+    # regained what each impact took, and the rises that no velocity scaling could take back
+    # (where the ground lifts particles) ratcheted E − offset up to 1.6 times its start by
+    # step 2,571; with those rises raising the level for good, the second reached 1.6 times
+    # by step 4,550.
     ex = {
-        "d": 3, "size": 1.0, "spacing": 0.25, "mass": 1.0, "mode": "rigid", "cells": None,
+        "d": 3, "size": 1.0, "spacing": spacing, "mass": 1.0, "mode": "rigid", "cells": None,
         "beta": 0.0, "stiffness": 0.6875, "rotation": "polar", "plasticity": (0.0, 0.0, 0.0),
-        "damping": 0.0, "h": 1 / 240, "gravity": True, "ground": True, "squash": 1.0, "seed": 0,
+        "damping": 0.0, "h": h, "gravity": True, "ground": True, "squash": 1.0, "seed": 0,
     }  # fmt: skip
-    check_example(ex, 3_000)
+    check_example(ex, steps)
 
 
 def check_example(ex, steps):

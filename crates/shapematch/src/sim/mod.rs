@@ -274,8 +274,8 @@ pub struct World<const D: usize> {
     /// them for its new positions, and the next step, [`World::metrics`] and
     /// [`World::goal_positions`] reuse them; overwriting positions or adding a body clears it.
     goals_fresh: bool,
-    /// How far the modified energy `Ẽ` lies below what it may reach (see
-    /// [`World::keep_energy`]); zero when the state is set (positions, velocities, bodies,
+    /// How far the modified energy `Ẽ` lies below what it may reach (negative: above it, a
+    /// debt; see [`World::keep_energy`]); zero when the state is set (positions, velocities, bodies,
     /// pins or settings).
     slack: f64,
     /// `(h, (Ẽ, magnitude))` of the current state as the last step left it, which the next
@@ -772,7 +772,7 @@ where
     /// value and magnitude when the step began) plus `work`, the work of the pull forces,
     /// plus the slack: what the conservative steps since the state was last set lowered it
     /// by (steps where walls, contacts, damping or drag acted add none), so that its swings
-    /// below that level pass untouched.
+    /// below that level pass untouched, less any rise no scaling could take back.
     ///
     /// Symplectic Euler on the non-quadratic potential of rotating shapes keeps `Ẽ` only
     /// approximately, with an error that grows with the step: at α = 1 and steps where a
@@ -783,26 +783,39 @@ where
     /// keeps it (the energy budget of Dinev et al. 2018, "Stabilizing integrators for
     /// real-time physics"); `Ẽ` is quadratic in `s`. Rigid motions are untouched, so linear
     /// and angular momentum are kept, and so is a state that `Ẽ` already allows. Where no
-    /// `s` is enough, the one that lowers `Ẽ` most is taken.
+    /// `s` is enough, the one that lowers `Ẽ` most is taken, and the rest is taken back in
+    /// the steps that follow.
     fn keep_energy(&mut self, h: f64, start: (f64, f64), work: f64, dissipated: bool) {
         let end = self.shadow_energy(h);
-        self.energy = Some((h, end));
-        let budget = start.0 + work + self.slack;
+        let level = start.0 + work + self.slack;
         let tol = 64.0 * f64::EPSILON * (start.1.max(end.1) + work.abs());
-        if !(budget.is_finite() && end.0.is_finite()) {
+        if !(level.is_finite() && end.0.is_finite()) {
+            self.energy = Some((h, end));
             self.slack = 0.0;
             return;
         }
-        if end.0 <= budget + tol {
-            // A dip of the conservative step is slack for a later swing; energy that walls,
-            // contacts, damping or drag took is gone for good (with slack for it, a bouncing
-            // body regained what each impact took). Such a step leaves the slack as it was.
-            if !dissipated {
-                self.slack = (budget - end.0).max(0.0);
-            }
-            return;
-        }
-        self.slack = 0.0;
+        let reached = if end.0 > level + tol {
+            self.scale_deformation(h, end.0, level)
+        } else {
+            end.0
+        };
+        self.energy = Some((h, (reached, end.1)));
+        // A dip of a conservative step is slack for a later swing; energy that walls,
+        // contacts, damping or drag took is gone for good (with slack for it, a bouncing
+        // body regained what each impact took), so such a step adds none. A rise that no
+        // scaling could take back is a debt (negative slack) that later steps pay first.
+        let gap = level - reached;
+        self.slack = if dissipated {
+            gap.min(self.slack.max(0.0))
+        } else {
+            gap
+        };
+    }
+
+    /// Scale the velocities that depart from each body's rigid motion by the largest
+    /// `s ∈ [0, 1]` that brings `Ẽ` from `end` to `level` (or, where none does, by the `s`
+    /// that lowers it most); returns the `Ẽ` reached.
+    fn scale_deformation(&mut self, h: f64, end: f64, level: f64) -> f64 {
         let mut rigid = self.v.clone();
         for b in &self.bodies {
             self.rigid_part(b, &self.v, &mut rigid);
@@ -815,9 +828,9 @@ where
             b += self.m[i] * rigid[i].dot(u) - 0.5 * h * u.dot(self.gradient(i, h));
         }
         if !a.is_finite() || a <= 0.0 {
-            return;
+            return end;
         }
-        let c = end.0 - a - b - budget; // Ẽ(0) − budget
+        let c = end - a - b - level; // Ẽ(0) − level
         let disc = b * b - 4.0 * a * c;
         let largest = (-b + disc.max(0.0).sqrt()) / (2.0 * a);
         let s = if disc >= 0.0 && largest >= 0.0 {
@@ -829,7 +842,7 @@ where
             *v = *r + (*v - *r) * s;
         }
         self.velocities_stale = true;
-        self.energy = Some((h, (end.0 - a - b + (b + a * s) * s, end.1)));
+        end - a - b + (b + a * s) * s
     }
 
     /// Müller et al. 2007, §3.5: per body with damping `k`, `vᵢ += k (v_cm + ω × rᵢ − vᵢ)`
