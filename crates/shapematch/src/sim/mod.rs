@@ -816,17 +816,30 @@ where
     /// `s ∈ [0, 1]` that brings `Ẽ` from `end` to `level` (or, where none does, by the `s`
     /// that lowers it most); returns the `Ẽ` reached.
     fn scale_deformation(&mut self, h: f64, end: f64, level: f64) -> f64 {
+        // Bodies are contiguous, in order: each gets its own part of `rigid`.
         let mut rigid = self.v.clone();
+        let mut parts: Vec<(&BodyInfo, &mut [Vector<f64, D>])> = Vec::new();
+        let mut rest: &mut [Vector<f64, D>] = &mut rigid;
         for b in &self.bodies {
-            self.rigid_part(b, &self.v, &mut rigid);
+            let (head, tail) = rest.split_at_mut(b.len);
+            parts.push((b, head));
+            rest = tail;
+        }
+        let one = |(b, out): (&BodyInfo, &mut [Vector<f64, D>])| self.rigid_part(b, &self.v, out);
+        if self.x.len() <= PARALLEL_PARTICLES {
+            parts.into_iter().for_each(one);
+        } else {
+            crate::threads::install(|| parts.into_par_iter().for_each(one));
         }
         // Ẽ(s) = Ẽ(0) + b s + a s² for v = r + s u, u = v − r.
-        let (mut a, mut b) = (0.0, 0.0);
-        for i in 0..self.x.len() {
+        let term = |i: usize| {
             let u = self.v[i] - rigid[i];
-            a += 0.5 * self.m[i] * u.norm_squared();
-            b += self.m[i] * rigid[i].dot(u) - 0.5 * h * u.dot(self.gradient(i, h));
-        }
+            [
+                0.5 * self.m[i] * u.norm_squared(),
+                self.m[i] * rigid[i].dot(u) - 0.5 * h * u.dot(self.gradient(i, h)),
+            ]
+        };
+        let [a, b] = chunked_sum(self.x.len(), PARALLEL_PARTICLES, term);
         if !a.is_finite() || a <= 0.0 {
             return end;
         }
@@ -852,11 +865,11 @@ where
     /// kinetic energy (it moves `v` toward its mass-weighted projection on rigid motions).
     /// Pinned particles are left out.
     fn damp(&self, v: &mut [Vector<f64, D>]) {
-        let mut rigid = vec![Vector::zero(); v.len()];
         for b in self.bodies.iter().filter(|b| b.damping > 0.0) {
+            let mut rigid = vec![Vector::zero(); b.len];
             self.rigid_part(b, v, &mut rigid);
             for i in (b.first..b.first + b.len).filter(|&i| !self.pinned[i]) {
-                v[i] = v[i] + (rigid[i] - v[i]) * b.damping;
+                v[i] = v[i] + (rigid[i - b.first] - v[i]) * b.damping;
             }
         }
     }
@@ -864,7 +877,7 @@ where
     /// The rigid motion `v_cm + ω × rᵢ` of body `b`'s free particles under velocities `v`
     /// (`rᵢ = xᵢ − x_cm`, `ω = I⁻¹ Σ mᵢ rᵢ × vᵢ`, pseudo-inverse for collinear bodies): the
     /// mass-weighted projection of `v` onto rigid motions, which has the same linear and
-    /// angular momentum. Written into `out` at the free particles' indices.
+    /// angular momentum. Written into `out` (the body's particles) at the free particles.
     fn rigid_part(&self, b: &BodyInfo, v: &[Vector<f64, D>], out: &mut [Vector<f64, D>]) {
         let free: Vec<usize> = (b.first..b.first + b.len)
             .filter(|&i| !self.pinned[i])
@@ -895,7 +908,7 @@ where
         let omega = pinv3(&inertia) * Vector(l);
         for &i in &free {
             let spin = cross3(Vector(omega.0), embed(self.x[i] - xc));
-            out[i] = vc + Vector(core::array::from_fn(|k| spin[k]));
+            out[i - b.first] = vc + Vector(core::array::from_fn(|k| spin[k]));
         }
     }
 
