@@ -86,24 +86,6 @@ def _symmetries(name: str, p: np.ndarray) -> list[np.ndarray]:
 
 CONDITIONS = ("copy", "noise", "outliers", "resample", "partial", "scale0.2", "scale5")
 ROTATIONS = (10, 45, 120, 179)
-# Cases this implementation does not reach with the starts and cuts below (32 starts, 64
-# with outliers): ICP ends in another minimum, mostly saying "converged", which the issue's
-# criterion (every failure flagged) does not allow. They are listed so that a fix shows up
-# as an unexpected pass; the README names them.
-KNOWN_FAILURES = {
-    ("ant.ply", "outliers", 120),
-    ("ant.ply", "resample", 45),
-    ("ant.ply", "resample", 179),
-    ("ant.ply", "partial", 10),
-    ("ant.ply", "partial", 179),
-    ("nut.ply", "noise", 120),
-    ("nut.ply", "noise", 179),
-    ("nut.ply", "outliers", 45),
-    ("nut.ply", "outliers", 120),
-    ("nut.ply", "outliers", 179),
-    ("nut.ply", "resample", 45),
-    ("nut.ply", "resample", 120),
-}
 
 
 def _case(p: np.ndarray, condition: str, degrees_: int, seed: int):
@@ -143,10 +125,11 @@ def test_mesh_registration(meshes, name, condition, degrees_):
     "converged"."""
     p = meshes[name]
     src, tgt, rot, t, c = _case(p, condition, degrees_, seed=ROTATIONS.index(degrees_))
-    # A start within 10° needs no others (but the nut, whose threads make a valley of
-    # screw motions); beyond, or with outliers (which spoil the principal axes), more.
+    # A start within 10° needs no others (but the nut, whose threads make a valley of screw
+    # motions); beyond, 64: the identity, the 4 principal-axes frames and 59 of their turns
+    # about the distinct axis of a shape round about it (the nut), or the other frames.
     single = degrees_ == 10 and condition == "copy" and name != "nut.ply"
-    starts = 1 if single else 64 if condition == "outliers" else 32
+    starts = 1 if single else 64
     # With 30 % missing or 10 % outliers, pairs must reach farther than 3× the spacing.
     md = 0.1 * _size(p) if condition in ("outliers", "partial") else None
     fit = sm.icp(src, tgt, starts=starts, max_distance=md, scale=c != 1.0, max_iterations=50)
@@ -157,8 +140,7 @@ def test_mesh_registration(meshes, name, condition, degrees_):
     # The core's own objective is the independent one.
     assert got == pytest.approx(float(fit.objective), rel=1e-9, abs=1e-12 * md * md)
     success = error <= 1.0 or got <= true * (1 + 1e-6)
-    if (name, condition, degrees_) in KNOWN_FAILURES and not success:
-        pytest.xfail(f"known failure: {error:.1f}° off, status {fit.status!r}")
+    assert success or fit.status != "converged", ("silent failure", error, got, true)
     assert success, (error, got, true, fit.status)
     if c != 1.0:
         assert float(fit.scale) == pytest.approx(c, rel=1e-6)
@@ -288,6 +270,20 @@ def test_recovers_a_motion_in_2d_and_3d(d, dtype):
     assert np.allclose(fit.matrix[:d, :d], fit.rotation)
     q = fit.quaternion
     assert q.shape == (4,) and abs(np.linalg.norm(q) - 1) < 1e-6
+
+
+def test_point_to_point_goes_on_past_where_its_partners_stop_changing():
+    # On 200 points of this curve, a turn of 0.2 rad stops at 0.17: each point's nearest
+    # partner no longer changes, so neither does the fit. The line search along the last
+    # updates carries it on to the exact pose.
+    t = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    curve = np.c_[1.5 * np.cos(t) * (1 + 0.3 * np.cos(2 * t)), np.sin(t)]
+    turn = _turn(2, np.degrees(0.2))
+    tgt = curve @ turn.T + [0.1, 0.0]
+    for init in (None, np.eye(3)):
+        fit = sm.icp(curve, tgt, init=init, max_distance=0.3)
+        assert fit.status == "converged" and degrees(fit.rotation, turn) < 1e-6
+        assert objective(curve, tgt, fit.rotation, fit.translation, 1.0, 0.3) < 1e-24
 
 
 def test_correspondences_are_the_nearest_points_within_the_cut():

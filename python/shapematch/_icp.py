@@ -50,9 +50,12 @@ class Registration(NamedTuple):
         Whether the winning start met ``tolerance``.
     status : str
         ``"converged"``; ``"max_iterations"`` (the iterations ran out first);
-        ``"ambiguous"`` (another start ended within 1 % of the objective but more than 5°
-        away: a symmetric shape, or too little overlap to tell); ``"no_overlap"`` (fewer
-        than d + 1 correspondences). Only ``"converged"`` means the pose is trustworthy.
+        ``"ambiguous"`` (another start ended more than 5° away, within 1 % of the objective
+        or within 3 standard errors of the per-point cost differences, so the points cannot
+        tell the two poses apart: a symmetric shape, or too little overlap to tell);
+        ``"no_overlap"`` (fewer than d + 1 correspondences). Only ``"converged"`` means the
+        pose is trustworthy, and then only as far as some start reached its basin (see
+        :func:`icp`'s notes).
     objective : ()
         The objective the iterations minimise, at the final pose (see :func:`icp`).
     max_distance : ()
@@ -214,14 +217,23 @@ def icp(
         (1 − (1 − s/c²)³)``, whose weight falls to zero exactly at the cut. Without one,
         ``ρ(s) = s``.
     max_iterations : int
-        At most this many pose updates per start (0 evaluates the start).
+        At most this many pose updates per start at ``max_distance`` (0 evaluates the
+        start). Every start but ``init`` is a guess and first takes a coarse-to-fine
+        schedule: up to 10 updates at each cut ``max_distance · 2ᵏ`` from the largest below
+        the target's RMS radius down to ``2 · max_distance``, so that the whole shape, not
+        the few points within the cut, draws it in (``iterations`` counts these too).
     tolerance : float
         Stop when the objective changes by at most this fraction of itself.
     starts : int or array_like (k, d, d)
         An int runs up to that many starts: ``init`` (or the identity), the principal-axes
-        frames (each proper sign combination: 4 in 3D, 2 in 2D), then seeded random
-        rotations, all but ``init`` about the centroids. An array gives the starting
-        rotations (about the centroids) itself. Starts run in parallel; the lowest
+        frames (each proper sign combination: 4 in 3D, 2 in 2D; where two of the target's
+        variances are within 10 % of each other, as a nut's about its axis or most shapes
+        in 2D, those turned about the distinct axis by multiples of 11.25°, 90°, 45°, 135°,
+        22.5° … first: 60 more in 3D, 30 in 2D; then the 20 frames that permute the axes),
+        then seeded random rotations, all but ``init`` about the centroids. Centroids and
+        axes are those of each set's crowded points: a point whose 6th-nearest neighbour is
+        beyond 3× the median such distance (an outlier) does not count. An array gives the
+        starting rotations (about the centroids) itself. Starts run in parallel; the lowest
         objective wins, a tie going to the lower index.
     normals : array_like (m, d), optional
         The target's normals, for ``method="plane"`` (any non-zero length); by default
@@ -245,7 +257,19 @@ def icp(
     -----
     The result is the same, bit for bit, whatever the number of threads. Out of reach from
     one start: rotations beyond about 45° (use ``starts``), and symmetric shapes, whose
-    symmetric poses are equally good (``status="ambiguous"`` flags both).
+    symmetric poses are equally good (``status="ambiguous"`` flags both). Point-to-point
+    stops where the nearest partners stop changing, short of the pose on a sampled
+    surface; before it reports ``"converged"``, the line of its last updates is searched
+    (16× their motion onwards, down to a quarter, and back) and the iterations go on from a
+    lower objective found there.
+
+    ``"converged"`` is only as good as the starts: when none reaches the true pose's basin
+    and the best wrong pose is clearly better than the others, nothing flags it. On
+    PyVista's threaded nut with 16 starts or fewer, a turn of 120° with 0.5 % noise or of
+    45° with 10 % outliers ends so (tests/test_icp.py uses 64, which find every case). With
+    70 % overlap and a cut of a tenth of the size, the objective itself can prefer a wrong
+    pose (the airplane, 178° off, has a lower objective than the true pose's), which no
+    number of starts mends.
 
     Examples
     --------
@@ -258,7 +282,12 @@ def icp(
     ('converged', True)
 
     Point-to-point stops where its nearest partners stop changing: on this curve of 200
-    points that is 0.17 rad of the 0.2, closer with denser sampling (0.197 at 2,000).
+    points that is 0.17 rad of the 0.2; the search along its last updates carries it on to
+    the pose itself.
+
+    >>> fit = shapematch.icp(curve, curve @ turn.T + [0.1, 0.0], max_distance=0.3)
+    >>> fit.status, bool(np.allclose(fit.rotation, turn, atol=1e-6))
+    ('converged', True)
     """
     src, tgt = _cloud(source, "source"), _cloud(target, "target")
     d = src.shape[1]

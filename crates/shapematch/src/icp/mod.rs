@@ -27,10 +27,17 @@
 //!   which falls to zero exactly where pairs stop being correspondences.
 //!
 //! The iterations stop when `|Δf| ≤ tolerance · f` (or `Δf` is rounding: at most 2⁻⁵² of
-//! `ρ(δ²)`), or after `max_iterations` steps. Several
-//! starts run in parallel (see [`Starts`]); the lowest objective wins, ties to the lower
-//! index, and two starts that end within 1 % of each other's objective but more than 5°
-//! apart make the result [`Status::Ambiguous`].
+//! `ρ(δ²)`), or after `max_iterations` steps. Point-to-point stops where the nearest partners
+//! stop changing, often short of the pose on a sampled surface; before it counts as
+//! converged, the line of its last updates is searched for a lower objective, and the
+//! iterations go on from there (`Problem::carry_on`). Every start but a given `init` is a
+//! guess, tens of degrees off: it first takes a coarse-to-fine schedule of cuts, from the
+//! target's RMS radius down to `2δ` (`Problem::run`), so that the whole shape draws it
+//! rather than the few points within `δ`. Several starts run in parallel (see [`Starts`]);
+//! the lowest objective wins, ties to the lower index, and another start that ends more than
+//! 5° away, within 1 % of the objective or within 3 standard errors of the per-point cost
+//! differences (the points cannot tell the two apart), makes the result
+//! [`Status::Ambiguous`].
 //!
 //! Everything is computed in f64. Queries run in parallel in fixed chunks, each into its own
 //! slot, and every sum runs in one fixed order, so the result does not depend on the number
@@ -81,7 +88,9 @@ pub struct IcpOptions {
     pub max_distance: Option<f64>,
     /// A robust loss, or `None` for least squares.
     pub kernel: Option<Kernel>,
-    /// At most this many pose updates per start.
+    /// At most this many pose updates per start at `max_distance` (a guessed start first
+    /// takes up to 10 at each coarser cut of its schedule, counted in
+    /// [`Registration::iterations`] too).
     pub max_iterations: usize,
     /// Stop when the objective changes by at most this fraction of itself.
     pub tolerance: f64,
@@ -133,8 +142,12 @@ pub enum Starts<'a, const D: usize> {
     /// Up to this many (at least 1): the initial pose (or the identity rotation about the
     /// centroids), then the principal-axes frames (every proper rotation taking the
     /// source's principal axes onto the target's, axes in their order first: 4 sign
-    /// combinations, then the 20 that permute the axes; 2 and 2 in 2D), then seeded random
-    /// rotations, all but the first about the centroids. A larger count only adds starts.
+    /// combinations; where two of the target's variances are within 10 % of each other,
+    /// those 4 turned about the distinct axis by each multiple of 11.25° up to 168.75°, in
+    /// bit-reversed order, 60 more; then the 20 that permute the axes; 2, 30 and 2 in 2D),
+    /// then seeded random rotations, all but the first about the centroids. Centroids and
+    /// axes are those of each set's crowded points: outliers, whose 6th-nearest neighbour is
+    /// beyond 3× the median such distance, do not count. A larger count only adds starts.
     Count(usize),
     /// These rotations, each about the centroids (source centroid onto target centroid).
     Rotations(&'a [Mat<f64, D>]),
@@ -147,7 +160,8 @@ pub enum Status {
     Converged,
     /// The iterations ran out first.
     MaxIterations,
-    /// Another start ended within 1 % of the objective but more than 5° away.
+    /// Another start ended more than 5° away, within 1 % of the objective or within 3
+    /// standard errors of the per-point cost differences.
     Ambiguous,
     /// Too few correspondences (fewer than `d + 1`) to fit a pose.
     NoOverlap,
@@ -197,10 +211,18 @@ pub struct Registration<T, const D: usize> {
     pub max_distance: T,
 }
 
+/// Updates at most, and the relative change of the objective that ends a stage, at each
+/// coarse cut of a guessed start's schedule (see [`Problem::run`]).
+const COARSE_ITERATIONS: usize = 10;
+const COARSE_TOLERANCE: f64 = 1e-3;
+
 /// Angle beyond which two starts' rotations count as different poses.
 const AMBIGUOUS_DEGREES: f64 = 5.0;
 /// Relative objective difference within which two starts count as equally good.
 const AMBIGUOUS_OBJECTIVE: f64 = 0.01;
+/// Standard errors of the per-point cost differences within which two starts' objectives
+/// count as equally good (see [`indistinct`]).
+const AMBIGUOUS_STANDARD_ERRORS: f64 = 3.0;
 
 /// The robust loss `ρ` of squared residuals, cut at `max_distance`.
 #[derive(Clone, Copy, Debug)]
@@ -289,6 +311,8 @@ where
     opts: &'a IcpOptions,
     /// The source's centroid and RMS radius (the plane step's frame).
     centre: (Vector<f64, D>, f64),
+    /// The RMS radius of the target's crowded points: the coarsest cut of the schedule.
+    radius: f64,
 }
 
 impl<const D: usize> Problem<'_, D>
@@ -325,13 +349,13 @@ where
     }
 
     /// The objective and the number of correspondences.
-    fn objective(&self, matches: &[Match]) -> (f64, usize) {
-        let (cap, cut2) = (self.loss.cap(), self.loss.cut2);
+    fn objective(loss: &Loss, matches: &[Match]) -> (f64, usize) {
+        let (cap, cut2) = (loss.cap(), loss.cut2);
         let mut sum = 0.0;
         let mut pairs = 0;
         for m in matches {
             if m.d2 <= cut2 {
-                sum += self.loss.rho(m.r2);
+                sum += loss.rho(m.r2);
                 pairs += 1;
             } else {
                 sum += cap;
@@ -342,16 +366,16 @@ where
 
     /// The point-to-point step: the weighted Kabsch/Umeyama fit of the source onto its
     /// partners; `None` when the weights vanish.
-    fn point_step(&self, matches: &[Match], buf: &mut Buffers) -> Option<Pose<D>> {
+    fn point_step(&self, loss: &Loss, matches: &[Match], buf: &mut Buffers) -> Option<Pose<D>> {
         buf.s.clear();
         buf.t.clear();
         buf.w.clear();
-        let weighted = self.loss.kernel.is_some();
+        let weighted = loss.kernel.is_some();
         for (i, m) in matches.iter().enumerate() {
-            if m.d2 > self.loss.cut2 {
+            if m.d2 > loss.cut2 {
                 continue;
             }
-            let w = self.loss.weight(m.r2);
+            let w = loss.weight(m.r2);
             if w == 0.0 {
                 continue;
             }
@@ -377,8 +401,49 @@ where
         })
     }
 
-    /// Iterate from `start` (see the module docs).
-    fn run(&self, start: Pose<D>) -> Result<Run<D>, Error> {
+    /// Iterate from `start` (see the module docs); a guessed start first takes the
+    /// coarse-to-fine schedule: at most [`COARSE_ITERATIONS`] updates (to a relative change
+    /// of [`COARSE_TOLERANCE`]) at each cut `δ·2ᵏ` from the largest below the target's RMS
+    /// radius down to `2δ`, so that a start tens of degrees off is first drawn by the whole
+    /// shape rather than by the few points that happen to lie within `δ`.
+    fn run(&self, start: Pose<D>, guess: bool) -> Result<Run<D>, Error> {
+        let mut pose = start;
+        let mut coarse = 0;
+        let mut trail = Trail(vec![start]);
+        if guess && self.opts.max_iterations > 0 {
+            let cut = self.loss.cut2.sqrt();
+            let mut k = (self.radius / cut).log2().floor();
+            while k >= 1.0 {
+                let loss = Loss::new(self.opts.kernel, cut * k.exp2());
+                let stage =
+                    self.iterate(pose, &loss, COARSE_ITERATIONS, COARSE_TOLERANCE, &mut trail)?;
+                if stage.status != Status::NoOverlap {
+                    pose = stage.pose;
+                }
+                coarse += stage.iterations;
+                k -= 1.0;
+            }
+        }
+        let mut run = self.iterate(
+            pose,
+            &self.loss,
+            self.opts.max_iterations,
+            self.opts.tolerance,
+            &mut trail,
+        )?;
+        run.iterations += coarse;
+        Ok(run)
+    }
+
+    /// Iterate from `start` under `loss` (see the module docs).
+    fn iterate(
+        &self,
+        start: Pose<D>,
+        loss: &Loss,
+        max_iterations: usize,
+        tolerance: f64,
+        trail: &mut Trail<D>,
+    ) -> Result<Run<D>, Error> {
         let n = self.source.len();
         let mut matches = crate::batch::with_capacity(n)?;
         matches.resize(n, Match::default());
@@ -387,17 +452,17 @@ where
         let mut buf = Buffers::default();
         let mut pose = start;
         self.correspond(&pose, &mut matches);
-        let (mut f, mut pairs) = self.objective(&matches);
+        let (mut f, mut pairs) = Self::objective(loss, &matches);
         let (mut iterations, mut converged) = (0, false);
         let mut stuck = false;
         let mut best: Option<Best<D>> = None;
-        while iterations < self.opts.max_iterations {
+        while iterations < max_iterations {
             if pairs <= D {
                 break;
             }
             let step = match self.opts.method {
-                Method::Point => self.point_step(&matches, &mut buf).map(Update::Pose),
-                Method::Plane => plane::step(self, &pose, &matches).map(Update::Plane),
+                Method::Point => self.point_step(loss, &matches, &mut buf).map(Update::Pose),
+                Method::Plane => plane::step(self, loss, &pose, &matches).map(Update::Plane),
             };
             let Some(step) = step else {
                 stuck = true;
@@ -410,7 +475,7 @@ where
             for fraction in [1.0, 0.5, 0.25, 0.125, 0.0625] {
                 let new = step.at(&from, fraction);
                 self.correspond(&new, &mut next);
-                let (f_new, pairs_new) = self.objective(&next);
+                let (f_new, pairs_new) = Self::objective(loss, &next);
                 if f_new <= prev || matches!(step, Update::Pose(_)) {
                     accepted = Some((new, f_new, pairs_new));
                     break;
@@ -434,21 +499,37 @@ where
                     }
                     let new = step.at(&from, 1.0);
                     self.correspond(&new, &mut next);
-                    let (f_new, pairs_new) = self.objective(&next);
+                    let (f_new, pairs_new) = Self::objective(loss, &next);
                     (new, f_new, pairs_new)
                 }
             };
             iterations += 1;
             core::mem::swap(&mut matches, &mut next);
+            trail.push(pose);
             // Below a 2⁻⁵² part of the cut's cost, changes are rounding (an exact fit).
-            if (prev - f).abs() <= self.opts.tolerance * prev + f64::EPSILON * self.loss.cap() {
+            let settled = tolerance * prev + f64::EPSILON * loss.cap();
+            if (prev - f).abs() <= settled {
+                if self.opts.method == Method::Point && iterations < max_iterations {
+                    let anchor = trail.0[0];
+                    if let Some(jump) = self.carry_on(loss, &anchor, &pose, f - settled, &mut next)
+                    {
+                        (pose, f, pairs) = jump;
+                        core::mem::swap(&mut matches, &mut next);
+                        trail.push(pose);
+                        iterations += 1;
+                        continue;
+                    }
+                }
                 converged = true;
                 break;
             }
         }
         if let Some(b) = best.filter(|b| b.objective < f) {
-            // An earlier pose was better than where the iterations ended.
-            (pose, f, pairs, matches, converged) = (b.pose, b.objective, b.pairs, b.matches, false);
+            // An earlier pose was better than where the iterations ended; still converged
+            // where the two differ by rounding or the tolerance (an exact fit, say).
+            let settled = converged && f - b.objective <= tolerance * f + f64::EPSILON * loss.cap();
+            (pose, f, pairs, matches, converged) =
+                (b.pose, b.objective, b.pairs, b.matches, settled);
         }
         let status = if pairs <= D || stuck {
             Status::NoOverlap
@@ -469,6 +550,81 @@ where
     }
 }
 
+impl<const D: usize> Problem<'_, D>
+where
+    Tree<D>: Search<D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    /// Point-to-point stops where the nearest partners stop changing, which on a sampled
+    /// surface is often short of the pose, partway down the valley it crept along (each
+    /// point stuck between two samples of the target), or past it after a jump. As Besl &
+    /// McKay's accelerated ICP, search the line of the last updates' motion, from `anchor`
+    /// to `pose`: carried on beyond `pose` by 16 times it, then halves down to a quarter
+    /// (a creep slows down geometrically, and the pairs change only some way on), then back
+    /// by a quarter and a half (past the pose after a jump). The first pose whose objective
+    /// falls below `below` is where the iterations go on, its pairs in `out`; `None` where
+    /// none does: the fixed point is a minimum along that line too.
+    fn carry_on(
+        &self,
+        loss: &Loss,
+        anchor: &Pose<D>,
+        pose: &Pose<D>,
+        below: f64,
+        out: &mut [Match],
+    ) -> Option<(Pose<D>, f64, usize)> {
+        if below <= 0.0 {
+            return None;
+        }
+        let c = self.centre.0;
+        let turn = rotation_vector(&(pose.rotation * anchor.rotation.transpose()))?;
+        let (y0, y1) = (anchor.apply(&c.0), pose.apply(&c.0));
+        if turn.iter().all(|&w| w == 0.0) && y0 == y1 && anchor.scale == pose.scale {
+            return None;
+        }
+        for lambda in [16.0, 8.0, 4.0, 2.0, 1.0, 0.5, 0.25, -0.25, -0.5] {
+            let rotation = plane::rotation::<D>(&turn.map(|w| lambda * w)) * pose.rotation;
+            let scale = pose.scale * (pose.scale / anchor.scale).powf(lambda);
+            let y = y1 + (y1 - y0) * lambda;
+            let next = Pose {
+                rotation,
+                translation: y - rotation * c * scale,
+                scale,
+            };
+            self.correspond(&next, out);
+            let (f, pairs) = Self::objective(loss, out);
+            if f < below {
+                return Some((next, f, pairs));
+            }
+        }
+        None
+    }
+}
+
+/// The rotation vector of `r` (3D: angle times axis; 2D: the angle, in the first slot), for
+/// turns of at most 90°: a larger turn between two iterations is no creep.
+fn rotation_vector<const D: usize>(r: &Mat<f64, D>) -> Option<[f64; 3]> {
+    let m = &r.0;
+    let (w, cos) = if D == 2 {
+        ([m[1][0], 0.0, 0.0], m[0][0])
+    } else {
+        let w = [
+            (m[2][1] - m[1][2]) / 2.0,
+            (m[0][2] - m[2][0]) / 2.0,
+            (m[1][0] - m[0][1]) / 2.0,
+        ];
+        (w, ((0..D).map(|i| m[i][i]).sum::<f64>() - 1.0) / 2.0)
+    };
+    let sin = w.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if cos < 0.0 {
+        return None;
+    }
+    if sin == 0.0 {
+        return Some([0.0; 3]);
+    }
+    let angle = sin.atan2(cos);
+    Some(w.map(|x| x * angle / sin))
+}
+
 /// A step's result: the pose itself (point-to-point), or an increment to scale back should
 /// it overshoot (point-to-plane).
 enum Update<const D: usize> {
@@ -486,6 +642,22 @@ impl<const D: usize> Update<D> {
     }
 }
 
+/// The poses of a run's last [`TRAIL`] updates (its start first), across the stages of the
+/// schedule: the line [`Problem::carry_on`] searches.
+struct Trail<const D: usize>(Vec<Pose<D>>);
+
+/// Updates whose motion [`Problem::carry_on`] carries on.
+const TRAIL: usize = 4;
+
+impl<const D: usize> Trail<D> {
+    fn push(&mut self, pose: Pose<D>) {
+        if self.0.len() > TRAIL {
+            self.0.remove(0);
+        }
+        self.0.push(pose);
+    }
+}
+
 /// The best pose a point-to-plane run has left behind, and its pairs.
 struct Best<const D: usize> {
     pose: Pose<D>,
@@ -500,6 +672,26 @@ struct Buffers {
     s: Vec<f64>,
     t: Vec<f64>,
     w: Vec<f64>,
+}
+
+/// Whether the points cannot tell two poses apart: the mean of the per-point differences
+/// of their costs (the difference of the objectives) is within [`AMBIGUOUS_STANDARD_ERRORS`]
+/// standard errors of that mean. A wrong pose of a shape that nearly maps onto itself (a
+/// nut's threads, a part seen in part) is a few per cent worse than the right one, well
+/// within the scatter of its points' costs, so neither deserves trust.
+fn indistinct(loss: &Loss, a: &[Match], b: &[Match]) -> bool {
+    let cost = |m: &Match| {
+        if m.d2 <= loss.cut2 {
+            loss.rho(m.r2)
+        } else {
+            loss.cap()
+        }
+    };
+    let n = a.len() as f64;
+    let diff = || a.iter().zip(b).map(|(x, y)| cost(y) - cost(x));
+    let mean = diff().sum::<f64>() / n;
+    let var = diff().map(|d| (d - mean) * (d - mean)).sum::<f64>() / (n - 1.0).max(1.0);
+    mean.abs() <= AMBIGUOUS_STANDARD_ERRORS * (var / n).sqrt()
 }
 
 /// The angle between two rotations, in degrees: `‖A − B‖_F = 2√2 sin(θ/2)` in 2D and 3D,
@@ -590,18 +782,19 @@ where
             3.0 * spacing
         }
     };
-    let poses = starts::poses(&src, &target.points, init, starts, opts.scale)?;
+    let (poses, radius) = starts::poses(&src, target, init, starts, opts.scale)?;
     let problem = Problem {
         source: &src,
         target,
         loss: Loss::new(opts.kernel, max_distance),
         opts,
         centre: starts::centre(&src),
+        radius,
     };
     let runs: Vec<Result<Run<D>, Error>> = if poses.len() == 1 {
-        vec![problem.run(poses[0])]
+        vec![problem.run(poses[0].0, poses[0].1)]
     } else {
-        crate::threads::install(|| poses.par_iter().map(|&p| problem.run(p)).collect())
+        crate::threads::install(|| poses.par_iter().map(|&(p, g)| problem.run(p, g)).collect())
     };
     let runs = runs.into_iter().collect::<Result<Vec<_>, _>>()?;
     Ok(finish(runs, &problem, max_distance))
@@ -634,9 +827,10 @@ where
         && runs.iter().enumerate().any(|(k, r)| {
             k != best
                 && r.status != Status::NoOverlap
-                && (r.objective - win.objective).abs()
-                    <= AMBIGUOUS_OBJECTIVE * r.objective.max(win.objective) + floor
                 && angle_between(&r.pose.rotation, &win.pose.rotation) > AMBIGUOUS_DEGREES
+                && ((r.objective - win.objective).abs()
+                    <= AMBIGUOUS_OBJECTIVE * r.objective.max(win.objective) + floor
+                    || indistinct(&problem.loss, &win.matches, &r.matches))
         });
     let status = if ambiguous {
         Status::Ambiguous

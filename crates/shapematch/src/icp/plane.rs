@@ -13,7 +13,7 @@
 //! raises the objective is halved, up to four times, until it does not; should none descend
 //! the full step is taken, and the best pose seen is the result ([`super::Problem::run`]).
 
-use super::{Match, Pose, Problem, Search, Tree};
+use super::{Loss, Match, Pose, Problem, Search, Tree};
 use crate::decomp::Decompose;
 use crate::mat::{Mat, Vector};
 use rayon::prelude::*;
@@ -104,7 +104,7 @@ fn solve(e: &Normal, m: usize) -> Option<[f64; M]> {
 }
 
 /// The rotation by the angle `w[0]` (2D), or by `|w|` about `w` (3D, Rodrigues).
-fn rotation<const D: usize>(w: &[f64]) -> Mat<f64, D> {
+pub(super) fn rotation<const D: usize>(w: &[f64]) -> Mat<f64, D> {
     let m: [[f64; 3]; 3] = if D == 2 {
         let (s, c) = w[0].sin_cos();
         [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
@@ -159,6 +159,7 @@ impl<const D: usize> Step<D> {
 /// constrain nothing.
 pub(super) fn step<const D: usize>(
     p: &Problem<'_, D>,
+    loss: &Loss,
     pose: &Pose<D>,
     matches: &[Match],
 ) -> Option<Step<D>>
@@ -174,10 +175,10 @@ where
     let partial = |(k, chunk): (usize, &[Match])| {
         let mut e = Normal::zero();
         for (l, mt) in chunk.iter().enumerate() {
-            if mt.d2 > p.loss.cut2 {
+            if mt.d2 > loss.cut2 {
                 continue;
             }
-            let w = p.loss.weight(mt.r2);
+            let w = loss.weight(mt.r2);
             let j = mt.j as usize;
             let y = pose.apply(&p.source[k * CHUNK + l]);
             let n = normals[j];

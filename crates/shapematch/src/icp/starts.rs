@@ -1,9 +1,22 @@
 //! The starting poses of a registration (see [`super::Starts`]).
 
-use super::{invalid, Pose, Starts};
+use super::target::CHUNK;
+use super::{invalid, plane, Pose, Search, Starts, Target, Tree};
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::mat::{Mat, Vector};
+use core::num::NonZeroUsize;
+use rayon::prelude::*;
+
+/// The neighbour (counting the point itself as the first) whose distance says how crowded a
+/// point is, and the multiple of the median such distance beyond which a point counts as
+/// isolated: an outlier for the starts' centroids and axes.
+const CROWD: usize = 6;
+const ISOLATED: f64 = 3.0;
+/// Variances within this fraction of each other leave the axes between them undetermined.
+const DEGENERATE: f64 = 0.1;
+/// Turns about the distinct axis of a shape with two equal variances: `π·j/SPINS`.
+const SPINS: usize = 16;
 
 /// The centroid and the RMS distance of the points from it.
 pub(crate) fn centre<const D: usize>(points: &[[f64; D]]) -> (Vector<f64, D>, f64) {
@@ -21,6 +34,39 @@ pub(crate) fn centre<const D: usize>(points: &[[f64; D]]) -> (Vector<f64, D>, f6
         .sum::<f64>()
         / n;
     (c, var.sqrt())
+}
+
+/// The points that sit among others: those whose [`CROWD`]-th nearest point (itself the
+/// first) is within [`ISOLATED`]× the median such distance. Outliers scattered about a
+/// surface are isolated; its own points are not. All points where there are too few to tell
+/// or the median is zero.
+pub(crate) fn crowded<const D: usize>(points: &[[f64; D]], tree: &Tree<D>) -> Vec<[f64; D]>
+where
+    Tree<D>: Search<D>,
+{
+    let Some(k) = NonZeroUsize::new(CROWD).filter(|_| points.len() > 2 * CROWD) else {
+        return points.to_vec();
+    };
+    let reach: Vec<f64> = crate::threads::install(|| {
+        points
+            .par_iter()
+            .with_min_len(CHUNK)
+            .map(|p| tree.nearest_k(p, k).last().map_or(0.0, |&(_, d2)| d2))
+            .collect()
+    });
+    let mut sorted = reach.clone();
+    let mid = sorted.len() / 2;
+    let median = *sorted.select_nth_unstable_by(mid, f64::total_cmp).1;
+    if median <= 0.0 {
+        return points.to_vec();
+    }
+    let cut = ISOLATED * ISOLATED * median;
+    points
+        .iter()
+        .zip(&reach)
+        .filter(|&(_, &r)| r <= cut)
+        .map(|(p, _)| *p)
+        .collect()
 }
 
 /// `Σ (x − c)(x − c)ᵀ / n`.
@@ -53,8 +99,12 @@ fn permutations<const D: usize>() -> Vec<[usize; D]> {
 
 /// The proper rotations taking the source's principal axes onto the target's: `V_t P V_sᵀ`
 /// for every signed permutation `P` that makes the determinant +1 (24 in 3D, 4 in 2D). The
-/// axes' own order comes first (its sign combinations); the others follow, for shapes whose
-/// variances are close enough that sampling or noise swaps the axes.
+/// axes' own order comes first (its sign combinations). Where two of the target's variances
+/// are within [`DEGENERATE`] of each other (a shape round about one axis, or any shape in
+/// 2D), the axes between them are arbitrary: each of those frames is then also turned about
+/// the distinct axis by `π·j/SPINS`, `j` in bit-reversed order (90°, 45°, 135°, 22.5°, …) so
+/// that any count spreads evenly. The other orders follow, for shapes whose variances are
+/// close enough that sampling or noise swaps the axes.
 fn principal_frames<const D: usize>(
     source: &[[f64; D]],
     target: &[[f64; D]],
@@ -65,7 +115,8 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let vs = covariance(source, cs).eigh().vectors;
-    let vt = covariance(target, ct).eigh().vectors;
+    let et = covariance(target, ct).eigh();
+    let vt = et.vectors;
     let det = |m: &Mat<f64, D>| m.det().signum();
     let parity = det(&vs) * det(&vt);
     let mut out = Vec::new();
@@ -93,7 +144,43 @@ where
             out.push(vt * p * vs.transpose());
         }
     }
+    if let Some(axis) = distinct_axis(&et.values.0, &vt) {
+        let signs = 1usize << (D - 1);
+        let bits = SPINS.trailing_zeros();
+        let spun: Vec<Mat<f64, D>> = (1..SPINS)
+            .flat_map(|j| {
+                let angle = core::f64::consts::PI
+                    * (j.reverse_bits() >> (usize::BITS - bits)) as f64
+                    / SPINS as f64;
+                let w: [f64; 3] = core::array::from_fn(|a| angle * axis[a]);
+                let turn = plane::rotation::<D>(&w);
+                out[..signs]
+                    .iter()
+                    .map(move |f| turn * *f)
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        out.splice(signs..signs, spun);
+    }
     out
+}
+
+/// The unit vector of the rotation axis about which the target is round (3D: the axis
+/// apart from the two closest variances; 2D: the plane's normal, `[1, 0, 0]` as the angle's
+/// slot), or `None` when no two variances are within [`DEGENERATE`] of each other.
+fn distinct_axis<const D: usize>(values: &[f64; D], vt: &Mat<f64, D>) -> Option<[f64; 3]> {
+    let close = |a: f64, b: f64| (b - a).abs() <= DEGENERATE * a.abs().max(b.abs());
+    if D == 2 {
+        return close(values[0], values[1]).then_some([1.0, 0.0, 0.0]);
+    }
+    // Ascending variances: the closer pair is 0–1 (axis 2 apart) or 1–2 (axis 0 apart).
+    let apart = if values[1] - values[0] <= values[2] - values[1] {
+        2
+    } else {
+        0
+    };
+    let (a, b) = if apart == 2 { (0, 1) } else { (1, 2) };
+    close(values[a], values[b]).then(|| core::array::from_fn(|i| vt.0[i][apart]))
 }
 
 /// SplitMix64 (Steele, Lea & Flood 2014): a small, fixed generator, so the random starts are
@@ -161,29 +248,22 @@ fn finite<const D: usize>(m: &Mat<f64, D>) -> bool {
     m.0.iter().flatten().all(|x| x.is_finite())
 }
 
-/// The starting poses (see [`Starts`]); with `scale`, the scale of every start but a given
-/// `init` is the ratio of the target's RMS radius to the source's.
+/// The starting poses (see [`Starts`]), each with whether it is a guess (every start but a
+/// given `init`: these take the coarse-to-fine schedule), and the RMS radius of the target's
+/// crowded points (where the schedule begins). Centroids, axes and radii are those of each
+/// set's crowded points ([`crowded`]), which outliers do not pull. With `scale`, the scale of
+/// every start but a given `init` is the ratio of the target's RMS radius to the source's.
 pub(crate) fn poses<const D: usize>(
     source: &[[f64; D]],
-    target: &[[f64; D]],
+    target: &Target<D>,
     init: Option<Pose<D>>,
     starts: Starts<'_, D>,
     scale: bool,
-) -> Result<Vec<Pose<D>>, Error>
+) -> Result<(Vec<(Pose<D>, bool)>, f64), Error>
 where
+    Tree<D>: Search<D>,
     Mat<f64, D>: Decompose<f64, D>,
 {
-    let ((cs, rs), (ct, rt)) = (centre(source), centre(target));
-    let c = if scale && rs > 0.0 && rt > 0.0 {
-        rt / rs
-    } else {
-        1.0
-    };
-    let about = |r: Mat<f64, D>| Pose {
-        rotation: r,
-        translation: ct - r * cs * c,
-        scale: c,
-    };
     if let Some(p) = init {
         let valid = p.scale.is_finite()
             && p.scale > 0.0
@@ -194,28 +274,50 @@ where
         }
     }
     match starts {
-        Starts::Rotations(rs) => {
-            if rs.is_empty() {
-                return Err(invalid("starts", "must hold at least one rotation"));
-            }
-            if !rs.iter().all(finite) {
-                return Err(invalid("starts", "must be finite"));
-            }
-            Ok(rs.iter().map(|&r| about(r)).collect())
+        Starts::Rotations([]) => return Err(invalid("starts", "must hold at least one rotation")),
+        Starts::Rotations(rs) if !rs.iter().all(finite) => {
+            return Err(invalid("starts", "must be finite"))
         }
-        Starts::Count(0) => Err(invalid("starts", "must be at least 1")),
+        Starts::Count(0) => return Err(invalid("starts", "must be at least 1")),
+        Starts::Count(1) if init.is_some() => {
+            return Ok((init.into_iter().map(|p| (p, false)).collect(), 0.0))
+        }
+        _ => {}
+    }
+    let source_tree = crate::threads::install(|| Tree::<D>::build(source))?;
+    let src = crowded(source, &source_tree);
+    let tgt = crowded(&target.points, &target.tree);
+    let ((cs, rs), (ct, rt)) = (centre(&src), centre(&tgt));
+    let c = if scale && rs > 0.0 && rt > 0.0 {
+        rt / rs
+    } else {
+        1.0
+    };
+    let about = |r: Mat<f64, D>| {
+        (
+            Pose {
+                rotation: r,
+                translation: ct - r * cs * c,
+                scale: c,
+            },
+            true,
+        )
+    };
+    let out = match starts {
+        Starts::Rotations(rs) => rs.iter().map(|&r| about(r)).collect(),
         Starts::Count(k) => {
             let mut out = Vec::with_capacity(k);
-            out.push(init.unwrap_or_else(|| about(Mat::identity())));
+            out.push(init.map_or_else(|| about(Mat::identity()), |p| (p, false)));
             out.extend(
-                principal_frames(source, target, cs, ct)
+                principal_frames(&src, &tgt, cs, ct)
                     .into_iter()
                     .map(about)
                     .take(k - 1),
             );
             let taken = out.len();
             out.extend((0..k - taken).map(|i| about(random_rotation(i))));
-            Ok(out)
+            out
         }
-    }
+    };
+    Ok((out, rt))
 }
