@@ -259,9 +259,11 @@ def icp(
     one start: rotations beyond about 45° (use ``starts``), and symmetric shapes, whose
     symmetric poses are equally good (``status="ambiguous"`` flags both). Point-to-point
     stops where the nearest partners stop changing, short of the pose on a sampled
-    surface; before it reports ``"converged"``, the line of its last updates is searched
-    (16× their motion onwards, down to a quarter, and back) and the iterations go on from a
-    lower objective found there.
+    surface; before it reports ``"converged"``, the line of its last 8 updates is searched,
+    onwards and back by moves the size of the RMS residual, and the iterations go on from a
+    lower objective found there. That does not find every way out: on 100 evenly spaced
+    points of a smooth closed curve, a turn can still end 1.9° short (half the spacing),
+    "converged" at a minimum of the objective; point-to-plane reaches the pose.
 
     ``"converged"`` is only as good as the starts: when none reaches the true pose's basin
     and the best wrong pose is clearly better than the others, nothing flags it. On

@@ -320,8 +320,11 @@ where
     Tree<D>: Search<D>,
     Mat<f64, D>: Decompose<f64, D>,
 {
-    /// Every source point's nearest target point under `pose`, in parallel.
-    fn correspond(&self, pose: &Pose<D>, out: &mut [Match]) {
+    /// Every source point's nearest target point under `pose` within `√cut2`, in parallel;
+    /// an infinite distance for none (farther partners are no correspondences, and the
+    /// bounded search skips the far cells, where most of the time goes when few points
+    /// are within the cut).
+    fn correspond(&self, pose: &Pose<D>, cut2: f64, out: &mut [Match]) {
         let (src, tgt) = (self.source, self.target);
         let normals = match self.opts.method {
             Method::Plane => tgt.normals.as_deref(),
@@ -330,7 +333,14 @@ where
         let job = |(c, slots): (usize, &mut [Match])| {
             for (l, m) in slots.iter_mut().enumerate() {
                 let y = pose.apply(&src[c * CHUNK + l]);
-                let (d2, j) = tgt.tree.nearest(&y.0);
+                let Some((d2, j)) = tgt.tree.nearest_within(&y.0, cut2) else {
+                    *m = Match {
+                        j: 0,
+                        d2: f64::INFINITY,
+                        r2: f64::INFINITY,
+                    };
+                    continue;
+                };
                 let r2 = match normals {
                     Some(nv) => {
                         let r = (y - Vector(tgt.points[j as usize])).dot(nv[j as usize]);
@@ -451,7 +461,7 @@ where
         next.resize(n, Match::default());
         let mut buf = Buffers::default();
         let mut pose = start;
-        self.correspond(&pose, &mut matches);
+        self.correspond(&pose, loss.cut2, &mut matches);
         let (mut f, mut pairs) = Self::objective(loss, &matches);
         let (mut iterations, mut converged) = (0, false);
         let mut stuck = false;
@@ -474,7 +484,7 @@ where
             let mut accepted = None;
             for fraction in [1.0, 0.5, 0.25, 0.125, 0.0625] {
                 let new = step.at(&from, fraction);
-                self.correspond(&new, &mut next);
+                self.correspond(&new, loss.cut2, &mut next);
                 let (f_new, pairs_new) = Self::objective(loss, &next);
                 if f_new <= prev || matches!(step, Update::Pose(_)) {
                     accepted = Some((new, f_new, pairs_new));
@@ -498,7 +508,7 @@ where
                         });
                     }
                     let new = step.at(&from, 1.0);
-                    self.correspond(&new, &mut next);
+                    self.correspond(&new, loss.cut2, &mut next);
                     let (f_new, pairs_new) = Self::objective(loss, &next);
                     (new, f_new, pairs_new)
                 }
@@ -511,7 +521,8 @@ where
             if (prev - f).abs() <= settled {
                 if self.opts.method == Method::Point && iterations < max_iterations {
                     let anchor = trail.0[0];
-                    if let Some(jump) = self.carry_on(loss, &anchor, &pose, f - settled, &mut next)
+                    if let Some(jump) =
+                        self.carry_on(loss, &anchor, &pose, (f, f - settled), &mut next)
                     {
                         (pose, f, pairs) = jump;
                         core::mem::swap(&mut matches, &mut next);
@@ -559,29 +570,37 @@ where
     /// surface is often short of the pose, partway down the valley it crept along (each
     /// point stuck between two samples of the target), or past it after a jump. As Besl &
     /// McKay's accelerated ICP, search the line of the last updates' motion, from `anchor`
-    /// to `pose`: carried on beyond `pose` by 16 times it, then halves down to a quarter
-    /// (a creep slows down geometrically, and the pairs change only some way on), then back
-    /// by a quarter and a half (past the pose after a jump). The first pose whose objective
-    /// falls below `below` is where the iterations go on, its pairs in `out`; `None` where
-    /// none does: the fixed point is a minimum along that line too.
+    /// to `pose`, on past `pose` and back, by moves of the size of the residuals (the
+    /// points' RMS displacement 4, 2, 1, ½ and ¼ times `√f`, then −½ and −1 times): a
+    /// point stuck between two samples is about that far from where it belongs, whatever
+    /// the last updates' own length (a creep slows down geometrically). The first pose
+    /// whose objective falls below `below` is where the iterations go on, its pairs in
+    /// `out`; `None` where none does: the fixed point is a minimum along that line too.
     fn carry_on(
         &self,
         loss: &Loss,
         anchor: &Pose<D>,
         pose: &Pose<D>,
-        below: f64,
+        (f, below): (f64, f64),
         out: &mut [Match],
     ) -> Option<(Pose<D>, f64, usize)> {
         if below <= 0.0 {
             return None;
         }
-        let c = self.centre.0;
+        let (c, rs) = self.centre;
         let turn = rotation_vector(&(pose.rotation * anchor.rotation.transpose()))?;
         let (y0, y1) = (anchor.apply(&c.0), pose.apply(&c.0));
-        if turn.iter().all(|&w| w == 0.0) && y0 == y1 && anchor.scale == pose.scale {
+        // The source points' RMS displacement along the line, per unit of it (at most).
+        let angle2: f64 = turn.iter().map(|w| w * w).sum();
+        let growth = (pose.scale / anchor.scale).ln();
+        let reach = rs * pose.scale;
+        let per_unit =
+            ((y1 - y0).norm_squared() + (angle2 + growth * growth) * reach * reach).sqrt();
+        if per_unit == 0.0 || !per_unit.is_finite() {
             return None;
         }
-        for lambda in [16.0, 8.0, 4.0, 2.0, 1.0, 0.5, 0.25, -0.25, -0.5] {
+        let unit = f.sqrt() / per_unit;
+        for lambda in [4.0, 2.0, 1.0, 0.5, 0.25, -0.5, -1.0].map(|k| k * unit) {
             let rotation = plane::rotation::<D>(&turn.map(|w| lambda * w)) * pose.rotation;
             let scale = pose.scale * (pose.scale / anchor.scale).powf(lambda);
             let y = y1 + (y1 - y0) * lambda;
@@ -590,7 +609,7 @@ where
                 translation: y - rotation * c * scale,
                 scale,
             };
-            self.correspond(&next, out);
+            self.correspond(&next, loss.cut2, out);
             let (f, pairs) = Self::objective(loss, out);
             if f < below {
                 return Some((next, f, pairs));
@@ -647,7 +666,7 @@ impl<const D: usize> Update<D> {
 struct Trail<const D: usize>(Vec<Pose<D>>);
 
 /// Updates whose motion [`Problem::carry_on`] carries on.
-const TRAIL: usize = 4;
+const TRAIL: usize = 8;
 
 impl<const D: usize> Trail<D> {
     fn push(&mut self, pose: Pose<D>) {

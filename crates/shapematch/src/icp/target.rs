@@ -28,8 +28,10 @@ pub trait Search<const D: usize>: Sized + Send + Sync {
     /// # Errors
     /// [`Error::InvalidParameter`] when the points are too many for the tree's indices.
     fn build(points: &[[f64; D]]) -> Result<Self, Error>;
-    /// The squared distance to the nearest point and its index.
-    fn nearest(&self, q: &[f64; D]) -> (f64, u32);
+    /// The squared distance to the nearest point at most `√r2` away (the boundary included)
+    /// and its index: the search prunes every cell beyond, so a query far from all points
+    /// costs little.
+    fn nearest_within(&self, q: &[f64; D], r2: f64) -> Option<(f64, u32)>;
     /// The indices and squared distances of the `k ≥ 1` nearest points, nearest first.
     fn nearest_k(&self, q: &[f64; D], k: NonZeroUsize) -> Vec<(u32, f64)>;
 }
@@ -46,13 +48,14 @@ macro_rules! impl_search {
                     })
             }
             #[inline]
-            fn nearest(&self, q: &[f64; $d]) -> (f64, u32) {
-                let r = self
-                    .0
+            fn nearest_within(&self, q: &[f64; $d], r2: f64) -> Option<(f64, u32)> {
+                self.0
                     .query(q)
-                    .nearest_one::<SquaredEuclidean<f64>>()
-                    .execute();
-                (r.distance, r.item)
+                    .nearest_n::<SquaredEuclidean<f64>>(NonZeroUsize::MIN)
+                    .within(r2)
+                    .execute()
+                    .first()
+                    .map(|r| (r.distance, r.item))
             }
             fn nearest_k(&self, q: &[f64; $d], k: NonZeroUsize) -> Vec<(u32, f64)> {
                 self.0
