@@ -61,6 +61,7 @@ bench: build $(VENV)/.bench-installed
 	cd benchmarks && ../$(PY) bench_peers.py
 	cd benchmarks && ../$(PY) bench_procrustes.py
 	cd benchmarks && ../$(PY) bench_md.py
+	cd benchmarks && ../$(PY) bench_icp.py
 	cargo bench -p shapematch --bench kernels
 
 # An abi3 wheel and an sdist in dist/, then the wheel installed into a fresh venv with

@@ -4,21 +4,29 @@ side by side in one run, point-to-point and point-to-plane.
 Data: two seeded, area-weighted samplings of the surface of PyVista's ``airplane.ply``
 (``--points`` each, default 10⁵), the target turned by 10° and moved; the target's normals
 are its faces' normals, given to both. Both start from the identity with the same
-``max_distance`` (1 % of the size). Three timings each, best of ``--repeat``:
+``max_distance`` (``--max-distance``, a fraction of the size: 5 % by default, which the 10°
+turn's displacements fit under; at 1 %, 95 % of the points start without a partner,
+neither library converges in 100 iterations, and the time goes into searches far from
+every target point). Three timings each, best of ``--repeat``:
 
 * setup: 0 iterations (the k-d tree and one pass of pairs);
-* per iteration: 30 iterations, neither allowed to stop early, minus the setup, over 30;
+* per iteration: 30 iterations minus the setup, over the iterations made (Open3D makes all
+  30 at a tolerance of 0; ours stops where the pose no longer changes at all);
 * to convergence: each with its own stopping rule (ours: the objective's relative change
   ≤ 1e-6; Open3D's: fitness and RMSE relative changes ≤ 1e-6), at most 100 iterations,
   tree build included, and the final objectives, both evaluated by SciPy.
 
-Run: ``python benchmarks/bench_icp.py [--points N] [--repeat R]``.
+The ratio is Open3D's time over ours (above 1: ours is faster). On a shared machine, run it
+when idle: both libraries use every core.
+
+Run: ``python benchmarks/bench_icp.py [--points N] [--repeat R] [--max-distance F]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import time
 from pathlib import Path
 
@@ -77,6 +85,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=100_000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--max-distance", type=float, default=0.05, help="fraction of the size")
     args = ap.parse_args()
     import open3d
 
@@ -88,7 +97,7 @@ def main() -> None:
     turn = Rotation.from_rotvec(np.radians(10) * np.array([0.3, -1.0, 0.5]) / 1.16).as_matrix()
     tgt = tgt @ turn.T + 0.01 * size
     normals = normals @ turn.T
-    md = 0.01 * size
+    md = args.max_distance * size
     init = np.eye(4)
 
     def cloud(x, n=None):
@@ -101,7 +110,8 @@ def main() -> None:
     o_src, o_tgt = cloud(src), cloud(tgt, normals)
     print(
         f"{args.points} points each, airplane.ply surface; shapematch {sm.num_threads()} "
-        f"threads, Open3D {open3d.__version__}; max_distance {md:.4g} (1 % of the size)"
+        f"threads, Open3D {open3d.__version__} ({os.cpu_count()} cores); max_distance "
+        f"{md:.4g} ({args.max_distance:.0%} of the size)"
     )
     print(f"{'':8s} {'':16s} {'shapematch':>12s} {'Open3D':>12s} {'ratio':>7s}")
     for method in ("point", "plane"):
@@ -130,13 +140,13 @@ def main() -> None:
 
         s0, _ = best(lambda: ours(0, 0.0), args.repeat)
         o0, _ = best(lambda: theirs(0, 0.0), args.repeat)
-        s30, _ = best(lambda: ours(30, 0.0), args.repeat)
+        s30, made = best(lambda: ours(30, 0.0), args.repeat)
         o30, _ = best(lambda: theirs(30, 0.0), args.repeat)
         sc, fit = best(lambda: ours(100, 1e-6), args.repeat)
         oc, res = best(lambda: theirs(100, 1e-6), args.repeat)
         rows = [
             ("setup", s0, o0),
-            ("per iteration", (s30 - s0) / 30, (o30 - o0) / 30),
+            ("per iteration", (s30 - s0) / made.iterations, (o30 - o0) / 30),
             ("to convergence", sc, oc),
         ]
         for label, a, b in rows:
