@@ -136,8 +136,9 @@ fn recovers_a_rigid_motion_in_2d() {
         let fit = run(&src, &target, Starts::Count(1), opts);
         assert!(fit.converged, "{method:?}");
         // Point-to-point pairs a dense curve's points with their neighbours along it, and
-        // stops where those pairs are stable, a fraction of a degree short; point-to-plane
-        // slides along the curve to the exact pose.
+        // can stop where those pairs are stable, a fraction of a degree short (the search
+        // along its last updates finds the way on for some samplings, not all);
+        // point-to-plane slides along the curve to the exact pose.
         let limit = if method == Method::Point { 1.0 } else { 1e-6 };
         assert!(
             degrees_apart(&fit.rotation, &truth.rotation) < limit,
@@ -145,6 +146,37 @@ fn recovers_a_rigid_motion_in_2d() {
         );
     }
     assert_eq!(target.len(), 500);
+}
+
+/// On 200 points of this curve, point-to-point stops at 0.17 of a 0.2 rad turn, where each
+/// point's nearest partner no longer changes; the search along its last updates carries it
+/// on to the exact pose, from a given start and from a guessed one.
+#[test]
+fn point_to_point_goes_on_past_where_its_partners_stop_changing() {
+    let src: Vec<f64> = (0..200)
+        .flat_map(|k| {
+            let t = k as f64 / 200.0 * core::f64::consts::TAU;
+            [1.5 * t.cos() * (1.0 + 0.3 * (2.0 * t).cos()), t.sin()]
+        })
+        .collect();
+    let truth = Pose {
+        rotation: rotation2(0.2f64.to_degrees()),
+        translation: Vector([0.1, 0.0]),
+        scale: 1.0,
+    };
+    let target = Target::<2>::new(&moved(&src, &truth)).unwrap();
+    let opts = IcpOptions {
+        max_distance: Some(0.3),
+        ..IcpOptions::default()
+    };
+    for init in [Some(Pose::identity()), None] {
+        let fit = icp::<f64, 2>(&src, &target, init, Starts::Count(1), &opts).unwrap();
+        assert_eq!(fit.status, Status::Converged, "{init:?}");
+        assert!(
+            degrees_apart(&fit.rotation, &truth.rotation) < 1e-6,
+            "{init:?}"
+        );
+    }
 }
 
 #[test]
