@@ -39,6 +39,8 @@ MAX_ITERATIONS = 50
 #: best RMSD found so far is given up: once fitted, and as given.
 PRUNE = 4.0
 PRUNE_START = 20.0
+#: The share of each element's atoms, the outermost, that makes the first cut of the starts.
+OUTER = 0.1
 _SEED = 20261217
 
 
@@ -256,33 +258,50 @@ def _check_finite(a: np.ndarray, name: str) -> None:
         raise ValueError(f"{name}[{where}]: point is NaN or infinite")
 
 
-def _costs(moved: np.ndarray, target: np.ndarray, groups, cdist) -> list[np.ndarray]:
-    """Squared distances between ``moved`` (the rotated, centred source) and ``target``
-    (centred), one matrix per element group (scipy's ``cdist``: differences squared, no
-    cancellation, and a fifth of the time of the same through a matrix product)."""
-    return [cdist(moved[s], target[t], "sqeuclidean") for s, t in groups]
+def _nearest(source: np.ndarray, rotations: np.ndarray, trees, groups) -> tuple:
+    """Each atom's nearest partner of its element in the target, for every start rotation
+    at once (one k-d tree query per element, ``(k·n_el)`` points): the summed squared
+    distances ``(k,)``, which no assignment undercuts, and the partners ``(k, n)``, already
+    the optimal assignment of an element where no two atoms share one. Against a distance
+    matrix per start (the search's whole cost on a spherical top), a tenth of the time."""
+    k, n, d = len(rotations), len(source), source.shape[1]
+    sums = np.zeros(k)
+    partners = np.empty((k, n), dtype=np.int64)
+    turned = np.swapaxes(rotations, 1, 2)
+    for tree, (src_idx, tgt_idx) in zip(trees, groups):
+        dist, idx = tree.query((source[src_idx] @ turned).reshape(-1, d))
+        sums += np.square(dist).reshape(k, len(src_idx)).sum(axis=1)
+        partners[:, src_idx] = tgt_idx[idx.reshape(k, len(src_idx))]
+    return sums, partners
 
 
-def _nearest(costs: list[np.ndarray]) -> float:
-    """Sum of each atom's squared distance to its nearest partner: no assignment costs less."""
-    return float(sum(c.min(axis=1).sum() for c in costs))
+def _outermost(source: np.ndarray, groups) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The groups cut to their :data:`OUTER` share of source atoms farthest from the centre
+    (at least one each; the first listed on a tie), against the same targets."""
+    radius = np.square(source).sum(axis=1)
+    cut = []
+    for src_idx, tgt_idx in groups:
+        keep = math.ceil(OUTER * len(src_idx))
+        cut.append((src_idx[np.argsort(-radius[src_idx], kind="stable")[:keep]], tgt_idx))
+    return cut
 
 
-def _assign(costs: list[np.ndarray], groups, n: int, lsa) -> tuple[np.ndarray, float]:
+def _assign(
+    moved: np.ndarray, target: np.ndarray, partners: np.ndarray, groups, scipy
+) -> tuple[np.ndarray, float]:
     """The optimal matching within each element group (``perm[i]``: source atom i's target
-    atom) and its summed squared distance."""
-    perm = np.empty(n, dtype=np.int64)
-    total = 0.0
-    for cost, (src_idx, tgt_idx) in zip(costs, groups):
-        rows = np.arange(len(cost))
-        cols = np.argmin(cost, axis=1)
-        # Every row at its minimum reaches the lower bound, so it is optimal: no solver needed
-        # (the common case once a start has converged).
-        if len(np.unique(cols)) != len(cols):
-            rows, cols = lsa(cost)
-        perm[src_idx] = tgt_idx[cols]
-        total += float(cost[rows, cols].sum())
-    return perm, total
+    atom) and its summed squared distance. An element whose atoms all have distinct nearest
+    partners reaches the lower bound, so those partners are optimal and no solver runs (the
+    common case once a start has converged); the others are solved on their squared
+    distances (scipy's ``cdist``: differences squared, no cancellation)."""
+    lsa, cdist, _ = scipy
+    perm = partners.copy()
+    shared = np.bincount(partners, minlength=len(partners)) > 1
+    for src_idx, tgt_idx in groups:
+        if shared[tgt_idx].any():
+            rows, cols = lsa(cdist(moved[src_idx], target[tgt_idx], "sqeuclidean"))
+            perm[src_idx[rows]] = tgt_idx[cols]
+    return perm, float(np.square(moved - target[perm]).sum())
 
 
 def _search(
@@ -300,20 +319,20 @@ def _search(
     Shortcuts: a start reaching an assignment another start already reached shares its
     future and is dropped; a start whose atoms lie, on root-mean-square, farther from their
     nearest partners than :data:`PRUNE` times the best RMSD found so far (:data:`PRUNE_START`
-    times, before its first fit) is given up before its assignment is solved. The start
-    nearest its partners is followed to its end first, and each round takes the starts
-    nearest first, so that hopeless ones cost a distance matrix, not a solve."""
+    times, before its first fit) is given up before its assignment is solved. Nearest
+    partners come from one k-d tree query per element for all starts of a round. The start
+    nearest its partners on its outermost atoms is followed to its end first, the others are
+    cut on that partial bound against its result, and each round takes the starts nearest
+    first, so that hopeless ones cost a part of one query, not a solve."""
     n = len(source)
-    lsa, cdist = scipy
+    cKDTree = scipy[2]
+    trees = [cKDTree(target[tgt_idx]) for _, tgt_idx in groups]
     perms: list[np.ndarray | None] = [None] * len(rotations)
     rmsds = np.full(len(rotations), np.inf)
     seen: set[bytes] = set()
     best = np.inf  # an RMSD some assignment reaches: the result is no worse
 
-    def nearest(j: int) -> float:
-        return _nearest(_costs(source @ rotations[j].T, target, groups, cdist))
-
-    def descend(active: list[int], bounds: list[float]) -> None:
+    def descend(active: np.ndarray, bounds: np.ndarray, partners: np.ndarray) -> None:
         nonlocal best
         for round_ in range(MAX_ITERATIONS):
             # Starts as given are judged leniently (one close to a symmetric copy of the
@@ -321,12 +340,11 @@ def _search(
             # still end lower), fitted ones strictly.
             factor = PRUNE if round_ else PRUNE_START
             moving = []
-            for bound, j in sorted(zip(bounds, active)):  # nearest first, then start order
-                if math.sqrt(bound / n) > factor * best:
-                    continue
-                perm, total = _assign(
-                    _costs(source @ rotations[j].T, target, groups, cdist), groups, n, lsa
-                )
+            for i in np.lexsort((active, bounds)):  # nearest first, then start order
+                if math.sqrt(bounds[i] / n) > factor * best:
+                    break  # and so are the rest, farther still
+                j = int(active[i])
+                perm, total = _assign(source @ rotations[j].T, target, partners[i], groups, scipy)
                 best = min(best, math.sqrt(total / n))
                 last = perms[j]
                 if last is not None and np.array_equal(perm, last):
@@ -340,18 +358,23 @@ def _search(
                 moving.append(j)
             if not moving:
                 return
-            # One batched Kabsch for every start that moved.
+            # One batched Kabsch for every start that moved, one batched bound after it.
             fit = align(source, np.stack([target[perms[j]] for j in moving]), reflection=reflection)
             rotations[moving] = fit.rotation
             rmsds[moving] = fit.rmsd
             best = min(best, float(fit.rmsd.min()))
-            active, bounds = moving, [nearest(j) for j in moving]
+            active = np.array(moving)
+            bounds, partners = _nearest(source, rotations[active], trees, groups)
 
-    bounds = [nearest(j) for j in range(len(rotations))]
-    first = int(np.argmin(bounds))
-    descend([first], [bounds[first]])
-    others = [j for j in range(len(rotations)) if j != first]
-    descend(others, [bounds[j] for j in others])
+    # A first cut on the outermost atoms alone: a turn moves them farthest, so their share of
+    # the bound (no more than the whole) rules out most wrong starts for a tenth of the
+    # queries. The start lowest on it goes first and sets the bar for the rest.
+    rough, _ = _nearest(source, rotations, trees, _outermost(source, groups))
+    first = np.array([np.argmin(rough)])
+    descend(first, *_nearest(source, rotations[first], trees, groups))
+    others = np.delete(np.arange(len(rotations)), first)
+    others = others[np.sqrt(rough[others] / n) <= PRUNE_START * best]
+    descend(others, *_nearest(source, rotations[others], trees, groups))
     return perms[int(np.argmin(rmsds))]  # type: ignore[return-value]
 
 
@@ -379,8 +402,9 @@ def reorder(
     Kabsch fit of the assigned pairs, until the assignment repeats (at most
     :data:`MAX_ITERATIONS` rounds); each round fits its starts at once (one batched
     :func:`~shapematch.align`). The lowest final RMSD wins, the earliest start on a tie, so
-    the result is deterministic. The start nearest its partners goes first, and a start
-    whose atoms lie, on root-mean-square, farther from their nearest partners than 4 times
+    the result is deterministic. The start whose outermost tenth of atoms lies nearest its
+    partners goes first, and a start whose atoms lie, on root-mean-square, farther from
+    their nearest partners (``scipy.spatial.cKDTree``, all starts at once) than 4 times
     the best RMSD found so far (20 times before its first fit) is given up: a heuristic, like
     the search itself, which finds the best of these local optima, not necessarily the
     global one.
@@ -430,6 +454,7 @@ def reorder(
     """
     try:
         from scipy.optimize import linear_sum_assignment
+        from scipy.spatial import cKDTree
         from scipy.spatial.distance import cdist
     except ImportError:
         raise ImportError("reorder needs scipy: pip install 'shapematch[apps]'") from None
@@ -451,7 +476,7 @@ def reorder(
     x = x - x.mean(axis=1, keepdims=True)
     y = y - y.mean(axis=1, keepdims=True)
     frames_x, frames_y = _frames(x, y, groups)
-    scipy = (linear_sum_assignment, cdist)
+    scipy = (linear_sum_assignment, cdist, cKDTree)
     perms = np.empty((items, n), dtype=np.int64)
     for b in range(items):
         bx, by = min(b, len(x) - 1), min(b, len(y) - 1)
