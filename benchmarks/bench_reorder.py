@@ -2,15 +2,16 @@
 `reorder_inertia_hungarian` (library calls, the same data, one run).
 
 Each molecule is copied with its atoms shuffled within their elements (C, H, N, O), turned,
-moved and given 0.01 Å of noise. Prints each method's best time of 3, the ratio, the RMSD of
-the matching it returns (from one independent float64 Kabsch) against that of the true
-matching, and the time per start (ours: the automatic starts, inertia sign combinations plus
-the degenerate-moment samples; rmsd: its 8 axis reflections). Run:
-``python benchmarks/bench_reorder.py``.
+moved and given 0.01 Å of noise (``--noise``). Prints each method's best time of 3, the
+ratio, the RMSD of the matching it returns (from one independent float64 Kabsch) against
+that of the true matching, and the time per start (ours: the automatic starts, inertia sign
+combinations plus the degenerate-moment samples; rmsd: its 8 axis reflections). Run:
+``python benchmarks/bench_reorder.py [--noise 0.1]``.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import numpy as np
@@ -96,23 +97,28 @@ def main() -> None:
         import rmsd
     except ImportError:
         raise SystemExit("the peer is the rmsd package: pip install rmsd==1.7.0") from None
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--noise", type=float, default=0.01, help="Å, Gaussian per coordinate")
+    noise = parser.parse_args().noise
     rng = np.random.default_rng(0)
-    print("1,000 atoms (C, H, N, O), copy shuffled within elements, turned, moved, 0.01 Å noise")
+    print(
+        f"1,000 atoms (C, H, N, O), copy shuffled within elements, turned, moved, {noise} Å noise"
+    )
     print(
         f"{'molecule':<21}{'method':<24}{'time':>9}{'ratio':>8}{'RMSD':>9}{'true':>9}"
         f"{'starts':>8}{'per start':>11}"
     )
     for name, (x, elements) in molecules(rng).items():
-        compare(name, x, elements, rng, rmsd)
+        compare(name, x, elements, rng, rmsd, noise)
 
 
-def compare(name: str, x: np.ndarray, elements: np.ndarray, rng, rmsd) -> None:
+def compare(name: str, x: np.ndarray, elements: np.ndarray, rng, rmsd, noise: float) -> None:
     order = np.arange(len(x))
     for el in ELEMENTS:
         idx = np.flatnonzero(elements == el)
         order[idx] = rng.permutation(idx)
     turn = sm.polar(rng.standard_normal((3, 3))).rotation
-    y = (x @ turn.T + 5.0 + rng.normal(scale=0.01, size=x.shape))[order]
+    y = (x @ turn.T + 5.0 + rng.normal(scale=noise, size=x.shape))[order]
     te = elements[order]
     truth = kabsch_rmsd(x, y[np.argsort(order)])
     t_ours, found = best(lambda: sm.reorder(x, y, elements=(elements, te)))

@@ -36,11 +36,16 @@ _SPHERE_ROTATIONS = 200
 #: Assignment and Kabsch rounds per start, at most.
 MAX_ITERATIONS = 50
 #: A start whose atoms are farther from their nearest partners than this many times the
-#: best RMSD found so far is given up: once fitted, and as given.
+#: best RMSD found so far is given up, between rounds; so is one this many times as far on
+#: its outermost atoms as given, before it is refined.
 PRUNE = 4.0
 PRUNE_START = 20.0
-#: The share of each element's atoms, the outermost, that makes the first cut of the starts.
+#: The share of each element's atoms, the outermost (at least :data:`OUTER_MIN`), on which
+#: every start is first refined.
 OUTER = 0.1
+OUTER_MIN = 8
+#: Nearest-partner Kabsch rounds on the outermost atoms, at most, before any assignment.
+REFINE_ROUNDS = 10
 _SEED = 20261217
 
 
@@ -277,13 +282,48 @@ def _nearest(source: np.ndarray, rotations: np.ndarray, trees, groups) -> tuple:
 
 def _outermost(source: np.ndarray, groups) -> list[tuple[np.ndarray, np.ndarray]]:
     """The groups cut to their :data:`OUTER` share of source atoms farthest from the centre
-    (at least one each; the first listed on a tie), against the same targets."""
+    (at least :data:`OUTER_MIN`, or all; the first listed on a tie), against the same
+    targets."""
     radius = np.square(source).sum(axis=1)
     cut = []
     for src_idx, tgt_idx in groups:
-        keep = math.ceil(OUTER * len(src_idx))
+        keep = max(math.ceil(OUTER * len(src_idx)), min(OUTER_MIN, len(src_idx)))
         cut.append((src_idx[np.argsort(-radius[src_idx], kind="stable")[:keep]], tgt_idx))
     return cut
+
+
+def _kabsch_about_origin(points: np.ndarray, matched: np.ndarray, reflection: bool) -> np.ndarray:
+    """The rotations ``(k, d, d)`` best turning ``points`` ``(m, d)`` about the origin onto
+    each ``matched[j]`` ``(m, d)``: pairs of nearest partners, not a permutation, so their
+    centroids differ and a fit with translation would turn about the wrong point."""
+    u, _, vt = np.linalg.svd(np.swapaxes(matched, 1, 2) @ points)
+    if not reflection:
+        u[:, :, -1] *= np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)[:, None]
+    return u @ vt
+
+
+def _refine(
+    source: np.ndarray, rotations: np.ndarray, target: np.ndarray, trees, outer, reflection
+):
+    """Every start turned, all at once, by nearest-partner Kabsch rounds (ICP) on its
+    outermost atoms until their partners repeat: a start a few degrees off a good matching
+    lands on it before anything is solved, so its bound says how good it is."""
+    rotations = rotations.copy()
+    idx = np.concatenate([src_idx for src_idx, _ in outer])
+    points = source[idx]
+    active = np.arange(len(rotations))
+    last = None
+    for _ in range(REFINE_ROUNDS):
+        _, partners = _nearest(source, rotations[active], trees, outer)
+        partners = partners[:, idx]
+        if last is not None:
+            moved = (partners != last).any(axis=1)
+            active, partners = active[moved], partners[moved]
+            if not len(active):
+                break
+        rotations[active] = _kabsch_about_origin(points, target[partners], reflection)
+        last = partners
+    return rotations
 
 
 def _assign(
@@ -316,66 +356,68 @@ def _search(
     and Kabsch in turn until the assignment repeats; the lowest final RMSD wins, the first
     start on a tie.
 
-    Shortcuts: a start reaching an assignment another start already reached shares its
-    future and is dropped; a start whose atoms lie, on root-mean-square, farther from their
-    nearest partners than :data:`PRUNE` times the best RMSD found so far (:data:`PRUNE_START`
-    times, before its first fit) is given up before its assignment is solved. Nearest
-    partners come from one k-d tree query per element for all starts of a round. The start
-    nearest its partners on its outermost atoms is followed to its end first, the others are
-    cut on that partial bound against its result, and each round takes the starts nearest
-    first, so that hopeless ones cost a part of one query, not a solve."""
+    Coarse to fine: every start is first refined by nearest-partner Kabsch on its outermost
+    atoms (:func:`_refine`, all starts at once), then bounded by its atoms' nearest partners
+    (one k-d tree query per element for all starts), which no assignment at that rotation
+    undercuts. The starts are followed one at a time from the lowest bound; one whose bound
+    is not below the best RMSD found so far is dropped, and so are the rest, higher still.
+    Within a start's descent, an assignment another start already reached means the same
+    future, and a bound above :data:`PRUNE` times the best RMSD ends it."""
     n = len(source)
     cKDTree = scipy[2]
     trees = [cKDTree(target[tgt_idx]) for _, tgt_idx in groups]
-    perms: list[np.ndarray | None] = [None] * len(rotations)
-    rmsds = np.full(len(rotations), np.inf)
+    outer = _outermost(source, groups)
     seen: set[bytes] = set()
-    best = np.inf  # an RMSD some assignment reaches: the result is no worse
+    best, best_perm = np.inf, None  # an RMSD some assignment reaches, and the descent's end
 
-    def descend(active: np.ndarray, bounds: np.ndarray, partners: np.ndarray) -> None:
+    def descend(rotation: np.ndarray, near: np.ndarray) -> tuple[float, Any]:
         nonlocal best
-        for round_ in range(MAX_ITERATIONS):
-            # Starts as given are judged leniently (one close to a symmetric copy of the
-            # answer has a far lower bound than one a few degrees farther off, which may
-            # still end lower), fitted ones strictly.
-            factor = PRUNE if round_ else PRUNE_START
-            moving = []
-            for i in np.lexsort((active, bounds)):  # nearest first, then start order
-                if math.sqrt(bounds[i] / n) > factor * best:
-                    break  # and so are the rest, farther still
-                j = int(active[i])
-                perm, total = _assign(source @ rotations[j].T, target, partners[i], groups, scipy)
-                best = min(best, math.sqrt(total / n))
-                last = perms[j]
-                if last is not None and np.array_equal(perm, last):
-                    continue  # converged: the last fit is of this very assignment
-                key = perm.tobytes()
-                if key in seen:
-                    perms[j], rmsds[j] = None, np.inf  # another start's path from here on
-                    continue
-                seen.add(key)
-                perms[j] = perm
-                moving.append(j)
-            if not moving:
-                return
-            # One batched Kabsch for every start that moved, one batched bound after it.
-            fit = align(source, np.stack([target[perms[j]] for j in moving]), reflection=reflection)
-            rotations[moving] = fit.rotation
-            rmsds[moving] = fit.rmsd
-            best = min(best, float(fit.rmsd.min()))
-            active = np.array(moving)
-            bounds, partners = _nearest(source, rotations[active], trees, groups)
+        last = None
+        for _ in range(MAX_ITERATIONS):
+            perm, total = _assign(source @ rotation.T, target, near, groups, scipy)
+            best = min(best, math.sqrt(total / n))
+            if last is not None and np.array_equal(perm, last):
+                break  # converged: the last fit is of this very assignment
+            key = perm.tobytes()
+            if key in seen:
+                return np.inf, None  # another start's path from here on
+            seen.add(key)
+            last = perm
+            fit = align(source, target[perm], reflection=reflection)
+            rotation = fit.rotation
+            best = min(best, float(fit.rmsd))
+            (bound,), (near,) = _nearest(source, rotation[None], trees, groups)
+            if math.sqrt(bound / n) > PRUNE * best:
+                return np.inf, None
+        return float(fit.rmsd), last
 
-    # A first cut on the outermost atoms alone: a turn moves them farthest, so their share of
-    # the bound (no more than the whole) rules out most wrong starts for a tenth of the
-    # queries. The start lowest on it goes first and sets the bar for the rest.
-    rough, _ = _nearest(source, rotations, trees, _outermost(source, groups))
+    best_rmsd = np.inf
+
+    def follow(order: np.ndarray, partial: np.ndarray) -> None:
+        """Follow the starts ``order`` (rotations refined), lowest partial bound first."""
+        nonlocal best_rmsd, best_perm
+        ranked = np.lexsort((order, partial))
+        for i, low in zip(order[ranked], partial[ranked]):
+            if math.sqrt(low / n) >= best:
+                return  # the outermost atoms alone already reach the best: so do the rest
+            (bound,), (near,) = _nearest(source, rotations[i][None], trees, groups)
+            if math.sqrt(bound / n) >= best:
+                continue
+            r, perm = descend(rotations[i], near)
+            if r < best_rmsd:
+                best_rmsd, best_perm = r, perm
+
+    # The start lowest on the outermost atoms goes first and sets the bar for the rest;
+    # those far from it as given (:data:`PRUNE_START` times its RMSD) are not refined.
+    rough, _ = _nearest(source, rotations, trees, outer)
     first = np.array([np.argmin(rough)])
-    descend(first, *_nearest(source, rotations[first], trees, groups))
+    rotations[first] = _refine(source, rotations[first], target, trees, outer, reflection)
+    follow(first, np.zeros(1))
     others = np.delete(np.arange(len(rotations)), first)
     others = others[np.sqrt(rough[others] / n) <= PRUNE_START * best]
-    descend(others, *_nearest(source, rotations[others], trees, groups))
-    return perms[int(np.argmin(rmsds))]  # type: ignore[return-value]
+    rotations[others] = _refine(source, rotations[others], target, trees, outer, reflection)
+    follow(others, _nearest(source, rotations[others], trees, outer)[0])
+    return best_perm  # type: ignore[return-value]
 
 
 def reorder(
