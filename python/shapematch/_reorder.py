@@ -442,12 +442,13 @@ def reorder(
     squared distances within each element (``scipy.optimize.linear_sum_assignment``,
     skipped when every atom's nearest partner is already a one-to-one matching) with a
     Kabsch fit of the assigned pairs, until the assignment repeats (at most
-    :data:`MAX_ITERATIONS` rounds); each round fits its starts at once (one batched
-    :func:`~shapematch.align`). The lowest final RMSD wins, the earliest start on a tie, so
-    the result is deterministic. The start whose outermost tenth of atoms lies nearest its
-    partners goes first, and a start whose atoms lie, on root-mean-square, farther from
-    their nearest partners (``scipy.spatial.cKDTree``, all starts at once) than 4 times
-    the best RMSD found so far (20 times before its first fit) is given up: a heuristic, like
+    :data:`MAX_ITERATIONS` rounds). The lowest final RMSD wins, the earliest start on a
+    tie, so the result is deterministic. Every start is first refined by nearest-partner
+    Kabsch rounds on its outermost tenth of atoms (``scipy.spatial.cKDTree``, all starts at
+    once); the one lowest there goes first, and the others are followed from the lowest
+    bound, each dropped when its atoms lie, on root-mean-square, no nearer their nearest
+    partners than the best RMSD found so far (or 20 times farther on its outermost atoms
+    before refining, 4 times after a fit): a heuristic, like
     the search itself, which finds the best of these local optima, not necessarily the
     global one.
 
