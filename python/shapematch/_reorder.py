@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch._align import Alignment, _empty, _prepare, align
+from shapematch._linalg import polar, svd
 from shapematch._pointsets import PrincipalAxes, principal_axes
 from shapematch._validate import flag, real_array
 
@@ -296,9 +297,10 @@ def _kabsch_about_origin(points: np.ndarray, matched: np.ndarray, reflection: bo
     """The rotations ``(k, d, d)`` best turning ``points`` ``(m, d)`` about the origin onto
     each ``matched[j]`` ``(m, d)``: pairs of nearest partners, not a permutation, so their
     centroids differ and a fit with translation would turn about the wrong point."""
-    u, _, vt = np.linalg.svd(np.swapaxes(matched, 1, 2) @ points)
+    h = np.swapaxes(matched, 1, 2) @ points
     if not reflection:
-        u[:, :, -1] *= np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)[:, None]
+        return polar(h).rotation
+    u, _, vt = svd(h)
     return u @ vt
 
 

@@ -230,11 +230,6 @@ where
         }
     }
 
-    /// The split masses of the members.
-    pub(super) fn weights(&self) -> &[f64] {
-        &self.w
-    }
-
     /// Goal positions of the members (into `out`), from the positions `x`. With
     /// `update_state`, first the plastic flow, then the warm-start rotation advance. Returns
     /// `[Σ wᵢ ‖xᵢ − gᵢ‖², Σ wᵢ vᵢ·(xᵢ − gᵢ)]` with the velocities `v` (of all particles).
@@ -263,13 +258,21 @@ where
             self.rotation = r;
         }
         self.fill(x, cm, &apq, &r, out);
-        let mut sums = [0.0; 2];
-        for ((&i, &w), g) in self.members.iter().zip(&self.w).zip(&*out) {
-            let d = x[i] - *g;
-            sums[0] += w * d.norm_squared();
-            sums[1] += w * v[i].dot(d);
+        [self.misfit(x, out), self.velocity_sum(x, v, out)]
+    }
+
+    /// `Σ wᵢ vᵢ·(xᵢ − gᵢ)`, for the goals `goals` of the positions `x`.
+    pub(super) fn velocity_sum(
+        &self,
+        x: &[Vector<f64, D>],
+        v: &[Vector<f64, D>],
+        goals: &[Vector<f64, D>],
+    ) -> f64 {
+        let mut e = 0.0;
+        for ((&i, &w), g) in self.members.iter().zip(&self.w).zip(goals) {
+            e += w * v[i].dot(x[i] - *g);
         }
-        sums
+        e
     }
 
     /// `A_pq = Σ wᵢ (xᵢ − c) qᵢᵀ`.

@@ -627,13 +627,7 @@ where
         if self.velocities_stale {
             for (k, c) in self.clusters.iter().enumerate() {
                 let goals = &self.goals[self.cluster_offset[k]..];
-                self.misfits[k][1] = c
-                    .members
-                    .iter()
-                    .zip(c.weights())
-                    .zip(goals)
-                    .map(|((&i, &w), g)| w * self.v[i].dot(self.x[i] - *g))
-                    .sum();
+                self.misfits[k][1] = c.velocity_sum(&self.x, &self.v, goals);
             }
         }
         self.velocities_stale = false;
@@ -642,9 +636,8 @@ where
     /// Advance by one step of length `h`.
     ///
     /// The step ends by matching the clusters to the new positions (the plastic flow and
-    /// warm-start rotation of this step), and then holds the modified energy `Ẽ` (see
-    /// [`Self::keep_energy`]) to at most its value when the state was last set plus the work
-    /// of the pull forces since.
+    /// warm-start rotation of this step), and then holds the modified energy `Ẽ` to the
+    /// level [`Self::keep_energy`] describes.
     ///
     /// # Errors
     /// [`Error::InvalidParameter`] when `h` is not a positive normal number (a subnormal `h`
@@ -757,10 +750,8 @@ where
             [terms.iter().sum(), terms.iter().map(|t| t.abs()).sum()]
         };
         let [mut e, mut size] = chunked_sum(self.x.len(), PARALLEL_PARTICLES, particle);
-        // A cluster lies within one body, whose particles share α.
-        let alpha = |c: &Cluster<D>| c.members.first().map_or(0.0, |&i| self.alpha[i]);
         for (c, [misfit, cross]) in self.clusters.iter().zip(&self.misfits) {
-            let k = alpha(c) / (h * h);
+            let k = self.stiffness_of(c) / (h * h);
             let terms = [0.5 * k * misfit, -0.5 * h * k * cross];
             e += terms[0] + terms[1];
             size += terms[0].abs() + terms[1].abs();
@@ -1106,13 +1097,17 @@ where
 
     /// The shape-matching energy of [`Metrics::potential`] (after [`Self::compute_goals`]).
     fn shape_energy(&self, h: f64) -> f64 {
-        // A cluster lies within one body, whose particles share α.
-        let alpha = |c: &Cluster<D>| c.members.first().map_or(0.0, |&i| self.alpha[i]);
         self.clusters
             .iter()
             .zip(&self.misfits)
-            .map(|(c, e)| alpha(c) / (2.0 * h * h) * e[0])
+            .map(|(c, e)| self.stiffness_of(c) / (2.0 * h * h) * e[0])
             .sum()
+    }
+
+    /// The stiffness α of a cluster's particles: a cluster lies within one body, whose
+    /// particles share it.
+    fn stiffness_of(&self, c: &Cluster<D>) -> f64 {
+        c.members.first().map_or(0.0, |&i| self.alpha[i])
     }
 
     /// Energy, momenta and the largest speed; the potential uses time step `h`.
