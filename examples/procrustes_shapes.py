@@ -57,7 +57,9 @@ def compute() -> dict[str, np.ndarray]:
     v = sm.procrustes_tangent(result).reshape(len(shapes), -1)
     v = v - v.mean(axis=0)
     u, s, vt = np.linalg.svd(v, full_matrices=False)
-    u = u * np.where(vt.sum(axis=1) < 0, -1.0, 1.0)  # a fixed sign for each component
+    # A fixed sign for each component: its largest loading positive (a sum of loadings can
+    # be near zero, and then rounding alone would flip it).
+    u = u * np.sign(vt[np.arange(len(vt)), np.abs(vt).argmax(axis=1)])
     return {
         "shapes": shapes,
         "groups": groups,

@@ -607,7 +607,7 @@ fn svd_lane<const D: usize>(svd: &Svd<<f64 as Real>::Wide, D>, l: usize) -> Svd<
 fn align_group<T: Real, const D: usize>(
     pairs: &[Pair<'_, T>],
     first: usize,
-    out: &mut [Option<Alignment<T, D>>],
+    out: &mut [Alignment<T, D>],
     opts: AlignOptions,
 ) -> Result<(), Error>
 where
@@ -624,8 +624,8 @@ where
     let svd = h.svd_rotations();
     for (l, (&(s, t, w), slot)) in pairs.iter().zip(out.iter_mut()).enumerate() {
         let one = svd_lane(&svd, l);
-        let m = moments[l].expect("moments of every pair");
-        *slot = Some(crate::align::finish::<T, D>(s, t, w, &m, &one, opts));
+        let m = moments[l].as_ref().expect("moments of every pair");
+        *slot = crate::align::finish::<T, D>(s, t, w, m, &one, opts);
     }
     Ok(())
 }
@@ -634,7 +634,7 @@ where
 fn align_group_kernel<T: Real, const D: usize>(
     pairs: &[Pair<'_, T>],
     first: usize,
-    out: &mut [Option<Alignment<T, D>>],
+    out: &mut [Alignment<T, D>],
     opts: AlignOptions,
 ) -> Result<(), Error>
 where
@@ -644,7 +644,7 @@ where
     crate::simd::avx2_or_baseline!(align_group::<T, D>(
         pairs: &[Pair<'_, T>],
         first: usize,
-        out: &mut [Option<Alignment<T, D>>],
+        out: &mut [Alignment<T, D>],
         opts: AlignOptions
     ) -> Result<(), Error> where
         Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
@@ -705,7 +705,7 @@ pub fn frame_fallbacks() -> usize {
 fn frames_group<T: Real, const D: usize>(
     f: &Frames<'_, T, D>,
     first: usize,
-    out: &mut [Option<Alignment<T, D>>],
+    out: &mut [Alignment<T, D>],
     opts: AlignOptions,
 ) -> Result<(), Error>
 where
@@ -713,25 +713,28 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let per = f.reference.len();
-    let mut moments = [None; ALIGN_GROUP];
-    let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
-    for l in 0..out.len() {
+    let moments_of = |l: usize| {
         let x = item(f.frames, first + l, per);
-        let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
-        set_lane(&mut h, l, &m.h);
-        moments[l] = Some(m);
+        frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source)
+    };
+    let mut moments = [moments_of(0); ALIGN_GROUP];
+    let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
+    set_lane(&mut h, 0, &moments[0].h);
+    for l in 1..out.len() {
+        moments[l] = moments_of(l);
+        set_lane(&mut h, l, &moments[l].h);
     }
     let svd = h.svd_rotations();
     for (l, slot) in out.iter_mut().enumerate() {
         let one = svd_lane(&svd, l);
-        let m = moments[l].expect("moments of every frame");
+        let m = &moments[l];
         let x = item(f.frames, first + l, per);
         let fit = if x == f.reference {
             None
         } else {
-            frame_fit::<T, D>(&m, &f.centred, &one, opts, f.frame_is_source, per / D)
+            frame_fit::<T, D>(m, &f.centred, &one, opts, f.frame_is_source, per / D)
         };
-        *slot = Some(match fit {
+        *slot = match fit {
             Some(fit) => fit,
             None => {
                 FRAME_FALLBACKS.fetch_add(1, Ordering::Relaxed);
@@ -742,7 +745,7 @@ where
                 };
                 crate::align::align_item::<T, D>(s, t, f.weights, opts, first + l)?
             }
-        });
+        };
     }
     Ok(())
 }
@@ -751,7 +754,7 @@ where
 fn frames_group_kernel<T: Real, const D: usize>(
     f: &Frames<'_, T, D>,
     first: usize,
-    out: &mut [Option<Alignment<T, D>>],
+    out: &mut [Alignment<T, D>],
     opts: AlignOptions,
 ) -> Result<(), Error>
 where
@@ -761,7 +764,7 @@ where
     crate::simd::avx2_or_baseline!(frames_group::<T, D>(
         f: &Frames<'_, T, D>,
         first: usize,
-        out: &mut [Option<Alignment<T, D>>],
+        out: &mut [Alignment<T, D>],
         opts: AlignOptions
     ) -> Result<(), Error> where
         Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
@@ -781,10 +784,10 @@ where
 {
     let batches = (source, target, weights);
     let (count, n) = check_pairs(D, source, target, weights)?;
-    let mut out: Vec<Option<Alignment<T, D>>> = with_capacity(count)?;
-    out.resize(count, None);
+    let mut out: Vec<Alignment<T, D>> = with_capacity(count)?;
+    out.resize(count, Alignment::unset());
     let frames = Frames::<T, D>::of(batches, count)?;
-    let run = |first: usize, chunk: &mut [Option<Alignment<T, D>>]| -> Result<(), Error> {
+    let run = |first: usize, chunk: &mut [Alignment<T, D>]| -> Result<(), Error> {
         for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
             let i0 = first + g * ALIGN_GROUP;
             if let Some(f) = &frames {
@@ -810,10 +813,7 @@ where
         })
     };
     done.map_err(|_| first_error(D, n, batches, count))?;
-    Ok(out
-        .into_iter()
-        .map(|a| a.expect("every item aligned"))
-        .collect())
+    Ok(out)
 }
 
 /// The RMSD of every item: after optimal rigid superposition when `superpose`, otherwise

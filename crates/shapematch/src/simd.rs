@@ -5,7 +5,9 @@
 //! (F, VL, DQ). The best copy the CPU supports is used, unless `SHAPEMATCH_SIMD` names a lower
 //! level (`baseline`, `avx2`) or [`force_simd_level`] says otherwise (the tests run all
 //! three). Every copy computes the same IEEE operations in the same order — Rust never
-//! contracts `a·b + c` into an FMA by itself — so their results are identical.
+//! contracts `a·b + c` into an FMA by itself, and where a kernel asks for one
+//! (`f64::mul_add`) the baseline copy gets the C library's correctly rounded `fma` — so their
+//! results are identical.
 
 use core::sync::atomic::{AtomicU8, Ordering};
 

@@ -65,6 +65,19 @@ pub struct Alignment<T, const D: usize> {
     pub rank: u32,
 }
 
+impl<T: Real, const D: usize> Alignment<T, D> {
+    /// All zeros: a slot of a batch's output before its item is aligned.
+    pub(crate) fn unset() -> Self {
+        Alignment {
+            rotation: Mat::zero(),
+            translation: Vector::zero(),
+            scale: T::splat(0.0),
+            rmsd: T::splat(0.0),
+            rank: 0,
+        }
+    }
+}
+
 /// `n` points of dimension `D`, flat and row-major, with optional weights: one item.
 #[derive(Clone, Copy, Debug)]
 pub struct Points<'a, T> {
@@ -239,11 +252,12 @@ pub(crate) const SAFE_LOW: f64 =
 pub(crate) const SAFE_HIGH: f64 = 1.0 / SAFE_LOW;
 
 impl<const D: usize> Moments<D> {
-    fn in_safe_range(&self) -> bool {
-        // `max_abs` may pass over a NaN entry, hence the separate check.
-        let h = self.h.max_abs();
+    /// Whether `H` and the total weight lie in the safe range, from `σ₁ = ‖H‖₂` (NaN for a
+    /// non-finite `H`): `max |Hᵢⱼ| ≤ σ₁ ≤ D · max |Hᵢⱼ|`, so `σ₁ ∈ [D · SAFE_LOW, SAFE_HIGH]`
+    /// puts every entry's size in the range, without a pass over the entries.
+    fn in_safe_range(&self, sigma1: f64) -> bool {
         let safe = SAFE_LOW..=SAFE_HIGH;
-        self.h.is_finite() && safe.contains(&h) && safe.contains(&self.total)
+        (D as f64 * SAFE_LOW..=SAFE_HIGH).contains(&sigma1) && safe.contains(&self.total)
     }
 }
 
@@ -354,7 +368,7 @@ where
             rank: rank_of(T::epsilon().to_f64(), &svd.s),
         };
     }
-    if !m.in_safe_range() {
+    if !m.in_safe_range(svd.s[0]) {
         return rescaled::<T, D>(s, t, w, opts);
     }
     let eps = T::epsilon().to_f64();

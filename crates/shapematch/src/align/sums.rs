@@ -7,9 +7,11 @@
 //! additions. Where AVX2 is in use, full 3-D blocks go from the row-major input into lanes by
 //! three whole-register loads and six shuffles (left to itself, the compiler mixed source and
 //! target values in registers, spilled, and took about three times as long); elsewhere value
-//! by value. Loading is exact, so both give the same blocks, and the lanes' partial sums are
-//! added up in a fixed order at the end: results do not depend on the level or on the caller
-//! (one pair or a batch, any thread).
+//! by value. Products are added by fused multiply-adds (one rounding each: FMA instructions
+//! in the AVX2 copies, the C library's `fma` elsewhere, so every level rounds alike; half the
+//! instructions of a multiply and an add). Loading is exact, so both give the same blocks,
+//! and the lanes' partial sums are added up in a fixed order at the end: results do not
+//! depend on the level or on the caller (one pair or a batch, any thread).
 
 use super::weight;
 use crate::lane::Real;
@@ -77,6 +79,10 @@ trait Quad: Copy {
     fn add(self, o: Self) -> Self;
     fn sub(self, o: Self) -> Self;
     fn mul(self, o: Self) -> Self;
+    /// `self · o + c`, rounded once (a fused multiply-add: one instruction where AVX2's FMA
+    /// is in use, a correctly rounded library call elsewhere, so every level gives the same
+    /// sums).
+    fn mul_add(self, o: Self, c: Self) -> Self;
     /// The full block of the `P·D` row-major coordinates `c`.
     #[inline(always)]
     fn block<T: Real, const D: usize>(c: &[T]) -> [Self; D] {
@@ -121,6 +127,10 @@ impl Quad for Lanes {
     #[inline(always)]
     fn mul(self, o: Self) -> Self {
         core::array::from_fn(|k| self[k] * o[k])
+    }
+    #[inline(always)]
+    fn mul_add(self, o: Self, c: Self) -> Self {
+        core::array::from_fn(|k| self[k].mul_add(o[k], c[k]))
     }
 }
 
@@ -360,8 +370,12 @@ fn centroids_in<T: Real, const D: usize, W: Weights, Q: Quad>(
             Q::from_lanes(core::array::from_fn(|k| o[coordinate_of::<D>(j, k)]))
         })
     };
-    let (qs, qt) = (laid_out(os), laid_out(ot));
+    let (qs, qt) = (laid_out(-os), laid_out(-ot));
     let zero = Q::splat(0.0);
+    // `x − o` as `x · 1 + (−o)`: the same value (the product is exact), on the multiply
+    // pipes, which this pass would leave idle while its additions queue on the add pipes
+    // (about 1 % of a batch's time). Opaque, or the compiler folds it back into a subtraction.
+    let one = core::hint::black_box(Q::splat(1.0));
     let (mut ss, mut st, mut sw) = ([zero; D], [zero; D], zero);
     let n = s.len() / D;
     let full = n / P;
@@ -369,8 +383,8 @@ fn centroids_in<T: Real, const D: usize, W: Weights, Q: Quad>(
         let (bs, bt) = (&s[b * P * D..][..P * D], &t[b * P * D..][..P * D]);
         for j in 0..D {
             let wj = Q::from_lanes(w.spread::<D>(b * P, j));
-            ss[j] = ss[j].add(Q::run(&bs[j * P..]).sub(qs[j]).mul(wj));
-            st[j] = st[j].add(Q::run(&bt[j * P..]).sub(qt[j]).mul(wj));
+            ss[j] = ss[j].add(Q::run(&bs[j * P..]).mul_add(one, qs[j]).mul(wj));
+            st[j] = st[j].add(Q::run(&bt[j * P..]).mul_add(one, qt[j]).mul(wj));
         }
         sw = sw.add(Q::from_lanes(w.block(b * P)));
     }
@@ -450,7 +464,7 @@ fn covariance_in<T: Real, const D: usize, W: Weights, Q: Quad>(
         let dt: [Q; D] = core::array::from_fn(|b| bt[b].sub(ht[b]));
         for a in 0..D {
             for b in 0..D {
-                acc[a][b] = acc[a][b].add(ds[a].mul(dt[b]));
+                acc[a][b] = ds[a].mul_add(dt[b], acc[a][b]);
             }
         }
     });
@@ -503,7 +517,7 @@ fn source_variance_with<T: Real, const D: usize, C: Centring, W: Weights, Q: Qua
         let mut sq = Q::splat(0.0);
         for a in 0..D {
             let d = C::centred(bs[a], hs[a], ls[a]);
-            sq = sq.add(d.mul(d));
+            sq = d.mul_add(d, sq);
         }
         acc = acc.add(sq.mul(bw));
     });
@@ -555,7 +569,8 @@ fn residual_with<T: Real, const D: usize, C: Centring, W: Weights, Q: Quad>(
     ct: &Centre<D>,
     w: W,
 ) -> f64 {
-    let m: [[Q; D]; D] = core::array::from_fn(|a| core::array::from_fn(|c| Q::splat(m.0[a][c])));
+    // Negated, so that each `e − m·s` is one fused multiply-add.
+    let m: [[Q; D]; D] = core::array::from_fn(|a| core::array::from_fn(|c| Q::splat(-m.0[a][c])));
     let (hs, ls) = cs.quads::<Q>();
     let (ht, lt) = ct.quads::<Q>();
     let mut acc = Q::splat(0.0);
@@ -565,9 +580,9 @@ fn residual_with<T: Real, const D: usize, C: Centring, W: Weights, Q: Quad>(
         for a in 0..D {
             let mut e = C::centred(bt[a], ht[a], lt[a]);
             for c in 0..D {
-                e = e.sub(m[a][c].mul(ds[c]));
+                e = m[a][c].mul_add(ds[c], e);
             }
-            sq = sq.add(e.mul(e));
+            sq = e.mul_add(e, sq);
         }
         acc = acc.add(sq.mul(bw));
     });
@@ -595,7 +610,7 @@ fn plain_residual_in<T: Real, const D: usize, W: Weights, Q: Quad>(
         let mut sq = Q::splat(0.0);
         for a in 0..D {
             let e = bt[a].sub(bs[a]);
-            sq = sq.add(e.mul(e));
+            sq = e.mul_add(e, sq);
         }
         acc = acc.add(sq.mul(bw));
         sw = sw.add(bw);
@@ -767,6 +782,10 @@ mod avx {
         #[inline(always)]
         fn mul(self, o: Self) -> Self {
             Avx(unsafe { _mm256_mul_pd(self.0, o.0) })
+        }
+        #[inline(always)]
+        fn mul_add(self, o: Self, c: Self) -> Self {
+            Avx(unsafe { _mm256_fmadd_pd(self.0, o.0, c.0) })
         }
         #[inline(always)]
         fn run<T: Real>(c: &[T]) -> Self {
