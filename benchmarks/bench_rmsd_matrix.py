@@ -6,9 +6,10 @@ and moved copies of one structure. mdtraj's documented recipe is the loop
 computes every ordered pair (n² of them, twice the unique pairs); it is timed on the first
 ``--peer-frames`` frames (default all) when mdtraj is installed. Prints each time, the pairs
 per second (unique pairs for shapematch, those computed for mdtraj), the ratio of the
-times, the worst difference between the two matrices, and shapematch's fraction of the
-arithmetic floor (9 multiply-adds per atom per pair at the cores' peak of float32 fused
-multiply-adds for the SIMD level: two FMA units each, at the clock /proc/cpuinfo reports).
+times, the worst difference between the two matrices, the pairs that took the two-pass
+fallback, and shapematch's fraction of the arithmetic floor (9 multiply-adds per atom per
+pair at the cores' peak of the fused multiply-adds the kernel uses, float64 ones for the
+SIMD level: two FMA units each, at the clock /proc/cpuinfo reports).
 Run: ``python benchmarks/bench_rmsd_matrix.py [--frames N] [--peer-frames M] [--repeat R]``.
 
 ``--dask N`` instead runs N frames through ``shapematch.dask.rmsd_matrix`` on a LocalCluster
@@ -63,7 +64,8 @@ def mdtraj_matrix(x: np.ndarray) -> np.ndarray:
 
 
 def floor_fraction(pairs_per_s: float) -> str:
-    lanes = {"avx512": 16, "avx2": 8}.get(sm.simd_level(), 4)
+    # The tiled kernel's multiply-adds are float64 ones, four to an AVX2 register.
+    lanes = {"avx512": 8, "avx2": 4}.get(sm.simd_level(), 2)
     try:
         with open("/proc/cpuinfo") as f:
             mhz = max(float(line.split(":")[1]) for line in f if line.startswith("cpu MHz"))
@@ -163,13 +165,13 @@ def main() -> None:
     n = len(x)
     print(f"CPU: {cpu_model()} ({os.cpu_count()} logical cores), SIMD {sm.simd_level()}")
     print(f"{n:,} frames x {ATOMS} atoms, float32: {n * (n - 1) // 2:,} pairs")
-    before = sm._core.frame_fallbacks()
+    before = sm._core.pair_fallbacks()
     t_sm, ours = best(lambda: sm.rmsd_matrix(x, condensed=False), args.repeat)
-    fallbacks = sm._core.frame_fallbacks() - before
+    fallbacks = sm._core.pair_fallbacks() - before
     pairs = n * (n - 1) // 2
     print(
         f"  {'shapematch.rmsd_matrix':<26}{t_sm:9.2f} s  {pairs / t_sm / 1e6:7.2f} M pairs/s"
-        f"   {1.0:6.1f}x   ({fallbacks // args.repeat} two-pass frames per run)"
+        f"   {1.0:6.1f}x   ({fallbacks // args.repeat} two-pass pairs per run)"
     )
     print(f"  arithmetic floor: {floor_fraction(pairs / t_sm)}")
     try:

@@ -338,3 +338,52 @@ def test_cli_errors(tmp_path):
         assert pattern in result.stderr, (args, result.stderr)
     # Nothing written, no temporaries left behind.
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npy", "bad.npy", "m.zarr", "short.npy"]
+
+
+def test_tiled_bands_layouts_and_progress_agree():
+    """More frames than one band of the tiled kernel: the square, condensed and block forms
+    give the same bits, the progress callback counts every pair once, and ordinary frames
+    take no two-pass fallback; a Fortran-ordered or strided ``out`` gets the same values."""
+    from shapematch import _core
+    from shapematch._rmsd_matrix import compute
+
+    count = 301  # more than one band of the kernel's rows (256)
+    a = _frames(count, 9, 3, np.float32, seed=21, offset=80.0)
+    before = _core.pair_fallbacks()
+    seen = []
+    square = compute(a, None, None, None, False, None, progress=seen.append)
+    assert sum(seen) == count * (count - 1) // 2 and len(seen) >= 2
+    assert _core.pair_fallbacks() == before
+    assert (square == square.T).all() and (np.diag(square) == 0).all()
+    np.testing.assert_array_equal(sm.rmsd_matrix(a), squareform(square, checks=False))
+    np.testing.assert_array_equal(sm.rmsd_matrix(a[:100], a[100:]), square[:100, 100:])
+    want = _reference(a[::37])
+    np.testing.assert_allclose(square[::37, ::37], want, rtol=1e-5, atol=1e-5)
+    fortran = np.zeros((count, count), dtype=np.float32, order="F")
+    sm.rmsd_matrix(a, condensed=False, out=fortran)
+    np.testing.assert_array_equal(fortran, square)
+    strided = np.zeros(count * (count - 1), dtype=np.float32)[::2]
+    sm.rmsd_matrix(a, out=strided)
+    np.testing.assert_array_equal(strided, squareform(square, checks=False))
+
+
+def test_tiled_collinear_and_planar_frames():
+    """Collinear frames (a double root of QCP's polynomial) take the two-pass way and agree
+    with it; planar ones stay within the float32 bound."""
+    from shapematch import _core
+
+    rng = np.random.default_rng(22)
+    t = np.linspace(-3, 3, 20)[:, None]
+    lines = np.stack([t * rng.standard_normal(3) + 10 for _ in range(6)]).astype(np.float32)
+    before = _core.pair_fallbacks()
+    got = sm.rmsd_matrix(lines, condensed=False)
+    assert _core.pair_fallbacks() - before >= 15
+    for i in range(6):
+        for j in range(i + 1, 6):
+            assert got[i, j] == sm.rmsd(lines[j], lines[i])
+    planar = _frames(8, 40, 3, np.float64, seed=23)
+    planar[..., 2] = 0.0
+    planar = planar.astype(np.float32)
+    np.testing.assert_allclose(
+        sm.rmsd_matrix(planar, condensed=False), _reference(planar), rtol=1e-5, atol=1e-5
+    )

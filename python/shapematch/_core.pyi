@@ -17,8 +17,10 @@ __all__ = [
     "icp",
     "inv",
     "num_threads",
+    "pair_fallbacks",
     "polar",
     "rmsd",
+    "rmsd_matrix",
     "rmsd_pair",
     "set_num_threads",
     "simd_level",
@@ -156,6 +158,15 @@ def num_threads() -> int: ...
 def set_num_threads(n: int) -> None: ...
 def simd_level() -> str: ...
 def frame_fallbacks() -> int: ...
+def pair_fallbacks() -> int: ...
+def rmsd_matrix(
+    a: NDArray[np.float32],
+    b: NDArray[np.float32] | None,
+    weights: NDArray[np.float32] | None,
+    layout: str,
+    out: NDArray[np.float32],
+    progress: Any = None,
+) -> None: ...
 def transform(
     dst: NDArray[np.floating],
     linear: NDArray[np.floating],

@@ -1,9 +1,10 @@
 """The all-vs-all RMSD matrix of a set of frames, or of two sets against each other.
 
-A first cut on the batched :func:`shapematch.rmsd`: one batched call per row (row ``i``
-against frames ``i + 1, …``), so Python loops over rows while the core does each row's
-pairs in parallel. The tiled kernel (per-frame moments once, pair cross sums from cache-sized
-tiles as in a matrix product) is future work.
+float32 frames go to the core's tiled kernel (``shapematch::pairwise``: each frame centred
+once, the pairs' cross sums from tiles of frames as in a matrix product, the RMSD from
+``E₀ − 2λ`` by QCP), which reports progress after each band of rows.
+Other dtypes keep the guarantees of float64 :func:`shapematch.rmsd`: one batched call per
+row (row ``i`` against frames ``i + 1, …``).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from shapematch import _core
 from shapematch._align import rmsd
 from shapematch._validate import atom_indices, c_aligned, flag, real_array
 
@@ -155,14 +157,19 @@ def rmsd_matrix(
     the output's epsilon, at any offset from the origin; identical frames give exactly 0.
     For float32 this implies the tiled kernel's target, ``1e-4 Å + 1e-5·rmsd``, where
     ``100ε·ρ ≤ 1e-4 Å`` (ρ up to about 8 Å); beyond that the target is measured, not
-    promised: the one-pass float32 sums are kept only where their own bound is within
-    ``4ε·ρ`` (else the pair is recomputed the two-pass way), and
+    promised: the one-pass float32 values are kept only where their own bound is within
+    ``16ε·ρ`` (else the pair is recomputed the two-pass way), and
     ``tests/test_rmsd_matrix.py`` checks the target on 214-atom sets within 1,000 Å of the
     origin.
 
+    float32 frames take the core's tiled kernel (``shapematch::pairwise``: the RMSD from
+    ``E₀ − 2λ``, λ by QCP, with a rounding bound checked per pair and the two-pass
+    alignment where it could exceed ``16ε·ρ``); the AVX2 and baseline levels may differ in
+    the last bits there, one level gives the same bits for a pair in any tile, block or
+    thread count. Other dtypes make one batched :func:`shapematch.rmsd` call per row.
+
     Memory: the output, one copy of the frames where they need one (another dtype or
-    layout, an ``atoms`` selection) and one row. Time: one batched :func:`shapematch.rmsd`
-    call per row, parallel within the row; a tiled kernel is future work.
+    layout, an ``atoms`` selection) and one tile's buffers per thread.
 
     Examples
     --------
@@ -225,6 +232,8 @@ def compute(
         out = np.empty(shape, dtype=dtype)
     else:
         out = _check_out(out, shape, dtype, (a, b, weights))
+    if f32:
+        return _tiled(fa, fb, w, condensed, out, progress)
     if fb is not None:
         for i in range(count):
             out[i] = matrix_row(fb, fa[i], w)
@@ -243,4 +252,29 @@ def compute(
             out[i + 1 :, i] = row
         if progress is not None:
             progress(len(row))
+    return out
+
+
+def _tiled(
+    fa: np.ndarray,
+    fb: np.ndarray | None,
+    w: np.ndarray | None,
+    condensed: bool,
+    out: np.ndarray,
+    progress: Callable[[int], None] | None,
+) -> np.ndarray:
+    """float32 frames (C-contiguous, finite) through the core's tiled kernel, which calls
+    ``progress`` after each band of rows. An ``out`` the core cannot write in place goes
+    through a C-contiguous copy, but for a Fortran-ordered square, whose transpose is the
+    same symmetric matrix in C order."""
+    layout = "block" if fb is not None else "condensed" if condensed else "square"
+    target, copy = out, False
+    if not (out.flags.c_contiguous and out.flags.aligned):
+        if layout == "square" and out.T.flags.c_contiguous and out.T.flags.aligned:
+            target = out.T
+        else:
+            target, copy = np.empty(out.shape, dtype=np.float32), True
+    _core.rmsd_matrix(fa, fb, w, layout, target, progress)
+    if copy:
+        out[...] = target
     return out

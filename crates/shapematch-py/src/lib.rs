@@ -11,6 +11,7 @@
 mod align;
 mod icp;
 mod linalg;
+mod pairwise;
 mod sim;
 
 use pyo3::prelude::*;
@@ -59,6 +60,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     align::register(m)?;
     icp::register_functions(m)?;
     sim::register(m)?;
+    pairwise::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

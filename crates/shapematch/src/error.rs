@@ -82,6 +82,8 @@ pub enum Error {
         /// The first particle affected.
         particle: usize,
     },
+    /// The caller's progress callback asked to stop (the output is partly written).
+    Interrupted,
 }
 
 impl fmt::Display for Error {
@@ -122,6 +124,7 @@ impl fmt::Display for Error {
                 "the step would make particle {particle}'s position or velocity overflow; \
                  the world is left as it was"
             ),
+            Error::Interrupted => write!(f, "interrupted"),
             Error::InvalidThreadCount => write!(f, "the number of threads must be at least 1"),
             Error::ThreadPool { threads, reason } => {
                 write!(f, "could not start a pool of {threads} threads: {reason}")

@@ -25,6 +25,7 @@ mod error;
 pub mod icp;
 pub mod lane;
 pub mod mat;
+pub mod pairwise;
 pub mod sim;
 pub mod simd;
 pub mod threads;

@@ -6,22 +6,44 @@
 
 use crate::error::Error;
 use rayon::{ThreadPool, ThreadPoolBuilder};
-use std::sync::{Arc, OnceLock, RwLock};
+use std::sync::{Arc, Mutex, OnceLock, RwLock};
 
 /// The pool, or `None` where the system refused even one thread at start-up: then batched
 /// work runs on the calling thread.
 static POOL: OnceLock<RwLock<Option<Arc<ThreadPool>>>> = OnceLock::new();
 
 fn build(n: usize) -> Result<Arc<ThreadPool>, Error> {
-    ThreadPoolBuilder::new()
+    let started = Mutex::new(Vec::new());
+    let built = ThreadPoolBuilder::new()
         .num_threads(n)
-        .thread_name(|i| format!("shapematch-{i}"))
-        .build()
-        .map(Arc::new)
-        .map_err(|e| Error::ThreadPool {
-            threads: n,
-            reason: e.to_string(),
+        .spawn_handler(|worker| {
+            let name = format!("shapematch-{}", worker.index());
+            let handle = std::thread::Builder::new()
+                .name(name)
+                .spawn(|| worker.run())?;
+            started
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(handle);
+            Ok(())
         })
+        .build();
+    match built {
+        // The workers live as long as the pool; their handles are not needed.
+        Ok(pool) => Ok(Arc::new(pool)),
+        Err(e) => {
+            // The workers already started are told to stop; wait until they have, so that
+            // their stacks are given back before the caller goes on (a pool refused for want
+            // of memory must not leave less of it behind).
+            for handle in started.into_inner().unwrap_or_else(|e| e.into_inner()) {
+                let _ = handle.join();
+            }
+            Err(Error::ThreadPool {
+                threads: n,
+                reason: e.to_string(),
+            })
+        }
+    }
 }
 
 fn pool() -> &'static RwLock<Option<Arc<ThreadPool>>> {

@@ -233,6 +233,14 @@ where
     Ok(finish::<T, D>(s, t, w, &m, &m.h.svd_rotations(), opts))
 }
 
+/// The weighted centroid of one point set as the nearest float `hi` and the exact rest
+/// `lo`, as [`moments`] finds it (relative to the first point, so far from the origin it
+/// keeps the spread's accuracy).
+pub(crate) fn centre_of<const D: usize>(x: &[f32], w: Option<&[f32]>) -> ([f64; D], [f64; D]) {
+    let (c, _, _) = centroids::<f32, D>(x, x, w);
+    (c.hi.0, c.lo.0)
+}
+
 /// Centroids, total weight and cross-covariance of one item: everything before the SVD.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Moments<const D: usize> {
