@@ -112,10 +112,11 @@ def test_diagonal_zero_and_exact_symmetry(dtype):
     assert m[2, 6] == 0 and (m[~np.eye(10, dtype=bool)] > 0).sum() == 88
 
 
-def test_rows_of_any_length_agree_bit_for_bit():
-    """A pair's bits do not depend on the row it is computed in (the core's one-frame and
-    many-frame paths differ: a lone frame is given twice)."""
-    a = _frames(6, 40, 3, np.float32, seed=8, offset=300.0)
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_rows_of_any_length_agree_bit_for_bit(dtype):
+    """A pair's bits do not depend on the rows or blocks it is computed with (float32's
+    tiles, float64's batched rows of any length)."""
+    a = _frames(6, 40, 3, dtype, seed=8, offset=300.0)
     m = sm.rmsd_matrix(a, condensed=False)
     for i in range(6):
         for j in range(i + 1, 6):
@@ -387,3 +388,20 @@ def test_tiled_collinear_and_planar_frames():
     np.testing.assert_allclose(
         sm.rmsd_matrix(planar, condensed=False), _reference(planar), rtol=1e-5, atol=1e-5
     )
+
+
+def test_tiled_progress_callback_errors_propagate():
+    """An exception raised by the progress callback (a Ctrl-C in the CLI is one) stops the
+    kernel after its band and reaches the caller as it was raised."""
+    from shapematch._rmsd_matrix import compute
+
+    a = _frames(300, 5, 3, np.float32, seed=24)
+    calls = []
+
+    def stop(pairs):
+        calls.append(pairs)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        compute(a, None, None, None, None, None, progress=stop)
+    assert len(calls) == 1

@@ -23,7 +23,6 @@ __all__ = [
     "check_weights",
     "compute",
     "condensed_start",
-    "matrix_row",
     "rmsd_matrix",
 ]
 
@@ -68,17 +67,6 @@ def check_weights(weights: ArrayLike | None, k: int, dtype) -> np.ndarray | None
     if not (w > 0).any():
         raise ValueError("weights are all zero; at least one weight must be positive")
     return c_aligned(w, dtype)
-
-
-def matrix_row(frames: np.ndarray, reference: np.ndarray, weights: np.ndarray | None):
-    """``rmsd(frames, reference)``, every pair the same way whatever the batch's size: the
-    core takes one frame alone the two-pass way and two or more the one-pass way (float32),
-    so a single frame is given twice. This keeps blocks of any size bit-identical."""
-    if len(frames) == 1:
-        return rmsd(np.concatenate([frames, frames]), reference, weights=weights)[:1]
-    if len(frames) == 0:
-        return np.zeros(0, dtype=frames.dtype)
-    return rmsd(frames, reference, weights=weights)
 
 
 def condensed_start(i: int, count: int) -> int:
@@ -236,14 +224,14 @@ def compute(
         return _tiled(fa, fb, w, condensed, out, progress)
     if fb is not None:
         for i in range(count):
-            out[i] = matrix_row(fb, fa[i], w)
+            out[i] = rmsd(fb, fa[i], weights=w)
             if progress is not None:
                 progress(len(fb))
         return out
     if not condensed:
         np.fill_diagonal(out, 0)
     for i in range(count - 1):
-        row = matrix_row(fa[i + 1 :], fa[i], w)
+        row = rmsd(fa[i + 1 :], fa[i], weights=w)
         if condensed:
             start = condensed_start(i, count)
             out[start : start + len(row)] = row

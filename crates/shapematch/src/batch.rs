@@ -713,21 +713,18 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let per = f.reference.len();
-    let moments_of = |l: usize| {
-        let x = item(f.frames, first + l, per);
-        frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source)
-    };
-    let mut moments = [moments_of(0); ALIGN_GROUP];
+    let mut moments = [None; ALIGN_GROUP];
     let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
-    set_lane(&mut h, 0, &moments[0].h);
-    for l in 1..out.len() {
-        moments[l] = moments_of(l);
-        set_lane(&mut h, l, &moments[l].h);
+    for l in 0..out.len() {
+        let x = item(f.frames, first + l, per);
+        let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
+        set_lane(&mut h, l, &m.h);
+        moments[l] = Some(m);
     }
     let svd = h.svd_rotations();
     for (l, slot) in out.iter_mut().enumerate() {
         let one = svd_lane(&svd, l);
-        let m = &moments[l];
+        let m = moments[l].as_ref().expect("moments of every frame");
         let x = item(f.frames, first + l, per);
         let fit = if x == f.reference {
             None

@@ -48,19 +48,6 @@ const MARGIN: f64 = 16.0;
 /// Newton steps at most (from the upper bound; a simple root takes a handful).
 const NEWTON: usize = 64;
 
-/// Where [`rmsd_matrix`] writes, row-major, in float32.
-#[derive(Debug)]
-pub enum MatrixOut<'a> {
-    /// With two sets, `(frames of a, frames of b)`: `out[i · n_b + j]` is the RMSD of `b[j]`
-    /// onto `a[i]`.
-    Block(&'a mut [f32]),
-    /// The frames of `a` against each other, square: diagonal 0, exactly symmetric.
-    Square(&'a mut [f32]),
-    /// The frames of `a` against each other, condensed in the order of scipy's `pdist`:
-    /// `(0, 1), (0, 2), …, (1, 2), …`.
-    Condensed(&'a mut [f32]),
-}
-
 /// What each frame needs once: its centroid `hi + lo`, `E = Σ wᵢ ‖x′ᵢ‖²`, and a key that
 /// equal frames share.
 #[derive(Clone, Copy, Debug)]
@@ -112,19 +99,25 @@ impl<'a, const D: usize> Set<'a, D> {
 /// The [`Frame`] of coordinates `x` (finite, checked by the caller).
 fn frame<const D: usize>(x: &[f32], w: Option<&[f32]>) -> Frame<D> {
     let (hi, lo) = centre_of::<D>(x, w);
-    let mut e = 0.0;
-    for (k, p) in x.chunks_exact(D).enumerate() {
-        let wk = w.map_or(1.0, |w| f64::from(w[k]));
-        for a in 0..D {
-            let c = (f64::from(p[a]) - hi[a]) - lo[a];
-            e += wk * c * c;
-        }
-    }
     // FNV-1a over the values' bits, -0 as +0: equal frames get equal keys.
     let key = x.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &v| {
         (h ^ u64::from((v + 0.0).to_bits())).wrapping_mul(0x0000_0100_0000_01b3)
     });
-    Frame { hi, lo, e, key }
+    let mut f = Frame {
+        hi,
+        lo,
+        e: 0.0,
+        key,
+    };
+    let mut c = [0.0; D];
+    for (k, p) in x.chunks_exact(D).enumerate() {
+        centred(&mut c, p, &f, 1.0);
+        let wk = w.map_or(1.0, |w| f64::from(w[k]));
+        for v in c {
+            f.e += wk * v * v;
+        }
+    }
+    f
 }
 
 /// A multiply-add `x · y + z`: fused, or a product and a sum.
@@ -184,9 +177,9 @@ pub fn cross_reference<const D: usize>(x: &[f64], y: &[f64], fused: bool) -> Mat
         for a in 0..D {
             for b in 0..D {
                 h.0[a][b] = if fused {
-                    xk[a].mul_add(yk[b], h.0[a][b])
+                    Fused::mul_add(xk[a], yk[b], h.0[a][b])
                 } else {
-                    xk[a] * yk[b] + h.0[a][b]
+                    Separate::mul_add(xk[a], yk[b], h.0[a][b])
                 };
             }
         }
@@ -358,7 +351,7 @@ where
         cols: other.as_ref().unwrap_or(&rows),
         weights,
         scaled: weights.map(|w| w.iter().map(|&x| f64::from(x)).collect()),
-        total: weights.map_or(n as f64, |w| w.iter().map(|&x| f64::from(x)).sum()),
+        total: total_weight(weights, n),
         n,
     };
     let batch = 4 * crate::threads::num_threads();
@@ -582,6 +575,11 @@ where
     }
 }
 
+/// `Σ wᵢ` of `n` points, in f64.
+fn total_weight(w: Option<&[f32]>, n: usize) -> f64 {
+    w.map_or(n as f64, |w| w.iter().map(|&x| f64::from(x)).sum())
+}
+
 /// `wk ((c − hi) − lo)` of one point's coordinates `c`: centred as the alignment centres
 /// them, then weighted.
 #[inline(always)]
@@ -655,22 +653,20 @@ where
 {
     let n = x.len() / D;
     let (fa, fb) = (frame::<D>(x, weights), frame::<D>(y, weights));
-    let centred = |c: &[f32], f: &Frame<D>, scale: bool| -> Vec<f64> {
-        (0..n * D)
-            .map(|v| {
-                let wk = if scale {
-                    weights.map_or(1.0, |w| f64::from(w[v / D]))
-                } else {
-                    1.0
-                };
-                wk * ((f64::from(c[v]) - f.hi[v % D]) - f.lo[v % D])
-            })
-            .collect()
+    // Both frames centred, the row frame's points weighted, as the tiles lay them out.
+    let laid_out = |c: &[f32], f: &Frame<D>, weighted: bool| -> Vec<f64> {
+        let mut out = vec![0.0; n * D];
+        for (k, (o, p)) in out.chunks_exact_mut(D).zip(c.chunks_exact(D)).enumerate() {
+            let wk = weights
+                .filter(|_| weighted)
+                .map_or(1.0, |w| f64::from(w[k]));
+            centred(o, p, f, wk);
+        }
+        out
     };
-    let h = cross_reference::<D>(&centred(x, &fa, true), &centred(y, &fb, false), fused);
+    let h = cross_reference::<D>(&laid_out(x, &fa, true), &laid_out(y, &fb, false), fused);
     let (lambda, err) = lambda_max::<f64, D>(&h, (fa.e + fb.e) * 0.5);
-    let total = weights.map_or(n as f64, |w| w.iter().map(|&v| f64::from(v)).sum());
-    let m2 = one_pass::<f64>(fa.e, fb.e, lambda, err, total, n);
+    let m2 = one_pass::<f64>(fa.e, fb.e, lambda, err, total_weight(weights, n), n);
     finish::<D>(
         (x, y),
         fa.key == fb.key,
