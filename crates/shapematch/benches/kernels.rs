@@ -98,5 +98,40 @@ fn alignment(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, kernels, alignment);
+/// The all-vs-all RMSD matrix of 1,000 float32 frames of 214 atoms (noisy, moved copies of
+/// one shape), square layout: the tiled kernel of `pairwise`.
+fn rmsd_matrix(c: &mut Criterion) {
+    const FRAMES: usize = 1000;
+    const N: usize = 214;
+    let shape = uniform::<f32>(N * 3, 17);
+    let noise = uniform::<f32>(FRAMES * N * 3, 19);
+    let offsets = uniform::<f32>(FRAMES * 3, 23);
+    let frames: Vec<f32> = (0..FRAMES * N * 3)
+        .map(|i| {
+            10.0 * shape[i % (N * 3)] + 0.5 * noise[i] + 20.0 * offsets[i / (N * 3) * 3 + i % 3]
+        })
+        .collect();
+    let mut out = vec![0f32; FRAMES * FRAMES];
+    let mut g = c.benchmark_group("rmsd_matrix 3D f32, 214 atoms");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements((FRAMES * (FRAMES - 1) / 2) as u64));
+    g.bench_function(BenchmarkId::new("frames", FRAMES), |b| {
+        b.iter(|| {
+            use shapematch::pairwise::{rmsd_matrix, Layout};
+            rmsd_matrix::<3>(
+                black_box(&frames),
+                None,
+                N,
+                None,
+                Layout::Square,
+                &mut out,
+                |_| true,
+            )
+            .unwrap()
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, kernels, alignment, rmsd_matrix);
 criterion_main!(benches);

@@ -14,10 +14,11 @@
 //!
 //! Rounding. `H` and `E` are sums of `n` products of centred values, each entry off by at
 //! most `γ = (n + 4) ε₆₄` of `√(E_a E_b)` (Cauchy–Schwarz), which moves `λ` by at most
-//! `3√3 γ √(E_a E_b)`; Newton's `λ` is off by the polynomial's rounding over its slope. From
-//! those a bound `B` on `E_a + E_b − 2λ` follows, and a pair is kept only where its RMSD is
-//! then within `16 ε₃₂ ρ` of the exact one (ρ the larger RMS size of the two centred frames),
-//! the share of the README's `100 ε ρ` that the one-pass frames take too. Other pairs (a
+//! `3√3 γ √(E_a E_b)`; Newton stops at `λ` above the root, at most `4 f(λ) / f′(λ)` from it
+//! (`f′/f = Σᵢ 1/(λ − λᵢ)` over K's four real eigenvalues), plus `f`'s rounding over the
+//! slope. From those a bound `B` on `E_a + E_b − 2λ` follows, and a pair is kept only where
+//! its RMSD is then within `16 ε₃₂ ρ` of the exact one (ρ the larger RMS size of the two
+//! centred frames), the share of the README's `100 ε ρ` that the one-pass frames take too. Other pairs (a
 //! near-perfect fit of many atoms, a double root of the polynomial: collinear frames) are
 //! aligned the two-pass way ([`crate::align`]); identical frames give exactly 0.
 //!
@@ -39,6 +40,11 @@ use crate::mat::Mat;
 /// Pairs solved side by side: the lanes of one AVX2 register of f64.
 const LANES: usize = 4;
 type Lanes = Wide<f64, LANES>;
+/// One coordinate of four frames, or one entry of four pairs' `H`: aligned as the AVX2
+/// register it is loaded into (an unaligned one would straddle cache lines).
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(32))]
+struct Quad([f64; LANES]);
 /// Frames per side of a tile (a multiple of [`LANES`]).
 const TILE: usize = 64;
 /// Atoms per chunk: a chunk of a tile's centred coordinates is `TILE · CHUNK · D` f64.
@@ -47,6 +53,8 @@ const CHUNK: usize = 64;
 const MARGIN: f64 = 16.0;
 /// Newton steps at most (from the upper bound; a simple root takes a handful).
 const NEWTON: usize = 64;
+/// Newton stops after a step of at most this share of `λ`.
+const NEWTON_STOP: f64 = 1.0 / (1u64 << 30) as f64;
 
 /// What each frame needs once: its centroid `hi + lo`, `E = Σ wᵢ ‖x′ᵢ‖²`, and a key that
 /// equal frames share.
@@ -150,19 +158,18 @@ impl MulAdd for Separate {
 /// (`D · LANES` per atom, lane-minor). Each entry is summed over the atoms in order, as
 /// [`cross_reference`] sums it.
 #[inline(always)]
-fn cross<M: MulAdd, const D: usize>(
-    h: &mut [[[f64; LANES]; D]; D],
-    x: &[f64],
-    y: &[f64],
-    first: bool,
-) {
+fn cross<M: MulAdd, const D: usize>(h: &mut [[Quad; D]; D], x: &[f64], y: &[Quad], first: bool) {
     // The first chunk starts from zero rather than from a cleared buffer.
-    let mut acc = if first { [[[0.0; LANES]; D]; D] } else { *h };
-    for (xk, yk) in x.chunks_exact(D).zip(y.chunks_exact(D * LANES)) {
+    let mut acc = if first {
+        [[Quad([0.0; LANES]); D]; D]
+    } else {
+        *h
+    };
+    for (xk, yk) in x.chunks_exact(D).zip(y.chunks_exact(D)) {
         for a in 0..D {
             for b in 0..D {
                 for l in 0..LANES {
-                    acc[a][b][l] = M::mul_add(xk[a], yk[b * LANES + l], acc[a][b][l]);
+                    acc[a][b].0[l] = M::mul_add(xk[a], yk[b].0[l], acc[a][b].0[l]);
                 }
             }
         }
@@ -231,16 +238,18 @@ pub fn lambda_max<L: Lane, const D: usize>(h: &Mat<L, D>, upper: L) -> (L, L) {
     let mut done = upper.le(zero);
     for _ in 0..NEWTON {
         let step = f(lambda) / df(lambda);
-        // The step shrinks to the rounding of `f` near the root: stop there.
-        let small = step.abs().le(L::splat(4.0 * f64::EPSILON) * lambda.abs());
+        // From above, the steps shrink quadratically near a simple root: after a step of
+        // 2⁻³⁰ λ the next would be below f64's rounding. (Near a double root they only
+        // halve; the bound below then sees the distance left, and the pair falls back.)
+        let small = step.abs().le(L::splat(NEWTON_STOP) * lambda.abs());
         lambda = L::select(done, lambda, lambda - step);
         done = done | small | !step.is_finite();
         if done.all() {
             break;
         }
     }
-    // |δλ| ≤ (|f(λ)| + the rounding of f at λ) / f′(λ): the rounding of each term and of the
-    // coefficients, with every |Kᵢⱼ| ≤ Σ |Hᵢⱼ| = m.
+    // |δλ| ≤ (4 |f(λ)| + the rounding of f at λ) / f′(λ) (see the module docs): the rounding
+    // of each term and of the coefficients, with every |Kᵢⱼ| ≤ Σ |Hᵢⱼ| = m.
     let m = h.0.iter().flatten().fold(zero, |acc, &x| acc + x.abs());
     let (l1, m2) = (lambda.abs(), m * m);
     let terms = sq(sq(l1)) + c2.abs() * sq(l1) + c1.abs() * l1 + c0.abs();
@@ -248,7 +257,7 @@ pub fn lambda_max<L: Lane, const D: usize>(h: &Mat<L, D>, upper: L) -> (L, L) {
         L::splat(24.0) * sq(m2) + L::splat(8.0) * m2 * m * l1 + L::splat(2.0) * m2 * sq(l1);
     let rounding = L::splat(64.0 * f64::EPSILON) * (terms + coefficients);
     let slope = df(lambda);
-    let err = (f(lambda).abs() + rounding) / slope;
+    let err = (L::splat(4.0) * f(lambda).abs() + rounding) / slope;
     let bounded = done & zero.lt(slope) & err.is_finite();
     let err = L::select(bounded, err, L::splat(f64::INFINITY));
     let empty = upper.le(zero);
@@ -439,19 +448,19 @@ struct Pairs<'a, const D: usize> {
 /// A thread's buffers for its tiles, kept from one tile to the next.
 struct Scratch<const D: usize> {
     /// `H` of each (row frame, group of four column frames), lane-minor.
-    acc: Vec<[[[f64; LANES]; D]; D]>,
+    acc: Vec<[[Quad; D]; D]>,
     /// A chunk of the row frames' weighted, centred coordinates.
     x: Vec<f64>,
     /// A chunk of the column frames' centred coordinates, four frames side by side.
-    y: Vec<f64>,
+    y: Vec<Quad>,
 }
 
 impl<const D: usize> Default for Scratch<D> {
     fn default() -> Self {
         Scratch {
-            acc: vec![[[[0.0; LANES]; D]; D]; TILE * TILE / LANES],
+            acc: vec![[[Quad([0.0; LANES]); D]; D]; TILE * TILE / LANES],
             x: vec![0.0; TILE * CHUNK * D],
-            y: vec![0.0; TILE * CHUNK * D],
+            y: vec![Quad([0.0; LANES]); TILE / LANES * CHUNK * D],
         }
     }
 }
@@ -515,15 +524,15 @@ where
                     .for_each(|((xk, ck), &wk)| centred(xk, ck, f, wk)),
             }
         }
-        for (g, yg) in y.chunks_exact_mut(kc * D * LANES).take(groups).enumerate() {
+        for (g, yg) in y.chunks_exact_mut(kc * D).take(groups).enumerate() {
             // Lanes past the tile's end repeat its last frame; their results are dropped.
             let j = |l: usize| j0 + (g * LANES + l).min(tj - 1);
             let f: [&Frame<D>; LANES] = core::array::from_fn(|l| &p.cols.frames[j(l)]);
             let c: [&[f32]; LANES] = core::array::from_fn(|l| &p.cols.frame(j(l))[atoms.clone()]);
-            for (kk, yk) in yg.chunks_exact_mut(D * LANES).enumerate() {
+            for (kk, yk) in yg.chunks_exact_mut(D).enumerate() {
                 for b in 0..D {
                     for l in 0..LANES {
-                        yk[b * LANES + l] = (f64::from(c[l][kk * D + b]) - f[l].hi[b]) - f[l].lo[b];
+                        yk[b].0[l] = (f64::from(c[l][kk * D + b]) - f[l].hi[b]) - f[l].lo[b];
                     }
                 }
             }
@@ -531,7 +540,7 @@ where
         for il in 0..ti {
             let xi = &x[il * kc * D..][..kc * D];
             for g in 0..groups {
-                let yg = &y[g * kc * D * LANES..][..kc * D * LANES];
+                let yg = &y[g * kc * D..][..kc * D];
                 cross::<M, D>(&mut acc[il * groups + g], xi, yg, k0 == 0);
             }
         }
@@ -542,16 +551,21 @@ where
         for g in 0..groups {
             let h = &acc[il * groups + g];
             let hl: Mat<Lanes, D> = Mat(core::array::from_fn(|a| {
-                core::array::from_fn(|b| Lanes::from_fn(|l| h[a][b][l]))
+                core::array::from_fn(|b| Wide(h[a][b].0))
             }));
             let col = |l: usize| &p.cols.frames[j0 + (g * LANES + l).min(tj - 1)];
             let ea = Lanes::splat(fa.e);
             let eb = Lanes::from_fn(|l| col(l).e);
             let (lambda, err) = lambda_max::<Lanes, D>(&hl, (ea + eb) * Lanes::splat(0.5));
             let m2 = one_pass::<Lanes>(ea, eb, lambda, err, p.total, p.n);
+            let rmsd = m2.max(Lanes::splat(0.0)).sqrt();
             for l in 0..LANES.min(tj - g * LANES) {
-                let kept = Some(m2.lane(l)).filter(|&v| v >= 0.0);
-                out[il * TILE + g * LANES + l] = p.pair(i0 + il, j0 + g * LANES + l, kept);
+                let j = j0 + g * LANES + l;
+                out[il * TILE + g * LANES + l] = if m2.lane(l) < 0.0 || fa.key == col(l).key {
+                    p.pair(i0 + il, j, Some(m2.lane(l)).filter(|&v| v >= 0.0))
+                } else {
+                    rmsd.lane(l) as f32
+                };
             }
         }
     }
