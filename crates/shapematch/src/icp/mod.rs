@@ -895,3 +895,55 @@ where
         max_distance: cast(max_distance),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{angle_between, indistinct, Loss, Match};
+    use crate::mat::Mat;
+
+    fn matches(r2: impl Iterator<Item = f64>) -> Vec<Match> {
+        r2.map(|r2| Match { j: 0, d2: r2, r2 }).collect()
+    }
+
+    #[test]
+    fn indistinct_weighs_the_objectives_gap_against_its_standard_error() {
+        let loss = Loss::new(None, 10.0);
+        let n = 400;
+        let a = matches((0..n).map(|_| 1.0));
+        // Per-point differences ±1 about a mean of 0.02 (5 % of the objective): the standard
+        // error is 1/√400 = 0.05, so the gap is 0.4 of it, and the points cannot tell the
+        // two poses apart, though the objectives are more than 1 % apart.
+        let spread = matches((0..n).map(|i| 1.02 + if i % 2 == 0 { 1.0 } else { -1.0 }));
+        assert!(indistinct(&loss, &a, &spread));
+        // The same mean gap on every point: no spread, so a real difference.
+        let steady = matches((0..n).map(|_| 1.02));
+        assert!(!indistinct(&loss, &a, &steady));
+        // A gap of four standard errors.
+        let far = matches((0..n).map(|i| 1.2 + if i % 2 == 0 { 1.0 } else { -1.0 }));
+        assert!(!indistinct(&loss, &a, &far));
+        // Points without a partner cost the cut's cost, 100 here: one lost point of 400 is a
+        // gap of one standard error, every point lost a real difference.
+        let lost = |count: usize| {
+            let mut m = a.clone();
+            m[..count].iter_mut().for_each(|m| m.d2 = 101.0);
+            m
+        };
+        assert_eq!(loss.cap(), 100.0);
+        assert!(indistinct(&loss, &a, &lost(1)));
+        assert!(!indistinct(&loss, &a, &lost(n)));
+    }
+
+    #[test]
+    fn angle_between_rotations_in_degrees_small_and_large() {
+        let about_z = |deg: f64| {
+            let (s, c) = deg.to_radians().sin_cos();
+            Mat([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        };
+        for deg in [1e-6, 0.5, 5.0, 90.0, 179.0] {
+            let got = angle_between(&about_z(deg), &Mat::identity());
+            assert!((got - deg).abs() <= 1e-9 * deg.max(1.0), "{deg}: {got}");
+        }
+        let a = about_z(30.0);
+        assert!((angle_between(&(about_z(12.0) * a), &a) - 12.0).abs() < 1e-9);
+    }
+}

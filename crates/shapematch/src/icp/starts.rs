@@ -321,3 +321,110 @@ where
     };
     Ok((out, rt))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{distinct_axis, principal_frames, SPINS};
+    use crate::mat::{Mat, Vector};
+
+    /// A grid box of `a × b × c` points (spacing 1), centred, turned by `r`.
+    fn box_points(dims: [usize; 3], r: &Mat<f64, 3>) -> Vec<[f64; 3]> {
+        let mut out = Vec::new();
+        for i in 0..dims[0] {
+            for j in 0..dims[1] {
+                for k in 0..dims[2] {
+                    let p = Vector([i, j, k].map(|v| v as f64))
+                        - Vector(dims.map(|d| (d - 1) as f64 / 2.0));
+                    out.push((*r * p).0);
+                }
+            }
+        }
+        out
+    }
+
+    fn turn(axis: [f64; 3], deg: f64) -> Mat<f64, 3> {
+        let (s, c) = deg.to_radians().sin_cos();
+        let [x, y, z] = axis;
+        let k = Mat([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]);
+        Mat::identity() + k * s + k * k * (1.0 - c)
+    }
+
+    fn degrees(a: &Mat<f64, 3>, b: &Mat<f64, 3>) -> f64 {
+        let c = (((*a * b.transpose()).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+        c.acos().to_degrees()
+    }
+
+    fn is_rotation(m: &Mat<f64, 3>) -> bool {
+        let e = *m * m.transpose() - Mat::identity();
+        e.0.iter().flatten().all(|x| x.abs() < 1e-12) && (m.determinant() - 1.0).abs() < 1e-12
+    }
+
+    #[test]
+    fn a_box_with_distinct_sides_gets_the_24_proper_axis_frames() {
+        let r = turn([0.6, 0.0, 0.8], 150.0);
+        let src = box_points([9, 5, 3], &Mat::identity());
+        let tgt = box_points([9, 5, 3], &r);
+        let zero = Vector([0.0; 3]);
+        let frames = principal_frames::<3>(&src, &tgt, zero, zero);
+        assert_eq!(frames.len(), 24);
+        assert!(frames.iter().all(is_rotation));
+        // The axes' own order first: its four sign combinations are the box's four proper
+        // symmetries composed with the true turn, one of which is the turn itself.
+        let best = frames[..4]
+            .iter()
+            .map(|f| degrees(f, &r))
+            .fold(f64::MAX, f64::min);
+        // (acos near 1 resolves angles down to about 1e-6°.)
+        assert!(best < 1e-5, "{best}");
+        for (i, a) in frames.iter().enumerate() {
+            for b in &frames[..i] {
+                assert!(degrees(a, b) > 1.0);
+            }
+        }
+    }
+
+    #[test]
+    fn a_round_shape_is_also_spun_about_its_distinct_axis() {
+        // A square rod: equal variances across, a long axis apart from them.
+        let r = turn([0.0, 0.6, 0.8], 70.0);
+        let src = box_points([4, 4, 12], &Mat::identity());
+        let tgt = box_points([4, 4, 12], &r);
+        let zero = Vector([0.0; 3]);
+        let frames = principal_frames::<3>(&src, &tgt, zero, zero);
+        let signs = 4;
+        assert_eq!(frames.len(), 24 + (SPINS - 1) * signs);
+        assert!(frames.iter().all(is_rotation));
+        // Spin j (in bit-reversed order: 90°, 45°, 135°, 22.5°, …) turns each of the first
+        // frames about the target's long axis, r·z, by that angle.
+        let axis = (r * Vector([0.0, 0.0, 1.0])).0;
+        let want = [90.0, 45.0, 135.0, 22.5, 112.5, 67.5, 157.5, 11.25];
+        for (j, &deg) in want.iter().enumerate() {
+            for s in 0..signs {
+                let spun = frames[signs + j * signs + s];
+                let expected = turn(axis, deg) * frames[s];
+                let turned = turn(axis, -deg) * frames[s];
+                let off = degrees(&spun, &expected).min(degrees(&spun, &turned));
+                assert!(off < 1e-6, "spin {j}, sign {s}: {off}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_distinct_axis_needs_two_close_variances() {
+        let vt = Mat::identity();
+        assert_eq!(
+            distinct_axis::<3>(&[1.0, 1.05, 4.0], &vt),
+            Some([0.0, 0.0, 1.0])
+        );
+        assert_eq!(
+            distinct_axis::<3>(&[1.0, 4.0, 4.2], &vt),
+            Some([1.0, 0.0, 0.0])
+        );
+        assert_eq!(distinct_axis::<3>(&[1.0, 2.0, 4.0], &vt), None);
+        assert_eq!(
+            distinct_axis::<2>(&[1.0, 1.05], &Mat::identity()),
+            Some([1.0, 0.0, 0.0])
+        );
+        assert_eq!(distinct_axis::<2>(&[1.0, 2.0], &Mat::identity()), None);
+    }
+}
