@@ -342,6 +342,13 @@ mod tests {
         out
     }
 
+    /// The principal-axes frames from a box of `dims` onto the same box turned by `r`.
+    fn frames_of(dims: [usize; 3], r: &Mat<f64, 3>) -> Vec<Mat<f64, 3>> {
+        let zero = Vector([0.0; 3]);
+        let (src, tgt) = (box_points(dims, &Mat::identity()), box_points(dims, r));
+        principal_frames::<3>(&src, &tgt, zero, zero)
+    }
+
     fn turn(axis: [f64; 3], deg: f64) -> Mat<f64, 3> {
         let (s, c) = deg.to_radians().sin_cos();
         let [x, y, z] = axis;
@@ -362,10 +369,7 @@ mod tests {
     #[test]
     fn a_box_with_distinct_sides_gets_the_24_proper_axis_frames() {
         let r = turn([0.6, 0.0, 0.8], 150.0);
-        let src = box_points([9, 5, 3], &Mat::identity());
-        let tgt = box_points([9, 5, 3], &r);
-        let zero = Vector([0.0; 3]);
-        let frames = principal_frames::<3>(&src, &tgt, zero, zero);
+        let frames = frames_of([9, 5, 3], &r);
         assert_eq!(frames.len(), 24);
         assert!(frames.iter().all(is_rotation));
         // The axes' own order first: its four sign combinations are the box's four proper
@@ -387,10 +391,7 @@ mod tests {
     fn a_round_shape_is_also_spun_about_its_distinct_axis() {
         // A square rod: equal variances across, a long axis apart from them.
         let r = turn([0.0, 0.6, 0.8], 70.0);
-        let src = box_points([4, 4, 12], &Mat::identity());
-        let tgt = box_points([4, 4, 12], &r);
-        let zero = Vector([0.0; 3]);
-        let frames = principal_frames::<3>(&src, &tgt, zero, zero);
+        let frames = frames_of([4, 4, 12], &r);
         let signs = 4;
         assert_eq!(frames.len(), 24 + (SPINS - 1) * signs);
         assert!(frames.iter().all(is_rotation));
