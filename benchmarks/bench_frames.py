@@ -7,7 +7,8 @@ reference of unit-variance coordinates 500 Å from the origin, frames of it with
 where MDAnalysisTests is installed, the adk CA trajectory (``adk_dims.dcd``, 98 frames × 214
 atoms) tiled to 100,000 frames with noise. Prints ms per call, ns per atom per core, ratios
 from the same run, each method's largest RMSD error against a float64 NumPy reference on
-the first 2,000 frames, the fraction of frames that took the two-pass fallback and, on the
+the first 2,000 frames, the fraction of frames that took the two-pass fallback, the time of
+one read of the frames on the same threads (the floor under any pass over them) and, on the
 large workloads, ``sm.superpose`` in place against a copy of the frames and mdtraj's
 ``Trajectory.superpose``.
 Run:
@@ -47,6 +48,16 @@ def reference_rmsd(frames: np.ndarray, ref: np.ndarray) -> np.ndarray:
     s[:, -1] *= d
     e0 = (x**2).sum((1, 2)) + (r**2).sum()
     return np.sqrt(np.maximum(e0 - 2 * s.sum(1), 0) / len(ref))
+
+
+def read_once(frames: np.ndarray, threads: int) -> float:
+    """Seconds for one read of every coordinate, split between the threads (NumPy's sum
+    lets go of the GIL): the floor under any pass over the frames."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    parts = np.array_split(frames.reshape(-1), threads)
+    with ThreadPoolExecutor(threads) as pool:
+        return best(lambda: list(pool.map(np.sum, parts)))
 
 
 def workloads(rng):
@@ -116,6 +127,9 @@ def main() -> None:
             print(label, "\n" + line)
         exact = reference_rmsd(frames[:2000], ref)
         print(f"\n{label} float32 (fallbacks {fallbacks:.2%} of frames)")
+        floor = read_once(frames, args.threads)
+        rate = frames.nbytes / floor / 1e9
+        print(f"  one read of the frames {floor * 1e3:.1f} ms ({rate:.1f} GB/s)")
         base = row["sm.rmsd"][0]
         for name, (sec, values) in row.items():
             per = sec * args.threads / (b * n) * 1e9
