@@ -698,15 +698,19 @@ fn frame_sums_in<T: Real, const D: usize, W: Weights, Q: Quad>(
             let bx = Q::block::<T, D>(&x[b * P * D..]);
             let bw = Q::from_lanes(w.block(b * P));
             let r = &reference[b * P * D..][..P * D];
-            let mut q = zero;
+            // Fused multiply-adds: one instruction each on the AVX2 level, fewer roundings
+            // than the bound allows for, and the same on every level (`Quad::mul_add`).
+            let mut q = bx[0].mul(bx[0]);
             for a in 0..D {
                 rx[a] = rx[a].add(bx[a].mul(bw));
-                q = q.add(bx[a].mul(bx[a]));
+                if a > 0 {
+                    q = bx[a].mul_add(bx[a], q);
+                }
                 for c in 0..D {
-                    rh[a][c] = rh[a][c].add(bx[a].mul(Q::run(&r[c * P..])));
+                    rh[a][c] = bx[a].mul_add(Q::run(&r[c * P..]), rh[a][c]);
                 }
             }
-            rq = rq.add(q.mul(bw));
+            rq = q.mul_add(bw, rq);
         }
         for a in 0..D {
             sx[a] = sx[a].add(rx[a]);
