@@ -10,11 +10,11 @@
 //! structure-of-arrays [`crate::lane::Wide`] matrix and decomposed by the same generic code as
 //! the scalar reference, so every lane reproduces the scalar result.
 
-use crate::align::frames::{frame_fit, frame_moments};
+use crate::align::frames::{frame_fit, frame_moments, frame_rmsd};
 use crate::align::{affine_item, AffineAlignment, AlignOptions, Alignment, Reference};
 use crate::decomp::{Decompose, Svd};
 use crate::error::Error;
-use crate::lane::{Real, WideLane};
+use crate::lane::{Lane, Real, WideLane};
 use crate::mat::{Mat, Vector};
 use crate::simd::{simd_level, SimdLevel};
 use crate::transpose;
@@ -688,6 +688,23 @@ impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
     }
 }
 
+impl<T: Real, const D: usize> Frames<'_, T, D> {
+    /// Frame `x` (item `i`) aligned the two-pass way, where the one-pass sums cannot
+    /// promise the bounds; counted in [`frame_fallbacks`].
+    fn two_pass(&self, x: &[T], opts: AlignOptions, i: usize) -> Result<Alignment<T, D>, Error>
+    where
+        Mat<f64, D>: Decompose<f64, D>,
+    {
+        FRAME_FALLBACKS.fetch_add(1, Ordering::Relaxed);
+        let (s, t) = if self.frame_is_source {
+            (x, self.reference)
+        } else {
+            (self.reference, x)
+        };
+        crate::align::align_item::<T, D>(s, t, self.weights, opts, i)
+    }
+}
+
 /// Frames that took the two-pass way, counted since the process started ([`frame_fallbacks`]).
 static FRAME_FALLBACKS: AtomicUsize = AtomicUsize::new(0);
 
@@ -733,15 +750,7 @@ where
         };
         *slot = match fit {
             Some(fit) => fit,
-            None => {
-                FRAME_FALLBACKS.fetch_add(1, Ordering::Relaxed);
-                let (s, t) = if f.frame_is_source {
-                    (x, f.reference)
-                } else {
-                    (f.reference, x)
-                };
-                crate::align::align_item::<T, D>(s, t, f.weights, opts, first + l)?
-            }
+            None => f.two_pass(x, opts, first + l)?,
         };
     }
     Ok(())
@@ -766,6 +775,123 @@ where
     ) -> Result<(), Error> where
         Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
         Mat<f64, D>: Decompose<f64, D>,)
+}
+
+/// [`frames_group`] for the RMSD alone: the moments of each frame, then λ of all their `H`
+/// at once by QCP ([`crate::pairwise::lambda_max`]) instead of their SVDs, each RMSD from
+/// `E_x + E_r − 2λ`, or the two-pass way where that cannot promise the bound.
+#[inline(always)]
+fn frames_rmsd_group<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    first: usize,
+    out: &mut [T],
+) -> Result<(), Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let per = f.reference.len();
+    let mut moments = [None; ALIGN_GROUP];
+    let mut h = Mat::<<f64 as Real>::Wide, D>::zero();
+    let mut upper = <f64 as Real>::Wide::splat(0.0);
+    for l in 0..out.len() {
+        let x = item(f.frames, first + l, per);
+        let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
+        set_lane(&mut h, l, &m.h);
+        upper.set_lane(l, (m.variance + f.centred.variance) * 0.5);
+        moments[l] = Some(m);
+    }
+    let (lambda, err) = crate::pairwise::lambda_max(&h, upper);
+    for (l, slot) in out.iter_mut().enumerate() {
+        let m = moments[l].as_ref().expect("moments of every frame");
+        let x = item(f.frames, first + l, per);
+        *slot = frame_rmsd_or_align(f, x, m, (lambda.lane(l), err.lane(l)), first + l)?;
+    }
+    Ok(())
+}
+
+/// The one-pass RMSD of frame `x` (item `i`) from its moments and `(λ, err)`, or the
+/// two-pass alignment's (identical frames, so that the RMSD is exactly 0, and frames whose
+/// bound fails).
+fn frame_rmsd_or_align<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    x: &[T],
+    m: &crate::align::frames::FrameMoments<D>,
+    (lambda, err): (f64, f64),
+    i: usize,
+) -> Result<T, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let kept = (x != f.reference)
+        .then(|| frame_rmsd::<T, D>(m, &f.centred, lambda, err, x.len() / D))
+        .flatten();
+    if let Some(v) = kept {
+        return Ok(T::splat(v));
+    }
+    Ok(f.two_pass(x, AlignOptions::default(), i)?.rmsd)
+}
+
+/// [`frames_rmsd_group`] compiled for AVX2 where the CPU has it.
+fn frames_rmsd_group_kernel<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    first: usize,
+    out: &mut [T],
+) -> Result<(), Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    crate::simd::avx2_or_baseline!(frames_rmsd_group::<T, D>(
+        f: &Frames<'_, T, D>,
+        first: usize,
+        out: &mut [T]
+    ) -> Result<(), Error> where
+        Mat<f64, D>: Decompose<f64, D>,)
+}
+
+/// The RMSD of float32 `frame` onto `reference` (or the other way round, the same value)
+/// the way [`rmsd`] takes each frame against one reference, one frame at a time in scalar
+/// arithmetic: the reference that every lane of that batch reproduces bit for bit.
+pub fn frame_rmsd_reference<T: Real, const D: usize>(
+    frame: &[T],
+    reference: &[T],
+    weights: Option<&[T]>,
+    frame_is_source: bool,
+) -> Result<T, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let f = Frames {
+        frames: PointBatch {
+            data: frame,
+            items: 1,
+        },
+        reference,
+        centred: Reference::new(reference, weights)?,
+        weights,
+        frame_is_source,
+    };
+    let m = frame_moments::<T, D>(frame, weights, &f.centred, frame_is_source);
+    let solved =
+        crate::pairwise::lambda_max::<f64, D>(&m.h, (m.variance + f.centred.variance) * 0.5);
+    frame_rmsd_or_align(&f, frame, &m, solved, 0)
+}
+
+/// `run(first, chunk)` over `out` (one slot per item of `n` points) in parallel jobs of
+/// whole groups of [`ALIGN_GROUP`], or in one where the batch is small.
+fn by_jobs<O: Send>(
+    out: &mut [O],
+    n: usize,
+    run: impl Fn(usize, &mut [O]) -> Result<(), Error> + Sync,
+) -> Result<(), Error> {
+    let per_job = items_per_job(n).next_multiple_of(ALIGN_GROUP);
+    if out.len() <= per_job {
+        return run(0, out);
+    }
+    crate::threads::install(|| {
+        out.par_chunks_mut(per_job)
+            .enumerate()
+            .try_for_each(|(j, chunk)| run(j * per_job, chunk))
+    })
 }
 
 /// [`crate::align::align`] for every item of a batch.
@@ -799,17 +925,7 @@ where
         }
         Ok(())
     };
-    let per_job = items_per_job(n).next_multiple_of(ALIGN_GROUP);
-    let done = if count <= per_job {
-        run(0, &mut out)
-    } else {
-        crate::threads::install(|| {
-            out.par_chunks_mut(per_job)
-                .enumerate()
-                .try_for_each(|(j, chunk)| run(j * per_job, chunk))
-        })
-    };
-    done.map_err(|_| first_error(D, n, batches, count))?;
+    by_jobs(&mut out, n, run).map_err(|_| first_error(D, n, batches, count))?;
     Ok(out)
 }
 
@@ -826,6 +942,11 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     if superpose {
+        let batches = (source, target, weights);
+        let (count, n) = check_pairs(D, source, target, weights)?;
+        if let Some(f) = Frames::<T, D>::of(batches, count)? {
+            return frames_rmsd::<T, D>(&f, batches, count, n);
+        }
         // The pairs go through the alignment's groups of eight (one lane-parallel SVD for
         // all), which is faster than one pair at a time.
         let fits = align::<T, D>(source, target, weights, AlignOptions::default())?;
@@ -836,6 +957,29 @@ where
     pairs(D, (source, target, weights), true, |s, t, w, _| {
         Ok(crate::align::plain_rmsd::<T, D>(s, t, w))
     })
+}
+
+/// The RMSD of each of `count` frames of `n` points against one reference, in parallel
+/// jobs of whole groups.
+fn frames_rmsd<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    batches: Batches<'_, T>,
+    count: usize,
+    n: usize,
+) -> Result<Vec<T>, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let mut out = with_capacity(count)?;
+    out.resize(count, T::splat(0.0));
+    let run = |first: usize, chunk: &mut [T]| -> Result<(), Error> {
+        for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
+            frames_rmsd_group_kernel::<T, D>(f, first + g * ALIGN_GROUP, slots)?;
+        }
+        Ok(())
+    };
+    by_jobs(&mut out, n, run).map_err(|_| first_error(D, n, batches, count))?;
+    Ok(out)
 }
 
 /// [`crate::align::align_affine`] for every item of a batch.

@@ -91,6 +91,89 @@ fn run(
 fn frames_one_pass_and_fallbacks() {
     agree_with_the_two_pass_alignment_and_across_levels();
     near_perfect_fits_fall_back_far_from_the_origin_only();
+    the_rmsd_alone_lane_by_lane_and_within_the_bound();
+}
+
+/// The RMSD alone (`batch::rmsd`, QCP's λ instead of the SVD): every lane equals the scalar
+/// reference `batch::frame_rmsd_reference` bit for bit on every level, each value is within
+/// the README's bound of the float64 two-pass alignment, identical frames give exactly 0, and
+/// the near-perfect fits far from the origin fall back.
+fn the_rmsd_alone_lane_by_lane_and_within_the_bound() {
+    let eps = f32::EPSILON as f64;
+    let count = 8 * 3 + 5;
+    let mut seed = 5;
+    let weights: Vec<f32> = (0..N).map(|_| (1.5 + lcg(&mut seed)) as f32).collect();
+    for offset in [0.0, 1000.0, 3e5] {
+        let (reference, fr) = frames(offset, 0.5, count);
+        for w in [None, Some(&weights[..])] {
+            for frame_is_source in [true, false] {
+                let f = PointBatch {
+                    data: &fr[..],
+                    items: count,
+                };
+                let r = PointBatch {
+                    data: &reference[..],
+                    items: 1,
+                };
+                let (s, t) = if frame_is_source { (f, r) } else { (r, f) };
+                let wb = w.map(|data| PointBatch { data, items: 1 });
+                let mut by_level = Vec::new();
+                for level in [SimdLevel::Baseline, SimdLevel::Avx2, SimdLevel::Avx512] {
+                    force_simd_level(Some(level));
+                    by_level.push(batch::rmsd::<f32, 3>(s, t, wb, true).unwrap());
+                }
+                force_simd_level(None);
+                assert!(by_level.windows(2).all(|p| p[0] == p[1]), "levels differ");
+                let wide = w.map(widen);
+                for (i, &got) in by_level[0].iter().enumerate() {
+                    let x = &fr[i * N * 3..][..N * 3];
+                    let label = format!("offset {offset} frame {i} w {}", w.is_some());
+                    let one =
+                        batch::frame_rmsd_reference::<f32, 3>(x, &reference, w, frame_is_source);
+                    assert_eq!(got.to_bits(), one.unwrap().to_bits(), "{label}: lane");
+                    let (frame, r) = (widen(x), widen(&reference));
+                    let p = |coords| shapematch::Points {
+                        coords,
+                        weights: wide.as_deref(),
+                    };
+                    let want = shapematch::align::<f64, 3>(p(&frame), &r, AlignOptions::default());
+                    let err = (got as f64 - want.unwrap().rmsd).abs();
+                    assert!(err <= 100.0 * eps * 10.0, "{label}: rmsd error {err}");
+                    if i % 7 == 1 {
+                        assert_eq!(got, 0.0, "{label}: identical inputs");
+                    }
+                }
+            }
+        }
+    }
+    for (offset, expect) in [(0.0, 0), (1000.0, 9)] {
+        let mut seed = 11;
+        let reference: Vec<f32> = (0..N * 3)
+            .map(|_| (offset + 5.0 * lcg(&mut seed)) as f32)
+            .collect();
+        let fr: Vec<f32> = (0..9 * N * 3)
+            .map(|k| (reference[k % (N * 3)] as f64 + 1e-3 * lcg(&mut seed)) as f32)
+            .collect();
+        let batch_of = |data, items| PointBatch { data, items };
+        let before = batch::frame_fallbacks();
+        let got =
+            batch::rmsd::<f32, 3>(batch_of(&fr, 9), batch_of(&reference, 1), None, true).unwrap();
+        assert_eq!(batch::frame_fallbacks() - before, expect, "offset {offset}");
+        for (i, &g) in got.iter().enumerate() {
+            let p = |coords| shapematch::Points {
+                coords,
+                weights: None,
+            };
+            let frame = widen(&fr[i * N * 3..][..N * 3]);
+            let want =
+                shapematch::align::<f64, 3>(p(&frame), &widen(&reference), AlignOptions::default());
+            let err = (g as f64 - want.unwrap().rmsd).abs();
+            assert!(
+                err <= 100.0 * f32::EPSILON as f64 * 5.0,
+                "offset {offset}: {err}"
+            );
+        }
+    }
 }
 
 fn agree_with_the_two_pass_alignment_and_across_levels() {

@@ -40,7 +40,7 @@ pub(crate) struct FrameMoments<const D: usize> {
     /// `Σ wᵢ ‖xᵢ‖²`: the size of the sums' rounding.
     squares: f64,
     /// `E_x`.
-    variance: f64,
+    pub(crate) variance: f64,
     /// `H`, source by target.
     pub(crate) h: Mat<f64, D>,
 }
@@ -120,4 +120,34 @@ pub(crate) fn frame_fit<T: Real, const D: usize>(
         rmsd: cast(m2.sqrt()),
         rank,
     })
+}
+
+/// The RMSD alone of a frame of `n` points from its moments and `λ = max_R tr(R H)` (QCP's
+/// largest eigenvalue, [`crate::pairwise::lambda_max`]) with `err` the bound on λ's own
+/// rounding: `√((E_x + E_r − 2λ) / W)`, no rotation and no SVD; or `None` where the one-pass
+/// sums and λ cannot promise the RMSD's bound (the test of [`frame_fit`]'s RMSD, λ's error
+/// added; an infinite `err`, a double root, always falls back).
+#[inline(always)]
+pub(crate) fn frame_rmsd<T: Real, const D: usize>(
+    m: &FrameMoments<D>,
+    r: &Reference<D>,
+    lambda: f64,
+    err: f64,
+    n: usize,
+) -> Option<f64> {
+    let safe = SAFE_LOW..=SAFE_HIGH;
+    let finite = m.h.is_finite() && m.mean.0.iter().all(|x| x.is_finite());
+    let in_range = safe.contains(&m.h.max_abs()) && safe.contains(&m.squares);
+    if !(finite && in_range && m.variance > 0.0 && err.is_finite()) {
+        return None;
+    }
+    let eps = T::epsilon().to_f64();
+    let sum = r.variance + m.variance - 2.0 * lambda;
+    let terms = (FRAME_RUN.min(n / 4 + 1) + n / (4 * FRAME_RUN) + 8) as f64;
+    let gamma = 2.0 * terms * f64::EPSILON;
+    let dh = gamma * (m.squares * r.variance).sqrt();
+    let bound = gamma * (r.variance + m.squares) + 2.0 * (D as f64 * dh + err);
+    let rho = (r.variance.max(m.variance) / r.total).sqrt();
+    let (tau, m2, b) = (MARGIN * eps * rho, sum.max(0.0) / r.total, bound / r.total);
+    (b.sqrt() <= tau || (m2 > 0.0 && b / m2.sqrt() <= tau)).then(|| m2.sqrt())
 }
