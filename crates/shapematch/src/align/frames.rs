@@ -75,9 +75,7 @@ pub(crate) fn frame_fit<T: Real, const D: usize>(
     frame_is_source: bool,
     n: usize,
 ) -> Option<Alignment<T, D>> {
-    let safe = SAFE_LOW..=SAFE_HIGH;
-    let finite = m.h.is_finite() && m.mean.0.iter().all(|x| x.is_finite());
-    if !(finite && safe.contains(&m.h.max_abs()) && safe.contains(&m.squares)) {
+    if !m.usable() {
         return None;
     }
     let eps = T::epsilon().to_f64();
@@ -95,17 +93,13 @@ pub(crate) fn frame_fit<T: Real, const D: usize>(
     let trh = (rot * m.h).trace();
     let c = if opts.scale { trh / var_s } else { 1.0 };
     let sum = var_t - 2.0 * c * trh + c * c * var_s;
-    let terms = (FRAME_RUN.min(n / 4 + 1) + n / (4 * FRAME_RUN) + 8) as f64;
-    let gamma = 2.0 * terms * f64::EPSILON;
+    let gamma = gamma(n);
     let dh = gamma * (raw_s * raw_t).sqrt();
     let bound = gamma * (raw_t + c * c * raw_s) + 2.0 * c.abs() * D as f64 * dh;
     let rho = (var_t.max(c * c * var_s) / r.total).sqrt();
-    let (tau, m2, b) = (MARGIN * eps * rho, sum.max(0.0) / r.total, bound / r.total);
-    let rmsd_ok = b.sqrt() <= tau || (m2 > 0.0 && b / m2.sqrt() <= tau);
     let fit_ok = dh <= MARGIN * eps * svd.s[0] && gamma * raw_s <= MARGIN * eps * var_s;
-    if !(rmsd_ok && fit_ok && c > 0.0 && c.is_finite()) {
-        return None;
-    }
+    let m2 =
+        kept_msd(sum, bound, rho, r.total, eps).filter(|_| fit_ok && c > 0.0 && c.is_finite())?;
     let (cs, ct) = if frame_is_source {
         (m.mean, r.centre.centroid())
     } else {
@@ -135,19 +129,36 @@ pub(crate) fn frame_rmsd<T: Real, const D: usize>(
     err: f64,
     n: usize,
 ) -> Option<f64> {
-    let safe = SAFE_LOW..=SAFE_HIGH;
-    let finite = m.h.is_finite() && m.mean.0.iter().all(|x| x.is_finite());
-    let in_range = safe.contains(&m.h.max_abs()) && safe.contains(&m.squares);
-    if !(finite && in_range && m.variance > 0.0 && err.is_finite()) {
+    if !(m.usable() && m.variance > 0.0 && err.is_finite()) {
         return None;
     }
-    let eps = T::epsilon().to_f64();
     let sum = r.variance + m.variance - 2.0 * lambda;
-    let terms = (FRAME_RUN.min(n / 4 + 1) + n / (4 * FRAME_RUN) + 8) as f64;
-    let gamma = 2.0 * terms * f64::EPSILON;
+    let gamma = gamma(n);
     let dh = gamma * (m.squares * r.variance).sqrt();
     let bound = gamma * (r.variance + m.squares) + 2.0 * (D as f64 * dh + err);
     let rho = (r.variance.max(m.variance) / r.total).sqrt();
-    let (tau, m2, b) = (MARGIN * eps * rho, sum.max(0.0) / r.total, bound / r.total);
-    (b.sqrt() <= tau || (m2 > 0.0 && b / m2.sqrt() <= tau)).then(|| m2.sqrt())
+    kept_msd(sum, bound, rho, r.total, T::epsilon().to_f64()).map(f64::sqrt)
+}
+
+impl<const D: usize> FrameMoments<D> {
+    /// Whether the sums are finite and inside the safe range (else the frame falls back).
+    fn usable(&self) -> bool {
+        let safe = SAFE_LOW..=SAFE_HIGH;
+        let finite = self.h.is_finite() && self.mean.0.iter().all(|x| x.is_finite());
+        finite && safe.contains(&self.h.max_abs()) && safe.contains(&self.squares)
+    }
+}
+
+/// `γ` of the module docs: the one-pass sums' rounding over `n` points, as a share of the sum
+/// of their terms' magnitudes.
+fn gamma(n: usize) -> f64 {
+    2.0 * (FRAME_RUN.min(n / 4 + 1) + n / (4 * FRAME_RUN) + 8) as f64 * f64::EPSILON
+}
+
+/// The mean squared deviation `sum / W` (`W = total`) where `bound` on the rounding of `sum`
+/// keeps the RMSD within `MARGIN ε ρ` of the exact one (`ε` of the input's precision), else
+/// `None`.
+fn kept_msd(sum: f64, bound: f64, rho: f64, total: f64, eps: f64) -> Option<f64> {
+    let (tau, m2, b) = (MARGIN * eps * rho, sum.max(0.0) / total, bound / total);
+    (b.sqrt() <= tau || (m2 > 0.0 && b / m2.sqrt() <= tau)).then_some(m2)
 }

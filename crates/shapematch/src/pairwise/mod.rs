@@ -18,9 +18,9 @@
 //! (`f′/f = Σᵢ 1/(λ − λᵢ)` over K's four real eigenvalues), plus `f`'s rounding over the
 //! slope. From those a bound `B` on `E_a + E_b − 2λ` follows, and a pair is kept only where
 //! its RMSD is then within `16 ε₃₂ ρ` of the exact one (ρ the larger RMS size of the two
-//! centred frames), the share of the README's `100 ε ρ` that the one-pass frames take too. Other pairs (a
-//! near-perfect fit of many atoms, a double root of the polynomial: collinear frames) are
-//! aligned the two-pass way ([`crate::align`]); identical frames give exactly 0.
+//! centred frames), the share of the README's `100 ε ρ` that the one-pass frames take too.
+//! Other pairs (a near-perfect fit of many atoms, a double root of the polynomial: collinear
+//! frames) are aligned the two-pass way ([`crate::align`]); identical frames give exactly 0.
 //!
 //! The multiply-adds are fused on the AVX2 level and separate on the baseline one, so the
 //! two may differ in the last bits; on one level the results depend neither on the tiles
