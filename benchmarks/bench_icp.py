@@ -10,8 +10,10 @@ neither library converges in 100 iterations, and the time goes into searches far
 every target point). Three timings each, best of ``--repeat``:
 
 * setup: 0 iterations (the k-d tree and one pass of pairs);
-* per iteration: 30 iterations minus the setup, over the iterations made (Open3D makes all
-  30 at a tolerance of 0; ours stops where the pose no longer changes at all);
+* per iteration: at most 30 iterations at a tolerance of 0, minus the setup, over the
+  iterations made: ours stops where the pose no longer changes at all, and Open3D is then
+  given as many iterations as ours made (the first iterations, far from the fit, cost
+  the most, so both average over the same ones);
 * to convergence: each with its own stopping rule (ours: the objective's relative change
   ≤ 1e-6; Open3D's: fitness and RMSE relative changes ≤ 1e-6), at most 100 iterations,
   tree build included, and the final objectives, both evaluated by SciPy.
@@ -141,12 +143,15 @@ def main() -> None:
         s0, _ = best(lambda: ours(0, 0.0), args.repeat)
         o0, _ = best(lambda: theirs(0, 0.0), args.repeat)
         s30, made = best(lambda: ours(30, 0.0), args.repeat)
-        o30, _ = best(lambda: theirs(30, 0.0), args.repeat)
+        # Open3D makes as many iterations as ours did: the same steps from the same start
+        # (the first ones, far from the fit, cost the most in both).
+        k = max(made.iterations, 1)
+        ok, _ = best(lambda: theirs(k, 0.0), args.repeat)
         sc, fit = best(lambda: ours(100, 1e-6), args.repeat)
         oc, res = best(lambda: theirs(100, 1e-6), args.repeat)
         rows = [
             ("setup", s0, o0),
-            ("per iteration", (s30 - s0) / made.iterations, (o30 - o0) / 30),
+            ("per iteration", (s30 - s0) / k, (ok - o0) / k),
             ("to convergence", sc, oc),
         ]
         for label, a, b in rows:

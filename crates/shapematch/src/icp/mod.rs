@@ -41,7 +41,14 @@
 //!
 //! Everything is computed in f64. Queries run in parallel in fixed chunks, each into its own
 //! slot, and every sum runs in one fixed order, so the result does not depend on the number
-//! of threads.
+//! of threads. Two things make the exact searches cheaper without changing what they find:
+//! the iterations take the source points in Morton order, so that consecutive queries walk
+//! the same part of the tree from cache (the source's own order is restored in the
+//! result), and each search is bounded by the distance to the point's partner under the
+//! previous pose, no farther than its nearest one, rather than by the cut alone. Together
+//! they cut an iteration's time by a third on 10⁵ surface points (`benchmarks/README.md`).
+//! The memory beyond the inputs: the tree; per source point, its copy in order (8·D bytes)
+//! and its index (4), and 48 bytes of partners for each start running at once.
 
 mod plane;
 mod starts;
@@ -55,7 +62,7 @@ use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
 use rayon::prelude::*;
-use target::{as_points, CHUNK};
+use target::{as_points, spatial_order, CHUNK};
 
 /// What the residuals measure.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -289,6 +296,29 @@ struct Match {
     r2: f64,
 }
 
+/// Relative widening of the bound a point's old partner gives its search, far above the
+/// tree's rounding of that distance.
+const HINT_SLACK: f64 = 1.0 / (1u64 << 30) as f64;
+
+/// The nearest target point of `y` within `√cut2` and its squared distance. `old` is the
+/// point's partner under a nearby pose: the nearest is no farther, so where it is within the
+/// cut the search skips every cell beyond it.
+#[inline(always)]
+fn nearest<const D: usize>(
+    tgt: &Target<D>,
+    y: &Vector<f64, D>,
+    old: Option<u32>,
+    cut2: f64,
+) -> Option<(u32, f64)>
+where
+    Tree<D>: Search<D>,
+{
+    let d2 = |j: u32| (*y - Vector(tgt.points[j as usize])).norm_squared();
+    let bound = old.map_or(cut2, |j| (d2(j) * (1.0 + HINT_SLACK)).min(cut2));
+    let (_, j) = tgt.tree.nearest_within(&y.0, bound)?;
+    Some((j, d2(j)))
+}
+
 /// One start's end.
 struct Run<const D: usize> {
     pose: Pose<D>,
@@ -322,9 +352,10 @@ where
 {
     /// Every source point's nearest target point under `pose` within `√cut2`, in parallel;
     /// an infinite distance for none (farther partners are no correspondences, and the
-    /// bounded search skips the far cells, where most of the time goes when few points
-    /// are within the cut).
-    fn correspond(&self, pose: &Pose<D>, cut2: f64, out: &mut [Match]) {
+    /// bounded search skips the far cells, where most of the time goes when few points are
+    /// within the cut). The partners under a nearby pose (`hint`) narrow each search further
+    /// without changing its result.
+    fn correspond(&self, pose: &Pose<D>, cut2: f64, hint: Option<&[Match]>, out: &mut [Match]) {
         let (src, tgt) = (self.source, self.target);
         let normals = match self.opts.method {
             Method::Plane => tgt.normals.as_deref(),
@@ -332,27 +363,30 @@ where
         };
         let job = |(c, slots): (usize, &mut [Match])| {
             for (l, m) in slots.iter_mut().enumerate() {
-                let y = pose.apply(&src[c * CHUNK + l]);
-                let Some((d2, j)) = tgt.tree.nearest_within(&y.0, cut2) else {
-                    *m = Match {
+                let i = c * CHUNK + l;
+                let y = pose.apply(&src[i]);
+                let old = hint.map(|h| h[i]).filter(|o| o.d2.is_finite());
+                *m = match nearest(tgt, &y, old.map(|o| o.j), cut2) {
+                    Some((j, d2)) if d2 <= cut2 => {
+                        let r2 = match normals {
+                            Some(nv) => {
+                                let r = (y - Vector(tgt.points[j as usize])).dot(nv[j as usize]);
+                                r * r
+                            }
+                            None => d2,
+                        };
+                        Match { j, d2, r2 }
+                    }
+                    _ => Match {
                         j: 0,
                         d2: f64::INFINITY,
                         r2: f64::INFINITY,
-                    };
-                    continue;
+                    },
                 };
-                let r2 = match normals {
-                    Some(nv) => {
-                        let r = (y - Vector(tgt.points[j as usize])).dot(nv[j as usize]);
-                        r * r
-                    }
-                    None => d2,
-                };
-                *m = Match { j, d2, r2 };
             }
         };
         if out.len() <= CHUNK {
-            out.chunks_mut(CHUNK).enumerate().for_each(job);
+            job((0, out));
         } else {
             crate::threads::install(|| out.par_chunks_mut(CHUNK).enumerate().for_each(job));
         }
@@ -461,7 +495,7 @@ where
         next.resize(n, Match::default());
         let mut buf = Buffers::default();
         let mut pose = start;
-        self.correspond(&pose, loss.cut2, &mut matches);
+        self.correspond(&pose, loss.cut2, None, &mut matches);
         let (mut f, mut pairs) = Self::objective(loss, &matches);
         let (mut iterations, mut converged) = (0, false);
         let mut stuck = false;
@@ -484,7 +518,7 @@ where
             let mut accepted = None;
             for fraction in [1.0, 0.5, 0.25, 0.125, 0.0625] {
                 let new = step.at(&from, fraction);
-                self.correspond(&new, loss.cut2, &mut next);
+                self.correspond(&new, loss.cut2, Some(&matches), &mut next);
                 let (f_new, pairs_new) = Self::objective(loss, &next);
                 if f_new <= prev || matches!(step, Update::Pose(_)) {
                     accepted = Some((new, f_new, pairs_new));
@@ -508,7 +542,7 @@ where
                         });
                     }
                     let new = step.at(&from, 1.0);
-                    self.correspond(&new, loss.cut2, &mut next);
+                    self.correspond(&new, loss.cut2, Some(&matches), &mut next);
                     let (f_new, pairs_new) = Self::objective(loss, &next);
                     (new, f_new, pairs_new)
                 }
@@ -609,7 +643,7 @@ where
                 translation: y - rotation * c * scale,
                 scale,
             };
-            self.correspond(&next, loss.cut2, out);
+            self.correspond(&next, loss.cut2, None, out);
             let (f, pairs) = Self::objective(loss, out);
             if f < below {
                 return Some((next, f, pairs));
@@ -802,8 +836,12 @@ where
         }
     };
     let (poses, radius) = starts::poses(&src, target, init, starts, opts.scale)?;
+    // The iterations take the source in spatial order (their results do not depend on it).
+    let order = spatial_order(&src);
+    let mut sorted = crate::batch::with_capacity(src.len())?;
+    sorted.extend(order.iter().map(|&i| src[i as usize]));
     let problem = Problem {
-        source: &src,
+        source: &sorted,
         target,
         loss: Loss::new(opts.kernel, max_distance),
         opts,
@@ -816,7 +854,7 @@ where
         crate::threads::install(|| poses.par_iter().map(|&(p, g)| problem.run(p, g)).collect())
     };
     let runs = runs.into_iter().collect::<Result<Vec<_>, _>>()?;
-    Ok(finish(runs, &problem, max_distance))
+    finish(runs, &problem, &order, max_distance)
 }
 
 /// The winning run as a [`Registration`]: those with a fit first, then the lowest
@@ -824,8 +862,9 @@ where
 fn finish<T: Real, const D: usize>(
     runs: Vec<Run<D>>,
     problem: &Problem<'_, D>,
+    order: &[u32],
     max_distance: f64,
-) -> Registration<T, D>
+) -> Result<Registration<T, D>, Error>
 where
     Tree<D>: Search<D>,
     Mat<f64, D>: Decompose<f64, D>,
@@ -858,24 +897,21 @@ where
     };
     let loss = &problem.loss;
     let (mut wsum, mut wd2, mut d2) = (0.0, 0.0, 0.0);
-    let correspondences = win
-        .matches
-        .iter()
-        .map(|m| {
-            if m.d2 > loss.cut2 {
-                return -1;
-            }
+    let mut correspondences = crate::batch::with_capacity(order.len())?;
+    correspondences.resize(order.len(), -1);
+    for (m, &i) in win.matches.iter().zip(order) {
+        if m.d2 <= loss.cut2 {
             let w = loss.weight(m.r2);
             wsum += w;
             wd2 += w * m.d2;
             d2 += m.d2;
-            i64::from(m.j)
-        })
-        .collect();
+            correspondences[i as usize] = i64::from(m.j);
+        }
+    }
     let cast = |x: f64| T::splat(x);
     let nan = f64::NAN;
     let n = win.matches.len() as f64;
-    Registration {
+    Ok(Registration {
         rotation: Mat(win.pose.rotation.0.map(|row| row.map(cast))),
         translation: Vector(win.pose.translation.0.map(cast)),
         scale: cast(win.pose.scale),
@@ -893,7 +929,7 @@ where
         status,
         start: best,
         max_distance: cast(max_distance),
-    }
+    })
 }
 
 #[cfg(test)]

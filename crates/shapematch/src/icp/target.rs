@@ -234,6 +234,52 @@ fn local_covariance<const D: usize>(
     }
 }
 
+/// The order of `points` along a Morton (Z-order) curve over their bounding box: queries
+/// taken in that order walk the tree's nodes in turn, from cache, where the order of a
+/// random sampling sends each to another part of memory. Ties keep their index order.
+pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Vec<u32> {
+    let bits = 64 / D as u32;
+    let (lo, hi) = points.iter().fold(
+        ([f64::INFINITY; D], [f64::NEG_INFINITY; D]),
+        |(lo, hi), p| {
+            (
+                core::array::from_fn(|a| lo[a].min(p[a])),
+                core::array::from_fn(|a| hi[a].max(p[a])),
+            )
+        },
+    );
+    let cells = (1u64 << bits) as f64;
+    let key = |p: &[f64; D]| -> u64 {
+        let q: [u64; D] = core::array::from_fn(|a| {
+            let span = hi[a] - lo[a];
+            let t = if span > 0.0 {
+                (p[a] - lo[a]) / span
+            } else {
+                0.0
+            };
+            // `as` saturates: t = 1 lands in the last cell.
+            ((t * cells) as u64).min((1u64 << bits) - 1)
+        });
+        let mut k = 0u64;
+        for b in (0..bits).rev() {
+            for qa in q {
+                k = (k << 1) | ((qa >> b) & 1);
+            }
+        }
+        k
+    };
+    let mut keyed: Vec<(u64, u32)> = crate::threads::install(|| {
+        points
+            .par_iter()
+            .with_min_len(CHUNK)
+            .enumerate()
+            .map(|(i, p)| (key(p), i as u32))
+            .collect()
+    });
+    crate::threads::install(|| keyed.par_sort_unstable());
+    keyed.into_iter().map(|(_, i)| i).collect()
+}
+
 /// `n·D` row-major coordinates as f64 points, checked finite.
 pub(crate) fn as_points<T: Real, const D: usize>(
     c: &[T],
