@@ -146,7 +146,7 @@ def main() -> None:
         # Open3D makes as many iterations as ours did: the same steps from the same start
         # (the first ones, far from the fit, cost the most in both).
         k = max(made.iterations, 1)
-        ok, _ = best(lambda: theirs(k, 0.0), args.repeat)
+        ok, _ = best(lambda k=k: theirs(k, 0.0), args.repeat)
         sc, fit = best(lambda: ours(100, 1e-6), args.repeat)
         oc, res = best(lambda: theirs(100, 1e-6), args.repeat)
         rows = [
