@@ -48,7 +48,7 @@
 //! previous pose, no farther than its nearest one, rather than by the cut alone. Together
 //! they cut an iteration's time by a third on 10⁵ surface points (`benchmarks/README.md`).
 //! The memory beyond the inputs: the tree; per source point, its copy in order (8·D bytes)
-//! and its index (4), and 48 bytes of partners for each start running at once.
+//! and its index (8), and 48 bytes of partners for each start running at once.
 
 mod plane;
 mod starts;
@@ -836,10 +836,10 @@ where
         }
     };
     let (poses, radius) = starts::poses(&src, target, init, starts, opts.scale)?;
-    // The iterations take the source in spatial order (their results do not depend on it).
+    // The iterations take the source in spatial order: the same pairs, summed in that order.
     let order = spatial_order(&src);
     let mut sorted = crate::batch::with_capacity(src.len())?;
-    sorted.extend(order.iter().map(|&i| src[i as usize]));
+    sorted.extend(order.iter().map(|&i| src[i]));
     let problem = Problem {
         source: &sorted,
         target,
@@ -862,7 +862,7 @@ where
 fn finish<T: Real, const D: usize>(
     runs: Vec<Run<D>>,
     problem: &Problem<'_, D>,
-    order: &[u32],
+    order: &[usize],
     max_distance: f64,
 ) -> Result<Registration<T, D>, Error>
 where
@@ -905,7 +905,7 @@ where
             wsum += w;
             wd2 += w * m.d2;
             d2 += m.d2;
-            correspondences[i as usize] = i64::from(m.j);
+            correspondences[i] = i64::from(m.j);
         }
     }
     let cast = |x: f64| T::splat(x);

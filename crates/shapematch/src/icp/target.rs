@@ -237,7 +237,7 @@ fn local_covariance<const D: usize>(
 /// The order of `points` along a Morton (Z-order) curve over their bounding box: queries
 /// taken in that order walk the tree's nodes in turn, from cache, where the order of a
 /// random sampling sends each to another part of memory. Ties keep their index order.
-pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Vec<u32> {
+pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Vec<usize> {
     let bits = 64 / D as u32;
     let (lo, hi) = points.iter().fold(
         ([f64::INFINITY; D], [f64::NEG_INFINITY; D]),
@@ -268,12 +268,12 @@ pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Vec<u32> {
         }
         k
     };
-    let mut keyed: Vec<(u64, u32)> = crate::threads::install(|| {
+    let mut keyed: Vec<(u64, usize)> = crate::threads::install(|| {
         points
             .par_iter()
             .with_min_len(CHUNK)
             .enumerate()
-            .map(|(i, p)| (key(p), i as u32))
+            .map(|(i, p)| (key(p), i))
             .collect()
     });
     crate::threads::install(|| keyed.par_sort_unstable());
