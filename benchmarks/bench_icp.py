@@ -9,6 +9,8 @@ turn's displacements fit under; at 1 %, 95 % of the points start without a partn
 neither library converges in 100 iterations, and the time goes into searches far from
 every target point). Three timings each, best of ``--repeat``:
 
+* tree build: the same call with only 4 source points and 0 iterations (the k-d tree and
+  the checks, on their own);
 * setup: 0 iterations (the k-d tree and one pass of pairs);
 * per iteration: at most 30 iterations at a tolerance of 0, minus the setup, over the
   iterations made: ours stops where the pose no longer changes at all, and Open3D is then
@@ -124,9 +126,9 @@ def main() -> None:
         )
         nrm = normals if method == "plane" else None
 
-        def ours(iterations, tol, method=method, nrm=nrm):
+        def ours(iterations, tol, method=method, nrm=nrm, source=src):
             return sm.icp(
-                src,
+                source,
                 tgt,
                 init=init,
                 method=method,
@@ -136,10 +138,13 @@ def main() -> None:
                 tolerance=tol,
             )
 
-        def theirs(iterations, tol, est=est):
+        def theirs(iterations, tol, est=est, source=o_src):
             criteria = reg.ICPConvergenceCriteria(tol, tol, iterations)
-            return reg.registration_icp(o_src, o_tgt, md, init, est, criteria)
+            return reg.registration_icp(source, o_tgt, md, init, est, criteria)
 
+        # The tree on its own: the same call with 4 source points and no iterations.
+        st, _ = best(lambda: ours(0, 0.0, source=src[:4]), args.repeat)
+        ot, _ = best(lambda: theirs(0, 0.0, source=cloud(src[:4])), args.repeat)
         s0, _ = best(lambda: ours(0, 0.0), args.repeat)
         o0, _ = best(lambda: theirs(0, 0.0), args.repeat)
         s30, made = best(lambda: ours(30, 0.0), args.repeat)
@@ -150,6 +155,7 @@ def main() -> None:
         sc, fit = best(lambda: ours(100, 1e-6), args.repeat)
         oc, res = best(lambda: theirs(100, 1e-6), args.repeat)
         rows = [
+            ("tree build", st, ot),
             ("setup", s0, o0),
             ("per iteration", (s30 - s0) / k, (ok - o0) / k),
             ("to convergence", sc, oc),
