@@ -47,8 +47,13 @@
 //! result), and each search is bounded by the distance to the point's partner under the
 //! previous pose, no farther than its nearest one, rather than by the cut alone. Together
 //! they cut an iteration's time by a third on 10⁵ surface points (`benchmarks/README.md`).
-//! The memory beyond the inputs: the tree; per source point, its copy in order (8·D bytes)
-//! and its index (8), and 48 bytes of partners for each start running at once.
+//! A point without a partner there is first tested against the grid of cells (a quarter of
+//! the cut wide) that hold target points (`target::Cells`): farther than the cut plus a
+//! cell's reach from every occupied cell, it has no partner, and the fine search is skipped
+//! (a fifth less setup where most points start far off; no grid where it would hold more
+//! than one cell per 16 points, as for a cut of a few spacings).
+//! The memory beyond the inputs: the tree and the cells; per source point, its copy in order
+//! (8·D bytes) and its index (8), and 48 bytes of partners for each start running at once.
 
 mod plane;
 mod starts;
@@ -62,7 +67,7 @@ use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
 use rayon::prelude::*;
-use target::{as_points, spatial_order, CHUNK};
+use target::{as_points, spatial_order, Cells, CHUNK};
 
 /// What the residuals measure.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -343,6 +348,8 @@ where
     centre: (Vector<f64, D>, f64),
     /// The RMS radius of the target's crowded points: the coarsest cut of the schedule.
     radius: f64,
+    /// The target's occupied cells, where the cut makes them few.
+    cells: Option<Cells<D>>,
 }
 
 impl<const D: usize> Problem<'_, D>
@@ -356,7 +363,7 @@ where
     /// within the cut). The partners under a nearby pose (`hint`) narrow each search further
     /// without changing its result.
     fn correspond(&self, pose: &Pose<D>, cut2: f64, hint: Option<&[Match]>, out: &mut [Match]) {
-        let (src, tgt) = (self.source, self.target);
+        let (src, tgt, cells) = (self.source, self.target, self.cells.as_ref());
         let normals = match self.opts.method {
             Method::Plane => tgt.normals.as_deref(),
             Method::Point => None,
@@ -366,7 +373,13 @@ where
                 let i = c * CHUNK + l;
                 let y = pose.apply(&src[i]);
                 let old = hint.map(|h| h[i]).filter(|o| o.d2.is_finite());
-                *m = match nearest(tgt, &y, old.map(|o| o.j), cut2) {
+                let far = old.is_none() && cells.is_some_and(|c| c.clear(&y.0, cut2));
+                let found = if far {
+                    None
+                } else {
+                    nearest(tgt, &y, old.map(|o| o.j), cut2)
+                };
+                *m = match found {
                     Some((j, d2)) if d2 <= cut2 => {
                         let r2 = match normals {
                             Some(nv) => {
@@ -847,6 +860,7 @@ where
         opts,
         centre: starts::centre(&src),
         radius,
+        cells: Cells::new(&target.points, max_distance),
     };
     let runs: Vec<Result<Run<D>, Error>> = if poses.len() == 1 {
         vec![problem.run(poses[0].0, poses[0].1)]

@@ -234,6 +234,79 @@ fn local_covariance<const D: usize>(
     }
 }
 
+/// The cells of a grid that hold target points, for proving that a query has no target
+/// point within a cut without searching the fine tree: every target point lies within
+/// `reach` of its cell's centre, so a query farther than `cut + reach` from every occupied
+/// centre is farther than `cut` from every point. A search for a point far from the target
+/// visits every leaf of the fine tree within the cut; the centres' tree is a few hundred
+/// times smaller, so it answers the far ones in a fraction of that.
+pub(crate) struct Cells<const D: usize>
+where
+    Tree<D>: Search<D>,
+{
+    centres: Tree<D>,
+    reach: f64,
+}
+
+/// Cells per cut along each axis, and at most one occupied cell per this many points (a
+/// finer grid, for a cut of a few spacings, would be as large as the target itself).
+const CELLS_PER_CUT: f64 = 4.0;
+const POINTS_PER_CELL: usize = 16;
+
+impl<const D: usize> Cells<D>
+where
+    Tree<D>: Search<D>,
+{
+    /// The occupied cells of a grid of `cut / 4`, or `None` where they would be too many.
+    pub(crate) fn new(points: &[[f64; D]], cut: f64) -> Option<Self> {
+        let h = cut / CELLS_PER_CUT;
+        if !(h > 0.0 && h.is_finite()) {
+            return None;
+        }
+        let lo = points.iter().fold([f64::INFINITY; D], |lo, p| {
+            core::array::from_fn(|a| lo[a].min(p[a]))
+        });
+        let cell =
+            |p: &[f64; D]| -> [i64; D] { core::array::from_fn(|a| ((p[a] - lo[a]) / h) as i64) };
+        // Only an accelerator: without the memory for it, the searches go on without it.
+        let mut keys: Vec<[i64; D]> = batch::with_capacity(points.len()).ok()?;
+        crate::threads::install(|| {
+            keys.par_extend(points.par_iter().with_min_len(CHUNK).map(cell));
+            keys.par_sort_unstable();
+        });
+        keys.dedup();
+        if keys.len() * POINTS_PER_CELL > points.len() {
+            return None;
+        }
+        let centre = |k: &[i64; D]| -> [f64; D] {
+            core::array::from_fn(|a| lo[a] + (k[a] as f64 + 0.5) * h)
+        };
+        // The reach measured, not assumed: rounding may put a point just outside its cell.
+        let reach = crate::threads::install(|| {
+            points
+                .par_iter()
+                .with_min_len(CHUNK)
+                .map(|p| (Vector(*p) - Vector(centre(&cell(p)))).norm())
+                .reduce(|| 0.0, f64::max)
+        });
+        let centres: Vec<[f64; D]> = keys.iter().map(centre).collect();
+        let centres = Tree::<D>::build(&centres).ok()?;
+        Some(Cells {
+            centres,
+            reach: reach * (1.0 + 1.0 / (1u64 << 30) as f64),
+        })
+    }
+
+    /// Whether no target point is within `√cut2` of `y` (`false`: there may be one).
+    #[inline(always)]
+    pub(crate) fn clear(&self, y: &[f64; D], cut2: f64) -> bool {
+        let r = cut2.sqrt() + self.reach;
+        // Widened against the rounding of the distances compared.
+        let r2 = r * r * (1.0 + 1.0 / (1u64 << 30) as f64);
+        self.centres.nearest_within(y, r2).is_none()
+    }
+}
+
 /// The order of `points` along a Morton (Z-order) curve over their bounding box: queries
 /// taken in that order walk the tree's nodes in turn, from cache, where the order of a
 /// random sampling sends each to another part of memory. Ties keep their index order.
@@ -301,4 +374,58 @@ pub(crate) fn as_points<T: Real, const D: usize>(
             .map(|p| core::array::from_fn(|a| p[a].to_f64())),
     );
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Cells, CELLS_PER_CUT};
+
+    fn lcg(seed: &mut u64) -> f64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+
+    /// `clear` never claims a query is far where a target point is within the cut (checked
+    /// against every point), on a surface-like set at several offsets and scales, and it
+    /// does prove the far queries clear; a grid that would be as large as the set is refused.
+    #[test]
+    fn cells_prove_only_true_misses() {
+        let mut seed = 3;
+        for (offset, scale) in [(0.0, 1.0), (1e6, 1.0), (-3.0, 1e-9), (0.0, 1e12)] {
+            // A wavy sheet, 20,000 points 2 units across (times scale).
+            let points: Vec<[f64; 3]> = (0..20_000)
+                .map(|_| {
+                    let (u, v) = (lcg(&mut seed), lcg(&mut seed));
+                    [u, v, 0.2 * (3.0 * u).sin() * v].map(|x| offset + scale * x)
+                })
+                .collect();
+            let cut = 0.4 * scale;
+            let cells = Cells::<3>::new(&points, cut).expect("a coarse grid");
+            let (mut proven, mut far) = (0, 0);
+            for _ in 0..4000 {
+                let y = [lcg(&mut seed), lcg(&mut seed), 1.5 * lcg(&mut seed)]
+                    .map(|x| offset + scale * x);
+                let d2 = points
+                    .iter()
+                    .map(|p| (0..3).map(|a| (p[a] - y[a]).powi(2)).sum::<f64>())
+                    .fold(f64::INFINITY, f64::min);
+                let clear = cells.clear(&y, cut * cut);
+                assert!(
+                    !clear || d2 > cut * cut,
+                    "offset {offset} scale {scale}: {y:?}"
+                );
+                far += usize::from(d2.sqrt() > cut * (1.0 + 2.0 / CELLS_PER_CUT));
+                proven += usize::from(clear);
+            }
+            // Every query beyond the cut plus a cell's diagonal is proven clear.
+            assert!(
+                proven >= far && far > 100,
+                "offset {offset}: {proven} of {far}"
+            );
+        }
+        let sparse: Vec<[f64; 3]> = (0..100).map(|i| [i as f64, 0.0, 0.0]).collect();
+        assert!(Cells::<3>::new(&sparse, 0.5).is_none());
+    }
 }
