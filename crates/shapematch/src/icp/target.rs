@@ -287,8 +287,21 @@ where
                 .par_iter()
                 .with_min_len(CHUNK)
                 .map(|p| (Vector(*p) - Vector(centre(&cell(p)))).norm())
-                .reduce(|| 0.0, f64::max)
+                // NaN kept (f64::max would drop it), and refused below.
+                .reduce(
+                    || 0.0,
+                    |a, b| {
+                        if a.is_nan() || b.is_nan() {
+                            f64::NAN
+                        } else {
+                            a.max(b)
+                        }
+                    },
+                )
         });
+        if !reach.is_finite() {
+            return None;
+        }
         let centres: Vec<[f64; D]> = keys.iter().map(centre).collect();
         let centres = Tree::<D>::build(&centres).ok()?;
         Some(Cells {
@@ -427,5 +440,20 @@ mod tests {
         }
         let sparse: Vec<[f64; 3]> = (0..100).map(|i| [i as f64, 0.0, 0.0]).collect();
         assert!(Cells::<3>::new(&sparse, 0.5).is_none());
+        // Spans past f64's range (cells beyond i64, distances that overflow): no false proof.
+        let wide: Vec<[f64; 3]> = (0..400)
+            .map(|i| {
+                [
+                    if i % 2 == 0 { -1e308 } else { 1e308 },
+                    (i % 3) as f64 * 1e-3,
+                    0.0,
+                ]
+            })
+            .collect();
+        if let Some(cells) = Cells::<3>::new(&wide, 1.0) {
+            assert!(
+                !cells.clear(&[1e308, 0.0, 0.0], 1.0) && !cells.clear(&[-1e308, 0.0, 0.0], 1.0)
+            );
+        }
     }
 }
