@@ -67,7 +67,7 @@ use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
 use rayon::prelude::*;
-use target::{as_points, spatial_order, Cells, CHUNK};
+use target::{as_points, spatial_order, Cells, CHUNK, SLACK};
 
 /// What the residuals measure.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -301,10 +301,6 @@ struct Match {
     r2: f64,
 }
 
-/// Relative widening of the bound a point's old partner gives its search, far above the
-/// tree's rounding of that distance.
-const HINT_SLACK: f64 = 1.0 / (1u64 << 30) as f64;
-
 /// The nearest target point of `y` within `√cut2` and its squared distance. `old` is the
 /// point's partner under a nearby pose: the nearest is no farther, so where it is within the
 /// cut the search skips every cell beyond it.
@@ -319,7 +315,7 @@ where
     Tree<D>: Search<D>,
 {
     let d2 = |j: u32| (*y - Vector(tgt.points[j as usize])).norm_squared();
-    let bound = old.map_or(cut2, |j| (d2(j) * (1.0 + HINT_SLACK)).min(cut2));
+    let bound = old.map_or(cut2, |j| (d2(j) * (1.0 + SLACK)).min(cut2));
     let (_, j) = tgt.tree.nearest_within(&y.0, bound)?;
     Some((j, d2(j)))
 }
@@ -850,7 +846,7 @@ where
     };
     let (poses, radius) = starts::poses(&src, target, init, starts, opts.scale)?;
     // The iterations take the source in spatial order: the same pairs, summed in that order.
-    let order = spatial_order(&src);
+    let order = spatial_order(&src)?;
     let mut sorted = crate::batch::with_capacity(src.len())?;
     sorted.extend(order.iter().map(|&i| src[i]));
     let problem = Problem {

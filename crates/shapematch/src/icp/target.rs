@@ -234,6 +234,23 @@ fn local_covariance<const D: usize>(
     }
 }
 
+/// Relative widening of a bound drawn from a computed distance, far above the rounding of
+/// the distances it is compared with (a few units of 2⁻⁵³).
+pub(crate) const SLACK: f64 = 1.0 / (1u64 << 30) as f64;
+
+/// The corners of the bounding box of `points`.
+fn bounds<const D: usize>(points: &[[f64; D]]) -> ([f64; D], [f64; D]) {
+    points.iter().fold(
+        ([f64::INFINITY; D], [f64::NEG_INFINITY; D]),
+        |(lo, hi), p| {
+            (
+                core::array::from_fn(|a| lo[a].min(p[a])),
+                core::array::from_fn(|a| hi[a].max(p[a])),
+            )
+        },
+    )
+}
+
 /// The cells of a grid that hold target points, for proving that a query has no target
 /// point within a cut without searching the fine tree: every target point lies within
 /// `reach` of its cell's centre, so a query farther than `cut + reach` from every occupied
@@ -263,9 +280,7 @@ where
         if !(h > 0.0 && h.is_finite()) {
             return None;
         }
-        let lo = points.iter().fold([f64::INFINITY; D], |lo, p| {
-            core::array::from_fn(|a| lo[a].min(p[a]))
-        });
+        let (lo, _) = bounds(points);
         let cell =
             |p: &[f64; D]| -> [i64; D] { core::array::from_fn(|a| ((p[a] - lo[a]) / h) as i64) };
         // Only an accelerator: without the memory for it, the searches go on without it.
@@ -306,7 +321,7 @@ where
         let centres = Tree::<D>::build(&centres).ok()?;
         Some(Cells {
             centres,
-            reach: reach * (1.0 + 1.0 / (1u64 << 30) as f64),
+            reach: reach * (1.0 + SLACK),
         })
     }
 
@@ -315,7 +330,7 @@ where
     pub(crate) fn clear(&self, y: &[f64; D], cut2: f64) -> bool {
         let r = cut2.sqrt() + self.reach;
         // Widened against the rounding of the distances compared.
-        let r2 = r * r * (1.0 + 1.0 / (1u64 << 30) as f64);
+        let r2 = r * r * (1.0 + SLACK);
         self.centres.nearest_within(y, r2).is_none()
     }
 }
@@ -323,17 +338,9 @@ where
 /// The order of `points` along a Morton (Z-order) curve over their bounding box: queries
 /// taken in that order walk the tree's nodes in turn, from cache, where the order of a
 /// random sampling sends each to another part of memory. Ties keep their index order.
-pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Vec<usize> {
+pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Result<Vec<usize>, Error> {
     let bits = 64 / D as u32;
-    let (lo, hi) = points.iter().fold(
-        ([f64::INFINITY; D], [f64::NEG_INFINITY; D]),
-        |(lo, hi), p| {
-            (
-                core::array::from_fn(|a| lo[a].min(p[a])),
-                core::array::from_fn(|a| hi[a].max(p[a])),
-            )
-        },
-    );
+    let (lo, hi) = bounds(points);
     let cells = (1u64 << bits) as f64;
     let key = |p: &[f64; D]| -> u64 {
         let q: [u64; D] = core::array::from_fn(|a| {
@@ -354,16 +361,20 @@ pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Vec<usize> {
         }
         k
     };
-    let mut keyed: Vec<(u64, usize)> = crate::threads::install(|| {
-        points
-            .par_iter()
-            .with_min_len(CHUNK)
-            .enumerate()
-            .map(|(i, p)| (key(p), i))
-            .collect()
+    let mut keyed: Vec<(u64, usize)> = batch::with_capacity(points.len())?;
+    crate::threads::install(|| {
+        keyed.par_extend(
+            points
+                .par_iter()
+                .with_min_len(CHUNK)
+                .enumerate()
+                .map(|(i, p)| (key(p), i)),
+        );
+        keyed.par_sort_unstable();
     });
-    crate::threads::install(|| keyed.par_sort_unstable());
-    keyed.into_iter().map(|(_, i)| i).collect()
+    let mut order = batch::with_capacity(points.len())?;
+    order.extend(keyed.into_iter().map(|(_, i)| i));
+    Ok(order)
 }
 
 /// `n·D` row-major coordinates as f64 points, checked finite.
@@ -416,7 +427,7 @@ mod tests {
                 .collect();
             let cut = 0.4 * scale;
             let cells = Cells::<3>::new(&points, cut).expect("a coarse grid");
-            let (mut proven, mut far) = (0, 0);
+            let mut far = 0;
             for _ in 0..4000 {
                 let y = [lcg(&mut seed), lcg(&mut seed), 1.5 * lcg(&mut seed)]
                     .map(|x| offset + scale * x);
@@ -429,14 +440,12 @@ mod tests {
                     !clear || d2 > cut * cut,
                     "offset {offset} scale {scale}: {y:?}"
                 );
-                far += usize::from(d2.sqrt() > cut * (1.0 + 2.0 / CELLS_PER_CUT));
-                proven += usize::from(clear);
+                // Beyond the cut plus two cells (more than a cell's reach), always proven.
+                let beyond = d2.sqrt() > cut * (1.0 + 2.0 / CELLS_PER_CUT);
+                assert!(clear || !beyond, "offset {offset} scale {scale}: {y:?}");
+                far += usize::from(beyond);
             }
-            // Every query beyond the cut plus a cell's diagonal is proven clear.
-            assert!(
-                proven >= far && far > 100,
-                "offset {offset}: {proven} of {far}"
-            );
+            assert!(far > 100, "offset {offset}: only {far} far queries");
         }
         let sparse: Vec<[f64; 3]> = (0..100).map(|i| [i as f64, 0.0, 0.0]).collect();
         assert!(Cells::<3>::new(&sparse, 0.5).is_none());
