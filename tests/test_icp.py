@@ -396,6 +396,10 @@ def test_normals_from_the_caller():
     normals = knn_normals(tgt) * 3.0  # any length
     fit = sm.icp(src, tgt, method="plane", normals=normals, max_distance=0.3)
     assert fit.converged and degrees(fit.rotation, rot) < 1e-6
+    # The target is kept in its own spatial order inside; errors name the caller's index.
+    normals[717] = 0.0
+    with pytest.raises(ValueError, match=r"normals\[717\]"):
+        sm.icp(src, tgt, method="plane", normals=normals, max_distance=0.3)
 
 
 @pytest.mark.parametrize(

@@ -41,19 +41,22 @@
 //!
 //! Everything is computed in f64. Queries run in parallel in fixed chunks, each into its own
 //! slot, and every sum runs in one fixed order, so the result does not depend on the number
-//! of threads. Two things make the exact searches cheaper without changing what they find:
-//! the iterations take the source points in Morton order, so that consecutive queries walk
-//! the same part of the tree from cache (the source's own order is restored in the
-//! result), and each search is bounded by the distance to the point's partner under the
-//! previous pose, no farther than its nearest one, rather than by the cut alone. Together
-//! they cut an iteration's time by a third on 10⁵ surface points (`benchmarks/README.md`).
-//! A point without a partner there is first tested against the grid of cells (a quarter of
-//! the cut wide) that hold target points (`target::Cells`): farther than the cut plus a
-//! cell's reach from every occupied cell, it has no partner, and the fine search is skipped
-//! (a fifth less setup where most points start far off; no grid where it would hold more
-//! than one cell per 16 points, as for a cut of a few spacings).
-//! The memory beyond the inputs: the tree and the cells; per source point, its copy in order
-//! (8·D bytes) and its index (8), and 48 bytes of partners for each start running at once.
+//! of threads. Three things make the exact searches cheaper without changing what they
+//! find: the iterations take the source points in Morton order, so that consecutive queries
+//! walk the same part of the tree from cache (the source's own order is restored in the
+//! result); the target keeps its points in that order too, so that the partners read after
+//! each search lie together in memory ([`Target::new`]); and each search is bounded by the
+//! distance to the point's partner under the previous pose, no farther than its nearest
+//! one, rather than by the cut alone. Together they cut an iteration's time by almost half on
+//! 10⁵ surface points (`benchmarks/README.md`). A point without a partner within the cut
+//! there is first tested against the grid of cells (a quarter of the cut wide) that hold
+//! target points (`target::Cells`): farther than the cut plus a cell's reach from every
+//! occupied cell, it has no partner, and the fine search is skipped (a fifth less setup
+//! where most points start far off; no grid where it would hold more than one cell per 16
+//! points, as for a cut of a few spacings).
+//! The memory beyond the inputs: the target (see [`Target::new`]) and the cells; per source
+//! point, its copy in order (8·D bytes) and its index (8), and 48 bytes of partners for each
+//! start running at once.
 
 mod plane;
 mod starts;
@@ -303,10 +306,12 @@ struct Match {
 
 /// The nearest target point of `y` within `√cut2` and its squared distance. `old` is the
 /// point's partner under a nearby pose: the nearest is no farther, so where it is within the
-/// cut the search skips every cell beyond it.
+/// cut the search skips every cell beyond it. Otherwise the grid of occupied cells may
+/// prove that there is no partner before the search bounded by the cut.
 #[inline(always)]
 fn nearest<const D: usize>(
     tgt: &Target<D>,
+    cells: Option<&Cells<D>>,
     y: &Vector<f64, D>,
     old: Option<u32>,
     cut2: f64,
@@ -315,8 +320,11 @@ where
     Tree<D>: Search<D>,
 {
     let d2 = |j: u32| (*y - Vector(tgt.points[j as usize])).norm_squared();
-    let bound = old.map_or(cut2, |j| (d2(j) * (1.0 + SLACK)).min(cut2));
-    let (_, j) = tgt.tree.nearest_within(&y.0, bound)?;
+    let bound = old.map(|j| d2(j) * (1.0 + SLACK)).filter(|&b| b < cut2);
+    if bound.is_none() && cells.is_some_and(|c| c.clear(&y.0, cut2)) {
+        return None;
+    }
+    let (_, j) = tgt.tree.nearest_within(&y.0, bound.unwrap_or(cut2))?;
     Some((j, d2(j)))
 }
 
@@ -369,12 +377,7 @@ where
                 let i = c * CHUNK + l;
                 let y = pose.apply(&src[i]);
                 let old = hint.map(|h| h[i]).filter(|o| o.d2.is_finite());
-                let far = old.is_none() && cells.is_some_and(|c| c.clear(&y.0, cut2));
-                let found = if far {
-                    None
-                } else {
-                    nearest(tgt, &y, old.map(|o| o.j), cut2)
-                };
+                let found = nearest(tgt, cells, &y, old.map(|o| o.j), cut2);
                 *m = match found {
                     Some((j, d2)) if d2 <= cut2 => {
                         let r2 = match normals {
@@ -915,7 +918,7 @@ where
             wsum += w;
             wd2 += w * m.d2;
             d2 += m.d2;
-            correspondences[i] = i64::from(m.j);
+            correspondences[i] = i64::from(problem.target.index[m.j as usize]);
         }
     }
     let cast = |x: f64| T::splat(x);

@@ -77,9 +77,12 @@ pub struct Target<const D: usize>
 where
     Tree<D>: Search<D>,
 {
+    /// The points in spatial order (see [`Target::new`]).
     pub(crate) points: Vec<[f64; D]>,
+    /// The caller's index of each point of `points`.
+    pub(crate) index: Vec<u32>,
     pub(crate) tree: Tree<D>,
-    /// Unit normals, one per point, when known.
+    /// Unit normals, one per point of `points`, when known.
     pub(crate) normals: Option<Vec<Vector<f64, D>>>,
 }
 
@@ -87,15 +90,27 @@ impl<const D: usize> Target<D>
 where
     Tree<D>: Search<D>,
 {
-    /// Index the `n·D` row-major coordinates `points` (converted to f64, exactly).
+    /// Index the `n·D` row-major coordinates `points` (converted to f64, exactly). They are
+    /// kept in Morton order, so that the partners of nearby queries, which the iterations
+    /// read after each search, lie together in memory rather than wherever the caller's
+    /// order put them; indices in results are the caller's. Memory: the points (8·D bytes
+    /// each), their indices (4) and the tree.
     ///
     /// # Errors
     /// [`Error::NoPoints`], [`Error::PartialItem`], [`Error::NonFinite`] naming `target`.
     pub fn new<T: Real>(points: &[T]) -> Result<Self, Error> {
-        let points = as_points::<T, D>(points, "target")?;
+        let given = as_points::<T, D>(points, "target")?;
+        let order = spatial_order(&given)?;
+        let mut points = batch::with_capacity(given.len())?;
+        points.extend(order.iter().map(|&i| given[i]));
+        drop(given);
         let tree = crate::threads::install(|| Tree::<D>::build(&points))?;
+        // The tree holds at most 2³² − 1 points, so every index fits.
+        let mut index = batch::with_capacity(order.len())?;
+        index.extend(order.into_iter().map(|i| i as u32));
         Ok(Target {
             points,
+            index,
             tree,
             normals: None,
         })
@@ -125,18 +140,23 @@ where
             });
         }
         let raw = as_points::<T, D>(normals, "normals")?;
-        let mut unit = batch::with_capacity(raw.len())?;
-        for (j, v) in raw.iter().enumerate() {
-            let v = Vector(*v);
-            let len = v.norm();
-            if len == 0.0 || !len.is_finite() {
-                return Err(Error::InvalidParameter {
-                    name: format!("normals[{j}]"),
-                    reason: "has no direction (zero, or too long to normalise)".into(),
-                });
-            }
-            unit.push(v / len);
+        let norm = |j: usize| Vector(raw[j]).norm();
+        let directionless = |v: &[f64; D]| {
+            let len = Vector(*v).norm();
+            len == 0.0 || !len.is_finite()
+        };
+        if let Some(j) = raw.iter().position(directionless) {
+            return Err(Error::InvalidParameter {
+                name: format!("normals[{j}]"),
+                reason: "has no direction (zero, or too long to normalise)".into(),
+            });
         }
+        let mut unit = batch::with_capacity(raw.len())?;
+        unit.extend(
+            self.index
+                .iter()
+                .map(|&j| Vector(raw[j as usize]) / norm(j as usize)),
+        );
         self.normals = Some(unit);
         Ok(())
     }
