@@ -304,27 +304,34 @@ struct Match {
     r2: f64,
 }
 
-/// The nearest target point of `y` within `√cut2` and its squared distance. `old` is the
-/// point's partner under a nearby pose: the nearest is no farther, so where it is within the
-/// cut the search skips every cell beyond it. Otherwise the grid of occupied cells may
-/// prove that there is no partner before the search bounded by the cut.
+/// The nearest target point of `y` within `√cut2` and its squared distance. `near` are
+/// target points likely near it (the point's partner under a nearby pose, the partner just
+/// found for the source point before it in spatial order): the nearest is no farther than
+/// either, so where one is within the cut the search skips every cell beyond it. Otherwise
+/// the grid of occupied cells may prove that there is no partner before the search bounded
+/// by the cut.
 #[inline(always)]
 fn nearest<const D: usize>(
     tgt: &Target<D>,
     cells: Option<&Cells<D>>,
     y: &Vector<f64, D>,
-    old: Option<u32>,
+    near: [Option<u32>; 2],
     cut2: f64,
 ) -> Option<(u32, f64)>
 where
     Tree<D>: Search<D>,
 {
     let d2 = |j: u32| (*y - Vector(tgt.points[j as usize])).norm_squared();
-    let bound = old.map(|j| d2(j) * (1.0 + SLACK)).filter(|&b| b < cut2);
-    if bound.is_none() && cells.is_some_and(|c| c.clear(&y.0, cut2)) {
+    let bound = near
+        .into_iter()
+        .flatten()
+        .map(d2)
+        .fold(f64::INFINITY, f64::min)
+        * (1.0 + SLACK);
+    if bound >= cut2 && cells.is_some_and(|c| c.clear(&y.0, cut2)) {
         return None;
     }
-    let (_, j) = tgt.tree.nearest_within(&y.0, bound.unwrap_or(cut2))?;
+    let (_, j) = tgt.tree.nearest_within(&y.0, bound.min(cut2))?;
     Some((j, d2(j)))
 }
 
@@ -373,13 +380,18 @@ where
             Method::Point => None,
         };
         let job = |(c, slots): (usize, &mut [Match])| {
+            // The partner of the chunk's previous point: where the pose has moved far, often
+            // nearer than the point's own old partner (and known within the chunk alone, so
+            // nothing depends on how chunks are spread over threads).
+            let mut last = None;
             for (l, m) in slots.iter_mut().enumerate() {
                 let i = c * CHUNK + l;
                 let y = pose.apply(&src[i]);
                 let old = hint.map(|h| h[i]).filter(|o| o.d2.is_finite());
-                let found = nearest(tgt, cells, &y, old.map(|o| o.j), cut2);
+                let found = nearest(tgt, cells, &y, [old.map(|o| o.j), last], cut2);
                 *m = match found {
                     Some((j, d2)) if d2 <= cut2 => {
+                        last = Some(j);
                         let r2 = match normals {
                             Some(nv) => {
                                 let r = (y - Vector(tgt.points[j as usize])).dot(nv[j as usize]);
