@@ -286,6 +286,18 @@ def test_point_to_point_goes_on_past_where_its_partners_stop_changing():
         assert objective(curve, tgt, fit.rotation, fit.translation, 1.0, 0.3) < 1e-24
 
 
+@pytest.mark.parametrize("iterations", [0, 1, 2, 4])
+def test_correspondences_from_far_off_with_a_wide_cut(iterations):
+    # A cut of a third of the size, and a start 40 degrees and 0.3 off: most queries sit
+    # far from the target, where the search goes through the grid of cells.
+    src = _egg(20_000, 5)
+    tgt = _egg(20_000, 6) @ _turn(3, 40).T + [0.3, 0.0, 0.0]
+    fit = sm.icp(src, tgt, init=np.eye(4), max_distance=0.6, max_iterations=iterations)
+    d, j = cKDTree(tgt).query(fit.apply(src))
+    assert np.array_equal(fit.correspondences, np.where(d <= 0.6, j, -1))
+    assert 0.05 < fit.fitness
+
+
 def test_correspondences_are_the_nearest_points_within_the_cut():
     src = _egg(600, 2)
     rng = np.random.default_rng(3)

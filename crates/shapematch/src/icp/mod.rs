@@ -41,19 +41,23 @@
 //!
 //! Everything is computed in f64. Queries run in parallel in fixed chunks, each into its own
 //! slot, and every sum runs in one fixed order, so the result does not depend on the number
-//! of threads. Three things make the exact searches cheaper without changing what they
+//! of threads. Four things make the exact searches cheaper without changing what they
 //! find: the iterations take the source points in Morton order, so that consecutive queries
 //! walk the same part of the tree from cache (the source's own order is restored in the
 //! result); the target keeps its points in that order too, so that the partners read after
-//! each search lie together in memory ([`Target::new`]); and each search is bounded by the
-//! distance to the point's partner under the previous pose, no farther than its nearest
-//! one, rather than by the cut alone. Together they cut an iteration's time by almost half on
-//! 10⁵ surface points (`benchmarks/README.md`). A point without a partner within the cut
-//! there is first tested against the grid of cells (a quarter of the cut wide) that hold
-//! target points (`target::Cells`): farther than the cut plus a cell's reach from every
-//! occupied cell, it has no partner, and the fine search is skipped (a fifth less setup
-//! where most points start far off; no grid where it would hold more than one cell per 16
-//! points, as for a cut of a few spacings).
+//! each search lie together in memory ([`Target::new`]); each search is bounded by the
+//! distance to the point's partner under the previous pose or to the partner just found
+//! for the point before it, whichever is nearer (the nearest is no farther), rather than by
+//! the cut alone; and, where the cut makes a grid of cells a quarter of it wide hold few
+//! cells (no more than one per 16 points; not at the default cut of 3 spacings), the grid
+//! (`target::Cells`) takes the far queries. A point without a partner within the cut there
+//! that is farther than the cut plus a cell's reach from every occupied cell has none, and
+//! is not searched; a search bounded by more than half a cell goes through the cells'
+//! tight boxes of their points, nearest box first, instead of the k-d tree, whose cells
+//! reach out from the surface towards a far query (half the search time of the first
+//! iterations on 10⁵ surface points, a fifth of 30 point-to-point ones). Together they take
+//! the mean of 30 such iterations from 126-131 ms to 51-56 ms on one core
+//! (`benchmarks/README.md`).
 //! The memory beyond the inputs: the target (see [`Target::new`]) and the cells; per source
 //! point, its copy in order (8·D bytes) and its index (8), and 48 bytes of partners for each
 //! start running at once.
@@ -309,7 +313,8 @@ struct Match {
 /// found for the source point before it in spatial order): the nearest is no farther than
 /// either, so where one is within the cut the search skips every cell beyond it. Otherwise
 /// the grid of occupied cells may prove that there is no partner before the search bounded
-/// by the cut.
+/// by the cut. Where the bound is more than half a grid cell, the search goes through the
+/// grid's tight boxes rather than the k-d tree (see [`Cells`]); `scratch` is its buffer.
 #[inline(always)]
 fn nearest<const D: usize>(
     tgt: &Target<D>,
@@ -317,6 +322,7 @@ fn nearest<const D: usize>(
     y: &Vector<f64, D>,
     near: [Option<u32>; 2],
     cut2: f64,
+    scratch: &mut Vec<(f64, u32)>,
 ) -> Option<(u32, f64)>
 where
     Tree<D>: Search<D>,
@@ -331,8 +337,14 @@ where
     if bound >= cut2 && cells.is_some_and(|c| c.clear(&y.0, cut2)) {
         return None;
     }
-    let (_, j) = tgt.tree.nearest_within(&y.0, bound.min(cut2))?;
-    Some((j, d2(j)))
+    let bound = bound.min(cut2);
+    match cells {
+        Some(c) if bound > c.far2 => c.nearest_within(&tgt.points, &y.0, bound, scratch),
+        _ => {
+            let (_, j) = tgt.tree.nearest_within(&y.0, bound)?;
+            Some((j, d2(j)))
+        }
+    }
 }
 
 /// One start's end.
@@ -384,11 +396,12 @@ where
             // nearer than the point's own old partner (and known within the chunk alone, so
             // nothing depends on how chunks are spread over threads).
             let mut last = None;
+            let mut scratch = Vec::new();
             for (l, m) in slots.iter_mut().enumerate() {
                 let i = c * CHUNK + l;
                 let y = pose.apply(&src[i]);
                 let old = hint.map(|h| h[i]).filter(|o| o.d2.is_finite());
-                let found = nearest(tgt, cells, &y, [old.map(|o| o.j), last], cut2);
+                let found = nearest(tgt, cells, &y, [old.map(|o| o.j), last], cut2, &mut scratch);
                 *m = match found {
                     Some((j, d2)) if d2 <= cut2 => {
                         last = Some(j);
