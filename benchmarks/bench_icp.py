@@ -7,10 +7,10 @@ are its faces' normals, given to both. Both start from the identity with the sam
 ``max_distance`` (``--max-distance``, a fraction of the size: 5 % by default, which the 10°
 turn's displacements fit under; at 1 %, 95 % of the points start without a partner,
 neither library converges in 100 iterations, and the time goes into searches far from
-every target point). Three timings each, best of ``--repeat``:
+every target point). Four timings each, best of ``--repeat``:
 
-* tree build: the same call with only 4 source points and 0 iterations (the k-d tree and
-  the checks, on their own);
+* tree build: the same call with only 4 source points and 0 iterations (the target's order,
+  k-d tree and grid of cells and the checks, on their own);
 * setup: 0 iterations (the k-d tree and one pass of pairs);
 * per iteration: at most 30 iterations at a tolerance of 0, minus the setup, over the
   iterations made: ours stops where the pose no longer changes at all, and Open3D is then

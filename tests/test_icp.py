@@ -286,13 +286,22 @@ def test_point_to_point_goes_on_past_where_its_partners_stop_changing():
         assert objective(curve, tgt, fit.rotation, fit.translation, 1.0, 0.3) < 1e-24
 
 
+def _loop(n: int, seed: int) -> np.ndarray:
+    """`n` points at random along the closed curve of `_curve`."""
+    t = np.random.default_rng(seed).uniform(0, 2 * np.pi, n)
+    r = 1 + 0.3 * np.cos(2 * t) + 0.15 * np.sin(3 * t)
+    return np.c_[1.5 * r * np.cos(t), r * np.sin(t)]
+
+
+@pytest.mark.parametrize("d", [2, 3])
 @pytest.mark.parametrize("iterations", [0, 1, 2, 4])
-def test_correspondences_from_far_off_with_a_wide_cut(iterations):
+def test_correspondences_from_far_off_with_a_wide_cut(iterations, d):
     # A cut of a third of the size, and a start 40 degrees and 0.3 off: most queries sit
     # far from the target, where the search goes through the grid of cells.
-    src = _egg(20_000, 5)
-    tgt = _egg(20_000, 6) @ _turn(3, 40).T + [0.3, 0.0, 0.0]
-    fit = sm.icp(src, tgt, init=np.eye(4), max_distance=0.6, max_iterations=iterations)
+    sample = _loop if d == 2 else _egg
+    src = sample(20_000, 5)
+    tgt = sample(20_000, 6) @ _turn(d, 40).T + np.r_[0.3, np.zeros(d - 1)]
+    fit = sm.icp(src, tgt, init=np.eye(d + 1), max_distance=0.6, max_iterations=iterations)
     d, j = cKDTree(tgt).query(fit.apply(src))
     assert np.array_equal(fit.correspondences, np.where(d <= 0.6, j, -1))
     assert 0.05 < fit.fitness

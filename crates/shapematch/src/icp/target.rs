@@ -322,8 +322,8 @@ where
     Tree<D>: Search<D>,
 {
     /// The occupied cells of a grid of `cut / 4` over `points` (at most 2³² − 1 of them),
-    /// or `None` where they would be too many. Memory: 12 bytes per point during the
-    /// build, then 4 per point and `8·(2D + 1)` per cell, and the centres' tree.
+    /// or `None` where they would be too many. Memory: `8·(D + 1)` bytes per point during
+    /// the build, then 4 per point and `8·(2D + 1)` per cell, and the centres' tree.
     pub(crate) fn new(points: &[[f64; D]], cut: f64) -> Option<Self> {
         let h = cut / CELLS_PER_CUT;
         if !(h > 0.0 && h.is_finite()) {
@@ -332,33 +332,26 @@ where
         let (lo, _) = bounds(points);
         let cell =
             |p: &[f64; D]| -> [i64; D] { core::array::from_fn(|a| ((p[a] - lo[a]) / h) as i64) };
+        let centre = |k: &[i64; D]| -> [f64; D] {
+            core::array::from_fn(|a| lo[a] + (k[a] as f64 + 0.5) * h)
+        };
         // Only an accelerator: without the memory for it, the searches go on without it.
-        let mut keyed: Vec<([i64; D], u32)> = batch::with_capacity(points.len()).ok()?;
-        crate::threads::install(|| {
-            keyed.par_extend(
-                points
-                    .par_iter()
-                    .with_min_len(CHUNK)
-                    .enumerate()
-                    .map(|(j, p)| (cell(p), j as u32)),
-            );
-            keyed.par_sort_unstable();
-        });
-        let mut keys: Vec<[i64; D]> = Vec::new();
+        let keyed = sorted_by_key(points, cell).ok()?;
+        let mut centres: Vec<[f64; D]> = Vec::new();
         let mut cells: Vec<Cell<D>> = Vec::new();
         for (k, (key, j)) in keyed.iter().enumerate() {
-            let p = &points[*j as usize];
+            let p = &points[*j];
             match cells.last_mut() {
-                Some(c) if keys.last() == Some(key) => {
+                Some(c) if keyed[k - 1].0 == *key => {
                     c.end = k as u32 + 1;
                     c.lo = core::array::from_fn(|a| c.lo[a].min(p[a]));
                     c.hi = core::array::from_fn(|a| c.hi[a].max(p[a]));
                 }
                 _ => {
-                    if (keys.len() + 1) * POINTS_PER_CELL > points.len() {
+                    if (cells.len() + 1) * POINTS_PER_CELL > points.len() {
                         return None;
                     }
-                    keys.push(*key);
+                    centres.push(centre(key));
                     cells.push(Cell {
                         start: k as u32,
                         end: k as u32 + 1,
@@ -368,9 +361,6 @@ where
                 }
             }
         }
-        let centre = |k: &[i64; D]| -> [f64; D] {
-            core::array::from_fn(|a| lo[a] + (k[a] as f64 + 0.5) * h)
-        };
         // The reach measured, not assumed: rounding may put a point just outside its cell.
         let reach = crate::threads::install(|| {
             points
@@ -392,10 +382,9 @@ where
         if !reach.is_finite() {
             return None;
         }
-        let centres: Vec<[f64; D]> = keys.iter().map(centre).collect();
         let centres = Tree::<D>::build(&centres).ok()?;
         let mut members = batch::with_capacity(keyed.len()).ok()?;
-        members.extend(keyed.into_iter().map(|(_, j)| j));
+        members.extend(keyed.into_iter().map(|(_, j)| j as u32));
         Some(Cells {
             centres,
             reach: reach * (1.0 + SLACK),
@@ -491,7 +480,18 @@ pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Result<Vec<u
         }
         k
     };
-    let mut keyed: Vec<(u64, usize)> = batch::with_capacity(points.len())?;
+    let keyed = sorted_by_key(points, key)?;
+    let mut order = batch::with_capacity(points.len())?;
+    order.extend(keyed.into_iter().map(|(_, i)| i));
+    Ok(order)
+}
+
+/// Every point's key and index, in parallel, sorted by key and then index.
+fn sorted_by_key<const D: usize, K: Ord + Send>(
+    points: &[[f64; D]],
+    key: impl Fn(&[f64; D]) -> K + Sync,
+) -> Result<Vec<(K, usize)>, Error> {
+    let mut keyed = batch::with_capacity(points.len())?;
     crate::threads::install(|| {
         keyed.par_extend(
             points
@@ -502,9 +502,7 @@ pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Result<Vec<u
         );
         keyed.par_sort_unstable();
     });
-    let mut order = batch::with_capacity(points.len())?;
-    order.extend(keyed.into_iter().map(|(_, i)| i));
-    Ok(order)
+    Ok(keyed)
 }
 
 /// `n·D` row-major coordinates as f64 points, checked finite.
@@ -583,7 +581,7 @@ mod tests {
         }
         let sparse: Vec<[f64; 3]> = (0..100).map(|i| [i as f64, 0.0, 0.0]).collect();
         assert!(Cells::<3>::new(&sparse, 0.5).is_none());
-        // Spans past f64's range (cells beyond i64, distances that overflow): no false proof.
+        // Spans past f64's range (cells beyond i64, distances that overflow): no grid.
         let wide: Vec<[f64; 3]> = (0..400)
             .map(|i| {
                 [
@@ -593,11 +591,7 @@ mod tests {
                 ]
             })
             .collect();
-        if let Some(cells) = Cells::<3>::new(&wide, 1.0) {
-            assert!(
-                !cells.clear(&[1e308, 0.0, 0.0], 1.0) && !cells.clear(&[-1e308, 0.0, 0.0], 1.0)
-            );
-        }
+        assert!(Cells::<3>::new(&wide, 1.0).is_none());
     }
 
     /// The search through the cells finds what a scan of every point finds: the nearest
