@@ -271,6 +271,61 @@ def test_pdb_output_keeps_the_layout_model_by_model(tmp_path):
     np.testing.assert_allclose(frames_of(mda.Universe(str(out))), want, atol=1.5e-3)
 
 
+XYZ_2R9R, PSF_2R9R = (str(Path(PSF).parent / f"2r9r-1b.{x}") for x in ("xyz", "psf"))
+NMR_GZ = str(Path(PSF).parent / "1a28.pdb.gz")
+
+
+@pytest.mark.parametrize(
+    ("reference", "frames", "top"),
+    [
+        (GRO, (XTC,), None),
+        (PSF, (DCD,), None),
+        (NMR_GZ, (NMR_GZ,), None),
+        (PDB_small, (PDB_small, PDB_small), None),
+        (PDB_small, (DCD,), PSF),
+    ],
+    ids=["gro-xtc", "psf-dcd", "gzipped-nmr", "two-pdb-files", "pdb-dcd"],
+)
+def test_pdb_output_of_any_input_is_the_superposed_frames(tmp_path, reference, frames, top):
+    """MDAnalysis's multi-model PDB of every superposed frame, the same frames as .npy."""
+    extra = ("--top", top) if top else ()
+    sel = ("--select", "ca")
+    cli("superpose", reference, *frames, *extra, *sel, "-o", tmp_path / "x.pdb")
+    cli("superpose", reference, *frames, *extra, *sel, "-o", tmp_path / "x.npy")
+    want = np.load(tmp_path / "x.npy")
+    u = mda.Universe(str(tmp_path / "x.pdb"))
+    got = frames_of(u)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, atol=5e-4)  # PDB's %8.3f
+    src = smd.load(*frames, top=top or reference)
+    assert list(u.atoms.names) == list(src.atoms.names)
+
+
+def test_top_gives_any_file_its_names_and_masses():
+    """An XYZ whose atoms are all named H, with the PSF's masses and names through --top:
+    MDAnalysis's mass-weighted RMSD on the Universe(PSF, XYZ), and its CA selection."""
+    rows = table(cli("rmsd", XYZ_2R9R, XYZ_2R9R, "--top", PSF_2R9R, "--mass-weighted").stdout)
+    u = mda.Universe(PSF_2R9R, XYZ_2R9R)
+    want = rms.RMSD(u, u, weights="mass").run().results.rmsd[:, 2]
+    np.testing.assert_allclose([float(r["rmsd"]) for r in rows], want, atol=1e-6)
+    plain = table(cli("rmsd", XYZ_2R9R, XYZ_2R9R).stdout)
+    assert abs(float(plain[2]["rmsd"]) - want[2]) > 1e-3  # the masses do count
+    rows = table(cli("rmsd", XYZ_2R9R, XYZ_2R9R, "--top", PSF_2R9R, "--select", "name CA").stdout)
+    assert {r["rmsd_atoms"] for r in rows} == {"152"}
+
+
+def test_rmsf_as_given_refuses_nan(tmp_path):
+    u = mda.Universe(PSF, DCD)
+    path = tmp_path / "nan.dcd"
+    with mda.Writer(str(path), len(u.atoms)) as w:
+        for ts in u.trajectory[:6]:
+            if ts.frame == 4:
+                ts.positions[4] = np.nan
+            w.write(u.atoms)
+    err = cli("rmsf", path, "--top", PSF, "--no-superpose", "--chunk", 3, ok=False).stderr
+    assert f"{path}: frame 4, atom 4: NaN or infinite coordinate" in err
+
+
 def test_selections_follow_the_pdb_rule():
     """One atom per alternate-location group and the CA of modified residues, as the PDB
     reader (gemmi) has them; mmCIF through MDAnalysis (4x8u.pdbx)."""

@@ -242,14 +242,14 @@ def _value_error(e: ValueError, prep: _Prepared) -> ValueError:
         ]
     if point >= 0:
         idx = (*idx, int(point))
-    where = ", ".join(map(str, idx))
+    where = f"[{', '.join(map(str, idx))}]" if idx else ""
     if "not finite" in e.args[0]:
         what = "point" if arg != "weights" else "weight"
-        return ValueError(f"{arg}[{where}]: {what} is NaN or infinite")
+        return ValueError(f"{arg}{where}: {what} is NaN or infinite")
     if "negative" in e.args[0]:
-        return ValueError(f"weights[{where}] is negative; weights must be >= 0")
+        return ValueError(f"weights{where} is negative; weights must be >= 0")
     if "all zero" in e.args[0]:
-        return ValueError(f"weights[{where}] are all zero; at least one weight must be positive")
+        return ValueError(f"weights{where} are all zero; at least one weight must be positive")
     return ValueError(message)
 
 

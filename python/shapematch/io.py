@@ -54,7 +54,7 @@ FORMATS = {
 SELECTIONS = ("all", "ca")
 
 #: Trajectory formats without a topology (read by :mod:`shapematch.md`, with one).
-MD_COORDINATES_ONLY = (".dcd", ".xtc", ".trr", ".nc", ".ncdf")
+MD_COORDINATES_ONLY = (".dcd", ".xtc", ".trr", ".nc", ".ncdf", ".mdcrd")
 
 #: Suffixes only :mod:`shapematch.md` (MDAnalysis) reads; gzipped files go there too.
 MD_SUFFIXES = (

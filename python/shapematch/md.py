@@ -27,7 +27,10 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import os
+import sys
 import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -57,9 +60,13 @@ __all__ = [
     "Block",
     "MovedChunk",
     "Stamp",
+    "check_finite",
     "chunk_size",
+    "frame_in_file",
+    "has_coordinates",
     "load",
     "make_whole",
+    "quiet",
     "read_chunks",
     "rmsd_trace",
     "rmsf",
@@ -97,12 +104,19 @@ def load(
     *more: str | os.PathLike[str],
     top: str | os.PathLike[str] | None = None,
     unwrap: bool = False,
+    coordinates: bool = True,
+    own: bool = False,
 ) -> Any:
     """An MDAnalysis ``Universe`` of ``path`` (and ``more`` trajectory files after it, read
-    as one trajectory). ``top`` is the topology of coordinate-only files (DCD, XTC, TRR,
-    NetCDF) and is not used for files that are their own topology. ``unwrap`` makes
-    molecules whole in every frame (MDAnalysis's ``unwrap`` transformation), which needs
-    bonds in the topology (TPR, PSF, PRMTOP, a PDB with CONECT records). Errors are
+    as one trajectory). ``top`` is the topology: needed for coordinate-only files (DCD, XTC,
+    TRR, NetCDF, mdcrd), and where given it is the topology of every file, so that its
+    names, masses and bonds apply to an XYZ or PDB too; with ``own``, a file that is a
+    topology itself (PDB, GRO, mmCIF, ...: not XYZ, whose names are elements) keeps its own
+    (a reference structure). A topology without coordinates (PSF, PRMTOP) as ``path`` is
+    the topology of the ``more`` files. ``unwrap`` makes molecules
+    whole in every frame (MDAnalysis's ``unwrap`` transformation), which needs bonds in the
+    topology (TPR, PSF, PRMTOP, a PDB with CONECT records). A universe without coordinates
+    is refused unless ``coordinates=False``. Errors are
     :class:`~shapematch.io.PointFileError`, one line naming the file."""
     paths = [Path(p) for p in (path, *more)]
     for p in [*paths, *([Path(top)] if top is not None else [])]:
@@ -110,33 +124,75 @@ def load(
             raise PointFileError(f"{p}: is a directory")
         if not p.exists():
             raise PointFileError(f"{p}: no such file")
-    if _suffix(paths[0]) in COORDINATES_ONLY:
-        if top is None:
-            raise PointFileError(
-                f"{paths[0]}: holds coordinates only; give its topology with --top (top=)"
-            )
+    if top is not None and not (own and _suffix(paths[0]) not in (*COORDINATES_ONLY, ".xyz")):
         topology = Path(top)
+    elif _suffix(paths[0]) in COORDINATES_ONLY:
+        raise PointFileError(
+            f"{paths[0]}: holds coordinates only; give its topology with --top (top=)"
+        )
     else:
         topology = paths[0]
-    # The topology file's own coordinates are frames only where it is one of the paths.
-    trajectory = [] if paths == [topology] else paths
+    # The topology file's own coordinates are frames only where it is one of the paths and
+    # has any (a PSF or PRMTOP has none).
+    trajectory = [p for p in paths if p != topology or _has_coordinates_format(p)]
+    if trajectory == [topology]:
+        trajectory = []
     kw: dict[str, str] = {}
     if _suffix(topology) in _FORMATS:
         kw["topology_format"] = _FORMATS[_suffix(topology)]
-    if _suffix(paths[0]) in _FORMATS:
-        kw["format"] = _FORMATS[_suffix(paths[0])]
+    if trajectory and _suffix(trajectory[0]) in _FORMATS:
+        kw["format"] = _FORMATS[_suffix(trajectory[0])]
     where = ", ".join(str(p) for p in dict.fromkeys([topology, *paths]))
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # missing elements, dt and the like
-            u = mda.Universe(str(topology), *map(str, trajectory), **kw)
-    except Exception as e:  # MDAnalysis raises many kinds on a malformed file
-        raise PointFileError(f"{where}: cannot read ({_one_line(e)})") from None
+    u = _universe(where, str(topology), *map(str, trajectory), **kw)
     if not len(u.atoms):
         raise PointFileError(f"{where}: no atoms")
+    if not has_coordinates(u):
+        if coordinates:
+            raise PointFileError(
+                f"{where}: a topology without coordinates; give the frames after it "
+                "(or it as --top)"
+            )
+        return u
+    if not len(u.trajectory):
+        raise PointFileError(f"{where}: no frames")
     if unwrap:
         make_whole(u)
     return u
+
+
+def _universe(where: str, *args: str, **kw: str) -> Any:
+    # MDAnalysis raises many kinds on a malformed file, and a reader it half built fails
+    # again in its __del__ when the error is dropped: that second failure ("Exception
+    # ignored in ...") is not the user's, so it is not printed.
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _: None
+    try:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # missing elements, dt and the like
+                return mda.Universe(*args, **kw)
+        except Exception as e:
+            message = _one_line(e)
+        gc.collect()  # the half-built reader, here, while its failure is not printed
+    finally:
+        sys.unraisablehook = hook
+    raise PointFileError(f"{where}: cannot read ({message})")
+
+
+def has_coordinates(universe: Any) -> bool:
+    """Whether ``universe`` has a trajectory (a PSF or PRMTOP alone has none)."""
+    # Without one, MDAnalysis raises AttributeError ("No trajectory loaded into Universe").
+    return hasattr(universe, "trajectory")
+
+
+def _has_coordinates_format(path: Path) -> bool:
+    from MDAnalysis.coordinates.core import get_reader_for
+
+    try:
+        get_reader_for(str(path), format=_FORMATS.get(_suffix(path)))
+    except (ValueError, TypeError):
+        return False
+    return True
 
 
 def make_whole(universe: Any, atoms: np.ndarray | None = None) -> None:
@@ -196,6 +252,8 @@ def _one_altloc(universe: Any) -> np.ndarray | None:
 def select(universe: Any, name: str) -> np.ndarray:
     """Indices (ascending) of the atoms of ``universe`` that ``name`` selects: ``all``, an
     alias or an MDAnalysis selection string, one atom per alternate-location group."""
+    if not name.strip():
+        raise PointFileError("empty selection: give atoms to select, or 'all'")
     text = selection(name, universe)
     try:
         idx = universe.select_atoms(text).indices
@@ -207,6 +265,16 @@ def select(universe: Any, name: str) -> np.ndarray:
     if not len(idx):
         raise PointFileError(f"no atoms in selection '{name}'")
     return np.asarray(idx, dtype=np.intp)
+
+
+@contextlib.contextmanager
+def quiet() -> Iterator[None]:
+    """MDAnalysis's readers warn about a file's oddities frame by frame (a placeholder
+    CRYST1 box, no dt, a missing element), which are no failure of the run: not printed.
+    Not held across a ``yield``: the caller's own warnings are its own."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        yield
 
 
 def chunk_size(atoms: int) -> int:
@@ -241,10 +309,14 @@ def read_chunks(
         stop = min(start + size, len(traj))
         out = [np.empty((stop - start, len(a), 3), dtype=np.float32) for a in atom_sets]
         times = np.empty(stop - start)
-        for j, ts in enumerate(traj[start:stop]):
-            for buf, a in zip(out, atom_sets):
-                buf[j] = ts.positions[a]
-            times[j] = ts.time
+        with quiet():
+            for j, ts in enumerate(traj[start:stop]):
+                for buf, a in zip(out, atom_sets):
+                    buf[j] = ts.positions[a]
+                if has_time:  # else MDAnalysis makes one up from dt = 1 ps, with a warning
+                    times[j] = ts.time
+        for buf, a in zip(out, atom_sets):
+            check_finite(universe, buf, start, a)
         if progress is not None:
             progress(stop - start)
         yield Block(start, times if has_time else None, out)
@@ -286,6 +358,34 @@ def rmsd_trace(
         times.append(block.times)
     stamps = [t for t in times if t is not None]
     return np.concatenate(values), np.concatenate(stamps) if len(stamps) == len(times) else None
+
+
+def check_finite(
+    universe: Any, block: np.ndarray, start: int, atoms: np.ndarray | None = None
+) -> None:
+    """Raise :class:`~shapematch.io.PointFileError` at the first NaN or infinite coordinate
+    of ``block``, the frames ``start, start + 1, ...`` of ``universe`` (of the atoms with
+    indices ``atoms``; all by default), named by its file, its frame in that file's own
+    count and its atom's index."""
+    # One float64 sum is NaN or infinite exactly where a value is (float32 cannot overflow
+    # it); only then are the values searched.
+    if np.isfinite(np.sum(block, dtype=np.float64)):
+        return
+    frame, atom = (int(i) for i in np.argwhere(~np.isfinite(block).all(axis=-1))[0])
+    file, local = frame_in_file(universe, start + frame)
+    index = atom if atoms is None else int(atoms[atom])
+    raise PointFileError(f"{file}: frame {local}, atom {index}: NaN or infinite coordinate")
+
+
+def frame_in_file(universe: Any, frame: int) -> tuple[str, int]:
+    """The file that frame ``frame`` of ``universe``'s trajectory comes from and its index
+    there (a trajectory of several files counts on across them)."""
+    traj = universe.trajectory
+    for reader in getattr(traj, "readers", [traj]):
+        if frame < reader.n_frames:
+            return str(reader.filename), frame
+        frame -= reader.n_frames
+    return str(traj.filename), frame
 
 
 class Stamp(NamedTuple):
@@ -349,12 +449,17 @@ def superposed_chunks(
         positions = np.empty((stop - start, n, 3), dtype=np.float32)
         extra: dict[str, np.ndarray] = {}
         stamps = []
-        for j, ts in enumerate(traj[start:stop]):
-            positions[j] = ts.positions
-            for name, present in (("velocities", ts.has_velocities), ("forces", ts.has_forces)):
-                if present:
-                    extra.setdefault(name, np.zeros_like(positions))[j] = getattr(ts, name)
-            stamps.append(_stamp(ts))
+        with quiet():
+            for j, ts in enumerate(traj[start:stop]):
+                positions[j] = ts.positions
+                for name, present in (
+                    ("velocities", ts.has_velocities),
+                    ("forces", ts.has_forces),
+                ):
+                    if present:
+                        extra.setdefault(name, np.zeros_like(positions))[j] = getattr(ts, name)
+                stamps.append(_stamp(ts))
+        check_finite(universe, positions, start)
         fit = sm.superpose(
             positions, reference, fit_atoms=fit_atoms, weights=weights, out=positions
         ).fit
@@ -379,12 +484,14 @@ class _Frame(NamedTuple):
     ts: Any
 
 
-def write_frames(writer: Any, chunk: MovedChunk) -> None:
+def write_frames(writer: Any, chunk: MovedChunk, atoms: Any = None) -> None:
     """Write a chunk from :func:`superposed_chunks` with an MDAnalysis writer, frame by
     frame through the chunk's one timestep (its positions copied in, a copy the writers
-    make again; no timestep per frame)."""
-    ts = chunk.timestep
-    frame = _Frame(ts)
+    make again; no timestep per frame). Writers that take the topology from the atoms
+    (PDB) are given ``atoms``, the universe's ``AtomGroup``: its reader's own timestep is
+    filled instead (the chunk was read in full, so the reader no longer needs it)."""
+    ts = chunk.timestep if atoms is None else atoms.universe.trajectory.ts
+    frame = _Frame(ts) if atoms is None else atoms
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # DCD without a box, and the like
         for k, stamp in enumerate(chunk.stamps):

@@ -170,13 +170,19 @@ def plot_procrustes(
     return out
 
 
-def plot_rmsd(values: np.ndarray, path: str | os.PathLike[str], *, title: str = "") -> Path:
-    """RMSD against frame index."""
+def plot_rmsd(
+    values: np.ndarray,
+    path: str | os.PathLike[str],
+    *,
+    title: str = "",
+    superposed: bool = True,
+) -> Path:
+    """RMSD against frame index (``superposed=False``: of frames as they are)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.5), constrained_layout=True)
     ax.plot(np.arange(len(values)), values, "-", lw=1)
     ax.set_xlabel("frame")
-    ax.set_ylabel("RMSD after superposition")
+    ax.set_ylabel("RMSD after superposition" if superposed else "RMSD without superposition")
     if title:
         ax.set_title(title)
     fig.savefig(path, dpi=120)

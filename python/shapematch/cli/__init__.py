@@ -52,6 +52,13 @@ class _Group(click.Group):
             _output.cleanup()
         sys.exit(rv if isinstance(rv, int) else 0)
 
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            # As click.Abort, before click's own handling, which prints an empty line first.
+            raise click.Abort() from None
+
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(sm.__version__, prog_name="shapematch")

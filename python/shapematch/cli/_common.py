@@ -121,8 +121,9 @@ md_fit_select_option = click.option(
 top_option = click.option(
     "--top",
     type=click.Path(dir_okay=False),
-    help="Topology (PSF, TPR, PDB, GRO, ...) of coordinate-only files (DCD, XTC, TRR, "
-    "NetCDF); default: REFERENCE, where it is one.",
+    help="Topology (PSF, TPR, PRMTOP, PDB, GRO, ...) of the frames: needed for "
+    "coordinate-only files (DCD, XTC, TRR, NetCDF, mdcrd), and it gives an XYZ or PDB its "
+    "names, masses and bonds too; default: REFERENCE, where it is one.",
 )
 ref_frame_option = click.option(
     "--ref-frame", type=int, default=0, show_default=True, help="Frame of REFERENCE to fit onto."
@@ -162,11 +163,19 @@ def md():
     return smd
 
 
-def md_load(path: str, top: str | None, unwrap: bool = False, more: tuple[str, ...] = ()):
-    """A universe; with ``unwrap``, checked for bonds (``md_unwrap`` picks the atoms)."""
+def md_load(
+    path: str,
+    top: str | None,
+    unwrap: bool = False,
+    more: tuple[str, ...] = (),
+    coordinates: bool = True,
+    own: bool = False,
+):
+    """A universe (``shapematch.md.load``); with ``unwrap``, checked for bonds
+    (``md_unwrap`` picks the atoms)."""
     smd = md()
     try:
-        u = smd.load(path, *more, top=top)
+        u = smd.load(path, *more, top=top, coordinates=coordinates, own=own)
     except PointFileError as e:
         raise Failure(str(e)) from None
     if unwrap and (not hasattr(u, "bonds") or not len(u.bonds)):
@@ -175,6 +184,18 @@ def md_load(path: str, top: str | None, unwrap: bool = False, more: tuple[str, .
             "records); give one with --top"
         )
     return u
+
+
+def md_reference(reference: str, top: str | None, unwrap: bool, frames: tuple[str, ...]):
+    """The universe the reference frame comes from, and the file named for it: REFERENCE's
+    own, or, where REFERENCE is a topology without coordinates (PSF, PRMTOP), the FRAMES'
+    (it is then their topology, and the reference their frame --ref-frame, as MDAnalysis's
+    ``RMSD(u)`` does). A REFERENCE that is a topology itself (PDB, GRO, ...) keeps its own;
+    --top is the FRAMES'."""
+    u = md_load(reference, top, unwrap, coordinates=False, own=True)
+    if md().has_coordinates(u):
+        return u, reference
+    return md_load(frames[0], top, unwrap, more=frames[1:]), frames[0]
 
 
 def md_unwrap(universe, *atom_sets: np.ndarray) -> None:
@@ -197,8 +218,14 @@ def md_frame(universe, frame: int, path: str) -> np.ndarray:
             f"{path}: frame {frame} out of range: the file has {count} frame"
             + ("s" if count != 1 else "")
         )
-    universe.trajectory[frame]
-    return universe.atoms.positions.astype(np.float64)
+    with md().quiet():
+        universe.trajectory[frame]
+    positions = universe.atoms.positions.astype(np.float64)
+    try:
+        md().check_finite(universe, positions[None], frame)
+    except PointFileError as e:
+        raise Failure(str(e)) from None
+    return positions
 
 
 def md_masses(universe, idx: np.ndarray, path: str) -> np.ndarray:

@@ -23,6 +23,7 @@ from shapematch.cli._common import (
     md_frame,
     md_load,
     md_masses,
+    md_reference,
     md_select,
     md_select_option,
     md_unwrap,
@@ -36,7 +37,7 @@ from shapematch.cli._common import (
     unwrap_option,
 )
 from shapematch.cli._output import STDOUT, Outputs
-from shapematch.io import SELECTIONS, PointFile, needs_md
+from shapematch.io import SELECTIONS, PointFile, PointFileError, needs_md
 
 
 @click.command()
@@ -92,6 +93,9 @@ def rmsd(
     the --select atoms. Prints CSV: frame,source,rmsd for point files;
     file,frame,time,rmsd,fit_atoms,rmsd_atoms for what MDAnalysis reads (trajectories,
     --top, --mass-weighted, --unwrap, --chunk, selections beyond all and ca).
+
+    A REFERENCE without coordinates (a PSF or PRMTOP) is the topology of FRAMES, and the
+    reference is then frame --ref-frame of the first FRAMES file.
     """
     if scheduler is not None and not use_dask:
         raise Failure("--scheduler needs --dask")
@@ -137,11 +141,14 @@ def rmsd(
     table.writerows([_cell(v) for v in row.values()] for row in rows)
     text = buf.getvalue()
     if plot_key is not None:
-        outputs.put_file(plot_key, _rmsd_figure(values, f"against {Path(reference).name}"))
+        outputs.put_file(
+            plot_key, _rmsd_figure(values, f"against {Path(reference).name}", not no_fit)
+        )
     if out_key is not None:
         outputs.put(out_key, text.encode())
     outputs.commit()
-    note(f"fit on {fit_count} atoms, RMSD on {rep_count} atoms, {len(values)} frames")
+    fitted = "no fit" if no_fit else f"fit on {fit_count} atoms"
+    note(f"{fitted}, RMSD on {rep_count} atoms, {len(values)} frames")
     if as_json:
         columns = [c for c in rows[0] if c not in ("fit_atoms", "rmsd_atoms")]
         report = {
@@ -190,12 +197,12 @@ def _rmsd_md(
     and the atom counts."""
     fit_select = fit_select or select
     top = default_top(reference, top)
-    ref_u = md_load(reference, top, unwrap)
-    r_fit = md_select(ref_u, fit_select, reference)
-    r_rep = md_select(ref_u, select, reference)
+    ref_u, ref_file = md_reference(reference, top, unwrap, frames[:1])
+    r_fit = md_select(ref_u, fit_select, ref_file)
+    r_rep = md_select(ref_u, select, ref_file)
     if unwrap:
         md_unwrap(ref_u, r_fit, r_rep)
-    ref_pos = md_frame(ref_u, ref_frame, reference)
+    ref_pos = md_frame(ref_u, ref_frame, ref_file)
     universes = []
     for f in frames:
         u = md_load(f, top, unwrap)
@@ -225,6 +232,8 @@ def _rmsd_md(
                     size=per_chunk,
                     progress=bar.advance,
                 )
+            except PointFileError as e:  # names the file itself
+                raise Failure(str(e)) from None
             except ValueError as e:
                 raise Failure(f"{f}: {one_line(e)}") from None
             rows += [
@@ -241,13 +250,13 @@ def _rmsd_md(
     return rows, len(r_fit), len(r_rep)
 
 
-def _rmsd_figure(values, title):
+def _rmsd_figure(values, title, superposed):
     def write(path: str) -> None:
         try:
             from shapematch.plot import plot_rmsd
         except ImportError as e:
             raise Failure(str(e)) from None
-        plot_rmsd(values, path, title=title)
+        plot_rmsd(values, path, title=title, superposed=superposed)
 
     return write
 

@@ -18,6 +18,7 @@ from shapematch.cli._common import (
     md_frame,
     md_load,
     md_masses,
+    md_reference,
     md_select,
     md_unwrap,
     note,
@@ -27,6 +28,7 @@ from shapematch.cli._common import (
     unwrap_option,
 )
 from shapematch.cli._output import Outputs
+from shapematch.io import PointFileError
 
 
 @click.command()
@@ -69,7 +71,8 @@ def rmsf(
 
     With --superpose (the default) the frames are fitted on the --select atoms first: onto
     --reference, else onto their iterative average structure (one pass over the frames per
-    iteration). Prints CSV: chain,resid,resname,name,rmsf.
+    iteration). Prints CSV: chain,resid,resname,name,rmsf. A --reference without
+    coordinates (a PSF or PRMTOP) stands for frame --ref-frame of FRAMES.
     """
     if reference is not None and not superpose:
         raise Failure("--reference is the structure to fit onto: it needs --superpose")
@@ -82,15 +85,15 @@ def rmsf(
         md_unwrap(u, idx)
     ref = None
     if reference is not None:
-        ref_u = md_load(reference, top, unwrap)
-        r_idx = md_select(ref_u, select, reference)
+        ref_u, ref_file = md_reference(reference, top, unwrap, frames)
+        r_idx = md_select(ref_u, select, ref_file)
         if unwrap:
             md_unwrap(ref_u, r_idx)
         if len(r_idx) != len(idx):
             raise Failure(
-                f"{frames[0]} has {len(idx)} atoms in '{select}', {reference} {len(r_idx)}"
+                f"{frames[0]} has {len(idx)} atoms in '{select}', {ref_file} {len(r_idx)}"
             )
-        ref = md_frame(ref_u, ref_frame, reference)[r_idx]
+        ref = md_frame(ref_u, ref_frame, ref_file)[r_idx]
     weights = md_masses(u, idx, frames[0]) if mass_weighted else None
     passes = 1 if not superpose or ref is not None else 4
     with progress_bar(passes * len(u.trajectory), "RMSF") as bar:
@@ -104,6 +107,8 @@ def rmsf(
                 size=per_chunk,
                 progress=bar.advance,
             )
+        except PointFileError as e:  # names the file itself
+            raise Failure(str(e)) from None
         except (ValueError, RuntimeError) as e:
             raise Failure(f"{frames[0]}: {one_line(e)}") from None
     atoms = u.atoms[idx]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import os
 from pathlib import Path
 
 import click
@@ -18,6 +20,7 @@ from shapematch.cli._common import (
     md_frame,
     md_load,
     md_masses,
+    md_reference,
     md_select,
     md_select_option,
     md_unwrap,
@@ -69,7 +72,11 @@ def superpose(
     velocities and forces, where the format has them); the RMSD after the fit, on the
     --select atoms, goes to stderr. Frames are read and written chunk by chunk. XTC, DCD
     and TRR are written by MDAnalysis; a PDB output of one PDB input keeps that file's
-    layout, model by model; .npy holds (frames, atoms, 3) float32.
+    layout, model by model, and of any other input is MDAnalysis's multi-model PDB; .npy
+    holds (frames, atoms, 3) float32.
+
+    A REFERENCE without coordinates (a PSF or PRMTOP) is the topology of FRAMES, and the
+    reference is then their frame --ref-frame.
     """
     suffix = md_suffix(output)
     if output == STDOUT:
@@ -79,12 +86,12 @@ def superpose(
     outputs = Outputs([reference, *frames, *([top] if top else [])], force)
     key = outputs.plan(output, "-o")
     top = default_top(reference, top)
-    ref_u = md_load(reference, top, unwrap)
+    ref_u, ref_file = md_reference(reference, top, unwrap, frames)
     fit_select = fit_select or select
-    r_fit, r_rep = md_select(ref_u, fit_select, reference), md_select(ref_u, select, reference)
+    r_fit, r_rep = md_select(ref_u, fit_select, ref_file), md_select(ref_u, select, ref_file)
     if unwrap:
         md_unwrap(ref_u, r_fit, r_rep)
-    ref_pos = md_frame(ref_u, ref_frame, reference)
+    ref_pos = md_frame(ref_u, ref_frame, ref_file)
     u = md_load(frames[0], top, unwrap, more=frames[1:])
     fit_idx, rep_idx = md_select(u, fit_select, frames[0]), md_select(u, select, frames[0])
     if unwrap:
@@ -99,6 +106,12 @@ def superpose(
     values: list[np.ndarray] = []
 
     def write(path: str) -> None:
+        try:
+            _write(path)
+        except PointFileError as e:  # a frame's NaN, not a failure to write
+            raise Failure(str(e)) from None
+
+    def _write(path: str) -> None:
         chunks = md().superposed_chunks(
             u, ref_pos[r_fit], fit_idx, weights=weights, size=per_chunk, progress=bar.advance
         )
@@ -127,7 +140,9 @@ def superpose(
             with mda.Writer(path, n_atoms, format=fmt, **multi) as writer:
                 for chunk in chunks:
                     values.append(_rmsd(chunk, rep_idx, ref_pos[r_rep]))
-                    md().write_frames(writer, chunk)
+                    md().write_frames(writer, chunk, u.atoms if fmt == "PDB" else None)
+            if fmt == "DCD":
+                _check_dcd(path, n_frames, n_atoms)
 
     with progress_bar(len(u.trajectory), "superposing") as bar:
         outputs.put_file(key, write)
@@ -137,6 +152,22 @@ def superpose(
         f"fit on {len(fit_idx)} atoms, RMSD on {len(rep_idx)} atoms: mean {v.mean():.4g}, "
         f"max {v.max():.4g}; {len(v)} frames written to {output}"
     )
+
+
+def _check_dcd(path: str, frames: int, atoms: int) -> None:
+    """MDAnalysis's DCD writer does not check its writes (a full disk leaves a short file
+    in silence): the file must read back as every frame of every atom."""
+    from MDAnalysis.lib.formats.libdcd import DCDFile
+
+    size = os.path.getsize(path)
+    try:
+        with DCDFile(path) as dcd:
+            # Its frame count is the whole frames the file's length holds.
+            ok = dcd.n_frames == frames and dcd.header["natoms"] == atoms
+    except (OSError, ValueError, RuntimeError):
+        ok = False
+    if not ok:
+        raise OSError(errno.EIO, f"the file system kept only {size} bytes of the DCD")
 
 
 def _frame_fit(fit: sm.Alignment, k: int):
