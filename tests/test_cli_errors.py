@@ -43,6 +43,7 @@ def make_corpus(d: Path) -> None:
     (d / "a.weird").write_text("1 2 3\n")
     (d / "binary.txt").write_bytes(b"\xff\xfe\x00\x01")
     (d / "bad.ply").write_text("ply\nformat ascii 1.0\nelement face 0\nend_header\n")
+    (d / "dangling.csv").symlink_to("/nonexistent/x.csv")
     (d / "sub").mkdir()
     (d / "traj.zarr").mkdir()
     (d / "traj.zarr" / "zarr.json").write_text("{}")
@@ -97,6 +98,7 @@ CASES = [
     (["align", "t.txt", "t2.txt", "-o", "x.txt", "--plot", "x.txt"], "the same file"),
     (["align", "t.txt", "t2.txt", "-o", "no/such/x.txt"], "does not exist"),
     (["align", "t.txt", "t2.txt", "-o", "sub"], "is a folder"),
+    (["rmsd", "t.txt", "t2.txt", "-o", "dangling.csv"], "a link to /nonexistent/x.csv, whose"),
     (["align", "t.txt", "t2.txt", "-o", "/dev/null"], "not a regular file"),
     (["align", "t.txt", "t2.txt", "-o", "-", "--json"], "both write to standard output"),
     (["align", "t.txt", "t2.txt", "--plot", "-"], "cannot go to stdout"),

@@ -100,6 +100,11 @@ class Outputs:
             kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
             raise Failure(f"{option} {p}: is {kind}; outputs are regular files")
         if not os.path.isdir(os.path.dirname(real) or "."):
+            if os.path.islink(p):  # written through: the link's target folder is missing
+                raise Failure(
+                    f"{option} {p}: cannot write (a link to {os.readlink(p)}, whose folder "
+                    "does not exist)"
+                )
             raise Failure(f"{option} {p}: cannot write (folder {Path(p).parent} does not exist)")
         for other in self._planned.values():
             if other.real == real:
