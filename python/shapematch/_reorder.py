@@ -166,6 +166,30 @@ def _frames(x: np.ndarray, y: np.ndarray, groups) -> tuple[PrincipalAxes, Princi
     return principal_axes(x, weights=wx), principal_axes(y, weights=wy)
 
 
+def _centred(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each ``(items, n, d)`` set centred, in float64, and scaled by a power of two to a
+    largest coordinate in [1/2, 1), with the exponents that undo it: squared distances
+    neither overflow (coordinates near 1e160) nor underflow (near 1e-170), and a set far
+    from the origin (1e6 times its size) is centred on its first point before its mean,
+    differences that lose nothing where the points lie within a factor two of each other."""
+    p = points.astype(np.float64)
+    _, e = np.frexp(np.abs(p).max(axis=(1, 2)))
+    p = np.ldexp(p, -e[:, None, None])  # |p| < 1: the differences below cannot overflow
+    p = p - p[:, :1]
+    p = p - p.mean(axis=1, keepdims=True)
+    _, f = np.frexp(np.abs(p).max(axis=(1, 2)))
+    return np.ldexp(p, -f[:, None, None]), (e + f).astype(np.int64)
+
+
+def _rescaled(frames: PrincipalAxes, b: int, shift: int) -> PrincipalAxes:
+    """Item ``b`` of ``frames`` for its points scaled by ``2**shift``."""
+    return PrincipalAxes(
+        frames.centroid[b : b + 1],
+        frames.axes[b : b + 1],
+        np.ldexp(frames.variances[b : b + 1], 2 * shift),
+    )
+
+
 def _inertia_starts(
     frames_x: PrincipalAxes, frames_y: PrincipalAxes, bx: int, by: int, reflection: bool
 ) -> np.ndarray:
@@ -370,44 +394,45 @@ def _search(
     trees = [cKDTree(target[tgt_idx]) for _, tgt_idx in groups]
     outer = _outermost(source, groups)
     seen: set[bytes] = set()
-    best, best_perm = np.inf, None  # an RMSD some assignment reaches, and the descent's end
+    # The lowest RMSD any assignment met reaches (at the rotation it was solved at, or its
+    # own fit, lower still) and that assignment: a descent cut short may have met the best
+    # one before it was cut (an exact copy's, met at once, ties at rounding level with what
+    # follows).
+    best, best_perm = np.inf, None
 
-    def descend(rotation: np.ndarray, near: np.ndarray) -> tuple[float, Any]:
-        nonlocal best
+    def met(rmsd: float, perm: np.ndarray) -> None:
+        nonlocal best, best_perm
+        if rmsd < best:
+            best, best_perm = rmsd, perm
+
+    def descend(rotation: np.ndarray, near: np.ndarray) -> None:
         last = None
         for _ in range(MAX_ITERATIONS):
             perm, total = _assign(source @ rotation.T, target, near, groups, scipy)
-            best = min(best, math.sqrt(total / n))
+            met(math.sqrt(total / n), perm)
             if last is not None and np.array_equal(perm, last):
-                break  # converged: the last fit is of this very assignment
+                return  # converged: the last fit is of this very assignment
             key = perm.tobytes()
             if key in seen:
-                return np.inf, None  # another start's path from here on
+                return  # another start's path from here on
             seen.add(key)
             last = perm
             fit = align(source, target[perm], reflection=reflection)
             rotation = fit.rotation
-            best = min(best, float(fit.rmsd))
+            met(float(fit.rmsd), perm)
             (bound,), (near,) = _nearest(source, rotation[None], trees, groups)
             if math.sqrt(bound / n) > PRUNE * best:
-                return np.inf, None
-        return float(fit.rmsd), last
-
-    best_rmsd = np.inf
+                return
 
     def follow(order: np.ndarray, partial: np.ndarray) -> None:
         """Follow the starts ``order`` (rotations refined), lowest partial bound first."""
-        nonlocal best_rmsd, best_perm
         ranked = np.lexsort((order, partial))
         for i, low in zip(order[ranked], partial[ranked]):
             if math.sqrt(low / n) >= best:
                 return  # the outermost atoms alone already reach the best: so do the rest
             (bound,), (near,) = _nearest(source, rotations[i][None], trees, groups)
-            if math.sqrt(bound / n) >= best:
-                continue
-            r, perm = descend(rotations[i], near)
-            if r < best_rmsd:
-                best_rmsd, best_perm = r, perm
+            if math.sqrt(bound / n) < best:
+                descend(rotations[i], near)
 
     # The start lowest on the outermost atoms goes first and sets the bar for the rest;
     # those far from it as given (:data:`PRUNE_START` times its RMSD) are not refined.
@@ -516,17 +541,21 @@ def reorder(
     if items == 0:
         empty = np.zeros((*prep.batch, n), dtype=np.int64)
         return Reordering(empty, Alignment(*_empty(prep, (d, d), (d,), (), ())))
-    x = prep.source.astype(np.float64)
-    y = prep.target.astype(np.float64)
-    x = x - x.mean(axis=1, keepdims=True)
-    y = y - y.mean(axis=1, keepdims=True)
+    (x, ex), (y, ey) = _centred(prep.source), _centred(prep.target)
     frames_x, frames_y = _frames(x, y, groups)
     scipy = (linear_sum_assignment, cdist, cKDTree)
     perms = np.empty((items, n), dtype=np.int64)
     for b in range(items):
         bx, by = min(b, len(x) - 1), min(b, len(y) - 1)
-        rotations = np.concatenate([_inertia_starts(frames_x, frames_y, bx, by, reflection), extra])
-        perms[b] = _search(x[bx], y[by], rotations, groups, reflection, scipy)
+        # Both in the units of the wider one, a power of two: exact, so every scale of a pair
+        # by a power of two is searched on the very same numbers.
+        top = max(ex[bx], ey[by])
+        fx, fy = (
+            _rescaled(f, i, e - top) for f, i, e in ((frames_x, bx, ex[bx]), (frames_y, by, ey[by]))
+        )
+        rotations = np.concatenate([_inertia_starts(fx, fy, 0, 0, reflection), extra])
+        xs, ys = np.ldexp(x[bx], ex[bx] - top), np.ldexp(y[by], ey[by] - top)
+        perms[b] = _search(xs, ys, rotations, groups, reflection, scipy)
     # The input dtype's alignment of the chosen matchings, every item in one call.
     tgt_items = prep.target[np.minimum(np.arange(items), len(prep.target) - 1)]
     matched = np.take_along_axis(tgt_items, perms[..., None], axis=1)
