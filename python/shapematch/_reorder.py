@@ -10,6 +10,7 @@ that ends with the lowest RMSD.
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 from typing import Any, NamedTuple
@@ -47,6 +48,11 @@ OUTER = 0.1
 OUTER_MIN = 8
 #: Nearest-partner Kabsch rounds on the outermost atoms, at most, before any assignment.
 REFINE_ROUNDS = 10
+#: Where the matchings within elements number at most this many (8!: methane's 24, SF6's
+#: 720), every one is fitted and the best kept, the exact optimum, instead of the search.
+EXHAUSTIVE = math.factorial(8)
+#: Points fitted in one batched :func:`~shapematch.align` call of that enumeration.
+_ENUMERATE_POINTS = 2**20
 _SEED = 20261217
 
 
@@ -370,6 +376,48 @@ def _assign(
     return perm, float(np.square(moved - target[perm]).sum())
 
 
+def _matchings(groups) -> int:
+    """How many permutations keep every atom within its element."""
+    return math.prod(math.factorial(len(src_idx)) for src_idx, _ in groups)
+
+
+@functools.cache
+def _permutations(m: int) -> np.ndarray:
+    """All ``m!`` permutations of ``range(m)``, ``(m!, m)``: every permutation of
+    ``range(m − 1)`` with ``m − 1`` put in each place (a tenth of the time of
+    ``itertools.permutations`` at 8!)."""
+    table = np.zeros((1, 0), dtype=np.int64)
+    for k in range(m):
+        grown = np.empty((len(table), k + 1, k + 1), dtype=np.int64)
+        for j in range(k + 1):
+            grown[:, j, :j], grown[:, j, j], grown[:, j, j + 1 :] = table[:, :j], k, table[:, j:]
+        table = grown.reshape(-1, k + 1)
+    table.flags.writeable = False
+    return table
+
+
+def _enumerate(source: np.ndarray, target: np.ndarray, groups, reflection: bool) -> np.ndarray:
+    """The permutation of least RMSD among all within-element ones (at most
+    :data:`EXHAUSTIVE`), each fitted by a batched :func:`~shapematch.align`; the first
+    listed on a tie."""
+    n = len(source)
+    choices = [tgt_idx[_permutations(len(tgt_idx))] for _, tgt_idx in groups]
+    sizes = [len(c) for c in choices]
+    total = math.prod(sizes)
+    chunk = max(1, _ENUMERATE_POINTS // n)
+    best, best_perm = np.inf, None
+    for lo in range(0, total, chunk):
+        digits = np.unravel_index(np.arange(lo, min(lo + chunk, total)), sizes)
+        perms = np.empty((len(digits[0]), n), dtype=np.int64)
+        for (src_idx, _), c, digit in zip(groups, choices, digits):
+            perms[:, src_idx] = c[digit]
+        rmsd = align(source, target[perms], reflection=reflection).rmsd
+        i = int(np.argmin(rmsd))
+        if rmsd[i] < best:
+            best, best_perm = rmsd[i], perms[i]
+    return best_perm  # type: ignore[return-value]
+
+
 def _search(
     source: np.ndarray,
     target: np.ndarray,
@@ -545,6 +593,7 @@ def reorder(
     frames_x, frames_y = _frames(x, y, groups)
     scipy = (linear_sum_assignment, cdist, cKDTree)
     perms = np.empty((items, n), dtype=np.int64)
+    exhaustive = _matchings(groups) <= EXHAUSTIVE
     for b in range(items):
         bx, by = min(b, len(x) - 1), min(b, len(y) - 1)
         # Both in the units of the wider one, a power of two: exact, so every scale of a pair
@@ -553,8 +602,11 @@ def reorder(
         fx, fy = (
             _rescaled(f, i, e - top) for f, i, e in ((frames_x, bx, ex[bx]), (frames_y, by, ey[by]))
         )
-        rotations = np.concatenate([_inertia_starts(fx, fy, 0, 0, reflection), extra])
         xs, ys = np.ldexp(x[bx], ex[bx] - top), np.ldexp(y[by], ey[by] - top)
+        if exhaustive:
+            perms[b] = _enumerate(xs, ys, groups, reflection)
+            continue
+        rotations = np.concatenate([_inertia_starts(fx, fy, 0, 0, reflection), extra])
         perms[b] = _search(xs, ys, rotations, groups, reflection, scipy)
     # The input dtype's alignment of the chosen matchings, every item in one call.
     tgt_items = prep.target[np.minimum(np.arange(items), len(prep.target) - 1)]
