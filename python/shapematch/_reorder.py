@@ -31,10 +31,16 @@ DEGENERATE = 1e-3
 #: splits equal moments about as much as it moves them (0.01 Å of noise splits adamantane's
 #: by a few tenths of a percent, which the 1e-3 rule alone misses).
 SPLIT = 10.0
+#: Where two moments are close, a third within this (relative) of them is taken as close too:
+#: the sphere's samples cover a top's, and the near-spherical sulfate ion of the chemical
+#: component dictionary (moments 1.8e-3 apart) matched as a top misses its best matching.
+NEAR = 1e-2
 #: Rotations tried about the unique axis of a symmetric top (and in a 2D circle): every 15°.
 _TOP_ANGLES = 24
-#: Rotations tried for a spherical top (every frame is an inertia frame).
+#: Rotations tried for a spherical top (every frame is an inertia frame), and the angle no
+#: rotation is farther than from one of them (measured on 20,000 random rotations: 38.03°).
 _SPHERE_ROTATIONS = 200
+_SPHERE_COVER = math.radians(38.1)
 #: Assignment and Kabsch rounds per start, at most.
 MAX_ITERATIONS = 50
 #: A start whose atoms are farther from their nearest partners than this many times the
@@ -42,6 +48,9 @@ MAX_ITERATIONS = 50
 #: its outermost atoms as given, before it is refined.
 PRUNE = 4.0
 PRUNE_START = 20.0
+#: Unless the starts times the outermost atoms number more than this, no start that may lie
+#: within the sampling's reach of the best rotation is given up before it is refined.
+REFINE_ALL = 2**12
 #: The share of each element's atoms, the outermost (at least :data:`OUTER_MIN`), on which
 #: every start is first refined.
 OUTER = 0.1
@@ -113,17 +122,35 @@ def _sign_frames(d: int, reflection: bool) -> np.ndarray:
     return np.stack([np.diag(s) for s in chosen])
 
 
+def _close(variances: np.ndarray) -> np.ndarray:
+    """Which neighbouring pairs of the descending moments ``(2, d)`` of source and target are
+    too close to order their axes, ``(d − 1,)``."""
+    gap = np.min(variances[:, :-1] - variances[:, 1:], axis=0)
+    change = np.abs(variances[0] - variances[1])
+    top = variances[:, :-1].max(axis=0)
+    close = (gap <= DEGENERATE * top) | (gap <= SPLIT * np.maximum(change[:-1], change[1:]))
+    if close.any():
+        close |= gap <= NEAR * top
+    return close
+
+
+def _covering(frames_x: PrincipalAxes, frames_y: PrincipalAxes) -> float:
+    """The angle (radians) within which :func:`_degenerate_frames` puts a start of every
+    rotation: none where the moments differ, half a step about a top's axis (or in 2D), and
+    the largest gap of the sphere's samples."""
+    close = _close(np.concatenate([frames_x.variances, frames_y.variances]))
+    if not close.any():
+        return 0.0
+    return _SPHERE_COVER if close.all() and len(close) == 2 else math.pi / _TOP_ANGLES
+
+
 def _degenerate_frames(variances: np.ndarray, reflection: bool) -> np.ndarray:
     """Rotations of the principal frame sampling what the moments leave undetermined: about
     the unique axis of a symmetric top (both ends of it), anything for a spherical top (and
     a 2D set with equal moments); none when the moments differ. ``variances`` holds the
     descending moments of source and target, ``(2, d)``."""
     d = variances.shape[1]
-    gap = np.min(variances[:, :-1] - variances[:, 1:], axis=0)
-    change = np.abs(variances[0] - variances[1])
-    close = (gap <= DEGENERATE * variances[:, :-1].max(axis=0)) | (
-        gap <= SPLIT * np.maximum(change[:-1], change[1:])
-    )
+    close = _close(variances)
     mirror = np.diag([-1.0] + [1.0] * (d - 1))
     if not close.any():
         return np.zeros((0, d, d))
@@ -422,6 +449,7 @@ def _search(
     source: np.ndarray,
     target: np.ndarray,
     rotations: np.ndarray,
+    cover: float,
     groups,
     reflection: bool,
     scipy,
@@ -489,7 +517,18 @@ def _search(
     rotations[first] = _refine(source, rotations[first], target, trees, outer, reflection)
     follow(first, np.zeros(1))
     others = np.delete(np.arange(len(rotations)), first)
-    others = others[np.sqrt(rough[others] / n) <= PRUNE_START * best]
+    # A start within ``cover`` of the best rotation moves each outermost atom at most
+    # 2 sin(cover/2) times its radius from where that rotation puts it, whose own distances
+    # reach at most the best RMSD: at the noise level of a small near-symmetric set, 20
+    # times it drops the starts nearest a matching the sampling only comes within tens of
+    # degrees of (SO4). Where that is cheap, none of those is dropped.
+    limit = PRUNE_START * best
+    idx = np.concatenate([src_idx for src_idx, _ in outer])
+    if len(others) * len(idx) <= REFINE_ALL:
+        limit = max(
+            limit, 2 * math.sin(cover / 2) * math.sqrt(np.square(source[idx]).sum() / n) + best
+        )
+    others = others[np.sqrt(rough[others] / n) <= limit]
     rotations[others] = _refine(source, rotations[others], target, trees, outer, reflection)
     follow(others, _nearest(source, rotations[others], trees, outer)[0])
     return best_perm  # type: ignore[return-value]
@@ -607,7 +646,7 @@ def reorder(
             perms[b] = _enumerate(xs, ys, groups, reflection)
             continue
         rotations = np.concatenate([_inertia_starts(fx, fy, 0, 0, reflection), extra])
-        perms[b] = _search(xs, ys, rotations, groups, reflection, scipy)
+        perms[b] = _search(xs, ys, rotations, _covering(fx, fy), groups, reflection, scipy)
     # The input dtype's alignment of the chosen matchings, every item in one call.
     tgt_items = prep.target[np.minimum(np.arange(items), len(prep.target) - 1)]
     matched = np.take_along_axis(tgt_items, perms[..., None], axis=1)
