@@ -2,10 +2,10 @@
 orders (two conformers of a molecule written by different programs).
 
 ``reorder(source, target)`` finds a permutation ``p`` and the rigid transform that moves
-``source`` onto ``target[p]``, trying several starting rotations: from each start it
-alternates an optimal assignment (``scipy.optimize.linear_sum_assignment``, per element)
-with a Kabsch fit of the assigned pairs until the assignment repeats, and keeps the start
-that ends with the lowest RMSD.
+``source`` onto ``target[p]``: by fitting every permutation within elements where they are
+few, else trying several starting rotations: from each start it alternates an optimal
+assignment (``scipy.optimize.linear_sum_assignment``, per element) with a Kabsch fit of the
+assigned pairs until the assignment repeats, and keeps the assignment of lowest RMSD.
 """
 
 from __future__ import annotations
@@ -41,6 +41,8 @@ _TOP_ANGLES = 24
 #: rotation is farther than from one of them (measured on 20,000 random rotations: 38.03°).
 _SPHERE_ROTATIONS = 200
 _SPHERE_COVER = math.radians(38.1)
+#: Extra starts (``starts=``) at most: 10,000 take a few seconds on 1,000 atoms.
+MAX_STARTS = 10_000
 #: Assignment and Kabsch rounds per start, at most.
 MAX_ITERATIONS = 50
 #: A start whose atoms are farther from their nearest partners than this many times the
@@ -240,6 +242,8 @@ def _given_starts(starts: ArrayLike, d: int, reflection: bool) -> np.ndarray:
     s = real_array(starts, "starts").astype(np.float64)
     if s.ndim != 3 or s.shape[1:] != (d, d):
         raise ValueError(f"starts must have shape (k, {d}, {d}), got shape {s.shape}")
+    if len(s) > MAX_STARTS:
+        raise ValueError(f"starts must hold at most {MAX_STARTS} rotations, got {len(s)}")
     if not np.all(np.isfinite(s)):
         raise ValueError("starts contain NaN or infinite entries")
     err = np.abs(np.swapaxes(s, 1, 2) @ s - np.eye(d)).max(axis=(1, 2), initial=0.0)
@@ -262,8 +266,8 @@ def _extra_starts(starts: object, d: int, reflection: bool) -> np.ndarray:
         count = operator.index(starts)  # type: ignore[arg-type]
     except TypeError:
         return _given_starts(starts, d, reflection)  # type: ignore[arg-type]
-    if count < 0:
-        raise ValueError(f"starts must be >= 0 when a count, got {count}")
+    if not 0 <= count <= MAX_STARTS:
+        raise ValueError(f"starts must be from 0 to {MAX_STARTS} when a count, got {count}")
     return _random_rotations(count, d, reflection)
 
 
@@ -455,8 +459,8 @@ def _search(
     scipy,
 ) -> np.ndarray:
     """The best permutation for one centred float64 pair from each start rotation: assignment
-    and Kabsch in turn until the assignment repeats; the lowest final RMSD wins, the first
-    start on a tie.
+    and Kabsch in turn until the assignment repeats; the lowest RMSD any assignment met
+    wins, the first met on a tie.
 
     Coarse to fine: every start is first refined by nearest-partner Kabsch on its outermost
     atoms (:func:`_refine`, all starts at once), then bounded by its atoms' nearest partners
@@ -545,26 +549,37 @@ def reorder(
     """Match the atoms of ``source`` to those of ``target`` (listed in another order) and
     align them.
 
-    Tries starting rotations of the centred source: the inertia (principal-axes) frames of
+    Where the matchings within elements number at most :data:`EXHAUSTIVE` (8!: every
+    element's atoms few, as in methane, SF6, sulfate), every one is fitted (batched
+    :func:`~shapematch.align`) and the lowest RMSD kept, the first listed on a tie: the exact
+    optimum, ``starts`` unused. Otherwise it searches, trying starting rotations of the
+    centred source: the inertia (principal-axes) frames of
     both, each element weighing the same, put on each other with every proper sign
     combination of the axes (the improper ones too with ``reflection=True``); where two
     principal moments of either set are within a relative 1e-3 of each other, or closer
     than ten times their change from source to target (noise splits equal moments), so that
     the frames are not unique, also rotations sampling the freedom left (every 15° about the
     unique axis of a symmetric top, both ends of it; 200 nearly uniform rotations for a
-    spherical top; every 15° in 2D). From each start it alternates an optimal assignment on
+    spherical top, also where the third moment is within 1e-2 of such a pair; every 15° in
+    2D). From each start it alternates an optimal assignment on
     squared distances within each element (``scipy.optimize.linear_sum_assignment``,
     skipped when every atom's nearest partner is already a one-to-one matching) with a
     Kabsch fit of the assigned pairs, until the assignment repeats (at most
-    :data:`MAX_ITERATIONS` rounds). The lowest final RMSD wins, the earliest start on a
-    tie, so the result is deterministic. Every start is first refined by nearest-partner
+    :data:`MAX_ITERATIONS` rounds). The assignment of lowest RMSD met wins, the first met on
+    a tie, so the result is deterministic. Every start is first refined by nearest-partner
     Kabsch rounds on its outermost tenth of atoms (``scipy.spatial.cKDTree``, all starts at
     once); the one lowest there goes first, and the others are followed from the lowest
     bound, each dropped when its atoms lie, on root-mean-square, no nearer their nearest
     partners than the best RMSD found so far (or 20 times farther on its outermost atoms
-    before refining, 4 times after a fit): a heuristic, like
+    before refining, unless the set is small and the sampling may have put it near the best
+    rotation; 4 times after a fit): a heuristic, like
     the search itself, which finds the best of these local optima, not necessarily the
     global one.
+
+    Both run on the two sets centred and scaled by one power of two (the search in float64),
+    so any coordinates :func:`~shapematch.align` takes are fine (a size of 1e-300 or 1e300,
+    1e6 times the size from the origin), and scaling both by a power of two gives the same
+    permutation.
 
     Parameters
     ----------
@@ -580,7 +595,8 @@ def reorder(
     starts : None, int or array_like (k, d, d)
         Starts beyond the automatic ones (None: those only): a count of random rotations
         (uniform, from a fixed seed; with ``reflection`` random orthogonal matrices), or the
-        rotations themselves, each applied to the centred source as a first guess.
+        rotations themselves, each applied to the centred source as a first guess; at
+        most :data:`MAX_STARTS` (10,000, a few seconds on 1,000 atoms).
 
     Returns
     -------
@@ -595,7 +611,7 @@ def reorder(
     ValueError
         Mismatched shapes, d not 2 or 3, no points, NaN/Inf coordinates (naming the first bad
         index), elements of the wrong length or different multisets (naming the element),
-        starts that are not rotations.
+        starts that are not rotations or more than :data:`MAX_STARTS` of them.
     ImportError
         scipy is missing (the extra ``shapematch[apps]``).
 
