@@ -34,15 +34,20 @@ from __future__ import annotations
 
 import gzip
 import importlib.util
+import itertools
 import json
 import sys
+import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+from test_ranges import EPS, MAX_OFFSET_EXP, SCALE_EXPS, grid_points, quarter_turn
 
 import shapematch as sm
 from reference import rotation, umeyama
+from shapematch import _reorder
 from shapematch.io import read_points
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -304,6 +309,246 @@ def test_mdanalysis_molecules(tmp_path):
             assert recovered(ours(elements, x, te, y), truth), (name, seed)
 
 
+# --- small near-symmetric tops against brute force ---------------------------------------
+
+
+def centred_on(centre, ligand, directions, bond):
+    """A centre atom at the origin and ligands ``bond`` out along ``directions``."""
+    u = np.asarray(directions, dtype=float)
+    u = u / np.linalg.norm(u, axis=1, keepdims=True)
+    return [centre] + [ligand] * len(u), np.vstack([np.zeros(3), bond * u])
+
+
+TETRAHEDRON = [[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]
+TRIGONAL = [[np.cos(a), np.sin(a), 0.0] for a in 2 * np.pi * np.arange(3) / 3]
+# Ideal coordinates: sulfate and phosphate as the chemical component dictionary gives them
+# (SO4, PO4: moments 1.8e-3 apart, not quite a regular tetrahedron), the others built from
+# bond lengths (Å) and the ideal angles.
+SMALL_TOPS = {
+    "SO4": (
+        ["S", "O", "O", "O", "O"],
+        [[0, 0, 0], [0, -1.201, -0.850], [0, 1.201, -0.850], [-1.201, 0, 0.850], [1.201, 0, 0.850]],
+    ),
+    "PO4": (
+        ["P", "O", "O", "O", "O"],
+        [[0, 0, 0], [0, -1.288, -0.911], [0, 1.288, -0.911], [-1.288, 0, 0.911], [1.288, 0, 0.911]],
+    ),
+    "CH4": methane(),
+    "NH4+": centred_on("N", "H", TETRAHEDRON, 1.03),
+    "CCl4": centred_on("C", "Cl", TETRAHEDRON, 1.77),
+    "SF6": sf6(),
+    "XeF4 (square planar)": centred_on(
+        "Xe", "F", [[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], 1.95
+    ),
+    "PF5 (trigonal bipyramid)": (
+        ["P"] + ["F"] * 5,
+        np.vstack([np.zeros(3), 1.53 * np.array(TRIGONAL), [[0, 0, 1.58], [0, 0, -1.58]]]),
+    ),
+    # Eight ligands of one element: 8! matchings, the most that are all fitted.
+    "cube XF8": centred_on("X", "F", list(itertools.product([1, -1], repeat=3)), 1.9),
+}
+
+
+def kabsch_rmsds(x, ys):
+    """Proper-rotation Kabsch RMSD of ``x`` onto each of ``ys`` ``(k, n, 3)``: float64 NumPy,
+    batched SVD."""
+    xc = x - x.mean(axis=0)
+    yc = ys - ys.mean(axis=1, keepdims=True)
+    u, sv, vt = np.linalg.svd(np.swapaxes(yc, 1, 2) @ xc)
+    sign = np.sign(np.linalg.det(u @ vt))
+    trace = sv[:, 0] + sv[:, 1] + sign * sv[:, 2]
+    e = np.square(xc).sum() + np.square(yc).sum(axis=(1, 2)) - 2 * trace
+    return np.sqrt(np.maximum(e, 0) / len(x))
+
+
+def brute_force(elements, x, target_elements, y) -> float:
+    """The least RMSD over every permutation within elements (itertools.permutations of
+    each element's target atoms, every combination of them)."""
+    elements, target_elements = np.asarray(elements), np.asarray(target_elements)
+    perms = np.zeros((1, len(x)), dtype=np.int64)
+    for e in np.unique(elements):
+        src_idx, tgt_idx = np.flatnonzero(elements == e), np.flatnonzero(target_elements == e)
+        choices = np.array(list(itertools.permutations(tgt_idx)))
+        perms = np.repeat(perms, len(choices), axis=0)
+        perms[:, src_idx] = np.tile(choices, (len(perms) // len(choices), 1))
+    return float(kabsch_rmsds(x, y[perms]).min())
+
+
+@pytest.mark.parametrize("name", SMALL_TOPS)
+@pytest.mark.parametrize("path", ["enumeration", "search"])
+def test_small_tops_reach_the_brute_force_optimum(name, path, monkeypatch):
+    """Shuffled, turned, 0.01 Å of noise on the copy (and on both): every matching fitted
+    (the default here, the atoms of each element being few) is the exact optimum; the search
+    (forced: no enumeration) is within 1 % of it, the near-equal moments (SO4's, or split by
+    noise on both copies) sampled as the spherical or symmetric top they nearly are."""
+    if path == "search":
+        monkeypatch.setattr(_reorder, "EXHAUSTIVE", 0)
+    elements, x = SMALL_TOPS[name]
+    x = np.asarray(x, dtype=float)
+    # The cube's brute force fits 8! matchings a copy: four copies of it.
+    for seed in SEEDS if name != "cube XF8" else range(4):
+        te, y, _ = scrambled(elements, x, seed)
+        noisy = x + np.random.default_rng(1000 + seed).normal(scale=NOISE, size=x.shape)
+        for source in (x, noisy):
+            best = brute_force(elements, source, te, y)
+            found = ours(elements, source, te, y)
+            if path == "enumeration":
+                assert found <= best * (1 + 1e-9) + 1e-15, (name, seed)
+            else:
+                assert found <= 1.01 * best, (name, seed, found / best)
+
+
+def test_enumeration_bound():
+    """Up to 8! matchings within elements every one is fitted, beyond them the search runs."""
+    calls = []
+
+    def spy(*args):
+        calls.append(args)
+        return enumerate_all(*args)
+
+    enumerate_all = _reorder._enumerate
+    elements, x = SMALL_TOPS["cube XF8"]
+    x = np.asarray(x, dtype=float)
+    y = x[::-1] + 1.0
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(_reorder, "_enumerate", spy)
+        sm.reorder(x, y, elements=(elements, elements[::-1]))
+        assert len(calls) == 1
+        sm.reorder(x, y)  # 9! without elements
+        assert len(calls) == 1
+    # The permutation table is every permutation once.
+    for m_ in range(1, 9):
+        table = _reorder._permutations(m_)
+        assert sorted(map(tuple, table)) == list(itertools.permutations(range(m_)))
+
+
+# --- the numeric range -------------------------------------------------------------------
+
+
+def test_far_from_the_origin_and_at_extreme_scales():
+    """An exact copy listed backwards, 4e6 from the origin or scaled to 1e±160 and beyond,
+    and a 2D cloud 100 m across at UTM-like offsets: the optimum (RMSD 0), as align gets it,
+    no error, no warning."""
+    elements, x = adamantane()
+    rng = np.random.default_rng(7)
+    cloud = rng.uniform(-50, 50, (50, 2))
+    cases = [(elements, x, x + 4e6, 1.0), (None, cloud, cloud + np.array([5e5, 5e6]), 1.0)]
+    for f in (1e160, 1e300, 1e-170, 1e-300):
+        cases.append((elements, x, x * f, f))
+    for els, base, points, size in cases:
+        backwards = points[::-1]
+        kw = {} if els is None else {"elements": (els, els[::-1])}
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            found = sm.reorder(points, backwards, **kw)
+        assert true_rmsd(base, base[::-1][found.permutation]) < 1e-9
+        assert float(found.alignment.rmsd) <= 1e-9 * size * np.abs(base).max()
+
+
+def test_invariant_to_powers_of_two_and_translations():
+    """The search runs on sets centred and scaled by a power of two: a pair scaled by any
+    power of two gives the very same permutation, moved far off (a million times its size)
+    the same one."""
+    elements, x = hexane()
+    te, y, _ = scrambled(elements, x, 3, noise=0.1)
+    x = x + np.random.default_rng(3).normal(scale=0.1, size=x.shape)  # no symmetric ties
+    want = sm.reorder(x, y, elements=(elements, te)).permutation
+    for k in (-1000, -500, -60, -1, 1, 60, 500, 1000):
+        f = 2.0**k
+        got = sm.reorder(x * f, y * f, elements=(elements, te)).permutation
+        np.testing.assert_array_equal(got, want, err_msg=f"2^{k}")
+    for offset in (1e3, 1e6):
+        moved = sm.reorder(x + offset, y - offset, elements=(elements, te)).permutation
+        np.testing.assert_array_equal(moved, want, err_msg=f"offset {offset}")
+
+
+def class_rows():
+    """test_ranges' numeric classes: offsets to 2^40 (2^16 in float32), scales over each
+    dtype's range, collinear and coplanar sets, in 2D and 3D, each dtype."""
+    rows = []
+    for dtype in (np.float32, np.float64):
+        for d in (2, 3):
+            for k in range(0, MAX_OFFSET_EXP[dtype] + 1, 4):
+                rows.append((dtype, d, f"offset 2^{k}", 1.0, 2.0**k))
+            for k in SCALE_EXPS[dtype]:
+                rows.append((dtype, d, f"scale 2^{k}", 2.0**k, 0.0))
+        for name in ("collinear", "coplanar"):
+            rows.append((dtype, 3, name, 1.0, 0.0))
+    return rows
+
+
+@pytest.mark.parametrize("elements", [None, "three of four"])
+@pytest.mark.parametrize(
+    ("dtype", "d", "kind", "scale", "offset"),
+    class_rows(),
+    ids=[f"{r[0].__name__}-{r[1]}d-{r[2]}" for r in class_rows()],
+)
+def test_reorder_over_the_numeric_classes(dtype, d, kind, scale, offset, elements):
+    """A shuffled exact copy (an exact quarter turn, moved) in each class: the permutation
+    found is the optimum, RMSD 0 to the dtype's rounding relative to the size, and undoes
+    the shuffle (the copy's rows in the source's order); no NumPy or SciPy warning. Both
+    paths: without elements (12! matchings: the search), with three elements of four atoms
+    each (24³: every matching fitted)."""
+    rng = np.random.default_rng(40 + d)
+    if kind == "collinear":
+        base = (np.arange(12) - 5.5)[:, None] / 8 * np.array([1.0, 0.5, 0.25])  # exact
+    elif kind == "coplanar":
+        base = np.hstack([grid_points(rng, 12, 2), np.zeros((12, 1))])
+    else:
+        base = grid_points(rng, 12, d)
+    moved = base @ quarter_turn(d).T
+    order = rng.permutation(12)
+    src = (base * scale + offset * np.array([1.0, -1.0, 0.5][:d])).astype(dtype)
+    tgt = (moved * scale + offset * np.array([-0.5, 1.0, 1.0][:d])).astype(dtype)[order]
+    assert np.array_equal(
+        (src.astype(np.float64) - offset * np.array([1.0, -1.0, 0.5][:d])) / scale, base
+    )
+    kw = {}
+    if elements:
+        els = np.repeat(["C", "H", "O"], 4)
+        kw["elements"] = (els, els[order])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        found = sm.reorder(src, tgt, **kw)
+        batched = sm.reorder(src, np.stack([tgt, tgt]), **kw)
+    p = found.permutation
+    assert np.array_equal(np.sort(p), np.arange(12))
+    assert true_rmsd(base, moved[order][p]) <= 1e-12
+    # Where the set has no symmetry the permutation is the shuffle undone (its rows: ties
+    # between equal points aside); the line and the plane map onto themselves other ways.
+    if kind not in ("collinear", "coplanar"):
+        np.testing.assert_array_equal(tgt[p], tgt[np.argsort(order)])
+    rho = scale * np.sqrt(np.square(base - base.mean(0)).sum(1).mean())
+    assert float(found.alignment.rmsd) <= 100 * EPS[dtype] * rho
+    assert np.array_equal(batched.permutation, np.stack([p, p]))
+
+
+def test_starts_bounds():
+    """``starts``, the one option that bounds the work: 0, 1 and MAX_STARTS (10,000) return,
+    within seconds; more is a ValueError before any work, as a count or as rotations."""
+    assert _reorder.MAX_STARTS == 10_000  # the documented largest
+    elements, x = hexane()
+    te, y, true = scrambled(elements, x, 5)
+    truth = true_rmsd(x, y[true])
+    for k in (0, 1, _reorder.MAX_STARTS):
+        for starts in (k, rotation_stack(k)):
+            t0 = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                found = sm.reorder(x, y, elements=(elements, te), starts=starts)
+            assert time.perf_counter() - t0 < 60  # a hang guard, not a timing
+            assert recovered(true_rmsd(x, y[found.permutation]), truth)
+    for starts in (_reorder.MAX_STARTS + 1, 10**18, rotation_stack(_reorder.MAX_STARTS + 1)):
+        with pytest.raises(ValueError, match=r"starts must .* 10000"):
+            sm.reorder(x, y, elements=(elements, te), starts=starts)
+
+
+def rotation_stack(k: int) -> np.ndarray:
+    """``k`` rotations: quarter turns about z, cycling."""
+    turns = np.stack([np.linalg.matrix_power(quarter_turn(3), i) for i in range(4)])
+    return turns[np.arange(k) % 4]
+
+
 # --- API ----------------------------------------------------------------------------------
 
 
@@ -389,7 +634,7 @@ def test_starts():
         (2 * r[None], "not a rotation"),
         (r, "shape"),
         (np.full((1, 3, 3), np.nan), "NaN"),
-        (-1, ">= 0"),
+        (-1, "from 0 to 10000"),
     ):
         with pytest.raises(ValueError, match=message):
             sm.reorder(x, y, elements=(elements, te), starts=bad)

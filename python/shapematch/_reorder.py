@@ -31,10 +31,6 @@ DEGENERATE = 1e-3
 #: splits equal moments about as much as it moves them (0.01 Å of noise splits adamantane's
 #: by a few tenths of a percent, which the 1e-3 rule alone misses).
 SPLIT = 10.0
-#: Where two moments are close, a third within this (relative) of them is taken as close too:
-#: the sphere's samples cover a top's, and the near-spherical sulfate ion of the chemical
-#: component dictionary (moments 1.8e-3 apart) matched as a top misses its best matching.
-NEAR = 1e-2
 #: Rotations tried about the unique axis of a symmetric top (and in a 2D circle): every 15°.
 _TOP_ANGLES = 24
 #: Rotations tried for a spherical top (every frame is an inertia frame), and the angle no
@@ -124,35 +120,33 @@ def _sign_frames(d: int, reflection: bool) -> np.ndarray:
     return np.stack([np.diag(s) for s in chosen])
 
 
-def _close(variances: np.ndarray) -> np.ndarray:
+def _close(variances: np.ndarray, slack: float = 0.0) -> np.ndarray:
     """Which neighbouring pairs of the descending moments ``(2, d)`` of source and target are
-    too close to order their axes, ``(d − 1,)``."""
+    too close to order their axes, ``(d − 1,)``; also those no more than ``slack`` apart."""
     gap = np.min(variances[:, :-1] - variances[:, 1:], axis=0)
     change = np.abs(variances[0] - variances[1])
     top = variances[:, :-1].max(axis=0)
     close = (gap <= DEGENERATE * top) | (gap <= SPLIT * np.maximum(change[:-1], change[1:]))
-    if close.any():
-        close |= gap <= NEAR * top
-    return close
+    return close | (gap <= slack)
 
 
-def _covering(frames_x: PrincipalAxes, frames_y: PrincipalAxes) -> float:
+def _covering(frames_x: PrincipalAxes, frames_y: PrincipalAxes, slack: float = 0.0) -> float:
     """The angle (radians) within which :func:`_degenerate_frames` puts a start of every
     rotation: none where the moments differ, half a step about a top's axis (or in 2D), and
     the largest gap of the sphere's samples."""
-    close = _close(np.concatenate([frames_x.variances, frames_y.variances]))
+    close = _close(np.concatenate([frames_x.variances, frames_y.variances]), slack)
     if not close.any():
         return 0.0
     return _SPHERE_COVER if close.all() and len(close) == 2 else math.pi / _TOP_ANGLES
 
 
-def _degenerate_frames(variances: np.ndarray, reflection: bool) -> np.ndarray:
+def _degenerate_frames(variances: np.ndarray, reflection: bool, slack: float = 0.0) -> np.ndarray:
     """Rotations of the principal frame sampling what the moments leave undetermined: about
     the unique axis of a symmetric top (both ends of it), anything for a spherical top (and
     a 2D set with equal moments); none when the moments differ. ``variances`` holds the
     descending moments of source and target, ``(2, d)``."""
     d = variances.shape[1]
-    close = _close(variances)
+    close = _close(variances, slack)
     mirror = np.diag([-1.0] + [1.0] * (d - 1))
     if not close.any():
         return np.zeros((0, d, d))
@@ -226,7 +220,12 @@ def _rescaled(frames: PrincipalAxes, b: int, shift: int) -> PrincipalAxes:
 
 
 def _inertia_starts(
-    frames_x: PrincipalAxes, frames_y: PrincipalAxes, bx: int, by: int, reflection: bool
+    frames_x: PrincipalAxes,
+    frames_y: PrincipalAxes,
+    bx: int,
+    by: int,
+    reflection: bool,
+    slack: float = 0.0,
 ) -> np.ndarray:
     """The automatic start rotations of source item ``bx`` onto target item ``by``: each
     frame change Q in the principal bases (sign combinations, degenerate samples) is the
@@ -234,7 +233,8 @@ def _inertia_starts(
     ax, ay = frames_x.axes[bx], frames_y.axes[by]
     moments = np.stack([frames_x.variances[bx], frames_y.variances[by]])
     d = ax.shape[-1]
-    changes = np.concatenate([_sign_frames(d, reflection), _degenerate_frames(moments, reflection)])
+    samples = _degenerate_frames(moments, reflection, slack)
+    changes = np.concatenate([_sign_frames(d, reflection), samples])
     return ay @ changes @ ax.T
 
 
@@ -457,10 +457,10 @@ def _search(
     groups,
     reflection: bool,
     scipy,
-) -> np.ndarray:
+) -> tuple[np.ndarray, float]:
     """The best permutation for one centred float64 pair from each start rotation: assignment
     and Kabsch in turn until the assignment repeats; the lowest RMSD any assignment met
-    wins, the first met on a tie.
+    wins, the first met on a tie; with its RMSD (an upper bound, within rounding).
 
     Coarse to fine: every start is first refined by nearest-partner Kabsch on its outermost
     atoms (:func:`_refine`, all starts at once), then bounded by its atoms' nearest partners
@@ -535,7 +535,19 @@ def _search(
     others = others[np.sqrt(rough[others] / n) <= limit]
     rotations[others] = _refine(source, rotations[others], target, trees, outer, reflection)
     follow(others, _nearest(source, rotations[others], trees, outer)[0])
-    return best_perm  # type: ignore[return-value]
+    return best_perm, best  # type: ignore[return-value]
+
+
+def _moment_slack(rmsd: float, groups, variances: np.ndarray) -> float:
+    """How far a displacement of RMS ``rmsd`` can move any principal moment (Weyl: by the
+    norm of the covariance's change) of sets whose largest is ``variances.max()``: with
+    each atom weighing 1/its element's count, the weighted RMS displacement is at most
+    ``rmsd · √(n / (fewest · elements))``, and the covariance changes by at most
+    ``2 √λ₁ ε + ε²`` for a weighted RMS displacement ε."""
+    n = sum(len(src_idx) for src_idx, _ in groups)
+    fewest = min(len(src_idx) for src_idx, _ in groups)
+    eps = rmsd * math.sqrt(n / (fewest * len(groups)))
+    return 2 * math.sqrt(float(variances.max())) * eps + eps * eps
 
 
 def reorder(
@@ -560,8 +572,10 @@ def reorder(
     than ten times their change from source to target (noise splits equal moments), so that
     the frames are not unique, also rotations sampling the freedom left (every 15° about the
     unique axis of a symmetric top, both ends of it; 200 nearly uniform rotations for a
-    spherical top, also where the third moment is within 1e-2 of such a pair; every 15° in
-    2D). From each start it alternates an optimal assignment on
+    spherical top; every 15° in 2D). Where the displacement of the matching found could
+    have moved two moments past each other (Weyl's bound; noise on both sets splits equal
+    moments without changing them much), it searches again with that class's samples and
+    keeps the better. From each start it alternates an optimal assignment on
     squared distances within each element (``scipy.optimize.linear_sum_assignment``,
     skipped when every atom's nearest partner is already a one-to-one matching) with a
     Kabsch fit of the assigned pairs, until the assignment repeats (at most
@@ -662,7 +676,18 @@ def reorder(
             perms[b] = _enumerate(xs, ys, groups, reflection)
             continue
         rotations = np.concatenate([_inertia_starts(fx, fy, 0, 0, reflection), extra])
-        perms[b] = _search(xs, ys, rotations, _covering(fx, fy), groups, reflection, scipy)
+        perms[b], rmsd = _search(xs, ys, rotations, _covering(fx, fy), groups, reflection, scipy)
+        # Moments the found matching's displacement could have swapped leave the frames
+        # no more certain than equal moments do: search again with that class's samples.
+        moments = np.concatenate([fx.variances, fy.variances])
+        slack = _moment_slack(rmsd, groups, moments)
+        if _close(moments, slack).sum() > _close(moments).sum():
+            again = _inertia_starts(fx, fy, 0, 0, reflection, slack)
+            perm, rmsd_again = _search(
+                xs, ys, again, _covering(fx, fy, slack), groups, reflection, scipy
+            )
+            if rmsd_again < rmsd:
+                perms[b] = perm
     # The input dtype's alignment of the chosen matchings, every item in one call.
     tgt_items = prep.target[np.minimum(np.arange(items), len(prep.target) - 1)]
     matched = np.take_along_axis(tgt_items, perms[..., None], axis=1)
