@@ -10,7 +10,6 @@ assigned pairs until the assignment repeats, and keeps the assignment of lowest 
 
 from __future__ import annotations
 
-import functools
 import math
 import operator
 from typing import Any, NamedTuple
@@ -412,7 +411,6 @@ def _matchings(groups) -> int:
     return math.prod(math.factorial(len(src_idx)) for src_idx, _ in groups)
 
 
-@functools.cache
 def _permutations(m: int) -> np.ndarray:
     """All ``m!`` permutations of ``range(m)``, ``(m!, m)``: every permutation of
     ``range(m − 1)`` with ``m − 1`` put in each place (a tenth of the time of
@@ -423,16 +421,19 @@ def _permutations(m: int) -> np.ndarray:
         for j in range(k + 1):
             grown[:, j, :j], grown[:, j, j], grown[:, j, j + 1 :] = table[:, :j], k, table[:, j:]
         table = grown.reshape(-1, k + 1)
-    table.flags.writeable = False
     return table
 
 
-def _enumerate(source: np.ndarray, target: np.ndarray, groups, reflection: bool) -> np.ndarray:
-    """The permutation of least RMSD among all within-element ones (at most
-    :data:`EXHAUSTIVE`), each fitted by a batched :func:`~shapematch.align`; the first
+def _choices(groups) -> list[np.ndarray]:
+    """Each element's permutations of its target atoms, ``(m!, m)``."""
+    return [tgt_idx[_permutations(len(tgt_idx))] for _, tgt_idx in groups]
+
+
+def _enumerate(source: np.ndarray, target: np.ndarray, groups, choices, reflection: bool):
+    """The permutation of least RMSD among all within-element ones (:func:`_choices`, at
+    most :data:`EXHAUSTIVE`), each fitted by a batched :func:`~shapematch.align`; the first
     listed on a tie."""
     n = len(source)
-    choices = [tgt_idx[_permutations(len(tgt_idx))] for _, tgt_idx in groups]
     sizes = [len(c) for c in choices]
     total = math.prod(sizes)
     chunk = max(1, _ENUMERATE_POINTS // n)
@@ -662,7 +663,7 @@ def reorder(
     frames_x, frames_y = _frames(x, y, groups)
     scipy = (linear_sum_assignment, cdist, cKDTree)
     perms = np.empty((items, n), dtype=np.int64)
-    exhaustive = _matchings(groups) <= EXHAUSTIVE
+    choices = _choices(groups) if _matchings(groups) <= EXHAUSTIVE else None
     for b in range(items):
         bx, by = min(b, len(x) - 1), min(b, len(y) - 1)
         # Both in the units of the wider one, a power of two: exact, so every scale of a pair
@@ -672,8 +673,8 @@ def reorder(
             _rescaled(f, i, e - top) for f, i, e in ((frames_x, bx, ex[bx]), (frames_y, by, ey[by]))
         )
         xs, ys = np.ldexp(x[bx], ex[bx] - top), np.ldexp(y[by], ey[by] - top)
-        if exhaustive:
-            perms[b] = _enumerate(xs, ys, groups, reflection)
+        if choices is not None:
+            perms[b] = _enumerate(xs, ys, groups, choices, reflection)
             continue
         rotations = np.concatenate([_inertia_starts(fx, fy, 0, 0, reflection), extra])
         perms[b], rmsd = _search(xs, ys, rotations, _covering(fx, fy), groups, reflection, scipy)
