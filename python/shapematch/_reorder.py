@@ -47,7 +47,7 @@ PRUNE = 4.0
 PRUNE_START = 20.0
 #: Unless the starts times the outermost atoms number more than this, no start that may lie
 #: within the sampling's reach of the best rotation is given up before it is refined.
-REFINE_ALL = 2**12
+REFINE_ALL = 2**11
 #: The share of each element's atoms, the outermost (at least :data:`OUTER_MIN`), on which
 #: every start is first refined.
 OUTER = 0.1
