@@ -28,6 +28,13 @@ noise level on all; it fails on 2-4 of 5 copies of each of the four ethane files
 others. With noise on both copies (the frames then split by noise) ours still recovers
 the noise level everywhere (`test_noise_on_both_copies`). `test_peer_failures` checks the
 table (measured with NumPy 2.4.6 and OpenBLAS on the project's machine).
+
+Small near-symmetric tops (``SMALL_TOPS``: the chemical component dictionary's SO4 and PO4,
+tetrahedra, an octahedron, square-planar, trigonal-bipyramidal, a cube) are held to the
+brute-force optimum (every permutation within elements, a batched NumPy Kabsch), by the
+enumeration and by the search alone; the numeric classes of tests/test_ranges.py (offsets,
+scales over each dtype's range, collinear and coplanar sets) to the optimum of an exact
+copy (``test_reorder_over_the_numeric_classes``).
 """
 
 from __future__ import annotations
