@@ -2,10 +2,10 @@
 orders (two conformers of a molecule written by different programs).
 
 ``reorder(source, target)`` finds a permutation ``p`` and the rigid transform that moves
-``source`` onto ``target[p]``, trying several starting rotations: from each start it
-alternates an optimal assignment (``scipy.optimize.linear_sum_assignment``, per element)
-with a Kabsch fit of the assigned pairs until the assignment repeats, and keeps the start
-that ends with the lowest RMSD.
+``source`` onto ``target[p]``: by fitting every permutation within elements where they are
+few, else trying several starting rotations: from each start it alternates an optimal
+assignment (``scipy.optimize.linear_sum_assignment``, per element) with a Kabsch fit of the
+assigned pairs until the assignment repeats, and keeps the assignment of lowest RMSD.
 """
 
 from __future__ import annotations
@@ -32,8 +32,12 @@ DEGENERATE = 1e-3
 SPLIT = 10.0
 #: Rotations tried about the unique axis of a symmetric top (and in a 2D circle): every 15°.
 _TOP_ANGLES = 24
-#: Rotations tried for a spherical top (every frame is an inertia frame).
+#: Rotations tried for a spherical top (every frame is an inertia frame), and the angle no
+#: rotation is farther than from one of them (measured on 20,000 random rotations: 38.03°).
 _SPHERE_ROTATIONS = 200
+_SPHERE_COVER = math.radians(38.1)
+#: Extra starts (``starts=``) at most: 10,000 take a few seconds on 1,000 atoms.
+MAX_STARTS = 10_000
 #: Assignment and Kabsch rounds per start, at most.
 MAX_ITERATIONS = 50
 #: A start whose atoms are farther from their nearest partners than this many times the
@@ -41,12 +45,20 @@ MAX_ITERATIONS = 50
 #: its outermost atoms as given, before it is refined.
 PRUNE = 4.0
 PRUNE_START = 20.0
+#: Unless the starts times the outermost atoms number more than this, no start that may lie
+#: within the sampling's reach of the best rotation is given up before it is refined.
+REFINE_ALL = 2**11
 #: The share of each element's atoms, the outermost (at least :data:`OUTER_MIN`), on which
 #: every start is first refined.
 OUTER = 0.1
 OUTER_MIN = 8
 #: Nearest-partner Kabsch rounds on the outermost atoms, at most, before any assignment.
 REFINE_ROUNDS = 10
+#: Where the matchings within elements number at most this many (8!: methane's 24, SF6's
+#: 720), every one is fitted and the best kept, the exact optimum, instead of the search.
+EXHAUSTIVE = math.factorial(8)
+#: Points fitted in one batched :func:`~shapematch.align` call of that enumeration.
+_ENUMERATE_POINTS = 2**20
 _SEED = 20261217
 
 
@@ -107,17 +119,33 @@ def _sign_frames(d: int, reflection: bool) -> np.ndarray:
     return np.stack([np.diag(s) for s in chosen])
 
 
-def _degenerate_frames(variances: np.ndarray, reflection: bool) -> np.ndarray:
+def _close(variances: np.ndarray, slack: float = 0.0) -> np.ndarray:
+    """Which neighbouring pairs of the descending moments ``(2, d)`` of source and target are
+    too close to order their axes, ``(d − 1,)``; also those no more than ``slack`` apart."""
+    gap = np.min(variances[:, :-1] - variances[:, 1:], axis=0)
+    change = np.abs(variances[0] - variances[1])
+    top = variances[:, :-1].max(axis=0)
+    close = (gap <= DEGENERATE * top) | (gap <= SPLIT * np.maximum(change[:-1], change[1:]))
+    return close | (gap <= slack)
+
+
+def _covering(frames_x: PrincipalAxes, frames_y: PrincipalAxes, slack: float = 0.0) -> float:
+    """The angle (radians) within which :func:`_degenerate_frames` puts a start of every
+    rotation: none where the moments differ, half a step about a top's axis (or in 2D), and
+    the largest gap of the sphere's samples."""
+    close = _close(np.concatenate([frames_x.variances, frames_y.variances]), slack)
+    if not close.any():
+        return 0.0
+    return _SPHERE_COVER if close.all() and len(close) == 2 else math.pi / _TOP_ANGLES
+
+
+def _degenerate_frames(variances: np.ndarray, reflection: bool, slack: float = 0.0) -> np.ndarray:
     """Rotations of the principal frame sampling what the moments leave undetermined: about
     the unique axis of a symmetric top (both ends of it), anything for a spherical top (and
     a 2D set with equal moments); none when the moments differ. ``variances`` holds the
     descending moments of source and target, ``(2, d)``."""
     d = variances.shape[1]
-    gap = np.min(variances[:, :-1] - variances[:, 1:], axis=0)
-    change = np.abs(variances[0] - variances[1])
-    close = (gap <= DEGENERATE * variances[:, :-1].max(axis=0)) | (
-        gap <= SPLIT * np.maximum(change[:-1], change[1:])
-    )
+    close = _close(variances, slack)
     mirror = np.diag([-1.0] + [1.0] * (d - 1))
     if not close.any():
         return np.zeros((0, d, d))
@@ -166,8 +194,37 @@ def _frames(x: np.ndarray, y: np.ndarray, groups) -> tuple[PrincipalAxes, Princi
     return principal_axes(x, weights=wx), principal_axes(y, weights=wy)
 
 
+def _centred(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each ``(items, n, d)`` set centred, in float64, and scaled by a power of two to a
+    largest coordinate in [1/2, 1), with the exponents that undo it: squared distances
+    neither overflow (coordinates near 1e160) nor underflow (near 1e-170), and a set far
+    from the origin (1e6 times its size) is centred on its first point before its mean,
+    differences that lose nothing where the points lie within a factor two of each other."""
+    p = points.astype(np.float64)
+    _, e = np.frexp(np.abs(p).max(axis=(1, 2)))
+    p = np.ldexp(p, -e[:, None, None])  # |p| < 1: the differences below cannot overflow
+    p = p - p[:, :1]
+    p = p - p.mean(axis=1, keepdims=True)
+    _, f = np.frexp(np.abs(p).max(axis=(1, 2)))
+    return np.ldexp(p, -f[:, None, None]), (e + f).astype(np.int64)
+
+
+def _rescaled(frames: PrincipalAxes, b: int, shift: int) -> PrincipalAxes:
+    """Item ``b`` of ``frames`` for its points scaled by ``2**shift``."""
+    return PrincipalAxes(
+        frames.centroid[b : b + 1],
+        frames.axes[b : b + 1],
+        np.ldexp(frames.variances[b : b + 1], 2 * shift),
+    )
+
+
 def _inertia_starts(
-    frames_x: PrincipalAxes, frames_y: PrincipalAxes, bx: int, by: int, reflection: bool
+    frames_x: PrincipalAxes,
+    frames_y: PrincipalAxes,
+    bx: int,
+    by: int,
+    reflection: bool,
+    slack: float = 0.0,
 ) -> np.ndarray:
     """The automatic start rotations of source item ``bx`` onto target item ``by``: each
     frame change Q in the principal bases (sign combinations, degenerate samples) is the
@@ -175,7 +232,8 @@ def _inertia_starts(
     ax, ay = frames_x.axes[bx], frames_y.axes[by]
     moments = np.stack([frames_x.variances[bx], frames_y.variances[by]])
     d = ax.shape[-1]
-    changes = np.concatenate([_sign_frames(d, reflection), _degenerate_frames(moments, reflection)])
+    samples = _degenerate_frames(moments, reflection, slack)
+    changes = np.concatenate([_sign_frames(d, reflection), samples])
     return ay @ changes @ ax.T
 
 
@@ -183,6 +241,8 @@ def _given_starts(starts: ArrayLike, d: int, reflection: bool) -> np.ndarray:
     s = real_array(starts, "starts").astype(np.float64)
     if s.ndim != 3 or s.shape[1:] != (d, d):
         raise ValueError(f"starts must have shape (k, {d}, {d}), got shape {s.shape}")
+    if len(s) > MAX_STARTS:
+        raise ValueError(f"starts must hold at most {MAX_STARTS} rotations, got {len(s)}")
     if not np.all(np.isfinite(s)):
         raise ValueError("starts contain NaN or infinite entries")
     err = np.abs(np.swapaxes(s, 1, 2) @ s - np.eye(d)).max(axis=(1, 2), initial=0.0)
@@ -205,8 +265,8 @@ def _extra_starts(starts: object, d: int, reflection: bool) -> np.ndarray:
         count = operator.index(starts)  # type: ignore[arg-type]
     except TypeError:
         return _given_starts(starts, d, reflection)  # type: ignore[arg-type]
-    if count < 0:
-        raise ValueError(f"starts must be >= 0 when a count, got {count}")
+    if not 0 <= count <= MAX_STARTS:
+        raise ValueError(f"starts must be from 0 to {MAX_STARTS} when a count, got {count}")
     return _random_rotations(count, d, reflection)
 
 
@@ -346,17 +406,62 @@ def _assign(
     return perm, float(np.square(moved - target[perm]).sum())
 
 
+def _matchings(groups) -> int:
+    """How many permutations keep every atom within its element."""
+    return math.prod(math.factorial(len(src_idx)) for src_idx, _ in groups)
+
+
+def _permutations(m: int) -> np.ndarray:
+    """All ``m!`` permutations of ``range(m)``, ``(m!, m)``: every permutation of
+    ``range(m − 1)`` with ``m − 1`` put in each place (a tenth of the time of
+    ``itertools.permutations`` at 8!)."""
+    table = np.zeros((1, 0), dtype=np.int64)
+    for k in range(m):
+        grown = np.empty((len(table), k + 1, k + 1), dtype=np.int64)
+        for j in range(k + 1):
+            grown[:, j, :j], grown[:, j, j], grown[:, j, j + 1 :] = table[:, :j], k, table[:, j:]
+        table = grown.reshape(-1, k + 1)
+    return table
+
+
+def _choices(groups) -> list[np.ndarray]:
+    """Each element's permutations of its target atoms, ``(m!, m)``."""
+    return [tgt_idx[_permutations(len(tgt_idx))] for _, tgt_idx in groups]
+
+
+def _enumerate(source: np.ndarray, target: np.ndarray, groups, choices, reflection: bool):
+    """The permutation of least RMSD among all within-element ones (:func:`_choices`, at
+    most :data:`EXHAUSTIVE`), each fitted by a batched :func:`~shapematch.align`; the first
+    listed on a tie."""
+    n = len(source)
+    sizes = [len(c) for c in choices]
+    total = math.prod(sizes)
+    chunk = max(1, _ENUMERATE_POINTS // n)
+    best, best_perm = np.inf, None
+    for lo in range(0, total, chunk):
+        digits = np.unravel_index(np.arange(lo, min(lo + chunk, total)), sizes)
+        perms = np.empty((len(digits[0]), n), dtype=np.int64)
+        for (src_idx, _), c, digit in zip(groups, choices, digits):
+            perms[:, src_idx] = c[digit]
+        rmsd = align(source, target[perms], reflection=reflection).rmsd
+        i = int(np.argmin(rmsd))
+        if rmsd[i] < best:
+            best, best_perm = rmsd[i], perms[i]
+    return best_perm  # type: ignore[return-value]
+
+
 def _search(
     source: np.ndarray,
     target: np.ndarray,
     rotations: np.ndarray,
+    cover: float,
     groups,
     reflection: bool,
     scipy,
-) -> np.ndarray:
+) -> tuple[np.ndarray, float]:
     """The best permutation for one centred float64 pair from each start rotation: assignment
-    and Kabsch in turn until the assignment repeats; the lowest final RMSD wins, the first
-    start on a tie.
+    and Kabsch in turn until the assignment repeats; the lowest RMSD any assignment met
+    wins, the first met on a tie; with its RMSD (an upper bound, within rounding).
 
     Coarse to fine: every start is first refined by nearest-partner Kabsch on its outermost
     atoms (:func:`_refine`, all starts at once), then bounded by its atoms' nearest partners
@@ -370,44 +475,45 @@ def _search(
     trees = [cKDTree(target[tgt_idx]) for _, tgt_idx in groups]
     outer = _outermost(source, groups)
     seen: set[bytes] = set()
-    best, best_perm = np.inf, None  # an RMSD some assignment reaches, and the descent's end
+    # The lowest RMSD any assignment met reaches (at the rotation it was solved at, or its
+    # own fit, lower still) and that assignment: a descent cut short may have met the best
+    # one before it was cut (an exact copy's, met at once, ties at rounding level with what
+    # follows).
+    best, best_perm = np.inf, None
 
-    def descend(rotation: np.ndarray, near: np.ndarray) -> tuple[float, Any]:
-        nonlocal best
+    def met(rmsd: float, perm: np.ndarray) -> None:
+        nonlocal best, best_perm
+        if rmsd < best:
+            best, best_perm = rmsd, perm
+
+    def descend(rotation: np.ndarray, near: np.ndarray) -> None:
         last = None
         for _ in range(MAX_ITERATIONS):
             perm, total = _assign(source @ rotation.T, target, near, groups, scipy)
-            best = min(best, math.sqrt(total / n))
+            met(math.sqrt(total / n), perm)
             if last is not None and np.array_equal(perm, last):
-                break  # converged: the last fit is of this very assignment
+                return  # converged: the last fit is of this very assignment
             key = perm.tobytes()
             if key in seen:
-                return np.inf, None  # another start's path from here on
+                return  # another start's path from here on
             seen.add(key)
             last = perm
             fit = align(source, target[perm], reflection=reflection)
             rotation = fit.rotation
-            best = min(best, float(fit.rmsd))
+            met(float(fit.rmsd), perm)
             (bound,), (near,) = _nearest(source, rotation[None], trees, groups)
             if math.sqrt(bound / n) > PRUNE * best:
-                return np.inf, None
-        return float(fit.rmsd), last
-
-    best_rmsd = np.inf
+                return
 
     def follow(order: np.ndarray, partial: np.ndarray) -> None:
         """Follow the starts ``order`` (rotations refined), lowest partial bound first."""
-        nonlocal best_rmsd, best_perm
         ranked = np.lexsort((order, partial))
         for i, low in zip(order[ranked], partial[ranked]):
             if math.sqrt(low / n) >= best:
                 return  # the outermost atoms alone already reach the best: so do the rest
             (bound,), (near,) = _nearest(source, rotations[i][None], trees, groups)
-            if math.sqrt(bound / n) >= best:
-                continue
-            r, perm = descend(rotations[i], near)
-            if r < best_rmsd:
-                best_rmsd, best_perm = r, perm
+            if math.sqrt(bound / n) < best:
+                descend(rotations[i], near)
 
     # The start lowest on the outermost atoms goes first and sets the bar for the rest;
     # those far from it as given (:data:`PRUNE_START` times its RMSD) are not refined.
@@ -416,10 +522,33 @@ def _search(
     rotations[first] = _refine(source, rotations[first], target, trees, outer, reflection)
     follow(first, np.zeros(1))
     others = np.delete(np.arange(len(rotations)), first)
-    others = others[np.sqrt(rough[others] / n) <= PRUNE_START * best]
+    # A start within ``cover`` of the best rotation moves each outermost atom at most
+    # 2 sin(cover/2) times its radius from where that rotation puts it, whose own distances
+    # reach at most the best RMSD: at the noise level of a small near-symmetric set, 20
+    # times it drops the starts nearest a matching the sampling only comes within tens of
+    # degrees of (SO4). Where that is cheap, none of those is dropped.
+    limit = PRUNE_START * best
+    idx = np.concatenate([src_idx for src_idx, _ in outer])
+    if len(others) * len(idx) <= REFINE_ALL:
+        limit = max(
+            limit, 2 * math.sin(cover / 2) * math.sqrt(np.square(source[idx]).sum() / n) + best
+        )
+    others = others[np.sqrt(rough[others] / n) <= limit]
     rotations[others] = _refine(source, rotations[others], target, trees, outer, reflection)
     follow(others, _nearest(source, rotations[others], trees, outer)[0])
-    return best_perm  # type: ignore[return-value]
+    return best_perm, best  # type: ignore[return-value]
+
+
+def _moment_slack(rmsd: float, groups, variances: np.ndarray) -> float:
+    """How far a displacement of RMS ``rmsd`` can move any principal moment (Weyl: by the
+    norm of the covariance's change) of sets whose largest is ``variances.max()``: with
+    each atom weighing 1/its element's count, the weighted RMS displacement is at most
+    ``rmsd · √(n / (fewest · elements))``, and the covariance changes by at most
+    ``2 √λ₁ ε + ε²`` for a weighted RMS displacement ε."""
+    n = sum(len(src_idx) for src_idx, _ in groups)
+    fewest = min(len(src_idx) for src_idx, _ in groups)
+    eps = rmsd * math.sqrt(n / (fewest * len(groups)))
+    return 2 * math.sqrt(float(variances.max())) * eps + eps * eps
 
 
 def reorder(
@@ -433,26 +562,39 @@ def reorder(
     """Match the atoms of ``source`` to those of ``target`` (listed in another order) and
     align them.
 
-    Tries starting rotations of the centred source: the inertia (principal-axes) frames of
+    Where the matchings within elements number at most :data:`EXHAUSTIVE` (8!: every
+    element's atoms few, as in methane, SF6, sulfate), every one is fitted (batched
+    :func:`~shapematch.align`) and the lowest RMSD kept, the first listed on a tie: the exact
+    optimum, ``starts`` unused. Otherwise it searches, trying starting rotations of the
+    centred source: the inertia (principal-axes) frames of
     both, each element weighing the same, put on each other with every proper sign
     combination of the axes (the improper ones too with ``reflection=True``); where two
     principal moments of either set are within a relative 1e-3 of each other, or closer
     than ten times their change from source to target (noise splits equal moments), so that
     the frames are not unique, also rotations sampling the freedom left (every 15° about the
     unique axis of a symmetric top, both ends of it; 200 nearly uniform rotations for a
-    spherical top; every 15° in 2D). From each start it alternates an optimal assignment on
+    spherical top; every 15° in 2D). Where the displacement of the matching found could
+    have moved two moments past each other (Weyl's bound; noise on both sets splits equal
+    moments without changing them much), it searches again with that class's samples and
+    keeps the better. From each start it alternates an optimal assignment on
     squared distances within each element (``scipy.optimize.linear_sum_assignment``,
     skipped when every atom's nearest partner is already a one-to-one matching) with a
     Kabsch fit of the assigned pairs, until the assignment repeats (at most
-    :data:`MAX_ITERATIONS` rounds). The lowest final RMSD wins, the earliest start on a
-    tie, so the result is deterministic. Every start is first refined by nearest-partner
+    :data:`MAX_ITERATIONS` rounds). The assignment of lowest RMSD met wins, the first met on
+    a tie, so the result is deterministic. Every start is first refined by nearest-partner
     Kabsch rounds on its outermost tenth of atoms (``scipy.spatial.cKDTree``, all starts at
     once); the one lowest there goes first, and the others are followed from the lowest
     bound, each dropped when its atoms lie, on root-mean-square, no nearer their nearest
     partners than the best RMSD found so far (or 20 times farther on its outermost atoms
-    before refining, 4 times after a fit): a heuristic, like
+    before refining, unless the set is small and the sampling may have put it near the best
+    rotation; 4 times after a fit): a heuristic, like
     the search itself, which finds the best of these local optima, not necessarily the
     global one.
+
+    Both run on the two sets centred and scaled by one power of two (the search in float64),
+    so any coordinates :func:`~shapematch.align` takes are fine (a size of 1e-300 or 1e300,
+    1e6 times the size from the origin), and scaling both by a power of two gives the same
+    permutation.
 
     Parameters
     ----------
@@ -468,7 +610,8 @@ def reorder(
     starts : None, int or array_like (k, d, d)
         Starts beyond the automatic ones (None: those only): a count of random rotations
         (uniform, from a fixed seed; with ``reflection`` random orthogonal matrices), or the
-        rotations themselves, each applied to the centred source as a first guess.
+        rotations themselves, each applied to the centred source as a first guess; at
+        most :data:`MAX_STARTS` (10,000, a few seconds on 1,000 atoms).
 
     Returns
     -------
@@ -483,7 +626,7 @@ def reorder(
     ValueError
         Mismatched shapes, d not 2 or 3, no points, NaN/Inf coordinates (naming the first bad
         index), elements of the wrong length or different multisets (naming the element),
-        starts that are not rotations.
+        starts that are not rotations or more than :data:`MAX_STARTS` of them.
     ImportError
         scipy is missing (the extra ``shapematch[apps]``).
 
@@ -516,17 +659,36 @@ def reorder(
     if items == 0:
         empty = np.zeros((*prep.batch, n), dtype=np.int64)
         return Reordering(empty, Alignment(*_empty(prep, (d, d), (d,), (), ())))
-    x = prep.source.astype(np.float64)
-    y = prep.target.astype(np.float64)
-    x = x - x.mean(axis=1, keepdims=True)
-    y = y - y.mean(axis=1, keepdims=True)
+    (x, ex), (y, ey) = _centred(prep.source), _centred(prep.target)
     frames_x, frames_y = _frames(x, y, groups)
     scipy = (linear_sum_assignment, cdist, cKDTree)
     perms = np.empty((items, n), dtype=np.int64)
+    choices = _choices(groups) if _matchings(groups) <= EXHAUSTIVE else None
     for b in range(items):
         bx, by = min(b, len(x) - 1), min(b, len(y) - 1)
-        rotations = np.concatenate([_inertia_starts(frames_x, frames_y, bx, by, reflection), extra])
-        perms[b] = _search(x[bx], y[by], rotations, groups, reflection, scipy)
+        # Both in the units of the wider one, a power of two: exact, so every scale of a pair
+        # by a power of two is searched on the very same numbers.
+        top = max(ex[bx], ey[by])
+        fx, fy = (
+            _rescaled(f, i, e - top) for f, i, e in ((frames_x, bx, ex[bx]), (frames_y, by, ey[by]))
+        )
+        xs, ys = np.ldexp(x[bx], ex[bx] - top), np.ldexp(y[by], ey[by] - top)
+        if choices is not None:
+            perms[b] = _enumerate(xs, ys, groups, choices, reflection)
+            continue
+        rotations = np.concatenate([_inertia_starts(fx, fy, 0, 0, reflection), extra])
+        perms[b], rmsd = _search(xs, ys, rotations, _covering(fx, fy), groups, reflection, scipy)
+        # Moments the found matching's displacement could have swapped leave the frames
+        # no more certain than equal moments do: search again with that class's samples.
+        moments = np.concatenate([fx.variances, fy.variances])
+        slack = _moment_slack(rmsd, groups, moments)
+        if _close(moments, slack).sum() > _close(moments).sum():
+            again = _inertia_starts(fx, fy, 0, 0, reflection, slack)
+            perm, rmsd_again = _search(
+                xs, ys, again, _covering(fx, fy, slack), groups, reflection, scipy
+            )
+            if rmsd_again < rmsd:
+                perms[b] = perm
     # The input dtype's alignment of the chosen matchings, every item in one call.
     tgt_items = prep.target[np.minimum(np.arange(items), len(prep.target) - 1)]
     matched = np.take_along_axis(tgt_items, perms[..., None], axis=1)
