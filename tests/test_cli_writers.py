@@ -349,3 +349,30 @@ def test_pdb_anisou_is_rotated_with_the_atoms(tmp_path):
         if a.startswith("ANISOU"):
             assert a[:28] + a[70:] == b[:28] + b[70:]
             assert [int(b[c : c + 7]) for c in range(28, 70, 7)] == [200, 100, 300, -10, -30, 20]
+
+
+@pytest.mark.parametrize("name", ["4x8u.pdbx", "mmcif/1YJP.cif"])
+def test_mmcif_real_files_keep_every_byte_but_the_cartn_values(tmp_path, name):
+    """Token by token, separators included, only ``_atom_site.Cartn_x/y/z`` values change
+    (the rows of these files are one line each); as gemmi reads them, they hold the
+    transformed values to the file's own three decimals."""
+    import gemmi
+
+    src = tmp_path / Path(name).name
+    shutil.copy(mdatests(name), src)
+    out, report, _ = align_to_copy(tmp_path, src)
+    block = gemmi.cif.read(str(src))[0]
+    tags = list(block.find_loop("_atom_site.Cartn_x").get_loop().tags)
+    cols = {tags.index(f"_atom_site.Cartn_{a}") for a in "xyz"}
+    changed = token_diff(
+        src.read_bytes(),
+        out.read_bytes(),
+        lambda i, k, tx: tx[0] in ("ATOM", "HETATM") and k in cols,
+    )
+    assert len(changed) > 0.9 * 3 * len(block.find_loop("_atom_site.Cartn_x"))
+
+    def xyz(path: Path) -> np.ndarray:
+        b = gemmi.cif.read(str(path))[0]
+        return np.array([[float(v) for v in b.find_loop(f"_atom_site.Cartn_{a}")] for a in "xyz"]).T
+
+    np.testing.assert_allclose(xyz(out), expected(report, xyz(src)), atol=5e-4 + 1e-12)

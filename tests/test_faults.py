@@ -16,7 +16,9 @@ reads named as ``{slots}``. From them:
   trajectory that still holds whole frames) success, never a traceback; a NaN in a frame
   past the first chunk is named by file, frame and atom; a selection matching nothing is
   one line;
-- **clean success**: every row succeeds with no warning and no traceback on stderr.
+- **clean success**: every row succeeds with no warning and no traceback on stderr;
+- **the API**: ``superpose``, ``rmsf`` and ``average_structure`` over the numeric classes of
+  ``tests/test_ranges.py`` (the other functions have theirs beside their own tests).
 """
 
 from __future__ import annotations
@@ -35,12 +37,16 @@ import tempfile
 import warnings
 from pathlib import Path
 
+import gemmi
 import MDAnalysis as mda
 import numpy as np
 import pytest
 from click.testing import CliRunner
 from MDAnalysisTests.datafiles import DCD, PSF
+from test_ranges import DTYPES, MAX_OFFSET_EXP, SCALE_EXPS, grid_points
 
+import shapematch as sm
+from reference import umeyama
 from shapematch.cli import _output, main
 
 #: Per command, its successful invocations: the arguments with ``{slot}`` for each input
@@ -55,6 +61,8 @@ ROWS: dict[str, list[tuple[str, ...]]] = {
         ("align", "{src:a.obj}", "{tgt:b.obj}", "-o", "{out:.obj}"),
         ("align", "{src:ref.pdb}", "{tgt:frame.pdb}", "-o", "{out:.pdb}"),
         ("align", "{src:a.txt}", "{tgt:b.txt}", "--plot", "{out:.png}"),
+        ("align", "{src:ref.cif}", "{tgt:frame.cif}", "-o", "{out:.cif}"),
+        ("align", "{src:ref.gro}", "{tgt:frame.gro}", "-o", "{out:.gro}"),
     ],
     "rmsd": [
         ("rmsd", "{ref:ref.pdb}", "{frames:traj.dcd}", "-o", "{out:.csv}"),
@@ -76,6 +84,7 @@ ROWS: dict[str, list[tuple[str, ...]]] = {
     "procrustes": [
         ("procrustes", "{a:a.txt}", "{b:b.txt}", "{c:c.txt}", "-o", "{out:.npy}"),
         ("procrustes", "{a:a.txt}", "{b:b.txt}", "{c:c.txt}", "--plot", "{out:.png}"),
+        ("procrustes", "{a:ref.cif}", "{b:frame.gro}", "{c:frame.pdb}", "-o", "{out:.npy}"),
     ],
     "simulate": [("simulate", "cubes", "--steps", "2", "--every", "1", "--out", "{out:.gif}")],
 }
@@ -101,8 +110,14 @@ def data(tmp_path_factory) -> Path:
         warnings.simplefilter("ignore")
         u = mda.Universe(PSF, DCD)
         u.atoms.write(d / "ref.pdb")
+        u.atoms.write(d / "ref.gro")
         u.trajectory[5]
         u.atoms.write(d / "frame.pdb")
+        u.atoms.write(d / "frame.gro")
+        for name in ("ref", "frame"):
+            structure = gemmi.read_structure(str(d / f"{name}.pdb"))
+            structure.setup_entities()
+            structure.make_mmcif_document().write_file(str(d / f"{name}.cif"))
         for suffix in (".dcd", ".xtc", ".trr"):
             with mda.Writer(str(d / f"traj{suffix}"), ATOMS) as w:
                 for _ in u.trajectory[:FRAMES]:
@@ -359,7 +374,11 @@ def test_nan_in_the_reference_is_blamed_on_the_reference(data, tmp_path):
     assert_one_line_failure(result, pattern=f"{d / 'nan.dcd'}: frame 5, atom 4: NaN")
 
 
-SELECT_ROWS = [r for r in ALL_ROWS if r[0] in ("rmsd", "rmsd-matrix", "superpose", "rmsf")]
+SELECT_ROWS = [
+    r
+    for r in ALL_ROWS
+    if r[0] in ("rmsd", "rmsd-matrix", "superpose", "rmsf") or "{src:ref.cif}" in r
+]
 
 
 @pytest.mark.parametrize("select", ["name NOSUCH", ""])
@@ -399,3 +418,74 @@ def test_a_topology_alone_is_no_coordinates(tmp_path, args):
     result, _, _ = invoke(args, tmp_path)
     assert_one_line_failure(result, pattern="a topology without coordinates")
     assert not list(tmp_path.iterdir())
+
+
+# --- the API: the trajectory functions over the numeric classes of test_ranges.py --------
+
+
+def _frames(d: int) -> tuple[np.ndarray, np.ndarray]:
+    """A reference and five frames: the reference with grid noise, each turned by its own
+    rotation and moved; exact in either dtype at any power-of-two scale."""
+    rng = np.random.default_rng(40 + d)
+    ref = grid_points(rng, 9, d)
+    frames = []
+    for k in range(5):
+        noisy = ref + rng.integers(-2, 3, ref.shape) / 32
+        turn = np.eye(d)[:, np.roll(np.arange(d), k)] * (-1) ** k
+        if np.linalg.det(turn) < 0:
+            turn[:, 0] *= -1
+        frames.append(noisy @ turn.T + rng.integers(-4, 5, d) / 4)
+    return np.array(frames), ref
+
+
+def _superposed(frames: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The float64 reference: each frame moved by NumPy's Kabsch onto ``ref``."""
+    out = []
+    for f in frames:
+        r, t, c, _ = umeyama(f, ref)
+        out.append(c * f @ r.T + t)
+    return np.array(out)
+
+
+def _rmsf(moved: np.ndarray) -> np.ndarray:
+    dev = moved - moved.mean(axis=0)
+    return np.sqrt((dev**2).sum(axis=-1).mean(axis=0))
+
+
+API_ROWS = {
+    # name: (call on frames and reference, reference result at unit scale and no offset,
+    #        whether the result moves with the offset)
+    "superpose": (lambda f, r: sm.superpose(f, r).coordinates, _superposed, True),
+    "rmsf": (lambda f, r: sm.rmsf(f, reference=r), lambda f, r: _rmsf(_superposed(f, r)), False),
+    "average_structure": (
+        lambda f, r: sm.average_structure(f, reference=r).positions,
+        lambda f, r: _superposed(f, r).mean(axis=0),
+        True,
+    ),
+}
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("name", sorted(API_ROWS))
+def test_trajectory_functions_over_the_range(name, dtype, d):
+    """At offsets to 2^40 (2^16 in float32) times the spread and scales over the dtype's
+    range: the float64 result at unit scale, scaled and moved, to 100 ε of the offset plus
+    the spread (the inputs' own rounding)."""
+    call, want_of, moves = API_ROWS[name]
+    frames, ref = _frames(d)
+    want = want_of(frames, ref)
+    eps = float(np.finfo(dtype).eps)
+    cases = [(2.0**k, 1.0) for k in range(0, MAX_OFFSET_EXP[dtype] + 1, 8)]
+    cases += [(0.0, 2.0**e) for e in SCALE_EXPS[dtype]]
+    for offset, scale in cases:
+        shift = offset * np.array([1.0, -0.5, 0.25][:d])
+        f = (frames * scale + shift).astype(dtype)
+        r = (ref * scale + shift).astype(dtype)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            got = np.asarray(call(f, r), dtype=np.float64)
+        expected = want * scale + (shift if moves else 0)
+        bound = 100 * eps * (np.abs(shift).max() + 4 * scale)
+        err = np.abs(got - expected).max()
+        assert err <= bound, f"{name} offset {offset:g} scale {scale:g}: {err:g} > {bound:g}"

@@ -395,7 +395,12 @@ def rmsf(
         sel = moved
     elif weights is not None:
         raise ValueError("weights weigh the superposition: they need superpose=True")
-    # Two passes in float64: the mean, then the squared deviations from it.
+    # Two passes in float64: the mean, then the squared deviations from it, scaled by the
+    # power of two nearest the largest (exact) so that their squares neither underflow
+    # nor overflow at either end of the range.
     mean = sel.mean(axis=0, dtype=np.float64)
     dev = sel - mean
-    return np.sqrt(np.einsum("fij,fij->i", dev, dev) / len(sel)).astype(f.dtype)
+    top = float(np.max(np.abs(dev), initial=0.0))
+    unit = np.ldexp(1.0, int(np.frexp(top)[1])) if 0 < top < np.inf else 1.0
+    dev /= unit
+    return (np.sqrt(np.einsum("fij,fij->i", dev, dev) / len(sel)) * unit).astype(f.dtype)

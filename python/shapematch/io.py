@@ -21,6 +21,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +49,10 @@ FORMATS = {
     "pdb": (".pdb", ".ent"),
     "ply": (".ply",),
     "obj": (".obj",),
+    # Through MDAnalysis (the extra shapematch[md]): structures that are their own
+    # topology, and any gzipped structure.
+    "mmcif": (".cif", ".mmcif", ".pdbx"),
+    "molecular": (".gro", ".tpr", ".gz"),
 }
 
 #: Atom selections: every atom, or (PDB) alpha carbons.
@@ -282,8 +287,15 @@ def read_points(
 
 def _selection(pf: PointFile, selection: str | None) -> np.ndarray:
     n = pf.points.shape[-2]
+    if isinstance(pf.context, _MolecularContext):
+        return pf.context.select(pf.path, selection or "all")
     if selection in (None, "all"):
         return np.arange(n)
+    if selection.lower() not in SELECTIONS:
+        raise PointFileError(
+            f"{pf.path}: selection '{selection}': point files take {' or '.join(SELECTIONS)}; "
+            "MDAnalysis selections are for molecular files"
+        )
     if selection != "ca" or pf.fmt != "pdb":
         raise PointFileError(f"{pf.path}: selection '{selection}' applies to PDB files only")
     idx = np.flatnonzero(pf.context.is_ca)
@@ -894,6 +906,133 @@ def _ply_edges(data, n: int) -> np.ndarray:
     return _face_edges([np.asarray(f, dtype=np.intp) for f in face[prop]], n)
 
 
+class _MolecularContext:
+    """A structure read through :mod:`shapematch.md`: its universe selects the atoms;
+    an mmCIF file is written back by its ``_atom_site.Cartn_x/y/z`` values alone, any other
+    structure by MDAnalysis's writer for its format."""
+
+    def __init__(self, universe: Any, cif: _CifSites | None) -> None:
+        self.universe, self.cif = universe, cif
+        elements = getattr(universe.atoms, "elements", None)
+        named = elements is not None and all(elements)
+        self.elements = np.array([_element(e) for e in elements]) if named else None
+
+    def line_of(self, frame: int, atom: int) -> str:
+        return f"frame {frame}, atom {atom}"
+
+    def select(self, path: Path, selection: str) -> np.ndarray:
+        import shapematch.md as smd
+
+        try:
+            return smd.select(self.universe, selection)
+        except PointFileError as e:
+            raise PointFileError(f"{path}: {e}") from None
+
+    def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
+        if self.cif is not None:
+            return self.cif.render(transform), None
+        import tempfile
+
+        import shapematch.md as smd
+
+        u = self.universe
+        suffix = md_suffix(path)
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / f"moved{suffix}"
+            with smd.quiet(), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                import MDAnalysis as mda
+
+                multi = {"multiframe": True} if len(u.trajectory) > 1 else {}
+                with mda.Writer(str(out), len(u.atoms), **multi) as w:
+                    for _ in u.trajectory:
+                        u.atoms.positions = transform(u.atoms.positions.astype(np.float64))
+                        w.write(u.atoms)
+            return out.read_bytes(), None
+
+
+class _CifSites:
+    """Where each ``_atom_site`` row's ``Cartn_x/y/z`` values lie in an mmCIF file's bytes:
+    located by a scan of the loop's tokens, then checked value for value against gemmi's
+    parse of the same file (the parser is gemmi's; the scan only finds the spans)."""
+
+    _TOKEN = re.compile(rb"""'[^']*'(?=\s|$)|"[^"]*"(?=\s|$)|^;.*?^;|#[^\n]*|\S+""", re.M | re.S)
+
+    def __init__(self, raw: bytes, path: Path) -> None:
+        import gemmi
+
+        self.raw, self.path = raw, path
+        try:
+            block = gemmi.cif.read_string(raw.decode("utf-8", errors="replace"))[0]
+            loop = block.find_loop("_atom_site.Cartn_x").get_loop()
+        except (RuntimeError, ValueError, AttributeError, IndexError) as e:
+            raise PointFileError(f"{path}: no _atom_site loop to write back ({e})") from None
+        tags = list(loop.tags)
+        start = re.search(rb"^\s*" + re.escape(tags[-1].encode()) + rb"\s*$", raw, re.M)
+        values: list[tuple[int, int]] = []
+        if start is not None:
+            for m in self._TOKEN.finditer(raw, start.end()):
+                token = m.group()
+                if token.startswith(b"#"):
+                    continue
+                if token.startswith((b"_", b"loop_", b"data_", b"save_")) or len(values) == len(
+                    loop.values
+                ):
+                    break
+                values.append(m.span())
+        found = [raw[a:b].decode("utf-8", errors="replace") for a, b in values]
+        if found != list(loop.values):
+            raise PointFileError(f"{path}: cannot locate the _atom_site values to write back")
+        width = len(tags)
+        cols = [tags.index(f"_atom_site.Cartn_{a}") for a in "xyz"]
+        self.spans = np.array(values).reshape(-1, width, 2)[:, cols]
+        try:
+            self.coordinates = np.array(
+                [[float(found[r * width + c]) for c in cols] for r in range(len(found) // width)]
+            )
+        except ValueError:
+            raise PointFileError(f"{path}: an _atom_site coordinate is not a number") from None
+
+    def render(self, transform: Transform) -> bytes:
+        moved = transform(self.coordinates)
+        out, at = [], 0
+        for (a, b), value in zip(self.spans.reshape(-1, 2), moved.reshape(-1)):
+            token = self.raw[a:b].decode()
+            places = len(token) - token.index(".") - 1 if "." in token else 3
+            text = f"{value:.{places}f}"
+            if text.startswith("-") and float(text) == 0:
+                text = text[1:]
+            out += [self.raw[at:a], text.encode()]
+            at = b
+        return b"".join([*out, self.raw[at:]])
+
+
+def _read_molecular(p: Path):
+    """A structure through MDAnalysis, every frame; an mmCIF's coordinates from its own
+    values (the rows are the universe's atoms, model by model, or it is refused)."""
+    try:
+        import shapematch.md as smd
+    except ImportError:
+        raise PointFileError(
+            f"{p}: reading {md_suffix(p)} files needs MDAnalysis: pip install 'shapematch[md]'"
+        ) from None
+    u = smd.load(p)
+    with smd.quiet():
+        stack = np.stack([ts.positions.astype(np.float64) for ts in u.trajectory])
+    cif = None
+    if md_suffix(p) in FORMATS["mmcif"] and not str(p).lower().endswith(".gz"):
+        cif = _CifSites(p.read_bytes(), p)
+        if cif.coordinates.shape != (stack.shape[0] * stack.shape[1], 3) or not np.allclose(
+            cif.coordinates.reshape(stack.shape), stack, atol=1e-3
+        ):
+            raise PointFileError(
+                f"{p}: its _atom_site rows are not its atoms model by model; it cannot be "
+                "written back"
+            )
+        stack = cif.coordinates.reshape(stack.shape)
+    return stack, _MolecularContext(u, cif)
+
+
 _READERS = {
     "text": _read_text,
     "npy": _read_npy,
@@ -901,4 +1040,6 @@ _READERS = {
     "pdb": _read_pdb,
     "ply": _read_ply,
     "obj": _read_obj,
+    "mmcif": _read_molecular,
+    "molecular": _read_molecular,
 }

@@ -52,17 +52,27 @@ def read(path: str, **kw) -> PointFile:
         raise Failure(str(e)) from None
 
 
+def _selection_name(ctx, param, value: str | None) -> str | None:
+    """The point files' names (all, ca) in any case; MDAnalysis strings as given."""
+    if value is not None and value.strip().lower() in SELECTIONS:
+        return value.strip().lower()
+    if value is not None and not value.strip():
+        raise click.BadParameter("empty selection: give atoms to select, or 'all'")
+    return value
+
+
 select_option = click.option(
     "--select",
-    type=click.Choice(SELECTIONS, case_sensitive=False),
     default="all",
     show_default=True,
-    help="Atoms the RMSD is reported on (ca: PDB alpha carbons).",
+    callback=_selection_name,
+    help="Atoms the RMSD is reported on: all, ca (PDB alpha carbons), or for mmCIF, GRO, "
+    "TPR and gzipped structures (through MDAnalysis) one of its selection strings.",
 )
 fit_select_option = click.option(
     "--fit-select",
-    type=click.Choice(SELECTIONS, case_sensitive=False),
-    help="Atoms that decide the fit (default: --select).",
+    callback=_selection_name,
+    help="Atoms that decide the fit (default: --select); as --select.",
 )
 
 
