@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import inspect
+import json
 import os
+import pickle
+import re
 import subprocess
 import sys
 
@@ -238,3 +242,163 @@ def test_cli_rmsd_dask(tmp_path):
         [*cmd[:-2], "--scheduler", "tcp://127.0.0.1:1"], capture_output=True, text=True
     )
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+# --- outputs never overlap inputs -------------------------------------------------------
+
+#: Parameters naming a place: a function of shapematch.dask with one reads or writes there.
+PLACE = re.compile(r"store|path|file|url|out|dest", re.IGNORECASE)
+
+#: The public functions that only read the place they are given.
+READERS = {"from_npy", "from_zarr", "from_hdf5"}
+
+#: Every public function that writes to a place: a call writing ``a`` to ``store``.
+WRITERS = {
+    "rmsd_matrix": lambda a, store: smd.rmsd_matrix(a, chunk=4, store=store, overwrite=True),
+}
+
+
+def _place_taking():
+    """The public functions of shapematch.dask with a parameter naming a place."""
+    found = set()
+    for name in smd.__all__:
+        obj = getattr(smd, name)
+        if inspect.isfunction(obj) and any(map(PLACE.search, inspect.signature(obj).parameters)):
+            found.add(name)
+    return found
+
+
+def test_every_writing_function_is_in_the_overlap_table():
+    # A new function taking a store or path must be listed as a reader or get its rows.
+    assert _place_taking() == READERS | set(WRITERS)
+
+
+def _inputs(tmp_path, frames):
+    """Lazy inputs reading ``frames`` from a file or store of their own folder, with the
+    file or store's path."""
+    zarr = pytest.importorskip("zarr")
+    h5py = pytest.importorskip("h5py")
+    folder = tmp_path / "in"
+    folder.mkdir()
+    da.from_array(frames, chunks=(5, *frames.shape[1:])).to_zarr(str(folder / "t.zarr"))
+    group = zarr.open_group(str(folder / "g.zarr"), mode="w")
+    group.create_array("frames", shape=frames.shape, dtype=frames.dtype)[:] = frames
+    np.save(folder / "t.npy", frames)
+    with h5py.File(folder / "t.h5", "w") as f:
+        f["frames"] = frames
+    return {
+        "zarr": (smd.from_zarr(str(folder / "t.zarr")), folder / "t.zarr"),
+        "zarr, inlined and rechunked": (
+            da.from_zarr(str(folder / "t.zarr"), inline_array=True).rechunk((7, -1, -1)),
+            folder / "t.zarr",
+        ),
+        "zarr component": (smd.from_zarr(str(folder / "g.zarr"), "frames"), folder / "g.zarr"),
+        "npy": (smd.from_npy(str(folder / "t.npy"), chunk=6), folder / "t.npy"),
+        "hdf5": (smd.from_hdf5(str(folder / "t.h5"), "frames", chunk=6), folder / "t.h5"),
+        "zarr.Array": (zarr.open_array(str(folder / "t.zarr")), folder / "t.zarr"),
+    }
+
+
+#: Where an overlapping output goes, given the input's path.
+OVERLAPS = {
+    "the same store": lambda p: p,
+    "a store inside it": lambda p: p / "m.zarr",
+    "one it is inside": lambda p: p.parent,
+    "the same through a symlink": lambda p: _link(p, p.parent.parent / f"link-{p.name}"),
+    "inside its folder through a symlink": lambda p: (
+        _link(p.parent, p.parent.parent / "ln") / p.name
+    ),
+}
+
+
+def _link(target, link):
+    if not link.exists():
+        link.symlink_to(target)
+    return link
+
+
+def _snapshot(folder):
+    return {p: p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("writer", sorted(WRITERS))
+def test_output_overlapping_an_input_is_refused(tmp_path, writer):
+    frames = np.random.default_rng(7).standard_normal((37, 11, 3))
+    before = None
+    for kind, (lazy, path) in _inputs(tmp_path, frames).items():
+        before = before or _snapshot(tmp_path / "in")
+        for how, place in OVERLAPS.items():
+            with pytest.raises(ValueError, match="would overwrite the frames"):
+                WRITERS[writer](lazy, str(place(path)))
+            assert _snapshot(tmp_path / "in") == before, f"{kind}, {how}"
+    # Beside the inputs it writes, and the values are those in memory.
+    out = WRITERS[writer](smd.from_zarr(str(tmp_path / "in" / "t.zarr")), str(tmp_path / "m.zarr"))
+    np.testing.assert_array_equal(out.compute(), sm.rmsd_matrix(frames, condensed=False))
+    assert _snapshot(tmp_path / "in") == before
+
+
+def test_the_reported_overwrite_of_the_input_store(tmp_path):
+    frames = np.random.default_rng(0).standard_normal((37, 11, 3))
+    store = str(tmp_path / "in.zarr")
+    da.from_array(frames, chunks=(5, 11, 3)).to_zarr(store)
+    with pytest.raises(ValueError, match="is the input"):
+        smd.rmsd_matrix(smd.from_zarr(store), chunk=4, store=store, overwrite=True)
+    np.testing.assert_array_equal(smd.from_zarr(store).compute(), frames)
+
+
+def test_from_npy_reads_lazily(tmp_path):
+    # da.from_array copies an array with a copy method into memory: a memory map would be
+    # read whole, and pickled whole to each distributed worker.
+    frames = np.random.default_rng(2).standard_normal((500, 20, 3))
+    np.save(tmp_path / "t.npy", frames)
+    lazy = smd.from_npy(str(tmp_path / "t.npy"), chunk=64)
+    graph = pickle.dumps(dict(lazy.__dask_graph__()))
+    assert len(graph) < frames.nbytes / 20
+    np.testing.assert_array_equal(lazy.compute(), frames)
+
+
+def _cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "shapematch", *map(str, args)], capture_output=True, text=True
+    )
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_cli_rmsd_dask_gives_the_same_bits_as_in_memory(tmp_path, dtype):
+    ref, traj = trajectory(np.random.default_rng(5), 300, dtype)
+    np.save(tmp_path / "ref.npy", ref)
+    np.save(tmp_path / "t.npy", traj)
+    runs = [
+        _cli("rmsd", tmp_path / "ref.npy", tmp_path / "t.npy", "--json", *extra)
+        for extra in ([], ["--dask"])
+    ]
+    for p in runs:
+        assert p.returncode == 0, p.stderr
+    eager, lazy = ([f["rmsd"] for f in json.loads(p.stdout)["frames"]] for p in runs)
+    assert eager == lazy  # JSON holds each float's shortest round-trip repr: equal bits
+    # Both are float64 computations on the exactly widened coordinates.
+    want = sm.rmsd(traj.astype(np.float64), ref.astype(np.float64))
+    np.testing.assert_array_equal(np.array(lazy), want)
+
+
+def test_cli_rmsd_dask_names_what_frames_must_be(tmp_path):
+    ref = np.random.default_rng(0).standard_normal((214, 3))
+    np.save(tmp_path / "ref.npy", ref)
+    np.save(tmp_path / "flat.npy", ref)
+    p = _cli("rmsd", tmp_path / "ref.npy", tmp_path / "flat.npy", "--dask")
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "must be (frames, atoms, dim), got shape (214, 3)" in p.stderr
+
+
+def test_rmsd_matrix_chunk_at_its_bounds(tmp_path):
+    frames = np.random.default_rng(4).standard_normal((9, 6, 3))
+    want = sm.rmsd_matrix(frames, condensed=False)
+    for bad in (0, -1, 2.0, "4"):
+        with pytest.raises(ValueError, match="chunk must be a positive"):
+            smd.rmsd_matrix(frames, chunk=bad, store=str(tmp_path / "x.zarr"))
+    assert not (tmp_path / "x.zarr").exists()
+    # 1 (one task per pair), the frame count (documented largest: one block) and beyond it.
+    for k, chunk in enumerate((1, 9, 10, 2**62)):
+        out = smd.rmsd_matrix(frames, chunk=chunk, store=str(tmp_path / f"m{k}.zarr"))
+        assert out.chunks[0][0] == min(chunk, 9)
+        np.testing.assert_array_equal(out.compute(), want)

@@ -28,19 +28,26 @@ True
 
 from __future__ import annotations
 
+import os
 import re
 from typing import Any, NamedTuple
 
 import numpy as np
 
 import shapematch as sm
-from shapematch._rmsd_matrix import check_weights
+from shapematch._rmsd_matrix import check_weights, gigabytes
 from shapematch._validate import atom_indices, flag
 
 try:
     import dask.array as da
+    import dask.base
 except ImportError:  # pragma: no cover - exercised only without the extra
     raise ImportError("shapematch.dask needs dask: pip install 'shapematch[dask]'") from None
+try:  # the task spec's nodes (dask >= 2024.12); older graphs hold plain tuples
+    from dask._task_spec import DataNode as _DataNode
+    from dask._task_spec import Task as _Task
+except ImportError:  # pragma: no cover - older dask
+    _DataNode = _Task = ()  # type: ignore[assignment,misc]
 
 __all__ = [
     "AlignmentArrays",
@@ -302,9 +309,12 @@ def rmsd_matrix(
     a : dask or NumPy array, shape (B, n, d)
         The frames (rechunked to ``chunk`` frames along B).
     chunk : int
-        Frames per block side.
-    store : str
-        Path of the Zarr store to create.
+        Frames per block side, at least 1; more than B is taken as B (one block, the whole
+        matrix in memory). Each task holds two chunks of frames and two blocks.
+    store : str or os.PathLike
+        Path (or URL) of the Zarr store to create: never the input's own store (a file
+        or store the frames are read from), one inside it or one holding it, through
+        symlinks too (``ValueError``, before anything is written).
     weights, atoms
         As in :func:`shapematch.rmsd_matrix`.
     overwrite : bool
@@ -314,13 +324,17 @@ def rmsd_matrix(
     ------
     ValueError
         As :func:`shapematch.rmsd_matrix`; a NaN or infinite frame is named after one pass
-        over the frames and before any pair is computed.
+        over the frames and before any pair is computed; a ``store`` that overlaps an input.
+    MemoryError
+        A task runs out of memory (the message gives what each task holds).
     """
     import dask
     import zarr
 
     _check_chunk(chunk)
     overwrite = flag(overwrite, "overwrite")
+    target = _output_location(store)
+    _check_apart(target, _input_locations(a), store)
     frames = a if isinstance(a, da.Array) else da.from_array(np.asarray(a))
     if frames.ndim != 3 or frames.shape[-1] not in (2, 3) or frames.shape[1] == 0:
         raise ValueError(f"a must have shape (frames, n, 2|3), got shape {frames.shape}")
@@ -333,9 +347,15 @@ def rmsd_matrix(
     # Either byte order: float32 stays float32, as in memory.
     f32 = np.dtype(frames.dtype).newbyteorder("=") == np.float32
     dtype = np.float32 if f32 else np.float64
+    chunk = max(1, min(int(chunk), count))  # a block beyond the matrix is the matrix
     frames = frames.astype(dtype).rechunk((chunk, -1, -1))
     w = check_weights(weights, frames.shape[1], dtype)
-    bad = np.flatnonzero((~da.isfinite(frames)).any(axis=(1, 2)).compute())
+    item = np.dtype(dtype).itemsize
+    per_task = 2 * chunk * (frames.shape[1] * frames.shape[2] + chunk) * item
+    try:
+        bad = np.flatnonzero((~da.isfinite(frames)).any(axis=(1, 2)).compute())
+    except MemoryError:
+        raise _out_of_memory(chunk, per_task) from None
     if len(bad):
         atom = int(np.flatnonzero(~np.isfinite(frames[bad[0]].compute()).all(axis=1))[0])
         atom = atom if idx is None else int(idx[atom])
@@ -353,8 +373,106 @@ def rmsd_matrix(
         for bi in range(len(blocks))
         for bj in range(bi, len(blocks))
     ]
-    dask.compute(*tasks)
+    try:
+        dask.compute(*tasks)
+    except MemoryError:
+        raise _out_of_memory(chunk, per_task) from None
     return da.from_zarr(store)
+
+
+def _out_of_memory(chunk: int, per_task: int) -> MemoryError:
+    return MemoryError(
+        f"rmsd_matrix: out of memory with chunk={chunk}: each task holds two chunks of "
+        f"frames and two ({chunk}, {chunk}) blocks, {gigabytes(per_task)} (one task per thread)"
+    )
+
+
+def _local(path: str) -> str:
+    """A local path resolved (symlinks followed, also of its missing tail's parents)."""
+    return os.path.realpath(os.path.abspath(os.path.expanduser(path)))
+
+
+def _output_location(store: Any) -> str:
+    """Where ``store`` (a path or a URL) will be: a resolved local path, else the URL."""
+    if not isinstance(store, (str, os.PathLike)):
+        raise TypeError(f"store must be a path (str or os.PathLike), got {type(store).__name__}")
+    s = os.fspath(store)
+    if s.startswith("file://"):
+        s = s[len("file://") :]
+    return s.rstrip("/") if "://" in s else _local(s)
+
+
+def _store_location(z: Any) -> str | None:
+    """Where the store of the Zarr array ``z`` lives (its root: writing anywhere in it
+    changes the input store, also beside a component), as :func:`_output_location` names
+    places; None for a store in memory."""
+    st = z.store
+    root = getattr(st, "root", None)  # LocalStore
+    if root is None and isinstance(getattr(st, "path", None), str):
+        fs = getattr(st, "fs", None)  # FsspecStore (how dask opens a path); zarr 2's stores
+        protocol = getattr(fs, "protocol", "file") if fs is not None else "file"
+        protocol = protocol if isinstance(protocol, str) else protocol[0]
+        local = protocol in ("file", "local")
+        root = st.path if local else f"{protocol}://{st.path}"
+    if root is None:
+        return None
+    root = os.fspath(root)
+    return root.rstrip("/") if "://" in root else _local(root)
+
+
+def _file_of(obj: Any) -> str | None:
+    """The file or store an array read by :func:`from_npy`, :func:`from_zarr` or
+    :func:`from_hdf5` (or by dask directly) comes from; None for anything else."""
+    if isinstance(obj, _Npy):
+        return obj.path
+    if isinstance(obj, np.memmap):
+        return None if obj.filename is None else _local(obj.filename)
+    if hasattr(obj, "store") and hasattr(obj, "chunks") and hasattr(obj, "shape"):
+        return _store_location(obj)  # a zarr.Array
+    file = getattr(obj, "file", None)  # an h5py.Dataset
+    name = getattr(file, "filename", None)
+    return _local(name) if isinstance(name, str) and hasattr(obj, "shape") else None
+
+
+def _input_locations(a: Any) -> set[str]:
+    """Every file or store ``a`` reads: an array itself, or the arrays a dask graph holds
+    (``from_array`` puts its source in the graph, as a value of its own or inlined in
+    each task, wrapped in the task spec's nodes)."""
+    found: set[str] = set()
+    seen: set[int] = set()
+    todo: list[Any] = [a]
+    if isinstance(a, da.Array):
+        todo = list(dict(a.__dask_graph__()).values())
+    while todo:
+        obj = todo.pop()
+        if id(obj) in seen or isinstance(obj, (str, bytes, int, float, slice, type(None))):
+            continue
+        seen.add(id(obj))
+        where = _file_of(obj)
+        if where is not None:
+            found.add(where)
+        elif isinstance(obj, (tuple, list, set, frozenset)):
+            todo += obj
+        elif isinstance(obj, dict):
+            todo += obj.values()
+        elif isinstance(obj, _Task):
+            todo += [*obj.args, *obj.kwargs.values()]
+        elif isinstance(obj, _DataNode):
+            todo.append(obj.value)
+    return found
+
+
+def _check_apart(target: str, sources: set[str], store: Any) -> None:
+    """Refuse an output that is an input, lies inside one or holds one (creating it, with
+    ``overwrite``, would first delete what the blocks are computed from)."""
+    for src in sorted(sources):
+        a, b = target.rstrip("/") + "/", src.rstrip("/") + "/"
+        if a.startswith(b) or b.startswith(a):
+            how = "is" if a == b else "lies inside" if a.startswith(b) else "holds"
+            raise ValueError(
+                f"store {os.fspath(store)!r} {how} the input {src}: the matrix would overwrite "
+                "the frames it is computed from; write it elsewhere"
+            )
 
 
 def _check_chunk(chunk: int) -> None:
@@ -362,11 +480,28 @@ def _check_chunk(chunk: int) -> None:
         raise ValueError(f"chunk must be a positive number of items, got {chunk!r}")
 
 
+class _Npy:
+    """A ``.npy`` file read slice by slice through a memory map opened per slice. Not the
+    memory map itself: ``da.from_array`` copies any array with a ``copy`` method (a memory
+    map into memory), and a memory map pickles its whole data to each distributed worker."""
+
+    def __init__(self, path: str) -> None:
+        mm = np.load(path, mmap_mode="r")
+        self.path, self.shape, self.dtype = _local(path), mm.shape, mm.dtype
+        self.ndim = mm.ndim
+
+    def __getitem__(self, index: Any) -> np.ndarray:
+        return np.array(np.load(self.path, mmap_mode="r")[index])
+
+
 def from_npy(path: str, *, chunk: int = 10_000) -> Any:
-    """A ``.npy`` file, memory-mapped, as a dask array chunked by ``chunk`` items."""
+    """A ``.npy`` file, memory-mapped, as a dask array chunked by ``chunk`` items: each task
+    reads its own chunk from the file."""
     _check_chunk(chunk)
-    mm = np.load(path, mmap_mode="r")
-    return da.from_array(mm, chunks=(chunk, *mm.shape[1:]))
+    npy = _Npy(path)
+    st = os.stat(npy.path)
+    name = "from-npy-" + dask.base.tokenize(npy.path, st.st_mtime_ns, st.st_size, chunk)
+    return da.from_array(npy, chunks=(chunk, *npy.shape[1:]), name=name)
 
 
 def from_zarr(path: str, component: str | None = None) -> Any:
