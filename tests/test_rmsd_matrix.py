@@ -3,6 +3,10 @@ issue's float32 bound, its exact diagonal and symmetry, and its errors."""
 
 from __future__ import annotations
 
+import resource
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy.cluster.hierarchy import linkage
@@ -175,6 +179,9 @@ def test_errors():
         sm.rmsd_matrix(a, weights=np.zeros(7))
     with pytest.raises(ValueError, match="names an atom more than once"):
         sm.rmsd_matrix(a, atoms=[1, 1])
+    for empty in ([], np.array([], dtype=int), np.zeros(7, dtype=bool)):
+        with pytest.raises(ValueError, match="atoms selects no atoms"):
+            sm.rmsd_matrix(a, atoms=empty)
     with pytest.raises(TypeError, match="condensed must be a bool"):
         sm.rmsd_matrix(a, condensed="yes")
 
@@ -405,3 +412,51 @@ def test_tiled_progress_callback_errors_propagate():
     with pytest.raises(KeyboardInterrupt):
         compute(a, None, None, None, None, None, progress=stop)
     assert len(calls) == 1
+
+
+def _limited(limit_bytes):
+    """A preexec_fn capping the child's address space (what ``ulimit -v`` does)."""
+
+    def cap():
+        resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
+
+    return cap
+
+
+@pytest.mark.parametrize(
+    ("out", "extra", "says"),
+    [
+        ("m.npy", [], "needs 40 GB in memory, more than is available; -o M.zarr writes it"),
+        ("m.zarr", ["--block", "100000"], "--block 100000: rmsd_matrix: out of memory"),
+    ],
+)
+def test_cli_beyond_memory_is_one_line(tmp_path, out, extra, says):
+    """100,000 frames (a 40 GB float32 matrix) under a 3 GB address space: exit 2, one
+    line saying what it needs, nothing written."""
+    pytest.importorskip("zarr")
+    frames = np.random.default_rng(30).standard_normal((100_000, 4, 3)).astype(np.float32)
+    np.save(tmp_path / "big.npy", frames)
+    cmd = [sys.executable, "-m", "shapematch", "rmsd-matrix", "big.npy", "-o", out, *extra]
+    p = subprocess.run(
+        cmd, cwd=tmp_path, capture_output=True, text=True, preexec_fn=_limited(3 << 30)
+    )
+    assert p.returncode == 2, p.stderr
+    assert len(p.stderr.splitlines()) == 1 and "Traceback" not in p.stderr
+    assert says in p.stderr
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["big.npy"]
+
+
+def test_output_in_a_subfolder_of_an_input_folder(tmp_path):
+    """A new file inside a folder given as input overwrites nothing (the folder is then
+    refused for what it is); an existing file of it is refused."""
+    np.save(tmp_path / "a.npy", _frames(4, 5, 3, np.float64, seed=31))
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    cmd = [sys.executable, "-m", "shapematch", "rmsd-matrix", "..", "-o", "x.npy"]
+    p = subprocess.run(cmd, cwd=sub, capture_output=True, text=True)
+    assert p.returncode == 2 and "would overwrite" not in p.stderr, p.stderr
+    assert "unknown format" in p.stderr and not (sub / "x.npy").exists()
+    (sub / "x.npy").write_bytes(b"mine")
+    p = subprocess.run(cmd, cwd=sub, capture_output=True, text=True)
+    assert p.returncode == 2 and "would overwrite the input .." in p.stderr, p.stderr
+    assert (sub / "x.npy").read_bytes() == b"mine"

@@ -9,6 +9,7 @@ row (row ``i`` against frames ``i + 1, …``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -16,18 +17,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
 from shapematch._align import rmsd
-from shapematch._validate import atom_indices, c_aligned, flag, real_array
+from shapematch._validate import atom_indices, c_aligned, flag, nonfinite_point, real_array
 
 __all__ = [
     "check_finite",
     "check_weights",
     "compute",
     "condensed_start",
+    "gigabytes",
     "rmsd_matrix",
 ]
-
-#: Frames checked for NaN and infinity at a time (a boolean temporary of this many frames).
-_CHECK_FRAMES = 4096
 
 
 def _stack(a: ArrayLike, name: str) -> np.ndarray:
@@ -42,15 +41,11 @@ def _stack(a: ArrayLike, name: str) -> np.ndarray:
 def check_finite(frames: np.ndarray, name: str, atoms: np.ndarray | None = None) -> None:
     """Raise ``ValueError`` naming the first frame (and atom) of ``frames`` with a NaN or
     infinite coordinate; ``atoms`` maps the columns back to the caller's atom indices."""
-    for start in range(0, len(frames), _CHECK_FRAMES):
-        ok = np.isfinite(frames[start : start + _CHECK_FRAMES]).all(axis=2)
-        bad = np.argwhere(~ok)
-        if len(bad):
-            f, k = bad[0]
-            atom = int(k if atoms is None else atoms[k])
-            raise ValueError(
-                f"{name}[{start + f}] (frame {start + f}, atom {atom}) is NaN or infinite"
-            )
+    bad = nonfinite_point(frames)
+    if bad is not None:
+        f, k = bad
+        atom = int(k if atoms is None else atoms[k])
+        raise ValueError(f"{name}[{f}] (frame {f}, atom {atom}) is NaN or infinite")
 
 
 def check_weights(weights: ArrayLike | None, k: int, dtype) -> np.ndarray | None:
@@ -67,6 +62,11 @@ def check_weights(weights: ArrayLike | None, k: int, dtype) -> np.ndarray | None
     if not (w > 0).any():
         raise ValueError("weights are all zero; at least one weight must be positive")
     return c_aligned(w, dtype)
+
+
+def gigabytes(nbytes: int) -> str:
+    """A size for a message: ``37.3 GB``."""
+    return f"{nbytes / 1e9:.3g} GB"
 
 
 def condensed_start(i: int, count: int) -> int:
@@ -137,6 +137,8 @@ def rmsd_matrix(
     TypeError
         ``out`` not a NumPy array or of another dtype, ``condensed`` not a bool, non-numeric
         frames.
+    MemoryError
+        The result cannot be allocated (the message gives its size).
 
     Notes
     -----
@@ -156,8 +158,9 @@ def rmsd_matrix(
     the last bits there, one level gives the same bits for a pair in any tile, block or
     thread count. Other dtypes make one batched :func:`shapematch.rmsd` call per row.
 
-    Memory: the output, one copy of the frames where they need one (another dtype or
-    layout, an ``atoms`` selection) and one tile's buffers per thread.
+    Memory: the output (a ``MemoryError`` saying its size where it cannot be allocated),
+    one copy of the frames where they need one (another dtype or layout, an ``atoms``
+    selection) and one tile's buffers per thread.
 
     Examples
     --------
@@ -217,7 +220,15 @@ def compute(
     else:
         shape = (count, count)
     if out is None:
-        out = np.empty(shape, dtype=dtype)
+        try:
+            out = np.empty(shape, dtype=dtype)
+        except MemoryError:
+            need = math.prod(shape) * np.dtype(dtype).itemsize
+            raise MemoryError(
+                f"rmsd_matrix: the {shape} {np.dtype(dtype)} result needs {gigabytes(need)}, "
+                "more than can be allocated (shapematch.dask.rmsd_matrix writes it to Zarr "
+                "block by block)"
+            ) from None
     else:
         out = _check_out(out, shape, dtype, (a, b, weights))
     if f32:

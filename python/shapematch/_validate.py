@@ -14,7 +14,19 @@ import operator
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["atom_indices", "c_aligned", "choice", "count", "flag", "real_array", "tolerance"]
+__all__ = [
+    "atom_indices",
+    "c_aligned",
+    "choice",
+    "count",
+    "flag",
+    "nonfinite_point",
+    "real_array",
+    "tolerance",
+]
+
+#: Items of the first axis checked for NaN and infinity at a time (the boolean temporary).
+_FINITE_BLOCK = 4096
 
 
 def real_array(a: ArrayLike, name: str) -> np.ndarray:
@@ -94,6 +106,9 @@ def atom_indices(atoms: ArrayLike | None, n: int, name: str) -> np.ndarray | Non
     if atoms is None:
         return None
     a = np.asarray(atoms)
+    if a.size == 0 and a.ndim == 1:
+        # Before the dtype: an empty list is float64 to NumPy, yet it selects nothing.
+        raise ValueError(f"{name} selects no atoms")
     if a.dtype == np.bool_:
         if a.shape != (n,):
             raise ValueError(f"{name} as a boolean mask must have shape ({n},), got {a.shape}")
@@ -113,3 +128,14 @@ def atom_indices(atoms: ArrayLike | None, n: int, name: str) -> np.ndarray | Non
     if not len(idx):
         raise ValueError(f"{name} selects no atoms")
     return idx
+
+
+def nonfinite_point(a: np.ndarray) -> tuple[int, ...] | None:
+    """The index (every axis but the last, the coordinates') of the first point of ``a``
+    with a NaN or infinite coordinate, or None. Checked before any arithmetic on ``a`` (which
+    would warn on infinities), a block of the first axis at a time."""
+    for start in range(0, len(a), _FINITE_BLOCK):
+        bad = np.argwhere(~np.isfinite(a[start : start + _FINITE_BLOCK]).all(axis=-1))
+        if len(bad):
+            return (start + int(bad[0][0]), *map(int, bad[0][1:]))
+    return None

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import io
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -10,7 +10,7 @@ from typing import Any
 import click
 import numpy as np
 
-from shapematch._rmsd_matrix import compute
+from shapematch._rmsd_matrix import compute, gigabytes
 from shapematch.cli._common import (
     Failure,
     chunk_option,
@@ -75,14 +75,22 @@ def rmsd_matrix(frames, top, select, output, condensed, block, per_chunk, force)
     count = len(stack)
     pairs = count * (count - 1) // 2
     if suffix == ".npy":
+        shape = (pairs,) if condensed else (count, count)
+        try:  # before the progress bar, which a failure would leave as a blank line
+            m = np.empty(shape, dtype=stack.dtype)
+        except MemoryError:
+            need = gigabytes(math.prod(shape) * stack.dtype.itemsize)
+            raise Failure(
+                f"-o {output}: the {stack.dtype} matrix of {count} frames needs {need} in "
+                "memory, more than is available; -o M.zarr writes it block by block"
+            ) from None
         with progress_bar(pairs, "RMSD matrix", minimum=1_000_000) as bar:
             try:
-                m = compute(stack, None, None, None, condensed, None, bar.advance)
+                compute(stack, None, None, None, condensed, m, bar.advance)
             except ValueError as e:
                 raise Failure(str(e)) from None
-        buf = io.BytesIO()
-        np.save(buf, m)
-        outputs.put(key, buf.getvalue())
+        # Straight to the file: a buffer in between would hold a second copy of the matrix.
+        outputs.put_file(key, lambda path: np.save(path, m))
     else:
         outputs.put_file(key, lambda path: _to_zarr(stack, block, path))
     outputs.commit()
@@ -101,6 +109,8 @@ def _to_zarr(stack: np.ndarray, block: int, path: str) -> None:
             smd.rmsd_matrix(stack, chunk=block, store=path, overwrite=True)
     except ValueError as e:
         raise Failure(str(e)) from None
+    except MemoryError as e:
+        raise Failure(f"--block {block}: {e}; a smaller --block needs less") from None
 
 
 def _read_light(frames, select: str) -> np.ndarray:
