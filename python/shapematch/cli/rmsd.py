@@ -313,10 +313,16 @@ def _rmsd_dask(ref: PointFile, frames: tuple[str, ...], scheduler: str | None) -
         raise Failure(f"{path}: cannot read ({one_line(e)})") from None
     if lazy.dtype.kind not in "fiu":
         raise Failure(f"{path}: expected real coordinates, got dtype {lazy.dtype}")
-    if lazy.ndim != 3 or lazy.shape[1:] != ref.points.shape:
-        raise Failure(f"{path} has shape {lazy.shape}, the reference {ref.points.shape}")
-    dtype = lazy.dtype if lazy.dtype.kind == "f" else np.float64
-    result = smd.rmsd(lazy.astype(dtype), ref.points.astype(dtype))
+    if lazy.ndim != 3:
+        raise Failure(f"{path}: --dask FRAMES must be (frames, atoms, dim), got shape {lazy.shape}")
+    if lazy.shape[1:] != ref.points.shape:
+        raise Failure(
+            f"{path} has frames of {lazy.shape[1]} atoms of dimension {lazy.shape[2]}, the "
+            f"reference {ref.points.shape[0]} of dimension {ref.points.shape[1]}"
+        )
+    # float64, as without --dask (which reads every file as float64; float32 is exact in
+    # it): the two give the same bits.
+    result = smd.rmsd(lazy.astype(np.float64), ref.points.astype(np.float64))
     try:
         if scheduler is None:
             from dask.diagnostics import ProgressBar
