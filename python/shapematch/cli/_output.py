@@ -1,8 +1,8 @@
 """The output rules every command shares.
 
 - Every output is checked against every input before anything is computed: the same file
-  (through symlinks or hard links) or a path inside an input store is refused unless
-  ``--force``; a target that exists but is not a regular file (a folder, a device, a FIFO)
+  (through symlinks or hard links) or an existing file inside an input store is refused
+  unless ``--force``; a target that exists but is not a regular file (a folder, a device, a FIFO)
   is always refused; ``-`` is standard output.
 - Outputs are all-or-nothing: each is written to a temporary file beside its real target
   (a symlink is written through), and only when all are complete are they renamed, all.
@@ -121,8 +121,11 @@ class Outputs:
             return False
         if st is not None and (st.st_dev, st.st_ino) == (ist.st_dev, ist.st_ino):
             return True
+        # Inside an input folder (a store), only an existing file is one of its parts: a new
+        # file there overwrites nothing (a plain folder is no input the commands read).
         store = os.path.realpath(inp)
-        return stat.S_ISDIR(ist.st_mode) and (real + os.sep).startswith(store + os.sep)
+        inside = (real + os.sep).startswith(store + os.sep)
+        return st is not None and stat.S_ISDIR(ist.st_mode) and inside
 
     def put(self, key: str, data: bytes) -> None:
         self._planned[key].data = data
