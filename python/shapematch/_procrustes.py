@@ -22,7 +22,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch._align import Alignment, align, rmsd
-from shapematch._validate import c_aligned, choice, count, flag, real_array, tolerance
+from shapematch._validate import (
+    c_aligned,
+    choice,
+    count,
+    flag,
+    nonfinite_point,
+    real_array,
+    tolerance,
+)
 
 __all__ = ["ProcrustesResult", "procrustes", "procrustes_distance", "procrustes_tangent"]
 
@@ -136,12 +144,18 @@ def _centre_size(x: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.nd
     return c, np.sqrt(s2)
 
 
+def _check_finite(x: np.ndarray, name: str) -> None:
+    """A NaN or infinite point is an error naming the first, before any arithmetic (which
+    would warn on it)."""
+    bad = nonfinite_point(x)
+    if bad is not None:
+        raise ValueError(f"{name}[{', '.join(map(str, bad))}]: point is NaN or infinite")
+
+
 def _check_sizes(x: np.ndarray, sizes: np.ndarray, name: str) -> None:
-    """NaN/infinite points and configurations of size 0 are errors naming the first."""
+    """Configurations (of finite points) of size 0 or whose size overflows are errors
+    naming the first."""
     if not np.all(np.isfinite(sizes)):
-        points = np.argwhere(~np.all(np.isfinite(x), axis=-1))
-        if len(points):
-            raise ValueError(f"{name}[{', '.join(map(str, points[0]))}]: point is NaN or infinite")
         where = ", ".join(map(str, np.argwhere(~np.isfinite(sizes))[0]))
         raise ValueError(f"{name}[{where}]: centroid size overflows (weights too large)")
     zero = np.argwhere(sizes == 0)
@@ -431,6 +445,7 @@ def procrustes(
     if n < 2:
         raise ValueError(f"shapes need at least 2 landmarks each, got {n}")
     w = _weights(weights, n)
+    _check_finite(x, "shapes")
     sizes = _centre_size(x, w)[1]
     _check_sizes(x, sizes, "shapes")
     run = gpa(x, scale=scale, reflection=reflection, weights=w, tol=tol, max_iter=max_iter)
@@ -514,8 +529,11 @@ def procrustes_distance(
     """
     kind = choice(distance, "distance", DISTANCES)
     reflection = flag(reflection, "reflection")
-    fit = align(a, b, weights=weights, scale=True, reflection=reflection)
     src, tgt = c_aligned(real_array(a, "a")), c_aligned(real_array(b, "b"))
+    for name, arr in (("a", src), ("b", tgt)):
+        if arr.ndim >= 2:  # else align names the shape
+            _check_finite(arr, name)
+    fit = align(a, b, weights=weights, scale=True, reflection=reflection)
     w = None if weights is None else c_aligned(real_array(weights, "weights"), np.float64)
     sizes = []
     for name, arr in (("a", src), ("b", tgt)):
@@ -563,6 +581,8 @@ def procrustes_tangent(
             f"{consensus.shape}"
         )
     w = _weights(weights, n)
+    _check_finite(aligned, "result.aligned")
+    _check_finite(consensus, "result.consensus")
     c_z, s_z = _centre_size(aligned, w)
     _check_sizes(aligned, s_z, "result.aligned")
     c_m, s_m = _centre_size(consensus, w)
