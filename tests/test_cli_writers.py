@@ -349,3 +349,58 @@ def test_pdb_anisou_is_rotated_with_the_atoms(tmp_path):
         if a.startswith("ANISOU"):
             assert a[:28] + a[70:] == b[:28] + b[70:]
             assert [int(b[c : c + 7]) for c in range(28, 70, 7)] == [200, 100, 300, -10, -30, 20]
+
+
+#: Coordinate tokens: what numpy.loadtxt reads is read, to the same value; the rest, Python's
+#: extras among them (underscores, non-ASCII digits, hexadecimal), is an error.
+TOKENS = [
+    "1", "+1", "-1", "1.", ".5", "+.5", "-.5e-3", "1e5", "1E+05", "00012", "-0", "1e0500",
+    "1e-500", "inf", "+inf", "-Inf", "INFINITY", "nan", "-nan", "+NaN",
+    "1_0", "1_000.5", "1e1_0", "\u0661", "\uff11", "0x10", "0x1p3", "0b1", "1j", "1d5", "1e",
+    "e5", ".", "+", "--1", "+-1", "1e+-5", "1.5.2", "infinit", "nan(1)", "in_f",
+]  # fmt: skip
+
+
+def _loadtxt(token):
+    import io
+
+    try:
+        return float(np.loadtxt(io.StringIO(token)))
+    except ValueError:
+        return None
+
+
+@pytest.mark.parametrize("token", TOKENS)
+@pytest.mark.parametrize("fmt", ["txt", "xyz", "obj"])
+def test_text_numbers_are_what_loadtxt_reads(tmp_path, token, fmt):
+    from shapematch.io import PointFileError, read_points
+
+    want = _loadtxt(token)
+    body = {
+        "txt": f"0 0 0\n{token} 1 1\n",  # after a line of numbers: no header
+        "xyz": f"2\n\nC 0 0 0\nC {token} 1 1\n",
+        "obj": f"v 0 0 0\nv {token} 1 1\n",
+    }[fmt]
+    path = tmp_path / f"t.{fmt}"
+    path.write_text(body, encoding="utf-8")
+    line = ":4:" if fmt == "xyz" else ":2:"
+    if want is None:
+        with pytest.raises(PointFileError, match=line):
+            read_points(path)
+    elif not np.isfinite(want):  # a number, which the reader refuses as a coordinate
+        with pytest.raises(PointFileError, match=line + " coordinate is NaN or infinite"):
+            read_points(path)
+    else:
+        got = read_points(path).points[1, 0]
+        assert got == want and np.signbit(got) == np.signbit(want)
+
+
+def test_text_first_line_with_python_only_numbers_is_no_header(tmp_path):
+    from shapematch.io import PointFileError, read_points
+
+    path = tmp_path / "t.txt"
+    path.write_text("1_0 1 1\n2 2 2\n3 3 4\n")
+    with pytest.raises(PointFileError, match=r"t.txt:1: .*'1_0' is not a number"):
+        read_points(path)
+    path.write_text("x y z\n2 2 2\n3 3 4\n")  # a header: skipped
+    assert read_points(path).points.shape == (2, 3)

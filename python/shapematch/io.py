@@ -296,6 +296,29 @@ def _selection(pf: PointFile, selection: str | None) -> np.ndarray:
 
 _TOKEN = re.compile(r"[^\s,;]+")
 
+#: A number as the text formats define it, what ``numpy.loadtxt`` reads: ASCII digits with
+#: an optional sign, decimal point and exponent, or inf/infinity/nan in any case. Not
+#: Python's ``float`` syntax, which also takes ``1_0`` (as 10) and non-ASCII digits.
+_NUMBER = re.compile(
+    r"[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|inf(?:inity)?|nan)",
+    re.IGNORECASE | re.ASCII,
+)
+
+
+def _number(token: str) -> float:
+    """One coordinate token as a float; ``ValueError`` naming it where it is no number."""
+    if not _NUMBER.fullmatch(token):
+        raise ValueError(f"'{token}' is not a number")
+    return float(token)
+
+
+def _python_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
 
 def _decode(p: Path) -> tuple[bytes, str]:
     """The BOM (kept on writing, never read as data) and the text."""
@@ -329,7 +352,7 @@ class _Spans:
     def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
         lines = list(self.lines)
         originals = [lines[i][a:b] for i, a, b in self.spans]
-        values = np.array([float(t) for t in originals]).reshape(-1, self.dims)
+        values = np.array([_number(t) for t in originals]).reshape(-1, self.dims)
         moved = np.asarray(transform(values), dtype=np.float64).reshape(-1)
         # Right to left within a line, so that earlier spans keep their offsets.
         order = sorted(range(len(self.spans)), key=lambda k: (self.spans[k][0], -self.spans[k][1]))
@@ -366,7 +389,7 @@ _SYMBOLS = (
 
 def _element(token: str) -> str:
     """An XYZ species as a symbol capitalised like ``Cl``; atomic numbers become symbols."""
-    if token.isdigit() and 1 <= int(token) <= len(_SYMBOLS):
+    if token.isascii() and token.isdigit() and 1 <= int(token) <= len(_SYMBOLS):
         return _SYMBOLS[int(token) - 1]
     return token[:1].upper() + token[1:].lower()
 
@@ -383,12 +406,13 @@ def _read_text(p: Path):
         if not tokens:
             continue
         try:
-            nums = [float(t.group()) for t in tokens]
-        except ValueError:
-            if not spans:
-                continue  # a header line
+            nums = [_number(t.group()) for t in tokens]
+        except ValueError as e:
+            # A header line has a word in it; '1_0 1 1', numbers to Python, is an error.
+            if not spans and not all(_python_number(t.group()) for t in tokens):
+                continue
             raise PointFileError(
-                f"{p}:{i + 1}: cannot parse '{_one_line(raw)}' as numbers"
+                f"{p}:{i + 1}: cannot parse '{_one_line(raw)}' as numbers ({e})"
             ) from None
         if not ncols:
             ncols = len(nums)
@@ -434,7 +458,7 @@ def _read_xyz(p: Path):
             i += 1
             continue
         head = lines[i].split()[0]
-        if not head.isdigit():
+        if not (head.isascii() and head.isdigit()):
             raise PointFileError(
                 f"{p}:{i + 1}: expected an atom count (a non-negative integer), got '{head}'"
             )
@@ -450,7 +474,7 @@ def _read_xyz(p: Path):
                 if len(tokens) < 3:
                     raise ValueError
                 for t in tokens:
-                    float(t.group())
+                    _number(t.group())
             except ValueError:
                 raise PointFileError(
                     f"{p}:{k + 1}: expected 'element x y z', got '{_one_line(lines[k])}'"
@@ -467,7 +491,7 @@ def _read_xyz(p: Path):
         raise PointFileError(f"{p}: no frames")
     if len(set(counts)) != 1:
         raise PointFileError(f"{p}: frames have different atom counts {sorted(set(counts))}")
-    values = [float(lines[k][a:b]) for k, a, b in spans]
+    values = [_number(lines[k][a:b]) for k, a, b in spans]
     named = np.array(elements) if None not in elements else None
     ctx = _Spans(bom, lines, spans, 3, frame_count=len(counts), elements=named)
     return np.array(values).reshape(len(counts), counts[0], 3), ctx
@@ -490,13 +514,13 @@ def _read_obj(p: Path):
             if len(xyz) < 3:
                 raise ValueError
             for t in xyz:
-                float(t.group())
+                _number(t.group())
         except ValueError:
             raise PointFileError(
                 f"{p}:{i + 1}: expected 'v x y z', got '{_one_line(line)}'"
             ) from None
         spans += [(i, t.start(), t.end()) for t in xyz]
-    values = [float(lines[k][a:b]) for k, a, b in spans]
+    values = [_number(lines[k][a:b]) for k, a, b in spans]
     n = len(values) // 3
     edges = _face_edges(faces, n)
     return np.array(values).reshape(1, -1, 3), _Spans(bom, lines, spans, 3, edges=edges)
@@ -713,7 +737,7 @@ def _read_pdb(p: Path):
     recorded = []
     for i in _pdb_records(lines):
         try:
-            xyz = [float(lines[i][c : c + 8]) for c in (30, 38, 46)]
+            xyz = [_number(lines[i][c : c + 8].strip()) for c in (30, 38, 46)]
         except ValueError:
             raise PointFileError(
                 f"{p}:{i + 1}: coordinates in columns 31-54 do not parse"
