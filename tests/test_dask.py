@@ -387,7 +387,7 @@ def test_cli_rmsd_dask_names_what_frames_must_be(tmp_path):
     np.save(tmp_path / "flat.npy", ref)
     p = _cli("rmsd", tmp_path / "ref.npy", tmp_path / "flat.npy", "--dask")
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert "must be (frames, atoms, dim), got shape (214, 3)" in p.stderr
+    assert "has shape (214, 3): --dask FRAMES must be (frames, atoms, dim)" in p.stderr
 
 
 def test_rmsd_matrix_chunk_at_its_bounds(tmp_path):

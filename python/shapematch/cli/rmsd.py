@@ -314,7 +314,7 @@ def _rmsd_dask(ref: PointFile, frames: tuple[str, ...], scheduler: str | None) -
     if lazy.dtype.kind not in "fiu":
         raise Failure(f"{path}: expected real coordinates, got dtype {lazy.dtype}")
     if lazy.ndim != 3:
-        raise Failure(f"{path}: --dask FRAMES must be (frames, atoms, dim), got shape {lazy.shape}")
+        raise Failure(f"{path} has shape {lazy.shape}: --dask FRAMES must be (frames, atoms, dim)")
     if lazy.shape[1:] != ref.points.shape:
         raise Failure(
             f"{path} has frames of {lazy.shape[1]} atoms of dimension {lazy.shape[2]}, the "
