@@ -388,3 +388,95 @@ def test_bad_input():
     result = sm.procrustes(x)
     with pytest.raises(ValueError, match=r"result\.consensus must have shape"):
         sm.procrustes_tangent(result._replace(consensus=result.consensus[:5]))
+
+
+@pytest.mark.parametrize("bad", [np.inf, -np.inf, np.nan])
+def test_non_finite_input_raises_before_any_warning(bad):
+    x = sample(k=5, n=6, d=3)
+    x[3, 4, 1] = bad
+    result = sm.procrustes(sample(k=5, n=6, d=3))
+    calls = [
+        (lambda: sm.procrustes(x), r"shapes\[3, 4\]: point is NaN or infinite"),
+        (lambda: sm.procrustes(x, scale=False), r"shapes\[3, 4\]"),
+        (lambda: sm.procrustes_distance(x, x[0]), r"a\[3, 4\]: point is NaN or infinite"),
+        (lambda: sm.procrustes_distance(x[0], x), r"b\[3, 4\]: point is NaN or infinite"),
+        (lambda: sm.procrustes_tangent(result._replace(aligned=x)), r"result\.aligned\[3, 4\]"),
+    ]
+    for call, pattern in calls:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # a NumPy RuntimeWarning would fail here
+            with pytest.raises(ValueError, match=pattern):
+                call()
+
+
+#: Options that bound procrustes' work, at 0, 1, their documented largest value and beyond:
+#: (keyword, value, what happens: None returns, else the ValueError's message).
+BOUNDS = [
+    ("max_iter", 0, "max_iter must be >= 1"),
+    ("max_iter", 1, None),
+    ("max_iter", 1_000_000, None),
+    ("max_iter", 1_000_001, r"max_iter must be <= 1,000,000"),
+    ("max_iter", 2**70, r"max_iter must be <= 1,000,000"),
+    ("tol", 0.0, None),
+    ("tol", 1.0, None),
+    ("tol", float(np.finfo(np.float64).max), None),
+    ("tol", np.inf, "tol must be finite"),
+]
+
+
+@pytest.mark.parametrize(("key", "value", "error"), BOUNDS)
+def test_work_bounds(key, value, error):
+    x = sample(k=20, n=10, d=3, seed=9)
+    if error is not None:
+        with pytest.raises(ValueError, match=error):
+            sm.procrustes(x, **{key: value})
+        return
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # max_iter=1 does not converge
+        got = sm.procrustes(x, **{key: value})
+    assert 1 <= got.iterations <= (value if key == "max_iter" else 2000)
+    # Whatever the bound, the distances are those of the consensus it stopped at.
+    want = [sin_rho(s, got.consensus) for s in x]
+    np.testing.assert_allclose(got.distances, want, rtol=1e-9, atol=1e-12)
+
+
+def _reference_gpa(x: np.ndarray, passes: int = 200) -> np.ndarray:
+    """Full GPA in float64 by NumPy's SVD (reference.py's Umeyama), independent of the
+    package: the distances sin ρₖ of the shapes to their consensus."""
+    m = x[0] - x[0].mean(0)
+    m = m / wsize(m)
+    for _ in range(passes):
+        fits = [umeyama(s, m, scale=True) for s in x]
+        mean = np.mean([f[2] * s @ f[0].T + f[1] for f, s in zip(fits, x)], axis=0)
+        m = (mean - mean.mean(0)) / wsize(mean - mean.mean(0))
+    return np.array([sin_rho(s, m) for s in x])
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("d", [2, 3])
+def test_numeric_classes_against_float64_references(dtype, d):
+    """procrustes and procrustes_distance over tests/test_ranges.py's classes (offsets to
+    2⁴⁰, 2¹⁶ in float32, scales over the dtype's range): the distances are those of the
+    unscaled, unmoved shapes by independent float64 references (exact for the pairs), as
+    the distances do not depend on position or size."""
+    from test_rmsd_matrix import range_classes
+
+    ranges = pytest.importorskip("test_ranges")
+    eps = ranges.EPS[dtype]
+    classes = dict(range_classes(dtype, d))
+    want_gpa = _reference_gpa(classes["scale 2^0"].astype(np.float64))
+    # The objective is quadratic about its minimum: stopping where it no longer changes in
+    # the dtype (tol=0) leaves the consensus, and so the distances, within about √ε of it.
+    gpa_tol = np.sqrt(ranges.BOUND * eps)
+    for label, x in classes.items():
+        got = sm.procrustes(x, tol=0.0, max_iter=1000)
+        assert got.distances.dtype == dtype, label
+        err = np.abs(got.distances.astype(np.float64) - want_gpa).max()
+        assert err <= gpa_tol, f"{label}: GPA distances off by {err:.3g}"
+        # Pairs: sin ρ = exact similarity residual / target RMS size (ρ of test_ranges' fit).
+        dist = sm.procrustes_distance(x[1:], x[0])
+        for k in range(1, len(x)):
+            fit = ranges.exact_fit(x[k], x[0], None, scale=True)
+            exact = fit[3] / fit[5]
+            err = abs(float(dist[k - 1]) - exact)
+            assert err <= ranges.BOUND * eps, f"{label} pair {k}: off by {err / eps:.3g} ε"

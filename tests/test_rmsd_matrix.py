@@ -460,3 +460,64 @@ def test_output_in_a_subfolder_of_an_input_folder(tmp_path):
     p = subprocess.run(cmd, cwd=sub, capture_output=True, text=True)
     assert p.returncode == 2 and "would overwrite the input .." in p.stderr, p.stderr
     assert (sub / "x.npy").read_bytes() == b"mine"
+
+
+def range_classes(dtype, d, seed=40):
+    """(label, frames) over tests/test_ranges.py's numeric classes: four exact 5-bit-grid
+    frames (one a quarter turn of another: RMSD 0) at offsets 2⁰ to 2⁴⁰ (2¹⁶ in float32)
+    times their spread, and at scales over the dtype's range."""
+    ranges = pytest.importorskip("test_ranges")  # needs mpmath for its exact reference
+    rng = np.random.default_rng(seed + d)
+    base = ranges.grid_points(rng, 10, d)
+    shapes = np.stack(
+        [base, base @ ranges.quarter_turn(d).T, ranges.grid_points(rng, 10, d), base[::-1]]
+    )
+    offsets = np.array([[1.0, -1.0, 0.5], [-0.5, 1.0, 1.0], [1.0, 1.0, -1.0], [0.5, 0.5, 1.0]])
+    for k in range(0, ranges.MAX_OFFSET_EXP[dtype] + 1, 8):
+        frames = shapes + 2.0**k * offsets[:, None, :d]
+        assert np.array_equal(frames.astype(dtype).astype(np.float64), frames)
+        yield f"offset 2^{k}", frames.astype(dtype)
+    for k in ranges.SCALE_EXPS[dtype]:
+        yield f"scale 2^{k}", (shapes * 2.0**k).astype(dtype)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("d", [2, 3])
+def test_numeric_classes_against_the_exact_reference(dtype, d):
+    """Every pair within the guarantee of sm.rmsd, |rmsd − exact| <= 100 ε ρ, against
+    test_ranges.py's exact (rational, 60-digit) fit; square, condensed and block agree."""
+    ranges = pytest.importorskip("test_ranges")
+    eps = ranges.EPS[dtype]
+    for label, frames in range_classes(dtype, d):
+        square = sm.rmsd_matrix(frames, condensed=False)
+        assert square.dtype == dtype and np.isfinite(square).all(), label
+        np.testing.assert_array_equal(sm.rmsd_matrix(frames), squareform(square, checks=False))
+        np.testing.assert_array_equal(sm.rmsd_matrix(frames[:2], frames[2:]), square[:2, 2:])
+        for i in range(len(frames)):
+            for j in range(i + 1, len(frames)):
+                fit = ranges.exact_fit(frames[j], frames[i], None, scale=False)
+                exact, rho = fit[3], fit[5]
+                err = abs(float(square[i, j]) - exact)
+                assert err <= ranges.BOUND * eps * rho, (
+                    f"{label} ({i}, {j}): {err / (eps * rho):.3g} ε·ρ"
+                )
+
+
+@pytest.mark.parametrize("block", [0, 1, 4, 5, 10**12])
+def test_cli_block_at_its_bounds(tmp_path, block):
+    """--block at 0 (refused), 1 (a task per pair), the frame count (documented largest:
+    one block) and beyond it (the same one block)."""
+    pytest.importorskip("zarr")
+    a = _frames(4, 5, 3, np.float64, seed=32)
+    np.save(tmp_path / "a.npy", a)
+    out = tmp_path / "m.zarr"
+    if block == 0:
+        result = _cli("rmsd-matrix", tmp_path / "a.npy", "-o", out, "--block", 0, ok=False)
+        assert "--block" in result.stderr and not out.exists()
+        return
+    _cli("rmsd-matrix", tmp_path / "a.npy", "-o", out, "--block", block)
+    import zarr
+
+    z = zarr.open_array(str(out), mode="r")
+    assert z.chunks == (min(block, 4),) * 2
+    np.testing.assert_array_equal(z[:], sm.rmsd_matrix(a, condensed=False))

@@ -38,6 +38,10 @@ __all__ = ["ProcrustesResult", "procrustes", "procrustes_distance", "procrustes_
 #: Procrustes angle ρ between two shapes (Dryden & Mardia 2016, §3.3).
 DISTANCES = ("full", "partial", "riemannian")
 
+#: The largest ``max_iter``: far beyond any iteration that converges (tens of passes), and
+#: a bound on the work of one that does not.
+MAX_ITER = 1_000_000
+
 #: Squared sizes below this (or non-finite) are recomputed from a power-of-two rescaled copy.
 _TINY = 2.0**-900
 
@@ -52,7 +56,8 @@ class ProcrustesResult(NamedTuple):
         centroid size when ``scale=True``. Its orientation is a convention: it is turned
         about the origin so that it best superposes (rigidly) onto the first shape.
     aligned : (K, n, d)
-        Each shape after its fit: ``fits.apply(shapes)``. With ``scale=True`` these are the
+        Each shape after its fit: ``fits.apply(shapes)`` (computed from the centred shapes,
+        which far from the origin saves ε times the offset). With ``scale=True`` these are the
         full Procrustes fits (shape k has centroid size cos ρₖ, as ktch's aligned shapes).
     fits : Alignment
         Batched over the K shapes: the similarity (``scale=True``) or rigid transform moving
@@ -123,11 +128,20 @@ def _centre_size(x: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.nd
     sets, in float64; sizes that over- or underflow are recomputed from a copy scaled by a
     power of two (exact), so every finite input has a finite size."""
     x = x.astype(np.float64, copy=False)
-    if w is None:
-        c = x.mean(axis=-2)
-    else:
-        c = np.einsum("...n,...nd->...d", w, x) / w.sum(axis=-1)[..., None]
+
+    def mean(x: np.ndarray) -> np.ndarray:
+        if w is None:
+            return x.mean(axis=-2)
+        return np.einsum("...n,...nd->...d", w, x) / w.sum(axis=-1)[..., None]
+
+    # Far from the origin the mean is off by up to an ulp of the offset, δ, and the size by
+    # about (δ / spread)²: the centred points' own mean, taken off them, leaves δ at an ulp
+    # of the spread (the centroid itself cannot be nearer than an ulp of the offset).
+    c = mean(x)
     y = x - c[..., None, :]
+    shift = mean(y)
+    y = y - shift[..., None, :]
+    c = c + shift
 
     def sums(y: np.ndarray) -> np.ndarray:
         sq = np.einsum("...nd,...nd->...n", y, y)
@@ -400,9 +414,11 @@ def procrustes(
     tol : float
         Stop when the objective Σₖ ‖alignedₖ − M‖² / ‖M‖² (with ``scale=True`` the sum of
         squared full Procrustes distances, ktch's criterion) changes by at most ``tol``
-        between iterations.
+        between iterations: finite and >= 0 (0 waits for no change at all, or
+        ``max_iter``; anything past the objective's own size stops after two passes).
     max_iter : int
-        At most this many alignment passes; reaching it warns (``RuntimeWarning``).
+        At most this many alignment passes, 1 to 10⁶; reaching it warns
+        (``RuntimeWarning``).
     distance : {"full", "partial", "riemannian"}, optional
         With ``scale=True``, which Procrustes distance ``distances`` holds: full sin ρ (the
         default), partial 2 sin(ρ/2), or the Riemannian ρ. Not allowed with ``scale=False``,
@@ -437,6 +453,8 @@ def procrustes(
     scale, reflection = flag(scale, "scale"), flag(reflection, "reflection")
     tol = tolerance(tol, "tol")
     max_iter = count(max_iter, "max_iter")
+    if max_iter > MAX_ITER:
+        raise ValueError(f"max_iter must be <= {MAX_ITER:,}, got {max_iter:,}")
     kind = _distance_kind(distance, scale)
     x = _shapes(shapes)
     k, n, _ = x.shape
@@ -446,9 +464,13 @@ def procrustes(
         raise ValueError(f"shapes need at least 2 landmarks each, got {n}")
     w = _weights(weights, n)
     _check_finite(x, "shapes")
-    sizes = _centre_size(x, w)[1]
+    centres, sizes = _centre_size(x, w)
     _check_sizes(x, sizes, "shapes")
-    run = gpa(x, scale=scale, reflection=reflection, weights=w, tol=tol, max_iter=max_iter)
+    dtype = x.dtype
+    # GPA on the centred shapes: far from the origin, each pass's mean of the aligned shapes
+    # (c R x + t) would cancel ε times the offset; x − centre is exact there (Sterbenz).
+    xc = (x.astype(np.float64) - centres[:, None, :]).astype(dtype)
+    run = gpa(xc, scale=scale, reflection=reflection, weights=w, tol=tol, max_iter=max_iter)
     if not run.converged:
         last = run.objective[-2:]
         change = (
@@ -461,16 +483,20 @@ def procrustes(
             stacklevel=2,
         )
     fits = run.fits
+    aligned = fits.apply(xc)
+    # The fits of the shapes themselves: y = c R (x − centre) + t.
+    moved = np.einsum("kij,kj->ki", fits.rotation.astype(np.float64), centres)
+    shift = fits.scale.astype(np.float64)[:, None] * moved
+    fits = fits._replace(translation=(fits.translation - shift).astype(dtype))
     total = float(n if w is None else w.sum())
     m_size = float(_centre_size(run.consensus, w)[1])
     if kind is None:
         distances = fits.rmsd.astype(np.float64) * math.sqrt(total)
     else:
         distances = _shape_distance(fits.rmsd, fits.scale, total, sizes, m_size, kind)
-    dtype = x.dtype
     return ProcrustesResult(
         run.consensus.astype(dtype),
-        fits.apply(x),
+        aligned,
         fits,
         distances.astype(dtype),
         sizes.astype(dtype),

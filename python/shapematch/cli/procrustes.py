@@ -13,7 +13,7 @@ import click
 import numpy as np
 
 import shapematch as sm
-from shapematch._procrustes import DISTANCES
+from shapematch._procrustes import DISTANCES, MAX_ITER
 from shapematch.cli._common import (
     Failure,
     console,
@@ -57,10 +57,10 @@ _LEGEND_FILES = 10
 )
 @click.option(
     "--max-iter",
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=MAX_ITER),
     default=2000,
     show_default=True,
-    help="Most alignment passes.",
+    help=f"Most alignment passes (at most {MAX_ITER:,}).",
 )
 @select_option
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
