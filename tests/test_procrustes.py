@@ -480,3 +480,26 @@ def test_numeric_classes_against_float64_references(dtype, d):
             exact = fit[3] / fit[5]
             err = abs(float(dist[k - 1]) - exact)
             assert err <= ranges.BOUND * eps, f"{label} pair {k}: off by {err / eps:.3g} ε"
+
+
+def test_cli_max_iter_bound(tmp_path):
+    import subprocess
+    import sys
+
+    np.save(tmp_path / "s.npy", sample(k=5, n=6, d=3))
+    for value, code in (("0", 2), ("1000001", 2), ("1000000", 0)):
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "shapematch",
+                "procrustes",
+                tmp_path / "s.npy",
+                "--max-iter",
+                value,
+            ],
+            capture_output=True,
+            text=True,
+        )
+        assert p.returncode == code, p.stderr
+        assert "Traceback" not in p.stderr
