@@ -3,6 +3,7 @@ issue's float32 bound, its exact diagonal and symmetry, and its errors."""
 
 from __future__ import annotations
 
+import os
 import resource
 import subprocess
 import sys
@@ -437,8 +438,12 @@ def test_cli_beyond_memory_is_one_line(tmp_path, out, extra, says):
     frames = np.random.default_rng(30).standard_normal((100_000, 4, 3)).astype(np.float32)
     np.save(tmp_path / "big.npy", frames)
     cmd = [sys.executable, "-m", "shapematch", "rmsd-matrix", "big.npy", "-o", out, *extra]
+    # Few malloc arenas and BLAS threads: on a machine of many cores their reserved address
+    # space alone would fill the limit before the command starts.
+    env = {**os.environ, "MALLOC_ARENA_MAX": "2", "OPENBLAS_NUM_THREADS": "1"}
+    env.update(OMP_NUM_THREADS="1", SHAPEMATCH_NUM_THREADS="2")
     p = subprocess.run(
-        cmd, cwd=tmp_path, capture_output=True, text=True, preexec_fn=_limited(3 << 30)
+        cmd, cwd=tmp_path, env=env, capture_output=True, text=True, preexec_fn=_limited(3 << 30)
     )
     assert p.returncode == 2, p.stderr
     assert len(p.stderr.splitlines()) == 1 and "Traceback" not in p.stderr
