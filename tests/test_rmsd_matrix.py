@@ -3,6 +3,11 @@ issue's float32 bound, its exact diagonal and symmetry, and its errors."""
 
 from __future__ import annotations
 
+import os
+import resource
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy.cluster.hierarchy import linkage
@@ -175,6 +180,9 @@ def test_errors():
         sm.rmsd_matrix(a, weights=np.zeros(7))
     with pytest.raises(ValueError, match="names an atom more than once"):
         sm.rmsd_matrix(a, atoms=[1, 1])
+    for empty in ([], np.array([], dtype=int), np.zeros(7, dtype=bool)):
+        with pytest.raises(ValueError, match="atoms selects no atoms"):
+            sm.rmsd_matrix(a, atoms=empty)
     with pytest.raises(TypeError, match="condensed must be a bool"):
         sm.rmsd_matrix(a, condensed="yes")
 
@@ -405,3 +413,116 @@ def test_tiled_progress_callback_errors_propagate():
     with pytest.raises(KeyboardInterrupt):
         compute(a, None, None, None, None, None, progress=stop)
     assert len(calls) == 1
+
+
+def _limited(limit_bytes):
+    """A preexec_fn capping the child's address space (what ``ulimit -v`` does)."""
+
+    def cap():
+        resource.setrlimit(resource.RLIMIT_AS, (limit_bytes, limit_bytes))
+
+    return cap
+
+
+@pytest.mark.parametrize(
+    ("out", "extra", "says"),
+    [
+        ("m.npy", [], "needs 40 GB in memory, more than is available; -o M.zarr writes it"),
+        ("m.zarr", ["--block", "100000"], "--block 100000: rmsd_matrix: out of memory"),
+    ],
+)
+def test_cli_beyond_memory_is_one_line(tmp_path, out, extra, says):
+    """100,000 frames (a 40 GB float32 matrix) under a 3 GB address space: exit 2, one
+    line saying what it needs, nothing written."""
+    pytest.importorskip("zarr")
+    frames = np.random.default_rng(30).standard_normal((100_000, 4, 3)).astype(np.float32)
+    np.save(tmp_path / "big.npy", frames)
+    cmd = [sys.executable, "-m", "shapematch", "rmsd-matrix", "big.npy", "-o", out, *extra]
+    # Few malloc arenas and BLAS threads: on a machine of many cores their reserved address
+    # space alone would fill the limit before the command starts.
+    env = {**os.environ, "MALLOC_ARENA_MAX": "2", "OPENBLAS_NUM_THREADS": "1"}
+    env.update(OMP_NUM_THREADS="1", SHAPEMATCH_NUM_THREADS="2")
+    p = subprocess.run(
+        cmd, cwd=tmp_path, env=env, capture_output=True, text=True, preexec_fn=_limited(3 << 30)
+    )
+    assert p.returncode == 2, p.stderr
+    assert len(p.stderr.splitlines()) == 1 and "Traceback" not in p.stderr
+    assert says in p.stderr
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["big.npy"]
+
+
+def test_output_in_a_subfolder_of_an_input_folder(tmp_path):
+    """A new file inside a folder given as input overwrites nothing (the folder is then
+    refused for what it is); an existing file of it is refused."""
+    np.save(tmp_path / "a.npy", _frames(4, 5, 3, np.float64, seed=31))
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    cmd = [sys.executable, "-m", "shapematch", "rmsd-matrix", "..", "-o", "x.npy"]
+    p = subprocess.run(cmd, cwd=sub, capture_output=True, text=True)
+    assert p.returncode == 2 and "would overwrite" not in p.stderr, p.stderr
+    assert "unknown format" in p.stderr and not (sub / "x.npy").exists()
+    (sub / "x.npy").write_bytes(b"mine")
+    p = subprocess.run(cmd, cwd=sub, capture_output=True, text=True)
+    assert p.returncode == 2 and "would overwrite the input .." in p.stderr, p.stderr
+    assert (sub / "x.npy").read_bytes() == b"mine"
+
+
+def range_classes(dtype, d, seed=40):
+    """(label, frames) over tests/test_ranges.py's numeric classes: four exact 5-bit-grid
+    frames (one a quarter turn of another: RMSD 0) at offsets 2⁰ to 2⁴⁰ (2¹⁶ in float32)
+    times their spread, and at scales over the dtype's range."""
+    ranges = pytest.importorskip("test_ranges")  # needs mpmath for its exact reference
+    rng = np.random.default_rng(seed + d)
+    base = ranges.grid_points(rng, 10, d)
+    shapes = np.stack(
+        [base, base @ ranges.quarter_turn(d).T, ranges.grid_points(rng, 10, d), base[::-1]]
+    )
+    offsets = np.array([[1.0, -1.0, 0.5], [-0.5, 1.0, 1.0], [1.0, 1.0, -1.0], [0.5, 0.5, 1.0]])
+    for k in range(0, ranges.MAX_OFFSET_EXP[dtype] + 1, 8):
+        frames = shapes + 2.0**k * offsets[:, None, :d]
+        assert np.array_equal(frames.astype(dtype).astype(np.float64), frames)
+        yield f"offset 2^{k}", frames.astype(dtype)
+    for k in ranges.SCALE_EXPS[dtype]:
+        yield f"scale 2^{k}", (shapes * 2.0**k).astype(dtype)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("d", [2, 3])
+def test_numeric_classes_against_the_exact_reference(dtype, d):
+    """Every pair within the guarantee of sm.rmsd, |rmsd − exact| <= 100 ε ρ, against
+    test_ranges.py's exact (rational, 60-digit) fit; square, condensed and block agree."""
+    ranges = pytest.importorskip("test_ranges")
+    eps = ranges.EPS[dtype]
+    for label, frames in range_classes(dtype, d):
+        square = sm.rmsd_matrix(frames, condensed=False)
+        assert square.dtype == dtype and np.isfinite(square).all(), label
+        np.testing.assert_array_equal(sm.rmsd_matrix(frames), squareform(square, checks=False))
+        np.testing.assert_array_equal(sm.rmsd_matrix(frames[:2], frames[2:]), square[:2, 2:])
+        for i in range(len(frames)):
+            for j in range(i + 1, len(frames)):
+                fit = ranges.exact_fit(frames[j], frames[i], None, scale=False)
+                exact, rho = fit[3], fit[5]
+                err = abs(float(square[i, j]) - exact)
+                assert err <= ranges.BOUND * eps * rho, (
+                    f"{label} ({i}, {j}): {err / (eps * rho):.3g} ε·ρ"
+                )
+
+
+@pytest.mark.parametrize("block", [0, 1, 4, 5, 10**12])
+def test_cli_block_at_its_bounds(tmp_path, block):
+    """--block at 0 (refused), 1 (a task per pair), the frame count (documented largest:
+    one block) and beyond it (the same one block)."""
+    pytest.importorskip("zarr")
+    a = _frames(4, 5, 3, np.float64, seed=32)
+    np.save(tmp_path / "a.npy", a)
+    out = tmp_path / "m.zarr"
+    if block == 0:
+        result = _cli("rmsd-matrix", tmp_path / "a.npy", "-o", out, "--block", 0, ok=False)
+        assert "--block" in result.stderr and not out.exists()
+        return
+    _cli("rmsd-matrix", tmp_path / "a.npy", "-o", out, "--block", block)
+    import zarr
+
+    z = zarr.open_array(str(out), mode="r")
+    assert z.chunks == (min(block, 4),) * 2
+    np.testing.assert_array_equal(z[:], sm.rmsd_matrix(a, condensed=False))
