@@ -991,7 +991,7 @@ class _CifSites:
             loop = block.find_loop("_atom_site.Cartn_x").get_loop()
         except (RuntimeError, ValueError, AttributeError, IndexError) as e:
             raise PointFileError(f"{path}: no _atom_site loop to write back ({e})") from None
-        tags = list(loop.tags)
+        tags, expected = list(loop.tags), list(loop.values)  # gemmi builds a new list each time
         start = re.search(rb"^\s*" + re.escape(tags[-1].encode()) + rb"\s*$", raw, re.M)
         values: list[tuple[int, int]] = []
         if start is not None:
@@ -1000,12 +1000,12 @@ class _CifSites:
                 if token.startswith(b"#"):
                     continue
                 if token.startswith((b"_", b"loop_", b"data_", b"save_")) or len(values) == len(
-                    loop.values
+                    expected
                 ):
                     break
                 values.append(m.span())
         found = [raw[a:b].decode("utf-8", errors="replace") for a, b in values]
-        if found != list(loop.values):
+        if found != expected:
             raise PointFileError(f"{path}: cannot locate the _atom_site values to write back")
         width = len(tags)
         cols = [tags.index(f"_atom_site.Cartn_{a}") for a in "xyz"]
