@@ -276,10 +276,11 @@ def test_read_only_folder_fails_cleanly(data, tmp_path, row, monkeypatch):
     target = os.path.realpath(out.parent if out.suffix else out)
 
     def refuse(real):
-        def make(*args, dir=None, **kw):
-            if dir is not None and os.path.realpath(dir) == target:
-                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), dir)
-            return real(*args, dir=dir, **kw)
+        def make(*args, **kw):  # (suffix, prefix, dir), by position or by name
+            folder = kw.get("dir", args[2] if len(args) > 2 else None)
+            if folder is not None and os.path.realpath(folder) == target:
+                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), folder)
+            return real(*args, **kw)
 
         return make
 

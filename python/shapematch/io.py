@@ -955,6 +955,12 @@ class _MolecularContext:
     def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
         if self.cif is not None:
             return self.cif.render(transform), None
+        try:
+            return self._written(path, transform), None
+        except OSError as e:  # MDAnalysis's writer, into a temporary folder
+            raise PointFileError(f"{path}: cannot write ({e.strerror or e})") from None
+
+    def _written(self, path: Path, transform: Transform) -> bytes:
         import tempfile
 
         import shapematch.md as smd
@@ -972,7 +978,7 @@ class _MolecularContext:
                     for _ in u.trajectory:
                         u.atoms.positions = transform(u.atoms.positions.astype(np.float64))
                         w.write(u.atoms)
-            return out.read_bytes(), None
+            return out.read_bytes()
 
 
 class _CifSites:
