@@ -490,3 +490,18 @@ def test_trajectory_functions_over_the_range(name, dtype, d):
         bound = 100 * eps * (np.abs(shift).max() + 4 * scale)
         err = np.abs(got - expected).max()
         assert err <= bound, f"{name} offset {offset:g} scale {scale:g}: {err:g} > {bound:g}"
+
+
+@pytest.mark.parametrize("chunk", ["0", "1", "7", str(2**62), str(2**64)])
+def test_chunk_sizes_bound_nothing_but_memory(data, tmp_path, chunk):
+    """--chunk 0 is refused; from 1 to far past any integer type it gives the same numbers
+    (a chunk never holds more frames than the file has)."""
+    d = data
+    base = ["rmsd", str(d / "ref.pdb"), str(d / "traj.dcd"), "--select", "ca", "--json"]
+    result, caught, _ = invoke([*base, "--chunk", chunk], tmp_path)
+    if int(chunk) < 1:
+        assert_one_line_failure(result, pattern="--chunk")
+        return
+    assert result.exit_code == 0 and not caught, (result.output, caught)
+    want, _, _ = invoke(base, tmp_path)
+    assert result.stdout == want.stdout
