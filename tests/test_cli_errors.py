@@ -54,7 +54,7 @@ CASES = [
     (["align", "sub", "t.txt"], "is a directory"),
     (["align", "t.txt"], "Missing argument 'TARGET'"),
     (["align", "t.txt", "t2.txt", "--frame", "x"], "not a valid integer"),
-    (["align", "t.txt", "t2.txt", "--select", "cb"], "--select"),
+    (["align", "t.txt", "t2.txt", "--select", "cb"], "selection 'cb': point files take"),
     (["align", "t.txt", "t2.txt", "--nope"], "No such option"),
     (["rmsd", "t.txt"], "Missing argument 'FRAMES...'"),
     (["simulate", "nosuchscene"], "nosuchscene"),
