@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from sim_reference import ReferenceWorld
@@ -89,9 +91,9 @@ def test_world_api_and_errors():
         World(4)
     with pytest.raises(ValueError, match="time step"):
         w.step(0.0)
-    with pytest.raises(ValueError, match="expected 9 positions, got 3"):
+    with pytest.raises(ValueError, match=r"positions must have shape \(9, 2\), got \(3, 2\)"):
         w.positions = np.zeros((3, 2))
-    with pytest.raises(ValueError, match=r"shape \(n, 2\)"):
+    with pytest.raises(ValueError, match=r"shape \(9, 2\)"):
         w.positions = np.zeros((9, 3))
 
 
@@ -134,3 +136,292 @@ def test_deterministic_whatever_the_thread_count():
         np.testing.assert_array_equal(run(1), run(2))
     finally:
         sm.set_num_threads(before)
+
+
+# Every public setting of the simulator against the same probes. The settings are read off
+# the API (Body's fields, the public methods' and World's parameters, the settable
+# properties), so a new one without a row here fails `test_every_setting_has_a_row`.
+PROBES = ("nan", "inf", "-inf", "zero", "negative", "huge_int", "shape", "dtype")
+NAN, INF = float("nan"), float("inf")
+
+
+def _world(d=2):
+    w = World(d)
+    w.add(Body.from_box((0.0,) * d, (0.2,) * d, 0.1))
+    return w
+
+
+def _scalar(ok=0.5):
+    return {"nan": NAN, "inf": INF, "-inf": -INF, "zero": 0.0, "negative": -ok,
+            "huge_int": 2**64, "shape": [ok, ok], "dtype": complex(ok, 1.0)}  # fmt: skip
+
+
+def _integer():
+    return {"nan": NAN, "inf": INF, "-inf": -INF, "zero": 0, "negative": -1,
+            "huge_int": 2**64, "shape": [1, 2], "dtype": 1.5}  # fmt: skip
+
+
+def _array(base, wrong_shape):
+    base = np.asarray(base, dtype=float)
+
+    def with_value(v):
+        a = base.copy()
+        a.flat[0] = v
+        return a
+
+    return {"nan": with_value(NAN), "inf": with_value(INF), "-inf": with_value(-INF),
+            "zero": np.zeros_like(base), "negative": -base,
+            "huge_int": np.full(base.shape, 2**64 - 1, dtype=np.uint64),
+            "shape": np.zeros(wrong_shape), "dtype": base.astype(complex)}  # fmt: skip
+
+
+def _indices():
+    return {"nan": [NAN], "inf": [INF], "-inf": [-INF], "zero": [0], "negative": [-1],
+            "huge_int": [2**64], "shape": [[0, 1], [2, 3]], "dtype": ["a"]}  # fmt: skip
+
+
+def _other(*, zero, negative, dtype):
+    """Probes of an argument that is no number: every one the wrong type but those given."""
+    return {"nan": NAN, "inf": INF, "-inf": -INF, "zero": zero, "negative": negative,
+            "huge_int": 2**64, "shape": [[1, 2]], "dtype": dtype}  # fmt: skip
+
+
+BOX = Body.from_box((0.0, 0.0), (0.2, 0.2), 0.1)  # 9 particles
+P = BOX.positions
+
+
+def _body(**kw):
+    World(2).add(Body(P, **kw))
+
+
+def _state(name):
+    def put(v):
+        setattr(_world(), name, v)
+
+    return put
+
+
+# (owner, parameter): (call with the probe, probes, the probes that are valid, what the
+# message must name).
+ROWS = {
+    ("Body", "positions"): (lambda v: World(2).add(Body(v)), _array(P, (9, 4)),
+                            {"zero", "negative", "huge_int"}, "position"),
+    ("Body", "velocities"): (lambda v: _body(velocities=v), _array(P, (9, 3)),
+                             {"zero", "negative", "huge_int"}, "velocit"),
+    ("Body", "masses"): (lambda v: _body(masses=v), _array(np.ones(9), (8,)),
+                         {"huge_int"}, "mass"),
+    ("Body", "clusters"): (lambda v: _body(clusters=[list(range(9)), *np.atleast_2d(v).tolist()]),
+                           _indices(), {"zero", "shape"}, "clusters"),
+    ("Body", "mode"): (lambda v: _body(mode=v), _other(zero=0, negative="soft", dtype=b"rigid"),
+                       set(), "mode"),
+    ("Body", "beta"): (lambda v: _body(mode="linear", beta=v), _scalar(), {"zero"}, "beta"),
+    ("Body", "stiffness"): (lambda v: _body(stiffness=v), _scalar(), {"zero"}, "stiffness"),
+    ("Body", "rotation"): (lambda v: _body(rotation=v), _other(zero=0, negative="exact", dtype=1.0),
+                           set(), "rotation"),
+    ("Body", "iterations"): (lambda v: _body(rotation="warm", iterations=v), _integer(), set(),
+                             "iterations"),
+    ("Body", "plasticity"): (lambda v: _body(plasticity=v), _array([0.1, 1.0, 0.5], (2,)),
+                             {"zero", "huge_int"}, "plasticity"),
+    ("Body", "damping"): (lambda v: _body(damping=v), _scalar(), {"zero"}, "damping"),
+    ("Body.from_points", "points"): (lambda v: World(2).add(Body.from_points(v)), _array(P, (9, 1)),
+                                     {"zero", "negative", "huge_int"}, "points|position"),
+    ("Body.from_polygon", "polygon"): (lambda v: Body.from_polygon(v, 0.1),
+                                       _array([[0, 0], [1, 0], [0, 1]], (3, 3)),
+                                       {"negative"}, "polygon"),
+    ("Body.from_polygon", "spacing"): (lambda v: Body.from_polygon([[0, 0], [1, 0], [0, 1]], v),
+                                       _scalar(0.1), set(), "spacing"),
+    ("Body.from_box", "lower"): (lambda v: Body.from_box(v, (1.0, 1.0), 0.5),
+                                 _array([0.0, 0.0], (3,)), {"zero", "negative"}, "lower"),
+    ("Body.from_box", "upper"): (lambda v: Body.from_box((0.0, 0.0), v, 0.5),
+                                 _array([1.0, 1.0], (3,)), {"zero"}, "upper"),
+    ("Body.from_box", "spacing"): (lambda v: Body.from_box((0, 0), (1, 1), v), _scalar(),
+                                   {"huge_int"}, "spacing"),
+    ("Body.from_shape", "inside"): (lambda v: Body.from_shape(v, (0, 0), (1, 1), 0.5),
+                                    _other(zero=lambda p: np.ones(3, bool),
+                                           negative=lambda p: np.ones(len(p)), dtype="x"),
+                                    set(), "inside"),
+    ("Body.from_shape", "lower"): (lambda v: Body.from_shape(lambda p: np.ones(len(p), bool),
+                                                             v, (1.0, 1.0), 0.5),
+                                   _array([0.0, 0.0], (3,)), {"zero", "negative"}, "lower"),
+    ("Body.from_shape", "upper"): (lambda v: Body.from_shape(lambda p: np.ones(len(p), bool),
+                                                             (0.0, 0.0), v, 0.5),
+                                   _array([1.0, 1.0], (3,)), {"zero"}, "upper"),
+    ("Body.from_shape", "spacing"): (lambda v: Body.from_shape(lambda p: np.ones(len(p), bool),
+                                                               (0, 0), (1, 1), v),
+                                     _scalar(), {"huge_int"}, "spacing"),
+    ("Body.with_grid_clusters", "cell"): (lambda v: BOX.with_grid_clusters(v), _scalar(0.1),
+                                          {"huge_int"}, "cell"),
+    ("Body.moved", "offset"): (lambda v: BOX.moved(v), _array([1.0, 1.0], (3,)),
+                               {"zero", "negative", "huge_int"}, "offset"),
+    ("Body.moved", "angle"): (lambda v: BOX.moved((0, 0), v), _scalar(),
+                              {"zero", "negative", "huge_int"}, "angle"),
+    ("grid_clusters", "points"): (lambda v: grid_clusters(v, 0.1), _array(P, (9, 1)),
+                                  {"zero", "negative", "huge_int"}, "points|position"),
+    ("grid_clusters", "cell"): (lambda v: grid_clusters(P, v), _scalar(0.1), {"huge_int"},
+                                "cell"),
+    ("World", "dim"): (lambda v: World(v), _integer(), set(), "dim"),
+    ("World", "gravity"): (lambda v: World(2, gravity=v), _array([0.0, -9.81], (3,)),
+                           {"zero", "negative", "huge_int"}, "gravity"),
+    ("World", "ground"): (lambda v: World(2, ground=v), _scalar(), {"zero", "negative", "huge_int"},
+                          "ground"),
+    ("World", "walls"): (lambda v: World(2, walls=v), _array([[-1.0, -1.0], [1.0, 1.0]], (2, 3)),
+                         set(), "walls"),
+    ("World", "restitution"): (lambda v: World(2, restitution=v), _scalar(), {"zero"},
+                               "restitution"),
+    ("World", "friction"): (lambda v: World(2, friction=v), _scalar(), {"zero"}, "friction"),
+    ("World", "contact_radius"): (lambda v: World(2, contact_radius=v), _scalar(), {"huge_int"},
+                                  "contact_radius"),
+    ("World", "dtype"): (lambda v: World(2, dtype=v),
+                         _other(zero=0, negative=np.int32, dtype=np.complex64), set(), "dtype"),
+    ("World.add", "body"): (lambda v: World(2).add(v), _other(zero=0, negative=P, dtype="box"),
+                            set(), "body"),
+    ("World.step", "h"): (lambda v: _world().step(v), _scalar(0.01), {"huge_int"}, "h"),
+    ("World.step", "n"): (lambda v: _world().step(0.01, v), _integer(), {"zero"}, "n"),
+    ("World.body_slice", "b"): (lambda v: _world().body_slice(v), _integer(), {"zero"}, "b"),
+    ("World.pin", "indices"): (lambda v: _world().pin(v), _indices(), {"zero", "shape"},
+                               "indices"),
+    ("World.pin", "pinned"): (lambda v: _world().pin([0], v), _integer(), {"zero"}, "pinned"),
+    ("World.pull", "indices"): (lambda v: _world().pull(v, (1.0, 0.0)), _indices(),
+                                {"zero", "shape"}, "indices"),
+    ("World.pull", "force"): (lambda v: _world().pull([0], v), _array([1.0, 0.0], (3,)),
+                              {"zero", "negative", "huge_int"}, "force"),
+    ("World.pull", "drag"): (lambda v: _world().pull([0], (0.0, 0.0), v), _scalar(),
+                             {"zero", "huge_int"}, "drag"),
+    ("World.energy", "h"): (lambda v: _world().energy(v), _scalar(0.01), {"huge_int"}, "h"),
+    ("World.metrics", "h"): (lambda v: _world().metrics(v), _scalar(0.01), {"huge_int"}, "h"),
+    ("World.goal_positions", "h"): (lambda v: _world().goal_positions(v), _scalar(0.01),
+                                    {"huge_int"}, "h"),
+    ("World.positions", "="): (_state("positions"), _array(np.ones((9, 2)), (9, 3)),
+                               {"zero", "negative", "huge_int"}, "position"),
+    ("World.velocities", "="): (_state("velocities"), _array(np.ones((9, 2)), (8, 2)),
+                                {"zero", "negative", "huge_int"}, "velocit"),
+    ("set_num_threads", "n"): (None, _integer(), set(), "threads"),
+}  # fmt: skip
+
+
+def _api_settings():
+    """(owner, parameter) of every public setting, read off the API."""
+    import dataclasses
+    import inspect
+
+    import shapematch as sm
+    from shapematch import sim
+
+    out = {("Body", f.name) for f in dataclasses.fields(Body)}
+    skip = {"self", "cls", "material"}
+
+    def params(owner, fn):
+        return {(owner, p) for p in inspect.signature(fn).parameters if p not in skip}
+
+    for cls in (Body, World):
+        for name, member in vars(cls).items():
+            if name.startswith("_") and name != "__init__":
+                continue
+            owner = cls.__name__ if name == "__init__" else f"{cls.__name__}.{name}"
+            if isinstance(member, property):
+                if member.fset is not None:
+                    out.add((owner, "="))
+                continue
+            fn = member.__func__ if isinstance(member, classmethod | staticmethod) else member
+            if callable(fn):
+                out |= params(owner, fn)
+    out |= params("grid_clusters", sim.grid_clusters)
+    out.add(("set_num_threads", next(iter(inspect.signature(sm.set_num_threads).parameters))))
+    return out
+
+
+def test_every_setting_has_a_row():
+    missing = _api_settings() - set(ROWS)
+    assert not missing, f"settings without a row in ROWS: {sorted(missing)}"
+
+
+@pytest.mark.parametrize("key", sorted(ROWS), ids=lambda k: ".".join(k))
+def test_every_setting_is_checked(key):
+    call, probes, valid, name = ROWS[key]
+    assert set(probes) == set(PROBES)
+    if call is None:  # set_num_threads: changes the process's pool, restored after
+        import shapematch as sm
+
+        before = sm.num_threads()
+
+        def call(v):
+            sm.set_num_threads(v)
+            sm.set_num_threads(before)
+
+    for probe in PROBES:
+        value = probes[probe]
+        if probe in valid:
+            call(value)
+            continue
+        with pytest.raises((ValueError, TypeError)) as e:
+            call(value)
+        assert re.search(name, str(e.value)), f"{probe}: {e.value!r} does not name {name}"
+
+
+def test_state_setters_refuse_what_a_body_refuses():
+    # The same message as Body's, where the next step once raised a misleading OverflowError.
+    w = _world()
+    x, v = w.positions, w.velocities
+    bad = np.ones((9, 2))
+    bad[3, 1] = NAN
+    message = "particle 3 has a non-finite position or velocity"
+    for body in (Body(bad), Body(P, velocities=bad)):
+        with pytest.raises(ValueError, match=message):
+            World(2).add(body)
+    for name in ("positions", "velocities"):
+        with pytest.raises(ValueError, match=f"^{name} must be finite: {message}"):
+            setattr(w, name, bad)
+    np.testing.assert_array_equal(w.positions, x)
+    np.testing.assert_array_equal(w.velocities, v)
+
+
+def test_integer_settings_of_the_issue():
+    w = _world()
+    before = w.positions
+    with pytest.raises(TypeError, match=r"^n must be an integer"):
+        w.step(0.01, 1.5)  # once silently 1 step
+    with pytest.raises(ValueError, match=r"^n must be at most"):
+        w.step(0.01, 2**64)
+    np.testing.assert_array_equal(w.positions, before)
+    with pytest.raises(ValueError, match="iterations must be at most 1000"):
+        Body(P, rotation="warm", iterations=10**12)
+    with pytest.raises(ValueError, match=r"clusters\[0\]: no particle -1"):
+        Body(P, clusters=[[-1, 2]])
+    with pytest.raises(ValueError, match=r"clusters must be None .* got \[\]"):
+        Body(P, clusters=[])
+
+
+def test_thread_counts_beyond_the_cap_are_refused_at_once():
+    import shapematch as sm
+
+    before = sm.num_threads()
+    for n in (-1, 0, 1025, 100_000, 2**40, 2**64):
+        with pytest.raises(ValueError, match="from 1 to 1024"):
+            sm.set_num_threads(n)
+    assert sm.num_threads() == before
+
+
+def test_a_pool_the_system_refuses_fails_fast_and_keeps_the_old_one():
+    # 1,024 threads' stacks (8 MiB each by default) cannot fit a 1 GiB address space: the
+    # system refuses a thread, the started ones are joined, RuntimeError, the old pool stays.
+    import resource
+    import subprocess
+    import sys
+
+    code = (
+        "import shapematch as sm\n"
+        "sm.set_num_threads(2)\n"
+        "try:\n"
+        "    sm.set_num_threads(1024)\n"
+        "except RuntimeError as e:\n"
+        "    print('refused', sm.num_threads(), e)\n"
+    )
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
+
+    out = subprocess.run(
+        [sys.executable, "-c", code], preexec_fn=limit, capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("refused 2 could not start a pool of 1024 threads"), out.stdout

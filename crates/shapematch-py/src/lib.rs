@@ -22,9 +22,23 @@ fn num_threads() -> usize {
     shapematch::threads::num_threads()
 }
 
-/// Run batched work on `n` threads from now on (also set by `SHAPEMATCH_NUM_THREADS`).
+/// Run batched work on `n` threads from now on, 1 ≤ n ≤ 1024 (also set by
+/// `SHAPEMATCH_NUM_THREADS`).
 #[pyfunction]
-fn set_num_threads(py: Python<'_>, n: usize) -> PyResult<()> {
+fn set_num_threads(py: Python<'_>, n: &Bound<'_, PyAny>) -> PyResult<()> {
+    // Any integer (Python's, NumPy's: `__index__`), and one outside usize is out of range like
+    // any other (a bare `usize` argument would make -1 an `OverflowError`).
+    let index = n
+        .call_method0("__index__")
+        .ok()
+        .filter(|_| !n.is_instance_of::<pyo3::types::PyBool>());
+    let Some(index) = index else {
+        return Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "n (the number of threads) must be an integer, got {}",
+            n.get_type().name()?
+        )));
+    };
+    let n: usize = index.extract().unwrap_or(0);
     shapematch::threads::set_num_threads(n).map_err(|e| match e {
         shapematch::Error::InvalidThreadCount => {
             pyo3::exceptions::PyValueError::new_err(e.to_string())

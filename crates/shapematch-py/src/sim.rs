@@ -1,18 +1,20 @@
 //! The simulator as a Python class: `shapematch._core.World` (2D or 3D, f64 state).
 
 use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
-use pyo3::exceptions::{PyOverflowError, PyValueError};
+use pyo3::exceptions::{PyMemoryError, PyOverflowError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use shapematch::batch::with_capacity;
 use shapematch::sim::{self, BodyDesc, Mode, Plasticity, RotationMethod, WorldParams};
 use shapematch::{Error, Vector};
 use std::time::{Duration, Instant};
 
 /// The core's refusals as Python exceptions: a step that would overflow is an
-/// `OverflowError`, everything else a `ValueError`.
+/// `OverflowError`, memory that cannot be had a `MemoryError`, everything else a `ValueError`.
 fn py_err(e: Error) -> PyErr {
     match e {
         Error::Overflow { .. } => PyOverflowError::new_err(e.to_string()),
+        Error::OutOfMemory { .. } => PyMemoryError::new_err(e.to_string()),
         _ => PyValueError::new_err(e.to_string()),
     }
 }
@@ -57,36 +59,20 @@ fn rows<const D: usize>(a: &PyReadonlyArrayDyn<'_, f64>, what: &str) -> PyResult
         )));
     }
     let v = a.as_array();
-    Ok(v.rows()
-        .into_iter()
-        .map(|r| core::array::from_fn(|k| r[k]))
-        .collect())
+    let mut out = with_capacity(shape[0]).map_err(py_err)?;
+    out.extend(v.rows().into_iter().map(|r| core::array::from_fn(|k| r[k])));
+    Ok(out)
 }
 
+/// `(n, d)` values as a NumPy array, allocated fallibly (an abort on a full memory would take
+/// the interpreter with it).
 fn to_array<'py, const D: usize>(
     py: Python<'py>,
     v: &[Vector<f64, D>],
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-    let flat: Vec<f64> = v.iter().flat_map(|x| x.0).collect();
+    let mut flat = with_capacity(v.len().saturating_mul(D)).map_err(py_err)?;
+    flat.extend(v.iter().flat_map(|x| x.0));
     flat.into_pyarray(py).reshape(vec![v.len(), D])
-}
-
-/// Copy an `(n, d)` array over `dst`, which must have `n` rows.
-fn overwrite<const D: usize>(
-    dst: &mut [Vector<f64, D>],
-    src: &PyReadonlyArrayDyn<'_, f64>,
-    what: &str,
-) -> PyResult<()> {
-    let r = rows::<D>(src, what)?;
-    if r.len() != dst.len() {
-        return Err(PyValueError::new_err(format!(
-            "expected {} {what}, got {}",
-            dst.len(),
-            r.len()
-        )));
-    }
-    dst.iter_mut().zip(r).for_each(|(p, q)| *p = Vector(q));
-    Ok(())
 }
 
 fn fixed<const D: usize>(v: Option<Vec<f64>>, what: &str) -> PyResult<Option<[f64; D]>> {
@@ -302,14 +288,14 @@ impl World {
         with_world!(self, w, D => to_array::<D>(py, w.velocities()))
     }
 
-    /// Overwrite all positions with an `(n, d)` array.
+    /// Overwrite all positions with an `(n, d)` array of finite values.
     fn set_positions(&mut self, x: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
-        with_world!(self, w, D => overwrite::<D>(w.positions_mut(), &x, "positions"))
+        with_world!(self, w, D => w.set_positions(&rows::<D>(&x, "positions")?).map_err(py_err))
     }
 
-    /// Overwrite all velocities with an `(n, d)` array.
+    /// Overwrite all velocities with an `(n, d)` array of finite values.
     fn set_velocities(&mut self, v: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
-        with_world!(self, w, D => overwrite::<D>(w.velocities_mut(), &v, "velocities"))
+        with_world!(self, w, D => w.set_velocities(&rows::<D>(&v, "velocities")?).map_err(py_err))
     }
 
     /// Pin or release particles.
@@ -341,7 +327,7 @@ impl World {
         py: Python<'py>,
         h: f64,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        with_world!(self, w, D => to_array::<D>(py, &w.goal_positions(h)))
+        with_world!(self, w, D => to_array::<D>(py, &w.goal_positions(h).map_err(py_err)?))
     }
 
     /// Plastic deformation `S_p` of every cluster, `(clusters, d, d)`.
@@ -351,7 +337,8 @@ impl World {
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         with_world!(self, w, D => {
             let s = w.plastic_deformations();
-            let flat: Vec<f64> = s.iter().flat_map(|m| m.0.concat()).collect();
+            let mut flat = with_capacity(s.len().saturating_mul(D * D)).map_err(py_err)?;
+            flat.extend(s.iter().flat_map(|m| m.0.into_iter().flatten()));
             flat.into_pyarray(py).reshape(vec![s.len(), D, D])
         })
     }
@@ -361,7 +348,7 @@ impl World {
         let d = PyDict::new(py);
         with_world!(self, w, D => {
             let _ = D;
-            let m = w.metrics(h);
+            let m = w.metrics(h).map_err(py_err)?;
             d.set_item("kinetic", m.kinetic)?;
             d.set_item("potential", m.potential)?;
             d.set_item("linear_momentum", m.linear_momentum.to_vec())?;

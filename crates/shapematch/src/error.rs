@@ -50,7 +50,7 @@ pub enum Error {
         /// Item of the batch.
         item: usize,
     },
-    /// A thread count of zero was asked for.
+    /// A thread count of zero, or above [`crate::threads::MAX_THREADS`], was asked for.
     InvalidThreadCount,
     /// The system refused the threads of a new pool (the old pool stays in use).
     ThreadPool {
@@ -125,7 +125,11 @@ impl fmt::Display for Error {
                  the world is left as it was"
             ),
             Error::Interrupted => write!(f, "interrupted"),
-            Error::InvalidThreadCount => write!(f, "the number of threads must be at least 1"),
+            Error::InvalidThreadCount => write!(
+                f,
+                "the number of threads must be from 1 to {}",
+                crate::threads::MAX_THREADS
+            ),
             Error::ThreadPool { threads, reason } => {
                 write!(f, "could not start a pool of {threads} threads: {reason}")
             }

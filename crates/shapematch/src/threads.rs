@@ -1,12 +1,18 @@
 //! The thread pool that every parallel entry point runs on.
 //!
-//! Its size is `SHAPEMATCH_NUM_THREADS` when set (a positive integer), otherwise the number of
-//! available cores, and can be changed at run time with [`set_num_threads`]. A dedicated pool
-//! rather than rayon's global one keeps the library's setting independent of the caller's.
+//! Its size is `SHAPEMATCH_NUM_THREADS` when set (an integer from 1 to [`MAX_THREADS`]),
+//! otherwise the number of available cores, and can be changed at run time with
+//! [`set_num_threads`]. A dedicated pool rather than rayon's global one keeps the library's
+//! setting independent of the caller's.
 
 use crate::error::Error;
 use rayon::{ThreadPool, ThreadPoolBuilder};
 use std::sync::{Arc, Mutex, OnceLock, RwLock};
+
+/// The most threads a pool may have. Far more than any machine has cores; beyond it the
+/// system would be asked for ever more threads (and their stacks) before it refused, which
+/// took minutes for 10⁵ and exhausted memory for 2⁴⁰ (rayon sizes its registry up front).
+pub const MAX_THREADS: usize = 1024;
 
 /// The pool, or `None` where the system refused even one thread at start-up: then batched
 /// work runs on the calling thread.
@@ -52,7 +58,7 @@ fn pool() -> &'static RwLock<Option<Arc<ThreadPool>>> {
             .ok()
             .and_then(|v| v.parse().ok());
         let n = from_env
-            .filter(|&n: &usize| n > 0)
+            .filter(|n: &usize| (1..=MAX_THREADS).contains(n))
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
         RwLock::new(build(n).or_else(|_| build(1)).ok())
     })
@@ -72,10 +78,10 @@ pub fn num_threads() -> usize {
 /// Run batched work on `n` threads from now on.
 ///
 /// # Errors
-/// [`Error::InvalidThreadCount`] for `n = 0`; [`Error::ThreadPool`] where the system refuses
-/// the threads, and then the pool in use stays as it was.
+/// [`Error::InvalidThreadCount`] for `n = 0` or above [`MAX_THREADS`]; [`Error::ThreadPool`]
+/// where the system refuses the threads, and then the pool in use stays as it was.
 pub fn set_num_threads(n: usize) -> Result<(), Error> {
-    if n == 0 {
+    if !(1..=MAX_THREADS).contains(&n) {
         return Err(Error::InvalidThreadCount);
     }
     let new = build(n)?;

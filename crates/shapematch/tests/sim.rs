@@ -86,7 +86,7 @@ where
             let mut w = World::<D>::new(WorldParams::default()).unwrap();
             w.add_body(b).unwrap();
             let h = 1.0 / 60.0;
-            let m0 = w.metrics(h);
+            let m0 = w.metrics(h).unwrap();
             let scale_p: f64 = (0..w.len())
                 .map(|i| w.masses()[i] * w.velocities()[i].norm())
                 .sum();
@@ -96,7 +96,7 @@ where
             for _ in 0..1000 {
                 w.step(h).unwrap();
             }
-            let m1 = w.metrics(h);
+            let m1 = w.metrics(h).unwrap();
             let dp = (0..D)
                 .map(|k| (m1.linear_momentum[k] - m0.linear_momentum[k]).abs())
                 .fold(0.0, f64::max);
@@ -139,11 +139,11 @@ fn damping_brings_a_spinning_body_to_rigid_rotation() {
     b.damping = 0.2;
     let mut w = World::<3>::new(WorldParams::default()).unwrap();
     w.add_body(b).unwrap();
-    let l0 = w.metrics(0.01).angular_momentum;
+    let l0 = w.metrics(0.01).unwrap().angular_momentum;
     for _ in 0..3000 {
         w.step(0.01).unwrap();
     }
-    let m = w.metrics(0.01);
+    let m = w.metrics(0.01).unwrap();
     let n = w.len() as f64;
     let (x, v, masses) = (w.positions(), w.velocities(), w.masses());
     let total: f64 = masses.iter().sum();
@@ -207,7 +207,7 @@ fn alpha_one_rigid_reaches_goal_in_one_step() {
     for p in w.positions_mut() {
         *p = *p + Vector(core::array::from_fn(|_| 0.05 * lcg(&mut s)));
     }
-    let goals = w.goal_positions(0.01);
+    let goals = w.goal_positions(0.01).unwrap();
     w.step(0.01).unwrap();
     for (x, g) in w.positions().iter().zip(&goals) {
         assert!((*x - *g).norm() < 1e-14);
@@ -237,7 +237,7 @@ where
     let (mut first, mut later) = (0.0f64, 0.0f64);
     for step in 0..10_000 {
         w.step(h).unwrap();
-        let m = w.metrics(h);
+        let m = w.metrics(h).unwrap();
         let e = m.kinetic + m.potential;
         assert!(e.is_finite(), "NaN at step {step}");
         if step < 5000 {
@@ -388,7 +388,7 @@ fn beta_one_reproduces_imposed_deformations() {
         *p = f * *p + Vector([1.0, 2.0, 3.0]);
     }
     let before: Vec<_> = w.positions().to_vec();
-    let goals = w.goal_positions(0.01);
+    let goals = w.goal_positions(0.01).unwrap();
     for (g, x) in goals.iter().zip(&before) {
         assert!(
             (*g - *x).norm() < 1e-13,
@@ -410,7 +410,7 @@ fn beta_one_reproduces_imposed_deformations() {
         ]);
     }
     let before: Vec<_> = w.positions().to_vec();
-    let goals = w.goal_positions(0.01);
+    let goals = w.goal_positions(0.01).unwrap();
     for (g, x) in goals.iter().zip(&before) {
         assert!(
             (*g - *x).norm() < 1e-12,
@@ -485,7 +485,7 @@ fn warm_started_rotation_is_scale_free() {
         for p in w.positions_mut() {
             *p = Vector([-p[1], p[0], p[2]]);
         }
-        let g = w.goal_positions(0.01);
+        let g = w.goal_positions(0.01).unwrap();
         g.iter().map(|v| *v * (1.0 / size)).collect::<Vec<_>>()
     };
     let warm = RotationMethod::WarmStart { iterations: 10 };

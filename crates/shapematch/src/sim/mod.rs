@@ -47,6 +47,7 @@
 
 mod cluster;
 
+use crate::batch::with_capacity;
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::mat::{Mat, Vector};
@@ -363,16 +364,8 @@ where
                 vel.len()
             ));
         }
-        if let Some(i) = body
-            .positions
-            .iter()
-            .chain(&vel)
-            .position(|p| p.iter().any(|c| !c.is_finite()))
-        {
-            return bad(format!(
-                "particle {} has a non-finite position or velocity",
-                i % n
-            ));
+        if let Some(i) = first_non_finite(&body.positions).or(first_non_finite(&vel)) {
+            return bad(non_finite_reason(i));
         }
         if let Some(i) = masses.iter().position(|&m| !(m > 0.0 && m.is_finite())) {
             return bad(format!("mass {i} is not positive and finite"));
@@ -514,7 +507,48 @@ where
         &self.m
     }
 
-    /// Overwrite positions (for example to start from a deformed state).
+    /// Overwrite every position (for example to start from a deformed state), checked as
+    /// [`Self::add_body`] checks a body's.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] naming `positions` when `x` does not have one row per
+    /// particle or holds a NaN or infinity; nothing is changed.
+    pub fn set_positions(&mut self, x: &[[f64; D]]) -> Result<(), Error> {
+        self.check_rows("positions", x)?;
+        copy_rows(self.positions_mut(), x);
+        Ok(())
+    }
+
+    /// Overwrite every velocity, checked as [`Self::set_positions`].
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] naming `velocities`, as [`Self::set_positions`].
+    pub fn set_velocities(&mut self, v: &[[f64; D]]) -> Result<(), Error> {
+        self.check_rows("velocities", v)?;
+        copy_rows(self.velocities_mut(), v);
+        Ok(())
+    }
+
+    fn check_rows(&self, name: &str, rows: &[[f64; D]]) -> Result<(), Error> {
+        let reason = if rows.len() != self.x.len() {
+            format!(
+                "needs {} rows (one per particle), got {}",
+                self.x.len(),
+                rows.len()
+            )
+        } else if let Some(i) = first_non_finite(rows) {
+            format!("must be finite: {}", non_finite_reason(i))
+        } else {
+            return Ok(());
+        };
+        Err(Error::InvalidParameter {
+            name: name.into(),
+            reason,
+        })
+    }
+
+    /// Overwrite positions in place; unchecked (a non-finite one makes the next step fail
+    /// with [`Error::Overflow`]): [`Self::set_positions`] checks them.
     pub fn positions_mut(&mut self) -> &mut [Vector<f64, D>] {
         self.goals_fresh = false;
         self.slack = 0.0;
@@ -522,7 +556,7 @@ where
         &mut self.x
     }
 
-    /// Overwrite velocities.
+    /// Overwrite velocities in place; unchecked ([`Self::set_velocities`] checks them).
     pub fn velocities_mut(&mut self) -> &mut [Vector<f64, D>] {
         self.slack = 0.0;
         self.energy = None;
@@ -644,12 +678,7 @@ where
     /// has no finite reciprocal); [`Error::Overflow`] when the step would leave a non-finite
     /// position or velocity. Either way the world is left as it was.
     pub fn step(&mut self, h: f64) -> Result<(), Error> {
-        if !(h.is_normal() && h > 0.0) {
-            return Err(Error::InvalidParameter {
-                name: "h".into(),
-                reason: format!("(the time step) must be positive, finite and normal, got {h}"),
-            });
-        }
+        check_time_step(h)?;
         self.ensure_goals(h);
         let start = match self.energy {
             Some((at, e)) if at == h => e,
@@ -1090,9 +1119,16 @@ where
     }
 
     /// The combined goal position of every particle for the current state (no plastic update).
-    pub fn goal_positions(&mut self, h: f64) -> Vec<Vector<f64, D>> {
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for an `h` that [`Self::step`] refuses;
+    /// [`Error::OutOfMemory`] where the result cannot be allocated.
+    pub fn goal_positions(&mut self, h: f64) -> Result<Vec<Vector<f64, D>>, Error> {
+        check_time_step(h)?;
         self.ensure_goals(h);
-        (0..self.x.len()).map(|i| self.goal_of(i)).collect()
+        let mut out = with_capacity(self.x.len())?;
+        out.extend((0..self.x.len()).map(|i| self.goal_of(i)));
+        Ok(out)
     }
 
     /// The shape-matching energy of [`Metrics::potential`] (after [`Self::compute_goals`]).
@@ -1111,7 +1147,12 @@ where
     }
 
     /// Energy, momenta and the largest speed; the potential uses time step `h`.
-    pub fn metrics(&mut self, h: f64) -> Metrics<D> {
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for an `h` that [`Self::step`] refuses (the potential
+    /// divides by `h²`).
+    pub fn metrics(&mut self, h: f64) -> Result<Metrics<D>, Error> {
+        check_time_step(h)?;
         self.ensure_goals(h);
         let mut out = Metrics {
             kinetic: 0.0,
@@ -1132,8 +1173,30 @@ where
             }
             out.max_speed = out.max_speed.max(v.norm());
         }
-        out
+        Ok(out)
     }
+}
+
+/// A time step every entry point that takes one accepts: positive, finite and normal (a
+/// subnormal `h` has no finite reciprocal, and the shape-matching potential divides by `h²`).
+fn check_time_step(h: f64) -> Result<(), Error> {
+    if h.is_normal() && h > 0.0 {
+        return Ok(());
+    }
+    Err(Error::InvalidParameter {
+        name: "h".into(),
+        reason: format!("(the time step) must be positive, finite and normal, got {h}"),
+    })
+}
+
+/// The first particle whose coordinates are not all finite.
+fn first_non_finite<const D: usize>(rows: &[[f64; D]]) -> Option<usize> {
+    rows.iter().position(|p| p.iter().any(|c| !c.is_finite()))
+}
+
+/// What a body and the state setters say of a NaN or infinite coordinate.
+fn non_finite_reason(particle: usize) -> String {
+    format!("particle {particle} has a non-finite position or velocity")
 }
 
 /// `x × v` with 2D vectors embedded in the plane z = 0.
@@ -1185,6 +1248,10 @@ fn chunked_sum(n: usize, run: usize, f: impl Fn(usize) -> [f64; 2] + Sync) -> [f
     parts
         .iter()
         .fold([0.0; 2], |a, p| [a[0] + p[0], a[1] + p[1]])
+}
+
+fn copy_rows<const D: usize>(dst: &mut [Vector<f64, D>], src: &[[f64; D]]) {
+    dst.iter_mut().zip(src).for_each(|(p, q)| *p = Vector(*q));
 }
 
 /// Below these sizes a step runs on the calling thread.
