@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+import os
 import re
 
 import numpy as np
@@ -425,3 +427,66 @@ def test_a_pool_the_system_refuses_fails_fast_and_keeps_the_old_one():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("refused 2 could not start a pool of 1024 threads"), out.stdout
+
+
+def test_simulate_keeps_a_bounded_number_of_frames(tmp_path, monkeypatch):
+    # Memory must not grow with --steps (10⁸ steps once grew to 443 MB in 15 s and aborted):
+    # past MAX_FRAMES every other frame is dropped, and the CSV goes to disk row by row.
+    from click.testing import CliRunner
+    from PIL import Image
+
+    cmd = importlib.import_module("shapematch.cli.simulate")
+
+    monkeypatch.setattr(cmd, "MAX_FRAMES", 6)
+    out = tmp_path / "x.gif"
+    r = CliRunner().invoke(
+        cmd.simulate, ["inverted", "--steps", "50", "--every", "1", "--out", str(out)]
+    )
+    assert r.exit_code == 0, r.output
+    # Frames at steps 0, 1, ..., doubled at the 7th (0, 2, 4, 6), the 7th again (0, 4, ..., 24)
+    # and so on: steps 0, 16, 32, 48 at the end.
+    with Image.open(out) as im:
+        assert im.n_frames == 4
+    rows = np.loadtxt(out.with_suffix(".csv"), delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(rows[:, 0], np.arange(1, 51))
+
+
+def test_simulate_out_of_memory_is_one_line(tmp_path):
+    # Address-space limits from just above what the command line needs to import, upward in
+    # 10 MiB steps until a run fits. The lowest may fail in NumPy's own start-up (OpenBLAS's
+    # message, exit 1), before the command line runs; from the first run that gets that far,
+    # every one ends in success or in one line on stderr with exit status 2 (never an abort,
+    # a Rust backtrace or a Python traceback), and at least one is the out-of-memory line.
+    import resource
+    import subprocess
+    import sys
+
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    probe = "import shapematch.cli; print(open('/proc/self/status').read())"
+    status = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
+                            text=True, check=True).stdout  # fmt: skip
+    peak_kb = next(
+        int(line.split()[1]) for line in status.splitlines() if line.startswith("VmPeak")
+    )
+    cmd = [sys.executable, "-m", "shapematch", "simulate", "cubes", "--steps", "100",
+           "--out", str(tmp_path / "x.gif"), "--force"]  # fmt: skip
+    outcomes = []
+    for extra in range(20, 400, 10):
+        limit = (peak_kb << 10) + (extra << 20)
+
+        def cap(limit=limit):
+            resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+        r = subprocess.run(
+            cmd, env=env, preexec_fn=cap, capture_output=True, text=True, timeout=120
+        )
+        lines = r.stderr.strip().splitlines()
+        outcomes.append((extra, r.returncode, lines))
+        if r.returncode == 0:
+            break
+        if r.returncode == 1 and all(rc == 1 for _, rc, _ in outcomes):
+            continue  # start-up
+        assert r.returncode == 2 and len(lines) == 1, outcomes[-1]
+        assert lines[0].startswith("shapematch: error: "), outcomes[-1]
+    assert outcomes[-1][1] == 0, outcomes
+    assert any("out of memory" in "".join(lines) for _, _, lines in outcomes), outcomes

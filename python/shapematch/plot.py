@@ -247,7 +247,13 @@ def write_animation(
     called after each frame."""
     try:
         from PIL import Image, ImageDraw, ImageFont
-    except ImportError:
+    except ImportError as e:
+        import importlib.util
+
+        # An installed Pillow that does not load (its library not mapped for want of memory,
+        # say) is not a missing one.
+        if importlib.util.find_spec("PIL") is not None:
+            raise ImportError(f"Pillow is installed but could not be loaded: {e}") from None
         raise ImportError("animations need Pillow: pip install 'shapematch[plot]'") from None
 
     out = Path(path)

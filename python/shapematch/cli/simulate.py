@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import click
@@ -23,6 +25,10 @@ BODY_LABELS = {
 }
 #: The ground height of the scenes that have one (the World keeps it in the core).
 GROUND = {"lion-unicorn": 0.0, "cubes": 0.0, "plastic": 0.0}
+#: The most frames an animation keeps: past it every other frame is dropped and the steps
+#: between frames doubled, so a run of any length keeps 300-600 evenly spaced frames (the
+#: GIF writer holds every frame's image, 640 x 480 bytes, until it has them all).
+MAX_FRAMES = 600
 
 
 @click.command()
@@ -44,7 +50,7 @@ GROUND = {"lion-unicorn": 0.0, "cubes": 0.0, "plastic": 0.0}
     type=click.IntRange(min=1),
     default=5,
     show_default=True,
-    help="Steps between frames of the animation.",
+    help="Steps between frames of the animation (doubled whenever 600 frames are reached).",
 )
 @click.option("--force", is_flag=True, help="Replace files that were not named (the .csv).")
 def simulate(scene: str, steps: int | None, out: Path | None, every: int, force: bool) -> None:
@@ -54,6 +60,13 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
     other; cubes (3D) rigid, linear and quadratic bars under the same load; plastic (3D) a
     plastic cube pressed and released; inverted (3D) a body mirrored and flattened,
     recovering.
+
+    Memory does not grow with --steps: at most 600 frames are kept (beyond that every other
+    one is dropped and --every doubled), and the metrics go to a temporary file beside the
+    CSV as they are computed (about 200 bytes a step on disk). A run needs about 250 MB
+    beyond the program itself: the frames' positions (600 x particles x 24 bytes: 9 MB for
+    lion-unicorn, the largest scene) and, while a .gif is written, its images (0.3 MB each).
+    A failed allocation is one line on stderr and exit status 2.
     """
     named = out is not None
     out = out or Path(f"{scene}.gif")
@@ -75,6 +88,19 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
         if ffmpeg_path() is None:
             raise Failure(f"{out}: writing .mp4 needs ffmpeg on the PATH; write a .gif instead")
 
+    try:
+        # The metrics of every step go to disk as they come (a temporary beside the CSV, so
+        # that the rename at commit stays on one file system), not into a list.
+        with tempfile.TemporaryFile("w+", dir=csv_path.parent, prefix=".shapematch-") as table:
+            _run(scene, steps, every, out, csv_path, outputs, out_key, csv_key, table)
+    except MemoryError:
+        raise Failure(
+            f"out of memory running {scene} (see 'shapematch simulate --help' for what a "
+            "run needs); nothing was written"
+        ) from None
+
+
+def _run(scene, steps, every, out, csv_path, outputs, out_key, csv_key, table) -> None:
     from rich.progress import Progress
 
     from shapematch.scenes import SCENES
@@ -86,7 +112,7 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
     # "potential" is the shape-matching energy; "energy" adds gravity's (World.energy).
     header = ["step", "time", "kinetic", "potential", "energy", "max_speed"]
     header += [f"p{a}" for a in "xyz"[: w.dim]] + ["Lx", "Ly", "Lz"]
-    rows = []
+    table.write(",".join(header) + "\n")
     # One progress display for the two phases: stepping, then rendering (at commit).
     with Progress(console=console(stderr=True), transient=True) as progress:
         task = progress.add_task(f"simulating {scene}", total=n)
@@ -96,23 +122,25 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
                 sc.action(w, i)
             w.step(sc.dt)
             m = w.metrics(sc.dt)
-            rows.append(
-                [
-                    i + 1,
-                    (i + 1) * sc.dt,
-                    m["kinetic"],
-                    m["potential"],
-                    w.energy(sc.dt),
-                    m["max_speed"],
-                    *m["linear_momentum"],
-                    *m["angular_momentum"],
-                ]
-            )
+            row = [
+                i + 1,
+                (i + 1) * sc.dt,
+                m["kinetic"],
+                m["potential"],
+                w.energy(sc.dt),
+                m["max_speed"],
+                *m["linear_momentum"],
+                *m["angular_momentum"],
+            ]
+            table.write(",".join(f"{v:.10g}" for v in row) + "\n")
             if (i + 1) % every == 0:
                 frames.append(w.positions)
                 times.append((i + 1) * sc.dt)
+                if len(frames) > MAX_FRAMES:
+                    # Frame k is at step k * every: the even ones are those of the doubled
+                    # stride, the newest included (MAX_FRAMES is even).
+                    frames, times, every = frames[::2], times[::2], 2 * every
             progress.advance(task)
-        lines = [",".join(header)] + [",".join(f"{v:.10g}" for v in r) for r in rows]
         groups = [w.body_slice(b) for b in range(len(w.bodies))]
 
         def animate(path: str) -> None:
@@ -136,8 +164,13 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
             except ImportError as e:
                 raise Failure(str(e)) from None
 
+        def copy_table(path: str) -> None:
+            table.seek(0)
+            with open(path, "w") as f:
+                shutil.copyfileobj(table, f)
+
         outputs.put_file(out_key, animate)
-        outputs.put(csv_key, ("\n".join(lines) + "\n").encode())
+        outputs.put_file(csv_key, copy_table)
         outputs.commit()
     console().print(
         f"{scene}: {n} steps of {sc.dt:.4g} s, {len(w)} particles; "
