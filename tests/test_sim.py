@@ -490,3 +490,35 @@ def test_simulate_out_of_memory_is_one_line(tmp_path):
         assert lines[0].startswith("shapematch: error: "), outcomes[-1]
     assert outcomes[-1][1] == 0, outcomes
     assert any("out of memory" in "".join(lines) for _, _, lines in outcomes), outcomes
+
+
+def test_a_body_too_large_for_memory_is_a_memory_error():
+    # In a 1 GiB address space 10⁷ particles fit as NumPy's array but not in the world: the
+    # core's reservation fails (once an abort that took the interpreter with it), the world
+    # stays as it was and steps on.
+    import resource
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from shapematch.sim import Body, World\n"
+        "w = World(3)\n"
+        "w.add(Body(np.zeros((4, 3))))\n"
+        "try:\n"
+        "    w.add(Body(np.zeros((10**7, 3))))\n"
+        "except MemoryError as e:\n"
+        "    print('MemoryError', e)\n"
+        "w.step(0.01)\n"
+        "print(len(w), len(w.bodies))\n"
+    )
+
+    def cap():
+        resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
+
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    r = subprocess.run([sys.executable, "-c", code], env=env, preexec_fn=cap,
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith("MemoryError could not allocate") and lines[1:] == ["4 1"], lines

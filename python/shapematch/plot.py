@@ -361,6 +361,10 @@ def write_animation(
 
     duration = round(1000 / fps)
     if suffix == ".gif":
+        # Pillow's GIF writer holds every frame's image until the last, and crashes (SIGSEGV,
+        # Pillow 13) rather than raising where an allocation then fails: the room it needs is
+        # taken and given back first, so that a full memory is a MemoryError here instead.
+        np.ones((len(stack) + 16) * width * height, dtype=np.uint8)
         first_image = render(0)
         rest = (render(i) for i in range(1, len(stack)))
         first_image.save(out, save_all=True, append_images=rest, duration=duration, loop=0)

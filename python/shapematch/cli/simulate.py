@@ -93,7 +93,10 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
         # that the rename at commit stays on one file system), not into a list.
         with tempfile.TemporaryFile("w+", dir=csv_path.parent, prefix=".shapematch-") as table:
             _run(scene, steps, every, out, csv_path, outputs, out_key, csv_key, table)
-    except MemoryError:
+    except (MemoryError, RuntimeError) as e:
+        # A thread refused (the progress display's) is memory too: its stack cannot be had.
+        if isinstance(e, RuntimeError) and "thread" not in str(e):
+            raise
         raise Failure(
             f"out of memory running {scene} (see 'shapematch simulate --help' for what a "
             "run needs); nothing was written"

@@ -282,6 +282,11 @@ pub struct World<const D: usize> {
     /// `(h, (Ẽ, magnitude))` of the current state as the last step left it, which the next
     /// step of the same `h` starts from; anything that changes the state clears it.
     energy: Option<(f64, (f64, f64))>,
+    /// Buffers a step reuses (next velocities, next positions, rigid motions), reserved
+    /// fallibly at its start so that a step allocates nothing that could abort the process.
+    spare_v: Vec<Vector<f64, D>>,
+    spare_x: Vec<Vector<f64, D>>,
+    spare_rigid: Vec<Vector<f64, D>>,
 }
 
 impl<const D: usize> World<D>
@@ -315,6 +320,9 @@ where
             goals_fresh: false,
             slack: 0.0,
             energy: None,
+            spare_v: Vec::new(),
+            spare_x: Vec::new(),
+            spare_rigid: Vec::new(),
         })
     }
 
@@ -348,14 +356,14 @@ where
             return bad("the body has no particles".into());
         }
         let masses = if body.masses.is_empty() {
-            vec![1.0; n]
+            filled(1.0, n)?
         } else {
-            body.masses.clone()
+            body.masses
         };
         let vel = if body.velocities.is_empty() {
-            vec![[0.0; D]; n]
+            filled([0.0; D], n)?
         } else {
-            body.velocities.clone()
+            body.velocities
         };
         if masses.len() != n || vel.len() != n {
             return bad(format!(
@@ -390,11 +398,13 @@ where
             }
         }
         let clusters = if body.clusters.is_empty() {
-            vec![(0..n).collect()]
+            let mut all = with_capacity(n)?;
+            all.extend(0..n);
+            vec![all]
         } else {
-            body.clusters.clone()
+            body.clusters
         };
-        let mut count = vec![0usize; n];
+        let mut count = filled(0usize, n)?;
         for (c, members) in clusters.iter().enumerate() {
             if members.is_empty() {
                 return bad(format!("cluster {c} is empty"));
@@ -411,6 +421,17 @@ where
         }
         let first = self.x.len();
         let index = self.bodies.len();
+        // Room for the body first: a world that cannot take it stays as it was.
+        reserve(&mut self.x, n)?;
+        reserve(&mut self.v, n)?;
+        reserve(&mut self.m, n)?;
+        reserve(&mut self.alpha, n)?;
+        reserve(&mut self.body_of, n)?;
+        reserve(&mut self.pinned, n)?;
+        reserve(&mut self.force, n)?;
+        reserve(&mut self.drag, n)?;
+        reserve(&mut self.clusters, clusters.len())?;
+        reserve(&mut self.bodies, 1)?;
         for i in 0..n {
             self.x.push(Vector(body.positions[i]));
             self.v.push(Vector(vel[i]));
@@ -689,6 +710,13 @@ where
         };
         let gravity = Vector(self.params.gravity);
         let n = self.x.len();
+        let mut v = std::mem::take(&mut self.spare_v);
+        let mut next = std::mem::take(&mut self.spare_x);
+        let mut rigid = std::mem::take(&mut self.spare_rigid);
+        for buffer in [&mut v, &mut next, &mut rigid] {
+            buffer.clear();
+            reserve(buffer, n)?;
+        }
         let update = |i: usize| {
             if self.pinned[i] {
                 return Vector::zero();
@@ -699,20 +727,20 @@ where
                 + (gravity + self.force[i] / self.m[i]) * h;
             v / (1.0 + h * self.drag[i] / self.m[i])
         };
-        let mut v: Vec<Vector<f64, D>> = if n <= PARALLEL_PARTICLES {
-            (0..n).map(update).collect()
+        if n <= PARALLEL_PARTICLES {
+            v.extend((0..n).map(update));
         } else {
             crate::threads::install(|| {
                 (0..n)
                     .into_par_iter()
                     .with_min_len(PARALLEL_PARTICLES / 2)
                     .map(update)
-                    .collect()
-            })
-        };
+                    .collect_into_vec(&mut v)
+            });
+        }
         // Damping before the contacts, as in Müller et al. 2007 (after, it would undo part of
         // every push, and contacts would stay overlapped and jitter).
-        self.damp(&mut v);
+        self.damp(&mut v, &mut rigid);
         // Whether anything but the conservative step acted (see `keep_energy`).
         let mut dissipated = self.bodies.iter().any(|b| b.damping > 0.0)
             || (0..n).any(|i| self.drag[i] > 0.0 && !self.pinned[i]);
@@ -721,28 +749,29 @@ where
             // pushed apart through the velocity, which cancels the approach that made the
             // overlap (inelastic, as in Müller et al. 2007), then any approach left is
             // removed by impulses.
-            let predicted: Vec<Vector<f64, D>> =
-                self.x.iter().zip(&v).map(|(x, v)| *x + *v * h).collect();
-            let pairs = self.contact_pairs(&predicted, r);
+            next.extend(self.x.iter().zip(&v).map(|(x, v)| *x + *v * h));
+            let pairs = self.contact_pairs(&next, r)?;
             dissipated |= !pairs.is_empty();
-            for (vi, p) in v.iter_mut().zip(self.contact_pushes(&pairs)) {
+            for (vi, p) in v.iter_mut().zip(self.contact_pushes(&pairs)?) {
                 *vi = *vi + p / h;
             }
             self.contact_impulses(&pairs, &mut v);
+            next.clear();
         }
-        let x: Vec<Vector<f64, D>> = self.x.iter().zip(&v).map(|(x, v)| *x + *v * h).collect();
+        next.extend(self.x.iter().zip(&v).map(|(x, v)| *x + *v * h));
         let finite = |p: &Vector<f64, D>| p.0.iter().all(|c| c.is_finite());
-        if let Some(i) = (0..n).find(|&i| !(finite(&x[i]) && finite(&v[i]))) {
+        if let Some(i) = (0..n).find(|&i| !(finite(&next[i]) && finite(&v[i]))) {
             return Err(Error::Overflow { particle: i });
         }
-        let x0 = std::mem::replace(&mut self.x, x);
+        let x0 = std::mem::replace(&mut self.x, next);
         let before = std::mem::replace(&mut self.v, v);
         dissipated |= self.walls(&before);
         let work: f64 = (0..n).map(|i| self.force[i].dot(self.x[i] - x0[i])).sum();
         self.compute_goals(h, true);
         self.goals_fresh = true;
         self.velocities_stale = false;
-        self.keep_energy(h, start, work, dissipated);
+        self.keep_energy(h, start, work, dissipated, &mut rigid);
+        (self.spare_x, self.spare_v, self.spare_rigid) = (x0, before, rigid);
         Ok(())
     }
 
@@ -805,7 +834,14 @@ where
     /// and angular momentum are kept, and so is a state that `Ẽ` already allows. Where no
     /// `s` is enough, the one that lowers `Ẽ` most is taken, and the rest is taken back in
     /// the steps that follow.
-    fn keep_energy(&mut self, h: f64, start: (f64, f64), work: f64, dissipated: bool) {
+    fn keep_energy(
+        &mut self,
+        h: f64,
+        start: (f64, f64),
+        work: f64,
+        dissipated: bool,
+        rigid: &mut Vec<Vector<f64, D>>,
+    ) {
         let end = self.shadow_energy(h);
         let level = start.0 + work + self.slack;
         let tol = 64.0 * f64::EPSILON * (start.1.max(end.1) + work.abs());
@@ -815,7 +851,7 @@ where
             return;
         }
         let reached = if end.0 > level + tol {
-            self.scale_deformation(h, end.0, level)
+            self.scale_deformation(h, end.0, level, rigid)
         } else {
             end.0
         };
@@ -835,11 +871,19 @@ where
     /// Scale the velocities that depart from each body's rigid motion by the largest
     /// `s ∈ [0, 1]` that brings `Ẽ` from `end` to `level` (or, where none does, by the `s`
     /// that lowers it most); returns the `Ẽ` reached.
-    fn scale_deformation(&mut self, h: f64, end: f64, level: f64) -> f64 {
+    /// `rigid` is scratch room for a copy of the velocities (reserved by the step).
+    fn scale_deformation(
+        &mut self,
+        h: f64,
+        end: f64,
+        level: f64,
+        rigid: &mut Vec<Vector<f64, D>>,
+    ) -> f64 {
         // Bodies are contiguous, in order: each gets its own part of `rigid`.
-        let mut rigid = self.v.clone();
+        rigid.clear();
+        rigid.extend_from_slice(&self.v);
         let mut parts: Vec<(&BodyInfo, &mut [Vector<f64, D>])> = Vec::new();
-        let mut rest: &mut [Vector<f64, D>] = &mut rigid;
+        let mut rest: &mut [Vector<f64, D>] = rigid;
         for b in &self.bodies {
             let (head, tail) = rest.split_at_mut(b.len);
             parts.push((b, head));
@@ -871,7 +915,7 @@ where
         } else {
             (-b / (2.0 * a)).clamp(0.0, 1.0)
         };
-        for (v, r) in self.v.iter_mut().zip(&rigid) {
+        for (v, r) in self.v.iter_mut().zip(rigid.iter()) {
             *v = *r + (*v - *r) * s;
         }
         self.velocities_stale = true;
@@ -884,10 +928,12 @@ where
     /// `Σ mᵢ rᵢ = 0`) and no angular momentum (`Σ mᵢ rᵢ × (ω × rᵢ) = I ω`), and removes
     /// kinetic energy (it moves `v` toward its mass-weighted projection on rigid motions).
     /// Pinned particles are left out.
-    fn damp(&self, v: &mut [Vector<f64, D>]) {
+    /// `rigid` is scratch room for the rigid motion of a body (reserved by the step).
+    fn damp(&self, v: &mut [Vector<f64, D>], rigid: &mut Vec<Vector<f64, D>>) {
         for b in self.bodies.iter().filter(|b| b.damping > 0.0) {
-            let mut rigid = vec![Vector::zero(); b.len];
-            self.rigid_part(b, v, &mut rigid);
+            rigid.clear();
+            rigid.resize(b.len, Vector::zero());
+            self.rigid_part(b, v, rigid);
             for i in (b.first..b.first + b.len).filter(|&i| !self.pinned[i]) {
                 v[i] = v[i] + (rigid[i - b.first] - v[i]) * b.damping;
             }
@@ -899,21 +945,19 @@ where
     /// mass-weighted projection of `v` onto rigid motions, which has the same linear and
     /// angular momentum. Written into `out` (the body's particles) at the free particles.
     fn rigid_part(&self, b: &BodyInfo, v: &[Vector<f64, D>], out: &mut [Vector<f64, D>]) {
-        let free: Vec<usize> = (b.first..b.first + b.len)
-            .filter(|&i| !self.pinned[i])
-            .collect();
-        let mass: f64 = free.iter().map(|&i| self.m[i]).sum();
-        if free.is_empty() {
+        let free = || (b.first..b.first + b.len).filter(|&i| !self.pinned[i]);
+        let mass: f64 = free().map(|i| self.m[i]).sum();
+        if free().next().is_none() {
             return;
         }
         let (mut xc, mut vc) = (Vector::<f64, D>::zero(), Vector::<f64, D>::zero());
-        for &i in &free {
+        for i in free() {
             xc = xc + self.x[i] * self.m[i];
             vc = vc + v[i] * self.m[i];
         }
         let (xc, vc) = (xc / mass, vc / mass);
         let (mut l, mut inertia) = ([0.0; 3], Mat::<f64, 3>::zero());
-        for &i in &free {
+        for i in free() {
             let r = embed(self.x[i] - xc);
             let li = cross3(self.x[i] - xc, v[i]);
             let r2 = r.norm_squared();
@@ -926,7 +970,7 @@ where
             }
         }
         let omega = pinv3(&inertia) * Vector(l);
-        for &i in &free {
+        for i in free() {
             let spin = cross3(Vector(omega.0), embed(self.x[i] - xc));
             out[i - b.first] = vc + Vector(core::array::from_fn(|k| spin[k]));
         }
@@ -980,7 +1024,7 @@ where
     /// normal from the first to the second and the overlap. A broad phase on the bodies'
     /// bounding boxes leaves out every body that touches no other, so separated bodies cost
     /// only their boxes.
-    fn contact_pairs(&self, x: &[Vector<f64, D>], r: f64) -> Vec<Contact<D>> {
+    fn contact_pairs(&self, x: &[Vector<f64, D>], r: f64) -> Result<Vec<Contact<D>>, Error> {
         let reach = 2.0 * r;
         let boxes: Vec<([f64; D], [f64; D])> = self
             .bodies
@@ -1008,23 +1052,29 @@ where
                 }
             }
         }
-        let candidates: Vec<usize> = self
-            .bodies
-            .iter()
-            .zip(&touching)
-            .filter(|(_, &t)| t)
-            .flat_map(|(b, _)| b.first..b.first + b.len)
-            .collect();
+        let mut candidates = Vec::new();
+        for (b, _) in self.bodies.iter().zip(&touching).filter(|(_, &t)| t) {
+            reserve(&mut candidates, b.len)?;
+            candidates.extend(b.first..b.first + b.len);
+        }
         let mut pairs = Vec::new();
         if candidates.is_empty() {
-            return pairs;
+            return Ok(pairs);
         }
         let key = |p: &Vector<f64, D>| -> [i64; D] {
             core::array::from_fn(|k| (p[k] / reach).floor() as i64)
         };
         let mut grid: HashMap<[i64; D], Vec<usize>> = HashMap::new();
+        grid.try_reserve(candidates.len())
+            .map_err(|_| Error::OutOfMemory {
+                bytes: candidates
+                    .len()
+                    .saturating_mul(size_of::<([i64; D], Vec<usize>)>()),
+            })?;
         for &i in &candidates {
-            grid.entry(key(&x[i])).or_default().push(i);
+            let cell = grid.entry(key(&x[i])).or_default();
+            reserve(cell, 1)?;
+            cell.push(i);
         }
         let offsets: Vec<[i64; D]> = (0..3usize.pow(D as u32))
             .map(|mut c| {
@@ -1052,6 +1102,7 @@ where
                     if self.pinned[i] && self.pinned[j] {
                         continue;
                     }
+                    reserve(&mut pairs, 1)?;
                     pairs.push(Contact {
                         i,
                         j,
@@ -1061,7 +1112,7 @@ where
                 }
             }
         }
-        pairs
+        Ok(pairs)
     }
 
     /// Inverse mass, 0 for a pinned particle.
@@ -1077,20 +1128,20 @@ where
     /// split by inverse mass (equal and opposite momentum) and divided by the larger number
     /// of contacts of its two particles, so that a particle in several contacts is not
     /// pushed several times over (which would make the step unstable).
-    fn contact_pushes(&self, pairs: &[Contact<D>]) -> Vec<Vector<f64, D>> {
-        let mut count = vec![0u32; self.x.len()];
+    fn contact_pushes(&self, pairs: &[Contact<D>]) -> Result<Vec<Vector<f64, D>>, Error> {
+        let mut count = filled(0u32, self.x.len())?;
         for c in pairs {
             count[c.i] += 1;
             count[c.j] += 1;
         }
-        let mut push = vec![Vector::zero(); self.x.len()];
+        let mut push = filled(Vector::zero(), self.x.len())?;
         for c in pairs {
             let (wi, wj) = (self.inverse_mass(c.i), self.inverse_mass(c.j));
             let share = c.depth / ((wi + wj) * count[c.i].max(count[c.j]) as f64);
             push[c.i] = push[c.i] - c.normal * (share * wi);
             push[c.j] = push[c.j] + c.normal * (share * wj);
         }
-        push
+        Ok(push)
     }
 
     /// Removes the approaching normal velocity of every contact by equal and opposite
@@ -1248,6 +1299,21 @@ fn chunked_sum(n: usize, run: usize, f: impl Fn(usize) -> [f64; 2] + Sync) -> [f
     parts
         .iter()
         .fold([0.0; 2], |a, p| [a[0] + p[0], a[1] + p[1]])
+}
+
+/// Room for `extra` more values in `v`, or [`Error::OutOfMemory`] (nothing to do where the
+/// room is there already, as in every step after the first).
+fn reserve<T>(v: &mut Vec<T>, extra: usize) -> Result<(), Error> {
+    v.try_reserve(extra).map_err(|_| Error::OutOfMemory {
+        bytes: extra.saturating_mul(size_of::<T>()),
+    })
+}
+
+/// `n` copies of `value`, or [`Error::OutOfMemory`].
+fn filled<T: Clone>(value: T, n: usize) -> Result<Vec<T>, Error> {
+    let mut v = with_capacity(n)?;
+    v.resize(n, value);
+    Ok(v)
 }
 
 fn copy_rows<const D: usize>(dst: &mut [Vector<f64, D>], src: &[[f64; D]]) {
