@@ -39,10 +39,22 @@ def offset(world, h):
     return 0.5 * h * float((v * grad).sum())
 
 
-def run_checking_energy(world, h, steps, action=None, *, tol=1e-9, modified=False, scale=None):
+def swing(alpha):
+    """How far E may rise above the modified energy Ẽ = E − offset: without gravity or pulls,
+    Ẽ ≥ (1 − √α/2) E. The shape-matching part of the offset is (h/2) Σ vᵢ·(α mᵢ/h²)(xᵢ − ḡᵢ),
+    at most (√α/2) Σ √mᵢ‖vᵢ‖ · √(α mᵢ)‖xᵢ − ḡᵢ‖/h ≤ (√α/2)(K + U) by Cauchy–Schwarz, as
+    U ≥ Σ (α/2h²) mᵢ‖xᵢ − ḡᵢ‖² (each particle's mass split evenly over its clusters, ḡᵢ the
+    mean of their goals). So E(t) ≤ Ẽ(t) / (1 − √α/2), where the step's budget holds Ẽ."""
+    return 1.0 / (1.0 - np.sqrt(alpha) / 2.0)
+
+
+def run_checking_energy(
+    world, h, steps, action=None, *, tol=1e-9, modified=False, scale=None, swing_of_e=None
+):
     """Step ``world``, asserting after every step that the energy (E, or E − offset with
     ``modified``) exceeds its start by at most the work of the pulls + ``tol`` · ``scale``
-    (default |E(0)|), and that the state is finite."""
+    (default |E(0)|), and that the state is finite. With ``swing_of_e`` (and ``modified``),
+    E itself must stay within that factor of the level Ẽ is held to (see :func:`swing`)."""
 
     def energy():
         return world.energy(h) - (offset(world, h) if modified else 0.0)
@@ -60,6 +72,9 @@ def run_checking_energy(world, h, steps, action=None, *, tol=1e-9, modified=Fals
         work += float((f * (x - x0)).sum())
         excess = (energy() - e0 - work) / scale
         assert excess <= tol, f"step {i}: energy grew by {excess:.3g} of {scale:.3g}"
+        if swing_of_e is not None:
+            level = e0 + work + tol * scale
+            assert world.energy(h) <= swing_of_e * level, f"step {i}: E beyond its swing"
 
 
 #: "inverted" starts mirrored, where A_pq is improper and its polar rotation jumps as det A_pq
@@ -301,7 +316,29 @@ def check_example(ex, steps):
     # E − offset is exact only for quadratic potentials: the rotation in the rigid and
     # linear goals leaves it swinging by up to 0.3 of the energy at α = 1 (measured), while
     # the energy growth of issue 14 multiplied it by 10⁴.
-    run_checking_energy(w, h, steps, modified=True, tol=0.5, scale=scale)
+    # Without gravity, E itself is bounded by the swing of symplectic Euler.
+    bound = None if ex["gravity"] else swing(ex["stiffness"])
+    run_checking_energy(w, h, steps, modified=True, tol=0.5, scale=scale, swing_of_e=bound)
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("rotation", ["polar", "warm"])
+def test_undamped_energy_swings_within_the_symplectic_euler_bound(mode, rotation):
+    # Issue Trust (6), item 8: a 0.5 x 0.3 x 0.4 box, undamped, random velocities, positions
+    # perturbed, no gravity or walls: E rises 34-47 % above E(0) within 1,000 steps in every
+    # mode (10 seeds, measured), which is no gain: Ẽ is held to rounding, and E stays below
+    # Ẽ(0) / (1 − √α/2) (2.09 E(0) at most, from Ẽ(0) ≤ (1 + √α/2) E(0); measured: 0.92 of
+    # the bound at worst).
+    h, alpha = 1 / 60, 0.5
+    for seed in range(2):
+        rng = np.random.default_rng(seed)
+        box = Body.from_box((0.0, 0.0, 0.0), (0.5, 0.3, 0.4), 0.1, mode=mode, beta=0.7,
+                            stiffness=alpha, rotation=rotation)  # fmt: skip
+        w = World(3)
+        w.add(box)
+        w.positions = w.positions + 0.05 * rng.standard_normal(w.positions.shape)
+        w.velocities = rng.standard_normal(w.positions.shape)
+        run_checking_energy(w, h, 1_000, modified=True, tol=1e-12, swing_of_e=swing(alpha))
 
 
 def test_cubes_scene_shows_three_different_modes():

@@ -63,9 +63,10 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
 
     Memory does not grow with --steps: at most 600 frames are kept (beyond that every other
     one is dropped and --every doubled), and the metrics go to a temporary file beside the
-    CSV as they are computed (about 200 bytes a step on disk). A run needs about 250 MB
-    beyond the program itself: the frames' positions (600 x particles x 24 bytes: 9 MB for
-    lion-unicorn, the largest scene) and, while a .gif is written, its images (0.3 MB each).
+    CSV as they are computed (about 200 bytes a step on disk). A run needs at most about
+    190 MB beyond the program itself (measured: 256 MB resident at 600 frames of
+    lion-unicorn, the largest scene, 69 MB at 21): the frames' positions (600 x particles x
+    24 bytes: 9 MB) and, while a .gif is written, its images (0.3 MB each).
     A failed allocation is one line on stderr and exit status 2.
     """
     named = out is not None
