@@ -477,9 +477,11 @@ class World:
 
     def energy(self, h: float) -> float:
         """Mechanical energy: kinetic, shape-matching (see :meth:`metrics`) and gravity's
-        potential ``−Σ m g·x``. Shape matching conserves it, up to the swing of the
-        symplectic Euler step (``tests/test_sim_energy.py``); walls, contacts, drag, damping
-        and plastic flow only remove it."""
+        potential ``−Σ m g·x``. Shape matching conserves it up to the swing of the
+        symplectic Euler step, which conserves ``E − (h/2) Σ v·∇U`` instead: without gravity
+        or pulls E may reach ``(1 + √α/2)/(1 − √α/2)`` times E(0) (2.09 at α = 0.5; see the
+        README and ``tests/test_sim_energy.py``); walls, contacts, drag, damping and plastic
+        flow only remove it. ``h`` is checked as :meth:`step` checks it."""
         x, v, m = self._w.positions(), self._w.velocities(), self._masses
         kinetic = 0.5 * float(m @ (v * v).sum(1))
         potential = self._w.metrics(_real(h, "h"))["potential"]

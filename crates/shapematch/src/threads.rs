@@ -9,9 +9,9 @@ use crate::error::Error;
 use rayon::{ThreadPool, ThreadPoolBuilder};
 use std::sync::{Arc, Mutex, OnceLock, RwLock};
 
-/// The most threads a pool may have. Far more than any machine has cores; beyond it the
-/// system would be asked for ever more threads (and their stacks) before it refused, which
-/// took minutes for 10⁵ and exhausted memory for 2⁴⁰ (rayon sizes its registry up front).
+/// The most threads a pool may have: far more than any machine has cores. Without a cap, a
+/// pool of 10⁵ or 2⁴⁰ threads gave no answer in 40 s (reported; rayon sizes its registry up
+/// front and the system is asked for every thread and its stack before it refuses).
 pub const MAX_THREADS: usize = 1024;
 
 /// The pool, or `None` where the system refused even one thread at start-up: then batched
