@@ -403,13 +403,24 @@ def test_thread_counts_beyond_the_cap_are_refused_at_once():
     assert sm.num_threads() == before
 
 
-def test_a_pool_the_system_refuses_fails_fast_and_keeps_the_old_one():
-    # 1,024 threads' stacks (8 MiB each by default) cannot fit a 1 GiB address space: the
-    # system refuses a thread, the started ones are joined, RuntimeError, the old pool stays.
-    import resource
+def limited(code, limit_bytes, **kw):
+    """Run Python ``code`` in a child whose address space is capped at ``limit_bytes``. The
+    child sets the limit itself, first thing: a ``preexec_fn`` runs between fork and exec of
+    a threaded parent (pytest's, with the library's pool), which Python warns may deadlock."""
     import subprocess
     import sys
 
+    prologue = (
+        f"import resource\nresource.setrlimit(resource.RLIMIT_AS, ({limit_bytes}, {limit_bytes}))\n"
+    )
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    return subprocess.run([sys.executable, "-c", prologue + code], env=env,
+                          capture_output=True, text=True, **kw)  # fmt: skip
+
+
+def test_a_pool_the_system_refuses_fails_fast_and_keeps_the_old_one():
+    # 1,024 threads' stacks (8 MiB each by default) cannot fit a 1 GiB address space: the
+    # system refuses a thread, the started ones are joined, RuntimeError, the old pool stays.
     code = (
         "import shapematch as sm\n"
         "sm.set_num_threads(2)\n"
@@ -419,12 +430,7 @@ def test_a_pool_the_system_refuses_fails_fast_and_keeps_the_old_one():
         "    print('refused', sm.num_threads(), e)\n"
     )
 
-    def limit():
-        resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
-
-    out = subprocess.run(
-        [sys.executable, "-c", code], preexec_fn=limit, capture_output=True, text=True, timeout=60
-    )
+    out = limited(code, 1 << 30, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("refused 2 could not start a pool of 1024 threads"), out.stdout
 
@@ -457,7 +463,6 @@ def test_simulate_out_of_memory_is_one_line(tmp_path):
     # message, exit 1), before the command line runs; from the first run that gets that far,
     # every one ends in success or in one line on stderr with exit status 2 (never an abort,
     # a Rust backtrace or a Python traceback), and at least one is the out-of-memory line.
-    import resource
     import subprocess
     import sys
 
@@ -468,18 +473,13 @@ def test_simulate_out_of_memory_is_one_line(tmp_path):
     peak_kb = next(
         int(line.split()[1]) for line in status.splitlines() if line.startswith("VmPeak")
     )
-    cmd = [sys.executable, "-m", "shapematch", "simulate", "cubes", "--steps", "100",
-           "--out", str(tmp_path / "x.gif"), "--force"]  # fmt: skip
+    args = ["shapematch", "simulate", "cubes", "--steps", "100", "--out", str(tmp_path / "x.gif"),
+            "--force"]  # fmt: skip
+    cli = f"import runpy, sys\nsys.argv = {args!r}\n"
+    cli += "runpy.run_module('shapematch', run_name='__main__')\n"
     outcomes = []
     for extra in range(20, 400, 10):
-        limit = (peak_kb << 10) + (extra << 20)
-
-        def cap(limit=limit):
-            resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-
-        r = subprocess.run(
-            cmd, env=env, preexec_fn=cap, capture_output=True, text=True, timeout=120
-        )
+        r = limited(cli, (peak_kb << 10) + (extra << 20), timeout=120)
         lines = r.stderr.strip().splitlines()
         outcomes.append((extra, r.returncode, lines))
         if r.returncode == 0:
@@ -496,10 +496,6 @@ def test_a_body_too_large_for_memory_is_a_memory_error():
     # In a 1 GiB address space 10⁷ particles fit as NumPy's array but not in the world: the
     # core's reservation fails (once an abort that took the interpreter with it), the world
     # stays as it was and steps on.
-    import resource
-    import subprocess
-    import sys
-
     code = (
         "import numpy as np\n"
         "from shapematch.sim import Body, World\n"
@@ -513,12 +509,7 @@ def test_a_body_too_large_for_memory_is_a_memory_error():
         "print(len(w), len(w.bodies))\n"
     )
 
-    def cap():
-        resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
-
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    r = subprocess.run([sys.executable, "-c", code], env=env, preexec_fn=cap,
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = limited(code, 1 << 30, timeout=120)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].startswith("MemoryError could not allocate") and lines[1:] == ["4 1"], lines
