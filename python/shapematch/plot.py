@@ -253,7 +253,13 @@ def write_animation(
     called after each frame."""
     try:
         from PIL import Image, ImageDraw, ImageFont
-    except ImportError:
+    except ImportError as e:
+        import importlib.util
+
+        # An installed Pillow that does not load (its library not mapped for want of memory,
+        # say) is not a missing one.
+        if importlib.util.find_spec("PIL") is not None:
+            raise ImportError(f"Pillow is installed but could not be loaded: {e}") from None
         raise ImportError("animations need Pillow: pip install 'shapematch[plot]'") from None
 
     out = Path(path)
@@ -361,6 +367,10 @@ def write_animation(
 
     duration = round(1000 / fps)
     if suffix == ".gif":
+        # Pillow's GIF writer holds every frame's image until the last, and crashes (SIGSEGV,
+        # Pillow 13) rather than raising where an allocation then fails: the room it needs is
+        # taken and given back first, so that a full memory is a MemoryError here instead.
+        np.ones((len(stack) + 16) * width * height, dtype=np.uint8)
         first_image = render(0)
         rest = (render(i) for i in range(1, len(stack)))
         first_image.save(out, save_all=True, append_images=rest, duration=duration, loop=0)
