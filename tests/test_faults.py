@@ -275,17 +275,17 @@ def test_read_only_folder_fails_cleanly(data, tmp_path, row, monkeypatch):
     before = snapshot(d)
     target = os.path.realpath(out.parent if out.suffix else out)
 
-    def refuse(real):
-        def make(*args, **kw):  # (suffix, prefix, dir), by position or by name
-            folder = kw.get("dir", args[2] if len(args) > 2 else None)
+    def refuse(real, position):
+        def make(*args, **kw):  # dir by position or by name
+            folder = kw.get("dir", args[position] if len(args) > position else None)
             if folder is not None and os.path.realpath(folder) == target:
                 raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), folder)
             return real(*args, **kw)
 
         return make
 
-    monkeypatch.setattr(tempfile, "mkstemp", refuse(tempfile.mkstemp))
-    monkeypatch.setattr(tempfile, "mkdtemp", refuse(tempfile.mkdtemp))
+    for name, position in (("mkstemp", 2), ("mkdtemp", 2), ("TemporaryFile", 6)):
+        monkeypatch.setattr(tempfile, name, refuse(getattr(tempfile, name), position))
     result, _, _ = invoke(expand(row, d, out), d)
     assert_one_line_failure(result, pattern="Permission denied")
     assert snapshot(d) == before

@@ -245,6 +245,15 @@ def md_masses(universe, idx: np.ndarray, path: str) -> np.ndarray:
     return np.asarray(masses[idx], dtype=np.float64)
 
 
+def progress_display():
+    """A transient rich progress display on stderr; disabled where stderr is not a
+    terminal, where it would draw nothing useful and print an empty line as it stops."""
+    from rich.progress import Progress
+
+    con = console(stderr=True)
+    return Progress(console=con, transient=True, disable=not con.is_terminal)
+
+
 class progress_bar:
     """A transient rich progress bar on stderr for long work (``total`` frames or files at
     least ``minimum``); ``advance(k)`` moves it on, and does nothing for short work."""
@@ -252,9 +261,7 @@ class progress_bar:
     def __init__(self, total: int, label: str, minimum: int = 500) -> None:
         self._bar = None
         if total >= minimum:
-            from rich.progress import Progress
-
-            self._bar = Progress(console=console(stderr=True), transient=True)
+            self._bar = progress_display()
             self._task = self._bar.add_task(label, total=total)
 
     def __enter__(self) -> progress_bar:

@@ -15,7 +15,6 @@ import shapematch as sm
 from shapematch.cli._common import (
     Failure,
     chunk_option,
-    console,
     default_top,
     mass_option,
     md,
@@ -30,6 +29,7 @@ from shapematch.cli._common import (
     note,
     one_line,
     progress_bar,
+    progress_display,
     read,
     ref_frame_option,
     selections,
@@ -265,9 +265,7 @@ def _rmsd_files(ref: PointFile, r_sel, frames, select, fit_select, no_fit: bool)
     fits, reps, labels = [], [], []
     progress = None
     if len(frames) > 20:
-        from rich.progress import Progress
-
-        progress = Progress(console=console(stderr=True), transient=True)
+        progress = progress_display()
         progress.start()
         task = progress.add_task("reading frames", total=len(frames))
     try:

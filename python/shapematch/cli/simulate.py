@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from shapematch.cli._common import Failure, console
+from shapematch.cli._common import Failure, console, progress_display
 from shapematch.cli._output import Outputs
 
 #: The bundled scenes of `simulate` (shapematch.scenes.SCENES, named here so that the
@@ -89,10 +89,14 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
         if ffmpeg_path() is None:
             raise Failure(f"{out}: writing .mp4 needs ffmpeg on the PATH; write a .gif instead")
 
+    # The metrics of every step go to disk as they come (a temporary beside the CSV, so
+    # that the rename at commit stays on one file system), not into a list.
     try:
-        # The metrics of every step go to disk as they come (a temporary beside the CSV, so
-        # that the rename at commit stays on one file system), not into a list.
-        with tempfile.TemporaryFile("w+", dir=csv_path.parent, prefix=".shapematch-") as table:
+        table = tempfile.TemporaryFile("w+", dir=csv_path.parent, prefix=".shapematch-")
+    except OSError as e:
+        raise Failure(f"{csv_path}: cannot write ({e.strerror or e})") from None
+    try:
+        with table:
             _run(scene, steps, every, out, csv_path, outputs, out_key, csv_key, table)
     except (MemoryError, RuntimeError) as e:
         # A thread refused (the progress display's) is memory too: its stack cannot be had.
@@ -105,8 +109,6 @@ def simulate(scene: str, steps: int | None, out: Path | None, every: int, force:
 
 
 def _run(scene, steps, every, out, csv_path, outputs, out_key, csv_key, table) -> None:
-    from rich.progress import Progress
-
     from shapematch.scenes import SCENES
 
     sc = SCENES[scene]()
@@ -118,7 +120,7 @@ def _run(scene, steps, every, out, csv_path, outputs, out_key, csv_key, table) -
     header += [f"p{a}" for a in "xyz"[: w.dim]] + ["Lx", "Ly", "Lz"]
     table.write(",".join(header) + "\n")
     # One progress display for the two phases: stepping, then rendering (at commit).
-    with Progress(console=console(stderr=True), transient=True) as progress:
+    with progress_display() as progress:
         task = progress.add_task(f"simulating {scene}", total=n)
         render_task = progress.add_task("rendering the animation", total=None, start=False)
         for i in range(n):
