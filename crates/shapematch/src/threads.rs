@@ -83,6 +83,16 @@ pub fn set_num_threads(n: usize) -> Result<(), Error> {
     Ok(())
 }
 
+/// Run `f` on the calling thread with a scope whose spawned jobs run on the pool (`None`
+/// where there is no pool), so that the caller can watch the work while it runs; the scope
+/// ends once every job has.
+pub(crate) fn in_place_scope<'scope, R>(f: impl FnOnce(Option<&rayon::Scope<'scope>>) -> R) -> R {
+    match current() {
+        Some(p) => p.in_place_scope(|s| f(Some(s))),
+        None => f(None),
+    }
+}
+
 /// Run `f` on the pool (rayon parallel iterators inside it use the pool's threads).
 pub(crate) fn install<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     match current() {

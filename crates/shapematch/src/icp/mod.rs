@@ -74,7 +74,11 @@ use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
 use rayon::prelude::*;
-use target::{as_points, spatial_order, Cells, CHUNK, SLACK};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::{Mutex, PoisonError};
+use std::time::Instant;
+use target::{as_points, scale_points, spatial_order, unit_of, Cells, CHUNK, SLACK};
 
 /// What the residuals measure.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -108,8 +112,8 @@ pub struct IcpOptions {
     /// A robust loss, or `None` for least squares.
     pub kernel: Option<Kernel>,
     /// At most this many pose updates per start at `max_distance` (a guessed start first
-    /// takes up to 10 at each coarser cut of its schedule, counted in
-    /// [`Registration::iterations`] too).
+    /// takes up to 10 at each coarser cut of its schedule, counted apart, in
+    /// [`Registration::coarse_iterations`]).
     pub max_iterations: usize,
     /// Stop when the objective changes by at most this fraction of itself.
     pub tolerance: f64,
@@ -172,18 +176,27 @@ pub enum Starts<'a, const D: usize> {
     Rotations(&'a [Mat<f64, D>]),
 }
 
-/// How a registration ended.
+/// How a registration ended: why the winning start stopped, or that another start's pose
+/// is as good.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Status {
-    /// The objective's relative change fell to the tolerance.
+    /// The objective's relative change fell to the tolerance, at the pose returned.
     Converged,
-    /// The iterations ran out first.
+    /// `max_iterations` updates were made (none for 0) before the change fell to the
+    /// tolerance.
     MaxIterations,
+    /// Point-to-plane steps settled (the change fell to the tolerance) at a pose whose
+    /// objective is above that of an earlier pose by more than the tolerance: the linearised
+    /// step cycles there, and the earlier, better pose is returned.
+    Stalled,
     /// Another start ended more than 5° away, within 1 % of the objective or within 3
     /// standard errors of the per-point cost differences.
     Ambiguous,
     /// Too few correspondences (fewer than `d + 1`) to fit a pose.
     NoOverlap,
+    /// The correspondences do not determine a pose: the kernel's weights all vanish, or
+    /// point-to-plane's normals leave every direction unconstrained.
+    Degenerate,
 }
 
 impl Status {
@@ -192,8 +205,10 @@ impl Status {
         match self {
             Status::Converged => "converged",
             Status::MaxIterations => "max_iterations",
+            Status::Stalled => "stalled",
             Status::Ambiguous => "ambiguous",
             Status::NoOverlap => "no_overlap",
+            Status::Degenerate => "degenerate",
         }
     }
 }
@@ -218,8 +233,11 @@ pub struct Registration<T, const D: usize> {
     pub objective: T,
     /// Each source point's partner in the target, or −1.
     pub correspondences: Vec<i64>,
-    /// Pose updates the winning start made.
+    /// Pose updates the winning start made at `max_distance` (at most `max_iterations`).
     pub iterations: usize,
+    /// Pose updates the winning start made at the coarser cuts of its schedule before
+    /// (none for a given `init`).
+    pub coarse_iterations: usize,
     /// Whether the winning start met the tolerance.
     pub converged: bool,
     /// How the registration ended.
@@ -234,6 +252,14 @@ pub struct Registration<T, const D: usize> {
 /// coarse cut of a guessed start's schedule (see [`Problem::run`]).
 const COARSE_ITERATIONS: usize = 10;
 const COARSE_TOLERANCE: f64 = 1e-3;
+/// Coarse cuts at most, the coarsest first: finer ones than `2⁻⁶⁰` of the radius are below
+/// the coordinates' rounding (a tiny `max_distance` would otherwise make hundreds).
+const COARSE_STAGES: usize = 60;
+/// The largest cut, in the target's units (its largest coordinate in [1, 2)): any larger
+/// pairs as much, and its square and the kernels' costs stay finite.
+const MAX_CUT: f64 = 1e150;
+/// Seconds at least between two calls of the progress callback (the first comes at once).
+const REPORT_EVERY: f64 = 0.05;
 
 /// Angle beyond which two starts' rotations count as different poses.
 const AMBIGUOUS_DEGREES: f64 = 5.0;
@@ -247,6 +273,8 @@ const AMBIGUOUS_STANDARD_ERRORS: f64 = 3.0;
 #[derive(Clone, Copy, Debug)]
 struct Loss {
     kernel: Option<Kernel>,
+    /// `max_distance` and its square (0 where it underflows: only coincident points pair).
+    cut: f64,
     cut2: f64,
     /// The kernel's scale squared (Huber's `k²`, Tukey's `c²`).
     k2: f64,
@@ -260,6 +288,7 @@ impl Loss {
         };
         Loss {
             kernel,
+            cut: max_distance,
             cut2: max_distance * max_distance,
             k2: k * k,
         }
@@ -351,11 +380,71 @@ where
 struct Run<const D: usize> {
     pose: Pose<D>,
     objective: f64,
+    /// The pairs at `pose` (kept for the best start only, once it has ended).
     matches: Vec<Match>,
     pairs: usize,
     iterations: usize,
+    coarse: usize,
     converged: bool,
     status: Status,
+}
+
+impl<const D: usize> Run<D> {
+    /// Whether the start ended with a pose fitted to enough pairs.
+    fn fitted(&self) -> bool {
+        !matches!(self.status, Status::NoOverlap | Status::Degenerate)
+    }
+
+    /// The order of the starts: those with a fit first, then the lowest objective, then
+    /// the lowest index (`k`, this start's).
+    fn rank(&self, k: usize) -> (bool, f64, usize) {
+        (!self.fitted(), self.objective, k)
+    }
+}
+
+/// Whether the rank `a` comes before `b` (see [`Run::rank`]).
+fn before(a: (bool, f64, usize), b: (bool, f64, usize)) -> bool {
+    a.0.cmp(&b.0)
+        .then(a.1.total_cmp(&b.1))
+        .then(a.2.cmp(&b.2))
+        .is_lt()
+}
+
+/// What the starts tell the calling thread, which reports progress while they run.
+enum Event {
+    /// A pose update (or a start beginning).
+    Update,
+    /// A start ended.
+    Finished,
+    /// Every start has ended (or the work stopped).
+    Done,
+}
+
+/// Shared by the starts: whether the caller asked to stop, and where to tell it of events.
+struct Watch {
+    stop: AtomicBool,
+    events: Sender<Event>,
+}
+
+impl Watch {
+    /// [`Error::Interrupted`] once the caller has asked to stop; otherwise tell it of `event`.
+    fn tick(&self, event: Event) -> Result<(), Error> {
+        if self.stop.load(Ordering::Relaxed) {
+            return Err(Error::Interrupted);
+        }
+        // A receiver gone has nothing left to report.
+        let _ = self.events.send(event);
+        Ok(())
+    }
+}
+
+/// Sends [`Event::Done`] when the work ends, by unwinding too, so the caller stops waiting.
+struct Done<'a>(&'a Sender<Event>);
+
+impl Drop for Done<'_> {
+    fn drop(&mut self) {
+        let _ = self.0.send(Event::Done);
+    }
 }
 
 /// What every start shares.
@@ -373,6 +462,10 @@ where
     radius: f64,
     /// The target's occupied cells, where the cut makes them few.
     cells: Option<Cells<D>>,
+    /// The squared size of the target's bounding box: changes of the objective below a
+    /// 2⁻⁵² part of it (or of the cut's cost, if less) are rounding.
+    size2: f64,
+    watch: &'a Watch,
 }
 
 impl<const D: usize> Problem<'_, D>
@@ -487,22 +580,26 @@ where
     /// of [`COARSE_TOLERANCE`]) at each cut `δ·2ᵏ` from the largest below the target's RMS
     /// radius down to `2δ`, so that a start tens of degrees off is first drawn by the whole
     /// shape rather than by the few points that happen to lie within `δ`.
+    /// At most [`COARSE_STAGES`] stages, the coarsest first; none where the cut is 0 (only
+    /// coincident points pair, which no coarser cut helps find).
     fn run(&self, start: Pose<D>, guess: bool) -> Result<Run<D>, Error> {
         let mut pose = start;
         let mut coarse = 0;
         let mut trail = Trail(vec![start]);
         if guess && self.opts.max_iterations > 0 {
-            let cut = self.loss.cut2.sqrt();
+            let cut = self.loss.cut;
             let mut k = (self.radius / cut).log2().floor();
-            while k >= 1.0 {
+            let mut stages = 0;
+            while k.is_finite() && k >= 1.0 && stages < COARSE_STAGES {
                 let loss = Loss::new(self.opts.kernel, cut * k.exp2());
                 let stage =
                     self.iterate(pose, &loss, COARSE_ITERATIONS, COARSE_TOLERANCE, &mut trail)?;
-                if stage.status != Status::NoOverlap {
+                if stage.fitted() {
                     pose = stage.pose;
                 }
                 coarse += stage.iterations;
                 k -= 1.0;
+                stages += 1;
             }
         }
         let mut run = self.iterate(
@@ -512,8 +609,15 @@ where
             self.opts.tolerance,
             &mut trail,
         )?;
-        run.iterations += coarse;
+        run.coarse = coarse;
         Ok(run)
+    }
+
+    /// Changes of the objective under `loss` that are rounding: a 2⁻⁵² part of the cut's
+    /// cost, or of the target's squared size where the cut reaches beyond it (an exact fit
+    /// then still converges).
+    fn rounding(&self, loss: &Loss) -> f64 {
+        f64::EPSILON * loss.cap().min(self.size2)
     }
 
     /// Iterate from `start` under `loss` (see the module docs).
@@ -541,6 +645,7 @@ where
             if pairs <= D {
                 break;
             }
+            self.watch.tick(Event::Update)?;
             let step = match self.opts.method {
                 Method::Point => self.point_step(loss, &matches, &mut buf).map(Update::Pose),
                 Method::Plane => plane::step(self, loss, &pose, &matches).map(Update::Plane),
@@ -587,8 +692,7 @@ where
             iterations += 1;
             core::mem::swap(&mut matches, &mut next);
             trail.push(pose);
-            // Below a 2⁻⁵² part of the cut's cost, changes are rounding (an exact fit).
-            let settled = tolerance * prev + f64::EPSILON * loss.cap();
+            let settled = tolerance * prev + self.rounding(loss);
             if (prev - f).abs() <= settled {
                 if self.opts.method == Method::Point && iterations < max_iterations {
                     let anchor = trail.0[0];
@@ -606,17 +710,23 @@ where
                 break;
             }
         }
+        let mut stalled = false;
         if let Some(b) = best.filter(|b| b.objective < f) {
             // An earlier pose was better than where the iterations ended; still converged
             // where the two differ by rounding or the tolerance (an exact fit, say).
-            let settled = converged && f - b.objective <= tolerance * f + f64::EPSILON * loss.cap();
+            let close = f - b.objective <= tolerance * f + self.rounding(loss);
+            stalled = converged && !close;
             (pose, f, pairs, matches, converged) =
-                (b.pose, b.objective, b.pairs, b.matches, settled);
+                (b.pose, b.objective, b.pairs, b.matches, converged && close);
         }
-        let status = if pairs <= D || stuck {
+        let status = if pairs <= D {
             Status::NoOverlap
+        } else if stuck {
+            Status::Degenerate
         } else if converged {
             Status::Converged
+        } else if stalled {
+            Status::Stalled
         } else {
             Status::MaxIterations
         };
@@ -626,6 +736,7 @@ where
             matches,
             pairs,
             iterations,
+            coarse: 0,
             converged,
             status,
         })
@@ -840,13 +951,11 @@ where
 }
 
 /// Register `source` (`n·D` row-major coordinates) onto `target` (see the module docs), from
-/// `init` (or the identity rotation about the centroids) and the other `starts`.
+/// `init` (or the identity rotation about the centroids) and the other `starts`:
+/// [`icp_with_progress`] without a callback.
 ///
 /// # Errors
-/// [`Error::NoPoints`], [`Error::PartialItem`], [`Error::NonFinite`] for the source;
-/// [`Error::InvalidParameter`] for options out of range, point-to-plane without normals or
-/// with a scale, no starts, and a default `max_distance` of a target whose points all
-/// coincide; [`Error::OutOfMemory`].
+/// As [`icp_with_progress`], but never [`Error::Interrupted`].
 pub fn icp<T: Real, const D: usize>(
     source: &[T],
     target: &Target<D>,
@@ -858,12 +967,56 @@ where
     Tree<D>: Search<D>,
     Mat<f64, D>: Decompose<f64, D>,
 {
+    icp_with_progress(source, target, init, starts, opts, |_| true)
+}
+
+/// [`icp`], reporting progress: `progress(k)`, on the calling thread while the starts run
+/// on the pool, is told of the `k` starts that ended since its last call (0 while they
+/// run): once after the first pose update, then at most every 50 ms, after an update or a
+/// start's end. Returning `false` stops every start before its next update. The memory
+/// beyond the module docs': 250 bytes per start.
+///
+/// # Errors
+/// [`Error::NoPoints`], [`Error::PartialItem`], [`Error::NonFinite`] for the source;
+/// [`Error::InvalidParameter`] for options out of range, point-to-plane without normals or
+/// with a scale, no starts, a default `max_distance` of a target whose points all coincide,
+/// and a source too far from the target, for the target's size, to move in f64;
+/// [`Error::OutOfMemory`] (starts too many to hold included); [`Error::Interrupted`] where
+/// `progress` said stop.
+pub fn icp_with_progress<T: Real, const D: usize>(
+    source: &[T],
+    target: &Target<D>,
+    init: Option<Pose<D>>,
+    starts: Starts<'_, D>,
+    opts: &IcpOptions,
+    progress: impl FnMut(usize) -> bool,
+) -> Result<Registration<T, D>, Error>
+where
+    Tree<D>: Search<D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
     check_options(opts, target)?;
-    let src = as_points::<T, D>(source, "source")?;
+    // Everything runs in the target's units (`Target::new`); the source takes the same
+    // power of two, or, where a scale is fitted, its own.
+    let unit = target.unit;
+    let mut src = as_points::<T, D>(source, "source")?;
+    let src_unit = if opts.scale { unit_of(&src) } else { unit };
+    scale_points(&mut src, src_unit);
+    if src.iter().flatten().any(|x| !x.is_finite()) {
+        return Err(invalid(
+            "source",
+            "lies too far from the target, for the target's size, to be moved in f64",
+        ));
+    }
+    let init = init.map(|p| Pose {
+        rotation: p.rotation,
+        translation: p.translation * unit,
+        scale: p.scale * (unit / src_unit),
+    });
     let max_distance = match opts.max_distance {
-        Some(md) => md,
+        Some(md) => (md * unit).min(MAX_CUT),
         None => {
-            let spacing = target.median_spacing().ok_or_else(|| {
+            let spacing = target.spacing().ok_or_else(|| {
                 invalid(
                     "max_distance",
                     "has no default: all target points coincide, so give one",
@@ -877,6 +1030,12 @@ where
     let order = spatial_order(&src)?;
     let mut sorted = crate::batch::with_capacity(src.len())?;
     sorted.extend(order.iter().map(|&i| src[i]));
+    let (events, rx) = channel();
+    let watch = Watch {
+        stop: AtomicBool::new(false),
+        events,
+    };
+    let (lo, hi) = target::bounds(&target.points);
     let problem = Problem {
         source: &sorted,
         target,
@@ -885,59 +1044,180 @@ where
         centre: starts::centre(&src),
         radius,
         cells: Cells::new(&target.points, max_distance),
+        size2: (Vector(hi) - Vector(lo)).norm_squared(),
+        watch: &watch,
     };
-    let runs: Vec<Result<Run<D>, Error>> = if poses.len() == 1 {
-        vec![problem.run(poses[0].0, poses[0].1)]
-    } else {
-        crate::threads::install(|| poses.par_iter().map(|&(p, g)| problem.run(p, g)).collect())
+    let mut runs = crate::batch::with_capacity(poses.len())?;
+    runs.resize_with(poses.len(), || None);
+    let best = drive(&problem, &poses, &mut runs, &rx, progress)?;
+    let runs: Vec<Run<D>> = runs.into_iter().flatten().collect();
+    let units = Units {
+        unit,
+        src_unit,
+        max_distance: opts.max_distance.unwrap_or(max_distance / unit),
     };
-    let runs = runs.into_iter().collect::<Result<Vec<_>, _>>()?;
-    finish(runs, &problem, &order, max_distance)
+    finish(&runs, best, &problem, &order, &units)
 }
 
-/// The winning run as a [`Registration`]: those with a fit first, then the lowest
-/// objective, then the lowest index.
+/// The caller's units: the target's coordinates times `unit` and the source's times
+/// `src_unit` are those the iterations ran in; the caller's `max_distance`.
+struct Units {
+    unit: f64,
+    src_unit: f64,
+    max_distance: f64,
+}
+
+/// The pairs of the best start so far (by [`Run::rank`]) and its rank.
+type Leader = Mutex<Option<((bool, f64, usize), Vec<Match>)>>;
+
+/// Run every start into `runs` (on the pool, the calling thread reporting `progress`
+/// meanwhile; one after the other on the calling thread without a pool), each start's
+/// pairs dropped but the best one's; returns the best start's index and pairs.
+fn drive<const D: usize>(
+    problem: &Problem<'_, D>,
+    poses: &[(Pose<D>, bool)],
+    runs: &mut [Option<Run<D>>],
+    rx: &Receiver<Event>,
+    mut progress: impl FnMut(usize) -> bool,
+) -> Result<(usize, Vec<Match>), Error>
+where
+    Tree<D>: Search<D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let leader: Leader = Mutex::new(None);
+    let one = |k: usize, &(pose, guess): &(Pose<D>, bool), slot: &mut Option<Run<D>>| {
+        problem.watch.tick(Event::Update)?;
+        let mut run = problem.run(pose, guess)?;
+        let matches = core::mem::take(&mut run.matches);
+        let rank = run.rank(k);
+        let mut lead = leader.lock().unwrap_or_else(PoisonError::into_inner);
+        if lead.as_ref().is_none_or(|(r, _)| before(rank, *r)) {
+            *lead = Some((rank, matches));
+        }
+        drop(lead);
+        *slot = Some(run);
+        problem.watch.tick(Event::Finished)
+    };
+    let mut done: Result<(), Error> = Ok(());
+    let mut stopped = false;
+    crate::threads::in_place_scope(|scope| match scope {
+        Some(scope) => {
+            let (done, events) = (&mut done, &problem.watch.events);
+            scope.spawn(move |_| {
+                let _end = Done(events);
+                *done = poses
+                    .par_iter()
+                    .zip(runs.par_iter_mut())
+                    .enumerate()
+                    .try_for_each(|(k, (p, slot))| one(k, p, slot));
+            });
+            stopped = !report(rx, &problem.watch.stop, &mut progress);
+        }
+        None => {
+            for (k, (p, slot)) in poses.iter().zip(runs.iter_mut()).enumerate() {
+                done = one(k, p, slot);
+                while rx.try_recv().is_ok() {}
+                stopped = done.is_ok() && !progress(1);
+                if done.is_err() || stopped {
+                    break;
+                }
+            }
+        }
+    });
+    if stopped {
+        return Err(Error::Interrupted);
+    }
+    done?;
+    let lead = leader.into_inner().unwrap_or_else(PoisonError::into_inner);
+    lead.map(|((_, _, k), m)| (k, m))
+        .ok_or(Error::Interrupted)
+}
+
+/// Call `progress` as the events come (see [`icp_with_progress`]) until the work is done;
+/// `false` where it asked to stop (and `stop` is then set).
+fn report(rx: &Receiver<Event>, stop: &AtomicBool, progress: &mut impl FnMut(usize) -> bool) -> bool {
+    let mut last: Option<Instant> = None;
+    let mut ended = 0;
+    let mut go_on = true;
+    while let Ok(event) = rx.recv() {
+        match event {
+            Event::Done => break,
+            Event::Finished => ended += 1,
+            Event::Update => {}
+        }
+        if go_on && last.is_none_or(|t| t.elapsed().as_secs_f64() >= REPORT_EVERY) {
+            go_on = progress(core::mem::take(&mut ended));
+            last = Some(Instant::now());
+            if !go_on {
+                stop.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+    if go_on && ended > 0 {
+        go_on = progress(ended);
+    }
+    go_on
+}
+
+/// The winning run, `best` (its index and pairs), as a [`Registration`] in the caller's
+/// units.
 fn finish<T: Real, const D: usize>(
-    runs: Vec<Run<D>>,
+    runs: &[Run<D>],
+    (best, matches): (usize, Vec<Match>),
     problem: &Problem<'_, D>,
     order: &[usize],
-    max_distance: f64,
+    units: &Units,
 ) -> Result<Registration<T, D>, Error>
 where
     Tree<D>: Search<D>,
     Mat<f64, D>: Decompose<f64, D>,
 {
-    let rank = |r: &Run<D>| (u8::from(r.status == Status::NoOverlap), r.objective);
-    let mut best = 0;
-    for (k, r) in runs.iter().enumerate() {
-        let (a, b) = (rank(r), rank(&runs[best]));
-        if a.0 < b.0 || (a.0 == b.0 && a.1 < b.1) {
-            best = k;
-        }
-    }
     let win = &runs[best];
+    let loss = &problem.loss;
     // Objectives of exact fits are rounding noise, so differences below a 10⁻¹² part of the
     // cut's cost count as none.
-    let floor = 1e-12 * problem.loss.cap();
-    let ambiguous = win.status != Status::NoOverlap
-        && runs.iter().enumerate().any(|(k, r)| {
-            k != best
-                && r.status != Status::NoOverlap
-                && angle_between(&r.pose.rotation, &win.pose.rotation) > AMBIGUOUS_DEGREES
-                && ((r.objective - win.objective).abs()
-                    <= AMBIGUOUS_OBJECTIVE * r.objective.max(win.objective) + floor
-                    || indistinct(&problem.loss, &win.matches, &r.matches))
-        });
+    let floor = 1e-12 * loss.cap();
+    // A mean per-point difference beyond 3 standard errors of costs in [0, cap] cannot be
+    // indistinct: only closer starts have their pairs found again.
+    let n = matches.len() as f64;
+    let reach = AMBIGUOUS_STANDARD_ERRORS * loss.cap() / (n - 1.0).max(1.0).sqrt();
+    let mut other = Vec::new();
+    let mut ambiguous = false;
+    if win.fitted() {
+        for (k, r) in runs.iter().enumerate() {
+            let gap = (r.objective - win.objective).abs();
+            if k == best
+                || !r.fitted()
+                || angle_between(&r.pose.rotation, &win.pose.rotation) <= AMBIGUOUS_DEGREES
+            {
+                continue;
+            }
+            if gap <= AMBIGUOUS_OBJECTIVE * r.objective.max(win.objective) + floor {
+                ambiguous = true;
+                break;
+            }
+            if gap <= reach {
+                if other.is_empty() {
+                    other = crate::batch::with_capacity(matches.len())?;
+                    other.resize(matches.len(), Match::default());
+                }
+                problem.correspond(&r.pose, loss.cut2, None, &mut other);
+                if indistinct(loss, &matches, &other) {
+                    ambiguous = true;
+                    break;
+                }
+            }
+        }
+    }
     let status = if ambiguous {
         Status::Ambiguous
     } else {
         win.status
     };
-    let loss = &problem.loss;
     let (mut wsum, mut wd2, mut d2) = (0.0, 0.0, 0.0);
     let mut correspondences = crate::batch::with_capacity(order.len())?;
     correspondences.resize(order.len(), -1);
-    for (m, &i) in win.matches.iter().zip(order) {
+    for (m, &i) in matches.iter().zip(order) {
         if m.d2 <= loss.cut2 {
             let w = loss.weight(m.r2);
             wsum += w;
@@ -947,26 +1227,28 @@ where
         }
     }
     let cast = |x: f64| T::splat(x);
+    // Lengths back in the caller's units: exact, the units being powers of two.
+    let length = |x: f64| T::splat(x / units.unit);
     let nan = f64::NAN;
-    let n = win.matches.len() as f64;
     Ok(Registration {
         rotation: Mat(win.pose.rotation.0.map(|row| row.map(cast))),
-        translation: Vector(win.pose.translation.0.map(cast)),
-        scale: cast(win.pose.scale),
-        rmsd: cast(if wsum > 0.0 { (wd2 / wsum).sqrt() } else { nan }),
-        inlier_rmse: cast(if win.pairs > 0 {
+        translation: Vector(win.pose.translation.0.map(length)),
+        scale: cast(win.pose.scale * (units.src_unit / units.unit)),
+        rmsd: length(if wsum > 0.0 { (wd2 / wsum).sqrt() } else { nan }),
+        inlier_rmse: length(if win.pairs > 0 {
             (d2 / win.pairs as f64).sqrt()
         } else {
             nan
         }),
         fitness: cast(win.pairs as f64 / n),
-        objective: cast(win.objective),
+        objective: cast(win.objective / units.unit / units.unit),
         correspondences,
         iterations: win.iterations,
+        coarse_iterations: win.coarse,
         converged: win.converged,
         status,
         start: best,
-        max_distance: cast(max_distance),
+        max_distance: cast(units.max_distance),
     })
 }
 

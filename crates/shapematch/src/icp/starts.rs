@@ -303,10 +303,14 @@ where
             true,
         )
     };
-    let out = match starts {
-        Starts::Rotations(rs) => rs.iter().map(|&r| about(r)).collect(),
+    // A huge count is refused for want of memory here, before any work.
+    let mut out = crate::batch::with_capacity(match starts {
+        Starts::Rotations(rs) => rs.len(),
+        Starts::Count(k) => k,
+    })?;
+    match starts {
+        Starts::Rotations(rs) => out.extend(rs.iter().map(|&r| about(r))),
         Starts::Count(k) => {
-            let mut out = Vec::with_capacity(k);
             out.push(init.map_or_else(|| about(Mat::identity()), |p| (p, false)));
             out.extend(
                 principal_frames(&src, &tgt, cs, ct)
@@ -316,9 +320,8 @@ where
             );
             let taken = out.len();
             out.extend((0..k - taken).map(|i| about(random_rotation(i))));
-            out
         }
-    };
+    }
     Ok((out, rt))
 }
 

@@ -96,6 +96,8 @@ where
     pub(crate) tree: Tree<D>,
     /// Unit normals, one per point of `points`, when known.
     pub(crate) normals: Option<Vec<Vector<f64, D>>>,
+    /// The power of two `points` are the caller's coordinates times (see [`Target::new`]).
+    pub(crate) unit: f64,
 }
 
 impl<const D: usize> Target<D>
@@ -105,13 +107,18 @@ where
     /// Index the `n·D` row-major coordinates `points` (converted to f64, exactly). They are
     /// kept in Morton order, so that the partners of nearby queries, which the iterations
     /// read after each search, lie together in memory rather than wherever the caller's
-    /// order put them; indices in results are the caller's. Memory: the points (8·D bytes
-    /// each), their indices (4) and the tree.
+    /// order put them; indices in results are the caller's. They are also multiplied by the
+    /// power of two that brings the largest coordinate into [1, 2) ([`unit_of`]): exact,
+    /// and the same bits of every result (each is scaled back), but squared distances of
+    /// sets near the ends of f64's range then neither overflow nor underflow. Memory: the
+    /// points (8·D bytes each), their indices (4) and the tree.
     ///
     /// # Errors
     /// [`Error::NoPoints`], [`Error::PartialItem`], [`Error::NonFinite`] naming `target`.
     pub fn new<T: Real>(points: &[T]) -> Result<Self, Error> {
-        let given = as_points::<T, D>(points, "target")?;
+        let mut given = as_points::<T, D>(points, "target")?;
+        let unit = unit_of(&given);
+        scale_points(&mut given, unit);
         let order = spatial_order(&given)?;
         let mut points = batch::with_capacity(given.len())?;
         points.extend(order.iter().map(|&i| given[i]));
@@ -125,6 +132,7 @@ where
             index,
             tree,
             normals: None,
+            unit,
         })
     }
 
@@ -214,6 +222,11 @@ where
     /// The median distance from a point to its nearest other point (duplicates skipped
     /// where fewer than half the points are duplicates), or `None` when all points coincide.
     pub fn median_spacing(&self) -> Option<f64> {
+        self.spacing().map(|s| s / self.unit)
+    }
+
+    /// [`Target::median_spacing`] in the units of `points`.
+    pub(crate) fn spacing(&self) -> Option<f64> {
         let two = NonZeroUsize::MIN.saturating_add(1);
         let mut gaps: Vec<f64> = crate::threads::install(|| {
             self.points
@@ -271,7 +284,7 @@ fn local_covariance<const D: usize>(
 pub(crate) const SLACK: f64 = 1.0 / (1u64 << 30) as f64;
 
 /// The corners of the bounding box of `points`.
-fn bounds<const D: usize>(points: &[[f64; D]]) -> ([f64; D], [f64; D]) {
+pub(crate) fn bounds<const D: usize>(points: &[[f64; D]]) -> ([f64; D], [f64; D]) {
     points.iter().fold(
         ([f64::INFINITY; D], [f64::NEG_INFINITY; D]),
         |(lo, hi), p| {
@@ -503,6 +516,27 @@ fn sorted_by_key<const D: usize, K: Ord + Send>(
         keyed.par_sort_unstable();
     });
     Ok(keyed)
+}
+
+/// The power of two `2⁻ᵉ` that brings the largest magnitude among `points` into `[1, 2)`
+/// (`e` within ±1000, so that the factor and its inverse are normal numbers; 1 for points
+/// all at the origin).
+pub(crate) fn unit_of<const D: usize>(points: &[[f64; D]]) -> f64 {
+    let top = points.iter().flatten().fold(0.0, |m: f64, x| m.max(x.abs()));
+    if top == 0.0 {
+        return 1.0;
+    }
+    // The biased exponent field; subnormals (field 0) count as the smallest normal's.
+    let e = ((top.to_bits() >> 52) as i64 & 0x7ff).max(1) - 1023;
+    f64::from_bits(((1023 - e.clamp(-1000, 1000)) as u64) << 52)
+}
+
+/// Multiply every coordinate by `unit` (a power of two: exact unless the product leaves
+/// f64's range).
+pub(crate) fn scale_points<const D: usize>(points: &mut [[f64; D]], unit: f64) {
+    if unit != 1.0 {
+        points.iter_mut().flatten().for_each(|x| *x *= unit);
+    }
 }
 
 /// `n·D` row-major coordinates as f64 points, checked finite.
