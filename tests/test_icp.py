@@ -8,7 +8,11 @@ float32, statuses, determinism across thread counts, and the errors."""
 
 from __future__ import annotations
 
+import _thread
 import importlib.util
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +22,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 import shapematch as sm
+from test_ranges import DTYPES, EPS, MAX_OFFSET_EXP, SCALE_EXPS, grid_points, quarter_turn
 
 
 def _examples() -> Path:
@@ -435,6 +440,9 @@ def test_normals_from_the_caller():
         ({"tolerance": -1.0}, "tolerance"),
         ({"max_iterations": -1}, "max_iterations"),
         ({"starts": 0}, "starts"),
+        ({"starts": sys.maxsize + 1}, "starts"),
+        ({"max_iterations": sys.maxsize + 1}, "max_iterations"),
+        ({"tolerance": np.inf}, "tolerance"),
         ({"starts": np.zeros((2, 3, 3))}, "rotations"),
         ({"starts": np.eye(2)[None]}, "starts"),
         ({"starts": np.eye(3)[None], "init": np.eye(4)}, "not both"),
@@ -471,3 +479,203 @@ def test_bad_points_raise():
     nrm[3] = np.inf
     with pytest.raises(ValueError, match=r"normals\[3\]"):
         sm.icp(p, p, method="plane", normals=nrm)
+
+
+def test_iterations_are_bounded_and_the_coarse_stages_counted_apart():
+    """A guessed start's coarse stages are counted in ``coarse_iterations``; ``iterations``
+    never exceeds ``max_iterations``."""
+    src = _egg(1500, 21)
+    tgt = src @ _turn(3, 25).T + 0.05
+    for k in (0, 1, 3, 100):
+        fit = sm.icp(src, tgt, max_distance=0.05, max_iterations=k)
+        assert fit.iterations <= k, (k, fit.iterations)
+        # The schedule runs from the RMS radius (about 1) down to 2·0.05: four cuts.
+        assert 1 <= fit.coarse_iterations <= 4 * 10 or k == 0
+        if fit.status == "max_iterations":
+            assert fit.iterations == k and not fit.converged
+    # From init, no schedule.
+    init = sm.icp(src, tgt, init=np.eye(4), max_distance=0.3, max_iterations=5)
+    assert init.coarse_iterations == 0 and init.iterations <= 5
+
+
+def test_vanishing_weights_are_degenerate():
+    """Tukey's weight is 0 at the cut: every pair exactly there leaves nothing to fit."""
+    g = np.stack(np.meshgrid(*[np.arange(4.0)] * 3, indexing="ij"), -1).reshape(-1, 3) * 4
+    tgt = g + np.array([0.5, 0.0, 0.0])  # each pair exactly 0.5 apart
+    fit = sm.icp(g, tgt, init=np.eye(4), max_distance=0.5, kernel="tukey")
+    assert fit.status == "degenerate" and fit.iterations == 0 and float(fit.fitness) == 1
+
+
+def test_a_tiny_max_distance_returns():
+    """``max_distance`` far below the coordinates' rounding: its square underflows to 0, so
+    only coincident points pair; the coarse schedule stays bounded (24 cuts at most)."""
+    p = _egg(2000, 22)
+    for md in (1e-150, 1e-170, 5e-324):
+        fit = sm.icp(p, p + 0.1, max_distance=md)
+        assert fit.coarse_iterations <= 24 * 10, (md, fit.coarse_iterations)
+        assert float(fit.max_distance) == md
+        exact = sm.icp(p, p, init=np.eye(4), max_distance=md)
+        assert exact.status == "converged" and float(exact.fitness) == 1
+        assert np.array_equal(exact.correspondences, np.arange(len(p)))
+
+
+def _turned(d: int, dtype, offset_exp: int | None = None, scale_exp: int = 0):
+    """A set of test_ranges' exact grid points and its quarter turn, at an offset of
+    2^offset_exp (source and target apart) or a scale of 2^scale_exp; the true pose."""
+    rng = np.random.default_rng(30 + d)
+    base = grid_points(rng, 40, d)
+    rot = quarter_turn(d)
+    f = 2.0**scale_exp
+    off_s = np.zeros(d) if offset_exp is None else 2.0**offset_exp * np.array([1, -1, 0.5][:d])
+    off_t = np.zeros(d) if offset_exp is None else 2.0**offset_exp * np.array([-0.5, 1, 1][:d])
+    src = (base * f + off_s).astype(dtype)
+    tgt = (base @ rot.T * f + off_t).astype(dtype)
+    return src, tgt, rot, off_t - rot @ off_s, f
+
+
+CLASS_ROWS = [
+    *[
+        ("offset", dtype, d, k)
+        for dtype in DTYPES
+        for d in (2, 3)
+        for k in range(0, MAX_OFFSET_EXP[dtype] + 1, 8)
+    ],
+    *[("scale", dtype, d, k) for dtype in DTYPES for d in (2, 3) for k in SCALE_EXPS[dtype]],
+]
+
+
+@pytest.mark.parametrize(("kind", "dtype", "d", "exp"), CLASS_ROWS)
+def test_icp_numeric_classes_table(kind, dtype, d, exp):
+    """sm.icp over test_ranges' numeric classes (offsets to 2⁴⁰ of the spread, scales over
+    each dtype's range): the principal-axes starts reach the quarter turn, whose pairs are
+    exact, so the pose is that of the exact data to rounding, at every size."""
+    src, tgt, rot, t, f = _turned(d, dtype, *((exp, 0) if kind == "offset" else (None, exp)))
+    fit = sm.icp(src, tgt, starts=1 + 2 ** (d - 1))
+    eps = EPS[dtype]
+    assert fit.status == "converged", (kind, exp, fit.status)
+    assert fit.rotation.dtype == dtype
+    assert np.abs(fit.rotation.astype(float) - rot).max() <= 1000 * eps
+    size = f * (1 + np.abs(t).max() / f + (2.0**exp if kind == "offset" else 0))
+    assert np.abs(fit.translation.astype(float) - t).max() <= 1000 * eps * size
+    assert float(fit.fitness) == 1
+    # The default cut, 3 median spacings, in the data's own units (SciPy's squared
+    # distances would overflow: it measures the set scaled back by 2^-exp, exactly).
+    ref = tgt.astype(float) / f
+    spacing = f * np.sort(cKDTree(ref).query(ref, 2)[0][:, 1])[len(tgt) // 2]
+    assert float(fit.max_distance) == pytest.approx(3 * spacing, rel=1e-6)
+
+
+LIMIT_ROWS = [
+    # (option, value, what happens): 0, 1, the documented largest value, and beyond.
+    ("starts", 0, ValueError),
+    ("starts", 1, None),
+    ("starts", sys.maxsize + 1, ValueError),
+    ("max_iterations", 0, None),
+    ("max_iterations", 1, None),
+    ("max_iterations", sys.maxsize, None),
+    ("max_iterations", sys.maxsize + 1, ValueError),
+    ("max_distance", 0.0, ValueError),
+    ("max_distance", 1.0, None),
+    ("max_distance", sys.float_info.max, None),
+    ("max_distance", np.inf, ValueError),
+    ("tolerance", 0.0, None),
+    ("tolerance", 1.0, None),
+    ("tolerance", sys.float_info.max, None),
+    ("tolerance", np.inf, ValueError),
+]
+
+
+@pytest.mark.parametrize(("option", "value", "error"), LIMIT_ROWS)
+def test_options_that_bound_work_at_their_limits(option, value, error):
+    src = _egg(400, 23)
+    tgt = src @ _turn(3, 10).T
+    kwargs = {option: value}
+    if error is not None:
+        with pytest.raises(error, match=option):
+            sm.icp(src, tgt, **kwargs)
+        return
+    fit = sm.icp(src, tgt, **kwargs)
+    assert fit.iterations <= kwargs.get("max_iterations", 30)
+    if option == "max_distance" and value > 1:
+        # Every point pairs, and the pose is found all the same.
+        assert float(fit.fitness) == 1 and float(fit.max_distance) == value
+    if option != "max_iterations" or value > 1:
+        assert degrees(fit.rotation, _turn(3, 10)) < 0.1, (option, value, fit.status)
+
+
+def test_starts_beyond_memory_raise_memory_error():
+    """Starts too many to hold raise MemoryError before any work (in a subprocess whose
+    address space is capped at 4 GiB), no abort."""
+    code = textwrap.dedent(
+        """
+        import resource, sys
+        import numpy as np
+        import shapematch as sm
+        resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
+        p = np.random.default_rng(0).standard_normal((50, 3))
+        for n in (10**8, 10**9, sys.maxsize):
+            try:
+                sm.icp(p, p, starts=n)
+            except MemoryError as e:
+                print("MemoryError", n, e)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("MemoryError") == 3, out.stdout
+
+
+def test_progress_counts_every_start():
+    src = _egg(300, 24)
+    calls = []
+    fit = sm.icp(src, src @ _turn(3, 30).T, starts=40, progress=calls.append)
+    assert sum(calls) == 40 and calls[0] == 0
+    assert fit.start < 40
+
+
+def _interrupt_first_call(how: str):
+    calls = []
+
+    def progress(ended):
+        calls.append(ended)
+        if how == "raise":
+            raise KeyboardInterrupt
+        if len(calls) == 1:
+            _thread.interrupt_main()  # SIGINT's KeyboardInterrupt, from the signal check
+
+    return calls, progress
+
+
+LONG_CALLS = {
+    # Calls that run long: a great many starts; endless point-to-plane steps at tolerance
+    # 0; a tiny cut's coarse schedule from many starts.
+    "many starts": ({"starts": 10**6}, 2000),
+    "endless steps": (
+        {"method": "plane", "max_iterations": sys.maxsize, "tolerance": 0.0, "starts": 64},
+        2000,
+    ),
+    "tiny cut": ({"max_distance": 1e-170, "starts": 10**4}, 2000),
+}
+
+
+@pytest.mark.parametrize("how", ["raise", "signal"])
+@pytest.mark.parametrize("call", sorted(LONG_CALLS))
+def test_an_interrupt_stops_every_long_call(call, how):
+    """The first progress call interrupts (raising KeyboardInterrupt, or signalling
+    SIGINT): the call raises at once, after no further progress call."""
+    kwargs, n = LONG_CALLS[call]
+    src = _egg(n, 25)
+    calls, progress = _interrupt_first_call(how)
+    with pytest.raises(KeyboardInterrupt):
+        sm.icp(src, src @ _turn(3, 40).T, progress=progress, **kwargs)
+    assert calls == [0]
+
+
+def test_cli_names_its_own_options(tmp_path):
+    src = _egg(200, 26)
+    for name, pts in (("a.csv", src), ("b.csv", src @ _turn(3, 5).T)):
+        np.savetxt(tmp_path / name, pts)
+    cli = [sys.executable, "-m", "shapematch", "align", "a.csv", "b.csv", "--icp"]
+    out = subprocess.run([*cli, "--scale", "--plane"], capture_output=True, text=True, cwd=tmp_path)
+    assert out.returncode == 2 and "--scale" in out.stderr and "--plane" in out.stderr
+    assert "scale=True" not in out.stderr and "Traceback" not in out.stderr

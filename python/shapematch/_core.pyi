@@ -91,6 +91,7 @@ def icp(
     kernel: str | None,
     max_iterations: int,
     tolerance: float,
+    progress: Any = None,
 ) -> tuple[
     NDArray[np.floating],
     NDArray[np.floating],
@@ -100,6 +101,7 @@ def icp(
     NDArray[np.floating],
     NDArray[np.floating],
     NDArray[np.int64],
+    int,
     int,
     bool,
     str,

@@ -9,6 +9,8 @@ and every start run in the compiled core with the GIL released.
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -45,23 +47,37 @@ class Registration(NamedTuple):
     correspondences : (n,) int64
         Each source point's partner in the target, −1 for none.
     iterations : int
-        Pose updates of the winning start.
+        Pose updates of the winning start at ``max_distance``: at most ``max_iterations``.
     converged : bool
         Whether the winning start met ``tolerance``.
     status : str
-        ``"converged"``; ``"max_iterations"`` (the iterations ran out first);
-        ``"ambiguous"`` (another start ended more than 5° away, within 1 % of the objective
-        or within 3 standard errors of the per-point cost differences, so the points cannot
-        tell the two poses apart: a symmetric shape, or too little overlap to tell);
-        ``"no_overlap"`` (fewer than d + 1 correspondences). Only ``"converged"`` means the
-        pose is trustworthy, and then only as far as some start reached its basin (see
-        :func:`icp`'s notes).
+        Why the winning start stopped, or that it cannot be told from another:
+
+        - ``"converged"``: the objective's relative change fell to ``tolerance``, at the
+          pose returned;
+        - ``"max_iterations"``: ``max_iterations`` updates were made first (none for 0);
+        - ``"stalled"`` (point-to-plane): the steps settled at a pose whose objective is
+          above an earlier pose's by more than ``tolerance`` (the linearised step cycles
+          there); the earlier, better pose is returned;
+        - ``"ambiguous"``: another start ended more than 5° away, within 1 % of the
+          objective or within 3 standard errors of the per-point cost differences, so the
+          points cannot tell the two poses apart (a symmetric shape, or too little overlap
+          to tell); ``converged`` still says whether the winner met ``tolerance``;
+        - ``"no_overlap"``: fewer than d + 1 correspondences;
+        - ``"degenerate"``: the correspondences do not determine a pose (the kernel's
+          weights all vanish, or the target's normals leave every direction free).
+
+        Only ``"converged"`` means the pose is trustworthy, and then only as far as some
+        start reached its basin (see :func:`icp`'s notes).
     objective : ()
         The objective the iterations minimise, at the final pose (see :func:`icp`).
     max_distance : ()
         The cut used (the default's value when none was given).
     start : int
         The index of the winning start.
+    coarse_iterations : int
+        Pose updates the winning start made at the coarser cuts of its schedule, before
+        those counted in ``iterations`` (0 from ``init``; see :func:`icp`).
     """
 
     rotation: NDArray[np.floating]
@@ -77,6 +93,7 @@ class Registration(NamedTuple):
     objective: NDArray[np.floating]
     max_distance: NDArray[np.floating]
     start: int
+    coarse_iterations: int = 0
 
     @property
     def matrix(self) -> NDArray[np.floating]:
@@ -151,9 +168,16 @@ def _init(init: object, d: int, scale: bool) -> tuple[np.ndarray, np.ndarray, fl
     return c_aligned(linear / c), c_aligned(m[:d, d]), c
 
 
+def _bounded(n: int, name: str) -> int:
+    """``n``, refused beyond ``sys.maxsize`` (what the core's counts hold)."""
+    if n > sys.maxsize:
+        raise ValueError(f"{name} must be at most sys.maxsize ({sys.maxsize}), got {n}")
+    return n
+
+
 def _starts(starts: int | ArrayLike, d: int, init: object) -> tuple[int, np.ndarray | None]:
     if isinstance(starts, (int, np.integer)) and not isinstance(starts, (bool, np.bool_)):
-        return count(starts, "starts"), None
+        return _bounded(count(starts, "starts"), "starts"), None
     r = real_array(starts, "starts").astype(np.float64)
     if r.ndim != 3 or r.shape[1:] != (d, d) or r.shape[0] == 0:
         raise ValueError(
@@ -179,6 +203,7 @@ def icp(
     tolerance: float = 1e-6,
     starts: int | ArrayLike = 1,
     normals: ArrayLike | None = None,
+    progress: Callable[[int], object] | None = None,
 ) -> Registration:
     """Register ``source`` onto ``target`` without correspondences (iterative closest
     points): ``fit.apply(source) ≈ target``.
@@ -218,12 +243,15 @@ def icp(
         ``ρ(s) = s``.
     max_iterations : int
         At most this many pose updates per start at ``max_distance`` (0 evaluates the
-        start). Every start but ``init`` is a guess and first takes a coarse-to-fine
-        schedule: up to 10 updates at each cut ``max_distance · 2ᵏ`` from the largest below
-        the target's RMS radius down to ``2 · max_distance``, so that the whole shape, not
-        the few points within the cut, draws it in (``iterations`` counts these too).
+        start; at most ``sys.maxsize``). Every start but ``init`` is a guess and first
+        takes a coarse-to-fine schedule: up to 10 updates at each cut ``max_distance · 2ᵏ``
+        from the largest below the target's RMS radius down to ``2 · max_distance`` (24
+        cuts at most), so that the whole shape, not the few points within the cut, draws
+        it in (counted apart, in ``coarse_iterations``).
     tolerance : float
-        Stop when the objective changes by at most this fraction of itself.
+        Stop when the objective changes by at most this fraction of itself (any finite
+        value ≥ 0: 0 stops where the change is rounding, a 2⁻⁵² part of the cut's cost or
+        of the target's squared size, whichever is less).
     starts : int or array_like (k, d, d)
         An int runs up to that many starts: ``init`` (or the identity), the principal-axes
         frames (each proper sign combination: 4 in 3D, 2 in 2D; where two of the target's
@@ -234,10 +262,18 @@ def icp(
         axes are those of each set's crowded points: a point whose 6th-nearest neighbour is
         beyond 3× the median such distance (an outlier) does not count. An array gives the
         starting rotations (about the centroids) itself. Starts run in parallel; the lowest
-        objective wins, a tie going to the lower index.
+        objective wins, a tie going to the lower index. Each start holds about 300 bytes
+        until the end (at most ``sys.maxsize``; a count that does not fit in memory raises
+        ``MemoryError`` before any work).
     normals : array_like (m, d), optional
         The target's normals, for ``method="plane"`` (any non-zero length); by default
         each target point's normal is the least-variance axis of its 10 nearest points.
+    progress : callable, optional
+        ``progress(ended)`` is called while the starts run, with the number of starts that
+        ended since its last call (0 while they run): once when the first start begins,
+        then at most every 50 ms. An exception it raises, or a signal's (Ctrl-C's
+        ``KeyboardInterrupt``, checked at each call even without a callback), stops every
+        start before its next pose update and propagates.
 
     Returns
     -------
@@ -251,11 +287,20 @@ def icp(
         Bad shapes, NaN or infinite coordinates (naming the first), options out of range,
         ``scale=True`` with ``method="plane"``, an ``init`` that is not a proper similarity
         (or has a scale other than 1 without ``scale=True``), starting rotations that are
-        not rotations.
+        not rotations, a source too far from the target, for the target's size, to be moved
+        in float64.
+    MemoryError
+        Too many starts (or points) to hold.
 
     Notes
     -----
-    The result is the same, bit for bit, whatever the number of threads. Out of reach from
+    The result is the same, bit for bit, whatever the number of threads, and scales with
+    the points (the iterations run on the points times a power of two that brings the
+    target's largest coordinate near 1, and every result is scaled back exactly): sets of
+    any size in float64's range register alike. ``max_distance`` can be as small as
+    wished (below the coordinates' rounding only coincident points pair) or as large (a
+    cut beyond 10¹⁰⁰ times the target's largest coordinate pairs as much as any larger).
+    Out of reach from
     one start: rotations beyond about 45° (use ``starts``), and symmetric shapes, whose
     symmetric poses are equally good (``status="ambiguous"`` flags both). Point-to-point
     stops where the nearest partners stop changing, short of the pose on a sampled
@@ -309,7 +354,7 @@ def icp(
         max_distance = _validate.tolerance(max_distance, "max_distance")
         if max_distance == 0:
             raise ValueError("max_distance must be positive, got 0.0")
-    max_iterations = count(max_iterations, "max_iterations", minimum=0)
+    max_iterations = _bounded(count(max_iterations, "max_iterations", minimum=0), "max_iterations")
     tol = _validate.tolerance(tolerance, "tolerance")
     n_starts, rotations = _starts(starts, d, init)
     pose = _init(init, d, scale)
@@ -339,10 +384,11 @@ def icp(
             kernel,
             max_iterations,
             tol,
+            progress,
         )
     except ValueError as exc:
         raise _value_error(exc, _single_context(src, tgt)) from None
-    r, t, c, e, inlier, fitness, objective, corr, iters, converged, status, start, md = out
+    r, t, c, e, inlier, fitness, objective, corr, iters, coarse, converged, status, start, md = out
     return Registration(
-        r, t, c, e, fitness, inlier, corr, iters, converged, status, objective, md, start
+        r, t, c, e, fitness, inlier, corr, iters, converged, status, objective, md, start, coarse
     )

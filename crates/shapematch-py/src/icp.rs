@@ -5,10 +5,10 @@ use crate::align::value_error;
 use crate::linalg::{c_order, shaped, tuple_any};
 use numpy::{Element, PyReadonlyArray1, PyReadonlyArray2};
 use numpy::{PyReadonlyArray3, PyUntypedArrayMethods};
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::{PyMemoryError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyBool;
-use shapematch::icp::{icp as register, IcpOptions, Kernel, Method, Search, Tree};
+use shapematch::icp::{icp_with_progress as register, IcpOptions, Kernel, Method, Search, Tree};
 use shapematch::{Decompose, Mat, Pose, Real, Registration, Starts, Target, Vector};
 
 pub fn register_functions(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -25,6 +25,7 @@ struct Args<'py> {
     rotations: Option<PyReadonlyArray3<'py, f64>>,
     starts: usize,
     opts: IcpOptions,
+    progress: Option<Py<PyAny>>,
 }
 
 fn pose<const D: usize>(init: &Init<'_>) -> PyResult<Pose<D>> {
@@ -54,13 +55,15 @@ fn rotations<const D: usize>(a: &PyReadonlyArray3<'_, f64>) -> PyResult<Vec<Mat<
             "starts do not match the points' dimension",
         ));
     }
-    Ok(v.chunks_exact(D * D)
-        .map(|m| {
-            Mat(core::array::from_fn(|i| {
-                core::array::from_fn(|j| m[i * D + j])
-            }))
-        })
-        .collect())
+    let mut out = Vec::new();
+    out.try_reserve_exact(v.len() / (D * D))
+        .map_err(|_| PyMemoryError::new_err("no memory for the starting rotations"))?;
+    out.extend(v.chunks_exact(D * D).map(|m| {
+        Mat(core::array::from_fn(|i| {
+            core::array::from_fn(|j| m[i * D + j])
+        }))
+    }));
+    Ok(out)
 }
 
 fn run<'py, T: Real + Element, const D: usize>(
@@ -81,17 +84,31 @@ where
         None => Starts::Count(args.starts),
     };
     let opts = args.opts;
-    let fit: Registration<T, D> = py
-        .detach(|| {
-            let mut target = Target::<D>::new(t)?;
-            match normals {
-                Some(n) => target.set_normals(n)?,
-                None if opts.method == Method::Plane => target.estimate_normals()?,
-                None => {}
-            }
-            register::<T, D>(s, &target, init, starts, &opts)
+    // The first error of the callback (or a signal), raised once the core has stopped.
+    let mut raised: Option<PyErr> = None;
+    let progress = &args.progress;
+    let step = |ended: usize| {
+        Python::attach(|py| {
+            let r = py.check_signals().and_then(|()| match progress {
+                Some(f) => f.call1(py, (ended,)).map(drop),
+                None => Ok(()),
+            });
+            r.map_err(|e| raised = Some(e)).is_ok()
         })
-        .map_err(|e| value_error(py, e))?;
+    };
+    let done = py.detach(|| {
+        let mut target = Target::<D>::new(t)?;
+        match normals {
+            Some(n) => target.set_normals(n)?,
+            None if opts.method == Method::Plane => target.estimate_normals()?,
+            None => {}
+        }
+        register::<T, D>(s, &target, init, starts, &opts, step)
+    });
+    let fit: Registration<T, D> = match (done, raised) {
+        (_, Some(e)) => return Err(e),
+        (r, None) => r.map_err(|e| value_error(py, e))?,
+    };
     let rotation: Vec<T> = fit.rotation.0.iter().flatten().copied().collect();
     let scalar = |x: T| -> PyResult<Bound<'py, PyAny>> { Ok(shaped(py, vec![x], &[])?.into_any()) };
     let n = fit.correspondences.len();
@@ -107,6 +124,7 @@ where
             scalar(fit.objective)?,
             shaped(py, fit.correspondences, &[n])?.into_any(),
             fit.iterations.into_pyobject(py)?.into_any(),
+            fit.coarse_iterations.into_pyobject(py)?.into_any(),
             PyBool::new(py, fit.converged).to_owned().into_any(),
             fit.status.as_str().into_pyobject(py)?.into_any(),
             fit.start.into_pyobject(py)?.into_any(),
@@ -158,10 +176,12 @@ fn kernel_of(name: Option<&str>) -> PyResult<Option<Kernel>> {
 }
 
 /// Register `source` onto `target`: `(R, t, c, rmsd, inlier_rmse, fitness, objective,
-/// correspondences, iterations, converged, status, start, max_distance)`. `init` is
-/// `(R, t, c)` in f64; `rotations`, a `(k, d, d)` f64 array, replaces the `starts` count.
+/// correspondences, iterations, coarse_iterations, converged, status, start, max_distance)`.
+/// `init` is `(R, t, c)` in f64; `rotations`, a `(k, d, d)` f64 array, replaces the `starts`
+/// count. `progress(ended)` is called with the GIL while the starts run (see
+/// `icp_with_progress`), and Python's signals checked, so Ctrl-C stops it.
 #[pyfunction]
-#[pyo3(signature = (source, target, normals, init, rotations, starts, method, scale, max_distance, kernel, max_iterations, tolerance))]
+#[pyo3(signature = (source, target, normals, init, rotations, starts, method, scale, max_distance, kernel, max_iterations, tolerance, progress=None))]
 #[allow(clippy::too_many_arguments)]
 fn icp<'py>(
     py: Python<'py>,
@@ -177,6 +197,7 @@ fn icp<'py>(
     kernel: Option<&str>,
     max_iterations: usize,
     tolerance: f64,
+    progress: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let args = Args {
         init,
@@ -190,6 +211,7 @@ fn icp<'py>(
             max_iterations,
             tolerance,
         },
+        progress,
     };
     if source.cast::<numpy::PyArray2<f32>>().is_ok() {
         typed::<f32>(py, source, target, normals, &args)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 import shapematch as sm
-from shapematch.cli._common import Failure, note
+from shapematch.cli._common import Failure, note, progress_bar
 from shapematch.io import PointFile
 
 
@@ -23,7 +23,10 @@ def register(
 ) -> tuple[sm.Registration, dict]:
     """ICP of the source's fit atoms ``s_fit`` onto the target's ``t_fit``; the target's
     normals come from its file where it has them (PLY ``nx ny nz``), else are estimated.
-    Returns the fit and the report's entries."""
+    Returns the fit and the report's entries. Many starts show a progress bar; Ctrl-C and
+    SIGTERM stop the registration between updates."""
+    if scale and plane:
+        raise Failure("--scale needs point-to-point ICP: drop --plane or --scale")
     if src.points.shape[-1] != tgt.points.shape[-1]:
         raise Failure(
             f"{src.path} is {src.points.shape[-1]}-dimensional, "
@@ -33,18 +36,22 @@ def register(
     if normals is not None:
         normals = normals[t_fit]
         note("normals from the target file")
-    try:
-        fit = sm.icp(
-            src.points[s_fit],
-            tgt.points[t_fit],
-            method="plane" if plane else "point",
-            normals=normals,
-            max_distance=max_distance,
-            scale=scale,
-            starts=starts,
-        )
-    except ValueError as e:
-        raise Failure(str(e)) from None
+    with progress_bar(starts, "ICP starts", minimum=100) as bar:
+        try:
+            fit = sm.icp(
+                src.points[s_fit],
+                tgt.points[t_fit],
+                method="plane" if plane else "point",
+                normals=normals,
+                max_distance=max_distance,
+                scale=scale,
+                starts=starts,
+                progress=bar.advance,
+            )
+        except ValueError as e:
+            raise Failure(_in_cli_terms(str(e))) from None
+        except MemoryError:
+            raise Failure(f"--starts {starts}: not enough memory for so many starts") from None
     if fit.status != "converged":
         note(f"warning: ICP ended '{fit.status}'")
     report = {
@@ -57,3 +64,10 @@ def register(
         "start": fit.start,
     }
     return fit, report
+
+
+def _in_cli_terms(message: str) -> str:
+    """``sm.icp``'s message with its parameters named as the command's options."""
+    for name, option in (("max_distance", "--max-distance"), ("starts", "--starts")):
+        message = message.replace(name, option)
+    return message

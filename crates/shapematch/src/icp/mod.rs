@@ -252,12 +252,13 @@ pub struct Registration<T, const D: usize> {
 /// coarse cut of a guessed start's schedule (see [`Problem::run`]).
 const COARSE_ITERATIONS: usize = 10;
 const COARSE_TOLERANCE: f64 = 1e-3;
-/// Coarse cuts at most, the coarsest first: finer ones than `2⁻⁶⁰` of the radius are below
-/// the coordinates' rounding (a tiny `max_distance` would otherwise make hundreds).
-const COARSE_STAGES: usize = 60;
+/// Coarse cuts at most, the coarsest first: they draw a start in from afar, which cuts
+/// finer than `2⁻²⁴` of the radius, below any sampling's spacing, do not (a tiny
+/// `max_distance` would otherwise make hundreds, each a few updates).
+const COARSE_STAGES: usize = 24;
 /// The largest cut, in the target's units (its largest coordinate in [1, 2)): any larger
 /// pairs as much, and its square and the kernels' costs stay finite.
-const MAX_CUT: f64 = 1e150;
+const MAX_CUT: f64 = 1e100;
 /// Seconds at least between two calls of the progress callback (the first comes at once).
 const REPORT_EVERY: f64 = 0.05;
 
@@ -580,8 +581,9 @@ where
     /// of [`COARSE_TOLERANCE`]) at each cut `δ·2ᵏ` from the largest below the target's RMS
     /// radius down to `2δ`, so that a start tens of degrees off is first drawn by the whole
     /// shape rather than by the few points that happen to lie within `δ`.
-    /// At most [`COARSE_STAGES`] stages, the coarsest first; none where the cut is 0 (only
-    /// coincident points pair, which no coarser cut helps find).
+    /// At most [`COARSE_STAGES`] stages, the coarsest first, and none after one whose start
+    /// has too few pairs; none where the cut is 0 (only coincident points pair, which no
+    /// coarser cut helps find).
     fn run(&self, start: Pose<D>, guess: bool) -> Result<Run<D>, Error> {
         let mut pose = start;
         let mut coarse = 0;
@@ -596,6 +598,9 @@ where
                     self.iterate(pose, &loss, COARSE_ITERATIONS, COARSE_TOLERANCE, &mut trail)?;
                 if stage.fitted() {
                     pose = stage.pose;
+                } else if stage.iterations == 0 {
+                    // Too few pairs from this pose at this cut: fewer still at the finer ones.
+                    break;
                 }
                 coarse += stage.iterations;
                 k -= 1.0;
@@ -615,9 +620,12 @@ where
 
     /// Changes of the objective under `loss` that are rounding: a 2⁻⁵² part of the cut's
     /// cost, or of the target's squared size where the cut reaches beyond it (an exact fit
-    /// then still converges).
+    /// then still converges), and that of the squared distances themselves: moving a point
+    /// whose coordinates are below 2 (the target's, in its units) rounds each by a few ε,
+    /// which far from the origin (2⁴⁰ of the spread) outweighs the first.
     fn rounding(&self, loss: &Loss) -> f64 {
-        f64::EPSILON * loss.cap().min(self.size2)
+        const MOVED: f64 = 16.0 * f64::EPSILON;
+        f64::EPSILON * loss.cap().min(self.size2) + MOVED * MOVED
     }
 
     /// Iterate from `start` under `loss` (see the module docs).
@@ -972,9 +980,9 @@ where
 
 /// [`icp`], reporting progress: `progress(k)`, on the calling thread while the starts run
 /// on the pool, is told of the `k` starts that ended since its last call (0 while they
-/// run): once after the first pose update, then at most every 50 ms, after an update or a
+/// run): once as the first start begins, then at most every 50 ms, after an update or a
 /// start's end. Returning `false` stops every start before its next update. The memory
-/// beyond the module docs': 250 bytes per start.
+/// beyond the module docs': about 300 bytes per start.
 ///
 /// # Errors
 /// [`Error::NoPoints`], [`Error::PartialItem`], [`Error::NonFinite`] for the source;
@@ -1129,13 +1137,16 @@ where
     }
     done?;
     let lead = leader.into_inner().unwrap_or_else(PoisonError::into_inner);
-    lead.map(|((_, _, k), m)| (k, m))
-        .ok_or(Error::Interrupted)
+    lead.map(|((_, _, k), m)| (k, m)).ok_or(Error::Interrupted)
 }
 
 /// Call `progress` as the events come (see [`icp_with_progress`]) until the work is done;
 /// `false` where it asked to stop (and `stop` is then set).
-fn report(rx: &Receiver<Event>, stop: &AtomicBool, progress: &mut impl FnMut(usize) -> bool) -> bool {
+fn report(
+    rx: &Receiver<Event>,
+    stop: &AtomicBool,
+    progress: &mut impl FnMut(usize) -> bool,
+) -> bool {
     let mut last: Option<Instant> = None;
     let mut ended = 0;
     let mut go_on = true;

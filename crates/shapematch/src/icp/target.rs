@@ -522,7 +522,10 @@ fn sorted_by_key<const D: usize, K: Ord + Send>(
 /// (`e` within ±1000, so that the factor and its inverse are normal numbers; 1 for points
 /// all at the origin).
 pub(crate) fn unit_of<const D: usize>(points: &[[f64; D]]) -> f64 {
-    let top = points.iter().flatten().fold(0.0, |m: f64, x| m.max(x.abs()));
+    let top = points
+        .iter()
+        .flatten()
+        .fold(0.0, |m: f64, x| m.max(x.abs()));
     if top == 0.0 {
         return 1.0;
     }
