@@ -20,9 +20,9 @@ import plyfile
 import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
+from test_ranges import DTYPES, EPS, MAX_OFFSET_EXP, SCALE_EXPS, grid_points, quarter_turn
 
 import shapematch as sm
-from test_ranges import DTYPES, EPS, MAX_OFFSET_EXP, SCALE_EXPS, grid_points, quarter_turn
 
 
 def _examples() -> Path:
