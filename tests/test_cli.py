@@ -394,7 +394,7 @@ def test_align_icp_errors(tmp_path, pair3d):
         "--icp",
         "--plane",
         "--scale",
-        pattern="scale=True",
+        pattern="--scale needs point-to-point ICP",
     )
     fail(
         "align",
