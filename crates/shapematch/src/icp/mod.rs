@@ -26,8 +26,11 @@
 //! * Tukey's biweight, with `c = δ`: `ρ(s) = (c²/3)(1 − (1 − s/c²)³)`; weight `(1 − r²/c²)²`,
 //!   which falls to zero exactly where pairs stop being correspondences.
 //!
-//! The iterations stop when `|Δf| ≤ tolerance · f` (or `Δf` is rounding: at most 2⁻⁵² of
-//! `ρ(δ²)`), or after `max_iterations` steps. Point-to-point stops where the nearest partners
+//! The iterations stop when `|Δf| ≤ tolerance · f` (or `Δf` is rounding: see
+//! `Problem::rounding`), or after `max_iterations` steps. Everything runs on the points
+//! times the power of two that brings the target's largest coordinate into [1, 2)
+//! ([`Target::new`]), and the results are scaled back, exactly: the same bits at every
+//! scale, and no squared distance overflows or underflows anywhere in f64's range. Point-to-point stops where the nearest partners
 //! stop changing, often short of the pose on a sampled surface; before it counts as
 //! converged, the line of its last updates is searched for a lower objective, and the
 //! iterations go on from there (`Problem::carry_on`). Every start but a given `init` is a

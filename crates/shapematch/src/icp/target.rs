@@ -108,7 +108,7 @@ where
     /// kept in Morton order, so that the partners of nearby queries, which the iterations
     /// read after each search, lie together in memory rather than wherever the caller's
     /// order put them; indices in results are the caller's. They are also multiplied by the
-    /// power of two that brings the largest coordinate into [1, 2) ([`unit_of`]): exact,
+    /// power of two that brings the largest coordinate into [1, 2) (`unit_of`): exact,
     /// and the same bits of every result (each is scaled back), but squared distances of
     /// sets near the ends of f64's range then neither overflow nor underflow. Memory: the
     /// points (8·D bytes each), their indices (4) and the tree.
