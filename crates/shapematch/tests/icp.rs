@@ -1,8 +1,11 @@
 //! Registration without correspondences: known motions recovered, correspondences equal to a
 //! brute-force nearest-neighbour search, an objective that never increases, starts that
-//! reach a half turn, the statuses, and the same bits on any thread count.
+//! reach a half turn, the statuses, the same bits on any thread count and at any scale, a
+//! bounded schedule for a tiny cut, and progress that can stop the work.
 
-use shapematch::icp::{icp, IcpOptions, Kernel, Method, Pose, Registration, Starts, Status};
+use shapematch::icp::{
+    icp, icp_with_progress, IcpOptions, Kernel, Method, Pose, Registration, Starts, Status,
+};
 use shapematch::{threads, Error, Mat, Target, Vector};
 
 fn lcg(seed: &mut u64) -> f64 {
@@ -507,4 +510,109 @@ fn refuses_bad_inputs() {
     let same = Target::<3>::new(&[1.0; 30]).unwrap();
     let e = icp::<f64, 3>(&src, &same, None, Starts::Count(1), &d).unwrap_err();
     assert_eq!(name(e), "max_distance");
+}
+
+/// The points times a power of two register to the same rotation bit for bit, with the
+/// translation, the cut and the residuals times that power (and the objective its square),
+/// from far below to far above the range where squared distances fit in f64.
+#[test]
+fn same_bits_at_any_scale() {
+    let src = egg(1500, 31);
+    let tgt = moved(&egg(1500, 32), &pose3(20.0, 1.0));
+    let opts = IcpOptions {
+        method: Method::Plane,
+        ..IcpOptions::default()
+    };
+    let fit = |k: i32| {
+        let f = 2f64.powi(k);
+        let scaled = |p: &[f64]| p.iter().map(|x| x * f).collect::<Vec<_>>();
+        let mut target = Target::<3>::new(&scaled(&tgt)).unwrap();
+        target.estimate_normals().unwrap();
+        (f, run(&scaled(&src), &target, Starts::Count(3), opts))
+    };
+    let (_, base) = fit(0);
+    assert!(base.fitness > 0.9, "{base:?}");
+    for k in [-1000, -560, -300, 300, 560, 1000] {
+        let (f, got) = fit(k);
+        assert_eq!(got.rotation, base.rotation, "2^{k}");
+        assert_eq!(got.translation, base.translation * f, "2^{k}");
+        assert_eq!(got.max_distance, base.max_distance * f, "2^{k}");
+        assert_eq!(got.rmsd, base.rmsd * f, "2^{k}");
+        assert_eq!(got.objective, base.objective * f * f, "2^{k}");
+        assert_eq!(
+            (
+                got.iterations,
+                got.coarse_iterations,
+                got.status,
+                got.correspondences
+            ),
+            (
+                base.iterations,
+                base.coarse_iterations,
+                base.status,
+                base.correspondences.clone()
+            )
+        );
+    }
+}
+
+/// A cut whose square underflows: only coincident points pair, and the coarse schedule
+/// from a guessed start stays bounded (24 cuts of at most 10 updates).
+#[test]
+fn a_tiny_cut_ends() {
+    let src = egg(1000, 33);
+    let target = Target::<3>::new(&moved(&src, &pose3(0.0, 1.0))).unwrap();
+    for md in [1e-150, 1e-170, f64::MIN_POSITIVE] {
+        let opts = IcpOptions {
+            max_distance: Some(md),
+            ..IcpOptions::default()
+        };
+        let fit = run(&src, &target, Starts::Count(4), opts);
+        assert!(
+            fit.coarse_iterations <= 240,
+            "{md}: {}",
+            fit.coarse_iterations
+        );
+        assert!(fit.iterations <= opts.max_iterations);
+        assert_eq!(fit.max_distance, md);
+    }
+}
+
+/// Every start's end is reported, and `false` from the callback stops the registration.
+#[test]
+fn progress_reports_the_starts_and_stops_them() {
+    let src = egg(400, 34);
+    let target = Target::<3>::new(&moved(&src, &pose3(30.0, 1.0))).unwrap();
+    let opts = IcpOptions::default();
+    let mut ended = Vec::new();
+    let fit = icp_with_progress::<f64, 3>(&src, &target, None, Starts::Count(50), &opts, |k| {
+        ended.push(k);
+        true
+    })
+    .unwrap();
+    assert_eq!(ended.iter().sum::<usize>(), 50);
+    assert_eq!(fit, run(&src, &target, Starts::Count(50), opts));
+    let mut calls = 0;
+    let stopped =
+        icp_with_progress::<f64, 3>(&src, &target, None, Starts::Count(10_000), &opts, |_| {
+            calls += 1;
+            false
+        });
+    assert_eq!(stopped.unwrap_err(), Error::Interrupted);
+    assert_eq!(calls, 1);
+}
+
+/// A count of starts that cannot be held is refused for want of memory, before any work.
+#[test]
+fn starts_beyond_memory_are_refused() {
+    let src = egg(100, 35);
+    let target = Target::<3>::new(&src).unwrap();
+    let got = icp::<f64, 3>(
+        &src,
+        &target,
+        None,
+        Starts::Count(usize::MAX / 2),
+        &IcpOptions::default(),
+    );
+    assert!(matches!(got, Err(Error::OutOfMemory { .. })), "{got:?}");
 }
