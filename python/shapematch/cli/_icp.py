@@ -60,6 +60,7 @@ def register(
         "inlier_rmse": float(fit.inlier_rmse) if np.isfinite(fit.inlier_rmse) else None,
         "status": fit.status,
         "iterations": fit.iterations,
+        "coarse_iterations": fit.coarse_iterations,
         "max_distance": float(fit.max_distance),
         "start": fit.start,
     }
