@@ -90,11 +90,19 @@ def rmsd_matrix(frames, top, select, output, condensed, block, per_chunk, force)
             except ValueError as e:
                 raise Failure(str(e)) from None
         # Straight to the file: a buffer in between would hold a second copy of the matrix.
-        outputs.put_file(key, lambda path: np.save(path, m))
+        outputs.put_file(key, lambda path: _save(path, m))
     else:
         outputs.put_file(key, lambda path: _to_zarr(stack, block, path))
     outputs.commit()
     note(f"{count} frames of {stack.shape[1]} atoms, {pairs} pairs")
+
+
+def _save(path: str, m: np.ndarray) -> None:
+    """``m`` as .npy, through Python's checked writes: ``np.save`` to a file writes with
+    C's ``fwrite`` and a short write (a full disk) goes unreported."""
+    with open(path, "wb") as fh:
+        np.lib.format.write_array_header_1_0(fh, np.lib.format.header_data_from_array_1_0(m))
+        fh.write(np.ascontiguousarray(m).data)
 
 
 def _to_zarr(stack: np.ndarray, block: int, path: str) -> None:
