@@ -938,8 +938,9 @@ class _MolecularContext:
     def __init__(self, universe: Any, cif: _CifSites | None) -> None:
         self.universe, self.cif = universe, cif
         elements = getattr(universe.atoms, "elements", None)
-        named = elements is not None and all(elements)
-        self.elements = np.array([_element(e) for e in elements]) if named else None
+        self.elements: np.ndarray | None = None
+        if elements is not None and all(elements):
+            self.elements = np.array([_element(e) for e in elements])
 
     def line_of(self, frame: int, atom: int) -> str:
         return f"frame {frame}, atom {atom}"
