@@ -505,7 +505,7 @@ NO_ARRAYS = {
         "simd_level",
     },
     "shapematch.dask": {"AlignmentArrays", "from_hdf5", "from_npy", "from_zarr"},
-    "shapematch.sim": {"MODES"},
+    "shapematch.sim": {"MAX_ITERATIONS", "MODES"},
 }
 
 

@@ -310,8 +310,9 @@ def test_threads_and_simd_controls():
     one = sm.svd(a).S
     sm.set_num_threads(before)
     np.testing.assert_array_equal(sm.svd(a).S, one)
-    with pytest.raises(ValueError, match="at least 1"):
-        sm.set_num_threads(0)
+    for bad in (0, 1025):
+        with pytest.raises(ValueError, match="from 1 to 1024"):
+            sm.set_num_threads(bad)
     assert sm.simd_level() in ("avx512", "avx2", "baseline")
 
 

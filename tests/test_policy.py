@@ -166,7 +166,7 @@ def test_thread_pool_failure_is_an_exception_and_keeps_the_pool():
         a = np.random.default_rng(0).standard_normal((50_000, 3, 3))
         limit(1 << 30)
         try:
-            sm.set_num_threads(10_000)
+            sm.set_num_threads(1024)  # the cap: 1,024 stacks do not fit in 1 GiB
         except Exception as e:  # a BaseException such as PanicException would escape
             print("refused:", type(e).__name__, e)
         else:
