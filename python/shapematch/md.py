@@ -113,11 +113,11 @@ def load(
     names, masses and bonds apply to an XYZ or PDB too; with ``own``, a file that is a
     topology itself (PDB, GRO, mmCIF, ...: not XYZ, whose names are elements) keeps its own
     (a reference structure). A topology without coordinates (PSF, PRMTOP) as ``path`` is
-    the topology of the ``more`` files. ``unwrap`` makes molecules
-    whole in every frame (MDAnalysis's ``unwrap`` transformation), which needs bonds in the
-    topology (TPR, PSF, PRMTOP, a PDB with CONECT records). A universe without coordinates
-    is refused unless ``coordinates=False``. Errors are
-    :class:`~shapematch.io.PointFileError`, one line naming the file."""
+    the topology of the ``more`` files; a universe without coordinates is refused unless
+    ``coordinates=False``. ``unwrap`` makes molecules whole in every frame (MDAnalysis's
+    ``unwrap`` transformation), which needs bonds in the topology (TPR, PSF, PRMTOP, a PDB
+    with CONECT records). Errors are :class:`~shapematch.io.PointFileError`, one line
+    naming the file."""
     paths = [Path(p) for p in (path, *more)]
     for p in [*paths, *([Path(top)] if top is not None else [])]:
         if p.is_dir():
