@@ -431,3 +431,20 @@ def test_text_first_line_with_python_only_numbers_is_no_header(tmp_path):
         read_points(path)
     path.write_text("x y z\n2 2 2\n3 3 4\n")  # a header: skipped
     assert read_points(path).points.shape == (2, 3)
+
+
+def test_gro_real_file_keeps_every_byte_but_the_coordinate_columns(tmp_path):
+    """GRO's three coordinate fields (nm, the file's own width) change, nothing else: not
+    the title, names, velocities or box."""
+    src = tmp_path / "adk.gro"
+    shutil.copy(mdatests("adk_oplsaa.gro"), src)
+    out, report, _ = align_to_copy(tmp_path, src)
+    a, b = src.read_bytes().split(b"\n"), out.read_bytes().split(b"\n")
+    assert len(a) == len(b) and a[:2] == b[:2] and a[-2:] == b[-2:]
+    atoms = a[2:-2]
+    for x, y in zip(atoms, b[2:-2]):
+        assert x[:20] + x[44:] == y[:20] + y[44:]
+    xyz = [[float(line[c : c + 8]) for c in (20, 28, 36)] for line in atoms]
+    moved = [[float(line[c : c + 8]) for c in (20, 28, 36)] for line in b[2:-2]]
+    want = expected(report, np.array(xyz) * 10) / 10
+    np.testing.assert_allclose(moved, want, atol=5e-4 + 1e-12)

@@ -932,11 +932,12 @@ def _ply_edges(data, n: int) -> np.ndarray:
 
 class _MolecularContext:
     """A structure read through :mod:`shapematch.md`: its universe selects the atoms;
-    an mmCIF file is written back by its ``_atom_site.Cartn_x/y/z`` values alone, any other
-    structure by MDAnalysis's writer for its format."""
+    an mmCIF file is written back by its ``_atom_site.Cartn_x/y/z`` values alone, a GRO
+    file by its coordinate columns, any other structure by MDAnalysis's writer for its
+    format."""
 
-    def __init__(self, universe: Any, cif: _CifSites | None) -> None:
-        self.universe, self.cif = universe, cif
+    def __init__(self, universe: Any, fields: _CifSites | _GroColumns | None) -> None:
+        self.universe, self.fields = universe, fields
         elements = getattr(universe.atoms, "elements", None)
         self.elements: np.ndarray | None = None
         if elements is not None and all(elements):
@@ -954,8 +955,8 @@ class _MolecularContext:
             raise PointFileError(f"{path}: {e}") from None
 
     def render(self, path: Path, transform: Transform) -> tuple[bytes, str | None]:
-        if self.cif is not None:
-            return self.cif.render(transform), None
+        if self.fields is not None:
+            return self.fields.render(transform), None
         try:
             return self._written(path, transform), None
         except OSError as e:  # MDAnalysis's writer, into a temporary folder
@@ -1038,9 +1039,49 @@ class _CifSites:
         return b"".join([*out, self.raw[at:]])
 
 
+class _GroColumns:
+    """A GRO file's coordinate fields: columns 21 on, three fields of one width per atom
+    line (the file's own, from the distance between the first line's decimal points), in
+    nm; written back in place, every other byte as it was (velocities, names, the box)."""
+
+    def __init__(self, raw: bytes, path: Path, frames: int, atoms: int) -> None:
+        self.raw, self.path = raw, path
+        lines = raw.split(b"\n")
+        try:
+            first = lines[2]
+            dots = [i for i in range(20, len(first)) if first[i : i + 1] == b"."]
+            self.width = dots[1] - dots[0]
+            self.places = self.width - 5
+            # Each frame: a title, the atom count, the atoms, the box.
+            self.rows = [2 + f * (atoms + 3) + a for f in range(frames) for a in range(atoms)]
+            values = [
+                [float(lines[r][20 + k * self.width : 20 + (k + 1) * self.width]) for k in range(3)]
+                for r in self.rows
+            ]
+        except (IndexError, ValueError):
+            raise PointFileError(f"{path}: its atom lines are not GRO's fixed columns") from None
+        self.lines = lines
+        self.coordinates = np.array(values) * 10.0  # nm to Å, as MDAnalysis reads them
+
+    def render(self, transform: Transform) -> bytes:
+        moved = transform(self.coordinates) / 10.0
+        lines = list(self.lines)
+        w = self.width
+        for r, xyz in zip(self.rows, moved):
+            fields = [f"{v:{w}.{self.places}f}".encode() for v in xyz]
+            if any(len(f) > w for f in fields):
+                raise PointFileError(
+                    f"{self.path}:{r + 1}: a moved coordinate does not fit GRO's {w} columns"
+                )
+            line = lines[r]
+            lines[r] = line[:20] + b"".join(fields) + line[20 + 3 * w :]
+        return b"\n".join(lines)
+
+
 def _read_molecular(p: Path):
-    """A structure through MDAnalysis, every frame; an mmCIF's coordinates from its own
-    values (the rows are the universe's atoms, model by model, or it is refused)."""
+    """A structure through MDAnalysis, every frame; an mmCIF's or GRO's coordinates from
+    the file's own fields (which must be the universe's atoms, frame by frame, or it is
+    refused)."""
     try:
         import shapematch.md as smd
     except ImportError:
@@ -1050,18 +1091,23 @@ def _read_molecular(p: Path):
     u = smd.load(p)
     with smd.quiet():
         stack = np.stack([ts.positions.astype(np.float64) for ts in u.trajectory])
-    cif = None
+    fields: _CifSites | _GroColumns | None = None
     if md_suffix(p) in FORMATS["mmcif"] and not str(p).lower().endswith(".gz"):
-        cif = _CifSites(p.read_bytes(), p)
-        if cif.coordinates.shape != (stack.shape[0] * stack.shape[1], 3) or not np.allclose(
-            cif.coordinates.reshape(stack.shape), stack, atol=1e-3
+        fields = _CifSites(p.read_bytes(), p)
+        if fields.coordinates.shape != (stack.shape[0] * stack.shape[1], 3) or not np.allclose(
+            fields.coordinates.reshape(stack.shape), stack, atol=1e-3
         ):
             raise PointFileError(
                 f"{p}: its _atom_site rows are not its atoms model by model; it cannot be "
                 "written back"
             )
-        stack = cif.coordinates.reshape(stack.shape)
-    return stack, _MolecularContext(u, cif)
+        stack = fields.coordinates.reshape(stack.shape)
+    elif md_suffix(p) == ".gro" and not str(p).lower().endswith(".gz"):
+        fields = _GroColumns(p.read_bytes(), p, *stack.shape[:2])
+        if not np.allclose(fields.coordinates.reshape(stack.shape), stack, atol=1e-3):
+            raise PointFileError(f"{p}: its atom lines are not its atoms; it cannot be written")
+        stack = fields.coordinates.reshape(stack.shape)
+    return stack, _MolecularContext(u, fields)
 
 
 _READERS = {
