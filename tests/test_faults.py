@@ -26,6 +26,7 @@ from __future__ import annotations
 import errno
 import gc
 import hashlib
+import json
 import os
 import re
 import resource
@@ -191,11 +192,9 @@ def work_folder(data: Path, tmp_path: Path, row: tuple[str, ...]) -> tuple[Path,
     d = tmp_path / "w"
     shutil.copytree(data, d, symlinks=True)
     out = d / out_name(row)
-    if out.suffix == ".zarr":
-        pass
-    elif out.suffix:
+    if out.suffix not in ("", ".zarr"):
         out.write_bytes(b"an earlier output, which a failed run must leave as it was\n")
-    else:
+    elif not out.suffix:
         out.mkdir()
         for name in ("unicorn_onto_lion_rigid.png", "unicorn_onto_lion_similarity.svg"):
             (out / name).write_bytes(b"an earlier figure\n")
@@ -401,8 +400,6 @@ def test_the_topology_of_the_frames_as_reference_is_their_frame(data, tmp_path):
     result, caught, _ = invoke(["rmsd", PSF, DCD, "--ref-frame", "3", "--json"], tmp_path)
     assert result.exit_code == 0, result.output
     assert not caught, caught
-    import json
-
     got = [f["rmsd"] for f in json.loads(result.stdout)["frames"]]
     u = mda.Universe(PSF, DCD)
     want = rms.RMSD(u, u, ref_frame=3).run().results.rmsd[:, 2]

@@ -177,7 +177,8 @@ def test_thread_pool_failure_is_an_exception_and_keeps_the_pool():
         """
     )
     assert r.returncode == 0, r.stderr
-    assert "refused: RuntimeError" in r.stdout and r.stdout.strip().endswith("ok"), r.stdout
+    assert "refused: RuntimeError could not start a pool of 1024 threads" in r.stdout, r.stdout
+    assert r.stdout.strip().endswith("ok"), r.stdout
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS and /proc")

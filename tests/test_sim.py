@@ -418,23 +418,6 @@ def limited(code, limit_bytes, **kw):
                           capture_output=True, text=True, **kw)  # fmt: skip
 
 
-def test_a_pool_the_system_refuses_fails_fast_and_keeps_the_old_one():
-    # 1,024 threads' stacks (8 MiB each by default) cannot fit a 1 GiB address space: the
-    # system refuses a thread, the started ones are joined, RuntimeError, the old pool stays.
-    code = (
-        "import shapematch as sm\n"
-        "sm.set_num_threads(2)\n"
-        "try:\n"
-        "    sm.set_num_threads(1024)\n"
-        "except RuntimeError as e:\n"
-        "    print('refused', sm.num_threads(), e)\n"
-    )
-
-    out = limited(code, 1 << 30, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith("refused 2 could not start a pool of 1024 threads"), out.stdout
-
-
 def test_simulate_keeps_a_bounded_number_of_frames(tmp_path, monkeypatch):
     # Memory must not grow with --steps (10⁸ steps once grew to 443 MB in 15 s and aborted):
     # past MAX_FRAMES every other frame is dropped, and the CSV goes to disk row by row.
