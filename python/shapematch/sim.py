@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -379,12 +380,21 @@ class World:
         vel = None
         if body.velocities is not None:
             vel = np.ascontiguousarray(body.velocities, dtype=np.float64)
-        masses = None if body.masses is None else [float(m) for m in np.ravel(body.masses)]
+        masses = None
+        if body.masses is not None:
+            masses = np.ascontiguousarray(np.ravel(body.masses), dtype=np.float64)
+        clusters = None
+        if body.clusters is not None:
+            # Flat, as (members, starts): the core copies arrays into memory it can refuse.
+            starts = np.zeros(len(body.clusters) + 1, dtype=np.int64)
+            np.cumsum([len(c) for c in body.clusters], out=starts[1:])
+            members = np.fromiter(chain.from_iterable(body.clusters), np.int64, int(starts[-1]))
+            clusters = (members, starts)
         index = self._w.add_body(
             body.positions,
             vel,
             masses,
-            body.clusters,
+            clusters,
             body.mode,
             body.beta,
             body.stiffness,

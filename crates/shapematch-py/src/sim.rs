@@ -1,6 +1,9 @@
 //! The simulator as a Python class: `shapematch._core.World` (2D or 3D, f64 state).
 
-use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArrayDyn,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyMemoryError, PyOverflowError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -61,6 +64,34 @@ fn rows<const D: usize>(a: &PyReadonlyArrayDyn<'_, f64>, what: &str) -> PyResult
     let v = a.as_array();
     let mut out = with_capacity(shape[0]).map_err(py_err)?;
     out.extend(v.rows().into_iter().map(|r| core::array::from_fn(|k| r[k])));
+    Ok(out)
+}
+
+/// Clusters given flat (`members[starts[k]..starts[k + 1]]` is cluster `k`) as lists,
+/// allocated fallibly: PyO3's conversion of a list of lists would abort on a full memory.
+fn cluster_lists(
+    members: &numpy::ndarray::ArrayView1<'_, i64>,
+    starts: &numpy::ndarray::ArrayView1<'_, i64>,
+) -> PyResult<Vec<Vec<usize>>> {
+    let index = |v: i64| {
+        usize::try_from(v).map_err(|_| PyValueError::new_err(format!("clusters: bad index {v}")))
+    };
+    let k = starts.len().saturating_sub(1);
+    let mut out = with_capacity(k).map_err(py_err)?;
+    for c in 0..k {
+        let (lo, hi) = (index(starts[c])?, index(starts[c + 1])?);
+        if lo > hi || hi > members.len() {
+            return Err(PyValueError::new_err(format!(
+                "clusters: bad bounds {lo}..{hi} of {}",
+                members.len()
+            )));
+        }
+        let mut list = with_capacity(hi - lo).map_err(py_err)?;
+        for &i in members.slice(numpy::ndarray::s![lo..hi]) {
+            list.push(index(i)?);
+        }
+        out.push(list);
+    }
     Ok(out)
 }
 
@@ -163,8 +194,8 @@ impl World {
         &mut self,
         positions: PyReadonlyArrayDyn<'_, f64>,
         velocities: Option<PyReadonlyArrayDyn<'_, f64>>,
-        masses: Option<Vec<f64>>,
-        clusters: Option<Vec<Vec<usize>>>,
+        masses: Option<PyReadonlyArray1<'_, f64>>,
+        clusters: Option<(PyReadonlyArray1<'_, i64>, PyReadonlyArray1<'_, i64>)>,
         mode: &str,
         beta: f64,
         stiffness: f64,
@@ -202,8 +233,14 @@ impl World {
             if let Some(v) = &velocities {
                 b.velocities = rows::<D>(v, "velocities")?;
             }
-            b.masses = masses.unwrap_or_default();
-            b.clusters = clusters.unwrap_or_default();
+            if let Some(m) = &masses {
+                let m = m.as_array();
+                b.masses = with_capacity(m.len()).map_err(py_err)?;
+                b.masses.extend(m.iter());
+            }
+            if let Some((members, starts)) = &clusters {
+                b.clusters = cluster_lists(&members.as_array(), &starts.as_array())?;
+            }
             b.mode = mode;
             b.stiffness = stiffness;
             b.rotation = rotation;
@@ -336,7 +373,7 @@ impl World {
         py: Python<'py>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         with_world!(self, w, D => {
-            let s = w.plastic_deformations();
+            let s = w.plastic_deformations().map_err(py_err)?;
             let mut flat = with_capacity(s.len().saturating_mul(D * D)).map_err(py_err)?;
             flat.extend(s.iter().flat_map(|m| m.0.into_iter().flatten()));
             flat.into_pyarray(py).reshape(vec![s.len(), D, D])
@@ -368,14 +405,12 @@ fn grid_clusters(positions: PyReadonlyArrayDyn<'_, f64>, cell: f64) -> PyResult<
         )));
     }
     match positions.shape().get(1) {
-        Some(2) => Ok(sim::grid_clusters::<2>(
-            &rows::<2>(&positions, "positions")?,
-            cell,
-        )),
-        Some(3) => Ok(sim::grid_clusters::<3>(
-            &rows::<3>(&positions, "positions")?,
-            cell,
-        )),
+        Some(2) => {
+            sim::grid_clusters::<2>(&rows::<2>(&positions, "positions")?, cell).map_err(py_err)
+        }
+        Some(3) => {
+            sim::grid_clusters::<3>(&rows::<3>(&positions, "positions")?, cell).map_err(py_err)
+        }
         _ => Err(PyValueError::new_err(format!(
             "positions must be (n, 2) or (n, 3), got {:?}",
             positions.shape()

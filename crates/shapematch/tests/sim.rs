@@ -63,7 +63,7 @@ fn random_body<const D: usize>(
     b.mode = mode;
     b.stiffness = 0.7;
     if clusters {
-        b.clusters = grid_clusters(&pos, 0.15);
+        b.clusters = grid_clusters(&pos, 0.15).unwrap();
         assert!(b.clusters.len() > 1);
     }
     b
@@ -225,7 +225,7 @@ where
     b.mode = mode;
     b.stiffness = 0.8;
     if !matches!(mode, Mode::Rigid) {
-        b.clusters = grid_clusters(&pos, 0.15);
+        b.clusters = grid_clusters(&pos, 0.15).unwrap();
     }
     let mut w = World::<D>::new(WorldParams::default()).unwrap();
     w.add_body(b).unwrap();
@@ -323,7 +323,7 @@ fn plasticity_persists_within_limits() {
     let mut w = World::<3>::new(WorldParams::default()).unwrap();
     w.add_body(b).unwrap();
     let check = |w: &World<3>| {
-        for sp in w.plastic_deformations() {
+        for sp in w.plastic_deformations().unwrap() {
             assert!(
                 (sp.determinant() - 1.0).abs() < 1e-9,
                 "det S_p = {}",
@@ -533,7 +533,7 @@ fn plastic_flow_stays_finite_for_large_h_creep() {
                 .positions()
                 .iter()
                 .all(|p| p.0.iter().all(|c| c.is_finite())));
-            for sp in w.plastic_deformations() {
+            for sp in w.plastic_deformations().unwrap() {
                 assert!((sp.determinant() - 1.0).abs() < 1e-9, "det S_p {sp:?}");
                 let e = (sp - Mat::identity()).symmetric_part().eigh();
                 let dev = e.values.0.iter().map(|l| l.abs()).fold(0.0, f64::max);

@@ -1,13 +1,16 @@
 //! One shape-matching cluster: its rest shape, precomputed moments, and goal computation.
 
 use super::{Mode, Plasticity, RotationMethod};
+use crate::batch::with_capacity;
 use crate::decomp::Decompose;
+use crate::error::Error;
 use crate::mat::{Mat, Vector};
 
 /// Largest number of quadratic coordinates: 3 linear + 3 squares + 3 cross terms (3D).
 const KMAX: usize = 9;
 
-/// Quadratic-mode data: centred `q̃` of every member and `Ã_qq⁺` (K×K, row-major). `q̃` is
+/// Quadratic-mode data: centred `q̃` of every member and `Ã_qq⁺` (K×K, row-major, at most
+/// KMAX×KMAX: on the stack, so that a plastic step allocates nothing). `q̃` is
 /// built from `q / scale` (the cluster's RMS radius), so that linear and quadratic moments
 /// are of the same size and a relative threshold can tell degenerate directions (a cluster
 /// only two particles thick has `x²` affine in `x`) from genuine ones.
@@ -16,7 +19,7 @@ struct Quad {
     k: usize,
     scale: f64,
     qt: Vec<[f64; KMAX]>,
-    inv: Vec<f64>,
+    inv: [f64; KMAX * KMAX],
 }
 
 /// Relative eigenvalue threshold of `Ã_qq⁺` (on the scaled coordinates).
@@ -38,6 +41,11 @@ pub(super) struct Cluster<const D: usize> {
     plasticity: Option<Plasticity>,
     rotation: Mat<f64, D>,
     pub(super) sp: Mat<f64, D>,
+    /// Room for a trial rest shape `q` and its `q̃` (plastic clusters only), reserved when the
+    /// cluster is made: plastic flow swaps buffers instead of allocating, so a step cannot
+    /// fail for memory half-way.
+    spare_q: Vec<Vector<f64, D>>,
+    spare_qt: Vec<[f64; KMAX]>,
 }
 
 /// `[q, q², cross terms]` without the centring: D + D(D+1)/2 entries.
@@ -57,13 +65,13 @@ fn quadratic_terms<const D: usize>(q: &Vector<f64, D>) -> ([f64; KMAX], usize) {
 /// Pseudo-inverse of a symmetric positive semi-definite `k`×`k` matrix (row-major) by cyclic
 /// Jacobi, dropping eigenvalues at or below `rcond·λ_max` (degenerate clusters: collinear,
 /// coplanar, too few particles for the quadratic terms).
-fn pinv_sym(a: &[f64], k: usize, rcond: f64) -> Vec<f64> {
-    let mut b = a.to_vec();
-    let mut v = vec![0.0; k * k];
+fn pinv_sym(a: &[f64; KMAX * KMAX], k: usize, rcond: f64) -> [f64; KMAX * KMAX] {
+    let mut b = *a;
+    let mut v = [0.0; KMAX * KMAX];
     for i in 0..k {
         v[i * k + i] = 1.0;
     }
-    let norm: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let norm: f64 = b[..k * k].iter().map(|x| x * x).sum::<f64>().sqrt();
     for _ in 0..30 {
         let mut off = 0.0;
         for p in 0..k {
@@ -105,7 +113,7 @@ fn pinv_sym(a: &[f64], k: usize, rcond: f64) -> Vec<f64> {
     }
     let top = (0..k).map(|i| b[i * k + i]).fold(0.0, f64::max);
     let tol = rcond * top;
-    let mut out = vec![0.0; k * k];
+    let mut out = [0.0; KMAX * KMAX];
     for e in 0..k {
         let lam = b[e * k + e];
         if lam > tol && top > 0.0 {
@@ -130,24 +138,33 @@ where
         mode: Mode,
         method: RotationMethod,
         plasticity: Option<Plasticity>,
-    ) -> Self {
+    ) -> Result<Self, Error> {
+        let n = rest.len();
         let total: f64 = w.iter().sum();
         let mut cm = Vector::zero();
         for (r, &wi) in rest.iter().zip(&w) {
             cm = cm + *r * wi;
         }
         let cm = cm / total;
-        let q0: Vec<Vector<f64, D>> = rest.iter().map(|r| *r - cm).collect();
+        let mut q0: Vec<Vector<f64, D>> = with_capacity(n)?;
+        q0.extend(rest.iter().map(|r| *r - cm));
         let size0 = q0
             .iter()
             .zip(&w)
             .map(|(q, &wi)| wi * q.norm_squared())
             .sum();
+        let mut q = with_capacity(n)?;
+        q.extend_from_slice(&q0);
+        let quadratic = matches!(mode, Mode::Quadratic { .. });
+        let room = |wanted: bool| if wanted { n } else { 0 };
+        let qt = with_capacity(room(quadratic))?;
+        let spare_q = with_capacity(room(plasticity.is_some()))?;
+        let spare_qt = with_capacity(room(plasticity.is_some() && quadratic))?;
         let mut c = Cluster {
             members,
             w,
             total,
-            q: q0.clone(),
+            q,
             q0,
             aqq: Mat::zero(),
             aqq_inv: Mat::zero(),
@@ -158,13 +175,16 @@ where
             plasticity,
             rotation: Mat::identity(),
             sp: Mat::identity(),
+            spare_q,
+            spare_qt,
         };
-        c.precompute();
-        c
+        c.precompute(qt);
+        Ok(c)
     }
 
-    /// `A_qq⁺` and, in quadratic mode, the centred `q̃` and `Ã_qq⁺` of the current rest shape.
-    fn precompute(&mut self) {
+    /// `A_qq⁺` and, in quadratic mode, the centred `q̃` (written into `qt`, which has room
+    /// for every member) and `Ã_qq⁺` of the current rest shape.
+    fn precompute(&mut self, mut qt: Vec<[f64; KMAX]>) {
         let mut aqq = Mat::<f64, D>::zero();
         for (q, &w) in self.q.iter().zip(&self.w) {
             aqq = aqq + q.outer(*q) * w;
@@ -187,7 +207,7 @@ where
                 .map(|(q, &w)| w * q.norm_squared())
                 .sum();
             let scale = (var / self.total).sqrt().max(f64::MIN_POSITIVE);
-            let mut qt: Vec<[f64; KMAX]> = Vec::with_capacity(self.q.len());
+            qt.clear();
             let mut mean = [0.0; KMAX];
             let mut k = 0;
             for (q, &w) in self.q.iter().zip(&self.w) {
@@ -203,7 +223,7 @@ where
                     t[j] -= mean[j];
                 }
             }
-            let mut a = vec![0.0; k * k];
+            let mut a = [0.0; KMAX * KMAX];
             for (t, &w) in qt.iter().zip(&self.w) {
                 for i in 0..k {
                     for j in 0..k {
@@ -405,23 +425,36 @@ where
             .symmetric_part();
         self.fill(x, cm, &rigid.0, &rigid.1, out);
         let before = self.misfit(x, out);
+        // The trial shape goes into the spare buffers; the kept one's become the spares.
+        let mut q = std::mem::take(&mut self.spare_q);
+        q.clear();
+        q.extend(self.q0.iter().map(|q| sp * *q));
         let kept = (
             self.sp,
-            self.q.clone(),
+            std::mem::replace(&mut self.q, q),
             self.aqq,
             self.aqq_inv,
             self.quad.take(),
         );
         self.sp = sp;
-        self.q = self.q0.iter().map(|q| sp * *q).collect();
-        self.precompute();
+        let qt = std::mem::take(&mut self.spare_qt);
+        self.precompute(qt);
         let apq = self.apq(x, cm);
         self.fill(x, cm, &apq, &self.rotation_of(&apq), out);
-        if self.misfit(x, out) <= before {
-            return true;
-        }
-        (self.sp, self.q, self.aqq, self.aqq_inv, self.quad) = kept;
-        false
+        let accepted = self.misfit(x, out) <= before;
+        let (sp, q, aqq, aqq_inv, quad) = kept;
+        let (spare_q, spare_quad) = if accepted {
+            (q, quad)
+        } else {
+            (self.sp, self.aqq, self.aqq_inv) = (sp, aqq, aqq_inv);
+            (
+                std::mem::replace(&mut self.q, q),
+                std::mem::replace(&mut self.quad, quad),
+            )
+        };
+        self.spare_q = spare_q;
+        self.spare_qt = spare_quad.map(|d| d.qt).unwrap_or_default();
+        accepted
     }
 }
 

@@ -311,12 +311,12 @@ where
             drag: Vec::new(),
             bodies: Vec::new(),
             clusters: Vec::new(),
-            slot_start: vec![0],
+            slot_start: filled(0, 1)?,
             slots: Vec::new(),
             goals: Vec::new(),
             misfits: Vec::new(),
             velocities_stale: false,
-            cluster_offset: vec![0],
+            cluster_offset: filled(0, 1)?,
             goals_fresh: false,
             slack: 0.0,
             energy: None,
@@ -400,7 +400,9 @@ where
         let clusters = if body.clusters.is_empty() {
             let mut all = with_capacity(n)?;
             all.extend(0..n);
-            vec![all]
+            let mut one = with_capacity(1)?;
+            one.push(all);
+            one
         } else {
             body.clusters
         };
@@ -421,7 +423,25 @@ where
         }
         let first = self.x.len();
         let index = self.bodies.len();
-        // Room for the body first: a world that cannot take it stays as it was.
+        // Everything the body needs is had first: a world that cannot take it stays as it was.
+        let mut made = with_capacity(clusters.len())?;
+        for members in &clusters {
+            let mut global = with_capacity(members.len())?;
+            global.extend(members.iter().map(|&i| first + i));
+            let mut w = with_capacity(members.len())?;
+            w.extend(members.iter().map(|&i| masses[i] / count[i] as f64));
+            let mut rest = with_capacity(members.len())?;
+            rest.extend(members.iter().map(|&i| Vector(body.positions[i])));
+            made.push(Cluster::new(
+                global,
+                w,
+                &rest,
+                body.mode,
+                body.rotation,
+                body.plasticity,
+            )?);
+        }
+        let layout = Slots::of(self.clusters.iter().chain(&made), first + n)?;
         reserve(&mut self.x, n)?;
         reserve(&mut self.v, n)?;
         reserve(&mut self.m, n)?;
@@ -442,55 +462,23 @@ where
             self.force.push(Vector::zero());
             self.drag.push(0.0);
         }
-        for members in &clusters {
-            let global: Vec<usize> = members.iter().map(|&i| first + i).collect();
-            let w: Vec<f64> = members
-                .iter()
-                .map(|&i| masses[i] / count[i] as f64)
-                .collect();
-            let rest: Vec<Vector<f64, D>> =
-                members.iter().map(|&i| Vector(body.positions[i])).collect();
-            self.clusters.push(Cluster::new(
-                global,
-                w,
-                &rest,
-                body.mode,
-                body.rotation,
-                body.plasticity,
-            ));
-        }
+        self.clusters.extend(made);
         self.bodies.push(BodyInfo {
             first,
             len: n,
             damping: body.damping,
         });
-        self.rebuild_slots();
-        Ok(index)
-    }
-
-    fn rebuild_slots(&mut self) {
-        let n = self.x.len();
-        let mut per: Vec<Vec<usize>> = vec![Vec::new(); n];
-        self.cluster_offset = vec![0];
-        let mut slot = 0;
-        for c in &self.clusters {
-            for &i in &c.members {
-                per[i].push(slot);
-                slot += 1;
-            }
-            self.cluster_offset.push(slot);
-        }
-        self.slot_start = vec![0];
-        self.slots.clear();
-        for list in per {
-            self.slots.extend(list);
-            self.slot_start.push(self.slots.len());
-        }
-        self.goals = vec![Vector::zero(); slot];
-        self.misfits = vec![[0.0; 2]; self.clusters.len()];
+        Slots {
+            cluster_offset: self.cluster_offset,
+            slot_start: self.slot_start,
+            slots: self.slots,
+            goals: self.goals,
+            misfits: self.misfits,
+        } = layout;
         self.goals_fresh = false;
         self.slack = 0.0;
         self.energy = None;
+        Ok(index)
     }
 
     /// Number of particles.
@@ -623,37 +611,30 @@ where
     }
 
     /// The plastic deformation `S_p` of each cluster, cluster after cluster.
-    pub fn plastic_deformations(&self) -> Vec<Mat<f64, D>> {
-        self.clusters.iter().map(|c| c.sp).collect()
+    ///
+    /// # Errors
+    /// [`Error::OutOfMemory`] where the result cannot be allocated.
+    pub fn plastic_deformations(&self) -> Result<Vec<Mat<f64, D>>, Error> {
+        let mut out = with_capacity(self.clusters.len())?;
+        out.extend(self.clusters.iter().map(|c| c.sp));
+        Ok(out)
     }
 
     /// Compute every cluster's goals from the current positions.
     fn compute_goals(&mut self, h: f64, update_state: bool) {
+        let run = ClusterRun {
+            clusters: &mut self.clusters,
+            offsets: &self.cluster_offset,
+            goals: &mut self.goals,
+            misfits: &mut self.misfits,
+        };
         let (x, v) = (&self.x, &self.v);
-        let (offsets, goals) = (&self.cluster_offset, &mut self.goals);
-        let mut chunks: Vec<&mut [Vector<f64, D>]> = Vec::with_capacity(self.clusters.len());
-        let mut rest: &mut [Vector<f64, D>] = goals;
-        for k in 0..self.clusters.len() {
-            let (head, tail) = rest.split_at_mut(offsets[k + 1] - offsets[k]);
-            chunks.push(head);
-            rest = tail;
-        }
-        let (clusters, misfits) = (&mut self.clusters, &mut self.misfits);
-        if clusters.len() <= PARALLEL_CLUSTERS {
+        if run.clusters.len() <= PARALLEL_CLUSTERS {
             // Small worlds: a hand-off to the pool costs more than the work.
-            for ((c, out), e) in clusters.iter_mut().zip(chunks).zip(misfits) {
-                *e = c.goals(x, v, out, h, update_state);
-            }
-            return;
+            run.goals(x, v, h, update_state);
+        } else {
+            crate::threads::install(|| run.goals_in_parallel(x, v, h, update_state));
         }
-        crate::threads::install(|| {
-            clusters
-                .par_iter_mut()
-                .zip(chunks.into_par_iter())
-                .zip(misfits.par_iter_mut())
-                .with_min_len(PARALLEL_CLUSTERS / 2)
-                .for_each(|((c, out), e)| *e = c.goals(x, v, out, h, update_state))
-        });
     }
 
     /// The mean goal of each particle over its clusters (after [`Self::compute_goals`]).
@@ -882,18 +863,15 @@ where
         // Bodies are contiguous, in order: each gets its own part of `rigid`.
         rigid.clear();
         rigid.extend_from_slice(&self.v);
-        let mut parts: Vec<(&BodyInfo, &mut [Vector<f64, D>])> = Vec::new();
-        let mut rest: &mut [Vector<f64, D>] = rigid;
-        for b in &self.bodies {
-            let (head, tail) = rest.split_at_mut(b.len);
-            parts.push((b, head));
-            rest = tail;
-        }
-        let one = |(b, out): (&BodyInfo, &mut [Vector<f64, D>])| self.rigid_part(b, &self.v, out);
         if self.x.len() <= PARALLEL_PARTICLES {
-            parts.into_iter().for_each(one);
+            let mut rest: &mut [Vector<f64, D>] = rigid;
+            for b in &self.bodies {
+                let (head, tail) = std::mem::take(&mut rest).split_at_mut(b.len);
+                self.rigid_part(b, &self.v, head);
+                rest = tail;
+            }
         } else {
-            crate::threads::install(|| parts.into_par_iter().for_each(one));
+            crate::threads::install(|| self.rigid_parts_in_parallel(&self.bodies, rigid));
         }
         // Ẽ(s) = Ẽ(0) + b s + a s² for v = r + s u, u = v − r.
         let term = |i: usize| {
@@ -940,6 +918,20 @@ where
         }
     }
 
+    /// [`Self::rigid_part`] of each of `bodies` (contiguous, in order) into `out`, halves in
+    /// parallel: no list of the bodies' parts to allocate.
+    fn rigid_parts_in_parallel(&self, bodies: &[BodyInfo], out: &mut [Vector<f64, D>]) {
+        if let [b] = bodies {
+            return self.rigid_part(b, &self.v, out);
+        }
+        let (left, right) = bodies.split_at(bodies.len() / 2);
+        let (a, b) = out.split_at_mut(left.iter().map(|b| b.len).sum());
+        rayon::join(
+            || self.rigid_parts_in_parallel(left, a),
+            || self.rigid_parts_in_parallel(right, b),
+        );
+    }
+
     /// The rigid motion `v_cm + ω × rᵢ` of body `b`'s free particles under velocities `v`
     /// (`rᵢ = xᵢ − x_cm`, `ω = I⁻¹ Σ mᵢ rᵢ × vᵢ`, pseudo-inverse for collinear bodies): the
     /// mass-weighted projection of `v` onto rigid motions, which has the same linear and
@@ -984,16 +976,22 @@ where
     /// Returns whether any particle was behind a wall.
     fn walls(&mut self, before: &[Vector<f64, D>]) -> bool {
         let (e, mu) = (self.params.restitution, self.params.friction);
-        let mut planes: Vec<(usize, f64, f64)> = Vec::new(); // (axis, position, side +1 lower / -1 upper)
+        // (axis, position, side +1 lower / -1 upper): the ground and two walls per axis, on
+        // the stack (D ≤ 3).
+        let mut planes = [(0usize, 0.0, 0.0); 7];
+        let mut count = 0;
         if let Some(g) = self.params.ground {
-            planes.push((1, g, 1.0));
+            planes[count] = (1, g, 1.0);
+            count += 1;
         }
         if let Some((lo, hi)) = self.params.walls {
             for k in 0..D {
-                planes.push((k, lo[k], 1.0));
-                planes.push((k, hi[k], -1.0));
+                planes[count] = (k, lo[k], 1.0);
+                planes[count + 1] = (k, hi[k], -1.0);
+                count += 2;
             }
         }
+        let planes = &planes[..count];
         let mut acted = false;
         if planes.is_empty() {
             return acted;
@@ -1002,7 +1000,7 @@ where
             if self.pinned[i] {
                 continue;
             }
-            for &(axis, pos, side) in &planes {
+            for &(axis, pos, side) in planes {
                 if (self.x[i][axis] - pos) * side < 0.0 {
                     acted = true;
                     self.x[i][axis] = pos;
@@ -1026,21 +1024,18 @@ where
     /// only their boxes.
     fn contact_pairs(&self, x: &[Vector<f64, D>], r: f64) -> Result<Vec<Contact<D>>, Error> {
         let reach = 2.0 * r;
-        let boxes: Vec<([f64; D], [f64; D])> = self
-            .bodies
-            .iter()
-            .map(|b| {
-                let (mut lo, mut hi) = ([f64::INFINITY; D], [f64::NEG_INFINITY; D]);
-                for p in &x[b.first..b.first + b.len] {
-                    for k in 0..D {
-                        lo[k] = lo[k].min(p[k]);
-                        hi[k] = hi[k].max(p[k]);
-                    }
+        let mut boxes: Vec<([f64; D], [f64; D])> = with_capacity(self.bodies.len())?;
+        boxes.extend(self.bodies.iter().map(|b| {
+            let (mut lo, mut hi) = ([f64::INFINITY; D], [f64::NEG_INFINITY; D]);
+            for p in &x[b.first..b.first + b.len] {
+                for k in 0..D {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
                 }
-                (lo, hi)
-            })
-            .collect();
-        let mut touching = vec![false; self.bodies.len()];
+            }
+            (lo, hi)
+        }));
+        let mut touching = filled(false, self.bodies.len())?;
         for a in 0..boxes.len() {
             for b in a + 1..boxes.len() {
                 let overlap = (0..D).all(|k| {
@@ -1076,18 +1071,17 @@ where
             reserve(cell, 1)?;
             cell.push(i);
         }
-        let offsets: Vec<[i64; D]> = (0..3usize.pow(D as u32))
-            .map(|mut c| {
-                core::array::from_fn(|_| {
-                    let o = (c % 3) as i64 - 1;
-                    c /= 3;
-                    o
-                })
+        // The 3^D neighbouring cells' offsets, made as they are visited.
+        let offset = |mut c: usize| -> [i64; D] {
+            core::array::from_fn(|_| {
+                let o = (c % 3) as i64 - 1;
+                c /= 3;
+                o
             })
-            .collect();
+        };
         for &i in &candidates {
             let base = key(&x[i]);
-            for off in &offsets {
+            for off in (0..3usize.pow(D as u32)).map(offset) {
                 let k: [i64; D] = core::array::from_fn(|d| base[d] + off[d]);
                 let Some(list) = grid.get(&k) else { continue };
                 for &j in list {
@@ -1291,14 +1285,141 @@ fn chunked_sum(n: usize, run: usize, f: impl Fn(usize) -> [f64; 2] + Sync) -> [f
         acc
     };
     let runs = n.div_ceil(run);
-    let parts: Vec<[f64; 2]> = if runs <= 1 {
-        (0..runs).map(part).collect()
-    } else {
-        crate::threads::install(|| (0..runs).into_par_iter().map(part).collect())
-    };
-    parts
-        .iter()
-        .fold([0.0; 2], |a, p| [a[0] + p[0], a[1] + p[1]])
+    let mut sum = [0.0; 2];
+    // The runs' sums a block at a time, on the stack: a step allocates nothing here.
+    let mut block = [[0.0; 2]; 64];
+    for start in (0..runs).step_by(block.len()) {
+        let parts = &mut block[..(runs - start).min(64)];
+        if runs <= 1 {
+            parts[0] = part(start);
+        } else {
+            crate::threads::install(|| {
+                parts
+                    .par_iter_mut()
+                    .enumerate()
+                    .for_each(|(k, p)| *p = part(start + k))
+            });
+        }
+        for p in parts.iter() {
+            sum = [sum[0] + p[0], sum[1] + p[1]];
+        }
+    }
+    sum
+}
+
+/// Where the goals of each cluster and each particle lie in `World::goals` (see the
+/// fields of the same names there), made for a new set of clusters before the world takes
+/// them.
+struct Slots<const D: usize> {
+    cluster_offset: Vec<usize>,
+    slot_start: Vec<usize>,
+    slots: Vec<usize>,
+    goals: Vec<Vector<f64, D>>,
+    misfits: Vec<[f64; 2]>,
+}
+
+impl<const D: usize> Slots<D> {
+    /// The layout of `clusters` over `n` particles: each particle's slots in cluster order
+    /// (a counting sort, so no list per particle).
+    fn of<'a>(
+        clusters: impl Iterator<Item = &'a Cluster<D>> + Clone,
+        n: usize,
+    ) -> Result<Self, Error> {
+        let mut cluster_offset = with_capacity(clusters.clone().count() + 1)?;
+        cluster_offset.push(0);
+        let mut slot_start = filled(0, n + 1)?;
+        let mut total = 0;
+        for c in clusters.clone() {
+            total += c.members.len();
+            cluster_offset.push(total);
+            for &i in &c.members {
+                slot_start[i + 1] += 1;
+            }
+        }
+        for i in 0..n {
+            slot_start[i + 1] += slot_start[i];
+        }
+        let mut next = with_capacity(n)?;
+        next.extend_from_slice(&slot_start[..n]);
+        let mut slots = filled(0, total)?;
+        let mut slot = 0;
+        for c in clusters {
+            for &i in &c.members {
+                slots[next[i]] = slot;
+                next[i] += 1;
+                slot += 1;
+            }
+        }
+        Ok(Slots {
+            misfits: filled([0.0; 2], cluster_offset.len() - 1)?,
+            goals: filled(Vector::zero(), total)?,
+            cluster_offset,
+            slot_start,
+            slots,
+        })
+    }
+}
+
+/// Consecutive clusters with their goals (`goals` starts at the first one's offset) and
+/// misfits: split in halves to be matched in parallel, with no list of parts to allocate.
+struct ClusterRun<'a, const D: usize> {
+    clusters: &'a mut [Cluster<D>],
+    /// `offsets[k]` is cluster `k`'s first goal slot, one more at the end.
+    offsets: &'a [usize],
+    goals: &'a mut [Vector<f64, D>],
+    misfits: &'a mut [[f64; 2]],
+}
+
+impl<const D: usize> ClusterRun<'_, D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    /// Every cluster's goals and misfits from positions `x` and velocities `v`, in order.
+    fn goals(self, x: &[Vector<f64, D>], v: &[Vector<f64, D>], h: f64, update_state: bool) {
+        let mut rest = self.goals;
+        for (k, (c, e)) in self.clusters.iter_mut().zip(self.misfits).enumerate() {
+            let len = self.offsets[k + 1] - self.offsets[k];
+            let (out, tail) = std::mem::take(&mut rest).split_at_mut(len);
+            *e = c.goals(x, v, out, h, update_state);
+            rest = tail;
+        }
+    }
+
+    /// [`Self::goals`], halves in parallel down to runs of `PARALLEL_CLUSTERS / 2`.
+    fn goals_in_parallel(
+        self,
+        x: &[Vector<f64, D>],
+        v: &[Vector<f64, D>],
+        h: f64,
+        update_state: bool,
+    ) {
+        let n = self.clusters.len();
+        if n <= PARALLEL_CLUSTERS / 2 {
+            return self.goals(x, v, h, update_state);
+        }
+        let mid = n / 2;
+        let (c0, c1) = self.clusters.split_at_mut(mid);
+        let (g0, g1) = self.goals.split_at_mut(self.offsets[mid] - self.offsets[0]);
+        let (m0, m1) = self.misfits.split_at_mut(mid);
+        let halves = (
+            ClusterRun {
+                clusters: c0,
+                offsets: &self.offsets[..=mid],
+                goals: g0,
+                misfits: m0,
+            },
+            ClusterRun {
+                clusters: c1,
+                offsets: &self.offsets[mid..],
+                goals: g1,
+                misfits: m1,
+            },
+        );
+        rayon::join(
+            || halves.0.goals_in_parallel(x, v, h, update_state),
+            || halves.1.goals_in_parallel(x, v, h, update_state),
+        );
+    }
 }
 
 /// Room for `extra` more values in `v`, or [`Error::OutOfMemory`] (nothing to do where the
@@ -1327,19 +1448,41 @@ const PARALLEL_PARTICLES: usize = 2048;
 /// Overlapping grid clusters as in the paper: for every occupied cell of a grid of spacing
 /// `cell`, the particles of the 2×2(×2) block of cells starting there. Clusters with fewer
 /// than `D + 1` particles are dropped unless that leaves a particle in no cluster.
-pub fn grid_clusters<const D: usize>(positions: &[[f64; D]], cell: f64) -> Vec<Vec<usize>> {
+///
+/// # Errors
+/// [`Error::OutOfMemory`] where the clusters cannot be allocated.
+pub fn grid_clusters<const D: usize>(
+    positions: &[[f64; D]],
+    cell: f64,
+) -> Result<Vec<Vec<usize>>, Error> {
+    let n = positions.len();
     let key = |p: &[f64; D]| -> [i64; D] { core::array::from_fn(|k| (p[k] / cell).floor() as i64) };
-    let mut cells: std::collections::BTreeMap<[i64; D], Vec<usize>> = Default::default();
-    for (i, p) in positions.iter().enumerate() {
-        cells.entry(key(p)).or_default().push(i);
+    let mut keys = with_capacity(n)?;
+    keys.extend(positions.iter().map(key));
+    // The particles sorted by cell, in index order within one: each cell is a run of them.
+    let mut order = with_capacity(n)?;
+    order.extend(0..n);
+    order.sort_unstable_by_key(|&i| (keys[i], i));
+    let mut cells: Vec<([i64; D], usize)> = Vec::new(); // (cell, where its run starts)
+    for (at, &i) in order.iter().enumerate() {
+        if cells.last().is_none_or(|c| c.0 != keys[i]) {
+            reserve(&mut cells, 1)?;
+            cells.push((keys[i], at));
+        }
     }
+    let run = |c: usize| {
+        let end = cells.get(c + 1).map_or(n, |next| next.1);
+        &order[cells[c].1..end]
+    };
     let mut out: Vec<Vec<usize>> = Vec::new();
-    let mut covered = vec![false; positions.len()];
-    for base in cells.keys() {
+    let mut covered = filled(false, n)?;
+    for &(base, _) in &cells {
         let mut members = Vec::new();
         for c in 0..(1usize << D) {
             let k: [i64; D] = core::array::from_fn(|d| base[d] + ((c >> d) & 1) as i64);
-            if let Some(list) = cells.get(&k) {
+            if let Ok(at) = cells.binary_search_by(|probe| probe.0.cmp(&k)) {
+                let list = run(at);
+                reserve(&mut members, list.len())?;
                 members.extend_from_slice(list);
             }
         }
@@ -1348,13 +1491,17 @@ pub fn grid_clusters<const D: usize>(positions: &[[f64; D]], cell: f64) -> Vec<V
             for &i in &members {
                 covered[i] = true;
             }
+            reserve(&mut out, 1)?;
             out.push(members);
         }
     }
     // Particles of sparse regions join one cluster of all the uncovered ones.
-    let rest: Vec<usize> = (0..positions.len()).filter(|&i| !covered[i]).collect();
-    if !rest.is_empty() {
+    let uncovered = covered.iter().filter(|&&c| !c).count();
+    if uncovered > 0 {
+        let mut rest = with_capacity(uncovered)?;
+        rest.extend((0..n).filter(|&i| !covered[i]));
+        reserve(&mut out, 1)?;
         out.push(rest);
     }
-    out
+    Ok(out)
 }
