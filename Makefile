@@ -32,7 +32,7 @@ lint: $(VENV)/.installed
 	$(VENV)/bin/ruff format --check python tests benchmarks examples scripts
 
 rust-test:
-	cargo test -p shapematch --release
+	cargo test -p shapematch --profile test-release
 
 py-test: build
 	$(PY) -m mypy.stubtest shapematch --concise --mypy-config-file pyproject.toml

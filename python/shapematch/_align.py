@@ -229,11 +229,13 @@ def _single_context(source: np.ndarray, target: np.ndarray) -> _Prepared:
 
 
 def _value_error(e: ValueError, prep: _Prepared) -> ValueError:
-    """Turn the core's ``(message, argument, item, point)`` into a message with the index in
-    the caller's own array."""
-    if len(e.args) != 4:
+    """The core's refusal of an input's values (its ``kind``, ``argument``, flat ``item`` and
+    ``point``, -1 for none) as a message with the index in the caller's own array; any other
+    error as it is."""
+    kind = getattr(e, "kind", None)
+    if kind is None:
         return e
-    message, arg, item, point = e.args
+    arg, item, point = e.argument, e.item, e.point  # type: ignore[attr-defined]
     own = prep.own.get(arg, ())
     idx: tuple[int, ...] = ()
     if math.prod(own) > 1 and item >= 0:
@@ -243,14 +245,12 @@ def _value_error(e: ValueError, prep: _Prepared) -> ValueError:
     if point >= 0:
         idx = (*idx, int(point))
     where = f"[{', '.join(map(str, idx))}]" if idx else ""
-    if "not finite" in e.args[0]:
+    if kind == "non_finite":
         what = "point" if arg != "weights" else "weight"
         return ValueError(f"{arg}{where}: {what} is NaN or infinite")
-    if "negative" in e.args[0]:
+    if kind == "negative_weight":
         return ValueError(f"weights{where} is negative; weights must be >= 0")
-    if "all zero" in e.args[0]:
-        return ValueError(f"weights{where} are all zero; at least one weight must be positive")
-    return ValueError(message)
+    return ValueError(f"weights{where} are all zero; at least one weight must be positive")
 
 
 def align(

@@ -2,7 +2,8 @@
 //! leading size is 1 (broadcast) or B, or over single `(n, d)` point sets (then the results
 //! have no batch dimension: the fast path of one call).
 
-use crate::linalg::{c_order, shaped, to_py_err, tuple_any, zeros};
+use crate::error::py_err;
+use crate::linalg::{c_order, shaped, tuple_any, zeros};
 use numpy::{Element, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -17,24 +18,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(align_affine, m)?)?;
     m.add_function(wrap_pyfunction!(transform, m)?)?;
     Ok(())
-}
-
-/// Value errors of the inputs carry `(message, argument, item, point)` so that the Python
-/// layer can name the index in the caller's own shapes; `point` is -1 where it does not
-/// apply. Every other error keeps its own type and message.
-pub(crate) fn value_error(py: Python<'_>, e: Error) -> PyErr {
-    let msg = e.to_string();
-    let (arg, item, point): (&str, i64, i64) = match &e {
-        Error::NonFinite {
-            argument,
-            item,
-            point,
-        } => (argument, *item as i64, *point as i64),
-        Error::NegativeWeight { item, point } => ("weights", *item as i64, *point as i64),
-        Error::ZeroWeights { item } => ("weights", *item as i64, -1),
-        _ => return to_py_err(py, e),
-    };
-    PyValueError::new_err((msg, arg.to_string(), item, point))
 }
 
 struct Inputs<'a, T> {
@@ -148,7 +131,7 @@ fn align_typed<'py, T: Real + Element>(
             _ => batch::align::<T, 3>(inp.source, inp.target, inp.weights, opts)
                 .and_then(|v| rigid_columns(&v)),
         })
-        .map_err(|e| value_error(py, e))?;
+        .map_err(py_err)?;
     let rank: Vec<i64> = fits.rank;
     tuple_any(
         py,
@@ -273,8 +256,7 @@ where
         PairWork::Rmsd { superpose: true } => AlignOptions::default(),
         PairWork::Rmsd { superpose: false } => {
             let one = |data| PointBatch { data, items: 1 };
-            let r =
-                batch::rmsd::<T, D>(one(s), one(t), None, false).map_err(|e| value_error(py, e))?;
+            let r = batch::rmsd::<T, D>(one(s), one(t), None, false).map_err(py_err)?;
             return filled(py, &[], &r);
         }
     };
@@ -286,7 +268,7 @@ where
         t,
         opts,
     )
-    .map_err(|e| value_error(py, e))?;
+    .map_err(py_err)?;
     if let PairWork::Rmsd { .. } = work {
         return filled(py, &[], &[fit.rmsd]);
     }
@@ -418,7 +400,7 @@ fn rmsd_typed<'py, T: Real + Element>(
             2 => batch::rmsd::<T, 2>(inp.source, inp.target, inp.weights, superpose),
             _ => batch::rmsd::<T, 3>(inp.source, inp.target, inp.weights, superpose),
         })
-        .map_err(|e| value_error(py, e))?;
+        .map_err(py_err)?;
     Ok(shaped(py, out, &inp.batch)?.into_any())
 }
 
@@ -451,7 +433,7 @@ fn affine_typed<'py, T: Real + Element>(
             _ => batch::align_affine::<T, 3>(inp.source, inp.target, inp.weights)
                 .and_then(|v| affine_columns(&v)),
         })
-        .map_err(|e| value_error(py, e))?;
+        .map_err(py_err)?;
     tuple_any(
         py,
         [
@@ -535,5 +517,5 @@ fn transform_typed<'py, T: Real + Element>(
         2 => batch::transform::<T, 2>(src, out, n, linear, translation),
         _ => batch::transform::<T, 3>(src, out, n, linear, translation),
     })
-    .map_err(|e| to_py_err(py, e))
+    .map_err(py_err)
 }

@@ -1,7 +1,7 @@
 //! Registration without correspondences: `icp` over one `(n, d)` source and one `(m, d)`
 //! target of one float dtype (the Python layer validates and converts).
 
-use crate::align::value_error;
+use crate::error::py_err;
 use crate::linalg::{c_order, shaped, tuple_any};
 use numpy::{Element, PyReadonlyArray1, PyReadonlyArray2};
 use numpy::{PyReadonlyArray3, PyUntypedArrayMethods};
@@ -107,7 +107,7 @@ where
     });
     let fit: Registration<T, D> = match (done, raised) {
         (_, Some(e)) => return Err(e),
-        (r, None) => r.map_err(|e| value_error(py, e))?,
+        (r, None) => r.map_err(py_err)?,
     };
     let rotation: Vec<T> = fit.rotation.0.iter().flatten().copied().collect();
     let scalar = |x: T| -> PyResult<Bound<'py, PyAny>> { Ok(shaped(py, vec![x], &[])?.into_any()) };

@@ -9,6 +9,7 @@
 #![deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod align;
+mod error;
 mod icp;
 mod linalg;
 mod pairwise;
@@ -25,7 +26,7 @@ fn num_threads() -> usize {
 /// Run batched work on `n` threads from now on, 1 ≤ n ≤ 1024 (also set by
 /// `SHAPEMATCH_NUM_THREADS`).
 #[pyfunction]
-fn set_num_threads(py: Python<'_>, n: &Bound<'_, PyAny>) -> PyResult<()> {
+fn set_num_threads(n: &Bound<'_, PyAny>) -> PyResult<()> {
     // Any integer (Python's, NumPy's: `__index__`), and one outside usize is out of range like
     // any other (a bare `usize` argument would make -1 an `OverflowError`).
     let index = n
@@ -39,12 +40,7 @@ fn set_num_threads(py: Python<'_>, n: &Bound<'_, PyAny>) -> PyResult<()> {
         )));
     };
     let n: usize = index.extract().unwrap_or(0);
-    shapematch::threads::set_num_threads(n).map_err(|e| match e {
-        shapematch::Error::InvalidThreadCount => {
-            pyo3::exceptions::PyValueError::new_err(e.to_string())
-        }
-        other => linalg::to_py_err(py, other),
-    })
+    shapematch::threads::set_num_threads(n).map_err(error::py_err)
 }
 
 /// The instruction set the batched kernels use: "avx512", "avx2" or "baseline".

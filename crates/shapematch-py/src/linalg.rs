@@ -1,14 +1,15 @@
 //! Batched decompositions: `svd`, `eigh`, `polar`, `det`, `inv`.
 
+use crate::error::py_err;
 use numpy::npyffi::{npy_intp, PY_ARRAY_API};
 use numpy::PyUntypedArrayMethods;
 use numpy::{
     Element, IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArray3,
 };
-use pyo3::exceptions::{PyMemoryError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;
-use shapematch::{batch, Error, Real};
+use shapematch::{batch, Real};
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(svd, m)?)?;
@@ -17,27 +18,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(det, m)?)?;
     m.add_function(wrap_pyfunction!(inv, m)?)?;
     Ok(())
-}
-
-/// The core's refusals as Python exceptions: a singular item is NumPy's `LinAlgError`
-/// (args: message, flat index of the item), memory `MemoryError`, threads the system refused
-/// `RuntimeError`, everything else a `ValueError`.
-pub(crate) fn to_py_err(py: Python<'_>, e: Error) -> PyErr {
-    match e {
-        Error::OutOfMemory { .. } => PyMemoryError::new_err(e.to_string()),
-        Error::ThreadPool { .. } => PyRuntimeError::new_err(e.to_string()),
-        Error::Singular { index } => {
-            let exc = py
-                .import("numpy.linalg")
-                .and_then(|m| m.getattr("LinAlgError"))
-                .and_then(|cls| cls.call1((e.to_string(), index)));
-            match exc {
-                Ok(exc) => PyErr::from_value(exc),
-                Err(err) => err,
-            }
-        }
-        other => PyValueError::new_err(other.to_string()),
-    }
 }
 
 /// A validated batch: its buffer, item count and matrix size.
@@ -236,7 +216,7 @@ fn svd_typed<'py, T: Real + Element>(
             2 => batch::svd::<T, 2>(data, rotations, us, ss, vs),
             _ => batch::svd::<T, 3>(data, rotations, us, ss, vs),
         })
-        .map_err(|e| to_py_err(py, e))?;
+        .map_err(py_err)?;
     }
     tuple(py, arrays)
 }
@@ -268,7 +248,7 @@ fn eigh_typed<'py, T: Real + Element>(
             2 => batch::eigh::<T, 2>(data, ws, vs),
             _ => batch::eigh::<T, 3>(data, ws, vs),
         })
-        .map_err(|e| to_py_err(py, e))?;
+        .map_err(py_err)?;
     }
     tuple(py, arrays)
 }
@@ -299,7 +279,7 @@ fn polar_typed<'py, T: Real + Element>(
             2 => batch::polar::<T, 2>(data, rs, ss),
             _ => batch::polar::<T, 3>(data, rs, ss),
         })
-        .map_err(|e| to_py_err(py, e))?;
+        .map_err(py_err)?;
     }
     tuple(py, arrays)
 }
@@ -331,7 +311,7 @@ fn det_typed<'py, T: Real + Element>(
             2 => batch::det::<T, 2>(data, d),
             _ => batch::det::<T, 3>(data, d),
         })
-        .map_err(|e| to_py_err(py, e))?;
+        .map_err(py_err)?;
     }
     Ok(out.into_any())
 }
@@ -358,7 +338,7 @@ fn inv_typed<'py, T: Real + Element>(
             2 => batch::inv2(data, o),
             _ => batch::inv3(data, o),
         })
-        .map_err(|e| to_py_err(py, e))?;
+        .map_err(py_err)?;
     }
     Ok(out.into_any())
 }

@@ -5,7 +5,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use shapematch::pairwise::{rmsd_matrix as core_matrix, Layout};
 
-use crate::align::value_error;
+use crate::error::py_err;
 use crate::linalg::c_order;
 
 /// The RMSD matrix of float32 frames `a` `(F, n, d)` against `b` (or against themselves)
@@ -73,7 +73,7 @@ fn rmsd_matrix<'py>(
     });
     match (done, raised) {
         (_, Some(e)) => Err(e),
-        (r, None) => r.map_err(|e| value_error(py, e)),
+        (r, None) => r.map_err(py_err),
     }
 }
 

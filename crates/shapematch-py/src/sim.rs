@@ -1,26 +1,17 @@
 //! The simulator as a Python class: `shapematch._core.World` (2D or 3D, f64 state).
 
+use crate::error::py_err;
 use numpy::{
     IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArrayDyn,
     PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyMemoryError, PyOverflowError, PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use shapematch::batch::with_capacity;
 use shapematch::sim::{self, BodyDesc, Mode, Plasticity, RotationMethod, WorldParams};
 use shapematch::{Error, Vector};
 use std::time::{Duration, Instant};
-
-/// The core's refusals as Python exceptions: a step that would overflow is an
-/// `OverflowError`, memory that cannot be had a `MemoryError`, everything else a `ValueError`.
-fn py_err(e: Error) -> PyErr {
-    match e {
-        Error::Overflow { .. } => PyOverflowError::new_err(e.to_string()),
-        Error::OutOfMemory { .. } => PyMemoryError::new_err(e.to_string()),
-        _ => PyValueError::new_err(e.to_string()),
-    }
-}
 
 /// How long a call to `step` runs without the GIL before it checks for signals (Ctrl-C).
 const SIGNAL_CHECK: Duration = Duration::from_millis(5);
