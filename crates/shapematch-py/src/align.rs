@@ -7,7 +7,8 @@ use crate::linalg::{c_order, shaped, tuple_any, zeros};
 use numpy::{Element, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use shapematch::batch::{self, PointBatch};
+use shapematch::align::batch::{self, PointBatch};
+use shapematch::alloc::with_capacity;
 use shapematch::{AffineAlignment, AlignOptions, Alignment, Error, Real};
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -157,11 +158,11 @@ struct Outputs<T> {
 impl<T: Copy> Outputs<T> {
     fn new(b: usize, d: usize) -> Result<Self, Error> {
         Ok(Outputs {
-            linear: batch::with_capacity(b * d * d)?,
-            translation: batch::with_capacity(b * d)?,
-            scale: batch::with_capacity(b)?,
-            rmsd: batch::with_capacity(b)?,
-            rank: batch::with_capacity(b)?,
+            linear: with_capacity(b * d * d)?,
+            translation: with_capacity(b * d)?,
+            scale: with_capacity(b)?,
+            rmsd: with_capacity(b)?,
+            rank: with_capacity(b)?,
         })
     }
     fn push(&mut self, linear: &[T], translation: &[T], scale: Option<T>, rmsd: T, rank: u32) {

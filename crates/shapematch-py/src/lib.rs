@@ -57,7 +57,7 @@ fn simd_level() -> &'static str {
 /// one-pass sums, since the process started (a diagnostic for benchmarks and tests).
 #[pyfunction]
 fn frame_fallbacks() -> usize {
-    shapematch::batch::frame_fallbacks()
+    shapematch::align::batch::frame_fallbacks()
 }
 
 #[pymodule]

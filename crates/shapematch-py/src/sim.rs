@@ -8,7 +8,7 @@ use numpy::{
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use shapematch::batch::with_capacity;
+use shapematch::alloc::with_capacity;
 use shapematch::sim::{self, BodyDesc, Mode, Plasticity, RotationMethod, WorldParams};
 use shapematch::{Error, Vector};
 use std::time::{Duration, Instant};

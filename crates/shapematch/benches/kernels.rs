@@ -5,7 +5,8 @@
 //! is `make bench`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use shapematch::batch::{self, PointBatch};
+use shapematch::align::batch::{self as point_batch, PointBatch};
+use shapematch::decomp::batch;
 use shapematch::{AlignOptions, Points, Real};
 use std::hint::black_box;
 
@@ -83,7 +84,7 @@ fn alignment(c: &mut Criterion) {
                 } else {
                     let p = |data| PointBatch { data, items: pairs };
                     black_box(
-                        batch::align::<f64, 3>(
+                        point_batch::align::<f64, 3>(
                             p(black_box(&s)),
                             p(&t),
                             None,

@@ -50,8 +50,12 @@ pub enum Error {
         /// Item of the batch.
         item: usize,
     },
-    /// A thread count of zero, or above [`crate::threads::MAX_THREADS`], was asked for.
-    InvalidThreadCount,
+    /// A thread count of zero, or above the cap ([`crate::threads::MAX_THREADS`]), was
+    /// asked for.
+    InvalidThreadCount {
+        /// The cap.
+        max: usize,
+    },
     /// The system refused the threads of a new pool (the old pool stays in use).
     ThreadPool {
         /// Threads asked for.
@@ -125,11 +129,9 @@ impl fmt::Display for Error {
                  the world is left as it was"
             ),
             Error::Interrupted => write!(f, "interrupted"),
-            Error::InvalidThreadCount => write!(
-                f,
-                "the number of threads must be from 1 to {}",
-                crate::threads::MAX_THREADS
-            ),
+            Error::InvalidThreadCount { max } => {
+                write!(f, "the number of threads must be from 1 to {max}")
+            }
             Error::ThreadPool { threads, reason } => {
                 write!(f, "could not start a pool of {threads} threads: {reason}")
             }

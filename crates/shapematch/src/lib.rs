@@ -3,7 +3,7 @@
 //! Small-matrix linear algebra for 2 and 3 dimensions, written for accuracy first: the seed's
 //! 2x2 algebra ([`Mat`], [`Vector`]), the SVD in two conventions, the symmetric
 //! eigendecomposition and the polar decomposition ([`Decompose`]), for one matrix or for
-//! batches of millions ([`batch`]); point-set alignment with known correspondences
+//! batches of millions ([`decomp::batch`]); point-set alignment with known correspondences
 //! ([`align`]) and without them ([`icp`]).
 //!
 //! ```
@@ -19,7 +19,7 @@
 //! reference that any lane-parallel instantiation must reproduce.
 
 pub mod align;
-pub mod batch;
+pub mod alloc;
 pub mod decomp;
 mod error;
 pub mod icp;

@@ -6,6 +6,8 @@
 //! setting independent of the caller's.
 
 use crate::error::Error;
+use crate::lane::Real;
+use rayon::prelude::*;
 use rayon::{ThreadPool, ThreadPoolBuilder};
 use std::sync::{Arc, Mutex, OnceLock, RwLock};
 
@@ -82,7 +84,7 @@ pub fn num_threads() -> usize {
 /// where the system refuses the threads, and then the pool in use stays as it was.
 pub fn set_num_threads(n: usize) -> Result<(), Error> {
     if !(1..=MAX_THREADS).contains(&n) {
-        return Err(Error::InvalidThreadCount);
+        return Err(Error::InvalidThreadCount { max: MAX_THREADS });
     }
     let new = build(n)?;
     *pool().write().unwrap_or_else(|e| e.into_inner()) = Some(new);
@@ -105,4 +107,85 @@ pub(crate) fn install<R: Send>(f: impl FnOnce() -> R + Send) -> R {
         Some(p) => p.install(f),
         None => f(),
     }
+}
+
+/// Items per parallel job: large enough to amortise scheduling, small enough to balance.
+const CHUNK_ITEMS: usize = 2048;
+
+/// Split `input` and `outputs` into matching chunks of whole items and run `f` on each,
+/// in parallel when there is more than one chunk. `f` gets the index of the chunk's first item.
+pub(crate) fn run_chunked<T: Real, const K: usize>(
+    input: &[T],
+    item_len: usize,
+    outputs: [(&str, &mut [T], usize); K],
+    f: impl Fn(usize, &[T], [&mut [T]; K]) + Sync,
+) -> Result<(), Error> {
+    if !input.len().is_multiple_of(item_len) {
+        return Err(Error::PartialItem {
+            len: input.len(),
+            item_len,
+        });
+    }
+    let count = input.len() / item_len;
+    for (name, buf, stride) in &outputs {
+        if buf.len() != count * stride {
+            return Err(Error::BufferLength {
+                buffer: (*name).to_string(),
+                expected: count * stride,
+                got: buf.len(),
+            });
+        }
+    }
+    let strides = outputs.each_ref().map(|o| o.2);
+    let mut rest = outputs.map(|o| o.1);
+    let mut jobs = Vec::with_capacity(count.div_ceil(CHUNK_ITEMS));
+    for first in (0..count).step_by(CHUNK_ITEMS) {
+        let n = CHUNK_ITEMS.min(count - first);
+        let mut k = 0;
+        let chunk = rest.each_mut().map(|buf| {
+            let (head, tail) = core::mem::take(buf).split_at_mut(n * strides[k]);
+            *buf = tail;
+            k += 1;
+            head
+        });
+        jobs.push((
+            first,
+            &input[first * item_len..(first + n) * item_len],
+            chunk,
+        ));
+    }
+    if jobs.len() <= 1 {
+        jobs.into_iter()
+            .for_each(|(first, a, out)| f(first, a, out));
+    } else {
+        install(|| {
+            jobs.into_par_iter()
+                .for_each(|(first, a, out)| f(first, a, out))
+        });
+    }
+    Ok(())
+}
+
+/// Items per parallel job for point sets of `n` points: about 16k points.
+pub(crate) fn items_per_job(n: usize) -> usize {
+    (16_384 / n).max(1)
+}
+
+/// `run(first, chunk)` over `out` (one slot per item of `n` points) in parallel jobs of
+/// whole groups of `group` items, or in one where the batch is small.
+pub(crate) fn by_jobs<O: Send>(
+    out: &mut [O],
+    n: usize,
+    group: usize,
+    run: impl Fn(usize, &mut [O]) -> Result<(), Error> + Sync,
+) -> Result<(), Error> {
+    let per_job = items_per_job(n).next_multiple_of(group);
+    if out.len() <= per_job {
+        return run(0, out);
+    }
+    install(|| {
+        out.par_chunks_mut(per_job)
+            .enumerate()
+            .try_for_each(|(j, chunk)| run(j * per_job, chunk))
+    })
 }

@@ -3,7 +3,7 @@
 mod common;
 
 use common::rotation;
-use shapematch::batch::{self, PointBatch};
+use shapematch::align::batch::{self, PointBatch};
 use shapematch::{align, align_affine, AlignOptions, Error, Mat, Points, Vector};
 
 fn lcg(seed: &mut u64) -> f64 {

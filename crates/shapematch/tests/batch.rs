@@ -4,9 +4,10 @@
 mod common;
 
 use common::{adversarial, eps};
+use shapematch::decomp::batch;
 use shapematch::lane::WideLane;
 use shapematch::simd::{force_simd_level, simd_level, SimdLevel};
-use shapematch::{batch, Decompose, Error, Mat, Real};
+use shapematch::{Decompose, Error, Mat, Real};
 
 fn lcg(seed: &mut u64) -> f64 {
     *seed = seed
@@ -199,7 +200,9 @@ fn thread_count_is_settable() {
     assert_eq!(s, one_thread);
     assert_eq!(
         shapematch::threads::set_num_threads(0),
-        Err(Error::InvalidThreadCount)
+        Err(Error::InvalidThreadCount {
+            max: shapematch::threads::MAX_THREADS
+        })
     );
     shapematch::threads::set_num_threads(before).unwrap();
 }

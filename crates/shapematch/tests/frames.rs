@@ -6,7 +6,7 @@
 mod common;
 
 use common::rotation;
-use shapematch::batch::{self, PointBatch};
+use shapematch::align::batch::{self, PointBatch};
 use shapematch::simd::{force_simd_level, SimdLevel};
 use shapematch::{AlignOptions, Alignment, Mat, Vector};
 

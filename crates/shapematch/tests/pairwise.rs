@@ -2,10 +2,9 @@
 //! against the scalar reference on every level, every layout and band against the others,
 //! and each value against the two-pass alignment.
 
+use shapematch::align::qcp::lambda_max;
 use shapematch::lane::{Wide, WideLane};
-use shapematch::pairwise::{
-    condensed_start, lambda_max, pair_fallbacks, pair_reference, rmsd_matrix, Layout,
-};
+use shapematch::pairwise::{condensed_start, pair_fallbacks, pair_reference, rmsd_matrix, Layout};
 use shapematch::simd::{force_simd_level, SimdLevel};
 use shapematch::{align, AlignOptions, DMat3, Decompose, Mat, Points};
 use std::sync::Mutex;

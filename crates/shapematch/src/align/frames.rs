@@ -23,11 +23,17 @@
 //! closer than the coordinates' own spread times 2⁻¹⁹ or so. Float64 input always takes the
 //! two-pass way.
 
+use super::items::{first_error, item, set_lane, svd_lane, Batches, PointBatch, ALIGN_GROUP};
+use super::qcp::lambda_max;
 use super::sums::{frame_sums, Reference, FRAME_RUN};
 use super::{rank_of, rotation_of, AlignOptions, Alignment, SAFE_HIGH, SAFE_LOW};
-use crate::decomp::Svd;
-use crate::lane::Real;
+use crate::alloc::with_capacity;
+use crate::decomp::{Decompose, Svd};
+use crate::error::Error;
+use crate::lane::{Lane, Real, WideLane};
 use crate::mat::{Mat, Vector};
+use crate::threads::by_jobs;
+use core::sync::atomic::{AtomicUsize, Ordering};
 
 /// The share of the README's bounds (100ε) the one-pass sums may take up: where their
 /// rounding could exceed `MARGIN·ε`, the frame takes the two-pass way.
@@ -117,7 +123,7 @@ pub(crate) fn frame_fit<T: Real, const D: usize>(
 }
 
 /// The RMSD alone of a frame of `n` points from its moments and `λ = max_R tr(R H)` (QCP's
-/// largest eigenvalue, [`crate::pairwise::lambda_max`]) with `err` the bound on λ's own
+/// largest eigenvalue, [`lambda_max`]) with `err` the bound on λ's own
 /// rounding: `√((E_x + E_r − 2λ) / W)`, no rotation and no SVD; or `None` where the one-pass
 /// sums and λ cannot promise the RMSD's bound (the test of [`frame_fit`]'s RMSD, λ's error
 /// added; an infinite `err`, a double root, always falls back).
@@ -161,4 +167,251 @@ fn gamma(n: usize) -> f64 {
 fn kept_msd(sum: f64, bound: f64, rho: f64, total: f64, eps: f64) -> Option<f64> {
     let (tau, m2, b) = (MARGIN * eps * rho, sum.max(0.0) / total, bound / total);
     (b.sqrt() <= tau || (m2 > 0.0 && b / m2.sqrt() <= tau)).then_some(m2)
+}
+
+/// Frames against one reference: which side the frames are, and the reference centred once.
+pub(super) struct Frames<'a, T, const D: usize> {
+    frames: PointBatch<'a, T>,
+    reference: &'a [T],
+    centred: Reference<D>,
+    weights: Option<&'a [T]>,
+    frame_is_source: bool,
+}
+
+impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
+    /// The one-pass way of this module where it applies: float32 items against one
+    /// broadcast set, with weights shared by all or none.
+    pub(super) fn of(batches: Batches<'a, T>, count: usize) -> Result<Option<Self>, Error> {
+        let (source, target, weights) = batches;
+        let shared = weights.is_none_or(|w| w.items == 1);
+        if size_of::<T>() != 4 || count < 2 || !shared || (source.items == 1) == (target.items == 1)
+        {
+            return Ok(None);
+        }
+        let weights = weights.map(|w| w.data);
+        super::validate_weights(weights, 0)?;
+        let frame_is_source = target.items == 1;
+        let (frames, reference) = if frame_is_source {
+            (source, target.data)
+        } else {
+            (target, source.data)
+        };
+        Ok(Some(Frames {
+            frames,
+            reference,
+            centred: Reference::new(reference, weights)?,
+            weights,
+            frame_is_source,
+        }))
+    }
+}
+
+impl<T: Real, const D: usize> Frames<'_, T, D> {
+    /// Frame `x` (item `i`) aligned the two-pass way, where the one-pass sums cannot
+    /// promise the bounds; counted in [`frame_fallbacks`].
+    fn two_pass(&self, x: &[T], opts: AlignOptions, i: usize) -> Result<Alignment<T, D>, Error>
+    where
+        Mat<f64, D>: Decompose<f64, D>,
+    {
+        FRAME_FALLBACKS.fetch_add(1, Ordering::Relaxed);
+        let (s, t) = if self.frame_is_source {
+            (x, self.reference)
+        } else {
+            (self.reference, x)
+        };
+        super::align_item::<T, D>(s, t, self.weights, opts, i)
+    }
+}
+
+/// Frames that took the two-pass way, counted since the process started ([`frame_fallbacks`]).
+static FRAME_FALLBACKS: AtomicUsize = AtomicUsize::new(0);
+
+/// How many frames aligned against one reference (float32 items against a broadcast set) took
+/// the two-pass way instead of the one-pass sums, since the process started: a diagnostic for
+/// benchmarks and tests (see the module docs).
+pub fn frame_fallbacks() -> usize {
+    FRAME_FALLBACKS.load(Ordering::Relaxed)
+}
+
+/// [`align_group`] for frames: one pass over each frame for its moments, the SVDs of all
+/// their `H` at once, then each fit from its moments, or the two-pass way where the one-pass
+/// sums cannot promise the bounds (see the module docs).
+#[inline(always)]
+fn frames_group<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    first: usize,
+    out: &mut [Alignment<T, D>],
+    opts: AlignOptions,
+) -> Result<(), Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let per = f.reference.len();
+    let mut moments = [None; ALIGN_GROUP];
+    let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
+    for l in 0..out.len() {
+        let x = item(f.frames, first + l, per);
+        let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
+        set_lane(&mut h, l, &m.h);
+        moments[l] = Some(m);
+    }
+    let svd = h.svd_rotations();
+    for (l, slot) in out.iter_mut().enumerate() {
+        let one = svd_lane(&svd, l);
+        let m = moments[l].as_ref().expect("moments of every frame");
+        let x = item(f.frames, first + l, per);
+        let fit = if x == f.reference {
+            None
+        } else {
+            frame_fit::<T, D>(m, &f.centred, &one, opts, f.frame_is_source, per / D)
+        };
+        *slot = match fit {
+            Some(fit) => fit,
+            None => f.two_pass(x, opts, first + l)?,
+        };
+    }
+    Ok(())
+}
+
+/// [`frames_group`] compiled for AVX2 where the CPU has it.
+pub(super) fn frames_group_kernel<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    first: usize,
+    out: &mut [Alignment<T, D>],
+    opts: AlignOptions,
+) -> Result<(), Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    crate::simd::avx2_or_baseline!(frames_group::<T, D>(
+        f: &Frames<'_, T, D>,
+        first: usize,
+        out: &mut [Alignment<T, D>],
+        opts: AlignOptions
+    ) -> Result<(), Error> where
+        Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+        Mat<f64, D>: Decompose<f64, D>,)
+}
+
+/// [`frames_group`] for the RMSD alone: the moments of each frame, then λ of all their `H`
+/// at once by QCP ([`lambda_max`]) instead of their SVDs, each RMSD from
+/// `E_x + E_r − 2λ`, or the two-pass way where that cannot promise the bound.
+#[inline(always)]
+fn frames_rmsd_group<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    first: usize,
+    out: &mut [T],
+) -> Result<(), Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let per = f.reference.len();
+    let mut moments = [None; ALIGN_GROUP];
+    let mut h = Mat::<<f64 as Real>::Wide, D>::zero();
+    let mut upper = <f64 as Real>::Wide::splat(0.0);
+    for l in 0..out.len() {
+        let x = item(f.frames, first + l, per);
+        let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
+        set_lane(&mut h, l, &m.h);
+        upper.set_lane(l, (m.variance + f.centred.variance) * 0.5);
+        moments[l] = Some(m);
+    }
+    let (lambda, err) = lambda_max(&h, upper);
+    for (l, slot) in out.iter_mut().enumerate() {
+        let m = moments[l].as_ref().expect("moments of every frame");
+        let x = item(f.frames, first + l, per);
+        *slot = frame_rmsd_or_align(f, x, m, (lambda.lane(l), err.lane(l)), first + l)?;
+    }
+    Ok(())
+}
+
+/// The one-pass RMSD of frame `x` (item `i`) from its moments and `(λ, err)`, or the
+/// two-pass alignment's (identical frames, so that the RMSD is exactly 0, and frames whose
+/// bound fails).
+fn frame_rmsd_or_align<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    x: &[T],
+    m: &FrameMoments<D>,
+    (lambda, err): (f64, f64),
+    i: usize,
+) -> Result<T, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let kept = (x != f.reference)
+        .then(|| frame_rmsd::<T, D>(m, &f.centred, lambda, err, x.len() / D))
+        .flatten();
+    if let Some(v) = kept {
+        return Ok(T::splat(v));
+    }
+    Ok(f.two_pass(x, AlignOptions::default(), i)?.rmsd)
+}
+
+/// [`frames_rmsd_group`] compiled for AVX2 where the CPU has it.
+fn frames_rmsd_group_kernel<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    first: usize,
+    out: &mut [T],
+) -> Result<(), Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    crate::simd::avx2_or_baseline!(frames_rmsd_group::<T, D>(
+        f: &Frames<'_, T, D>,
+        first: usize,
+        out: &mut [T]
+    ) -> Result<(), Error> where
+        Mat<f64, D>: Decompose<f64, D>,)
+}
+
+/// The RMSD of float32 `frame` onto `reference` (or the other way round, the same value)
+/// the way [`super::batch::rmsd`] takes each frame against one reference, one frame at a time in scalar
+/// arithmetic: the reference that every lane of that batch reproduces bit for bit.
+pub fn frame_rmsd_reference<T: Real, const D: usize>(
+    frame: &[T],
+    reference: &[T],
+    weights: Option<&[T]>,
+    frame_is_source: bool,
+) -> Result<T, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let f = Frames {
+        frames: PointBatch {
+            data: frame,
+            items: 1,
+        },
+        reference,
+        centred: Reference::new(reference, weights)?,
+        weights,
+        frame_is_source,
+    };
+    let m = frame_moments::<T, D>(frame, weights, &f.centred, frame_is_source);
+    let solved = lambda_max::<f64, D>(&m.h, (m.variance + f.centred.variance) * 0.5);
+    frame_rmsd_or_align(&f, frame, &m, solved, 0)
+}
+
+/// The RMSD of each of `count` frames of `n` points against one reference, in parallel
+/// jobs of whole groups.
+pub(super) fn frames_rmsd<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    batches: Batches<'_, T>,
+    count: usize,
+    n: usize,
+) -> Result<Vec<T>, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let mut out = with_capacity(count)?;
+    out.resize(count, T::splat(0.0));
+    let run = |first: usize, chunk: &mut [T]| -> Result<(), Error> {
+        for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
+            frames_rmsd_group_kernel::<T, D>(f, first + g * ALIGN_GROUP, slots)?;
+        }
+        Ok(())
+    };
+    by_jobs(&mut out, n, ALIGN_GROUP, run).map_err(|_| first_error(D, n, batches, count))?;
+    Ok(out)
 }

@@ -28,7 +28,10 @@
 //! scale is 1 at rank 0.
 
 mod affine;
-pub(crate) mod frames;
+pub mod batch;
+mod frames;
+mod items;
+pub mod qcp;
 mod sums;
 
 use crate::decomp::{Decompose, Svd};
@@ -36,9 +39,8 @@ use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
 
-pub(crate) use affine::affine_item;
+use affine::affine_item;
 pub use affine::{align_affine, AffineAlignment};
-pub(crate) use sums::Reference;
 use sums::{centroids, covariance, residual, source_variance, Centre};
 
 /// Which transformations [`align`] may use.

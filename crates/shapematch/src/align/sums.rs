@@ -638,7 +638,7 @@ impl<const D: usize> Reference<D> {
         let (centre, _, total) = centroids::<T, D>(r, r, w);
         let n = r.len() / D;
         let full = n / P;
-        let mut weighted = crate::batch::with_capacity(n * D)?;
+        let mut weighted = crate::alloc::with_capacity(n * D)?;
         weighted.resize(n * D, 0.0);
         let (mut variance, mut first) = (0.0, Vector::<f64, D>::zero());
         for i in 0..n {

@@ -20,6 +20,7 @@
 //! Error bounds (ε the lane's machine epsilon, relative to ‖A‖_F) are listed in the README
 //! and proved by the tests: reconstruction ≤ 100ε, orthogonality ≤ 100ε.
 
+pub mod batch;
 mod eigh;
 mod svd2;
 mod svd3;

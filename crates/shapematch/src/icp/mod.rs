@@ -641,9 +641,9 @@ where
         trail: &mut Trail<D>,
     ) -> Result<Run<D>, Error> {
         let n = self.source.len();
-        let mut matches = crate::batch::with_capacity(n)?;
+        let mut matches = crate::alloc::with_capacity(n)?;
         matches.resize(n, Match::default());
-        let mut next = crate::batch::with_capacity(n)?;
+        let mut next = crate::alloc::with_capacity(n)?;
         next.resize(n, Match::default());
         let mut buf = Buffers::default();
         let mut pose = start;
@@ -685,7 +685,7 @@ where
                     // would (past a change of pairs that raises the objective on the way), and
                     // the best pose seen so far is kept.
                     if best.as_ref().is_none_or(|b| prev < b.objective) {
-                        let mut kept = crate::batch::with_capacity(n)?;
+                        let mut kept = crate::alloc::with_capacity(n)?;
                         kept.extend_from_slice(&matches);
                         best = Some(Best {
                             pose: from,
@@ -1039,7 +1039,7 @@ where
     let (poses, radius) = starts::poses(&src, target, init, starts, opts.scale)?;
     // The iterations take the source in spatial order: the same pairs, summed in that order.
     let order = spatial_order(&src)?;
-    let mut sorted = crate::batch::with_capacity(src.len())?;
+    let mut sorted = crate::alloc::with_capacity(src.len())?;
     sorted.extend(order.iter().map(|&i| src[i]));
     let (events, rx) = channel();
     let watch = Watch {
@@ -1058,7 +1058,7 @@ where
         size2: (Vector(hi) - Vector(lo)).norm_squared(),
         watch: &watch,
     };
-    let mut runs = crate::batch::with_capacity(poses.len())?;
+    let mut runs = crate::alloc::with_capacity(poses.len())?;
     runs.resize_with(poses.len(), || None);
     let best = drive(&problem, &poses, &mut runs, &rx, progress)?;
     let runs: Vec<Run<D>> = runs.into_iter().flatten().collect();
@@ -1212,7 +1212,7 @@ where
             }
             if gap <= reach {
                 if other.is_empty() {
-                    other = crate::batch::with_capacity(matches.len())?;
+                    other = crate::alloc::with_capacity(matches.len())?;
                     other.resize(matches.len(), Match::default());
                 }
                 problem.correspond(&r.pose, loss.cut2, None, &mut other);
@@ -1229,7 +1229,7 @@ where
         win.status
     };
     let (mut wsum, mut wd2, mut d2) = (0.0, 0.0, 0.0);
-    let mut correspondences = crate::batch::with_capacity(order.len())?;
+    let mut correspondences = crate::alloc::with_capacity(order.len())?;
     correspondences.resize(order.len(), -1);
     for (m, &i) in matches.iter().zip(order) {
         if m.d2 <= loss.cut2 {

@@ -304,7 +304,7 @@ where
         )
     };
     // A huge count is refused for want of memory here, before any work.
-    let mut out = crate::batch::with_capacity(match starts {
+    let mut out = crate::alloc::with_capacity(match starts {
         Starts::Rotations(rs) => rs.len(),
         Starts::Count(k) => k,
     })?;

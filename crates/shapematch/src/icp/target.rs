@@ -2,7 +2,8 @@
 //! every iteration and every start), its normals and its median point spacing.
 
 use super::check_finite;
-use crate::batch;
+use crate::alloc::with_capacity;
+use crate::decomp::batch;
 use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::Vector;
@@ -120,12 +121,12 @@ where
         let unit = unit_of(&given);
         scale_points(&mut given, unit);
         let order = spatial_order(&given)?;
-        let mut points = batch::with_capacity(given.len())?;
+        let mut points = with_capacity(given.len())?;
         points.extend(order.iter().map(|&i| given[i]));
         drop(given);
         let tree = crate::threads::install(|| Tree::<D>::build(&points))?;
         // The tree holds at most 2³² − 1 points, so every index fits.
-        let mut index = batch::with_capacity(order.len())?;
+        let mut index = with_capacity(order.len())?;
         index.extend(order.into_iter().map(|i| i as u32));
         Ok(Target {
             points,
@@ -171,7 +172,7 @@ where
                 reason: "has no direction (zero, or too long to normalise)".into(),
             });
         }
-        let mut unit = batch::with_capacity(raw.len())?;
+        let mut unit = with_capacity(raw.len())?;
         unit.extend(
             self.index
                 .iter()
@@ -396,7 +397,7 @@ where
             return None;
         }
         let centres = Tree::<D>::build(&centres).ok()?;
-        let mut members = batch::with_capacity(keyed.len()).ok()?;
+        let mut members = with_capacity(keyed.len()).ok()?;
         members.extend(keyed.into_iter().map(|(_, j)| j as u32));
         Some(Cells {
             centres,
@@ -494,7 +495,7 @@ pub(crate) fn spatial_order<const D: usize>(points: &[[f64; D]]) -> Result<Vec<u
         k
     };
     let keyed = sorted_by_key(points, key)?;
-    let mut order = batch::with_capacity(points.len())?;
+    let mut order = with_capacity(points.len())?;
     order.extend(keyed.into_iter().map(|(_, i)| i));
     Ok(order)
 }
@@ -504,7 +505,7 @@ fn sorted_by_key<const D: usize, K: Ord + Send>(
     points: &[[f64; D]],
     key: impl Fn(&[f64; D]) -> K + Sync,
 ) -> Result<Vec<(K, usize)>, Error> {
-    let mut keyed = batch::with_capacity(points.len())?;
+    let mut keyed = with_capacity(points.len())?;
     crate::threads::install(|| {
         keyed.par_extend(
             points
@@ -557,7 +558,7 @@ pub(crate) fn as_points<T: Real, const D: usize>(
         });
     }
     check_finite(c, D, name)?;
-    let mut out = batch::with_capacity(c.len() / D)?;
+    let mut out = with_capacity(c.len() / D)?;
     out.extend(
         c.chunks_exact(D)
             .map(|p| core::array::from_fn(|a| p[a].to_f64())),

@@ -1,7 +1,7 @@
 //! One shape-matching cluster: its rest shape, precomputed moments, and goal computation.
 
 use super::{Mode, Plasticity, RotationMethod};
-use crate::batch::with_capacity;
+use crate::alloc::with_capacity;
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::mat::{Mat, Vector};

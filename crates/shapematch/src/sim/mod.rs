@@ -47,7 +47,7 @@
 
 mod cluster;
 
-use crate::batch::with_capacity;
+use crate::alloc::{filled, reserve, with_capacity};
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::mat::{Mat, Vector};
@@ -1420,21 +1420,6 @@ where
             || halves.1.goals_in_parallel(x, v, h, update_state),
         );
     }
-}
-
-/// Room for `extra` more values in `v`, or [`Error::OutOfMemory`] (nothing to do where the
-/// room is there already, as in every step after the first).
-fn reserve<T>(v: &mut Vec<T>, extra: usize) -> Result<(), Error> {
-    v.try_reserve(extra).map_err(|_| Error::OutOfMemory {
-        bytes: extra.saturating_mul(size_of::<T>()),
-    })
-}
-
-/// `n` copies of `value`, or [`Error::OutOfMemory`].
-fn filled<T: Clone>(value: T, n: usize) -> Result<Vec<T>, Error> {
-    let mut v = with_capacity(n)?;
-    v.resize(n, value);
-    Ok(v)
 }
 
 fn copy_rows<const D: usize>(dst: &mut [Vector<f64, D>], src: &[[f64; D]]) {

@@ -1,0 +1,268 @@
+//! Alignment, RMSD and affine fits of every item of a batch of point-set pairs, in parallel
+//! jobs; pairs go eight at a time through one lane-parallel SVD of their `H` matrices, and
+//! float32 frames against one reference through the one-pass sums of the frames path (`align/frames.rs`).
+
+pub use super::frames::{frame_fallbacks, frame_rmsd_reference};
+use super::frames::{frames_group_kernel, frames_rmsd, Frames};
+pub use super::items::PointBatch;
+use super::items::{
+    check_pairs, first_error, pair, set_lane, svd_lane, Batches, Pair, ALIGN_GROUP,
+};
+use super::{affine_item, AffineAlignment, AlignOptions, Alignment};
+use crate::alloc::with_capacity;
+use crate::decomp::Decompose;
+use crate::error::Error;
+use crate::lane::Real;
+use crate::mat::Mat;
+use crate::threads::{by_jobs, items_per_job};
+use rayon::prelude::*;
+
+/// Pair up the items of `source`, `target` and `weights` (broadcasting single items), check
+/// them (the coordinates only where `coordinates`: else `f` must), and run `f` on item `i`'s
+/// pair, in parallel for large batches. On bad input the error of the first bad item (in
+/// batch order) is returned and nothing else.
+fn pairs<'a, T: Real, R: Send>(
+    d: usize,
+    batches: Batches<'a, T>,
+    coordinates: bool,
+    f: impl Fn(&[T], &[T], Option<&[T]>, usize) -> Result<R, Error> + Sync,
+) -> Result<Vec<R>, Error> {
+    let (source, target, weights) = batches;
+    let (count, n) = check_pairs(d, source, target, weights)?;
+    let run = |i: usize| -> Result<R, Error> {
+        let (s, t, w) = pair(d, n, batches, i, coordinates)?;
+        f(s, t, w, i)
+    };
+    let min_len = items_per_job(n);
+    let mut out: Vec<Result<R, Error>> = with_capacity(count)?;
+    if count <= min_len {
+        out.extend((0..count).map(run));
+    } else {
+        crate::threads::install(|| {
+            (0..count)
+                .into_par_iter()
+                .with_min_len(min_len)
+                .map(run)
+                .collect_into_vec(&mut out)
+        })
+    };
+    if out.iter().any(Result::is_err) {
+        return Err(first_error(d, n, batches, count));
+    }
+    Ok(out.into_iter().flatten().collect())
+}
+
+/// Align `pairs` (at most [`ALIGN_GROUP`]; pair `l` is item `first + l`, its weights valid)
+/// into `out`: moments one pair at a time (checking the coordinates), the SVDs of all their
+/// `H` at once, then the rest one pair at a time. Every lane of the SVD equals the scalar
+/// one, so the results are those of [`align_item`].
+#[inline(always)]
+fn align_group<T: Real, const D: usize>(
+    pairs: &[Pair<'_, T>],
+    first: usize,
+    out: &mut [Alignment<T, D>],
+    opts: AlignOptions,
+) -> Result<(), Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let mut moments = [None; ALIGN_GROUP];
+    let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
+    for (l, &(s, t, w)) in pairs.iter().enumerate() {
+        let m = super::moments::<T, D>(s, t, w, first + l)?;
+        set_lane(&mut h, l, &m.h);
+        moments[l] = Some(m);
+    }
+    let svd = h.svd_rotations();
+    for (l, (&(s, t, w), slot)) in pairs.iter().zip(out.iter_mut()).enumerate() {
+        let one = svd_lane(&svd, l);
+        let m = moments[l].as_ref().expect("moments of every pair");
+        *slot = super::finish::<T, D>(s, t, w, m, &one, opts);
+    }
+    Ok(())
+}
+
+/// [`align_group`] compiled for AVX2 where the CPU has it.
+fn align_group_kernel<T: Real, const D: usize>(
+    pairs: &[Pair<'_, T>],
+    first: usize,
+    out: &mut [Alignment<T, D>],
+    opts: AlignOptions,
+) -> Result<(), Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    crate::simd::avx2_or_baseline!(align_group::<T, D>(
+        pairs: &[Pair<'_, T>],
+        first: usize,
+        out: &mut [Alignment<T, D>],
+        opts: AlignOptions
+    ) -> Result<(), Error> where
+        Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+        Mat<f64, D>: Decompose<f64, D>,)
+}
+
+/// [`crate::align::align`] for every item of a batch.
+pub fn align<T: Real, const D: usize>(
+    source: PointBatch<'_, T>,
+    target: PointBatch<'_, T>,
+    weights: Option<PointBatch<'_, T>>,
+    opts: AlignOptions,
+) -> Result<Vec<Alignment<T, D>>, Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let batches = (source, target, weights);
+    let (count, n) = check_pairs(D, source, target, weights)?;
+    let mut out: Vec<Alignment<T, D>> = with_capacity(count)?;
+    out.resize(count, Alignment::unset());
+    let frames = Frames::<T, D>::of(batches, count)?;
+    let run = |first: usize, chunk: &mut [Alignment<T, D>]| -> Result<(), Error> {
+        for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
+            let i0 = first + g * ALIGN_GROUP;
+            if let Some(f) = &frames {
+                frames_group_kernel::<T, D>(f, i0, slots, opts)?;
+                continue;
+            }
+            let mut group = [(&[][..], &[][..], None); ALIGN_GROUP];
+            for (k, p) in group.iter_mut().take(slots.len()).enumerate() {
+                *p = pair(D, n, batches, i0 + k, false)?;
+            }
+            align_group_kernel::<T, D>(&group[..slots.len()], i0, slots, opts)?;
+        }
+        Ok(())
+    };
+    by_jobs(&mut out, n, ALIGN_GROUP, run).map_err(|_| first_error(D, n, batches, count))?;
+    Ok(out)
+}
+
+/// The RMSD of every item: after optimal rigid superposition when `superpose`, otherwise
+/// of the coordinates as given.
+pub fn rmsd<T: Real, const D: usize>(
+    source: PointBatch<'_, T>,
+    target: PointBatch<'_, T>,
+    weights: Option<PointBatch<'_, T>>,
+    superpose: bool,
+) -> Result<Vec<T>, Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    if superpose {
+        let batches = (source, target, weights);
+        let (count, n) = check_pairs(D, source, target, weights)?;
+        if let Some(f) = Frames::<T, D>::of(batches, count)? {
+            return frames_rmsd::<T, D>(&f, batches, count, n);
+        }
+        // The pairs go through the alignment's groups of eight (one lane-parallel SVD for
+        // all), which is faster than one pair at a time.
+        let fits = align::<T, D>(source, target, weights, AlignOptions::default())?;
+        let mut out = with_capacity(fits.len())?;
+        out.extend(fits.iter().map(|f| f.rmsd));
+        return Ok(out);
+    }
+    pairs(D, (source, target, weights), true, |s, t, w, _| {
+        Ok(super::plain_rmsd::<T, D>(s, t, w))
+    })
+}
+
+/// [`crate::align::align_affine`] for every item of a batch.
+pub fn align_affine<T: Real, const D: usize>(
+    source: PointBatch<'_, T>,
+    target: PointBatch<'_, T>,
+    weights: Option<PointBatch<'_, T>>,
+) -> Result<Vec<AffineAlignment<T, D>>, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    pairs(D, (source, target, weights), true, |s, t, w, _| {
+        Ok(affine_item::<T, D>(s, t, w))
+    })
+}
+
+/// `x ↦ M x + t` for every point of every item: `dst` holds `items·n·D` coordinates (moved in
+/// place, or written from `src` of the same length), `linear` the `D×D` matrices `M`
+/// (row-major) and `translation` the `t`, one per item or one for all. Computed in f64 and
+/// rounded once: one read and one write of the coordinates, in parallel for large batches.
+///
+/// # Errors
+/// [`Error::BufferLength`] when the buffers do not match `n` and each other.
+pub fn transform<T: Real, const D: usize>(
+    src: Option<&[T]>,
+    dst: &mut [T],
+    n: usize,
+    linear: &[T],
+    translation: &[T],
+) -> Result<(), Error> {
+    let per = n * D;
+    let items = dst.len().checked_div(per).unwrap_or(0);
+    let length = |buffer: &str, got: usize, one: usize| {
+        if got == one || got == items * one {
+            Ok(())
+        } else {
+            Err(Error::BufferLength {
+                buffer: buffer.into(),
+                expected: items * one,
+                got,
+            })
+        }
+    };
+    length("coordinates", dst.len(), per)?;
+    if let Some(src) = src {
+        length("source", src.len(), dst.len())?;
+    }
+    length("linear", linear.len(), D * D)?;
+    length("translation", translation.len(), D)?;
+    if per == 0 || items == 0 {
+        return Ok(());
+    }
+    let work = |(i, out): (usize, &mut [T])| {
+        let k = if linear.len() == D * D { 0 } else { i };
+        let j = if translation.len() == D { 0 } else { i };
+        let m: [[f64; D]; D] = core::array::from_fn(|a| {
+            core::array::from_fn(|c| linear[(k * D + a) * D + c].to_f64())
+        });
+        let t: [f64; D] = core::array::from_fn(|a| translation[j * D + a].to_f64());
+        let moved = |p: &[T]| -> [T; D] {
+            let x: [f64; D] = core::array::from_fn(|c| p[c].to_f64());
+            core::array::from_fn(|a| {
+                let mut y = t[a];
+                for c in 0..D {
+                    y += m[a][c] * x[c];
+                }
+                T::splat(y)
+            })
+        };
+        match src {
+            Some(src) => {
+                for (p, q) in src[i * per..][..per]
+                    .chunks_exact(D)
+                    .zip(out.chunks_exact_mut(D))
+                {
+                    q.copy_from_slice(&moved(p));
+                }
+            }
+            None => {
+                for q in out.chunks_exact_mut(D) {
+                    let y = moved(q);
+                    q.copy_from_slice(&y);
+                }
+            }
+        }
+    };
+    let min_len = items_per_job(n);
+    if items <= min_len {
+        dst.chunks_mut(per).enumerate().for_each(work);
+    } else {
+        crate::threads::install(|| {
+            dst.par_chunks_mut(per)
+                .enumerate()
+                .with_min_len(min_len)
+                .for_each(work)
+        });
+    }
+    Ok(())
+}
