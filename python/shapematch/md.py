@@ -40,6 +40,7 @@ import numpy as np
 
 import shapematch as sm
 from shapematch._procrustes import Pass, _weights, iterate
+from shapematch._text import one_line
 from shapematch._trajectory import _apply_into, _count, _positive, unconverged
 from shapematch.io import MD_COORDINATES_ONLY as COORDINATES_ONLY
 from shapematch.io import MD_SUFFIXES as SUFFIXES
@@ -93,10 +94,6 @@ _HEAVY_BY_NAME = "not (name H* or name [1-9]H*)"
 _FORMATS = {".pdbx": "MMCIF"}
 
 _CHUNK_BYTES = 32 << 20
-
-
-def _one_line(msg: object) -> str:
-    return " ".join(str(msg).split())
 
 
 def load(
@@ -172,7 +169,7 @@ def _universe(where: str, *args: str, **kw: str) -> Any:
                 warnings.simplefilter("ignore")  # missing elements, dt and the like
                 return mda.Universe(*args, **kw)
         except Exception as e:
-            message = _one_line(e)
+            message = one_line(e)
         gc.collect()  # the half-built reader, here, while its failure is not printed
     finally:
         sys.unraisablehook = hook
@@ -258,7 +255,7 @@ def select(universe: Any, name: str) -> np.ndarray:
     try:
         idx = universe.select_atoms(text).indices
     except Exception as e:  # MDAnalysis's SelectionError and the errors of attributes
-        raise PointFileError(f"selection '{name}': {_one_line(e)}") from None
+        raise PointFileError(f"selection '{name}': {one_line(e)}") from None
     keep = _one_altloc(universe)
     if keep is not None:
         idx = idx[keep[idx]]

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import click
 import numpy as np
 
+from shapematch._text import one_line
 from shapematch.io import (
     MD_COORDINATES_ONLY,
     SELECTIONS,
@@ -18,10 +20,6 @@ from shapematch.io import (
 )
 
 FAIL = 2
-
-
-def one_line(msg: object) -> str:
-    return " ".join(str(msg).split())
 
 
 class Failure(click.ClickException):
@@ -46,6 +44,8 @@ def note(message: str) -> None:
 
 
 def read(path: str, **kw) -> PointFile:
+    if Path(path).suffix.lower() == ".zarr":
+        raise Failure(f"{path}: a Zarr store is read with --dask")
     try:
         return read_points(path, **kw)
     except PointFileError as e:
