@@ -13,12 +13,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
-from shapematch._validate import c_aligned, flag, real_array
+from shapematch._validate import (
+    empty_results,
+    flag,
+    input_error,
+    prepare_pairs,
+    single_pair,
+)
 
 __all__ = ["AffineAlignment", "Alignment", "align", "align_affine", "rmsd"]
 
 
-def _homogeneous(linear: np.ndarray, translation: np.ndarray) -> np.ndarray:
+def homogeneous(linear: np.ndarray, translation: np.ndarray) -> np.ndarray:
     d = linear.shape[-1]
     m = np.zeros((*linear.shape[:-2], d + 1, d + 1), dtype=linear.dtype)
     m[..., :d, :d] = linear
@@ -27,7 +33,7 @@ def _homogeneous(linear: np.ndarray, translation: np.ndarray) -> np.ndarray:
     return m
 
 
-def _apply(linear: np.ndarray, translation: np.ndarray, points: ArrayLike) -> np.ndarray:
+def apply_map(linear: np.ndarray, translation: np.ndarray, points: ArrayLike) -> np.ndarray:
     p = np.asarray(points)
     d = linear.shape[-1]
     if p.ndim < 2 or p.shape[-1] != d:
@@ -64,7 +70,7 @@ class Alignment(NamedTuple):
     @property
     def matrix(self) -> NDArray[np.floating]:
         """The homogeneous ``(..., d+1, d+1)`` matrix of the transform."""
-        return _homogeneous(
+        return homogeneous(
             self.rotation * np.asarray(self.scale)[..., None, None], self.translation
         )
 
@@ -72,11 +78,11 @@ class Alignment(NamedTuple):
     def quaternion(self) -> NDArray[np.floating]:
         """The rotation as a unit quaternion ``(..., 4)``, scalar last ``(x, y, z, w)`` as
         scipy's; in 2D, the rotation about the z axis. NaN where ``rotation`` is improper."""
-        return _quaternion(self.rotation)
+        return quaternion(self.rotation)
 
     def apply(self, points: ArrayLike) -> NDArray[np.floating]:
         """``scale · rotation · p + translation`` for points ``(..., n, d)``."""
-        return _apply(
+        return apply_map(
             self.rotation * np.asarray(self.scale)[..., None, None], self.translation, points
         )
 
@@ -91,7 +97,7 @@ class Alignment(NamedTuple):
         return Alignment(rt, t, inv_scale, rmsd, self.rank)
 
 
-def _quaternion(rotation: np.ndarray) -> np.ndarray:
+def quaternion(rotation: np.ndarray) -> np.ndarray:
     """Unit quaternions ``(..., 4)``, scalar last, of rotations ``(..., d, d)`` (in 2D about
     the z axis), in their dtype; NaN for improper ones."""
     r = np.asarray(rotation, dtype=np.float64)
@@ -151,106 +157,7 @@ class AffineAlignment(NamedTuple):
 
     def apply(self, points: ArrayLike) -> NDArray[np.floating]:
         """``linear · p + translation`` for points ``(..., n, d)``."""
-        return _apply(self.linear, self.translation, points)
-
-
-class _Prepared(NamedTuple):
-    source: np.ndarray
-    target: np.ndarray
-    weights: np.ndarray | None
-    batch: tuple[int, ...]
-    own: dict[str, tuple[int, ...]]
-
-
-def _flat(
-    a: np.ndarray, own: tuple[int, ...], batch: tuple[int, ...], tail: tuple[int, ...], dtype
-):
-    """``a`` as a C-ordered ``(1 or B, *tail)`` array: a single item stays single (the core
-    broadcasts it), a partially broadcast one is expanded."""
-    if math.prod(own) == 1:
-        out = a.reshape((1, *tail))
-    elif own == batch:
-        out = a.reshape((-1, *tail))
-    else:
-        out = np.broadcast_to(a, (*batch, *tail)).reshape((-1, *tail))
-    return c_aligned(out, dtype)
-
-
-def _prepare(source: ArrayLike, target: ArrayLike, weights: ArrayLike | None) -> _Prepared:
-    src = real_array(source, "source")
-    tgt = real_array(target, "target")
-    for name, a in (("source", src), ("target", tgt)):
-        if a.ndim < 2 or a.shape[-1] not in (2, 3):
-            raise ValueError(
-                f"{name} must have shape (..., n, 2) or (..., n, 3), got shape {a.shape}"
-            )
-    if src.shape[-2:] != tgt.shape[-2:]:
-        raise ValueError(
-            f"source and target must have the same number of points and dimension, got "
-            f"{src.shape[-2]} points of dimension {src.shape[-1]} and {tgt.shape[-2]} of "
-            f"dimension {tgt.shape[-1]}"
-        )
-    n, d = src.shape[-2:]
-    if n == 0:
-        raise ValueError("source and target have no points")
-    dtype = np.float32 if src.dtype == np.float32 and tgt.dtype == np.float32 else np.float64
-    own = {"source": src.shape[:-2], "target": tgt.shape[:-2]}
-    w = None
-    if weights is not None:
-        w = real_array(weights, "weights")
-        if w.ndim < 1 or w.shape[-1] != n:
-            raise ValueError(f"weights must have shape (..., {n}), got shape {w.shape}")
-        own["weights"] = w.shape[:-1]
-    try:
-        batch = np.broadcast_shapes(*own.values())
-    except ValueError:
-        shapes = ", ".join(f"{k} {v}" for k, v in own.items())
-        raise ValueError(f"batch shapes do not broadcast: {shapes}") from None
-    return _Prepared(
-        _flat(src, own["source"], batch, (n, d), dtype),
-        _flat(tgt, own["target"], batch, (n, d), dtype),
-        None if w is None else _flat(w, own["weights"], batch, (n,), dtype),
-        batch,
-        own,
-    )
-
-
-def _empty(prep: _Prepared, *tails: tuple[int, ...], rank: bool = True) -> list[np.ndarray]:
-    """Empty results of a zero-size batch: one array of shape ``(*batch, *tail)`` per tail in
-    the input's dtype, then the int64 ``rank``."""
-    out = [np.zeros((*prep.batch, *tail), dtype=prep.source.dtype) for tail in tails]
-    if rank:
-        out.append(np.zeros(prep.batch, dtype=np.int64))
-    return out
-
-
-def _single_context(source: np.ndarray, target: np.ndarray) -> _Prepared:
-    return _Prepared(source, target, None, (), {"source": (), "target": ()})
-
-
-def _value_error(e: ValueError, prep: _Prepared) -> ValueError:
-    """The core's refusal of an input's values (its ``kind``, ``argument``, flat ``item`` and
-    ``point``, -1 for none) as a message with the index in the caller's own array; any other
-    error as it is."""
-    kind = getattr(e, "kind", None)
-    if kind is None:
-        return e
-    arg, item, point = e.argument, e.item, e.point  # type: ignore[attr-defined]
-    own = prep.own.get(arg, ())
-    idx: tuple[int, ...] = ()
-    if math.prod(own) > 1 and item >= 0:
-        idx = tuple(int(i) for i in np.unravel_index(item, prep.batch))[
-            len(prep.batch) - len(own) :
-        ]
-    if point >= 0:
-        idx = (*idx, int(point))
-    where = f"[{', '.join(map(str, idx))}]" if idx else ""
-    if kind == "non_finite":
-        what = "point" if arg != "weights" else "weight"
-        return ValueError(f"{arg}{where}: {what} is NaN or infinite")
-    if kind == "negative_weight":
-        return ValueError(f"weights{where} is negative; weights must be >= 0")
-    return ValueError(f"weights{where} are all zero; at least one weight must be positive")
+        return apply_map(self.linear, self.translation, points)
 
 
 def align(
@@ -319,18 +226,18 @@ def align(
         try:
             fit = _core.align_pair(source, target, scale, reflection)
         except ValueError as exc:
-            context = _single_context(np.asarray(source), np.asarray(target))
-            raise _value_error(exc, context) from None
+            context = single_pair(np.asarray(source), np.asarray(target))
+            raise input_error(exc, context) from None
         if fit is not None:
             return Alignment._make(fit)
-    prep = _prepare(source, target, weights)
+    prep = prepare_pairs(source, target, weights)
     d = prep.source.shape[-1]
     if math.prod(prep.batch) == 0:
-        return Alignment(*_empty(prep, (d, d), (d,), (), ()))
+        return Alignment(*empty_results(prep, (d, d), (d,), (), ()))
     try:
         r, t, c, e, k = _core.align(prep.source, prep.target, prep.weights, scale, reflection)
     except ValueError as exc:
-        raise _value_error(exc, prep) from None
+        raise input_error(exc, prep) from None
     b = prep.batch
     return Alignment(
         r.reshape((*b, d, d)), t.reshape((*b, d)), c.reshape(b), e.reshape(b), k.reshape(b)
@@ -370,17 +277,17 @@ def rmsd(
         try:
             out = _core.rmsd_pair(source, target, superpose)
         except ValueError as exc:
-            context = _single_context(np.asarray(source), np.asarray(target))
-            raise _value_error(exc, context) from None
+            context = single_pair(np.asarray(source), np.asarray(target))
+            raise input_error(exc, context) from None
         if out is not None:
             return out
-    prep = _prepare(source, target, weights)
+    prep = prepare_pairs(source, target, weights)
     if math.prod(prep.batch) == 0:
-        return _empty(prep, (), rank=False)[0]
+        return empty_results(prep, (), rank=False)[0]
     try:
         out = _core.rmsd(prep.source, prep.target, prep.weights, superpose)
     except ValueError as exc:
-        raise _value_error(exc, prep) from None
+        raise input_error(exc, prep) from None
     return out.reshape(prep.batch)
 
 
@@ -402,15 +309,15 @@ def align_affine(
     array([[2., 1.],
            [0., 1.]])
     """
-    prep = _prepare(source, target, weights)
+    prep = prepare_pairs(source, target, weights)
     b, d = prep.batch, prep.source.shape[-1]
     if math.prod(b) == 0:
-        linear, translation, e, k = _empty(prep, (d, d), (d,), ())
+        linear, translation, e, k = empty_results(prep, (d, d), (d,), ())
     else:
         try:
             m, t, e, k = _core.align_affine(prep.source, prep.target, prep.weights)
         except ValueError as exc:
-            raise _value_error(exc, prep) from None
+            raise input_error(exc, prep) from None
         linear, translation = m.reshape((*b, d, d)), t.reshape((*b, d))
         e, k = e.reshape(b), k.reshape(b)
-    return AffineAlignment(_homogeneous(linear, translation), linear, translation, e, k)
+    return AffineAlignment(homogeneous(linear, translation), linear, translation, e, k)

@@ -17,8 +17,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core, _validate
-from shapematch._align import _apply, _homogeneous, _quaternion, _single_context, _value_error
-from shapematch._validate import c_aligned, choice, count, flag, real_array
+from shapematch._align import apply_map, homogeneous, quaternion
+from shapematch._validate import (
+    c_aligned,
+    choice,
+    count,
+    flag,
+    input_error,
+    real_array,
+    single_pair,
+)
 
 __all__ = ["Registration", "icp"]
 
@@ -98,17 +106,17 @@ class Registration(NamedTuple):
     @property
     def matrix(self) -> NDArray[np.floating]:
         """The homogeneous ``(d+1, d+1)`` matrix of the transform."""
-        return _homogeneous(self.rotation * self.scale, self.translation)
+        return homogeneous(self.rotation * self.scale, self.translation)
 
     @property
     def quaternion(self) -> NDArray[np.floating]:
         """The rotation as a unit quaternion ``(x, y, z, w)``, scalar last as scipy's; in 2D,
         the rotation about the z axis."""
-        return _quaternion(self.rotation)
+        return quaternion(self.rotation)
 
     def apply(self, points: ArrayLike) -> NDArray[np.floating]:
         """``scale · rotation · p + translation`` for points ``(..., n, d)``."""
-        return _apply(self.rotation * self.scale, self.translation, points)
+        return apply_map(self.rotation * self.scale, self.translation, points)
 
     def inverse(self) -> Registration:
         """The inverse transform ``y ↦ (1/scale) · rotationᵀ · (y − translation)``; the
@@ -387,7 +395,7 @@ def icp(
             progress,
         )
     except ValueError as exc:
-        raise _value_error(exc, _single_context(src, tgt)) from None
+        raise input_error(exc, single_pair(src, tgt)) from None
     r, t, c, e, inlier, fitness, objective, corr, iters, coarse, converged, status, start, md = out
     return Registration(
         r, t, c, e, fitness, inlier, corr, iters, converged, status, objective, md, start, coarse

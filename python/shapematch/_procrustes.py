@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from shapematch._align import Alignment, align, rmsd
 from shapematch._validate import (
     c_aligned,
+    check_weights,
     choice,
     count,
     flag,
@@ -123,7 +124,7 @@ class Iteration(NamedTuple):
     converged: bool
 
 
-def _centre_size(x: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def centre_size(x: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """Weighted centroids ``(..., d)`` and centroid sizes ``(...)`` of ``(..., n, d)`` point
     sets, in float64; sizes that over- or underflow are recomputed from a copy scaled by a
     power of two (exact), so every finite input has a finite size."""
@@ -181,26 +182,6 @@ def _check_sizes(x: np.ndarray, sizes: np.ndarray, name: str) -> None:
         )
 
 
-def _weights(weights: ArrayLike | None, n: int, per: str = "landmark") -> np.ndarray | None:
-    """Weights ``(n,)``, one ``per`` landmark (or fit atom), as float64, checked as
-    :func:`align` checks them."""
-    if weights is None:
-        return None
-    w = real_array(weights, "weights")
-    if w.shape != (n,):
-        raise ValueError(f"weights must have shape ({n},), one per {per}, got {w.shape}")
-    w = c_aligned(w, np.float64)
-    bad = np.flatnonzero(~np.isfinite(w))
-    if len(bad):
-        raise ValueError(f"weights[{bad[0]}]: weight is NaN or infinite")
-    negative = np.flatnonzero(w < 0)
-    if len(negative):
-        raise ValueError(f"weights[{negative[0]}] is negative; weights must be >= 0")
-    if not np.any(w > 0):
-        raise ValueError("weights are all zero; at least one weight must be positive")
-    return w
-
-
 def _shapes(shapes: ArrayLike, name: str = "shapes") -> np.ndarray:
     x = real_array(shapes, name)
     if x.ndim != 3 or x.shape[-1] not in (2, 3):
@@ -224,7 +205,7 @@ def _one_blas_thread(size: int):
 
 def _normalised(x: np.ndarray, weights: np.ndarray | None, scale: bool) -> np.ndarray:
     """``x`` (n, d) in float64, centred and, with ``scale``, of unit centroid size."""
-    centre, size = _centre_size(x, weights)
+    centre, size = centre_size(x, weights)
     y = x.astype(np.float64) - centre
     return y / size if scale else y
 
@@ -258,7 +239,7 @@ def iterate(
     converged = False
     for it in range(max_iter):
         last = step(m)
-        m_size = float(_centre_size(m, weights)[1])
+        m_size = float(centre_size(m, weights)[1])
         # Ratios before squaring: no overflow for coordinates near the largest float.
         ratio = last.rmsd.astype(np.float64) / m_size if m_size > 0 else np.inf
         history.append(total * float(np.sum(ratio**2)))
@@ -315,7 +296,7 @@ def gpa(
         # The core's similarity fit loses its residual when the source is more than about
         # 2⁵⁰⁰ times the target's size (or less than 2⁻⁵⁰⁰): such shapes are fitted scaled
         # by a power of two (exact), and the fits' scales scaled back.
-        shift = int(np.round(np.log2(float(_centre_size(start, weights)[1]))))
+        shift = int(np.round(np.log2(float(centre_size(start, weights)[1]))))
         if abs(shift) > 256:
             x = x * np.asarray(2.0**-shift, dtype=dtype)
         else:
@@ -462,9 +443,9 @@ def procrustes(
         raise ValueError(f"procrustes needs at least 2 shapes, got {k}")
     if n < 2:
         raise ValueError(f"shapes need at least 2 landmarks each, got {n}")
-    w = _weights(weights, n)
+    w = check_weights(weights, n)
     _check_finite(x, "shapes")
-    centres, sizes = _centre_size(x, w)
+    centres, sizes = centre_size(x, w)
     _check_sizes(x, sizes, "shapes")
     dtype = x.dtype
     # GPA on the centred shapes: far from the origin, each pass's mean of the aligned shapes
@@ -489,7 +470,7 @@ def procrustes(
     shift = fits.scale.astype(np.float64)[:, None] * moved
     fits = fits._replace(translation=(fits.translation - shift).astype(dtype))
     total = float(n if w is None else w.sum())
-    m_size = float(_centre_size(run.consensus, w)[1])
+    m_size = float(centre_size(run.consensus, w)[1])
     if kind is None:
         distances = fits.rmsd.astype(np.float64) * math.sqrt(total)
     else:
@@ -563,7 +544,7 @@ def procrustes_distance(
     w = None if weights is None else c_aligned(real_array(weights, "weights"), np.float64)
     sizes = []
     for name, arr in (("a", src), ("b", tgt)):
-        size = _centre_size(arr, w)[1]
+        size = centre_size(arr, w)[1]
         _check_sizes(arr, size, name)
         sizes.append(size)
     total = tgt.shape[-2] if w is None else w.sum(axis=-1)
@@ -606,12 +587,12 @@ def procrustes_tangent(
             f"result.consensus must have shape ({n}, {d}) like each aligned shape, got "
             f"{consensus.shape}"
         )
-    w = _weights(weights, n)
+    w = check_weights(weights, n)
     _check_finite(aligned, "result.aligned")
     _check_finite(consensus, "result.consensus")
-    c_z, s_z = _centre_size(aligned, w)
+    c_z, s_z = centre_size(aligned, w)
     _check_sizes(aligned, s_z, "result.aligned")
-    c_m, s_m = _centre_size(consensus, w)
+    c_m, s_m = centre_size(consensus, w)
     _check_sizes(consensus, s_m, "result.consensus")
     z = (aligned - c_z[:, None, :]) / s_z[:, None, None]
     mu = (consensus - c_m) / s_m

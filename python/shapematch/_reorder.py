@@ -17,10 +17,10 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from shapematch._align import Alignment, _empty, _prepare, align
+from shapematch._align import Alignment, align
 from shapematch._linalg import polar, svd
 from shapematch._pointsets import PrincipalAxes, principal_axes
-from shapematch._validate import flag, real_array
+from shapematch._validate import empty_results, flag, prepare_pairs, real_array
 
 __all__ = ["Reordering", "reorder"]
 
@@ -649,7 +649,7 @@ def reorder(
     if reflection.__class__ is not bool:
         reflection = flag(reflection, "reflection")
     src, tgt = real_array(source, "source"), real_array(target, "target")
-    prep = _prepare(src, tgt, None)
+    prep = prepare_pairs(src, tgt, None)
     n, d = prep.source.shape[-2:]
     _check_finite(src, "source")
     _check_finite(tgt, "target")
@@ -658,7 +658,7 @@ def reorder(
     items = math.prod(prep.batch)
     if items == 0:
         empty = np.zeros((*prep.batch, n), dtype=np.int64)
-        return Reordering(empty, Alignment(*_empty(prep, (d, d), (d,), (), ())))
+        return Reordering(empty, Alignment(*empty_results(prep, (d, d), (d,), (), ())))
     (x, ex), (y, ey) = _centred(prep.source), _centred(prep.target)
     frames_x, frames_y = _frames(x, y, groups)
     scipy = (linear_sum_assignment, cdist, cKDTree)

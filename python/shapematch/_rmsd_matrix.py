@@ -17,11 +17,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
 from shapematch._align import rmsd
-from shapematch._validate import atom_indices, c_aligned, flag, nonfinite_point, real_array
+from shapematch._validate import (
+    atom_indices,
+    c_aligned,
+    check_weights,
+    flag,
+    nonfinite_point,
+    real_array,
+)
 
 __all__ = [
     "check_finite",
-    "check_weights",
     "compute",
     "condensed_start",
     "gigabytes",
@@ -46,22 +52,6 @@ def check_finite(frames: np.ndarray, name: str, atoms: np.ndarray | None = None)
         f, k = bad
         atom = int(k if atoms is None else atoms[k])
         raise ValueError(f"{name}[{f}] (frame {f}, atom {atom}) is NaN or infinite")
-
-
-def check_weights(weights: ArrayLike | None, k: int, dtype) -> np.ndarray | None:
-    """One non-negative, finite weight per fitted atom, not all zero, in ``dtype``."""
-    if weights is None:
-        return None
-    w = real_array(weights, "weights")
-    if w.shape != (k,):
-        raise ValueError(f"weights must have shape ({k},): one per fitted atom, got {w.shape}")
-    if not np.isfinite(w).all():
-        raise ValueError(f"weights[{np.flatnonzero(~np.isfinite(w))[0]}] is NaN or infinite")
-    if (w < 0).any():
-        raise ValueError(f"weights[{np.flatnonzero(w < 0)[0]}] is negative; weights must be >= 0")
-    if not (w > 0).any():
-        raise ValueError("weights are all zero; at least one weight must be positive")
-    return c_aligned(w, dtype)
 
 
 def gigabytes(nbytes: int) -> str:
@@ -207,7 +197,7 @@ def compute(
             f = f[:, idx]
         sets[k] = (name, c_aligned(f, dtype))
     k = n if idx is None else len(idx)
-    w = check_weights(weights, k, dtype)
+    w = check_weights(weights, k, "fitted atom", dtype)
     for name, f in sets:
         check_finite(f, name, idx)
     fa = sets[0][1]

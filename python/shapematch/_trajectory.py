@@ -8,7 +8,6 @@ fit is :func:`shapematch.align` on those atoms, and the transform moves every at
 from __future__ import annotations
 
 import math
-import operator
 from typing import NamedTuple
 
 import numpy as np
@@ -16,8 +15,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
 from shapematch._align import Alignment, align
-from shapematch._procrustes import _centre_size, _weights, gpa
-from shapematch._validate import atom_indices, c_aligned, flag, real_array
+from shapematch._procrustes import centre_size, gpa
+from shapematch._validate import (
+    atom_indices,
+    c_aligned,
+    check_weights,
+    count,
+    flag,
+    positive,
+    real_array,
+)
 
 __all__ = [
     "AverageStructure",
@@ -111,7 +118,7 @@ def _fit_part(f: np.ndarray, idx: np.ndarray | None) -> np.ndarray:
     return f if idx is None else f[..., idx, :]
 
 
-def _apply_into(fit: Alignment, f: np.ndarray, out: np.ndarray, translate: bool = True) -> None:
+def apply_into(fit: Alignment, f: np.ndarray, out: np.ndarray, translate: bool = True) -> None:
     """``out[i] = fit[i].apply(f[i])``, ``out`` being ``f`` itself or sharing no memory with
     it; without ``translate``, the linear part only (velocities and forces). The core moves
     the points in one read and one write of the coordinates (in float64, rounded once)."""
@@ -217,28 +224,8 @@ def superpose(
     result = np.empty(f.shape, f.dtype) if out is None else _out(out, frames, f)
     fit = align(_fit_part(f, fit_idx), ref_fit, weights=weights, scale=scale)
     if math.prod(f.shape[:-2]):
-        _apply_into(fit, f, result)
+        apply_into(fit, f, result)
     return Superposition(result, fit)
-
-
-def _positive(value: object, name: str) -> float:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise ValueError(f"{name} must be positive and finite, got {value}")
-    return v
-
-
-def _count(value: object, name: str) -> int:
-    try:
-        i = operator.index(value)  # type: ignore[arg-type]
-    except TypeError:
-        raise TypeError(f"{name} must be an integer, got {type(value).__name__}") from None
-    if i < 1:
-        raise ValueError(f"{name} must be at least 1, got {i}")
-    return i
 
 
 def unconverged(moves: np.ndarray, tol: float, max_iter: int) -> RuntimeError:
@@ -306,7 +293,7 @@ def average_structure(
     (True, 1)
     """
     iterative = flag(iterative, "iterative")
-    tol, max_iter = _positive(tol, "tol"), _count(max_iter, "max_iter")
+    tol, max_iter = positive(tol, "tol"), count(max_iter, "max_iter")
     f = _frames(frames, stack=True)
     n, d = f.shape[-2:]
     fit_idx = atom_indices(fit_atoms, n, "fit_atoms")
@@ -314,7 +301,7 @@ def average_structure(
     ref_fit = _reference_fit(ref, n, d, fit_idx)
     mobile = c_aligned(_fit_part(f, fit_idx))
     if iterative:
-        w = _weights(weights, len(ref_fit), "fit atom")
+        w = check_weights(weights, len(ref_fit), "fit atom")
         run = gpa(
             mobile,
             scale=False,
@@ -329,7 +316,7 @@ def average_structure(
         if not run.converged:
             raise unconverged(run.moves, tol, max_iter)
         # gpa's references are centred: back into the frame of the reference.
-        centre = _centre_size(ref_fit, w)[0].astype(run.fits.translation.dtype)
+        centre = centre_size(ref_fit, w)[0].astype(run.fits.translation.dtype)
         fit = run.fits._replace(translation=run.fits.translation + centre)
         iterations = len(run.objective)
     else:
@@ -391,7 +378,7 @@ def rmsf(
             ref = _reference_fit(reference, n, d, idx)
         fit = align(sel, ref, weights=weights)
         moved = np.empty_like(sel)
-        _apply_into(fit, sel, moved)
+        apply_into(fit, sel, moved)
         sel = moved
     elif weights is not None:
         raise ValueError("weights weigh the superposition: they need superpose=True")

@@ -35,8 +35,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 import shapematch as sm
-from shapematch._rmsd_matrix import check_weights, gigabytes
-from shapematch._validate import atom_indices, flag
+from shapematch._rmsd_matrix import gigabytes
+from shapematch._validate import atom_indices, check_weights, flag
 
 try:
     import dask.array as da
@@ -349,7 +349,7 @@ def rmsd_matrix(
     dtype = np.float32 if f32 else np.float64
     chunk = max(1, min(int(chunk), count))  # a block beyond the matrix is the matrix
     frames = frames.astype(dtype).rechunk((chunk, -1, -1))
-    w = check_weights(weights, frames.shape[1], dtype)
+    w = check_weights(weights, frames.shape[1], "fitted atom", dtype)
     item = np.dtype(dtype).itemsize
     per_task = 2 * chunk * (frames.shape[1] * frames.shape[2] + chunk) * item
     try:

@@ -39,9 +39,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 import shapematch as sm
-from shapematch._procrustes import Pass, _weights, iterate
+from shapematch._procrustes import Pass, iterate
 from shapematch._text import one_line
-from shapematch._trajectory import _apply_into, _count, _positive, unconverged
+from shapematch._trajectory import apply_into, unconverged
+from shapematch._validate import check_weights, count, positive
 from shapematch.io import MD_COORDINATES_ONLY as COORDINATES_ONLY
 from shapematch.io import MD_SUFFIXES as SUFFIXES
 from shapematch.io import PointFileError
@@ -64,9 +65,11 @@ __all__ = [
     "check_finite",
     "chunk_size",
     "frame_in_file",
+    "frame_positions",
     "has_coordinates",
     "load",
     "make_whole",
+    "masses",
     "quiet",
     "read_chunks",
     "rmsd_trace",
@@ -300,7 +303,7 @@ def read_chunks(
     """The frames of ``universe``, chunk by chunk, as float32 coordinates of each index
     array in ``atom_sets``; ``progress(frames)`` is called after each chunk."""
     traj = universe.trajectory
-    size = _count(size, "size") if size is not None else chunk_size(sum(map(len, atom_sets)))
+    size = count(size, "size") if size is not None else chunk_size(sum(map(len, atom_sets)))
     has_time = "time" in traj.ts.data
     for start in range(0, len(traj), size):
         stop = min(start + size, len(traj))
@@ -385,6 +388,31 @@ def frame_in_file(universe: Any, frame: int) -> tuple[str, int]:
     return str(traj.filename), frame
 
 
+def frame_positions(universe: Any, frame: int) -> np.ndarray:
+    """Every atom's position (float64) in frame ``frame`` of ``universe``: ``IndexError`` for
+    a frame out of range, :class:`~shapematch.io.PointFileError` naming the file and frame
+    for a NaN or infinite coordinate."""
+    count = len(universe.trajectory)
+    if not 0 <= frame < count:
+        raise IndexError(
+            f"frame {frame} out of range: the file has {count} frame" + ("s" if count != 1 else "")
+        )
+    with quiet():
+        universe.trajectory[frame]
+    positions = universe.atoms.positions.astype(np.float64)
+    check_finite(universe, positions[None], frame)
+    return positions
+
+
+def masses(universe: Any, atoms: np.ndarray) -> np.ndarray | None:
+    """The masses (float64) of the atoms ``atoms``, or None where the topology lacks one or
+    one is not positive."""
+    m = getattr(universe.atoms, "masses", None)
+    if m is None or not np.all(m[atoms] > 0):
+        return None
+    return np.asarray(m[atoms], dtype=np.float64)
+
+
 class Stamp(NamedTuple):
     """What a frame's timestep holds besides its coordinates, kept for the writers: the
     frame index, its ``data`` (time, step, dt, ...), its box (``None`` where it has none)
@@ -439,7 +467,7 @@ def superposed_chunks(
     velocities and forces turned with the atoms."""
     traj = universe.trajectory
     n = len(universe.atoms)
-    size = _count(size, "size") if size is not None else chunk_size(n)
+    size = count(size, "size") if size is not None else chunk_size(n)
     timestep = traj.ts.copy()
     for start in range(0, len(traj), size):
         stop = min(start + size, len(traj))
@@ -461,7 +489,7 @@ def superposed_chunks(
             positions, reference, fit_atoms=fit_atoms, weights=weights, out=positions
         ).fit
         for values in extra.values():
-            _apply_into(fit, values, values, translate=False)
+            apply_into(fit, values, values, translate=False)
         if progress is not None:
             progress(stop - start)
         yield MovedChunk(
@@ -518,7 +546,7 @@ def rmsf(
     """:func:`shapematch.rmsf` of the ``atoms`` of a trajectory, streamed: one pass over
     the frames as given (``superpose=False``) or fitted onto ``reference`` (their
     positions), else a pass per iteration of the average structure and one more."""
-    tol, max_iter = _positive(tol, "tol"), _count(max_iter, "max_iter")
+    tol, max_iter = positive(tol, "tol"), count(max_iter, "max_iter")
 
     def chunks():
         for block in read_chunks(universe, atoms, size=size, progress=progress):
@@ -542,7 +570,7 @@ def rmsf(
         if reference is None:
             # The iterative average structure (shapematch.average_structure's iteration,
             # streamed), then the frames fitted onto it, as MDAnalysis's recipe does.
-            w = _weights(weights, len(atoms), "fit atom")
+            w = check_weights(weights, len(atoms), "fit atom")
             first = next(iter(read_chunks(universe, atoms, size=1))).coordinates[0][0]
             run = iterate(
                 step, first, scale=False, weights=w, tol=tol, max_iter=max_iter, until="reference"
@@ -554,13 +582,13 @@ def rmsf(
     # Sums of deviations from a fixed point near the mean (the first frame), so that the
     # variance does not cancel for atoms far from the origin.
     origin = None
-    s1, s2, count = np.zeros((len(atoms), 3)), np.zeros(len(atoms)), 0
+    s1, s2, frames = np.zeros((len(atoms), 3)), np.zeros(len(atoms)), 0
     for c in moved(ref):
         if origin is None:
             origin = c[0].astype(np.float64)
         dev = c - origin
         s1 += dev.sum(axis=0, dtype=np.float64)
         s2 += np.einsum("fij,fij->i", dev, dev, dtype=np.float64)
-        count += len(c)
-    m = s1 / count
-    return np.sqrt(np.maximum(s2 / count - np.einsum("ij,ij->i", m, m), 0.0))
+        frames += len(c)
+    m = s1 / frames
+    return np.sqrt(np.maximum(s2 / frames - np.einsum("ij,ij->i", m, m), 0.0))

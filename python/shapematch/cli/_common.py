@@ -222,27 +222,19 @@ def md_select(universe, name: str, path: str) -> np.ndarray:
 
 def md_frame(universe, frame: int, path: str) -> np.ndarray:
     """Every atom's position (float64) in one frame of ``universe``."""
-    count = len(universe.trajectory)
-    if not 0 <= frame < count:
-        raise Failure(
-            f"{path}: frame {frame} out of range: the file has {count} frame"
-            + ("s" if count != 1 else "")
-        )
-    with md().quiet():
-        universe.trajectory[frame]
-    positions = universe.atoms.positions.astype(np.float64)
     try:
-        md().check_finite(universe, positions[None], frame)
-    except PointFileError as e:
+        return md().frame_positions(universe, frame)
+    except IndexError as e:
+        raise Failure(f"{path}: {e}") from None
+    except PointFileError as e:  # its message names the file and frame
         raise Failure(str(e)) from None
-    return positions
 
 
 def md_masses(universe, idx: np.ndarray, path: str) -> np.ndarray:
-    masses = getattr(universe.atoms, "masses", None)
-    if masses is None or not np.all(masses[idx] > 0):
+    masses = md().masses(universe, idx)
+    if masses is None:
         raise Failure(f"{path}: --mass-weighted needs a positive mass for every atom")
-    return np.asarray(masses[idx], dtype=np.float64)
+    return masses
 
 
 def progress_display():

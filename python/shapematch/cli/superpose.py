@@ -122,7 +122,7 @@ def superpose(
                 values.append(_rmsd(chunk, rep_idx, ref_pos[r_rep]))
                 fits += [_frame_fit(chunk.fit, k) for k in range(len(chunk.positions))]
             try:
-                Path(path).write_bytes(layout.context.render_models(layout.path, fits))
+                Path(path).write_bytes(layout.render_models(fits))
             except PointFileError as e:
                 raise Failure(str(e)) from None
         elif suffix == ".npy":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -59,6 +60,13 @@ class PointFile:
         assert isinstance(self.context, Reorderable)
         return self.context.render_reordered(self.path, transform, order)
 
+    def render_models(self, transforms: Sequence[Transform]) -> bytes:
+        """A PDB file's bytes with the records of model ``k`` moved by ``transforms[k]``: a
+        superposed trajectory in the file's own layout (PDB files only)."""
+        if not isinstance(self.context, _pdb.PdbContext):
+            raise PointFileError(f"{self.path}: models are written back for PDB files only")
+        return self.context.render_models(self.path, transforms)
+
     def check_reorderable(self) -> None:
         """Raise :class:`PointFileError` unless :meth:`render` can write the atoms in
         another order: text, ``.npy``, XYZ, and PDB files whose records are their atoms
@@ -68,7 +76,7 @@ class PointFile:
                 f"{self.path}: atoms are written in another order for text, .npy, XYZ and "
                 f"PDB files only, not {self.fmt.upper()}"
             )
-        if self.fmt == "pdb" and not self.context.one_record_per_atom:
+        if isinstance(self.context, _pdb.PdbContext) and not self.context.one_record_per_atom:
             raise PointFileError(
                 f"{self.path}: its ATOM/HETATM records are not its atoms one by one, in order "
                 "(alternate locations): they cannot be written in another order"
@@ -91,7 +99,7 @@ class PointFile:
         (OBJ, PLY faces) edges between the atoms both ends of which are drawn; none for
         bare points, whose order says nothing about which are neighbours."""
         indices = np.asarray(indices)
-        if self.fmt == "pdb":
+        if isinstance(self.context, _pdb.PdbContext):
             chain = self.context.chain[indices]
             k = np.flatnonzero(chain[1:] == chain[:-1])
             return np.column_stack([k, k + 1])
@@ -175,7 +183,7 @@ def _selection(pf: PointFile, selection: str | None) -> np.ndarray:
             f"{pf.path}: selection '{selection}': point files take {' or '.join(SELECTIONS)}; "
             "MDAnalysis selections are for molecular files"
         )
-    if selection != "ca" or pf.fmt != "pdb":
+    if selection != "ca" or not isinstance(pf.context, _pdb.PdbContext):
         raise PointFileError(f"{pf.path}: selection '{selection}' applies to PDB files only")
     idx = np.flatnonzero(pf.context.is_ca)
     if not len(idx):
