@@ -80,3 +80,32 @@ def test_the_import_graph_has_no_circle():
         tuple(TopologicalSorter(graph()).static_order())
     except CycleError as e:  # pragma: no cover - the failure's message
         pytest.fail(f"import circle: {e.args[1]}")
+
+
+PACKAGE = Path(__file__).resolve().parents[1] / "python" / "shapematch"
+
+
+def test_no_python_module_imports_another_modules_private_names():
+    # A private name stays in its module: what several modules share is a public name of a
+    # private module (_validate's checks, _text.one_line). A package may import its own
+    # private submodules, and anything may import the core binding.
+    import ast
+
+    leaks = []
+    for path in PACKAGE.rglob("*.py"):
+        package = ".".join(("shapematch", *path.relative_to(PACKAGE).parent.parts))
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom) or not (node.module or "").startswith(
+                "shapematch"
+            ):
+                continue
+            for alias in node.names:
+                own_submodule = node.module == package and (PACKAGE.parent / Path(
+                    *package.split("."), alias.name)).with_suffix(".py").exists()  # fmt: skip
+                core = node.module == "shapematch._core" or (
+                    node.module == "shapematch" and alias.name == "_core"
+                )
+                dunder = alias.name.startswith("__")
+                if alias.name.startswith("_") and not (own_submodule or core or dunder):
+                    leaks.append(f"{path.relative_to(PACKAGE)}: {node.module}.{alias.name}")
+    assert not leaks
