@@ -1,0 +1,246 @@
+//! A step: symplectic Euler toward the clusters' goals (each cluster matched on its own, in
+//! parallel, into its own slots, so the result does not depend on the threads), then the
+//! walls, contacts and damping, and the energy budget of [`super::energy`].
+
+use super::cluster::Cluster;
+use super::{check_time_step, World, PARALLEL_CLUSTERS, PARALLEL_PARTICLES};
+use crate::alloc::{reserve, with_capacity};
+use crate::decomp::Decompose;
+use crate::error::Error;
+use crate::mat::{Mat, Vector};
+use rayon::prelude::*;
+
+impl<const D: usize> World<D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    /// Compute every cluster's goals from the current positions.
+    pub(super) fn compute_goals(&mut self, h: f64, update_state: bool) {
+        let run = ClusterRun {
+            clusters: &mut self.clusters,
+            offsets: &self.cluster_offset,
+            goals: &mut self.goals,
+            misfits: &mut self.misfits,
+        };
+        let (x, v) = (&self.x, &self.v);
+        if run.clusters.len() <= PARALLEL_CLUSTERS {
+            // Small worlds: a hand-off to the pool costs more than the work.
+            run.goals(x, v, h, update_state);
+        } else {
+            crate::threads::install(|| run.goals_in_parallel(x, v, h, update_state));
+        }
+    }
+
+    /// The mean goal of each particle over its clusters (after [`Self::compute_goals`]).
+    #[inline(always)]
+    pub(super) fn goal_of(&self, i: usize) -> Vector<f64, D> {
+        let s = &self.slots[self.slot_start[i]..self.slot_start[i + 1]];
+        let mut g = Vector::zero();
+        for &k in s {
+            g = g + self.goals[k];
+        }
+        g / s.len() as f64
+    }
+
+    /// Goals for the current positions, unless the last step left them (see `goals_fresh`).
+    pub(super) fn ensure_goals(&mut self, h: f64) {
+        if !self.goals_fresh {
+            self.compute_goals(h, false);
+            self.goals_fresh = true;
+            self.velocities_stale = false;
+        }
+    }
+
+    /// The clusters' `Σ wᵢ vᵢ·(xᵢ − gᵢ)` for the current velocities (after
+    /// [`Self::ensure_goals`]).
+    pub(super) fn ensure_velocity_sums(&mut self) {
+        if self.velocities_stale {
+            for (k, c) in self.clusters.iter().enumerate() {
+                let goals = &self.goals[self.cluster_offset[k]..];
+                self.misfits[k][1] = c.velocity_sum(&self.x, &self.v, goals);
+            }
+        }
+        self.velocities_stale = false;
+    }
+
+    /// Advance by one step of length `h`.
+    ///
+    /// The step ends by matching the clusters to the new positions (the plastic flow and
+    /// warm-start rotation of this step), and then holds the modified energy `Ẽ` to the
+    /// level [`Self::keep_energy`] describes.
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] when `h` is not a positive normal number (a subnormal `h`
+    /// has no finite reciprocal); [`Error::Overflow`] when the step would leave a non-finite
+    /// position or velocity. Either way the world is left as it was.
+    pub fn step(&mut self, h: f64) -> Result<(), Error> {
+        check_time_step(h)?;
+        self.ensure_goals(h);
+        let start = match self.energy {
+            Some((at, e)) if at == h => e,
+            _ => {
+                self.ensure_velocity_sums();
+                self.shadow_energy(h)
+            }
+        };
+        let gravity = Vector(self.params.gravity);
+        let n = self.x.len();
+        let mut v = std::mem::take(&mut self.spare_v);
+        let mut next = std::mem::take(&mut self.spare_x);
+        let mut rigid = std::mem::take(&mut self.spare_rigid);
+        for buffer in [&mut v, &mut next, &mut rigid] {
+            buffer.clear();
+            reserve(buffer, n)?;
+        }
+        let update = |i: usize| {
+            if self.pinned[i] {
+                return Vector::zero();
+            }
+            let g = self.goal_of(i);
+            let v = self.v[i]
+                + (g - self.x[i]) * (self.alpha[i] / h)
+                + (gravity + self.force[i] / self.m[i]) * h;
+            v / (1.0 + h * self.drag[i] / self.m[i])
+        };
+        if n <= PARALLEL_PARTICLES {
+            v.extend((0..n).map(update));
+        } else {
+            crate::threads::install(|| {
+                (0..n)
+                    .into_par_iter()
+                    .with_min_len(PARALLEL_PARTICLES / 2)
+                    .map(update)
+                    .collect_into_vec(&mut v)
+            });
+        }
+        // Damping before the contacts, as in Müller et al. 2007 (after, it would undo part of
+        // every push, and contacts would stay overlapped and jitter).
+        self.damp(&mut v, &mut rigid);
+        // Whether anything but the conservative step acted (see `keep_energy`).
+        let mut dissipated = self.bodies.iter().any(|b| b.damping > 0.0)
+            || (0..n).any(|i| self.drag[i] > 0.0 && !self.pinned[i]);
+        if let Some(r) = self.params.contact_radius {
+            // Position-based contacts: pairs overlapping at the predicted positions are
+            // pushed apart through the velocity, which cancels the approach that made the
+            // overlap (inelastic, as in Müller et al. 2007), then any approach left is
+            // removed by impulses.
+            next.extend(self.x.iter().zip(&v).map(|(x, v)| *x + *v * h));
+            let pairs = self.contact_pairs(&next, r)?;
+            dissipated |= !pairs.is_empty();
+            for (vi, p) in v.iter_mut().zip(self.contact_pushes(&pairs)?) {
+                *vi = *vi + p / h;
+            }
+            self.contact_impulses(&pairs, &mut v);
+            next.clear();
+        }
+        next.extend(self.x.iter().zip(&v).map(|(x, v)| *x + *v * h));
+        let finite = |p: &Vector<f64, D>| p.0.iter().all(|c| c.is_finite());
+        if let Some(i) = (0..n).find(|&i| !(finite(&next[i]) && finite(&v[i]))) {
+            return Err(Error::Overflow { particle: i });
+        }
+        let x0 = std::mem::replace(&mut self.x, next);
+        let before = std::mem::replace(&mut self.v, v);
+        dissipated |= self.walls(&before);
+        let work: f64 = (0..n).map(|i| self.force[i].dot(self.x[i] - x0[i])).sum();
+        self.compute_goals(h, true);
+        self.goals_fresh = true;
+        self.velocities_stale = false;
+        self.keep_energy(h, start, work, dissipated, &mut rigid);
+        (self.spare_x, self.spare_v, self.spare_rigid) = (x0, before, rigid);
+        Ok(())
+    }
+
+    /// `∇ᵢU = (αᵢ mᵢ / h²)(xᵢ − ḡᵢ) − mᵢ g − fᵢ`, the gradient of the potential whose negative
+    /// drives a step (shape matching, gravity, pulls), at the current positions and goals;
+    /// zero for a pinned particle.
+    #[inline(always)]
+    pub(super) fn gradient(&self, i: usize, h: f64) -> Vector<f64, D> {
+        if self.pinned[i] {
+            return Vector::zero();
+        }
+        (self.x[i] - self.goal_of(i)) * (self.alpha[i] * self.m[i] / (h * h))
+            - Vector(self.params.gravity) * self.m[i]
+            - self.force[i]
+    }
+
+    /// The combined goal position of every particle for the current state (no plastic update).
+    ///
+    /// # Errors
+    /// [`Error::InvalidParameter`] for an `h` that [`Self::step`] refuses;
+    /// [`Error::OutOfMemory`] where the result cannot be allocated.
+    pub fn goal_positions(&mut self, h: f64) -> Result<Vec<Vector<f64, D>>, Error> {
+        check_time_step(h)?;
+        self.ensure_goals(h);
+        let mut out = with_capacity(self.x.len())?;
+        out.extend((0..self.x.len()).map(|i| self.goal_of(i)));
+        Ok(out)
+    }
+}
+
+/// Consecutive clusters with their goals (`goals` starts at the first one's offset) and
+/// misfits: split in halves to be matched in parallel, with no list of parts to allocate.
+pub(super) struct ClusterRun<'a, const D: usize> {
+    clusters: &'a mut [Cluster<D>],
+    /// `offsets[k]` is cluster `k`'s first goal slot, one more at the end.
+    offsets: &'a [usize],
+    goals: &'a mut [Vector<f64, D>],
+    misfits: &'a mut [[f64; 2]],
+}
+
+impl<const D: usize> ClusterRun<'_, D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    /// Every cluster's goals and misfits from positions `x` and velocities `v`, in order.
+    pub(super) fn goals(
+        self,
+        x: &[Vector<f64, D>],
+        v: &[Vector<f64, D>],
+        h: f64,
+        update_state: bool,
+    ) {
+        let mut rest = self.goals;
+        for (k, (c, e)) in self.clusters.iter_mut().zip(self.misfits).enumerate() {
+            let len = self.offsets[k + 1] - self.offsets[k];
+            let (out, tail) = std::mem::take(&mut rest).split_at_mut(len);
+            *e = c.goals(x, v, out, h, update_state);
+            rest = tail;
+        }
+    }
+
+    /// [`Self::goals`], halves in parallel down to runs of `PARALLEL_CLUSTERS / 2`.
+    pub(super) fn goals_in_parallel(
+        self,
+        x: &[Vector<f64, D>],
+        v: &[Vector<f64, D>],
+        h: f64,
+        update_state: bool,
+    ) {
+        let n = self.clusters.len();
+        if n <= PARALLEL_CLUSTERS / 2 {
+            return self.goals(x, v, h, update_state);
+        }
+        let mid = n / 2;
+        let (c0, c1) = self.clusters.split_at_mut(mid);
+        let (g0, g1) = self.goals.split_at_mut(self.offsets[mid] - self.offsets[0]);
+        let (m0, m1) = self.misfits.split_at_mut(mid);
+        let halves = (
+            ClusterRun {
+                clusters: c0,
+                offsets: &self.offsets[..=mid],
+                goals: g0,
+                misfits: m0,
+            },
+            ClusterRun {
+                clusters: c1,
+                offsets: &self.offsets[mid..],
+                goals: g1,
+                misfits: m1,
+            },
+        );
+        rayon::join(
+            || halves.0.goals_in_parallel(x, v, h, update_state),
+            || halves.1.goals_in_parallel(x, v, h, update_state),
+        );
+    }
+}
