@@ -191,9 +191,9 @@ def _shapes(shapes: ArrayLike, name: str = "shapes") -> np.ndarray:
 
 def _one_blas_thread(size: int):
     """A context with BLAS on one thread for large batches (where BLAS would start its own
-    threads): the threads it leaves spinning after each mean took the cores from the next
-    batched alignment (measured 2-4x slower on 10⁵ shapes on two loaded cores). Uses
-    threadpoolctl where it is installed; otherwise changes nothing."""
+    threads): the threads it leaves spinning after each mean take the cores from the next
+    batched alignment (measured in benchmarks/README.md). Uses threadpoolctl where it is
+    installed; otherwise changes nothing."""
     if size < 1 << 18:
         return contextlib.nullcontext()
     try:

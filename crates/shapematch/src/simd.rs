@@ -81,8 +81,8 @@ pub fn force_simd_level(level: Option<SimdLevel>) {
 /// `avx2_or_baseline!(body::<T, D>(arg: Type, …) -> Ret where Bounds…)`, as the whole body of
 /// a function with the same generics and arguments: calls `body` compiled for AVX2 + FMA when
 /// [`simd_level`] allows it, the baseline build otherwise. For kernels with no AVX-512 gain
-/// (the batch's alignment groups measured 10 % slower in an AVX-512 copy); the decompositions
-/// use `batch`'s `multiversion!`.
+/// (an AVX-512 copy of the alignment groups measured slower: `benchmarks/README.md`); the
+/// decompositions use `decomp::batch`'s `multiversion!`.
 macro_rules! avx2_or_baseline {
     ($body:ident::<$t:ident, $d:ident>($($arg:ident: $ty:ty),*) -> $ret:ty where $($bound:tt)*) => {{
         #[cfg(target_arch = "x86_64")]
