@@ -78,7 +78,7 @@ where
     for (l, (&(s, t, w), slot)) in pairs.iter().zip(out.iter_mut()).enumerate() {
         let one = svd_lane(&svd, l);
         let m = moments[l].as_ref().expect("moments of every pair");
-        *slot = super::finish::<T, D>(s, t, w, m, &one, opts);
+        *slot = super::fit_from_moments::<T, D>(s, t, w, m, &one, opts);
     }
     Ok(())
 }

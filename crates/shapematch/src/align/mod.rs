@@ -232,7 +232,14 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let m = moments::<T, D>(s, t, w, item)?;
-    Ok(finish::<T, D>(s, t, w, &m, &m.h.svd_rotations(), opts))
+    Ok(fit_from_moments::<T, D>(
+        s,
+        t,
+        w,
+        &m,
+        &m.h.svd_rotations(),
+        opts,
+    ))
 }
 
 /// The weighted centroid of one point set as the nearest float `hi` and the exact rest
@@ -356,7 +363,7 @@ fn solve<U: Real, const D: usize>(
 /// The alignment of one item from its moments and `svd = H.svd_rotations()`: everything
 /// after the SVD.
 #[inline(always)]
-pub(crate) fn finish<T: Real, const D: usize>(
+pub(crate) fn fit_from_moments<T: Real, const D: usize>(
     s: &[T],
     t: &[T],
     w: Option<&[T]>,
@@ -441,7 +448,7 @@ fn scaled_copy<T: Real, const D: usize>(
     )
 }
 
-/// [`finish`] for an item whose sums leave the safe range (f64 coordinates beyond about
+/// [`fit_from_moments`] for an item whose sums leave the safe range (f64 coordinates beyond about
 /// 1e±45, weights near the ends of the range): recomputed from copies of the centred source
 /// and target each scaled by a power of two to values below 2, and weights to a largest
 /// weight in [1, 2), all exact. Scaling source and target separately keeps both in range for

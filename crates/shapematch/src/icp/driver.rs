@@ -209,7 +209,7 @@ pub(super) fn report(
 
 /// The winning run, `best` (its index and pairs), as a [`Registration`] in the caller's
 /// units.
-pub(super) fn finish<T: Real, const D: usize>(
+pub(super) fn registration_of<T: Real, const D: usize>(
     runs: &[Run<D>],
     (best, matches): (usize, Vec<Match>),
     problem: &Problem<'_, D>,

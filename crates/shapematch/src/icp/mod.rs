@@ -74,7 +74,7 @@ mod point;
 mod starts;
 mod target;
 
-use driver::{drive, finish, Run, Units, Watch};
+use driver::{drive, registration_of, Run, Units, Watch};
 use iterate::{Problem, MAX_CUT};
 use loss::Loss;
 use matching::Match;
@@ -196,7 +196,7 @@ where
         src_unit,
         max_distance: opts.max_distance.unwrap_or(max_distance / unit),
     };
-    finish(&runs, best, &problem, &order, &units)
+    registration_of(&runs, best, &problem, &order, &units)
 }
 
 #[cfg(test)]

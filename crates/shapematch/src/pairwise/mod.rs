@@ -40,12 +40,12 @@ use crate::mat::Mat;
 
 /// Pairs solved side by side: the lanes of one AVX2 register of f64.
 const LANES: usize = 4;
-type Lanes = Wide<f64, LANES>;
+type PairLanes = Wide<f64, LANES>;
 /// One coordinate of four frames, or one entry of four pairs' `H`: aligned as the AVX2
 /// register it is loaded into (an unaligned one would straddle cache lines).
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(32))]
-struct Quad([f64; LANES]);
+struct FrameQuad([f64; LANES]);
 /// Frames per side of a tile (a multiple of [`LANES`]).
 const TILE: usize = 64;
 /// Atoms per chunk: a chunk of a tile's centred coordinates is `TILE · CHUNK · D` f64.
@@ -155,10 +155,15 @@ impl MulAdd for Separate {
 /// (`D · LANES` per atom, lane-minor). Each entry is summed over the atoms in order, as
 /// [`cross_reference`] sums it.
 #[inline(always)]
-fn cross<M: MulAdd, const D: usize>(h: &mut [[Quad; D]; D], x: &[f64], y: &[Quad], first: bool) {
+fn cross<M: MulAdd, const D: usize>(
+    h: &mut [[FrameQuad; D]; D],
+    x: &[f64],
+    y: &[FrameQuad],
+    first: bool,
+) {
     // The first chunk starts from zero rather than from a cleared buffer.
     let mut acc = if first {
-        [[Quad([0.0; LANES]); D]; D]
+        [[FrameQuad([0.0; LANES]); D]; D]
     } else {
         *h
     };
@@ -375,19 +380,19 @@ struct Pairs<'a, const D: usize> {
 /// A thread's buffers for its tiles, kept from one tile to the next.
 struct Scratch<const D: usize> {
     /// `H` of each (row frame, group of four column frames), lane-minor.
-    acc: Vec<[[Quad; D]; D]>,
+    acc: Vec<[[FrameQuad; D]; D]>,
     /// A chunk of the row frames' weighted, centred coordinates.
     x: Vec<f64>,
     /// A chunk of the column frames' centred coordinates, four frames side by side.
-    y: Vec<Quad>,
+    y: Vec<FrameQuad>,
 }
 
 impl<const D: usize> Default for Scratch<D> {
     fn default() -> Self {
         Scratch {
-            acc: vec![[[Quad([0.0; LANES]); D]; D]; TILE * TILE / LANES],
+            acc: vec![[[FrameQuad([0.0; LANES]); D]; D]; TILE * TILE / LANES],
             x: vec![0.0; TILE * CHUNK * D],
-            y: vec![Quad([0.0; LANES]); TILE / LANES * CHUNK * D],
+            y: vec![FrameQuad([0.0; LANES]); TILE / LANES * CHUNK * D],
         }
     }
 }
@@ -452,7 +457,7 @@ where
             }
         }
         for (g, yg) in y.chunks_exact_mut(kc * D).take(groups).enumerate() {
-            // Lanes past the tile's end repeat its last frame; their results are dropped.
+            // PairLanes past the tile's end repeat its last frame; their results are dropped.
             let j = |l: usize| j0 + (g * LANES + l).min(tj - 1);
             let f: [&Frame<D>; LANES] = core::array::from_fn(|l| &p.cols.frames[j(l)]);
             let c: [&[f32]; LANES] = core::array::from_fn(|l| &p.cols.frame(j(l))[atoms.clone()]);
@@ -477,15 +482,15 @@ where
         let fa = &p.rows.frames[i0 + il];
         for g in 0..groups {
             let h = &acc[il * groups + g];
-            let hl: Mat<Lanes, D> = Mat(core::array::from_fn(|a| {
+            let hl: Mat<PairLanes, D> = Mat(core::array::from_fn(|a| {
                 core::array::from_fn(|b| Wide(h[a][b].0))
             }));
             let col = |l: usize| &p.cols.frames[j0 + (g * LANES + l).min(tj - 1)];
-            let ea = Lanes::splat(fa.e);
-            let eb = Lanes::from_fn(|l| col(l).e);
-            let (lambda, err) = lambda_max::<Lanes, D>(&hl, (ea + eb) * Lanes::splat(0.5));
-            let m2 = one_pass::<Lanes>(ea, eb, lambda, err, p.total, p.n);
-            let rmsd = m2.max(Lanes::splat(0.0)).sqrt();
+            let ea = PairLanes::splat(fa.e);
+            let eb = PairLanes::from_fn(|l| col(l).e);
+            let (lambda, err) = lambda_max::<PairLanes, D>(&hl, (ea + eb) * PairLanes::splat(0.5));
+            let m2 = one_pass::<PairLanes>(ea, eb, lambda, err, p.total, p.n);
+            let rmsd = m2.max(PairLanes::splat(0.0)).sqrt();
             for l in 0..LANES.min(tj - g * LANES) {
                 let j = j0 + g * LANES + l;
                 out[il * TILE + g * LANES + l] = if m2.lane(l) < 0.0 || fa.key == col(l).key {
@@ -504,10 +509,10 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     /// The RMSD of column frame `j` onto row frame `i`, from the one-pass value `kept` (see
-    /// [`finish`]).
+    /// [`pair_rmsd_of`]).
     fn pair(&self, i: usize, j: usize, kept: Option<f64>) -> f32 {
         let (fa, fb) = (&self.rows.frames[i], &self.cols.frames[j]);
-        finish::<D>(
+        pair_rmsd_of::<D>(
             (self.rows.frame(i), self.cols.frame(j)),
             fa.key == fb.key,
             kept,
@@ -548,7 +553,7 @@ fn one_pass<L: Lane>(e_a: L, e_b: L, lambda: L, err: L, total: f64, n: usize) ->
 
 /// The RMSD of frame `y` onto frame `x`: exactly 0 for equal frames (`same_key` says they
 /// may be), `√m2` for a kept one-pass value, else the two-pass alignment's.
-fn finish<const D: usize>(
+fn pair_rmsd_of<const D: usize>(
     (x, y): (&[f32], &[f32]),
     same_key: bool,
     kept: Option<f64>,
@@ -608,7 +613,7 @@ where
     let h = cross_reference::<D>(&laid_out(x, &fa, true), &laid_out(y, &fb, false), fused);
     let (lambda, err) = lambda_max::<f64, D>(&h, (fa.e + fb.e) * 0.5);
     let m2 = one_pass::<f64>(fa.e, fb.e, lambda, err, total_weight(weights, n), n);
-    finish::<D>(
+    pair_rmsd_of::<D>(
         (x, y),
         fa.key == fb.key,
         Some(m2).filter(|&v| v >= 0.0),

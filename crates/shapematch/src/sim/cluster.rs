@@ -15,7 +15,7 @@ const KMAX: usize = 9;
 /// are of the same size and a relative threshold can tell degenerate directions (a cluster
 /// only two particles thick has `x²` affine in `x`) from genuine ones.
 #[derive(Clone)]
-struct Quad {
+struct QuadraticFit {
     k: usize,
     scale: f64,
     qt: Vec<[f64; KMAX]>,
@@ -35,7 +35,7 @@ pub(super) struct Cluster<const D: usize> {
     aqq_inv: Mat<f64, D>,
     /// `‖Q‖² = Σ wᵢ ‖q⁰ᵢ‖²` of the original rest shape: the size of linear goals.
     size0: f64,
-    quad: Option<Quad>,
+    quad: Option<QuadraticFit>,
     mode: Mode,
     method: RotationMethod,
     plasticity: Option<Plasticity>,
@@ -231,7 +231,7 @@ where
                     }
                 }
             }
-            self.quad = Some(Quad {
+            self.quad = Some(QuadraticFit {
                 k,
                 scale,
                 inv: pinv_sym(&a, k, QUAD_RCOND),
