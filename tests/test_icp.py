@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import _thread
 import importlib.util
+import signal
 import subprocess
 import sys
 import textwrap
@@ -633,6 +634,16 @@ def test_progress_counts_every_start():
     assert fit.start < 40
 
 
+@pytest.fixture
+def python_sigint():
+    """Python's own SIGINT handler for the test: a run started in the background has SIGINT
+    ignored from birth, and ``interrupt_main`` then does nothing (the call would run on to
+    its end)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def _interrupt_first_call(how: str):
     calls = []
 
@@ -660,6 +671,7 @@ LONG_CALLS = {
 
 @pytest.mark.parametrize("how", ["raise", "signal"])
 @pytest.mark.parametrize("call", sorted(LONG_CALLS))
+@pytest.mark.usefixtures("python_sigint")
 def test_an_interrupt_stops_every_long_call(call, how):
     """The first progress call interrupts (raising KeyboardInterrupt, or signalling
     SIGINT): the call raises at once, after no further progress call."""
