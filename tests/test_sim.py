@@ -498,11 +498,13 @@ def test_a_body_too_large_for_memory_is_a_memory_error():
     assert lines[0].startswith("MemoryError could not allocate") and lines[1:] == ["4 1"], lines
 
 
-# A child that makes a world of two overlapping plastic, quadratic 3D bodies with contacts,
-# walls and damping, then, under an address-space limit of argv[1] bytes above what it holds
-# after a warm-up, adds a third body (argv[2] particles a side) and steps three times. It
-# prints how far it got before any MemoryError, then lifts the limit, does what is left and
-# prints a digest of the final state.
+# A child that makes a world of one plastic, quadratic 3D body (grid clusters, damping) with
+# contacts, walls and gravity, then, under an address-space limit of argv[1] bytes above what
+# it holds, adds a second such body of 27,000 particles right through the first and steps
+# three times: the contacts' pairs (about 7 per particle) need several times the memory
+# that adding the body leaves free, so that some limits fail in a step and not only in the
+# add. It prints how far it got before any MemoryError (0: nothing; 1: added; 4: all three
+# steps), then lifts the limit, does what is left and prints a digest of the final state.
 _SWEEP_CHILD = """
 import hashlib, resource, sys
 import numpy as np
@@ -514,22 +516,23 @@ def body(n, off):
              stiffness=0.7, velocities=np.full(g.shape, 0.3))
     return b.with_grid_clusters(0.25)
 
-def world():
+def world(n):
     w = World(3, gravity=[0, -9.8, 0], ground=-0.5, walls=([-9] * 3, [9] * 3),
               friction=0.2, contact_radius=0.06)
-    w.add(body(6, 0.0))
-    w.add(body(6, 0.4))
+    w.add(body(n, 0.0))
     w.step(1 / 60)
     return w
 
-world()  # warm-up: the pool's threads, lazy imports
-w = world()
-third = body(int(sys.argv[2]), -1.5)
+small = world(4)  # warm-up: the pool's threads, lazy imports
+small.add(body(4, 0.03))
+small.step(1 / 60)
+w = world(30)
+second = body(30, np.array([0.03, 0.02, 0.01]))
 vm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmSize"))
-done = 0  # the body added, then each step
+done = 0
 resource.setrlimit(resource.RLIMIT_AS, ((vm << 10) + int(sys.argv[1]), resource.RLIM_INFINITY))
 try:
-    w.add(third)
+    w.add(second)
     done = 1
     for _ in range(3):
         w.step(1 / 60)
@@ -539,7 +542,7 @@ except MemoryError:
 resource.setrlimit(resource.RLIMIT_AS, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
 print(done)
 if done == 0:
-    w.add(third)
+    w.add(second)
 for _ in range(max(3 - max(done - 1, 0), 0)):
     w.step(1 / 60)
 print(hashlib.sha256(w.positions.tobytes() + w.velocities.tobytes()).hexdigest())
@@ -547,11 +550,12 @@ print(hashlib.sha256(w.positions.tobytes() + w.velocities.tobytes()).hexdigest()
 
 
 def test_running_out_of_memory_anywhere_in_the_simulator_is_a_memory_error():
-    # Address-space limits between 0 and 96 MiB above the child's size, bisected to 16 KiB
-    # where adding the body starts to fit, so that some runs fail in adding it and some in a
-    # step: each run either fits or raises MemoryError (never an abort), and the world it
-    # leaves is whole: lifting the limit and going on gives the same state, bit for bit, as a
-    # run that never ran out (a failed add or step changed nothing).
+    # Address-space limits between 0 and 192 MiB above the child's size, bisected to 256 KiB
+    # where adding the body starts to fit, then 2 MiB apart for 12 MiB above that (the
+    # steps' contacts): some runs fail in adding the body and some in a step. Each run either
+    # fits or raises MemoryError (never an abort), and the world it leaves is whole: lifting
+    # the limit and going on gives the same state, bit for bit, as a run that never ran out
+    # (a failed add or step changed nothing).
     import subprocess
     import sys
 
@@ -559,19 +563,19 @@ def test_running_out_of_memory_anywhere_in_the_simulator_is_a_memory_error():
     runs = {}
 
     def done(extra):
-        r = subprocess.run([sys.executable, "-c", _SWEEP_CHILD, str(extra), "30"], env=env,
+        r = subprocess.run([sys.executable, "-c", _SWEEP_CHILD, str(extra)], env=env,
                            capture_output=True, text=True, timeout=120)  # fmt: skip
         assert r.returncode == 0 and "memory allocation" not in r.stderr, (extra, r.stderr)
         reached, state = r.stdout.split()
         runs[extra] = (int(reached), state)
         return int(reached)
 
-    lo, hi = 0, 96 << 20
+    lo, hi = 0, 192 << 20
     assert done(lo) == 0 and done(hi) == 4, runs
-    while hi - lo > 16 << 10:
+    while hi - lo > 256 << 10:
         mid = (lo + hi) // 2
         lo, hi = (lo, mid) if done(mid) > 0 else (mid, hi)
-    for extra in range(hi, hi + (2 << 20), 256 << 10):
+    for extra in range(hi, hi + (12 << 20), 2 << 20):
         done(extra)
     reached = {r for r, _ in runs.values()}
     assert {0, 4} <= reached and reached & {1, 2, 3}, runs

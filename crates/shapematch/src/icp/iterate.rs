@@ -2,12 +2,13 @@
 //! line search along the last updates' motion (Besl & McKay's acceleration), and when to
 //! stop.
 
+use super::cells::Cells;
 use super::driver::{Event, Run, Watch};
 use super::loss::Loss;
 use super::matching::Match;
 use super::options::{IcpOptions, Method, Pose, Status};
 use super::plane;
-use super::target::{Cells, Search, Target, Tree};
+use super::target::{Search, Target, Tree};
 use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::mat::{Mat, Vector};

@@ -2,9 +2,10 @@
 //! parallel chunks, each search bounded by the partner under the previous pose or the
 //! point before's.
 
+use super::cells::Cells;
 use super::iterate::Problem;
 use super::options::{Method, Pose};
-use super::target::{Cells, Search, Target, Tree, CHUNK, SLACK};
+use super::target::{Search, Target, Tree, CHUNK, SLACK};
 use crate::decomp::Decompose;
 use crate::mat::{Mat, Vector};
 use rayon::prelude::*;

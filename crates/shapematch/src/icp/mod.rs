@@ -53,7 +53,7 @@
 //! for the point before it, whichever is nearer (the nearest is no farther), rather than by
 //! the cut alone; and, where the cut makes a grid of cells a quarter of it wide hold few
 //! cells (no more than one per 16 points; not at the default cut of 3 spacings), the grid
-//! (`target::Cells`) takes the far queries. A point without a partner within the cut there
+//! (`cells::Cells`) takes the far queries. A point without a partner within the cut there
 //! that is farther than the cut plus a cell's reach from every occupied cell has none, and
 //! is not searched; a search bounded by more than half a cell goes through the cells'
 //! tight boxes of their points, nearest box first, instead of the k-d tree, whose cells
@@ -64,6 +64,7 @@
 //! point, its copy in order (8·D bytes) and its index (8), and 48 bytes of partners for each
 //! start running at once.
 
+mod cells;
 mod driver;
 mod iterate;
 mod loss;
@@ -86,9 +87,10 @@ use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
+use cells::Cells;
 use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::channel;
-use target::{as_points, scale_points, spatial_order, unit_of, Cells};
+use target::{as_points, scale_points, spatial_order, unit_of};
 
 /// Register `source` (`n·D` row-major coordinates) onto `target` (see the module docs), from
 /// `init` (or the identity rotation about the centroids) and the other `starts`:
