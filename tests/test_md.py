@@ -440,3 +440,17 @@ def test_python_api_contract():
         fit = moved.fit
         want = np.einsum("fij,fnj->fni", fit.rotation, many) + fit.translation[:, None, :]
         np.testing.assert_allclose(moved.coordinates, want, atol=1e-5)
+
+
+def test_frame_positions_and_masses_match_mdanalysis():
+    # md's own reads, against MDAnalysis's universe of the same files.
+    u, peer = smd.load(PSF, DCD), mda.Universe(PSF, DCD)
+    np.testing.assert_array_equal(
+        smd.frame_positions(u, 3), peer.trajectory[3].positions.astype(np.float64)
+    )
+    with pytest.raises(IndexError, match="frame 98 out of range: the file has 98 frames"):
+        smd.frame_positions(u, len(peer.trajectory))
+    atoms = np.array([0, 5, 9])
+    np.testing.assert_array_equal(smd.masses(u, atoms), peer.atoms.masses[atoms])
+    u.atoms[5].mass = 0.0  # a massless atom: no mass weighting
+    assert smd.masses(u, atoms) is None
