@@ -91,7 +91,7 @@ fn inputs<'a, T: Element>(
     })
 }
 
-/// Read-only borrows of the three inputs (the dtype was checked by the dispatch).
+/// Read-only borrows of the three inputs (the dtype was checked by `by_dtype!`).
 type Borrowed<'py, T> = (
     PyReadonlyArrayDyn<'py, T>,
     PyReadonlyArrayDyn<'py, T>,
@@ -204,8 +204,8 @@ fn affine_columns<T: Copy, const D: usize>(
     Ok(out)
 }
 
-/// Dispatch on the dtype of `source` (the Python layer makes all inputs share it).
-macro_rules! dispatch {
+/// Runs `f` for the dtype of `source` (the Python layer makes all inputs share it).
+macro_rules! by_dtype {
     ($f:ident, $py:expr, $s:expr $(, $arg:expr)*) => {{
         if $s.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
             $f::<f32>($py, $s $(, $arg)*)
@@ -377,7 +377,7 @@ fn align<'py>(
     scale: bool,
     reflection: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(
+    by_dtype!(
         align_typed,
         py,
         source,
@@ -415,7 +415,7 @@ fn rmsd<'py>(
     weights: Option<&Bound<'py, PyAny>>,
     superpose: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(rmsd_typed, py, source, target, weights, superpose)
+    by_dtype!(rmsd_typed, py, source, target, weights, superpose)
 }
 
 fn affine_typed<'py, T: Real + Element>(
@@ -455,7 +455,7 @@ fn align_affine<'py>(
     target: &Bound<'py, PyAny>,
     weights: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(affine_typed, py, source, target, weights)
+    by_dtype!(affine_typed, py, source, target, weights)
 }
 
 /// `x ↦ M x + t` for every point of a C-contiguous `(B, n, d)` batch `dst`, in place, or
@@ -470,7 +470,7 @@ fn transform<'py>(
     translation: &Bound<'py, PyAny>,
     src: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<()> {
-    dispatch!(transform_typed, py, dst, linear, translation, src)
+    by_dtype!(transform_typed, py, dst, linear, translation, src)
 }
 
 fn transform_typed<'py, T: Real + Element>(

@@ -189,7 +189,7 @@ pub(crate) fn tuple_any<'py, const K: usize>(
 }
 
 /// Runs `f` with the GIL released on a validated f32 or f64 stack.
-macro_rules! dispatch {
+macro_rules! by_dtype {
     ($py:expr, $a:expr, $f:ident $(, $arg:expr)*) => {{
         // A type check first: a failed `extract` builds a Python exception (about 1 µs).
         if let Ok(a) = $a.cast::<numpy::PyArray3<f32>>() {
@@ -232,7 +232,7 @@ fn svd<'py>(
     rotations: bool,
     out: Option<&Bound<'py, PyTuple>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(py, a, svd_typed, rotations, out)
+    by_dtype!(py, a, svd_typed, rotations, out)
 }
 
 fn eigh_typed<'py, T: Real + Element>(
@@ -263,7 +263,7 @@ fn eigh<'py>(
     a: &Bound<'py, PyAny>,
     out: Option<&Bound<'py, PyTuple>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(py, a, eigh_typed, out)
+    by_dtype!(py, a, eigh_typed, out)
 }
 
 fn polar_typed<'py, T: Real + Element>(
@@ -294,7 +294,7 @@ fn polar<'py>(
     a: &Bound<'py, PyAny>,
     out: Option<&Bound<'py, PyTuple>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(py, a, polar_typed, out)
+    by_dtype!(py, a, polar_typed, out)
 }
 
 fn det_typed<'py, T: Real + Element>(
@@ -321,7 +321,7 @@ fn det_typed<'py, T: Real + Element>(
 #[pyfunction]
 #[pyo3(signature = (a))]
 fn det<'py>(py: Python<'py>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(py, a, det_typed)
+    by_dtype!(py, a, det_typed)
 }
 
 fn inv_typed<'py, T: Real + Element>(
@@ -348,5 +348,5 @@ fn inv_typed<'py, T: Real + Element>(
 #[pyfunction]
 #[pyo3(signature = (a))]
 fn inv<'py>(py: Python<'py>, a: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
-    dispatch!(py, a, inv_typed)
+    by_dtype!(py, a, inv_typed)
 }

@@ -1,13 +1,14 @@
-//! Runtime choice of the instruction set for the lane-parallel kernels.
+//! Runtime choice of the instruction set for the lane-parallel kernels, and the one way every
+//! kernel is run at it ([`dispatch`]).
 //!
-//! One build for baseline x86-64 carries each batched kernel three times: compiled for the
-//! baseline (SSE2) and, inside `#[target_feature]` functions, for AVX2 + FMA and for AVX-512
-//! (F, VL, DQ). The best copy the CPU supports is used, unless `SHAPEMATCH_SIMD` names a lower
-//! level (`baseline`, `avx2`) or [`force_simd_level`] says otherwise (the tests run all
-//! three). Every copy computes the same IEEE operations in the same order — Rust never
-//! contracts `a·b + c` into an FMA by itself, and where a kernel asks for one
-//! (`f64::mul_add`) the baseline copy gets the C library's correctly rounded `fma` — so their
-//! results are identical.
+//! A kernel is written once, generic over an [`Isa`] type ([`Kernel::run`]); one build for
+//! baseline x86-64 carries it compiled for the baseline (SSE2) and, inside `#[target_feature]`
+//! functions, for AVX2 + FMA and for AVX-512 (F, VL, DQ). [`dispatch`] runs the best copy the
+//! CPU supports, capped by the kernel's own [`Kernel::WIDEST`], by `SHAPEMATCH_SIMD` (`baseline`,
+//! `avx2`) or by [`force_simd_level`] (the tests run every level). Every copy computes the same
+//! IEEE operations in the same order — Rust never contracts `a·b + c` into an FMA by itself,
+//! and where a kernel asks for one (`f64::mul_add`) the baseline copy gets the C library's
+//! correctly rounded `fma` — so their results are identical.
 
 use core::sync::atomic::{AtomicU8, Ordering};
 
@@ -78,30 +79,74 @@ pub fn force_simd_level(level: Option<SimdLevel>) {
     FORCED.store(code, Ordering::Relaxed);
 }
 
-/// `avx2_or_baseline!(body::<T, D>(arg: Type, …) -> Ret where Bounds…)`, as the whole body of
-/// a function with the same generics and arguments: calls `body` compiled for AVX2 + FMA when
-/// [`simd_level`] allows it, the baseline build otherwise. For kernels with no AVX-512 gain
-/// (an AVX-512 copy of the alignment groups measured slower: `benchmarks/README.md`); the
-/// decompositions use `decomp::batch`'s `multiversion!`.
-macro_rules! avx2_or_baseline {
-    ($body:ident::<$t:ident, $d:ident>($($arg:ident: $ty:ty),*) -> $ret:ty where $($bound:tt)*) => {{
-        #[cfg(target_arch = "x86_64")]
-        {
-            #[target_feature(enable = "avx2,fma")]
-            fn avx2<$t: Real, const $d: usize>($($arg: $ty),*) -> $ret
-            where
-                $($bound)*
-            {
-                $body::<$t, $d>($($arg),*)
-            }
-
-            if $crate::simd::simd_level() >= $crate::simd::SimdLevel::Avx2 {
-                // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
-                #[allow(unsafe_code)]
-                return unsafe { avx2::<$t, $d>($($arg),*) };
-            }
-        }
-        $body::<$t, $d>($($arg),*)
-    }};
+/// An instruction set a [`Kernel`] is compiled for, as a type, so that the kernel's body can
+/// pick its lane types and code paths at compile time (`S::LEVEL` is a constant). Sealed, and
+/// its types private to this module: a kernel runs at a level above the baseline only inside
+/// [`dispatch`]'s copy for that level, which `dispatch` calls only on a CPU that has it (what
+/// makes the intrinsics that kernels use at `S::LEVEL` sound).
+pub(crate) trait Isa: sealed::Sealed {
+    const LEVEL: SimdLevel;
 }
-pub(crate) use avx2_or_baseline;
+
+mod sealed {
+    pub trait Sealed {}
+}
+
+enum Baseline {}
+enum Avx2 {}
+enum Avx512 {}
+
+impl sealed::Sealed for Baseline {}
+impl sealed::Sealed for Avx2 {}
+impl sealed::Sealed for Avx512 {}
+
+impl Isa for Baseline {
+    const LEVEL: SimdLevel = SimdLevel::Baseline;
+}
+impl Isa for Avx2 {
+    const LEVEL: SimdLevel = SimdLevel::Avx2;
+}
+impl Isa for Avx512 {
+    const LEVEL: SimdLevel = SimdLevel::Avx512;
+}
+
+/// A kernel written once over the instruction set: its arguments as fields, its whole body in
+/// [`Kernel::run`]. [`dispatch`] runs it.
+pub(crate) trait Kernel: Sized {
+    type Output;
+    /// The widest level the kernel is run at: [`dispatch`] caps the level in use there (the
+    /// alignment groups stay at AVX2, whose copy measured faster than an AVX-512 one).
+    const WIDEST: SimdLevel = SimdLevel::Avx512;
+    /// The computation, compiled for `S`. Every implementation is `#[inline(always)]`, as is
+    /// everything it calls on the hot path, so that the whole of it is compiled inside
+    /// [`dispatch`]'s copy for the level, with that level's instructions (a function left out
+    /// of line is compiled for the baseline).
+    fn run<S: Isa>(self) -> Self::Output;
+}
+
+/// Runs `kernel` compiled for the level in use ([`simd_level`], capped at
+/// [`Kernel::WIDEST`]): the one way every batched kernel picks its instruction set.
+#[inline(always)]
+pub(crate) fn dispatch<K: Kernel>(kernel: K) -> K::Output {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2,fma")]
+        fn avx2<K: Kernel>(kernel: K) -> K::Output {
+            kernel.run::<Avx2>()
+        }
+
+        #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+        fn avx512<K: Kernel>(kernel: K) -> K::Output {
+            kernel.run::<Avx512>()
+        }
+
+        // SAFETY: `simd_level` reports a level only when the running CPU has its features.
+        #[allow(unsafe_code)]
+        match simd_level().min(K::WIDEST) {
+            SimdLevel::Avx512 => return unsafe { avx512(kernel) },
+            SimdLevel::Avx2 => return unsafe { avx2(kernel) },
+            SimdLevel::Baseline => {}
+        }
+    }
+    kernel.run::<Baseline>()
+}

@@ -1,13 +1,14 @@
 //! Transposition of full groups between items (row-major, one after the other) and
 //! structure-of-arrays lanes, with AVX-512 gathers for the 512-bit kernels.
 //!
-//! The compiler's own vectorisation of the lane loops in `batch` indexes with 64-bit offsets
+//! The compiler's own vectorisation of the lane loops in `decomp::batch` indexes with 64-bit offsets
 //! and so moves 8 values per gather or scatter instruction, with mask set-up around each;
 //! here each gather moves a whole register (16 f32 or 8 f64) with 32-bit offsets, and stores
 //! are whole registers. Used
 //! only at the AVX-512 level, on groups of [`crate::lane::Real::Wide512`] lanes.
 
 use crate::lane::WideLane;
+use crate::simd::{Isa, SimdLevel};
 use core::any::TypeId;
 
 /// Proof that the running kernel is a 512-bit one on a CPU with AVX-512, for lanes of `W`:
@@ -25,13 +26,12 @@ enum Kind {
 }
 
 /// The AVX-512 transposition where `W` is a 512-bit kernel's lane type (two registers of f32
-/// or f64) and the AVX-512 level is in use; `None` otherwise. All but the level is decided at
-/// compile time.
+/// or f64) and the kernel is compiled for AVX-512 (`S`); `None` otherwise, decided at compile
+/// time. (A kernel runs at `S` only where `simd::dispatch` found the CPU to have it.)
 #[inline(always)]
-pub(crate) fn group<W: WideLane>() -> Option<Avx512<W>> {
+pub(crate) fn group<S: Isa, W: WideLane>() -> Option<Avx512<W>> {
     #[cfg(target_arch = "x86_64")]
     {
-        use crate::simd::{simd_level, SimdLevel};
         let t = TypeId::of::<W::Scalar>();
         let kind = if t == TypeId::of::<f32>() && W::LANES == 32 {
             Kind::F32
@@ -40,7 +40,7 @@ pub(crate) fn group<W: WideLane>() -> Option<Avx512<W>> {
         } else {
             return None;
         };
-        if simd_level() == SimdLevel::Avx512 {
+        if S::LEVEL == SimdLevel::Avx512 {
             return Some(Avx512 {
                 kind,
                 lanes: core::marker::PhantomData,

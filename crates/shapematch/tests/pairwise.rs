@@ -131,7 +131,6 @@ where
     Mat<f64, D>: shapematch::Decompose<f64, D>,
 {
     force_simd_level(Some(level));
-    let fused = shapematch::simd::simd_level() >= SimdLevel::Avx2;
     let (count, n) = (41, 150);
     let mut a = frames(count, n, D, 4 + D as u64, 300.0, 0.2);
     // Identical frames, and a frame nearly identical to another (a near-perfect fit).
@@ -147,7 +146,7 @@ where
             assert_eq!(m[i * count + i], 0.0);
             for j in i + 1..count {
                 let (x, y) = (&a[i * f..][..f], &a[j * f..][..f]);
-                let want = pair_reference::<D>(x, y, weights, fused);
+                let want = pair_reference::<D>(x, y, weights);
                 assert_eq!(m[i * count + j].to_bits(), want.to_bits(), "{i} {j}");
                 assert_eq!(m[j * count + i].to_bits(), want.to_bits());
             }

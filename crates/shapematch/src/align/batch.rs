@@ -3,7 +3,7 @@
 //! float32 frames against one reference through the one-pass sums of the frames path (`align/frames.rs`).
 
 pub use super::frames::{frame_fallbacks, frame_rmsd_reference};
-use super::frames::{frames_group_kernel, frames_rmsd, Frames};
+use super::frames::{frames_rmsd, Frames, FramesGroup};
 pub use super::items::PointBatch;
 use super::items::{
     check_pairs, first_error, pair, set_lane, svd_lane, Batches, Pair, ALIGN_GROUP,
@@ -14,6 +14,7 @@ use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::Mat;
+use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 use crate::threads::{by_jobs, items_per_job};
 use rayon::prelude::*;
 
@@ -83,25 +84,27 @@ where
     Ok(())
 }
 
-/// [`align_group`] compiled for AVX2 where the CPU has it.
-fn align_group_kernel<T: Real, const D: usize>(
-    pairs: &[Pair<'_, T>],
+/// [`align_group`] as a kernel, run at AVX2 at most (its AVX-512 copy measured slower: one
+/// register per SVD value exposes the square roots' latency).
+struct AlignGroup<'a, 'p, T: Real, const D: usize> {
+    pairs: &'a [Pair<'p, T>],
     first: usize,
-    out: &mut [Alignment<T, D>],
+    out: &'a mut [Alignment<T, D>],
     opts: AlignOptions,
-) -> Result<(), Error>
+}
+
+impl<T: Real, const D: usize> Kernel for AlignGroup<'_, '_, T, D>
 where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
     Mat<f64, D>: Decompose<f64, D>,
 {
-    crate::simd::avx2_or_baseline!(align_group::<T, D>(
-        pairs: &[Pair<'_, T>],
-        first: usize,
-        out: &mut [Alignment<T, D>],
-        opts: AlignOptions
-    ) -> Result<(), Error> where
-        Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
-        Mat<f64, D>: Decompose<f64, D>,)
+    type Output = Result<(), Error>;
+    const WIDEST: SimdLevel = SimdLevel::Avx2;
+
+    #[inline(always)]
+    fn run<S: Isa>(self) -> Self::Output {
+        align_group::<T, D>(self.pairs, self.first, self.out, self.opts)
+    }
 }
 
 /// [`crate::align::align`] for every item of a batch.
@@ -124,14 +127,24 @@ where
         for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
             let i0 = first + g * ALIGN_GROUP;
             if let Some(f) = &frames {
-                frames_group_kernel::<T, D>(f, i0, slots, opts)?;
+                dispatch(FramesGroup {
+                    f,
+                    first: i0,
+                    out: slots,
+                    opts,
+                })?;
                 continue;
             }
             let mut group = [(&[][..], &[][..], None); ALIGN_GROUP];
             for (k, p) in group.iter_mut().take(slots.len()).enumerate() {
                 *p = pair(D, n, batches, i0 + k, false)?;
             }
-            align_group_kernel::<T, D>(&group[..slots.len()], i0, slots, opts)?;
+            dispatch(AlignGroup {
+                pairs: &group[..slots.len()],
+                first: i0,
+                out: slots,
+                opts,
+            })?;
         }
         Ok(())
     };

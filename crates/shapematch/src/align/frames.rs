@@ -32,6 +32,7 @@ use crate::decomp::{Decompose, Svd};
 use crate::error::Error;
 use crate::lane::{Lane, Real, WideLane};
 use crate::mat::{Mat, Vector};
+use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 use crate::threads::by_jobs;
 use core::sync::atomic::{AtomicUsize, Ordering};
 
@@ -274,25 +275,26 @@ where
     Ok(())
 }
 
-/// [`frames_group`] compiled for AVX2 where the CPU has it.
-pub(super) fn frames_group_kernel<T: Real, const D: usize>(
-    f: &Frames<'_, T, D>,
-    first: usize,
-    out: &mut [Alignment<T, D>],
-    opts: AlignOptions,
-) -> Result<(), Error>
+/// [`frames_group`] as a kernel, run at AVX2 at most (as the alignment groups).
+pub(super) struct FramesGroup<'a, 'f, T: Real, const D: usize> {
+    pub(super) f: &'a Frames<'f, T, D>,
+    pub(super) first: usize,
+    pub(super) out: &'a mut [Alignment<T, D>],
+    pub(super) opts: AlignOptions,
+}
+
+impl<T: Real, const D: usize> Kernel for FramesGroup<'_, '_, T, D>
 where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
     Mat<f64, D>: Decompose<f64, D>,
 {
-    crate::simd::avx2_or_baseline!(frames_group::<T, D>(
-        f: &Frames<'_, T, D>,
-        first: usize,
-        out: &mut [Alignment<T, D>],
-        opts: AlignOptions
-    ) -> Result<(), Error> where
-        Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
-        Mat<f64, D>: Decompose<f64, D>,)
+    type Output = Result<(), Error>;
+    const WIDEST: SimdLevel = SimdLevel::Avx2;
+
+    #[inline(always)]
+    fn run<S: Isa>(self) -> Self::Output {
+        frames_group::<T, D>(self.f, self.first, self.out, self.opts)
+    }
 }
 
 /// [`frames_group`] for the RMSD alone: the moments of each frame, then λ of all their `H`
@@ -349,21 +351,24 @@ where
     Ok(f.two_pass(x, AlignOptions::default(), i)?.rmsd)
 }
 
-/// [`frames_rmsd_group`] compiled for AVX2 where the CPU has it.
-fn frames_rmsd_group_kernel<T: Real, const D: usize>(
-    f: &Frames<'_, T, D>,
+/// [`frames_rmsd_group`] as a kernel, run at AVX2 at most (as the alignment groups).
+struct FramesRmsdGroup<'a, 'f, T: Real, const D: usize> {
+    f: &'a Frames<'f, T, D>,
     first: usize,
-    out: &mut [T],
-) -> Result<(), Error>
+    out: &'a mut [T],
+}
+
+impl<T: Real, const D: usize> Kernel for FramesRmsdGroup<'_, '_, T, D>
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    crate::simd::avx2_or_baseline!(frames_rmsd_group::<T, D>(
-        f: &Frames<'_, T, D>,
-        first: usize,
-        out: &mut [T]
-    ) -> Result<(), Error> where
-        Mat<f64, D>: Decompose<f64, D>,)
+    type Output = Result<(), Error>;
+    const WIDEST: SimdLevel = SimdLevel::Avx2;
+
+    #[inline(always)]
+    fn run<S: Isa>(self) -> Self::Output {
+        frames_rmsd_group::<T, D>(self.f, self.first, self.out)
+    }
 }
 
 /// The RMSD of float32 `frame` onto `reference` (or the other way round, the same value)
@@ -408,7 +413,11 @@ where
     out.resize(count, T::splat(0.0));
     let run = |first: usize, chunk: &mut [T]| -> Result<(), Error> {
         for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
-            frames_rmsd_group_kernel::<T, D>(f, first + g * ALIGN_GROUP, slots)?;
+            dispatch(FramesRmsdGroup {
+                f,
+                first: first + g * ALIGN_GROUP,
+                out: slots,
+            })?;
         }
         Ok(())
     };

@@ -14,7 +14,7 @@ use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::{Real, WideLane};
 use crate::mat::{Mat, Vector};
-use crate::simd::{simd_level, SimdLevel};
+use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 use crate::threads::run_chunked;
 use crate::transpose;
 use core::sync::atomic::{AtomicUsize, Ordering};
@@ -38,7 +38,7 @@ fn store<T: Real, const N: usize>(out: &mut [T], m: &Mat<T, N>) {
 /// `count ≤ LANES` row-major items as one lane-parallel matrix; missing lanes get the
 /// identity, which every decomposition handles in the fewest iterations.
 #[inline(always)]
-fn load_wide<W: WideLane, const N: usize>(a: &[W::Scalar], count: usize) -> Mat<W, N> {
+fn load_wide<S: Isa, W: WideLane, const N: usize>(a: &[W::Scalar], count: usize) -> Mat<W, N> {
     let lanes = W::LANES;
     // Plain loops rather than `array::from_fn`, which is compiled out of line (without the
     // kernel's `target_feature`) at this size.
@@ -47,7 +47,7 @@ fn load_wide<W: WideLane, const N: usize>(a: &[W::Scalar], count: usize) -> Mat<
         // A full group: with the slice cut to its exact length every index is provably in
         // bounds, so the loads compile without checks or branches.
         let a = &a[..lanes * N * N];
-        if let Some(g) = transpose::group::<W>() {
+        if let Some(g) = transpose::group::<S, W>() {
             for i in 0..N {
                 for j in 0..N {
                     g.gather(a, N * N, i * N + j, &mut m.0[i][j]);
@@ -80,7 +80,7 @@ fn load_wide<W: WideLane, const N: usize>(a: &[W::Scalar], count: usize) -> Mat<
 /// item's consecutive entries seed the vectoriser, which then pairs up entries of one item
 /// instead of lanes and turns the decomposition before it into scalar code.
 #[inline(always)]
-fn store_wide<W: WideLane, const N: usize>(
+fn store_wide<S: Isa, W: WideLane, const N: usize>(
     out: &mut [W::Scalar],
     m: &Mat<W, N>,
     count: usize,
@@ -88,7 +88,7 @@ fn store_wide<W: WideLane, const N: usize>(
 ) {
     let count = count.min(W::LANES);
     if count == W::LANES {
-        if let Some(g) = transpose::group::<W>() {
+        if let Some(g) = transpose::group::<S, W>() {
             let mut entries = [&m.0[0][0]; 9];
             for i in 0..N {
                 for j in 0..N {
@@ -112,14 +112,14 @@ fn store_wide<W: WideLane, const N: usize>(
 
 /// The first `count` lanes of `v`, item after item (see [`store_wide`]).
 #[inline(always)]
-fn store_wide_vec<W: WideLane, const N: usize>(
+fn store_wide_vec<S: Isa, W: WideLane, const N: usize>(
     out: &mut [W::Scalar],
     v: &Vector<W, N>,
     count: usize,
 ) {
     let count = count.min(W::LANES);
     if count == W::LANES {
-        if let Some(g) = transpose::group::<W>() {
+        if let Some(g) = transpose::group::<S, W>() {
             let mut entries = [&v.0[0]; N];
             for (i, e) in entries.iter_mut().enumerate() {
                 *e = &v.0[i];
@@ -135,28 +135,28 @@ fn store_wide_vec<W: WideLane, const N: usize>(
     }
 }
 
-/// `for (i, count, m) in groups!(W, N, a) { … }`: the groups of `LANES` items of `a`, each
+/// `for (i, count, m) in groups!(S, W, N, a) { … }`: the groups of `LANES` items of `a`, each
 /// with its first item's index, its item count and the items as one lane-parallel matrix.
 /// A loop in the kernel's own body rather than a function taking the per-group work as a
 /// closure: that closure was compiled on its own, without the kernel's `target_feature`, and
 /// too large to be inlined back (the small loading closure here is inlined).
 macro_rules! groups {
-    ($w:ty, $n:expr, $a:expr) => {{
+    ($s:ty, $w:ty, $n:expr, $a:expr) => {{
         let lanes = <$w as WideLane>::LANES;
         $a.chunks(lanes * $n * $n)
             .enumerate()
             .map(move |(g, items)| {
                 let count = items.len() / ($n * $n);
-                (g * lanes, count, load_wide::<$w, $n>(items, count))
+                (g * lanes, count, load_wide::<$s, $w, $n>(items, count))
             })
     }};
 }
 
-// The chunk kernels: plain functions marked `inline(always)`, so that each `target_feature`
-// copy made by `multiversion!` compiles the whole decomposition for its instruction set.
+// The chunk kernels: plain functions marked `inline(always)`, so that each level's copy that
+// `simd::dispatch` makes compiles the whole decomposition for its instruction set.
 
 #[inline(always)]
-fn svd_chunk<W: WideLane, const N: usize>(
+fn svd_chunk<S: Isa, W: WideLane, const N: usize>(
     a: &[W::Scalar],
     rotations: bool,
     u: &mut [W::Scalar],
@@ -166,54 +166,54 @@ fn svd_chunk<W: WideLane, const N: usize>(
     Mat<W, N>: Decompose<W, N>,
 {
     let nn = N * N;
-    for (i, count, m) in groups!(W, N, a) {
+    for (i, count, m) in groups!(S, W, N, a) {
         let r = if rotations {
             m.svd_rotations()
         } else {
             m.svd()
         };
-        store_wide(&mut u[i * nn..], &r.u, count, false);
-        store_wide_vec(&mut s[i * N..], &r.s, count);
-        store_wide(&mut vt[i * nn..], &r.v, count, true);
+        store_wide::<S, W, N>(&mut u[i * nn..], &r.u, count, false);
+        store_wide_vec::<S, W, N>(&mut s[i * N..], &r.s, count);
+        store_wide::<S, W, N>(&mut vt[i * nn..], &r.v, count, true);
     }
 }
 
 #[inline(always)]
-fn eigh_chunk<W: WideLane, const N: usize>(
+fn eigh_chunk<S: Isa, W: WideLane, const N: usize>(
     a: &[W::Scalar],
     w: &mut [W::Scalar],
     v: &mut [W::Scalar],
 ) where
     Mat<W, N>: Decompose<W, N>,
 {
-    for (i, count, m) in groups!(W, N, a) {
+    for (i, count, m) in groups!(S, W, N, a) {
         let r = m.eigh();
-        store_wide_vec(&mut w[i * N..], &r.values, count);
-        store_wide(&mut v[i * N * N..], &r.vectors, count, false);
+        store_wide_vec::<S, W, N>(&mut w[i * N..], &r.values, count);
+        store_wide::<S, W, N>(&mut v[i * N * N..], &r.vectors, count, false);
     }
 }
 
 #[inline(always)]
-fn polar_chunk<W: WideLane, const N: usize>(
+fn polar_chunk<S: Isa, W: WideLane, const N: usize>(
     a: &[W::Scalar],
     r: &mut [W::Scalar],
     st: &mut [W::Scalar],
 ) where
     Mat<W, N>: Decompose<W, N>,
 {
-    for (i, count, m) in groups!(W, N, a) {
+    for (i, count, m) in groups!(S, W, N, a) {
         let p = m.polar();
-        store_wide(&mut r[i * N * N..], &p.rotation, count, false);
-        store_wide(&mut st[i * N * N..], &p.stretch, count, false);
+        store_wide::<S, W, N>(&mut r[i * N * N..], &p.rotation, count, false);
+        store_wide::<S, W, N>(&mut st[i * N * N..], &p.stretch, count, false);
     }
 }
 
 #[inline(always)]
-fn det_chunk<W: WideLane, const N: usize>(a: &[W::Scalar], d: &mut [W::Scalar])
+fn det_chunk<S: Isa, W: WideLane, const N: usize>(a: &[W::Scalar], d: &mut [W::Scalar])
 where
     Mat<W, N>: Decompose<W, N>,
 {
-    for (i, count, m) in groups!(W, N, a) {
+    for (i, count, m) in groups!(S, W, N, a) {
         let det = m.det();
         for l in 0..count {
             d[i + l] = det.lane(l);
@@ -221,52 +221,72 @@ where
     }
 }
 
-/// `$name(args)` runs `$inner` compiled for the level [`simd_level`] chose: AVX-512, AVX2 +
-/// FMA, or the baseline.
-macro_rules! multiversion {
-    ($name:ident, $inner:ident, ($($arg:ident: $ty:ty),*)) => {
-        #[inline(always)]
-        fn $name<T: Real, const N: usize>($($arg: $ty),*)
-        where
-            Mat<T::Wide, N>: Decompose<T::Wide, N>,
-            Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
-        {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx2,fma")]
-                fn avx2<T: Real, const N: usize>($($arg: $ty),*)
-                where
-                    Mat<T::Wide, N>: Decompose<T::Wide, N>,
-                {
-                    $inner::<T::Wide, N>($($arg),*)
-                }
-
-                #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-                fn avx512<T: Real, const N: usize>($($arg: $ty),*)
-                where
-                    Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
-                {
-                    $inner::<T::Wide512, N>($($arg),*)
-                }
-
-                // SAFETY: `simd_level` reports a level only when the running CPU has its
-                // features.
-                #[allow(unsafe_code)]
-                match simd_level() {
-                    SimdLevel::Avx512 => return unsafe { avx512::<T, N>($($arg),*) },
-                    SimdLevel::Avx2 => return unsafe { avx2::<T, N>($($arg),*) },
-                    SimdLevel::Baseline => {}
-                }
-            }
-            $inner::<T::Wide, N>($($arg),*)
-        }
-    };
+/// One chunk of a batch: the decomposition and its buffers.
+enum Job<'a, T> {
+    Svd {
+        a: &'a [T],
+        rotations: bool,
+        u: &'a mut [T],
+        s: &'a mut [T],
+        vt: &'a mut [T],
+    },
+    Eigh {
+        a: &'a [T],
+        w: &'a mut [T],
+        v: &'a mut [T],
+    },
+    Polar {
+        a: &'a [T],
+        r: &'a mut [T],
+        st: &'a mut [T],
+    },
+    Det {
+        a: &'a [T],
+        d: &'a mut [T],
+    },
 }
 
-multiversion!(svd_kernel, svd_chunk, (a: &[T], rotations: bool, u: &mut [T], s: &mut [T], vt: &mut [T]));
-multiversion!(eigh_kernel, eigh_chunk, (a: &[T], w: &mut [T], v: &mut [T]));
-multiversion!(polar_kernel, polar_chunk, (a: &[T], r: &mut [T], st: &mut [T]));
-multiversion!(det_kernel, det_chunk, (a: &[T], d: &mut [T]));
+/// A [`Job`] on `N`×`N` items as a kernel: in [`Real::Wide`] lanes, [`Real::Wide512`] at the
+/// AVX-512 level.
+struct Chunk<'a, T, const N: usize>(Job<'a, T>);
+
+impl<T: Real, const N: usize> Kernel for Chunk<'_, T, N>
+where
+    Mat<T::Wide, N>: Decompose<T::Wide, N>,
+    Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
+{
+    type Output = ();
+
+    #[inline(always)]
+    fn run<S: Isa>(self) {
+        if S::LEVEL == SimdLevel::Avx512 {
+            self.0.on::<S, T::Wide512, N>();
+        } else {
+            self.0.on::<S, T::Wide, N>();
+        }
+    }
+}
+
+impl<T: Real> Job<'_, T> {
+    #[inline(always)]
+    fn on<S: Isa, W: WideLane<Scalar = T>, const N: usize>(self)
+    where
+        Mat<W, N>: Decompose<W, N>,
+    {
+        match self {
+            Job::Svd {
+                a,
+                rotations,
+                u,
+                s,
+                vt,
+            } => svd_chunk::<S, W, N>(a, rotations, u, s, vt),
+            Job::Eigh { a, w, v } => eigh_chunk::<S, W, N>(a, w, v),
+            Job::Polar { a, r, st } => polar_chunk::<S, W, N>(a, r, st),
+            Job::Det { a, d } => det_chunk::<S, W, N>(a, d),
+        }
+    }
+}
 
 /// SVD of every item: writes `U`, `s` and `Vᵀ` (as NumPy's `svd` returns them).
 /// `rotations` selects [`Decompose::svd_rotations`] over [`Decompose::svd`].
@@ -286,7 +306,15 @@ where
         a,
         nn,
         [("u", u, nn), ("s", s, N), ("vt", vt, nn)],
-        |_, a, [u, s, vt]| svd_kernel::<T, N>(a, rotations, u, s, vt),
+        |_, a, [u, s, vt]| {
+            dispatch(Chunk::<T, N>(Job::Svd {
+                a,
+                rotations,
+                u,
+                s,
+                vt,
+            }))
+        },
     )
 }
 
@@ -306,7 +334,7 @@ where
         a,
         nn,
         [("values", values, N), ("vectors", vectors, nn)],
-        |_, a, [w, v]| eigh_kernel::<T, N>(a, w, v),
+        |_, a, [w, v]| dispatch(Chunk::<T, N>(Job::Eigh { a, w, v })),
     )
 }
 
@@ -325,7 +353,7 @@ where
         a,
         nn,
         [("rotation", rotation, nn), ("stretch", stretch, nn)],
-        |_, a, [r, s]| polar_kernel::<T, N>(a, r, s),
+        |_, a, [r, st]| dispatch(Chunk::<T, N>(Job::Polar { a, r, st })),
     )
 }
 
@@ -336,7 +364,7 @@ where
     Mat<T::Wide512, N>: Decompose<T::Wide512, N>,
 {
     run_chunked(a, N * N, [("det", out, 1)], |_, a, [d]| {
-        det_kernel::<T, N>(a, d)
+        dispatch(Chunk::<T, N>(Job::Det { a, d }))
     })
 }
 

@@ -22,10 +22,9 @@
 //! Other pairs (a near-perfect fit of many atoms, a double root of the polynomial: collinear
 //! frames) are aligned the two-pass way ([`crate::align`]); identical frames give exactly 0.
 //!
-//! The multiply-adds are fused on the AVX2 level and separate on the baseline one, so the
-//! two may differ in the last bits; on one level the results depend neither on the tiles
-//! nor on the threads (every entry of `H` is summed over the atoms in order), so a block of
-//! the matrix computed alone equals the same block of the whole.
+//! The results depend neither on the instruction set (the multiply-adds are fused on every
+//! level), nor on the tiles or the threads (every entry of `H` is summed over the atoms in
+//! order), so a block of the matrix computed alone equals the same block of the whole.
 
 use core::sync::atomic::{AtomicUsize, Ordering};
 
@@ -37,6 +36,7 @@ use crate::decomp::Decompose;
 use crate::error::Error;
 use crate::lane::{Lane, Wide, WideLane};
 use crate::mat::Mat;
+use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 
 mod reference;
 pub use reference::{cross_reference, pair_reference};
@@ -128,42 +128,13 @@ fn frame<const D: usize>(x: &[f32], w: Option<&[f32]>) -> Frame<D> {
     f
 }
 
-/// A multiply-add `x · y + z`: fused, or a product and a sum.
-trait MulAdd {
-    fn mul_add(x: f64, y: f64, z: f64) -> f64;
-}
-
-/// One rounding (the FMA instruction in the AVX2 copy).
-struct Fused;
-
-impl MulAdd for Fused {
-    #[inline(always)]
-    fn mul_add(x: f64, y: f64, z: f64) -> f64 {
-        x.mul_add(y, z)
-    }
-}
-
-/// Two roundings: the baseline level, which has no FMA instruction.
-struct Separate;
-
-impl MulAdd for Separate {
-    #[inline(always)]
-    fn mul_add(x: f64, y: f64, z: f64) -> f64 {
-        x * y + z
-    }
-}
-
 /// `H` of four pairs at once, accumulated over a chunk's atoms: `x` one frame's weighted,
 /// centred coordinates (`D` per atom), `y` four frames' centred coordinates side by side
-/// (`D · LANES` per atom, lane-minor). Each entry is summed over the atoms in order, as
-/// [`cross_reference`] sums it.
+/// (`D · LANES` per atom, lane-minor). Each entry is summed over the atoms in order by fused
+/// multiply-adds (the FMA instruction at AVX2, the C library's correctly rounded `fma` on the
+/// baseline: the same values), as [`cross_reference`] sums it.
 #[inline(always)]
-fn cross<M: MulAdd, const D: usize>(
-    h: &mut [[FrameQuad; D]; D],
-    x: &[f64],
-    y: &[FrameQuad],
-    first: bool,
-) {
+fn cross<const D: usize>(h: &mut [[FrameQuad; D]; D], x: &[f64], y: &[FrameQuad], first: bool) {
     // The first chunk starts from zero rather than from a cleared buffer.
     let mut acc = if first {
         [[FrameQuad([0.0; LANES]); D]; D]
@@ -174,7 +145,7 @@ fn cross<M: MulAdd, const D: usize>(
         for a in 0..D {
             for b in 0..D {
                 for l in 0..LANES {
-                    acc[a][b].0[l] = M::mul_add(xk[a], yk[b].0[l], acc[a][b].0[l]);
+                    acc[a][b].0[l] = xk[a].mul_add(yk[b].0[l], acc[a][b].0[l]);
                 }
             }
         }
@@ -300,7 +271,11 @@ where
                 group
                     .par_iter()
                     .map_init(Scratch::<D>::default, |scratch, &at| {
-                        tile_kernel::<D>(&pairs, at, scratch)
+                        dispatch(Tile {
+                            pairs: &pairs,
+                            at,
+                            scratch,
+                        })
                     })
                     .collect()
             };
@@ -383,28 +358,24 @@ impl<const D: usize> Default for Scratch<D> {
     }
 }
 
-/// [`tile`] compiled for AVX2 + FMA with fused multiply-adds where the level allows it,
-/// the baseline build with separate ones otherwise.
-fn tile_kernel<const D: usize>(p: &Pairs<'_, D>, at: Corner, s: &mut Scratch<D>) -> Vec<f32>
+/// [`tile`] as a kernel, run at AVX2 at most (the tiles are four f64 lanes wide).
+struct Tile<'a, 'p, const D: usize> {
+    pairs: &'a Pairs<'p, D>,
+    at: Corner,
+    scratch: &'a mut Scratch<D>,
+}
+
+impl<const D: usize> Kernel for Tile<'_, '_, D>
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx2,fma")]
-        fn avx2<const D: usize>(p: &Pairs<'_, D>, at: Corner, s: &mut Scratch<D>) -> Vec<f32>
-        where
-            Mat<f64, D>: Decompose<f64, D>,
-        {
-            tile::<Fused, D>(p, at, s)
-        }
-        if crate::simd::simd_level() >= crate::simd::SimdLevel::Avx2 {
-            // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
-            #[allow(unsafe_code)]
-            return unsafe { avx2::<D>(p, at, s) };
-        }
+    type Output = Vec<f32>;
+    const WIDEST: SimdLevel = SimdLevel::Avx2;
+
+    #[inline(always)]
+    fn run<S: Isa>(self) -> Vec<f32> {
+        tile::<D>(self.pairs, self.at, self.scratch)
     }
-    tile::<Separate, D>(p, at, s)
 }
 
 /// A tile's first row frame and first column frame.
@@ -414,11 +385,7 @@ type Corner = (usize, usize);
 /// each; frame indices within the band's sets), `TILE · TILE` values row by row (those past
 /// the sets' ends unset).
 #[inline(always)]
-fn tile<M: MulAdd, const D: usize>(
-    p: &Pairs<'_, D>,
-    (i0, j0): Corner,
-    scratch: &mut Scratch<D>,
-) -> Vec<f32>
+fn tile<const D: usize>(p: &Pairs<'_, D>, (i0, j0): Corner, scratch: &mut Scratch<D>) -> Vec<f32>
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
@@ -459,7 +426,7 @@ where
             let xi = &x[il * kc * D..][..kc * D];
             for g in 0..groups {
                 let yg = &y[g * kc * D..][..kc * D];
-                cross::<M, D>(&mut acc[il * groups + g], xi, yg, k0 == 0);
+                cross::<D>(&mut acc[il * groups + g], xi, yg, k0 == 0);
             }
         }
     }

@@ -2,7 +2,7 @@
 //! uncentred sums against it in runs of [`FRAME_RUN`] blocks.
 
 use super::point::{centroids, Centre};
-use super::{avx, sum, Block, BlockMath, Unit, Weights, P};
+use super::{sum, sums, BlockMath, Pass, Weights, P};
 use crate::align::weight;
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
@@ -65,7 +65,20 @@ pub(crate) fn frame_sums<T: Real, const D: usize>(
     w: Option<&[T]>,
     reference: &[f64],
 ) -> (Vector<f64, D>, f64, Mat<f64, D>) {
-    dispatch!(w, frame_sums_in::<T, D>(x: &[T], reference: &[f64]) -> (Vector<f64, D>, f64, Mat<f64, D>))
+    sums(FrameSums::<T, D> { x, reference }, w)
+}
+
+struct FrameSums<'a, T, const D: usize> {
+    x: &'a [T],
+    reference: &'a [f64],
+}
+
+impl<T: Real, const D: usize> Pass<T> for FrameSums<'_, T, D> {
+    type Output = (Vector<f64, D>, f64, Mat<f64, D>);
+    #[inline(always)]
+    fn over<W: Weights, Q: BlockMath>(self, w: W) -> Self::Output {
+        frame_sums_in::<T, D, W, Q>(self.x, self.reference, w)
+    }
 }
 
 #[inline(always)]

@@ -15,6 +15,7 @@
 
 use super::weight;
 use crate::lane::Real;
+use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 
 /// Points per block: one per lane.
 const P: usize = 4;
@@ -133,55 +134,46 @@ impl BlockMath for Block {
     }
 }
 
-/// Runs `$pass::<T, D, [C,] W, Q>(args…, w)` with `W` [`Unit`] or the weight slice as `$w`
-/// is, and `Q` the AVX registers inside a copy of the pass compiled for AVX2 where the level in
-/// use has it (so callers compiled for any level get the fast sums), the plain arrays
-/// otherwise; `C`, where given, is the pass's [`Centring`]. It returns from the function it
-/// is in.
-macro_rules! dispatch {
-    ($w:ident, $pass:ident::<$t:ident, $d:ident $(; $c:ident)?>($($arg:ident: $ty:ty),*) -> $ret:ty) => {{
+/// One pass over an item's blocks, written once over the block type `Q` and the weights `W`.
+trait Pass<T: Real> {
+    type Output;
+    /// The pass; `#[inline(always)]` in every implementation (see [`Kernel::run`]).
+    fn over<W: Weights, Q: BlockMath>(self, w: W) -> Self::Output;
+}
+
+/// A pass and its item's weights as a kernel: the blocks in AVX registers where the level has
+/// AVX2 (its copy and AVX-512VL's, whose 32 registers hold the passes' constants and blocks
+/// where AVX2's 16 do not: the residual pass keeps M, two centres and a block's six values),
+/// plain arrays otherwise; unit weights as [`Unit`].
+struct Sums<'w, T, P> {
+    pass: P,
+    w: Option<&'w [T]>,
+}
+
+impl<T: Real, P: Pass<T>> Kernel for Sums<'_, T, P> {
+    type Output = P::Output;
+
+    #[inline(always)]
+    fn run<S: Isa>(self) -> P::Output {
         #[cfg(target_arch = "x86_64")]
-        {
-            #[target_feature(enable = "avx2,fma")]
-            fn avx2<$t: Real, const $d: usize, $($c: Centring,)? W: Weights>(
-                $($arg: $ty,)* w: W
-            ) -> $ret {
-                $pass::<$t, $d, $($c,)? W, avx::Avx>($($arg,)* w)
-            }
-
-            // The same four-lane code with AVX-512VL's 32 registers, where the passes' constants
-            // and blocks do not fit in AVX2's 16 (the residual pass holds M, two centres and
-            // the block's six values).
-            #[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-            fn avx512<$t: Real, const $d: usize, $($c: Centring,)? W: Weights>(
-                $($arg: $ty,)* w: W
-            ) -> $ret {
-                $pass::<$t, $d, $($c,)? W, avx::Avx>($($arg,)* w)
-            }
-
-            let level = crate::simd::simd_level();
-            if level >= crate::simd::SimdLevel::Avx512 {
-                // SAFETY: `simd_level` reports AVX-512 only when the CPU has AVX-512F and VL.
-                #[allow(unsafe_code)]
-                return match $w {
-                    None => unsafe { avx512::<$t, $d, $($c,)? Unit>($($arg,)* Unit) },
-                    Some(w) => unsafe { avx512::<$t, $d, $($c,)? &[$t]>($($arg,)* w) },
-                };
-            }
-            if level >= crate::simd::SimdLevel::Avx2 {
-                // SAFETY: `simd_level` reports AVX2 only when the running CPU has AVX2 and FMA.
-                #[allow(unsafe_code)]
-                return match $w {
-                    None => unsafe { avx2::<$t, $d, $($c,)? Unit>($($arg,)* Unit) },
-                    Some(w) => unsafe { avx2::<$t, $d, $($c,)? &[$t]>($($arg,)* w) },
-                };
-            }
+        if S::LEVEL >= SimdLevel::Avx2 {
+            return match self.w {
+                None => self.pass.over::<Unit, avx::Avx>(Unit),
+                Some(w) => self.pass.over::<&[T], avx::Avx>(w),
+            };
         }
-        match $w {
-            None => $pass::<$t, $d, $($c,)? Unit, Block>($($arg,)* Unit),
-            Some(w) => $pass::<$t, $d, $($c,)? &[$t], Block>($($arg,)* w),
+        match self.w {
+            None => self.pass.over::<Unit, Block>(Unit),
+            Some(w) => self.pass.over::<&[T], Block>(w),
         }
-    }};
+    }
+}
+
+/// `pass` with weights `w`, on the instruction set in use (whatever level the caller was
+/// compiled for, so a single pair gets the fast sums too).
+#[inline(always)]
+fn sums<T: Real, P: Pass<T>>(pass: P, w: Option<&[T]>) -> P::Output {
+    dispatch(Sums { pass, w })
 }
 
 /// Runs `$body` with `$s`, `$t` (the blocks of source and target, `[Q; D]`) and `$w` (the
@@ -262,9 +254,9 @@ mod avx {
     use core::any::TypeId;
     use core::arch::x86_64::*;
 
-    /// Four lanes in an AVX register. Made only inside the copies of the passes that
-    /// [`dispatch!`] compiles for AVX2 and calls on a CPU that has it: that is what makes
-    /// the intrinsics below sound.
+    /// Four lanes in an AVX register. Made only in [`super::Sums`] run at a level with AVX2,
+    /// which `simd::dispatch` compiles with it and calls only on a CPU that has it: that is
+    /// what makes the intrinsics below sound.
     #[derive(Clone, Copy)]
     pub(super) struct Avx(__m256d);
 

@@ -1,9 +1,10 @@
 //! The sums of one pair of point sets: centroids, cross-covariance, source variance and
 //! residual.
 
-use super::{avx, prefetch_following, sum, Block, BlockMath, Unit, Weights, P};
+use super::{prefetch_following, sum, sums, BlockMath, Pass, Weights, P};
 use crate::lane::Real;
 use crate::mat::{Mat, Vector};
+use core::marker::PhantomData;
 
 /// A point set's weighted centroid `c`, as the float nearest to it (`hi`) and the exact rest
 /// (`lo = c − hi`, at most half an ulp of `hi`). `c` itself is found relative to the set's
@@ -93,7 +94,20 @@ pub(crate) fn centroids<T: Real, const D: usize>(
     t: &[T],
     w: Option<&[T]>,
 ) -> (Centre<D>, Centre<D>, f64) {
-    dispatch!(w, centroids_in::<T, D>(s: &[T], t: &[T]) -> (Centre<D>, Centre<D>, f64))
+    sums(Centroids::<T, D> { s, t }, w)
+}
+
+struct Centroids<'a, T, const D: usize> {
+    s: &'a [T],
+    t: &'a [T],
+}
+
+impl<T: Real, const D: usize> Pass<T> for Centroids<'_, T, D> {
+    type Output = (Centre<D>, Centre<D>, f64);
+    #[inline(always)]
+    fn over<W: Weights, Q: BlockMath>(self, w: W) -> Self::Output {
+        centroids_in::<T, D, W, Q>(self.s, self.t, w)
+    }
 }
 
 /// The coordinate of `D`-dimensional points that value `k` of run `j` of a block holds:
@@ -180,8 +194,7 @@ pub(crate) fn covariance<T: Real, const D: usize>(
     covariance_by_hi::<T, D>(s, t, w, cs, ct) - cs.lo.outer(ct.lo) * total
 }
 
-/// The passes, each with its instruction set chosen (`dispatch!` returns from the function
-/// it is in, so each gets one of its own).
+/// `H` with the points centred by `hi`, on the instruction set in use.
 #[inline(always)]
 fn covariance_by_hi<T: Real, const D: usize>(
     s: &[T],
@@ -190,12 +203,22 @@ fn covariance_by_hi<T: Real, const D: usize>(
     cs: &Centre<D>,
     ct: &Centre<D>,
 ) -> Mat<f64, D> {
-    dispatch!(w, covariance_in::<T, D>(
-        s: &[T],
-        t: &[T],
-        cs: &Centre<D>,
-        ct: &Centre<D>
-    ) -> Mat<f64, D>)
+    sums(Covariance::<T, D> { s, t, cs, ct }, w)
+}
+
+struct Covariance<'a, T, const D: usize> {
+    s: &'a [T],
+    t: &'a [T],
+    cs: &'a Centre<D>,
+    ct: &'a Centre<D>,
+}
+
+impl<T: Real, const D: usize> Pass<T> for Covariance<'_, T, D> {
+    type Output = Mat<f64, D>;
+    #[inline(always)]
+    fn over<W: Weights, Q: BlockMath>(self, w: W) -> Self::Output {
+        covariance_in::<T, D, W, Q>(self.s, self.t, self.cs, self.ct, w)
+    }
 }
 
 #[inline(always)]
@@ -252,7 +275,22 @@ fn source_variance_pass<T: Real, const D: usize, C: Centring>(
     w: Option<&[T]>,
     cs: &Centre<D>,
 ) -> f64 {
-    dispatch!(w, source_variance_with::<T, D; C>(s: &[T], cs: &Centre<D>) -> f64)
+    let centring = PhantomData::<C>;
+    sums(SourceVariance::<T, D, C> { s, cs, centring }, w)
+}
+
+struct SourceVariance<'a, T, const D: usize, C> {
+    s: &'a [T],
+    cs: &'a Centre<D>,
+    centring: PhantomData<C>,
+}
+
+impl<T: Real, const D: usize, C: Centring> Pass<T> for SourceVariance<'_, T, D, C> {
+    type Output = f64;
+    #[inline(always)]
+    fn over<W: Weights, Q: BlockMath>(self, w: W) -> f64 {
+        source_variance_with::<T, D, C, W, Q>(self.s, self.cs, w)
+    }
 }
 
 #[inline(always)]
@@ -301,13 +339,35 @@ fn residual_pass<T: Real, const D: usize, C: Centring>(
     cs: &Centre<D>,
     ct: &Centre<D>,
 ) -> f64 {
-    dispatch!(w, residual_with::<T, D; C>(
-        s: &[T],
-        t: &[T],
-        m: &Mat<f64, D>,
-        cs: &Centre<D>,
-        ct: &Centre<D>
-    ) -> f64)
+    let centring = PhantomData::<C>;
+    sums(
+        Residual::<T, D, C> {
+            s,
+            t,
+            m,
+            cs,
+            ct,
+            centring,
+        },
+        w,
+    )
+}
+
+struct Residual<'a, T, const D: usize, C> {
+    s: &'a [T],
+    t: &'a [T],
+    m: &'a Mat<f64, D>,
+    cs: &'a Centre<D>,
+    ct: &'a Centre<D>,
+    centring: PhantomData<C>,
+}
+
+impl<T: Real, const D: usize, C: Centring> Pass<T> for Residual<'_, T, D, C> {
+    type Output = f64;
+    #[inline(always)]
+    fn over<W: Weights, Q: BlockMath>(self, w: W) -> f64 {
+        residual_with::<T, D, C, W, Q>(self.s, self.t, self.m, self.cs, self.ct, w)
+    }
 }
 
 #[inline(always)]
@@ -346,7 +406,20 @@ pub(in crate::align) fn plain_residual<T: Real, const D: usize>(
     t: &[T],
     w: Option<&[T]>,
 ) -> (f64, f64) {
-    dispatch!(w, plain_residual_in::<T, D>(s: &[T], t: &[T]) -> (f64, f64))
+    sums(PlainResidual::<T, D> { s, t }, w)
+}
+
+struct PlainResidual<'a, T, const D: usize> {
+    s: &'a [T],
+    t: &'a [T],
+}
+
+impl<T: Real, const D: usize> Pass<T> for PlainResidual<'_, T, D> {
+    type Output = (f64, f64);
+    #[inline(always)]
+    fn over<W: Weights, Q: BlockMath>(self, w: W) -> (f64, f64) {
+        plain_residual_in::<T, D, W, Q>(self.s, self.t, w)
+    }
 }
 
 #[inline(always)]
