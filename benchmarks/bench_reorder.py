@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 import shapematch as sm
-from shapematch import _reorder
+from shapematch import _reorder, _reorder_starts
 
 ELEMENTS = np.array(["C", "H", "N", "O"])
 NUMBERS = {"C": 6, "H": 1, "N": 7, "O": 8}
@@ -88,8 +88,8 @@ def starts(x: np.ndarray, y: np.ndarray, elements, te) -> int:
     """How many automatic starts sm.reorder tries on this pair."""
     groups = _reorder._groups((elements, te), len(x))
     centred = [(p - p.mean(0))[None] for p in (x, y)]
-    frames = _reorder._frames(*centred, groups)
-    return len(_reorder._inertia_starts(*frames, 0, 0, False))
+    frames = _reorder_starts.element_frames(*centred, groups)
+    return len(_reorder_starts.inertia_starts(*frames, 0, 0, False))
 
 
 def main() -> None:

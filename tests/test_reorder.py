@@ -54,7 +54,7 @@ from test_ranges import EPS, MAX_OFFSET_EXP, SCALE_EXPS, grid_points, quarter_tu
 
 import shapematch as sm
 from reference import rotation, umeyama
-from shapematch import _reorder
+from shapematch import _reorder, _reorder_starts
 from shapematch.io import read_points
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -533,11 +533,11 @@ def test_reorder_over_the_numeric_classes(dtype, d, kind, scale, offset, element
 def test_starts_bounds():
     """``starts``, the one option that bounds the work: 0, 1 and MAX_STARTS (10,000) return,
     within seconds; more is a ValueError before any work, as a count or as rotations."""
-    assert _reorder.MAX_STARTS == 10_000  # the documented largest
+    assert _reorder_starts.MAX_STARTS == 10_000  # the documented largest
     elements, x = hexane()
     te, y, true = scrambled(elements, x, 5)
     truth = true_rmsd(x, y[true])
-    for k in (0, 1, _reorder.MAX_STARTS):
+    for k in (0, 1, _reorder_starts.MAX_STARTS):
         for starts in (k, rotation_stack(k)):
             t0 = time.perf_counter()
             with warnings.catch_warnings():
@@ -545,7 +545,8 @@ def test_starts_bounds():
                 found = sm.reorder(x, y, elements=(elements, te), starts=starts)
             assert time.perf_counter() - t0 < 60  # a hang guard, not a timing
             assert recovered(true_rmsd(x, y[found.permutation]), truth)
-    for starts in (_reorder.MAX_STARTS + 1, 10**18, rotation_stack(_reorder.MAX_STARTS + 1)):
+    too_many = _reorder_starts.MAX_STARTS + 1
+    for starts in (too_many, 10**18, rotation_stack(too_many)):
         with pytest.raises(ValueError, match=r"starts must .* 10000"):
             sm.reorder(x, y, elements=(elements, te), starts=starts)
 

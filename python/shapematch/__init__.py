@@ -24,14 +24,10 @@ from shapematch._pointsets import (
     covariance,
     principal_axes,
 )
-from shapematch._procrustes import (
-    ProcrustesResult,
-    procrustes,
-    procrustes_distance,
-    procrustes_tangent,
-)
+from shapematch._procrustes import ProcrustesResult, procrustes
 from shapematch._reorder import Reordering, reorder
 from shapematch._rmsd_matrix import rmsd_matrix
+from shapematch._shape_space import procrustes_distance, procrustes_tangent
 from shapematch._trajectory import (
     AverageStructure,
     Superposition,

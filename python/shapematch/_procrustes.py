@@ -22,29 +22,27 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch._align import Alignment, align, rmsd
+from shapematch._shape_space import (
+    centre_size,
+    check_finite,
+    check_sizes,
+    distance_kind,
+    shape_distance,
+    shapes_array,
+)
 from shapematch._validate import (
     c_aligned,
     check_weights,
-    choice,
     count,
     flag,
-    nonfinite_point,
-    real_array,
     tolerance,
 )
 
-__all__ = ["ProcrustesResult", "procrustes", "procrustes_distance", "procrustes_tangent"]
-
-#: The shape distances: full (sin ρ), partial (2 sin(ρ/2)) and Riemannian (ρ), for the
-#: Procrustes angle ρ between two shapes (Dryden & Mardia 2016, §3.3).
-DISTANCES = ("full", "partial", "riemannian")
+__all__ = ["ProcrustesResult", "procrustes"]
 
 #: The largest ``max_iter``: far beyond any iteration that converges (tens of passes), and
 #: a bound on the work of one that does not.
 MAX_ITER = 1_000_000
-
-#: Squared sizes below this (or non-finite) are recomputed from a power-of-two rescaled copy.
-_TINY = 2.0**-900
 
 
 class ProcrustesResult(NamedTuple):
@@ -122,71 +120,6 @@ class Iteration(NamedTuple):
     objective: np.ndarray
     moves: np.ndarray
     converged: bool
-
-
-def centre_size(x: np.ndarray, w: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted centroids ``(..., d)`` and centroid sizes ``(...)`` of ``(..., n, d)`` point
-    sets, in float64; sizes that over- or underflow are recomputed from a copy scaled by a
-    power of two (exact), so every finite input has a finite size."""
-    x = x.astype(np.float64, copy=False)
-
-    def mean(x: np.ndarray) -> np.ndarray:
-        if w is None:
-            return x.mean(axis=-2)
-        return np.einsum("...n,...nd->...d", w, x) / w.sum(axis=-1)[..., None]
-
-    # Far from the origin the mean is off by up to an ulp of the offset, δ, and the size by
-    # about (δ / spread)²: the centred points' own mean, taken off them, leaves δ at an ulp
-    # of the spread (the centroid itself cannot be nearer than an ulp of the offset).
-    c = mean(x)
-    y = x - c[..., None, :]
-    shift = mean(y)
-    y = y - shift[..., None, :]
-    c = c + shift
-
-    def sums(y: np.ndarray) -> np.ndarray:
-        sq = np.einsum("...nd,...nd->...n", y, y)
-        return sq.sum(axis=-1) if w is None else np.einsum("...n,...n->...", w, sq)
-
-    s2 = sums(y)
-    odd = ~np.isfinite(s2) | (s2 < _TINY)
-    if np.any(odd):
-        big = np.abs(y).max(axis=(-2, -1))
-        ok = np.isfinite(big) & (big > 0)
-        e = np.where(ok, np.exp2(-np.floor(np.log2(np.where(ok, big, 1.0)))), 1.0)
-        rescaled = np.sqrt(sums(y * e[..., None, None])) / e
-        return c, np.where(odd, rescaled, np.sqrt(s2))
-    return c, np.sqrt(s2)
-
-
-def _check_finite(x: np.ndarray, name: str) -> None:
-    """A NaN or infinite point is an error naming the first, before any arithmetic (which
-    would warn on it)."""
-    bad = nonfinite_point(x)
-    if bad is not None:
-        raise ValueError(f"{name}[{', '.join(map(str, bad))}]: point is NaN or infinite")
-
-
-def _check_sizes(x: np.ndarray, sizes: np.ndarray, name: str) -> None:
-    """Configurations (of finite points) of size 0 or whose size overflows are errors
-    naming the first."""
-    if not np.all(np.isfinite(sizes)):
-        where = ", ".join(map(str, np.argwhere(~np.isfinite(sizes))[0]))
-        raise ValueError(f"{name}[{where}]: centroid size overflows (weights too large)")
-    zero = np.argwhere(sizes == 0)
-    if len(zero):
-        where = ", ".join(map(str, zero[0]))
-        at = f"{name}[{where}]" if where else name
-        raise ValueError(
-            f"{at} has centroid size 0: its landmarks (those of positive weight) coincide"
-        )
-
-
-def _shapes(shapes: ArrayLike, name: str = "shapes") -> np.ndarray:
-    x = real_array(shapes, name)
-    if x.ndim != 3 or x.shape[-1] not in (2, 3):
-        raise ValueError(f"{name} must have shape (K, n, 2) or (K, n, 3), got shape {x.shape}")
-    return c_aligned(x)
 
 
 def _one_blas_thread(size: int):
@@ -336,31 +269,6 @@ def gpa(
     return GPA(m, fits, run.objective, run.moves, run.converged)
 
 
-def _distance_kind(distance: str | None, scale: bool) -> str | None:
-    if distance is None:
-        return "full" if scale else None
-    kind = choice(distance, "distance", DISTANCES)
-    if not scale:
-        raise ValueError(
-            f"distance={kind!r} is a shape distance and needs scale=True; scale=False gives "
-            "size-and-shape distances (leave distance unset)"
-        )
-    return kind
-
-
-def _shape_distance(
-    rmsd: np.ndarray, fit_scale: np.ndarray, total, source_size, target_size, kind: str
-) -> np.ndarray:
-    """The distance between two shapes from the similarity fit of one onto the other:
-    sin ρ = residual / target size (from the residuals themselves, so exact fits give 0),
-    cos ρ = c · source size / target size (Umeyama's scale c)."""
-    sin = rmsd.astype(np.float64) * np.sqrt(total) / target_size
-    if kind == "full":
-        return sin
-    rho = np.arctan2(sin, fit_scale.astype(np.float64) * source_size / target_size)
-    return rho if kind == "riemannian" else 2 * np.sin(rho / 2)
-
-
 def procrustes(
     shapes: ArrayLike,
     *,
@@ -436,17 +344,17 @@ def procrustes(
     max_iter = count(max_iter, "max_iter")
     if max_iter > MAX_ITER:
         raise ValueError(f"max_iter must be <= {MAX_ITER:,}, got {max_iter:,}")
-    kind = _distance_kind(distance, scale)
-    x = _shapes(shapes)
+    kind = distance_kind(distance, scale)
+    x = shapes_array(shapes)
     k, n, _ = x.shape
     if k < 2:
         raise ValueError(f"procrustes needs at least 2 shapes, got {k}")
     if n < 2:
         raise ValueError(f"shapes need at least 2 landmarks each, got {n}")
     w = check_weights(weights, n)
-    _check_finite(x, "shapes")
+    check_finite(x, "shapes")
     centres, sizes = centre_size(x, w)
-    _check_sizes(x, sizes, "shapes")
+    check_sizes(x, sizes, "shapes")
     dtype = x.dtype
     # GPA on the centred shapes: far from the origin, each pass's mean of the aligned shapes
     # (c R x + t) would cancel ε times the offset; x − centre is exact there (Sterbenz).
@@ -474,7 +382,7 @@ def procrustes(
     if kind is None:
         distances = fits.rmsd.astype(np.float64) * math.sqrt(total)
     else:
-        distances = _shape_distance(fits.rmsd, fits.scale, total, sizes, m_size, kind)
+        distances = shape_distance(fits.rmsd, fits.scale, total, sizes, m_size, kind)
     return ProcrustesResult(
         run.consensus.astype(dtype),
         aligned,
@@ -483,119 +391,3 @@ def procrustes(
         sizes.astype(dtype),
         len(run.objective),
     )
-
-
-def procrustes_distance(
-    a: ArrayLike,
-    b: ArrayLike,
-    *,
-    distance: str = "full",
-    reflection: bool = False,
-    weights: ArrayLike | None = None,
-) -> NDArray[np.floating]:
-    """The Procrustes distance between the shapes of two configurations, batched.
-
-    With ρ the Procrustes angle between ``a`` and ``b`` (cos ρ = Σσᵢ / (‖a‖ ‖b‖), σ the
-    singular values of the centred cross-covariance, the last one negated when the best
-    orthogonal fit is improper and ``reflection`` is False): ``"full"`` is sin ρ, the residual
-    of the best similarity fit of one onto the other at unit size (the distance
-    :func:`procrustes` reports), ``"partial"`` 2 sin(ρ/2), the residual of the best rotation
-    at unit size, and ``"riemannian"`` ρ itself. Each lies in [0, 1], [0, √2], [0, π/2];
-    all are symmetric and invariant to translating, rotating and scaling either shape.
-
-    Parameters
-    ----------
-    a, b : array_like, shape (..., n, d), d in {2, 3}
-        Corresponding landmarks; leading dimensions broadcast as in :func:`align`.
-    distance : {"full", "partial", "riemannian"}
-    reflection : bool
-        Mirror images are the same shape.
-    weights : array_like, shape (..., n), optional
-        Non-negative landmark weights (as in :func:`align`).
-
-    Returns
-    -------
-    ndarray, shape (...)
-        float32 when both are float32, else float64.
-
-    Raises
-    ------
-    ValueError
-        What :func:`align` raises, and a configuration of centroid size 0 (naming it).
-
-    Examples
-    --------
-    >>> import numpy as np, shapematch
-    >>> square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-    >>> turned = 2 * square @ np.array([[0.0, 1.0], [-1.0, 0.0]]) + 1
-    >>> bool(shapematch.procrustes_distance(square, turned) < 1e-15)
-    True
-    >>> mirrored = square * [-1.0, 1.0]
-    >>> bool(shapematch.procrustes_distance(square, mirrored, reflection=True) < 1e-15)
-    True
-    """
-    kind = choice(distance, "distance", DISTANCES)
-    reflection = flag(reflection, "reflection")
-    src, tgt = c_aligned(real_array(a, "a")), c_aligned(real_array(b, "b"))
-    for name, arr in (("a", src), ("b", tgt)):
-        if arr.ndim >= 2:  # else align names the shape
-            _check_finite(arr, name)
-    fit = align(a, b, weights=weights, scale=True, reflection=reflection)
-    w = None if weights is None else c_aligned(real_array(weights, "weights"), np.float64)
-    sizes = []
-    for name, arr in (("a", src), ("b", tgt)):
-        size = centre_size(arr, w)[1]
-        _check_sizes(arr, size, name)
-        sizes.append(size)
-    total = tgt.shape[-2] if w is None else w.sum(axis=-1)
-    out = _shape_distance(fit.rmsd, fit.scale, total, sizes[0], sizes[1], kind)
-    return np.asarray(out, dtype=fit.rmsd.dtype)
-
-
-def procrustes_tangent(
-    result: ProcrustesResult, *, weights: ArrayLike | None = None
-) -> NDArray[np.floating]:
-    """Procrustes tangent coordinates of a :func:`procrustes` result, for a PCA of shape
-    variation: the orthogonal projection of each shape onto the tangent plane of shape space
-    at the consensus (Dryden & Mardia 2016, §4.4; Rohlf 1999).
-
-    With μ the consensus at unit size and zₖ aligned shape k at unit size (its partial
-    Procrustes fit), ``vₖ = zₖ − ⟨zₖ, μ⟩ μ``: centred, orthogonal to μ, of length sin ρₖ
-    (the full Procrustes distance). ``v.reshape(K, -1)`` is the data matrix of a PCA; adding
-    μ gives geomorph's projected coordinates. A ``scale=False`` result gives the tangent
-    coordinates of the shapes of its fits (size removed); for a size-and-shape PCA use
-    ``result.aligned - result.consensus``.
-
-    Parameters
-    ----------
-    result : ProcrustesResult
-        Its ``aligned`` (K, n, d) and ``consensus`` (n, d) are used.
-    weights : array_like, shape (n,), optional
-        The landmark weights given to :func:`procrustes` (the inner product ⟨·,·⟩ weighs
-        landmarks by them).
-
-    Returns
-    -------
-    ndarray, shape (K, n, d)
-        In the dtype of ``result.aligned``.
-    """
-    aligned = _shapes(result.aligned, "result.aligned")
-    _, n, d = aligned.shape
-    consensus = c_aligned(real_array(result.consensus, "result.consensus"))
-    if consensus.shape != (n, d):
-        raise ValueError(
-            f"result.consensus must have shape ({n}, {d}) like each aligned shape, got "
-            f"{consensus.shape}"
-        )
-    w = check_weights(weights, n)
-    _check_finite(aligned, "result.aligned")
-    _check_finite(consensus, "result.consensus")
-    c_z, s_z = centre_size(aligned, w)
-    _check_sizes(aligned, s_z, "result.aligned")
-    c_m, s_m = centre_size(consensus, w)
-    _check_sizes(consensus, s_m, "result.consensus")
-    z = (aligned - c_z[:, None, :]) / s_z[:, None, None]
-    mu = (consensus - c_m) / s_m
-    zw = z if w is None else z * w[:, None]
-    along = np.einsum("knd,nd->k", zw, mu)
-    return (z - along[:, None, None] * mu).astype(aligned.dtype)

@@ -15,7 +15,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
 from shapematch._align import Alignment, align
-from shapematch._procrustes import centre_size, gpa
+from shapematch._procrustes import gpa
+from shapematch._shape_space import centre_size
 from shapematch._validate import (
     atom_indices,
     c_aligned,
@@ -71,6 +72,12 @@ class AverageStructure(NamedTuple):
     positions: NDArray[np.floating]
     fits: Alignment
     iterations: int
+
+
+#: :func:`average_structure`'s defaults (MDAnalysis's ``iterative_average``'s ``eps`` and
+#: ``niter``), which :func:`rmsf` uses too.
+AVERAGE_TOL = 1e-6
+AVERAGE_MAX_ITER = 100
 
 
 def _frames(frames: ArrayLike, name: str = "frames", stack: bool = False) -> np.ndarray:
@@ -243,8 +250,8 @@ def average_structure(
     fit_atoms: ArrayLike | None = None,
     weights: ArrayLike | None = None,
     iterative: bool = False,
-    tol: float = 1e-6,
-    max_iter: int = 100,
+    tol: float = AVERAGE_TOL,
+    max_iter: int = AVERAGE_MAX_ITER,
 ) -> AverageStructure:
     """The mean structure of ``frames`` superposed on their ``fit_atoms``.
 
@@ -299,6 +306,19 @@ def average_structure(
     fit_idx = atom_indices(fit_atoms, n, "fit_atoms")
     ref = f[0] if reference is None else reference
     ref_fit = _reference_fit(ref, n, d, fit_idx)
+    return _average(f, ref_fit, fit_idx, weights, iterative, tol, max_iter)
+
+
+def _average(
+    f: np.ndarray,
+    ref_fit: np.ndarray,
+    fit_idx: np.ndarray | None,
+    weights: ArrayLike | None,
+    iterative: bool,
+    tol: float,
+    max_iter: int,
+) -> AverageStructure:
+    """:func:`average_structure` of validated frames ``f`` onto their reference's fit atoms."""
     mobile = c_aligned(_fit_part(f, fit_idx))
     if iterative:
         w = check_weights(weights, len(ref_fit), "fit atom")
@@ -373,7 +393,9 @@ def rmsf(
     sel = _fit_part(f, idx)
     if superpose:
         if reference is None:
-            ref = average_structure(sel, weights=weights, iterative=True).positions
+            # The frames are validated: the average's own steps, not its public checks.
+            avg = _average(sel, sel[0], None, weights, True, AVERAGE_TOL, AVERAGE_MAX_ITER)
+            ref = avg.positions
         else:
             ref = _reference_fit(reference, n, d, idx)
         fit = align(sel, ref, weights=weights)

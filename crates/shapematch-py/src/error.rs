@@ -16,8 +16,10 @@ use pyo3::exceptions::{PyMemoryError, PyOverflowError, PyRuntimeError, PyValueEr
 use pyo3::prelude::*;
 use shapematch::Error;
 
-/// `e` as the Python exception the module docs give for its variant.
-pub(crate) fn py_err(e: Error) -> PyErr {
+/// `e` as the Python exception the module docs give for its variant; any of the core's error
+/// types (an allocation's, the simulator's) goes through the core's [`Error`] it becomes.
+pub(crate) fn py_err(e: impl Into<Error>) -> PyErr {
+    let e: Error = e.into();
     let message = e.to_string();
     let input = match &e {
         Error::NonFinite {

@@ -9,8 +9,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use shapematch::alloc::with_capacity;
-use shapematch::sim::{self, BodyDesc, Mode, Plasticity, RotationMethod, WorldParams};
-use shapematch::{Error, Vector};
+use shapematch::sim::{self, BodyDesc, Mode, Plasticity, RotationMethod, SimError, WorldParams};
+use shapematch::Vector;
 use std::time::{Duration, Instant};
 
 /// How long a call to `step` runs without the GIL before it checks for signals (Ctrl-C).
@@ -268,7 +268,7 @@ impl World {
                                 break;
                             }
                         }
-                        Ok::<usize, Error>(k)
+                        Ok::<usize, SimError>(k)
                     })
                     .map_err(py_err)?;
                 py.check_signals()?;

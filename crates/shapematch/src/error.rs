@@ -68,7 +68,7 @@ pub enum Error {
         /// Bytes asked for.
         bytes: usize,
     },
-    /// A body given to the simulator is not valid.
+    /// A body given to the simulator is not valid (the simulator's own error converted).
     InvalidBody {
         /// What is wrong with it.
         reason: String,
@@ -81,7 +81,8 @@ pub enum Error {
         reason: String,
     },
     /// A simulation step would have left a non-finite position or velocity (values near the
-    /// largest float); the world is left as it was before the step.
+    /// largest float); the world is left as it was before the step (the simulator's own
+    /// error converted).
     Overflow {
         /// The first particle affected.
         particle: usize,

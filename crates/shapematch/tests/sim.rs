@@ -2,7 +2,7 @@
 //! plasticity limits, exact reproduction of imposed deformations.
 
 use shapematch::sim::{
-    grid_clusters, BodyDesc, Mode, Plasticity, RotationMethod, World, WorldParams,
+    grid_clusters, BodyDesc, Mode, Plasticity, RotationMethod, SimError, World, WorldParams,
 };
 use shapematch::{Decompose, Mat, Points, Vector};
 
@@ -545,9 +545,17 @@ fn plastic_flow_stays_finite_for_large_h_creep() {
 
 #[test]
 fn bad_parameters_are_refused_by_name() {
-    let name_of = |e: shapematch::Error| match e {
-        shapematch::Error::InvalidParameter { name, .. } => name,
-        other => panic!("{other:?}"),
+    // The simulator's own error, and the crate's it becomes: the same variant and message.
+    let name_of = |e: SimError| {
+        let core: shapematch::Error = e.clone().into();
+        assert_eq!(core.to_string(), e.to_string());
+        match (e, core) {
+            (
+                SimError::InvalidParameter { name, reason },
+                shapematch::Error::InvalidParameter { name: n, reason: r },
+            ) if (n.as_str(), r.as_str()) == (name.as_str(), reason.as_str()) => name,
+            other => panic!("{other:?}"),
+        }
     };
     let ok = WorldParams::<2>::default();
     let cases: Vec<(WorldParams<2>, &str)> = vec![

@@ -13,7 +13,8 @@ import click
 import numpy as np
 
 import shapematch as sm
-from shapematch._procrustes import DISTANCES, MAX_ITER
+from shapematch._procrustes import MAX_ITER
+from shapematch._shape_space import DISTANCES
 from shapematch.cli._common import (
     Failure,
     console,

@@ -1,9 +1,9 @@
 //! One shape-matching cluster: its rest shape, precomputed moments, and goal computation.
 
+use super::error::SimError;
 use super::{Mode, Plasticity, RotationMethod};
 use crate::alloc::with_capacity;
 use crate::decomp::Decompose;
-use crate::error::Error;
 use crate::mat::{Mat, Vector};
 
 /// Largest number of quadratic coordinates: 3 linear + 3 squares + 3 cross terms (3D).
@@ -138,7 +138,7 @@ where
         mode: Mode,
         method: RotationMethod,
         plasticity: Option<Plasticity>,
-    ) -> Result<Self, Error> {
+    ) -> Result<Self, SimError> {
         let n = rest.len();
         let total: f64 = w.iter().sum();
         let mut cm = Vector::zero();

@@ -2,10 +2,10 @@
 //! spatial hash, inverse-mass weighted pushes and momentum-conserving impulses, serially in
 //! particle order.
 
+use super::error::SimError;
 use super::World;
 use crate::alloc::{filled, reserve, with_capacity};
 use crate::decomp::Decompose;
-use crate::error::Error;
 use crate::mat::{Mat, Vector};
 use std::collections::HashMap;
 
@@ -21,7 +21,7 @@ where
         &self,
         x: &[Vector<f64, D>],
         r: f64,
-    ) -> Result<Vec<Contact<D>>, Error> {
+    ) -> Result<Vec<Contact<D>>, SimError> {
         let reach = 2.0 * r;
         let mut boxes: Vec<([f64; D], [f64; D])> = with_capacity(self.bodies.len())?;
         boxes.extend(self.bodies.iter().map(|b| {
@@ -60,7 +60,7 @@ where
         };
         let mut grid: HashMap<[i64; D], Vec<usize>> = HashMap::new();
         grid.try_reserve(candidates.len())
-            .map_err(|_| Error::OutOfMemory {
+            .map_err(|_| SimError::OutOfMemory {
                 bytes: candidates
                     .len()
                     .saturating_mul(size_of::<([i64; D], Vec<usize>)>()),
@@ -124,7 +124,7 @@ where
     pub(super) fn contact_pushes(
         &self,
         pairs: &[Contact<D>],
-    ) -> Result<Vec<Vector<f64, D>>, Error> {
+    ) -> Result<Vec<Vector<f64, D>>, SimError> {
         let mut count = filled(0u32, self.x.len())?;
         for c in pairs {
             count[c.i] += 1;

@@ -3,9 +3,9 @@
 //! quadratic; the metrics (energies, momenta, the largest speed).
 
 use super::cluster::Cluster;
+use super::error::SimError;
 use super::{check_time_step, cross3, Metrics, World, PARALLEL_PARTICLES};
 use crate::decomp::Decompose;
-use crate::error::Error;
 use crate::mat::{Mat, Vector};
 use rayon::prelude::*;
 
@@ -162,9 +162,9 @@ where
     /// Energy, momenta and the largest speed; the potential uses time step `h`.
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] for an `h` that [`Self::step`] refuses (the potential
+    /// [`SimError::InvalidParameter`] for an `h` that [`Self::step`] refuses (the potential
     /// divides by `h²`).
-    pub fn metrics(&mut self, h: f64) -> Result<Metrics<D>, Error> {
+    pub fn metrics(&mut self, h: f64) -> Result<Metrics<D>, SimError> {
         check_time_step(h)?;
         self.ensure_goals(h);
         let mut out = Metrics {

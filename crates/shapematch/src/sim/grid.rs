@@ -1,18 +1,18 @@
 //! Overlapping grid clusters, as the paper makes them.
 
+use super::error::SimError;
 use crate::alloc::{filled, reserve, with_capacity};
-use crate::error::Error;
 
 /// Overlapping grid clusters as in the paper: for every occupied cell of a grid of spacing
 /// `cell`, the particles of the 2×2(×2) block of cells starting there. Clusters with fewer
 /// than `D + 1` particles are dropped unless that leaves a particle in no cluster.
 ///
 /// # Errors
-/// [`Error::OutOfMemory`] where the clusters cannot be allocated.
+/// [`SimError::OutOfMemory`] where the clusters cannot be allocated.
 pub fn grid_clusters<const D: usize>(
     positions: &[[f64; D]],
     cell: f64,
-) -> Result<Vec<Vec<usize>>, Error> {
+) -> Result<Vec<Vec<usize>>, SimError> {
     let n = positions.len();
     let key = |p: &[f64; D]| -> [i64; D] { core::array::from_fn(|k| (p[k] / cell).floor() as i64) };
     let mut keys = with_capacity(n)?;

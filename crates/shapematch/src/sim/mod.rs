@@ -44,23 +44,28 @@
 //! impulses) and the damping of position-based dynamics (Müller et al. 2007, §3.5). Steps
 //! are deterministic whatever the number of threads: clusters and particles are processed
 //! in parallel into their own slots, contacts serially in particle order. State is f64.
+//!
+//! Refusals are the simulator's own [`SimError`], which `?` (or `into`) turns into the
+//! crate's [`crate::Error`] with the same message.
 
 mod cluster;
 mod contacts;
 mod damping;
 mod energy;
+mod error;
 mod grid;
 mod settings;
 mod slots;
 mod step;
 mod walls;
 
+pub use error::SimError;
 pub use grid::grid_clusters;
 pub use settings::{BodyDesc, Metrics, Mode, Plasticity, RotationMethod, WorldParams};
 
 use crate::alloc::{filled, reserve, with_capacity};
 use crate::decomp::Decompose;
-use crate::error::Error;
+
 use crate::mat::{Mat, Vector};
 use cluster::Cluster;
 use slots::Slots;
@@ -119,8 +124,8 @@ where
     /// An empty world.
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] from [`WorldParams::validate`].
-    pub fn new(params: WorldParams<D>) -> Result<Self, Error> {
+    /// [`SimError::InvalidParameter`] from [`WorldParams::validate`].
+    pub fn new(params: WorldParams<D>) -> Result<Self, SimError> {
         params.validate()?;
         Ok(World {
             params,
@@ -157,8 +162,8 @@ where
     /// Change the world's settings.
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] from [`WorldParams::validate`]; the settings are unchanged.
-    pub fn set_params(&mut self, params: WorldParams<D>) -> Result<(), Error> {
+    /// [`SimError::InvalidParameter`] from [`WorldParams::validate`]; the settings are unchanged.
+    pub fn set_params(&mut self, params: WorldParams<D>) -> Result<(), SimError> {
         params.validate()?;
         self.params = params;
         self.slack = 0.0;
@@ -169,12 +174,12 @@ where
     /// Add a body; returns its index.
     ///
     /// # Errors
-    /// [`Error::InvalidBody`] naming the problem: no particles, lengths that differ,
+    /// [`SimError::InvalidBody`] naming the problem: no particles, lengths that differ,
     /// non-finite values, non-positive masses, out-of-range cluster indices, a particle in no
     /// cluster, parameters out of range.
-    pub fn add_body(&mut self, body: BodyDesc<D>) -> Result<usize, Error> {
+    pub fn add_body(&mut self, body: BodyDesc<D>) -> Result<usize, SimError> {
         let n = body.positions.len();
-        let bad = |reason: String| Err(Error::InvalidBody { reason });
+        let bad = |reason: String| Err(SimError::InvalidBody { reason });
         if n == 0 {
             return bad("the body has no particles".into());
         }
@@ -343,9 +348,9 @@ where
     /// [`Self::add_body`] checks a body's.
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] naming `positions` when `x` does not have one row per
+    /// [`SimError::InvalidParameter`] naming `positions` when `x` does not have one row per
     /// particle or holds a NaN or infinity; nothing is changed.
-    pub fn set_positions(&mut self, x: &[[f64; D]]) -> Result<(), Error> {
+    pub fn set_positions(&mut self, x: &[[f64; D]]) -> Result<(), SimError> {
         self.check_rows("positions", x)?;
         copy_rows(self.positions_mut(), x);
         Ok(())
@@ -354,14 +359,14 @@ where
     /// Overwrite every velocity, checked as [`Self::set_positions`].
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] naming `velocities`, as [`Self::set_positions`].
-    pub fn set_velocities(&mut self, v: &[[f64; D]]) -> Result<(), Error> {
+    /// [`SimError::InvalidParameter`] naming `velocities`, as [`Self::set_positions`].
+    pub fn set_velocities(&mut self, v: &[[f64; D]]) -> Result<(), SimError> {
         self.check_rows("velocities", v)?;
         copy_rows(self.velocities_mut(), v);
         Ok(())
     }
 
-    fn check_rows(&self, name: &str, rows: &[[f64; D]]) -> Result<(), Error> {
+    fn check_rows(&self, name: &str, rows: &[[f64; D]]) -> Result<(), SimError> {
         let reason = if rows.len() != self.x.len() {
             format!(
                 "needs {} rows (one per particle), got {}",
@@ -373,14 +378,14 @@ where
         } else {
             return Ok(());
         };
-        Err(Error::InvalidParameter {
+        Err(SimError::InvalidParameter {
             name: name.into(),
             reason,
         })
     }
 
     /// Overwrite positions in place; unchecked (a non-finite one makes the next step fail
-    /// with [`Error::Overflow`]): [`Self::set_positions`] checks them.
+    /// with [`SimError::Overflow`]): [`Self::set_positions`] checks them.
     pub fn positions_mut(&mut self) -> &mut [Vector<f64, D>] {
         self.goals_fresh = false;
         self.slack = 0.0;
@@ -412,17 +417,17 @@ where
     /// it only ever removes energy, however large.
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] for a non-finite force or a drag that is negative or not
+    /// [`SimError::InvalidParameter`] for a non-finite force or a drag that is negative or not
     /// finite; nothing is changed.
-    pub fn set_force(&mut self, i: usize, force: [f64; D], drag: f64) -> Result<(), Error> {
+    pub fn set_force(&mut self, i: usize, force: [f64; D], drag: f64) -> Result<(), SimError> {
         if force.iter().any(|f| !f.is_finite()) {
-            return Err(Error::InvalidParameter {
+            return Err(SimError::InvalidParameter {
                 name: "force".into(),
                 reason: format!("must be finite, got {force:?}"),
             });
         }
         if !(drag >= 0.0 && drag.is_finite()) {
-            return Err(Error::InvalidParameter {
+            return Err(SimError::InvalidParameter {
                 name: "drag".into(),
                 reason: format!("must be non-negative and finite, got {drag}"),
             });
@@ -436,8 +441,8 @@ where
     /// The plastic deformation `S_p` of each cluster, cluster after cluster.
     ///
     /// # Errors
-    /// [`Error::OutOfMemory`] where the result cannot be allocated.
-    pub fn plastic_deformations(&self) -> Result<Vec<Mat<f64, D>>, Error> {
+    /// [`SimError::OutOfMemory`] where the result cannot be allocated.
+    pub fn plastic_deformations(&self) -> Result<Vec<Mat<f64, D>>, SimError> {
         let mut out = with_capacity(self.clusters.len())?;
         out.extend(self.clusters.iter().map(|c| c.sp));
         Ok(out)
@@ -446,11 +451,11 @@ where
 
 /// A time step every entry point that takes one accepts: positive, finite and normal (a
 /// subnormal `h` has no finite reciprocal, and the shape-matching potential divides by `h²`).
-fn check_time_step(h: f64) -> Result<(), Error> {
+fn check_time_step(h: f64) -> Result<(), SimError> {
     if h.is_normal() && h > 0.0 {
         return Ok(());
     }
-    Err(Error::InvalidParameter {
+    Err(SimError::InvalidParameter {
         name: "h".into(),
         reason: format!("(the time step) must be positive, finite and normal, got {h}"),
     })

@@ -1,7 +1,7 @@
 //! What a world and its bodies are made of: the settings, each checked where it is given,
 //! and the metrics a world reports.
 
-use crate::error::Error;
+use super::error::SimError;
 
 /// How a cluster's goal positions follow its matched motion.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -108,13 +108,13 @@ impl<const D: usize> WorldParams<D> {
     /// Check every setting.
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] naming the first bad setting: non-finite gravity, ground or
+    /// [`SimError::InvalidParameter`] naming the first bad setting: non-finite gravity, ground or
     /// walls, walls whose lower corner is not below the upper one, restitution or friction
     /// outside [0, 1], a contact radius that is not positive or whose contact distance
     /// `2 · contact_radius` is not finite.
-    pub fn validate(&self) -> Result<(), Error> {
+    pub fn validate(&self) -> Result<(), SimError> {
         let bad = |name: &str, reason: String| {
-            Err(Error::InvalidParameter {
+            Err(SimError::InvalidParameter {
                 name: name.into(),
                 reason,
             })

@@ -1,8 +1,8 @@
 //! The world's layout of goals: where each cluster's and each particle's goals lie.
 
 use super::cluster::Cluster;
+use super::error::SimError;
 use crate::alloc::{filled, with_capacity};
-use crate::error::Error;
 use crate::mat::Vector;
 
 /// Where the goals of each cluster and each particle lie in `World::goals` (see the
@@ -22,7 +22,7 @@ impl<const D: usize> Slots<D> {
     pub(super) fn of<'a>(
         clusters: impl Iterator<Item = &'a Cluster<D>> + Clone,
         n: usize,
-    ) -> Result<Self, Error> {
+    ) -> Result<Self, SimError> {
         let mut cluster_offset = with_capacity(clusters.clone().count() + 1)?;
         cluster_offset.push(0);
         let mut slot_start = filled(0, n + 1)?;

@@ -3,10 +3,10 @@
 //! walls, contacts and damping, and the energy budget of [`super::energy`].
 
 use super::cluster::Cluster;
+use super::error::SimError;
 use super::{check_time_step, World, PARALLEL_CLUSTERS, PARALLEL_PARTICLES};
 use crate::alloc::{reserve, with_capacity};
 use crate::decomp::Decompose;
-use crate::error::Error;
 use crate::mat::{Mat, Vector};
 use rayon::prelude::*;
 
@@ -70,10 +70,10 @@ where
     /// level [`Self::keep_energy`] describes.
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] when `h` is not a positive normal number (a subnormal `h`
-    /// has no finite reciprocal); [`Error::Overflow`] when the step would leave a non-finite
+    /// [`SimError::InvalidParameter`] when `h` is not a positive normal number (a subnormal `h`
+    /// has no finite reciprocal); [`SimError::Overflow`] when the step would leave a non-finite
     /// position or velocity. Either way the world is left as it was.
-    pub fn step(&mut self, h: f64) -> Result<(), Error> {
+    pub fn step(&mut self, h: f64) -> Result<(), SimError> {
         check_time_step(h)?;
         self.ensure_goals(h);
         let start = match self.energy {
@@ -136,7 +136,7 @@ where
         next.extend(self.x.iter().zip(&v).map(|(x, v)| *x + *v * h));
         let finite = |p: &Vector<f64, D>| p.0.iter().all(|c| c.is_finite());
         if let Some(i) = (0..n).find(|&i| !(finite(&next[i]) && finite(&v[i]))) {
-            return Err(Error::Overflow { particle: i });
+            return Err(SimError::Overflow { particle: i });
         }
         let x0 = std::mem::replace(&mut self.x, next);
         let before = std::mem::replace(&mut self.v, v);
@@ -166,9 +166,9 @@ where
     /// The combined goal position of every particle for the current state (no plastic update).
     ///
     /// # Errors
-    /// [`Error::InvalidParameter`] for an `h` that [`Self::step`] refuses;
-    /// [`Error::OutOfMemory`] where the result cannot be allocated.
-    pub fn goal_positions(&mut self, h: f64) -> Result<Vec<Vector<f64, D>>, Error> {
+    /// [`SimError::InvalidParameter`] for an `h` that [`Self::step`] refuses;
+    /// [`SimError::OutOfMemory`] where the result cannot be allocated.
+    pub fn goal_positions(&mut self, h: f64) -> Result<Vec<Vector<f64, D>>, SimError> {
         check_time_step(h)?;
         self.ensure_goals(h);
         let mut out = with_capacity(self.x.len())?;
