@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: demo test test-slow lint rust-test py-test build bench dist docs clean
+.PHONY: demo test test-slow lint rust-test py-test build bench dist docs site docs-deps clean
 
 $(VENV)/.installed: requirements-dev.txt
 	$(PYTHON) -m venv $(VENV)
@@ -21,15 +21,36 @@ build: $(VENV)/.installed
 demo: build
 	$(VENV)/bin/shapematch demo --out out/demo
 
-# Every picture in docs/ and the arrays beside it that tests/test_docs.py checks it by.
+# Every picture in docs/ and the arrays beside it that tests/test_docs.py checks it by, then
+# the site.
 docs: build
 	$(PY) scripts/make_docs.py
+	$(MAKE) site
+
+$(VENV)/.docs-installed: requirements-docs.txt $(VENV)/.installed
+	$(PY) -m pip install -q -r requirements-docs.txt
+	touch $@
+
+# Debian's MathJax (the site's maths, served from the site) and Chromium with its driver
+# (tests/test_docs_site.py), where they are missing.
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+docs-deps:
+	@if [ ! -f /usr/share/javascript/mathjax/MathJax.js ] || [ ! -x /usr/bin/chromedriver ]; then \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq \
+	    libjs-mathjax chromium chromium-driver; fi
+
+# The site into docs/_build/html (warnings are errors), with the Rust crate's API at rust/.
+site: build $(VENV)/.docs-installed docs-deps
+	rm -rf docs/_build/html docs/api docs/gallery docs/sg_execution_times.rst
+	$(PY) -m sphinx -W --keep-going -q -b html docs docs/_build/html
+	RUSTDOCFLAGS="-D warnings" cargo doc -p shapematch --no-deps -q
+	rm -rf docs/_build/html/rust && cp -r target/doc docs/_build/html/rust
 
 lint: $(VENV)/.installed
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings
-	$(VENV)/bin/ruff check python tests benchmarks examples scripts
-	$(VENV)/bin/ruff format --check python tests benchmarks examples scripts
+	$(VENV)/bin/ruff check python tests benchmarks examples scripts docs
+	$(VENV)/bin/ruff format --check python tests benchmarks examples scripts docs
 
 rust-test:
 	cargo test -p shapematch --profile test-release

@@ -1,4 +1,7 @@
-"""Anisotropic particle kernels (Yu & Turk 2013) for a 2D particle blob, drawn as ellipses
+"""Anisotropic kernels (Yu & Turk 2013)
+====================================
+
+Anisotropic particle kernels (Yu & Turk 2013) for a 2D particle blob, drawn as ellipses
 beside the isotropic kernels. Writes ``anisotropic_kernels.png`` (or the path given).
 
     python examples/anisotropic_kernels.py [OUT.png]

@@ -1,4 +1,7 @@
-"""Decompose a generated batch of matrices and report the worst errors and the speed ratio.
+"""Decomposing a batch
+===================
+
+Decompose a generated batch of matrices and report the worst errors and the speed ratio.
 
 Run it as ``python examples/decompose_batch.py`` (``make demo`` runs ``shapematch demo``, the
 alignment of the bundled shapes, not this): 200,000 random 3x3 and 2x2 matrices (float32 and

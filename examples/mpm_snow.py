@@ -1,4 +1,7 @@
-"""2D MLS-MPM snow (Stomakhin et al. 2013, "A material point method for snow simulation"):
+"""MPM snow (Stomakhin et al. 2013)
+================================
+
+2D MLS-MPM snow (Stomakhin et al. 2013, "A material point method for snow simulation"):
 a snowball thrown against a wall.
 
 Every step takes the SVD of all particles' deformation gradients at once —

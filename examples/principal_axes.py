@@ -1,4 +1,7 @@
-"""Principal axes of the bundled lion and unicorn outlines, drawn as arrows of length
+"""Principal axes
+==============
+
+Principal axes of the bundled lion and unicorn outlines, drawn as arrows of length
 2·√variance. Writes ``principal_axes.png`` (or the path given).
 
     python examples/principal_axes.py [OUT.png]

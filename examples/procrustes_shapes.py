@@ -1,4 +1,7 @@
-"""Generalized Procrustes analysis of the bundled lion and unicorn outlines and variants of
+"""Procrustes analysis of lions and unicorns
+=========================================
+
+Generalized Procrustes analysis of the bundled lion and unicorn outlines and variants of
 them: each outline bent by a smooth random deformation, then turned, scaled and moved, all
 made here from a fixed seed. One ``sm.procrustes`` call superposes all of them; a PCA of
 their tangent coordinates (``sm.procrustes_tangent``) separates lions from unicorns on the

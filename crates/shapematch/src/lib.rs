@@ -4,7 +4,7 @@
 //! 2x2 algebra ([`Mat`], [`Vector`]), the SVD in two conventions, the symmetric
 //! eigendecomposition and the polar decomposition ([`Decompose`]), for one matrix or for
 //! batches of millions ([`decomp::batch`]); point-set alignment with known correspondences
-//! ([`align`]) and without them ([`icp`]).
+//! ([`mod@align`]) and without them ([`mod@icp`]).
 //!
 //! ```
 //! use shapematch::{Decompose, DMat3};

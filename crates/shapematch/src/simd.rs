@@ -1,10 +1,10 @@
 //! Runtime choice of the instruction set for the lane-parallel kernels, and the one way every
-//! kernel is run at it ([`dispatch`]).
+//! kernel is run at it (`dispatch`).
 //!
-//! A kernel is written once, generic over an [`Isa`] type ([`Kernel::run`]); one build for
+//! A kernel is written once, generic over an `Isa` type (`Kernel::run`); one build for
 //! baseline x86-64 carries it compiled for the baseline (SSE2) and, inside `#[target_feature]`
-//! functions, for AVX2 + FMA and for AVX-512 (F, VL, DQ). [`dispatch`] runs the best copy the
-//! CPU supports, capped by the kernel's own [`Kernel::WIDEST`], by `SHAPEMATCH_SIMD` (`baseline`,
+//! functions, for AVX2 + FMA and for AVX-512 (F, VL, DQ). `dispatch` runs the best copy the
+//! CPU supports, capped by the kernel's own `Kernel::WIDEST`, by `SHAPEMATCH_SIMD` (`baseline`,
 //! `avx2`) or by [`force_simd_level`] (the tests run every level). Every copy computes the same
 //! IEEE operations in the same order — Rust never contracts `a·b + c` into an FMA by itself,
 //! and where a kernel asks for one (`f64::mul_add`) the baseline copy gets the C library's

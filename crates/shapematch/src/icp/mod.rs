@@ -5,7 +5,7 @@
 //! iteration pairs every moved source point with its nearest target point (a k-d tree built
 //! once per target), keeps the pairs at most `max_distance` apart (the correspondences), and
 //! solves for the pose that minimises their residuals: the weighted Kabsch/Umeyama fit of
-//! [`crate::align`] (point-to-point), or one Gauss–Newton step on the distances to the target
+//! [`mod@crate::align`] (point-to-point), or one Gauss–Newton step on the distances to the target
 //! points' tangent planes (point-to-plane). They minimise the objective
 //!
 //! ```text

@@ -26,7 +26,7 @@ pub enum Kernel {
     Tukey,
 }
 
-/// Options of [`icp`].
+/// Options of [`super::icp`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IcpOptions {
     /// Point-to-point or point-to-plane residuals.
@@ -140,7 +140,7 @@ impl Status {
     }
 }
 
-/// The result of [`icp`]: the winning start's final pose and its correspondences.
+/// The result of [`super::icp`]: the winning start's final pose and its correspondences.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Registration<T, const D: usize> {
     /// A proper rotation.

@@ -2,7 +2,7 @@
 //! matrix, tiled.
 //!
 //! Each frame is centred once, as the alignment centres it (the centroid as `hi + lo`,
-//! [`crate::align`]'s sums), with `E = Σ wᵢ ‖x′ᵢ‖²`. A pair's cross-covariance
+//! [`mod@crate::align`]'s sums), with `E = Σ wᵢ ‖x′ᵢ‖²`. A pair's cross-covariance
 //! `H = Σ wᵢ x′ᵢ y′ᵢᵀ` comes from tiles of frames, as in a matrix product: per chunk of atoms,
 //! a tile's centred coordinates are laid out once in f64, four frames of one side side by
 //! side in lanes, so that each atom of each pair costs `D²` multiply-adds and no shuffles,
@@ -20,7 +20,7 @@
 //! its RMSD is then within `16 ε₃₂ ρ` of the exact one (ρ the larger RMS size of the two
 //! centred frames), the share of the README's `100 ε ρ` that the one-pass frames take too.
 //! Other pairs (a near-perfect fit of many atoms, a double root of the polynomial: collinear
-//! frames) are aligned the two-pass way ([`crate::align`]); identical frames give exactly 0.
+//! frames) are aligned the two-pass way ([`mod@crate::align`]); identical frames give exactly 0.
 //!
 //! The results depend neither on the instruction set (the multiply-adds are fused on every
 //! level), nor on the tiles or the threads (every entry of `H` is summed over the atoms in

@@ -20,7 +20,7 @@ pub fn cross_reference<const D: usize>(x: &[f64], y: &[f64]) -> Mat<f64, D> {
 }
 
 /// One pair the scalar way, step by step as the tiles take it (the reference that every
-/// lane of [`rmsd_matrix`] reproduces, on every level): the RMSD of frame `y` onto frame `x`.
+/// lane of [`super::rmsd_matrix`] reproduces, on every level): the RMSD of frame `y` onto frame `x`.
 pub fn pair_reference<const D: usize>(x: &[f32], y: &[f32], weights: Option<&[f32]>) -> f32
 where
     Mat<f64, D>: Decompose<f64, D>,

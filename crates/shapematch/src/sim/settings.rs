@@ -43,7 +43,7 @@ pub struct Plasticity {
     pub max: f64,
 }
 
-/// A body to add to a [`World`].
+/// A body to add to a [`super::World`].
 #[derive(Clone, Debug)]
 pub struct BodyDesc<const D: usize> {
     /// Rest (and initial) positions.
@@ -166,7 +166,7 @@ impl<const D: usize> Default for WorldParams<D> {
     }
 }
 
-/// Per-step diagnostics of a [`World`].
+/// Per-step diagnostics of a [`super::World`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Metrics<const D: usize> {
     /// `½ Σ mᵢ ‖vᵢ‖²`.

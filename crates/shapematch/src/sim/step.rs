@@ -67,7 +67,7 @@ where
     ///
     /// The step ends by matching the clusters to the new positions (the plastic flow and
     /// warm-start rotation of this step), and then holds the modified energy `Ẽ` to the
-    /// level [`Self::keep_energy`] describes.
+    /// level `keep_energy` describes.
     ///
     /// # Errors
     /// [`SimError::InvalidParameter`] when `h` is not a positive normal number (a subnormal `h`
