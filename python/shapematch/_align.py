@@ -59,6 +59,16 @@ class Alignment(NamedTuple):
         Number of singular values of the weighted cross-covariance above ``d·ε·σ₁``:
         ``rotation`` is unique when ``rank >= d - 1``; 0 means coincident points (or a
         coincident target), 1 collinear ones.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    >>> fit = shapematch.align(square, square + [2.0, 3.0])
+    >>> fit.translation
+    array([2., 3.])
+    >>> np.allclose(fit.inverse().apply(square + [2.0, 3.0]), square)
+    True
     """
 
     rotation: NDArray[np.floating]
@@ -145,8 +155,29 @@ def _quaternion_3d(r: np.ndarray) -> np.ndarray:
 class AffineAlignment(NamedTuple):
     """The affine map ``x ↦ linear · x + translation`` found by :func:`align_affine`.
 
-    ``rank`` is the rank of the weighted source covariance (d when the fit is unique; below
-    that ``linear`` is the minimum-norm least-squares solution).
+    Attributes
+    ----------
+    matrix : (..., d+1, d+1)
+        The homogeneous matrix of the map.
+    linear : (..., d, d)
+        The linear part.
+    translation : (..., d)
+        The translation.
+    rmsd : (...)
+        The residual's root-mean-square after the map.
+    rank : (...)
+        The rank of the weighted source covariance: d when the fit is unique; below that
+        ``linear`` is the minimum-norm least-squares solution.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> src = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    >>> fit = shapematch.align_affine(src, 3 * src + 1)
+    >>> np.round(fit.apply(src), 12) + 0.0
+    array([[1., 1.],
+           [4., 1.],
+           [1., 4.]])
     """
 
     matrix: NDArray[np.floating]
@@ -256,8 +287,25 @@ def rmsd(
     With ``superpose=True`` (the default) after the optimal rigid superposition of
     ``source`` onto ``target``; exactly 0.0 for identical inputs.
 
-    Parameters and errors are those of :func:`align`; the result has the broadcast batch
-    shape.
+    Parameters
+    ----------
+    source, target : array_like, shape (..., n, d), d in {2, 3}
+        Corresponding points; leading dimensions broadcast as in :func:`align`.
+    weights : array_like, shape (..., n), optional
+        Non-negative weights, not all zero, as in :func:`align`.
+    superpose : bool
+        Superpose ``source`` onto ``target`` first (the default); else the coordinates as
+        given.
+
+    Returns
+    -------
+    ndarray, shape (...)
+        The broadcast batch shape; float32 when both point sets are float32, else float64.
+
+    Raises
+    ------
+    ValueError
+        What :func:`align` raises.
 
     Examples
     --------
@@ -296,9 +344,23 @@ def align_affine(
 ) -> AffineAlignment:
     """Affine least squares: ``min Σ wᵢ ‖targetᵢ − (M sourceᵢ + b)‖²`` over all ``M``, ``b``.
 
-    Returns :class:`AffineAlignment` with ``matrix`` ``(..., d+1, d+1)``, ``linear`` ``M``,
-    ``translation`` ``b``, ``rmsd`` and ``rank`` (of the source covariance). Parameters and
-    errors are those of :func:`align`.
+    Parameters
+    ----------
+    source, target : array_like, shape (..., n, d), d in {2, 3}
+        Corresponding points; leading dimensions broadcast as in :func:`align`.
+    weights : array_like, shape (..., n), optional
+        Non-negative weights, not all zero, as in :func:`align`.
+
+    Returns
+    -------
+    AffineAlignment
+        ``matrix`` ``(..., d+1, d+1)``, ``linear`` ``M``, ``translation`` ``b``, ``rmsd`` and
+        ``rank`` (of the source covariance).
+
+    Raises
+    ------
+    ValueError
+        What :func:`align` raises.
 
     Examples
     --------

@@ -86,6 +86,14 @@ class Registration(NamedTuple):
     coarse_iterations : int
         Pose updates the winning start made at the coarser cuts of its schedule, before
         those counted in ``iterations`` (0 from ``init``; see :func:`icp`).
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> cloud = np.random.default_rng(0).standard_normal((300, 3))
+    >>> reg = shapematch.icp(cloud, cloud + [0.05, 0.0, 0.0])
+    >>> reg.status, bool(reg.rmsd < 1e-9)
+    ('converged', True)
     """
 
     rotation: NDArray[np.floating]

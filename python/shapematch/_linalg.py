@@ -21,7 +21,23 @@ __all__ = ["EighResult", "PolarResult", "SVDResult", "det", "eigh", "inv", "pola
 
 
 class SVDResult(NamedTuple):
-    """``A = U @ (S[..., None] * Vh)``, as returned by :func:`svd`."""
+    """``A = U @ (S[..., None] * Vh)``, as returned by :func:`svd`.
+
+    Attributes
+    ----------
+    U : (..., n, n)
+        The left singular vectors as columns.
+    S : (..., n)
+        The singular values, descending.
+    Vh : (..., n, n)
+        The right singular vectors as rows.
+
+    Examples
+    --------
+    >>> import shapematch
+    >>> shapematch.svd([[3.0, 0.0], [0.0, -4.0]]).S
+    array([4., 3.])
+    """
 
     U: NDArray[np.floating]
     S: NDArray[np.floating]
@@ -29,14 +45,43 @@ class SVDResult(NamedTuple):
 
 
 class EighResult(NamedTuple):
-    """``A @ eigenvectors = eigenvectors * eigenvalues[..., None, :]``, from :func:`eigh`."""
+    """``A @ eigenvectors = eigenvectors * eigenvalues[..., None, :]``, from :func:`eigh`.
+
+    Attributes
+    ----------
+    eigenvalues : (..., n)
+        Ascending.
+    eigenvectors : (..., n, n)
+        Orthonormal columns, one per eigenvalue.
+
+    Examples
+    --------
+    >>> import shapematch
+    >>> shapematch.eigh([[2.0, 0.0], [0.0, 1.0]]).eigenvalues
+    array([1., 2.])
+    """
 
     eigenvalues: NDArray[np.floating]
     eigenvectors: NDArray[np.floating]
 
 
 class PolarResult(NamedTuple):
-    """``A = rotation @ stretch``, from :func:`polar`."""
+    """``A = rotation @ stretch``, from :func:`polar`.
+
+    Attributes
+    ----------
+    rotation : (..., n, n)
+        A proper rotation.
+    stretch : (..., n, n)
+        Symmetric.
+
+    Examples
+    --------
+    >>> import shapematch
+    >>> shapematch.polar([[2.0, 0.0], [0.0, 3.0]]).stretch
+    array([[2., 0.],
+           [0., 3.]])
+    """
 
     rotation: NDArray[np.floating]
     stretch: NDArray[np.floating]
@@ -189,6 +234,11 @@ def polar(a: ArrayLike, *, out: tuple[np.ndarray, ...] | None = None) -> PolarRe
     out : tuple of ndarray, optional
         Arrays to write ``(rotation, stretch)`` into, as for :func:`svd`.
 
+    Returns
+    -------
+    PolarResult
+        ``rotation`` and ``stretch``, each ``(..., n, n)`` in the dtype of the matrices.
+
     Notes
     -----
     ``‖R S − A‖_F ≤ 100 ε ‖A‖_F`` and ``‖S − Sᵀ‖_F ≤ 100 ε ‖A‖_F``.
@@ -213,6 +263,16 @@ def polar(a: ArrayLike, *, out: tuple[np.ndarray, ...] | None = None) -> PolarRe
 def det(a: ArrayLike) -> NDArray[np.floating]:
     """Determinants of a stack of 2x2 or 3x3 matrices, shape ``a.shape[:-2]``.
 
+    Parameters
+    ----------
+    a : array_like, shape (..., n, n), n in {2, 3}
+        The matrices, float32 or float64 (other real dtypes are taken as float64).
+
+    Returns
+    -------
+    ndarray, shape (...)
+        In the dtype of the matrices.
+
     Examples
     --------
     >>> import shapematch
@@ -225,6 +285,16 @@ def det(a: ArrayLike) -> NDArray[np.floating]:
 
 def inv(a: ArrayLike) -> NDArray[np.floating]:
     """Inverses of a stack of 2x2 or 3x3 matrices.
+
+    Parameters
+    ----------
+    a : array_like, shape (..., n, n), n in {2, 3}
+        The matrices, float32 or float64 (other real dtypes are taken as float64).
+
+    Returns
+    -------
+    ndarray, shape (..., n, n)
+        In the dtype of the matrices.
 
     Raises
     ------

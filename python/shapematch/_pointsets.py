@@ -45,16 +45,55 @@ def _centroid_and_cov(p: np.ndarray, w: np.ndarray):
 
 
 def covariance(points: ArrayLike, weights: ArrayLike | None = None) -> NDArray[np.floating]:
-    """Weighted covariance ``Σ wᵢ (pᵢ − c)(pᵢ − c)ᵀ / Σ wᵢ`` of point sets ``(..., n, d)``,
-    shape ``(..., d, d)``, accumulated in float64 (normalised by the total weight, like
-    ``numpy.cov(..., bias=True, aweights=w)``)."""
+    """Weighted covariance ``Σ wᵢ (pᵢ − c)(pᵢ − c)ᵀ / Σ wᵢ`` of point sets.
+
+    Accumulated in float64 and normalised by the total weight, like
+    ``numpy.cov(..., bias=True, aweights=w)``; ``c`` is the weighted centroid.
+
+    Parameters
+    ----------
+    points : array_like, shape (..., n, d), d in {2, 3}
+        The point sets.
+    weights : array_like, shape (..., n), optional
+        Non-negative weights, not all zero; unit weights by default.
+
+    Returns
+    -------
+    ndarray, shape (..., d, d)
+        In the dtype of the points.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> p = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -2.0], [0.0, 2.0]])
+    >>> shapematch.covariance(p)
+    array([[0.5, 0. ],
+           [0. , 2. ]])
+    """
     p, w = _points(points, weights)
     return _centroid_and_cov(p, w)[1].astype(p.dtype)
 
 
 class PrincipalAxes(NamedTuple):
-    """``centroid (..., d)``, ``axes (..., d, d)`` (columns, a right-handed rotation) and
-    ``variances (..., d)`` (descending): ``cov = axes @ diag(variances) @ axesᵀ``."""
+    """The principal axes of point sets, from :func:`principal_axes`:
+    ``cov = axes @ diag(variances) @ axesᵀ``.
+
+    Attributes
+    ----------
+    centroid : (..., d)
+        The weighted centroid.
+    axes : (..., d, d)
+        The axes as columns, a right-handed rotation.
+    variances : (..., d)
+        The variance along each axis, descending.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> p = np.array([[-2.0, 0.0], [2.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+    >>> shapematch.principal_axes(p).centroid
+    array([0., 0.])
+    """
 
     centroid: NDArray[np.floating]
     axes: NDArray[np.floating]
@@ -62,8 +101,21 @@ class PrincipalAxes(NamedTuple):
 
 
 def principal_axes(points: ArrayLike, *, weights: ArrayLike | None = None) -> PrincipalAxes:
-    """Principal axes (PCA) of point sets ``(..., n, d)``: the eigenvectors of the weighted
-    covariance, ordered by descending variance and signed so that ``det(axes) = +1``.
+    """Principal axes (PCA) of point sets: the eigenvectors of the weighted covariance.
+
+    Ordered by descending variance and signed so that ``det(axes) = +1``.
+
+    Parameters
+    ----------
+    points : array_like, shape (..., n, d), d in {2, 3}
+        The point sets.
+    weights : array_like, shape (..., n), optional
+        Non-negative weights, not all zero; unit weights by default.
+
+    Returns
+    -------
+    PrincipalAxes
+        ``centroid``, ``axes`` and ``variances``, in the dtype of the points.
 
     Examples
     --------
@@ -83,9 +135,24 @@ def principal_axes(points: ArrayLike, *, weights: ArrayLike | None = None) -> Pr
 
 
 class AnisotropyResult(NamedTuple):
-    """``kernels (n, d, d)``: the symmetric positive definite G of each particle;
-    ``centers (n, d)``: the smoothed kernel centres; ``neighbors (n,)``: neighbour counts
-    (the particle itself included)."""
+    """The anisotropic kernels of particles, from :func:`anisotropy`.
+
+    Attributes
+    ----------
+    kernels : (n, d, d)
+        The symmetric positive definite G of each particle.
+    centers : (n, d)
+        The smoothed kernel centres.
+    neighbors : (n,)
+        Neighbour counts (the particle itself included).
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> blob = np.random.default_rng(0).standard_normal((200, 2)) * [1.0, 0.2]
+    >>> shapematch.anisotropy(blob, radius=0.5).kernels.shape
+    (200, 2, 2)
+    """
 
     kernels: NDArray[np.floating]
     centers: NDArray[np.floating]
@@ -115,6 +182,36 @@ def anisotropy(
     Neighbours come from ``scipy.spatial.cKDTree`` (``query_pairs``): a well-kept k-d tree
     that returns every pair at once as arrays, so the sums are segmented NumPy reductions with
     no Python loop over particles. scipy is needed for this function only.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, d), d in {2, 3}
+        The particles.
+    radius : float
+        The neighbourhood radius r (positive).
+    k_r : float
+        The largest ratio of a kernel's longest axis to its shortest.
+    k_s : float
+        The scale of the kernels of particles with many neighbours.
+    k_n : float
+        The scale of the isotropic kernel of particles with few.
+    n_eps : int
+        More neighbours than this give an anisotropic kernel.
+    smoothing : float
+        λ in [0, 1], the share of the neighbours' mean in the smoothed centres.
+
+    Returns
+    -------
+    AnisotropyResult
+        ``kernels``, ``centers`` and ``neighbors``.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> line = np.column_stack([np.linspace(0.0, 1.0, 60), np.zeros(60)])
+    >>> g = shapematch.anisotropy(line, radius=0.3).kernels[30]
+    >>> bool(g[1, 1] > g[0, 0])  # the kernel is narrow across the line
+    True
     """
     try:
         from scipy.spatial import cKDTree

@@ -69,6 +69,14 @@ class ProcrustesResult(NamedTuple):
         ``√(Σᵢ wᵢ ‖xᵢ − x̄‖²)`` of each original shape (x̄ the weighted centroid).
     iterations : int
         Alignment passes made (each one batched call over every shape).
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    >>> result = shapematch.procrustes(np.stack([square, 2 * square + 5]))
+    >>> result.consensus.shape, bool(result.distances.max() < 1e-12)
+    ((4, 2), True)
     """
 
     consensus: NDArray[np.floating]

@@ -64,6 +64,15 @@ class Reordering(NamedTuple):
         onto ``target[permutation]``.
     alignment : Alignment
         :func:`~shapematch.align` of ``source`` onto ``target[permutation]``.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> points = np.random.default_rng(0).standard_normal((6, 3))
+    >>> order = np.array([3, 0, 5, 1, 4, 2])
+    >>> found = shapematch.reorder(points[order], points)
+    >>> found.permutation
+    array([3, 0, 5, 1, 4, 2])
     """
 
     permutation: NDArray[np.int64]

@@ -216,6 +216,15 @@ def procrustes_tangent(
     -------
     ndarray, shape (K, n, d)
         In the dtype of ``result.aligned``.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> rng = np.random.default_rng(0)
+    >>> shapes = rng.standard_normal((8, 10, 2))
+    >>> v = shapematch.procrustes_tangent(shapematch.procrustes(shapes))
+    >>> v.shape, bool(np.abs(v.sum(axis=1)).max() < 1e-12)  # centred
+    ((8, 10, 2), True)
     """
     aligned = shapes_array(result.aligned, "result.aligned")
     _, n, d = aligned.shape

@@ -50,6 +50,14 @@ class Superposition(NamedTuple):
     fit : Alignment
         The transform of each frame (batch shape ``...``); ``fit.rmsd`` is over the fit
         atoms.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> ref = np.random.default_rng(0).standard_normal((5, 3))
+    >>> moved = shapematch.superpose(np.stack([ref + 1.0, ref - 2.0]), ref)
+    >>> np.allclose(moved.coordinates, ref)
+    True
     """
 
     coordinates: NDArray[np.floating]
@@ -67,6 +75,14 @@ class AverageStructure(NamedTuple):
         Each frame's transform onto the last reference (batch shape ``(frames,)``).
     iterations : int
         Superpose-and-average passes made: 1 unless ``iterative=True``.
+
+    Examples
+    --------
+    >>> import numpy as np, shapematch
+    >>> ref = np.random.default_rng(0).standard_normal((5, 3))
+    >>> avg = shapematch.average_structure(np.stack([ref, ref + 1.0, ref + 2.0]))
+    >>> np.allclose(avg.positions, ref), avg.iterations
+    (True, 1)
     """
 
     positions: NDArray[np.floating]

@@ -18,13 +18,45 @@ mod sim;
 use pyo3::prelude::*;
 
 /// Number of threads batched work runs on.
+///
+/// Returns
+/// -------
+/// int
+///     From 1 to 1024: ``SHAPEMATCH_NUM_THREADS``, the number of cores, or what
+///     :func:`set_num_threads` set.
+///
+/// Examples
+/// --------
+/// >>> import shapematch
+/// >>> 1 <= shapematch.num_threads() <= 1024
+/// True
 #[pyfunction]
 fn num_threads() -> usize {
     shapematch::threads::num_threads()
 }
 
-/// Run batched work on `n` threads from now on, 1 ≤ n ≤ 1024 (also set by
-/// `SHAPEMATCH_NUM_THREADS`).
+/// Run batched work on `n` threads from now on (also set by `SHAPEMATCH_NUM_THREADS`).
+///
+/// Parameters
+/// ----------
+/// n : int
+///     From 1 to 1024.
+///
+/// Raises
+/// ------
+/// ValueError
+///     For `n` out of range; `TypeError` for a value that is not an integer.
+/// RuntimeError
+///     Where the system refuses the threads; the pool in use stays.
+///
+/// Examples
+/// --------
+/// >>> import shapematch
+/// >>> before = shapematch.num_threads()
+/// >>> shapematch.set_num_threads(1)
+/// >>> shapematch.num_threads()
+/// 1
+/// >>> shapematch.set_num_threads(before)
 #[pyfunction]
 fn set_num_threads(n: &Bound<'_, PyAny>) -> PyResult<()> {
     // Any integer (Python's, NumPy's: `__index__`), and one outside usize is out of range like
@@ -44,6 +76,20 @@ fn set_num_threads(n: &Bound<'_, PyAny>) -> PyResult<()> {
 }
 
 /// The instruction set the batched kernels use: "avx512", "avx2" or "baseline".
+///
+/// Every level gives the same results bit for bit; `SHAPEMATCH_SIMD=avx2` or
+/// `SHAPEMATCH_SIMD=baseline` caps it.
+///
+/// Returns
+/// -------
+/// str
+///     The level.
+///
+/// Examples
+/// --------
+/// >>> import shapematch
+/// >>> shapematch.simd_level() in ("avx512", "avx2", "baseline")
+/// True
 #[pyfunction]
 fn simd_level() -> &'static str {
     match shapematch::simd::simd_level() {
