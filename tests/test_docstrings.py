@@ -1,8 +1,8 @@
 """Every public docstring passes numpydoc's checks PR01 (every parameter documented), PR02
 (no unknown one), RT01 and RT02 (a Returns section, with types), SS01 (a one-line summary)
 and EX01 (an example): the docstrings are the API reference of the site, and its examples run
-under ``--doctest-modules``. A result class (a NamedTuple) documents its fields under
-``Attributes``, which stand for its constructor's parameters here.
+under ``--doctest-modules``. A result class (a NamedTuple or dataclass) documents its fields
+under ``Attributes``, which stand for its constructor's parameters here.
 
 The names of :data:`BACKLOG` do not pass yet; each must still fail exactly its listed checks,
 so that a fixed docstring leaves the list and a new public name cannot join it. Without
@@ -11,6 +11,7 @@ numpydoc these tests skip, except under CI (``SHAPEMATCH_CI=1``), which runs the
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import inspect
 import os
@@ -37,9 +38,6 @@ MODULES = (
 )
 #: Docstrings still to complete, with the checks each fails today.
 BACKLOG = {
-    "shapematch.sim.Body": {"EX01", "PR01"},
-    "shapematch.sim.World": {"EX01", "PR02"},
-    "shapematch.sim.grid_clusters": {"EX01", "PR01", "RT01"},
     "shapematch.md.Block": {"EX01", "PR01"},
     "shapematch.md.MovedChunk": {"EX01", "PR01"},
     "shapematch.md.Stamp": {"EX01", "PR01"},
@@ -68,12 +66,6 @@ BACKLOG = {
     "shapematch.dask.rmsd": {"EX01", "PR01", "RT01"},
     "shapematch.dask.rmsd_matrix": {"EX01", "RT01"},
     "shapematch.dask.svd": {"EX01", "PR01", "RT01"},
-    "shapematch.io.PointFile": {"EX01", "PR01"},
-    "shapematch.io.PointFileError": {"EX01"},
-    "shapematch.io.detect_format": {"EX01", "PR01", "RT01"},
-    "shapematch.io.md_suffix": {"EX01", "PR01", "RT01"},
-    "shapematch.io.needs_md": {"EX01", "PR01", "RT01"},
-    "shapematch.io.read_points": {"EX01", "PR01", "RT01"},
     "shapematch.plot.ffmpeg_path": {"EX01", "RT01"},
     "shapematch.plot.outline_edges": {"EX01", "PR01", "RT01"},
     "shapematch.plot.plot_alignment": {"EX01", "PR01", "RT01"},
@@ -102,9 +94,12 @@ def failed_checks(name: str) -> set[str]:
     failed = {code for code, _ in result["errors"] if code in CHECKS}
     module, attr = name.rsplit(".", 1)
     obj = getattr(importlib.import_module(module), attr)
-    if "PR01" in failed and inspect.isclass(obj) and hasattr(obj, "_fields"):
+    fields = getattr(obj, "_fields", None)  # a NamedTuple's
+    if dataclasses.is_dataclass(obj):
+        fields = [f.name for f in dataclasses.fields(obj)]
+    if "PR01" in failed and inspect.isclass(obj) and fields is not None:
         attributes = {a.name for a in ClassDoc(obj)["Attributes"]}
-        if set(obj._fields) <= attributes:
+        if set(fields) <= attributes:
             failed.discard("PR01")
     return failed
 

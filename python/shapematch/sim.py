@@ -91,7 +91,31 @@ def _indices(values: object, name: str, n: int, what: str = "particle") -> list[
 
 def grid_clusters(points: ArrayLike, cell: float) -> list[list[int]]:
     """Overlapping clusters as in the paper: for every occupied cell of a grid of spacing
-    ``cell``, the particles of the 2×2(×2) block of cells starting there."""
+    ``cell``, the particles of the 2×2(×2) block of cells starting there.
+
+    Clusters of at most d particles (which leave the fit undetermined) are dropped; the
+    particles that then belong to no cluster form one cluster of their own.
+
+    Parameters
+    ----------
+    points : array_like, shape (n, d), d in {2, 3}
+        The particles' rest positions (finite).
+    cell : float
+        The grid spacing (positive).
+
+    Returns
+    -------
+    list of list of int
+        The clusters, each a list of particle indices; together they cover every particle.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from shapematch.sim import grid_clusters
+    >>> row = np.column_stack([np.arange(4.0), np.zeros(4)])
+    >>> grid_clusters(row, 1.5)  # [2, 3] and [3] are too small: 3 joins a cluster alone
+    [[0, 1, 2], [3]]
+    """
     p = _reals(points, "points", (None, None))
     if p.shape[1] not in (2, 3):
         raise ValueError(f"points must have shape (n, 2) or (n, 3), got {p.shape}")
@@ -139,6 +163,15 @@ class Body:
     naming it (``TypeError`` for a value of the wrong type: a string, a complex number, a
     float where an integer is needed); the ranges of the floats are checked by
     :meth:`World.add`, which names them too.
+
+    Examples
+    --------
+    >>> from shapematch.sim import Body
+    >>> square = Body.from_box((0.0, 0.0), (0.3, 0.3), 0.1, mode="quadratic")
+    >>> square.dim, len(square.positions)
+    (2, 16)
+    >>> len(square.with_grid_clusters(0.2).clusters)
+    4
     """
 
     positions: NDArray[np.float64]
@@ -324,10 +357,27 @@ class World:
     dtype : float32 or float64
         The dtype of the arrays returned; the state is float64.
 
-    Every setting is checked here, and every argument of the methods and every array
-    assigned to :attr:`positions` and :attr:`velocities` where it is given: a bad value raises
-    ``ValueError`` naming it, a value of the wrong type (a string, a complex number, a float
-    where an integer is needed) ``TypeError``; memory that cannot be had, ``MemoryError``.
+    Raises
+    ------
+    ValueError
+        For a bad setting, naming it; every argument of the methods and every array
+        assigned to :attr:`positions` and :attr:`velocities` is checked where it is given.
+    TypeError
+        For a value of the wrong type (a string, a complex number, a float where an integer
+        is needed).
+    MemoryError
+        Where memory cannot be had.
+
+    Examples
+    --------
+    >>> from shapematch.sim import Body, World
+    >>> world = World(2, gravity=(0.0, -9.81), ground=0.0)
+    >>> box = Body.from_box((0.0, 0.5), (0.3, 0.8), 0.1, mode="linear", stiffness=0.5)
+    >>> world.add(box)
+    0
+    >>> world.step(1 / 60, 120)
+    >>> bool(world.positions[:, 1].min() > -0.05)  # resting on the ground
+    True
     """
 
     def __init__(

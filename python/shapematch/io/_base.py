@@ -17,7 +17,17 @@ FLOAT_DIGITS = {2: 5, 4: 9, 8: 17}  # significant digits that round-trip each fl
 
 
 class PointFileError(ValueError):
-    """A point file could not be read or written; the message names the file (and line)."""
+    """A point file could not be read or written; the message names the file (and line).
+
+    Examples
+    --------
+    >>> from shapematch.io import PointFileError, read_points
+    >>> try:
+    ...     read_points("shape.unknown")
+    ... except PointFileError as e:
+    ...     print(str(e).split(";")[0])
+    shape.unknown: unknown format '.unknown'
+    """
 
 
 @runtime_checkable

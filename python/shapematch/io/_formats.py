@@ -42,7 +42,24 @@ MD_SUFFIXES = (
 
 
 def md_suffix(path: str | os.PathLike[str]) -> str:
-    """The format suffix of a path, lower case, ``.gz`` looked through."""
+    """The format suffix of a path, lower case, ``.gz`` looked through.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file's path.
+
+    Returns
+    -------
+    str
+        The suffix with its dot, or ``""`` for a path without one.
+
+    Examples
+    --------
+    >>> from shapematch.io import md_suffix
+    >>> md_suffix("run/traj.XTC"), md_suffix("protein.pdb.gz")
+    ('.xtc', '.pdb')
+    """
     suffixes = [s.lower() for s in Path(path).suffixes]
     if suffixes and suffixes[-1] == ".gz":
         suffixes = suffixes[:-1]
@@ -51,12 +68,51 @@ def md_suffix(path: str | os.PathLike[str]) -> str:
 
 def needs_md(path: str | os.PathLike[str]) -> bool:
     """Whether only :mod:`shapematch.md` reads ``path`` (a trajectory, GRO, mmCIF, a
-    topology, or any gzipped file)."""
+    topology, or any gzipped file).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file's path.
+
+    Returns
+    -------
+    bool
+        True where MDAnalysis is needed (the extra ``shapematch[md]``).
+
+    Examples
+    --------
+    >>> from shapematch.io import needs_md
+    >>> needs_md("traj.dcd"), needs_md("shape.csv")
+    (True, False)
+    """
     return md_suffix(path) in MD_SUFFIXES or str(path).lower().endswith(".gz")
 
 
 def detect_format(path: str | os.PathLike[str]) -> str:
-    """The format name for a path, from its extension."""
+    """The format name for a path, from its extension.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file's path.
+
+    Returns
+    -------
+    str
+        One of :data:`FORMATS`.
+
+    Raises
+    ------
+    PointFileError
+        For an extension of no known format (naming the known ones).
+
+    Examples
+    --------
+    >>> from shapematch.io import detect_format
+    >>> detect_format("lion.CSV"), detect_format("mesh.ply")
+    ('text', 'ply')
+    """
     ext = Path(path).suffix.lower()
     for name, exts in FORMATS.items():
         if ext in exts:

@@ -18,9 +18,28 @@ from shapematch.io._formats import SELECTIONS, detect_format
 class PointFile:
     """Points read from a file, with what is needed to write the file back transformed.
 
-    ``points`` is ``(n, d)``, or ``(frames, n, d)`` when all frames were asked for; ``atoms``
-    holds the indices of the selected atoms among the file's atoms (all of them unless a
-    selection was asked for), ``frames`` the number of frames in the file.
+    Parameters
+    ----------
+    path : Path
+        The file read.
+    fmt : str
+        Its format, one of :data:`FORMATS`.
+    points : ndarray
+        ``(n, d)``, or ``(frames, n, d)`` when all frames were asked for.
+    context : Context
+        What the format's reader kept of the file to write it back.
+    frames : int
+        The number of frames in the file.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from shapematch.io import read_points
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "pair.xyz"
+    >>> _ = path.write_text("2\\ntwo atoms\\nC 0 0 0\\nO 0 0 1.2\\n")
+    >>> f = read_points(path)
+    >>> f.fmt, f.points.shape, f.elements.tolist()
+    ('xyz', (2, 3), ['C', 'O'])
     """
 
     path: Path
@@ -124,6 +143,8 @@ def read_points(
 
     Parameters
     ----------
+    path : str or os.PathLike
+        The file.
     fmt : str, optional
         One of :data:`FORMATS`; by default from the extension.
     frame : int
@@ -132,6 +153,27 @@ def read_points(
         Return every frame, ``(frames, n, d)``.
     select : {"all", "ca"}, optional
         PDB only for "ca": alpha carbons (CA atoms that are carbon, ATOM or HETATM).
+
+    Returns
+    -------
+    PointFile
+        The points, and what is needed to write the file back with them moved.
+
+    Raises
+    ------
+    PointFileError
+        For a file that cannot be read, naming the file and the line.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from shapematch.io import read_points
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "triangle.csv"
+    >>> _ = path.write_text("0,0\\n1,0\\n0,1\\n")
+    >>> read_points(path).points
+    array([[0., 0.],
+           [1., 0.],
+           [0., 1.]])
     """
     p = Path(path)
     fmt = fmt or detect_format(p)
