@@ -63,7 +63,28 @@ __all__ = [
 
 
 class AlignmentArrays(NamedTuple):
-    """The fields of :class:`shapematch.Alignment` as lazy dask arrays."""
+    """The fields of :class:`shapematch.Alignment` as lazy dask arrays, from :func:`align`.
+
+    Attributes
+    ----------
+    rotation : (B, d, d)
+    translation : (B, d)
+    scale : (B,)
+    rmsd : (B,)
+    rank : (B,)
+        int64.
+
+    Examples
+    --------
+    >>> import numpy as np, dask.array as da, shapematch.dask as smd
+    >>> ref = np.random.default_rng(0).standard_normal((5, 3))
+    >>> fits = smd.align(da.from_array(np.stack([ref + 1.0] * 4), chunks=2), ref)
+    >>> fits.translation.compute().round(12) + 0.0
+    array([[-1., -1., -1.],
+           [-1., -1., -1.],
+           [-1., -1., -1.],
+           [-1., -1., -1.]])
+    """
 
     rotation: Any
     translation: Any
@@ -137,10 +158,30 @@ def _align_block(block, other, batched_source, scale, reflection, stacked, block
 def align(
     source: Any, target: Any, *, scale: bool = False, reflection: bool = False
 ) -> AlignmentArrays:
-    """:func:`shapematch.align` chunk by chunk; returns lazy arrays (``rank`` as int64).
+    """:func:`shapematch.align` chunk by chunk.
 
-    ``source`` and ``target`` are a dask array ``(B, n, d)`` chunked along B and an
-    ``(n, d)`` array (either way round), or two dask arrays of the same shape.
+    Parameters
+    ----------
+    source, target : dask or NumPy array
+        A dask array ``(B, n, d)`` chunked along B and an ``(n, d)`` array (either way
+        round), or two dask arrays of the same shape.
+    scale : bool
+        Also fit a uniform scale.
+    reflection : bool
+        Allow an improper orthogonal map where it fits better.
+
+    Returns
+    -------
+    AlignmentArrays
+        Lazy arrays of every field (``rank`` as int64).
+
+    Examples
+    --------
+    >>> import numpy as np, dask.array as da, shapematch.dask as smd
+    >>> ref = np.random.default_rng(0).standard_normal((5, 3))
+    >>> frames = da.from_array(np.stack([ref, ref + 2.0]), chunks=1)
+    >>> bool(smd.align(frames, ref).rmsd.max().compute() < 1e-12)
+    True
     """
     scale, reflection = flag(scale, "scale"), flag(reflection, "reflection")
     batched, other, batched_source = _pair(source, target)
@@ -189,7 +230,28 @@ def _rmsd_block(block, other, batched_source, superpose, stacked, block_info=Non
 
 
 def rmsd(source: Any, target: Any, *, superpose: bool = True) -> Any:
-    """:func:`shapematch.rmsd` chunk by chunk: a lazy ``(B,)`` array."""
+    """:func:`shapematch.rmsd` chunk by chunk.
+
+    Parameters
+    ----------
+    source, target : dask or NumPy array
+        As in :func:`align`.
+    superpose : bool
+        After the optimal superposition (the default), else of the coordinates as given.
+
+    Returns
+    -------
+    dask array, shape (B,)
+        Lazy.
+
+    Examples
+    --------
+    >>> import numpy as np, dask.array as da, shapematch.dask as smd
+    >>> ref = np.zeros((4, 3))
+    >>> frames = da.from_array(np.stack([ref, ref + 1.0]), chunks=1)
+    >>> smd.rmsd(frames, ref, superpose=False).compute()
+    array([0.        , 1.73205081])
+    """
     superpose = flag(superpose, "superpose")
     batched, other, batched_source = _pair(source, target)
     stacked = other is None
@@ -225,7 +287,29 @@ def _svd_block(block, rotations):
 
 
 def svd(a: Any, *, rotations: bool = False) -> tuple[Any, Any, Any]:
-    """:func:`shapematch.svd` chunk by chunk: lazy ``(U, S, Vh)``."""
+    """:func:`shapematch.svd` chunk by chunk.
+
+    Parameters
+    ----------
+    a : dask array, shape (B, n, n), n in {2, 3}
+        The matrices, chunked along B.
+    rotations : bool
+        ``U`` and ``Vh`` proper rotations (the last singular value signed), as in
+        :func:`shapematch.svd`.
+
+    Returns
+    -------
+    tuple of dask arrays
+        Lazy ``(U, S, Vh)``.
+
+    Examples
+    --------
+    >>> import numpy as np, dask.array as da, shapematch.dask as smd
+    >>> a = da.from_array(np.stack([np.diag([3.0, 1.0]), np.diag([1.0, 2.0])]), chunks=1)
+    >>> smd.svd(a)[1].compute()
+    array([[3., 1.],
+           [2., 1.]])
+    """
     rotations = flag(rotations, "rotations")
     a = _stack_of_matrices(a)
     n = a.shape[1]
@@ -254,7 +338,26 @@ def _polar_block(block):
 
 
 def polar(a: Any) -> tuple[Any, Any]:
-    """:func:`shapematch.polar` chunk by chunk: lazy ``(rotation, stretch)``."""
+    """:func:`shapematch.polar` chunk by chunk.
+
+    Parameters
+    ----------
+    a : dask array, shape (B, n, n), n in {2, 3}
+        The matrices, chunked along B.
+
+    Returns
+    -------
+    tuple of dask arrays
+        Lazy ``(rotation, stretch)``.
+
+    Examples
+    --------
+    >>> import numpy as np, dask.array as da, shapematch.dask as smd
+    >>> a = da.from_array(np.stack([np.diag([2.0, 3.0])] * 2), chunks=1)
+    >>> smd.polar(a)[1].compute()[0]
+    array([[2., 0.],
+           [0., 3.]])
+    """
     a = _stack_of_matrices(a)
     n = a.shape[1]
     dtype = _result_dtype(a) if a.dtype in (np.float32, np.float64) else np.dtype(np.float64)
@@ -327,6 +430,21 @@ def rmsd_matrix(
         over the frames and before any pair is computed; a ``store`` that overlaps an input.
     MemoryError
         A task runs out of memory (the message gives what each task holds).
+
+    Returns
+    -------
+    dask array, shape (B, B)
+        The stored matrix, read lazily from ``store``.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> import numpy as np, shapematch, shapematch.dask as smd
+    >>> frames = np.random.default_rng(0).standard_normal((6, 10, 3)).astype(np.float32)
+    >>> store = pathlib.Path(tempfile.mkdtemp()) / "rmsd.zarr"
+    >>> m = smd.rmsd_matrix(frames, chunk=4, store=str(store)).compute()
+    >>> bool((m == shapematch.rmsd_matrix(frames, condensed=False)).all())
+    True
     """
     import dask
     import zarr
@@ -496,7 +614,29 @@ class _Npy:
 
 def from_npy(path: str, *, chunk: int = 10_000) -> Any:
     """A ``.npy`` file, memory-mapped, as a dask array chunked by ``chunk`` items: each task
-    reads its own chunk from the file."""
+    reads its own chunk from the file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    chunk : int
+        Items per chunk along the first axis, at least 1.
+
+    Returns
+    -------
+    dask array
+        Lazy, in the file's shape and dtype.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> import numpy as np, shapematch.dask as smd
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "frames.npy"
+    >>> np.save(path, np.zeros((10, 4, 3)))
+    >>> smd.from_npy(str(path), chunk=4).chunks[0]
+    (4, 4, 2)
+    """
     _check_chunk(chunk)
     npy = _Npy(path)
     st = os.stat(npy.path)
@@ -506,12 +646,59 @@ def from_npy(path: str, *, chunk: int = 10_000) -> Any:
 
 def from_zarr(path: str, component: str | None = None) -> Any:
     """A Zarr array (a store path, optionally a component inside it), lazily, with its own
-    chunking."""
+    chunking.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The store.
+    component : str, optional
+        The array inside it.
+
+    Returns
+    -------
+    dask array
+        Lazy, chunked as the store.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> import numpy as np, zarr, shapematch.dask as smd
+    >>> path = str(pathlib.Path(tempfile.mkdtemp()) / "frames.zarr")
+    >>> zarr.create_array(path, shape=(6, 4, 3), chunks=(3, 4, 3), dtype="f4")[:] = 1.0
+    >>> smd.from_zarr(path).chunks[0]
+    (3, 3)
+    """
     return da.from_zarr(path, component=component)
 
 
 def from_hdf5(path: str, dataset: str, *, chunk: int = 10_000) -> Any:
-    """An HDF5 dataset (via h5py), lazily, chunked by ``chunk`` items."""
+    """An HDF5 dataset (via h5py), lazily, chunked by ``chunk`` items.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    dataset : str
+        The dataset's name inside it.
+    chunk : int
+        Items per chunk along the first axis, at least 1.
+
+    Returns
+    -------
+    dask array
+        Lazy; the file stays open while the array is in use.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> import h5py, numpy as np, shapematch.dask as smd
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "frames.h5"
+    >>> with h5py.File(path, "w") as f:
+    ...     _ = f.create_dataset("xyz", data=np.zeros((5, 4, 3)))
+    >>> smd.from_hdf5(str(path), "xyz", chunk=2).chunks[0]
+    (2, 2, 1)
+    """
     import h5py
 
     _check_chunk(chunk)
