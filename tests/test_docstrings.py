@@ -57,13 +57,6 @@ BACKLOG = {
     "shapematch.md.selection": {"EX01", "PR01", "RT01"},
     "shapematch.md.superposed_chunks": {"EX01", "PR01"},
     "shapematch.md.write_frames": {"EX01", "PR01"},
-    "shapematch.plot.ffmpeg_path": {"EX01", "RT01"},
-    "shapematch.plot.outline_edges": {"EX01", "PR01", "RT01"},
-    "shapematch.plot.plot_alignment": {"EX01", "PR01", "RT01"},
-    "shapematch.plot.plot_procrustes": {"EX01", "PR01", "RT01"},
-    "shapematch.plot.plot_rmsd": {"EX01", "PR01", "RT01"},
-    "shapematch.plot.project": {"EX01", "PR01", "RT01"},
-    "shapematch.plot.write_animation": {"EX01", "PR01", "RT01"},
 }
 
 

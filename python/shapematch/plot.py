@@ -21,8 +21,27 @@ __all__ = [
 
 
 def outline_edges(n: int) -> np.ndarray:
-    """The ``(n, 2)`` edges of a closed outline of ``n`` points in order (point i to i+1,
-    the last to the first), for :func:`plot_alignment`."""
+    """The edges of a closed outline of ``n`` points in order (point i to i+1, the last to
+    the first), for :func:`plot_alignment`.
+
+    Parameters
+    ----------
+    n : int
+        The number of points.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Pairs of point indices.
+
+    Examples
+    --------
+    >>> from shapematch.plot import outline_edges
+    >>> outline_edges(3)
+    array([[0, 1],
+           [1, 2],
+           [2, 0]])
+    """
     i = np.arange(n)
     return np.column_stack([i, np.roll(i, -1)])
 
@@ -71,10 +90,40 @@ def plot_alignment(
     edges: np.ndarray | None = None,
 ) -> list[Path]:
     """Before (source and target, with correspondences) and after (aligned source on the
-    target), side by side; 3D point sets as their xy and xz projections. ``edges``, ``(k, 2)``
-    indices of points, are drawn as lines (an outline, a chain's trace, a mesh's edges);
-    without them the points alone. Writes each of ``paths`` (the format from the extension:
-    PNG, SVG, PDF ...) and returns them."""
+    target), side by side; 3D point sets as their xy and xz projections.
+
+    Parameters
+    ----------
+    source, target, aligned : ndarray, shape (n, d), d in {2, 3}
+        The point sets, ``aligned`` the source after its fit.
+    paths : sequence of str or os.PathLike
+        The files to write, each in the format its extension names (PNG, SVG, PDF ...).
+    names : (str, str)
+        The legend's names of source and target.
+    title : str
+        The figure's title.
+    edges : ndarray, shape (k, 2), optional
+        Indices of points drawn joined by lines (an outline, a chain's trace, a mesh's
+        edges); without them the points alone.
+
+    Returns
+    -------
+    list of Path
+        ``paths``, written.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> out = pathlib.Path(tempfile.mkdtemp())
+    >>> import numpy as np, shapematch as sm
+    >>> from shapematch.plot import outline_edges, plot_alignment
+    >>> square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    >>> target = square @ np.array([[0.0, -1.0], [1.0, 0.0]]) + 2.0
+    >>> moved = sm.align(square, target).apply(square)
+    >>> [p.name for p in plot_alignment(square, target, moved, [out / "fit.png"],
+    ...                                 edges=outline_edges(4))]
+    ['fit.png']
+    """
     plt = _pyplot()
     edges = np.zeros((0, 2), dtype=np.intp) if edges is None else np.asarray(edges)
     d = source.shape[-1]
@@ -124,10 +173,42 @@ def plot_procrustes(
     labels: Sequence[str] = (),
     title: str = "",
 ) -> list[Path]:
-    """The shapes of a generalized Procrustes analysis: every aligned shape ``(K, n, d)``
-    thin and faint, coloured by its group (``groups``, K integers, named by ``labels``), and
-    the consensus ``(n, d)`` bold on top; 3D as the xy and xz projections. ``edges`` join
-    points as in :func:`plot_alignment`. Writes each of ``paths`` and returns them."""
+    """The shapes of a generalized Procrustes analysis: every aligned shape thin and faint,
+    coloured by its group, and the consensus bold on top; 3D as the xy and xz projections.
+
+    Parameters
+    ----------
+    aligned : ndarray, shape (K, n, d), d in {2, 3}
+        The aligned shapes (:attr:`shapematch.ProcrustesResult.aligned`).
+    consensus : ndarray, shape (n, d)
+        The mean shape.
+    paths : sequence of str or os.PathLike
+        The files to write, each in the format its extension names.
+    edges : ndarray, shape (k, 2), optional
+        Points joined by lines, as in :func:`plot_alignment`.
+    groups : ndarray, shape (K,), optional
+        An integer group of each shape, which picks its colour.
+    labels : sequence of str
+        The legend's name of each group.
+    title : str
+        The figure's title.
+
+    Returns
+    -------
+    list of Path
+        ``paths``, written.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> out = pathlib.Path(tempfile.mkdtemp())
+    >>> import numpy as np, shapematch as sm
+    >>> from shapematch.plot import plot_procrustes
+    >>> shapes = np.random.default_rng(0).standard_normal((5, 6, 2))
+    >>> gpa = sm.procrustes(shapes)
+    >>> [p.name for p in plot_procrustes(gpa.aligned, gpa.consensus, [out / "gpa.svg"])]
+    ['gpa.svg']
+    """
     plt = _pyplot()
     from matplotlib.collections import LineCollection
 
@@ -177,7 +258,33 @@ def plot_rmsd(
     title: str = "",
     superposed: bool = True,
 ) -> Path:
-    """RMSD against frame index (``superposed=False``: of frames as they are)."""
+    """RMSD against frame index.
+
+    Parameters
+    ----------
+    values : ndarray, shape (frames,)
+        The RMSD of each frame.
+    path : str or os.PathLike
+        The file to write, in the format its extension names.
+    title : str
+        The figure's title.
+    superposed : bool
+        Whether the values are after superposition (the axis label says which).
+
+    Returns
+    -------
+    Path
+        ``path``, written.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> out = pathlib.Path(tempfile.mkdtemp())
+    >>> import numpy as np
+    >>> from shapematch.plot import plot_rmsd
+    >>> plot_rmsd(np.linspace(0.0, 1.5, 20), out / "rmsd.png").name
+    'rmsd.png'
+    """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.5), constrained_layout=True)
     ax.plot(np.arange(len(values)), values, "-", lw=1)
@@ -198,16 +305,51 @@ _BACKGROUND, _GROUND, _GRID, _TEXT = (255, 255, 255), (228, 226, 220), (200, 197
 
 
 def ffmpeg_path() -> str | None:
-    """The ffmpeg that writes ``.mp4`` animations, or None."""
+    """The ffmpeg that writes ``.mp4`` animations, or None.
+
+    Returns
+    -------
+    str or None
+        Its path on the ``PATH``, or None where there is none (then animations are GIFs).
+
+    Examples
+    --------
+    >>> from shapematch.plot import ffmpeg_path
+    >>> ffmpeg_path() is None or ffmpeg_path().endswith("ffmpeg")
+    True
+    """
     import shutil
 
     return shutil.which("ffmpeg")
 
 
 def project(points: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Screen coordinates ``(n, 2)`` (right, up) and depth ``(n,)`` (toward the viewer) of
-    points: 2D ones as they are (depth 0), 3D ones in the oblique view of :data:`AZIMUTH`
-    and :data:`ELEVATION` about ``centre``, orthographic."""
+    """Screen coordinates (right, up) and depth (toward the viewer) of points: 2D ones as
+    they are (depth 0), 3D ones in the oblique view of :data:`AZIMUTH` and
+    :data:`ELEVATION` about ``centre``, orthographic.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, d), d in {2, 3}
+        The points.
+    centre : ndarray, shape (d,)
+        The point the view turns about.
+
+    Returns
+    -------
+    screen : ndarray, shape (n, 2)
+        Right and up.
+    depth : ndarray, shape (n,)
+        Toward the viewer.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from shapematch.plot import project
+    >>> screen, depth = project(np.array([[1.0, 2.0]]), np.zeros(2))
+    >>> screen, depth
+    (array([[1., 2.]]), array([0.]))
+    """
     if points.shape[-1] == 2:
         return points - centre, np.zeros(points.shape[:-1])
     a, e = np.radians(AZIMUTH), np.radians(ELEVATION)
@@ -247,10 +389,58 @@ def write_animation(
 
     2D positions are drawn as they are; 3D ones in an oblique view from above (see
     :func:`project`), farther particles smaller and faded and drawn first, the ground a
-    gridded plane. ``view`` is ``(xmin, xmax, ymin, ymax)`` of the x-y plane (default: the
-    particles' extent). Particles are drawn straight into palette images (no figure per
-    frame), which makes rendering cost about as much as writing the file; ``progress`` is
-    called after each frame."""
+    gridded plane. Particles are drawn straight into palette images (no figure per frame),
+    which makes rendering cost about as much as writing the file.
+
+    Parameters
+    ----------
+    frames : sequence of ndarray, each (n, d), d in {2, 3}
+        The particles' positions at each frame.
+    groups : sequence of slice
+        The rows of each group (a body), drawn in its colour.
+    path : str or os.PathLike
+        The file to write, ``.gif`` or ``.mp4``.
+    colors : sequence of str
+        A matplotlib colour per group (default: matplotlib's cycle).
+    view : (xmin, xmax, ymin, ymax), optional
+        The shown part of the x-y plane (default: the particles' extent).
+    title : str
+        Written at the top.
+    fps : int
+        Frames per second.
+    ground : float, optional
+        The height of the ground plane ``y = ground``, drawn.
+    labels : sequence of str
+        The legend's name of each group.
+    times : sequence of float, optional
+        The simulated time of each frame (seconds), written on it.
+    progress : callable, optional
+        Called with no arguments after each frame.
+    size : (int, int)
+        Width and height in pixels.
+
+    Returns
+    -------
+    Path
+        ``path``, written.
+
+    Raises
+    ------
+    ValueError
+        For another extension, or ``.mp4`` without ffmpeg.
+    ImportError
+        Without Pillow (the extra ``shapematch[plot]``).
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> out = pathlib.Path(tempfile.mkdtemp())
+    >>> import numpy as np
+    >>> from shapematch.plot import write_animation
+    >>> frames = [np.array([[0.0, 1.0 - t], [0.5, 1.0]]) for t in np.linspace(0.0, 1.0, 5)]
+    >>> write_animation(frames, [slice(0, 2)], out / "drop.gif", ground=0.0).name
+    'drop.gif'
+    """
     try:
         from PIL import Image, ImageDraw, ImageFont
     except ImportError as e:
