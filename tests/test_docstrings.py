@@ -2,10 +2,7 @@
 (no unknown one), RT01 and RT02 (a Returns section, with types), SS01 (a one-line summary)
 and EX01 (an example): the docstrings are the API reference of the site, and its examples run
 under ``--doctest-modules``. A result class (a NamedTuple or dataclass) documents its fields
-under ``Attributes``, which stand for its constructor's parameters here.
-
-The names of :data:`BACKLOG` do not pass yet; each must still fail exactly its listed checks,
-so that a fixed docstring leaves the list and a new public name cannot join it. Without
+under ``Attributes``, which stand for its constructor's parameters here. Without
 numpydoc these tests skip, except under CI (``SHAPEMATCH_CI=1``), which runs them after
 `make site` has installed it."""
 
@@ -36,28 +33,6 @@ MODULES = (
     "shapematch.io",
     "shapematch.plot",
 )
-#: Docstrings still to complete, with the checks each fails today.
-BACKLOG = {
-    "shapematch.md.Block": {"EX01", "PR01"},
-    "shapematch.md.MovedChunk": {"EX01", "PR01"},
-    "shapematch.md.Stamp": {"EX01", "PR01"},
-    "shapematch.md.check_finite": {"EX01", "PR01"},
-    "shapematch.md.chunk_size": {"EX01", "PR01", "RT01"},
-    "shapematch.md.frame_in_file": {"EX01", "PR01", "RT01"},
-    "shapematch.md.frame_positions": {"EX01", "PR01", "RT01"},
-    "shapematch.md.has_coordinates": {"EX01", "PR01", "RT01"},
-    "shapematch.md.load": {"EX01", "PR01", "RT01"},
-    "shapematch.md.make_whole": {"EX01", "PR01"},
-    "shapematch.md.masses": {"EX01", "PR01", "RT01"},
-    "shapematch.md.quiet": {"EX01"},
-    "shapematch.md.read_chunks": {"EX01", "PR01"},
-    "shapematch.md.rmsd_trace": {"EX01", "PR01", "RT01"},
-    "shapematch.md.rmsf": {"EX01", "PR01", "RT01"},
-    "shapematch.md.select": {"EX01", "PR01", "RT01"},
-    "shapematch.md.selection": {"EX01", "PR01", "RT01"},
-    "shapematch.md.superposed_chunks": {"EX01", "PR01"},
-    "shapematch.md.write_frames": {"EX01", "PR01"},
-}
 
 
 def documented() -> list[str]:
@@ -82,7 +57,8 @@ def failed_checks(name: str) -> set[str]:
     if dataclasses.is_dataclass(obj):
         fields = [f.name for f in dataclasses.fields(obj)]
     if "PR01" in failed and inspect.isclass(obj) and fields is not None:
-        attributes = {a.name for a in ClassDoc(obj)["Attributes"]}
+        # "a, b : type" documents both.
+        attributes = {n.strip() for a in ClassDoc(obj)["Attributes"] for n in a.name.split(",")}
         if set(fields) <= attributes:
             failed.discard("PR01")
     return failed
@@ -90,8 +66,4 @@ def failed_checks(name: str) -> set[str]:
 
 @pytest.mark.parametrize("name", documented())
 def test_public_docstring(name):
-    assert failed_checks(name) == BACKLOG.get(name, set())
-
-
-def test_the_backlog_names_public_objects():
-    assert set(BACKLOG) <= set(documented())
+    assert failed_checks(name) == set()

@@ -116,8 +116,41 @@ def load(
     the topology of the ``more`` files; a universe without coordinates is refused unless
     ``coordinates=False``. ``unwrap`` makes molecules whole in every frame (MDAnalysis's
     ``unwrap`` transformation), which needs bonds in the topology (TPR, PSF, PRMTOP, a PDB
-    with CONECT records). Errors are :class:`~shapematch.io.PointFileError`, one line
-    naming the file."""
+    with CONECT records).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The structure or trajectory file (or a topology without coordinates).
+    *more : str or os.PathLike
+        Trajectory files read after ``path``, as one trajectory.
+    top : str or os.PathLike, optional
+        The topology of every file.
+    unwrap : bool
+        Make molecules whole in every frame.
+    coordinates : bool
+        Refuse a universe without coordinates (the default).
+    own : bool
+        A ``path`` that is a topology keeps its own even with ``top``.
+
+    Returns
+    -------
+    MDAnalysis.Universe
+        The universe.
+
+    Raises
+    ------
+    PointFileError
+        One line naming the file, for anything that cannot be read.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> len(u.atoms), len(u.trajectory)
+    (3341, 98)
+    """
     paths = [Path(p) for p in (path, *more)]
     for p in [*paths, *([Path(top)] if top is not None else [])]:
         if p.is_dir():
@@ -180,7 +213,25 @@ def _universe(where: str, *args: str, **kw: str) -> Any:
 
 
 def has_coordinates(universe: Any) -> bool:
-    """Whether ``universe`` has a trajectory (a PSF or PRMTOP alone has none)."""
+    """Whether ``universe`` has a trajectory (a PSF or PRMTOP alone has none).
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The universe.
+
+    Returns
+    -------
+    bool
+        True where it has coordinates.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF
+    >>> from shapematch import md
+    >>> md.has_coordinates(md.load(PSF, coordinates=False))
+    False
+    """
     # Without one, MDAnalysis raises AttributeError ("No trajectory loaded into Universe").
     return hasattr(universe, "trajectory")
 
@@ -199,7 +250,30 @@ def make_whole(universe: Any, atoms: np.ndarray | None = None) -> None:
     """Make whole, in every frame read from now on, the molecules (bonded fragments) that
     hold ``atoms`` (all by default), with MDAnalysis's ``unwrap`` transformation; it needs
     bonds in the topology (TPR, PSF, PRMTOP, PDB CONECT records). Only those fragments are
-    unwrapped: all of a solvated system's water costs far more and moves no fitted atom."""
+    unwrapped: all of a solvated system's water costs far more and moves no fitted atom.
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The universe, changed in place.
+    atoms : ndarray of int, optional
+        The atoms whose molecules are made whole.
+
+    Raises
+    ------
+    PointFileError
+        Where the topology has no bonds.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PDB_small  # no bonds: nothing to unwrap by
+    >>> from shapematch import md
+    >>> try:
+    ...     md.make_whole(md.load(PDB_small))
+    ... except md.PointFileError as e:
+    ...     print(str(e).split(": ", 1)[1].split(" (")[0])
+    --unwrap needs bonds in the topology
+    """
     if not hasattr(universe, "bonds") or not len(universe.bonds):
         raise PointFileError(
             f"{universe.filename}: --unwrap needs bonds in the topology (TPR, PSF, PRMTOP, "
@@ -215,7 +289,26 @@ def make_whole(universe: Any, atoms: np.ndarray | None = None) -> None:
 
 def selection(name: str, universe: Any = None) -> str:
     """The MDAnalysis selection string of ``name``: an alias of :data:`ALIASES` expanded
-    (``heavy`` by atom names where ``universe`` has no elements), anything else as is."""
+    (``heavy`` by atom names where ``universe`` has no elements), anything else as is.
+
+    Parameters
+    ----------
+    name : str
+        An alias or an MDAnalysis selection string.
+    universe : MDAnalysis.Universe, optional
+        The universe it selects in (for ``heavy``).
+
+    Returns
+    -------
+    str
+        The selection string.
+
+    Examples
+    --------
+    >>> from shapematch import md
+    >>> md.selection("ca"), md.selection("resid 1:10")
+    ('name CA and not resname CA', 'resid 1:10')
+    """
     key = name.strip().lower()
     if key == "heavy" and universe is not None:
         elements = getattr(universe.atoms, "elements", None)
@@ -251,7 +344,33 @@ def _one_altloc(universe: Any) -> np.ndarray | None:
 
 def select(universe: Any, name: str) -> np.ndarray:
     """Indices (ascending) of the atoms of ``universe`` that ``name`` selects: ``all``, an
-    alias or an MDAnalysis selection string, one atom per alternate-location group."""
+    alias or an MDAnalysis selection string, one atom per alternate-location group.
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The universe.
+    name : str
+        The selection.
+
+    Returns
+    -------
+    ndarray of intp
+        The atoms' indices.
+
+    Raises
+    ------
+    PointFileError
+        For an empty or malformed selection, or one that selects no atom.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> len(md.select(u, "ca"))
+    214
+    """
     if not name.strip():
         raise PointFileError("empty selection: give atoms to select, or 'all'")
     text = selection(name, universe)
@@ -271,20 +390,63 @@ def select(universe: Any, name: str) -> np.ndarray:
 def quiet() -> Iterator[None]:
     """MDAnalysis's readers warn about a file's oddities frame by frame (a placeholder
     CRYST1 box, no dt, a missing element), which are no failure of the run: not printed.
-    Not held across a ``yield``: the caller's own warnings are its own."""
+    Not held across a ``yield``: the caller's own warnings are its own.
+
+    Examples
+    --------
+    >>> import warnings
+    >>> from shapematch import md
+    >>> with md.quiet():
+    ...     warnings.warn("a placeholder box")
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         yield
 
 
 def chunk_size(atoms: int) -> int:
-    """Frames per chunk: about 32 MiB of float32 coordinates of ``atoms`` atoms."""
+    """Frames per chunk: about 32 MiB of float32 coordinates of ``atoms`` atoms.
+
+    Parameters
+    ----------
+    atoms : int
+        Atoms per frame.
+
+    Returns
+    -------
+    int
+        At least 1.
+
+    Examples
+    --------
+    >>> from shapematch import md
+    >>> md.chunk_size(3341), md.chunk_size(10**8)
+    (836, 1)
+    """
     return max(1, _CHUNK_BYTES // max(1, 12 * atoms))
 
 
 class Block(NamedTuple):
-    """A chunk of frames: the first frame's index, each frame's time (ps; ``None`` where the
-    format has none) and the coordinates ``(frames, k, 3)`` of each atom set asked for."""
+    """A chunk of frames, from :func:`read_chunks`.
+
+    Attributes
+    ----------
+    start : int
+        The first frame's index.
+    times : ndarray or None
+        Each frame's time (ps), ``None`` where the format has none.
+    coordinates : list of ndarray
+        ``(frames, k, 3)`` float32, one per atom set asked for.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> block = next(md.read_chunks(u, md.select(u, "ca"), size=10))
+    >>> block.start, block.coordinates[0].shape
+    (0, (10, 214, 3))
+    """
 
     start: int
     times: np.ndarray | None
@@ -301,7 +463,37 @@ def read_chunks(
     progress: Progress | None = None,
 ) -> Iterator[Block]:
     """The frames of ``universe``, chunk by chunk, as float32 coordinates of each index
-    array in ``atom_sets``; ``progress(frames)`` is called after each chunk."""
+    array in ``atom_sets``.
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The trajectory.
+    *atom_sets : ndarray of int
+        The atoms of each coordinate array.
+    size : int, optional
+        Frames per chunk (default :func:`chunk_size` of all the atoms).
+    progress : callable, optional
+        Called with the chunk's number of frames after each chunk.
+
+    Yields
+    ------
+    Block
+        Each chunk.
+
+    Raises
+    ------
+    PointFileError
+        At a NaN or infinite coordinate (see :func:`check_finite`).
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> sum(len(b.coordinates[0]) for b in md.read_chunks(u, md.select(u, "all"), size=40))
+    98
+    """
     traj = universe.trajectory
     size = count(size, "size") if size is not None else chunk_size(sum(map(len, atom_sets)))
     has_time = "time" in traj.ts.data
@@ -338,8 +530,48 @@ def rmsd_trace(
     """Per-frame RMSD of ``atoms`` against ``reference`` (their reference positions,
     ``(k, 3)``) after the fit of ``fit_atoms`` onto ``ref_fit`` (their reference positions;
     ``reference`` by default, for the same atoms), weighted by ``weights``;
-    with ``fit=False`` as the frames are, neither superposed nor centred. Returns the values
-    and the frames' times (``None`` where the format has none)."""
+    with ``fit=False`` as the frames are, neither superposed nor centred.
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The trajectory.
+    reference : ndarray, shape (k, 3)
+        The reference positions of ``atoms``.
+    fit_atoms : ndarray of int
+        The atoms fitted.
+    atoms : ndarray of int
+        The atoms measured.
+    ref_fit : ndarray, shape (m, 3), optional
+        The reference positions of ``fit_atoms`` (default ``reference``).
+    weights : ndarray, shape (m,), optional
+        The fit's weights.
+    rmsd_weights : ndarray, shape (k,), optional
+        The RMSD's weights.
+    fit : bool
+        Fit each frame first (the default).
+    size : int, optional
+        Frames per chunk.
+    progress : callable, optional
+        Called with each chunk's number of frames.
+
+    Returns
+    -------
+    values : ndarray, shape (frames,)
+        The RMSD of each frame.
+    times : ndarray or None
+        The frames' times, ``None`` where the format has none.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> ca = md.select(u, "ca")
+    >>> values, times = md.rmsd_trace(u, md.frame_positions(u, 0)[ca], ca, ca)
+    >>> len(values), float(values[0]) < 1e-5
+    (98, True)
+    """
     same = np.array_equal(fit_atoms, atoms)
     target = reference if ref_fit is None else ref_fit
     values: list[np.ndarray] = []
@@ -366,7 +598,37 @@ def check_finite(
     """Raise :class:`~shapematch.io.PointFileError` at the first NaN or infinite coordinate
     of ``block``, the frames ``start, start + 1, ...`` of ``universe`` (of the atoms with
     indices ``atoms``; all by default), named by its file, its frame in that file's own
-    count and its atom's index."""
+    count and its atom's index.
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The trajectory the block was read from.
+    block : ndarray, shape (frames, k, 3)
+        The coordinates.
+    start : int
+        The index of the block's first frame.
+    atoms : ndarray of int, optional
+        The atoms of the block's columns.
+
+    Raises
+    ------
+    PointFileError
+        At the first NaN or infinite coordinate.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> bad = np.zeros((2, 3, 3), dtype=np.float32); bad[1, 2, 0] = np.nan
+    >>> try:
+    ...     md.check_finite(u, bad, 10)
+    ... except md.PointFileError as e:
+    ...     print(str(e).split(": ", 1)[1])
+    frame 11, atom 2: NaN or infinite coordinate
+    """
     # One float64 sum is NaN or infinite exactly where a value is (float32 cannot overflow
     # it); only then are the values searched.
     if np.isfinite(np.sum(block, dtype=np.float64)):
@@ -379,7 +641,32 @@ def check_finite(
 
 def frame_in_file(universe: Any, frame: int) -> tuple[str, int]:
     """The file that frame ``frame`` of ``universe``'s trajectory comes from and its index
-    there (a trajectory of several files counts on across them)."""
+    there (a trajectory of several files counts on across them).
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The trajectory.
+    frame : int
+        The frame's index in the whole trajectory.
+
+    Returns
+    -------
+    file : str
+        The file's path.
+    index : int
+        The frame's index in that file.
+
+    Examples
+    --------
+    >>> import pathlib
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> file, index = md.frame_in_file(u, 5)
+    >>> pathlib.Path(file).name, index
+    ('adk_dims.dcd', 5)
+    """
     traj = universe.trajectory
     for reader in getattr(traj, "readers", [traj]):
         if frame < reader.n_frames:
@@ -391,7 +678,28 @@ def frame_in_file(universe: Any, frame: int) -> tuple[str, int]:
 def frame_positions(universe: Any, frame: int) -> np.ndarray:
     """Every atom's position (float64) in frame ``frame`` of ``universe``: ``IndexError`` for
     a frame out of range, :class:`~shapematch.io.PointFileError` naming the file and frame
-    for a NaN or infinite coordinate."""
+    for a NaN or infinite coordinate.
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The trajectory.
+    frame : int
+        The frame, from 0.
+
+    Returns
+    -------
+    ndarray, shape (atoms, 3)
+        float64.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> md.frame_positions(u, 0).shape
+    (3341, 3)
+    """
     count = len(universe.trajectory)
     if not 0 <= frame < count:
         raise IndexError(
@@ -406,7 +714,28 @@ def frame_positions(universe: Any, frame: int) -> np.ndarray:
 
 def masses(universe: Any, atoms: np.ndarray) -> np.ndarray | None:
     """The masses (float64) of the atoms ``atoms``, or None where the topology lacks one or
-    one is not positive."""
+    one is not positive.
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The universe.
+    atoms : ndarray of int
+        The atoms.
+
+    Returns
+    -------
+    ndarray or None
+        One mass per atom.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> md.masses(u, md.select(u, "ca")).round(3)[:3]
+    array([12.011, 12.011, 12.011])
+    """
     m = getattr(universe.atoms, "masses", None)
     if m is None or not np.all(m[atoms] > 0):
         return None
@@ -414,9 +743,29 @@ def masses(universe: Any, atoms: np.ndarray) -> np.ndarray | None:
 
 
 class Stamp(NamedTuple):
-    """What a frame's timestep holds besides its coordinates, kept for the writers: the
-    frame index, its ``data`` (time, step, dt, ...), its box (``None`` where it has none)
-    and whether it has velocities and forces."""
+    """What a frame's timestep holds besides its coordinates, kept for the writers.
+
+    Attributes
+    ----------
+    frame : int
+        The frame's index.
+    data : dict
+        Its timestep's ``data`` (time, step, dt, ...).
+    dimensions : ndarray or None
+        Its box, ``None`` where it has none.
+    has_velocities, has_forces : bool
+        Whether it has velocities, forces.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> ca = md.select(u, "ca")
+    >>> chunk = next(md.superposed_chunks(u, md.frame_positions(u, 0)[ca], ca, size=4))
+    >>> chunk.stamps[1].frame, chunk.stamps[1].has_velocities
+    (1, False)
+    """
 
     frame: int
     data: dict[str, Any]
@@ -428,11 +777,33 @@ class Stamp(NamedTuple):
 class MovedChunk(NamedTuple):
     """A chunk of frames moved onto the reference, from :func:`superposed_chunks`.
 
-    ``start`` is the first frame's index; ``positions`` ``(frames, atoms, 3)`` float32, every
-    atom moved by its frame's ``fit``; ``velocities`` and ``forces`` turned with the atoms
-    (``None`` where no frame has them; rows of frames without them are zeros); ``stamps``
-    each frame's :class:`Stamp`; ``timestep`` the one MDAnalysis timestep that
-    :func:`write_frames` fills with each frame in turn (shared by the chunks)."""
+    Attributes
+    ----------
+    start : int
+        The first frame's index.
+    positions : ndarray, shape (frames, atoms, 3)
+        float32, every atom moved by its frame's ``fit``.
+    fit : Alignment
+        Each frame's fit.
+    velocities, forces : ndarray or None
+        Turned with the atoms; ``None`` where no frame has them (rows of frames without
+        them are zeros).
+    stamps : list of Stamp
+        Each frame's.
+    timestep : MDAnalysis timestep
+        The one that :func:`write_frames` fills with each frame in turn (shared by the
+        chunks).
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> ca = md.select(u, "ca")
+    >>> chunk = next(md.superposed_chunks(u, md.frame_positions(u, 0)[ca], ca, size=4))
+    >>> chunk.positions.shape, float(chunk.fit.rmsd[0]) < 1e-5
+    ((4, 3341, 3), True)
+    """
 
     start: int
     positions: np.ndarray
@@ -464,7 +835,38 @@ def superposed_chunks(
     """Every frame of ``universe`` moved onto ``reference`` (the fit atoms' positions) by
     the fit of ``fit_atoms``, chunk by chunk (:class:`MovedChunk`): the positions are read
     straight into the chunk's array and moved in place; time, step and box are kept, and
-    velocities and forces turned with the atoms."""
+    velocities and forces turned with the atoms.
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The trajectory.
+    reference : ndarray, shape (k, 3)
+        The fit atoms' reference positions.
+    fit_atoms : ndarray of int
+        The atoms fitted.
+    weights : ndarray, shape (k,), optional
+        The fit's weights.
+    size : int, optional
+        Frames per chunk.
+    progress : callable, optional
+        Called with each chunk's number of frames.
+
+    Yields
+    ------
+    MovedChunk
+        Each chunk, moved.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> ca = md.select(u, "ca")
+    >>> chunks = md.superposed_chunks(u, md.frame_positions(u, 0)[ca], ca, size=50)
+    >>> [len(c.positions) for c in chunks]
+    [50, 48]
+    """
     traj = universe.trajectory
     n = len(universe.atoms)
     size = count(size, "size") if size is not None else chunk_size(n)
@@ -514,7 +916,32 @@ def write_frames(writer: Any, chunk: MovedChunk, atoms: Any = None) -> None:
     frame through the chunk's one timestep (its positions copied in, a copy the writers
     make again; no timestep per frame). Writers that take the topology from the atoms
     (PDB) are given ``atoms``, the universe's ``AtomGroup``: its reader's own timestep is
-    filled instead (the chunk was read in full, so the reader no longer needs it)."""
+    filled instead (the chunk was read in full, so the reader no longer needs it).
+
+    Parameters
+    ----------
+    writer : MDAnalysis writer
+        Open, for the universe's atoms.
+    chunk : MovedChunk
+        The frames.
+    atoms : MDAnalysis.AtomGroup, optional
+        For writers that take the topology from the atoms.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> import MDAnalysis as mda
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> ca = md.select(u, "ca")
+    >>> out = pathlib.Path(tempfile.mkdtemp()) / "fitted.dcd"
+    >>> with mda.Writer(str(out), n_atoms=len(u.atoms)) as w:
+    ...     for chunk in md.superposed_chunks(u, md.frame_positions(u, 0)[ca], ca):
+    ...         md.write_frames(w, chunk)
+    >>> len(md.load(PSF, out).trajectory)
+    98
+    """
     ts = chunk.timestep if atoms is None else atoms.universe.trajectory.ts
     frame = _Frame(ts) if atoms is None else atoms
     with warnings.catch_warnings():
@@ -545,7 +972,49 @@ def rmsf(
 ) -> np.ndarray:
     """:func:`shapematch.rmsf` of the ``atoms`` of a trajectory, streamed: one pass over
     the frames as given (``superpose=False``) or fitted onto ``reference`` (their
-    positions), else a pass per iteration of the average structure and one more."""
+    positions), else a pass per iteration of the average structure and one more.
+
+    Parameters
+    ----------
+    universe : MDAnalysis.Universe
+        The trajectory.
+    atoms : ndarray of int
+        The atoms fitted and reported.
+    weights : ndarray, shape (k,), optional
+        The fit's weights.
+    superpose : bool
+        Fit the frames first (the default).
+    reference : ndarray, shape (k, 3), optional
+        The positions to fit onto; the iterative average structure by default.
+    tol : float
+        The average structure's tolerance, as in :func:`shapematch.average_structure`.
+    max_iter : int
+        Its passes at most.
+    size : int, optional
+        Frames per chunk.
+    progress : callable, optional
+        Called with each chunk's number of frames.
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        float64.
+
+    Raises
+    ------
+    RuntimeError
+        Where the average structure does not converge in ``max_iter`` passes.
+
+    Examples
+    --------
+    >>> from MDAnalysisTests.datafiles import PSF, DCD  # MDAnalysis's test files
+    >>> from shapematch import md
+    >>> u = md.load(PSF, DCD)
+    >>> ca = md.select(u, "ca")
+    >>> values = md.rmsf(u, ca)
+    >>> values.shape, bool(values.max() > values.min() > 0)
+    ((214,), True)
+    """
     tol, max_iter = positive(tol, "tol"), count(max_iter, "max_iter")
 
     def chunks():
