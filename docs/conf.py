@@ -36,10 +36,9 @@ extensions = [
 ]
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
-exclude_patterns = ["_build", "**.npz", "gallery/*.ipynb", "gallery/*.py", "gallery/*.zip"]
+exclude_patterns = ["_build"]
 myst_enable_extensions = ["dollarmath", "amsmath"]
 myst_heading_anchors = 3
-nitpicky = False
 # The gallery's settings hold functions, which Sphinx cannot cache between builds: it then
 # rereads every page, which is all this warning says.
 suppress_warnings = ["config.cache"]

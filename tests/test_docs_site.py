@@ -21,21 +21,13 @@ from pathlib import Path
 from urllib.parse import unquote, urljoin, urlparse
 
 import pytest
+from site_modules import API_MODULES
 
 ROOT = Path(__file__).resolve().parents[1]
 SITE = ROOT / "docs" / "_build" / "html"
 SHOTS = ROOT / "docs" / "_build" / "screenshots"
 CHROMIUM, DRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 IN_CI = os.environ.get("SHAPEMATCH_CI") == "1"
-#: The public modules the API reference documents (docs/conf.py's API_MODULES).
-MODULES = (
-    "shapematch",
-    "shapematch.sim",
-    "shapematch.md",
-    "shapematch.dask",
-    "shapematch.io",
-    "shapematch.plot",
-)
 
 
 def missing(what: str) -> None:
@@ -102,7 +94,7 @@ def test_every_internal_link_and_anchor_resolves(site):
 
 def test_every_public_name_has_its_api_page(site):
     absent = []
-    for module in MODULES:
+    for module in API_MODULES:
         for name in importlib.import_module(module).__all__:
             if name.startswith("_"):
                 continue  # __version__: the site's own version

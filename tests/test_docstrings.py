@@ -14,6 +14,7 @@ import inspect
 import os
 
 import pytest
+from site_modules import API_MODULES
 
 try:
     import numpydoc.validate as numpydoc
@@ -24,22 +25,13 @@ except ImportError:  # requirements-docs.txt, which `make site` installs
     pytest.skip("numpydoc is not installed: run `make site`", allow_module_level=True)
 
 CHECKS = {"PR01", "PR02", "RT01", "RT02", "SS01", "EX01"}
-#: The public modules the site's API reference documents (docs/conf.py's API_MODULES).
-MODULES = (
-    "shapematch",
-    "shapematch.sim",
-    "shapematch.md",
-    "shapematch.dask",
-    "shapematch.io",
-    "shapematch.plot",
-)
 
 
 def documented() -> list[str]:
-    """Every public function and class of :data:`MODULES` (constants take their type's
+    """Every public function and class of :data:`API_MODULES` (constants take their type's
     docstring, which is not theirs to check)."""
     names = []
-    for module in MODULES:
+    for module in API_MODULES:
         mod = importlib.import_module(module)
         for name in mod.__all__:
             obj = getattr(mod, name)
