@@ -21,11 +21,12 @@ build: $(VENV)/.installed
 demo: build
 	$(VENV)/bin/shapematch demo --out out/demo
 
-# Every picture in docs/ and the arrays beside it that tests/test_docs.py checks it by, then
-# the site.
+# Every picture in docs/ and the arrays beside it that tests/test_docs.py checks it by, the
+# site, and every code block of its pages run as written.
 docs: build
 	$(PY) scripts/make_docs.py
 	$(MAKE) site
+	$(PY) -m pytest -q -p no:cacheprovider tests/test_guides.py tests/test_docs.py
 
 $(VENV)/.docs-installed: requirements-docs.txt $(VENV)/.installed
 	$(PY) -m pip install -q -r requirements-docs.txt

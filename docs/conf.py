@@ -99,9 +99,16 @@ def _picture_of(script: str) -> Path:
 
 
 def _example_argv(gallery_conf, script_vars) -> list[str]:
+    """Each example's command line: where to write its picture (decompose_batch prints its
+    table instead, which the gallery shows)."""
     GALLERY_OUT.mkdir(parents=True, exist_ok=True)
-    picture = _picture_of(script_vars["src_file"])
+    script = Path(script_vars["src_file"]).stem
+    picture = _picture_of(script)
     picture.unlink(missing_ok=True)
+    if script == "decompose_batch":
+        return []
+    if script == "mpm_snow":
+        return ["--picture", str(picture)]
     return [str(picture)]
 
 
@@ -121,9 +128,8 @@ def _written_picture(block, block_vars, gallery_conf) -> str:
 sphinx_gallery_conf = {
     "examples_dirs": str(ROOT / "examples"),
     "gallery_dirs": "gallery",
-    # Run at build time; the other examples are shown, not run (mpm_snow simulates for
-    # minutes, decompose_batch prints timings).
-    "filename_pattern": r"/(principal_axes|anisotropic_kernels|procrustes_shapes)\.py",
+    # Every example runs at build time.
+    "filename_pattern": r".*",
     "reset_argv": _example_argv,
     "image_scrapers": (_written_picture,),
     "download_all_examples": False,
@@ -150,7 +156,18 @@ html_favicon = "_static/favicon.svg"
 
 # MathJax from Debian's libjs-mathjax, copied into the site: no CDN.
 MATHJAX = Path(os.environ.get("SHAPEMATCH_MATHJAX", "/usr/share/javascript/mathjax"))
-mathjax_path = "mathjax/MathJax.js?config=TeX-AMS-MML_HTMLorMML"
+mathjax_path = "mathjax/MathJax.js?config=TeX-AMS_CHTML"
+# MathJax 2 (Debian's) typesets only what this names: Sphinx's \(...\) and \[...\] in its
+# "math" elements (the theme marks the whole page "document", which MathJax must not scan).
+mathjax2_config = {
+    "tex2jax": {
+        "inlineMath": [["\\(", "\\)"]],
+        "displayMath": [["\\[", "\\]"]],
+        "processEscapes": True,
+        "ignoreClass": "document",
+        "processClass": "math|output_area",
+    }
+}
 
 
 def _copy_mathjax(app, exception) -> None:

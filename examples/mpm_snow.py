@@ -10,8 +10,9 @@ the fixed-corotated stress with R = U Vᵀ. The transfer is moving least squares
 2018), vectorised with NumPy (no Python loop over particles). Parameters from the paper:
 θ_c = 2.5e-2, θ_s = 7.5e-3, ξ = 10, E₀ = 1.4e5, ν = 0.2, ρ₀ = 400.
 
-    python examples/mpm_snow.py [--steps N] [--out snow.gif] [--bench]
+    python examples/mpm_snow.py [--steps N] [--out snow.gif] [--picture snow.png] [--bench]
 
+``--picture`` draws the snowball at four moments 0.1 s apart instead of the animation;
 ``--bench`` times particle-steps per second with shapematch's batched SVD against
 ``numpy.linalg.svd`` on the same scene.
 """
@@ -158,12 +159,47 @@ def run(steps: int, svd=svd_shapematch, particles: int = 3000, every: int = 0, s
     return snow, frames
 
 
+#: The picture's snapshots: every ``PICTURE_EVERY`` steps up to ``PICTURE_STEPS``.
+PICTURE_STEPS = 3000
+PICTURE_EVERY = 1000
+
+
+def compute() -> dict[str, np.ndarray]:
+    _, frames = run(PICTURE_STEPS, every=PICTURE_EVERY)
+    return {
+        "positions": np.stack(frames),
+        "time": np.arange(len(frames)) * PICTURE_EVERY * DT,
+    }
+
+
+def draw(data: dict[str, np.ndarray], out: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(data["time"]), figsize=(16, 3.6), constrained_layout=True)
+    for ax, pos, t in zip(axes, data["positions"], data["time"]):
+        ax.scatter(pos[:, 0], pos[:, 1], s=1, color="#5d6d7e")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_aspect("equal")
+        ax.set_title(f"MPM snowball, t = {t:.2f} s")
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description="MPM snow (Stomakhin et al. 2013)")
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--out", default="snow.gif")
+    parser.add_argument("--picture")
     parser.add_argument("--bench", action="store_true")
     args = parser.parse_args()
+    if args.picture:
+        draw(compute(), args.picture)
+        print(f"wrote {args.picture}")
+        return
     if args.bench:
         for name, svd in (("shapematch.svd", svd_shapematch), ("numpy.linalg.svd", svd_numpy)):
             snow = Snow.snowball(20_000, n=128)

@@ -14,7 +14,6 @@ import functools
 import http.server
 import importlib
 import os
-import re
 import threading
 from html.parser import HTMLParser
 from pathlib import Path
@@ -111,21 +110,6 @@ def test_the_command_line_reference_has_every_command(site):
         assert f'id="shapematch-{command}"' in text, command
 
 
-def test_the_site_pages_own_code_runs():
-    """The Python blocks written in the site's own pages run, each page in one namespace (the
-    README's blocks, which the guides include, run in tests/test_readme.py)."""
-    ran = 0
-    for page in sorted((ROOT / "docs").rglob("*.md")):
-        if "_build" in page.parts:
-            continue
-        namespace: dict = {}
-        text = page.read_text(encoding="utf-8")
-        for code in re.findall(r"^```python\n(.*?)^```$", text, flags=re.M | re.S):
-            exec(compile(code, str(page), "exec"), namespace)
-            ran += 1
-    assert ran
-
-
 # --- in the browser -----------------------------------------------------------------------
 
 
@@ -196,6 +180,40 @@ def test_every_page_loads_without_errors_or_missing_resources(site, served, brow
         errors = console_errors(browser)
         if errors:
             bad.append(f"{rel}: {errors}")
+    assert not FAILED_REQUESTS, FAILED_REQUESTS[:40]
+    assert not bad, "\n".join(bad[:40])
+
+
+#: Waits for MathJax 2 to finish typesetting the page; then, how many of Sphinx's maths
+#: elements hold no typeset maths, and whether MathJax reported a processing error.
+_TYPESET = """
+const done = arguments[arguments.length - 1];
+if (typeof MathJax === "undefined") { done("MathJax did not load"); return; }
+MathJax.Hub.Queue(() => done([
+    [...document.querySelectorAll(".math")].filter(m => !m.querySelector(".MathJax_CHTML"))
+        .length,
+    document.body.innerText.includes("Math Processing Error"),
+]));
+"""
+
+
+def test_every_formula_is_typeset(site, served, browser):
+    """MathJax (local) typesets every formula of every page that has one, loading nothing
+    that is missing (its output and fonts load only once there is maths to show)."""
+    FAILED_REQUESTS.clear()
+    browser.set_script_timeout(60)
+    bad, with_maths = [], 0
+    for page in pages(site):
+        if 'class="math' not in page.read_text(encoding="utf-8"):
+            continue
+        with_maths += 1
+        rel = page.relative_to(site).as_posix()
+        browser.get(urljoin(served, rel))
+        result = browser.execute_async_script(_TYPESET)
+        errors = console_errors(browser)
+        if result != [0, False] or errors:
+            bad.append(f"{rel}: {result} {errors}")
+    assert with_maths >= 3  # the guides and the guarantees have formulae
     assert not FAILED_REQUESTS, FAILED_REQUESTS[:40]
     assert not bad, "\n".join(bad[:40])
 

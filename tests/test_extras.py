@@ -1,5 +1,5 @@
 """The `all` extra installs every other extra, so `pip install 'shapematch[all]'` gives
-everything the README mentions, also after later extras are added."""
+everything the README and the guides mention, also after later extras are added."""
 
 from __future__ import annotations
 

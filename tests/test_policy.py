@@ -1,4 +1,4 @@
-"""The values policy (README, "Values policy"), row by row, and no panic reaching Python."""
+"""The values policy (docs/reference/values.md), row by row, and no panic reaching Python."""
 
 from __future__ import annotations
 

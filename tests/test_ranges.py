@@ -3,7 +3,7 @@
 Inputs are exactly representable in their dtype; the reference takes their exact values
 (``fractions.Fraction``), centres them exactly, and solves the 3x3 (or 2x2) problem in
 60-digit ``mpmath`` arithmetic, so it suffers none of the cancellation being tested. The
-guarantees (README, "Guarantees of alignment"), for every input whose exact outputs are
+guarantees (docs/reference/guarantees.md, "Alignment"), for every input whose exact outputs are
 finite, with ε the dtype's epsilon, ρ = max(c·RMS(s'), RMS(t')) the RMS of the centred
 inputs (the source's after scaling), κ = σ₁ / (σ_{d−1} + σ_d) of H (the condition of R):
 

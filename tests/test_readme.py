@@ -1,138 +1,89 @@
 """Every code block of README.md works as written: the Python blocks run in order in one
-namespace (each builds on the ones above it, as a reader copying them would), the Rust block
-is the crate documentation's example (which `cargo test` runs), and every shell block is
-either checked here or listed with the reason it cannot run in a test."""
+namespace (each builds on the ones above it, as a reader copying them would), and every line
+of its shell block is a target of the Makefile. What the examples claim is checked on what
+they computed."""
 
 from __future__ import annotations
 
 import re
-import shlex
-from pathlib import Path
 
+import numpy as np
 import pytest
+from doc_blocks import ROOT, blocks
 
-from shapematch.cli import main as cli
+import shapematch as sm
 
-ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-LIB_RS = ROOT / "crates" / "shapematch" / "src" / "lib.rs"
-
-#: Shell blocks, by their first line, that the test cannot run, and why.
-NOT_RUN = {
-    "make demo   # builds everything and aligns the bundled unicorn onto the bundled lion": (
-        "builds the project and its virtual environment, which the tests run inside, and runs "
-        "`shapematch demo` (tests/test_cli.py) and `make test` (this test among them) and "
-        "`make docs` (tests/test_docs.py checks what it wrote)"
-    ),
-}
-
-#: Shell blocks that are the commands' synopses: checked against the commands' options.
-SYNOPSES = {"shapematch demo [--out DIR]"}
-
-
-def blocks(text: str) -> list[tuple[str, str]]:
-    """(language, code) of every fenced block, in order."""
-    return [
-        (m.group(1), m.group(2))
-        for m in re.finditer(r"^```(\w*)\n(.*?)^```$", text, flags=re.M | re.S)
-    ]
 
 
 def test_every_block_is_accounted_for():
-    langs = {lang for lang, _ in blocks(README.read_text())}
-    assert langs <= {"python", "rust", "sh"}, langs
-    shell = [code.splitlines()[0] for lang, code in blocks(README.read_text()) if lang == "sh"]
-    assert sorted(shell) == sorted(set(NOT_RUN) | SYNOPSES)
+    found = blocks(README.read_text())
+    assert {lang for lang, _ in found} == {"python", "sh"}
+    assert sum(lang == "sh" for lang, _ in found) == 1  # the set-up block
 
 
-@pytest.fixture
-def md_files(tmp_path):
-    """The recipe's `top.pdb` and `traj.xtc`: MDAnalysisTests' adenylate kinase (a dev
-    requirement; its data folder located without importing MDAnalysis)."""
-    import importlib.util
-
-    spec = importlib.util.find_spec("MDAnalysisTests")
-    assert spec is not None and spec.submodule_search_locations, "MDAnalysisTests is needed"
-    data = Path(spec.submodule_search_locations[0]) / "data"
-    (tmp_path / "top.pdb").symlink_to(data / "adk_oplsaa.pdb")
-    (tmp_path / "traj.xtc").symlink_to(data / "adk_oplsaa.xtc")
-    return tmp_path
-
-
-def test_python_blocks_run(md_files, monkeypatch):
-    monkeypatch.chdir(md_files)
-    code = [c for lang, c in blocks(README.read_text()) if lang == "python"]
-    assert len(code) >= 5
-    namespace: dict = {}
-    checked = set()
-    for k, block in enumerate(code):
-        exec(compile(block, f"README.md python block {k + 1}", "exec"), namespace)
-        # What the blocks claim, checked on what they computed, before later blocks reuse
-        # the names (the recipe rewrites traj.zarr).
-        np, sm = namespace["np"], namespace["sm"]
-        if "fit" in namespace and "shape" not in checked:
-            checked.add("shape")
-            fit = sm.align(namespace["source"], namespace["target"], scale=True)
-            assert np.allclose(fit.apply(namespace["source"]), namespace["target"])
-        if "backwards" in namespace and "reorder" not in checked:
-            checked.add("reorder")
-            found, other = namespace["found"], namespace["other"]
-            assert sorted(found.permutation) == list(range(5)) and found.permutation[0] == 1
-            assert float(found.alignment.rmsd) < 1e-12
-            moved = found.alignment.apply(namespace["methane"])
-            assert np.allclose(moved, other[found.permutation])
-            rows = namespace["backwards"].permutation
-            assert rows.shape == (50, 100) and np.all(rows == np.arange(100)[::-1])
-        if "values" in namespace and "dask" not in checked:
-            checked.add("dask")
-            frames, reference = namespace["frames"], namespace["reference"]
-            in_memory = sm.rmsd(frames.compute(), reference)
-            assert np.array_equal(namespace["values"].compute(), in_memory)
-    assert checked == {"shape", "reorder", "dask"}
-    z = namespace["z"]  # the recipe's store: every CA of every frame
-    assert z.shape[0] == 10 and z.shape[1:] == (214, 3)
-    assert not np.any(np.asarray(z[:]) == 0)
-
-
-def _options(command) -> set[str]:
-    return {opt for p in command.params for opt in (*p.opts, *p.secondary_opts)}
-
-
-def test_synopses_match_the_commands():
-    """Every option the README's synopsis shows exists on that command."""
-    shell = [c for lang, c in blocks(README.read_text()) if lang == "sh"]
-    (synopsis,) = [c for c in shell if c.splitlines()[0] in SYNOPSES]
-    commands = re.split(r"^(?=shapematch )", synopsis, flags=re.M)
-    seen = set()
-    for text in filter(None, commands):
-        words = shlex.split(text.replace("[", " ").replace("]", " ").replace("|", " "))
-        name = words[1]
-        seen.add(name)
-        opts = {w for w in words if re.match(r"--?[a-z]", w)}
-        missing = opts - _options(cli.commands[name])
-        assert not missing, f"{name}: {missing}"
-    assert seen >= {"demo", "align", "rmsd"}
-
-
-def test_rust_block_is_the_crate_doc_example():
-    """The README's Rust block, character for character, is the first example of the crate
-    documentation, which `cargo test` compiles and runs as a doctest."""
-    rust = [c for lang, c in blocks(README.read_text()) if lang == "rust"]
-    doc = "\n".join(
-        line[4:] if line.startswith("//! ") else line[3:]
-        for line in LIB_RS.read_text().splitlines()
-        if line.startswith("//!")
-    )
-    (example,) = blocks(doc)[:1]
-    assert rust == [example[1]]
-
-
-def test_blocks_not_run_are_real_make_targets():
-    """Every line of the shell blocks that are not run is a target of the Makefile."""
+def test_the_set_up_lines_are_make_targets():
+    """The set-up block is one `make TARGET` per line, each a target of the Makefile (they
+    build the project and its virtual environment, which the tests run inside, so they are
+    not run here: tests/test_cli.py runs `shapematch demo`, tests/test_docs.py checks what
+    `make docs` wrote)."""
     makefile = (ROOT / "Makefile").read_text()
-    shell = [c for lang, c in blocks(README.read_text()) if lang == "sh"]
-    lines = [line for c in shell if c.splitlines()[0] in NOT_RUN for line in c.splitlines()]
-    assert lines
-    for line in lines:
+    (code,) = [c for lang, c in blocks(README.read_text()) if lang == "sh"]
+    targets = []
+    for line in code.splitlines():
         make, target = line.split()[:2]
         assert make == "make" and re.search(rf"^{target}:", makefile, flags=re.M), line
+        targets.append(target)
+    assert targets[:2] == ["demo", "test"]
+
+
+@pytest.fixture(scope="module")
+def namespace(tmp_path_factory):
+    ns: dict = {}
+    for k, code in enumerate(c for lang, c in blocks(README.read_text()) if lang == "python"):
+        exec(compile(code, f"README.md python block {k + 1}", "exec"), ns)
+    return ns
+
+
+def test_the_alignment_recovers_the_motion(namespace):
+    fit, turn = namespace["fit"], namespace["turn"]
+    assert np.allclose(fit.rotation, turn, atol=1e-12)
+    assert np.isclose(fit.scale, 1.5) and np.allclose(fit.translation, (1.0, 2.0, 3.0))
+    assert np.allclose(namespace["aligned"], namespace["target"], atol=1e-12)
+
+
+def test_the_trajectory_numbers(namespace):
+    frames, target = namespace["frames"], namespace["target"]
+    per_frame, pairs = namespace["per_frame"], namespace["pairs"]
+    assert per_frame.shape == (500,) and abs(per_frame.mean() - 0.05 * 3**0.5) < 0.005  # σ√3
+    assert pairs.shape == (500 * 499 // 2,) and pairs.dtype == np.float32
+    assert np.isclose(pairs[0], sm.rmsd(frames[0], frames[1]), rtol=1e-5)
+    assert np.allclose(sm.rmsd(namespace["moved"], target, superpose=False), per_frame)
+
+
+def test_the_registration_finds_the_pose(namespace):
+    reg, turn = namespace["reg"], namespace["turn"]
+    assert np.allclose(reg.rotation, turn.T, atol=1e-9), reg.status
+    assert np.allclose(reg.translation, -0.5 * turn.T.sum(axis=1), atol=1e-9)
+
+
+def test_the_shape_analysis(namespace):
+    gpa = namespace["gpa"]
+    assert gpa.aligned.shape == (100, 18, 2) and np.all(gpa.distances < 0.2)
+    assert namespace["tangent"].shape == (100, 18, 2)
+
+
+def test_the_soft_square_lands(namespace):
+    y = namespace["world"].positions[:, 1]
+    assert np.all(np.isfinite(y)) and y.min() > -0.02 and y.max() < 0.5
+
+
+def test_the_decompositions(namespace):
+    a, U, S, Vh = (namespace[k] for k in ("a", "U", "S", "Vh"))
+    rec = (U[:100] * S[:100, None, :]) @ Vh[:100]
+    assert np.allclose(rec, a[:100], atol=1e-4)
+    assert np.allclose(namespace["R"] @ namespace["stretch"], a, atol=1e-4)
+
+
+def test_dask_gives_the_same_bits(namespace):
+    assert np.array_equal(namespace["values"], namespace["per_frame"])

@@ -1,5 +1,5 @@
 //! Float32 frames against one reference (the one-pass sums of `align::frames`): each frame
-//! agrees with the two-pass alignment of its float64 copy within the README's bounds, the
+//! agrees with the two-pass alignment of its float64 copy within the documented bounds, the
 //! levels agree bit for bit, and the frames the one-pass sums cannot promise (identical,
 //! near-perfect far from the origin, degenerate) are right too.
 
@@ -96,7 +96,7 @@ fn frames_one_pass_and_fallbacks() {
 
 /// The RMSD alone (`batch::rmsd`, QCP's λ instead of the SVD): every lane equals the scalar
 /// reference `batch::frame_rmsd_reference` bit for bit on every level, each value is within
-/// the README's bound of the float64 two-pass alignment, identical frames give exactly 0, and
+/// the documented bound of the float64 two-pass alignment, identical frames give exactly 0, and
 /// the near-perfect fits far from the origin fall back.
 fn the_rmsd_alone_lane_by_lane_and_within_the_bound() {
     let eps = f32::EPSILON as f64;

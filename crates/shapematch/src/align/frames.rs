@@ -15,7 +15,7 @@
 //! Schwarz), and the residual by `γ(S_t + c²S_s) + 2|c| d γ√(S E_r)` (R and c are optimal, so
 //! their own errors enter it only to second order). Each frame is checked against those
 //! bounds: the result is kept only where the RMSD is within `16ε·ρ` of the exact one (ε of
-//! float32, ρ the RMS size of the centred sets, as in the README's guarantee of `100ε·ρ`),
+//! float32, ρ the RMS size of the centred sets, as in the documented guarantee of `100ε·ρ`),
 //! `H` within `16ε·σ₁` and `E_s` within `16ε·E_s`. Everything else (frames identical to the
 //! reference, near-perfect fits far from the origin, rank-deficient `H`, sums outside the
 //! safe range, non-finite values) is aligned the two-pass way, [`super::align_item`]. Float32
@@ -36,7 +36,7 @@ use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 use crate::threads::by_jobs;
 use core::sync::atomic::{AtomicUsize, Ordering};
 
-/// The share of the README's bounds (100ε) the one-pass sums may take up: where their
+/// The share of the documented bounds (100ε) the one-pass sums may take up: where their
 /// rounding could exceed `MARGIN·ε`, the frame takes the two-pass way.
 const MARGIN: f64 = 16.0;
 

@@ -17,8 +17,9 @@
 //! panics and every loop is bounded. Inputs are first scaled, exactly, by the power of two
 //! that brings their largest entry into [2, 4), so entries anywhere in the floating-point
 //! range neither overflow nor underflow inside.
-//! Error bounds (ε the lane's machine epsilon, relative to ‖A‖_F) are listed in the README
-//! and proved by the tests: reconstruction ≤ 100ε, orthogonality ≤ 100ε.
+//! Error bounds (ε the lane's machine epsilon, relative to ‖A‖_F) are listed in
+//! docs/reference/guarantees.md and proved by the tests: reconstruction ≤ 100ε,
+//! orthogonality ≤ 100ε.
 
 pub mod batch;
 mod eigh;

@@ -18,7 +18,7 @@
 //! (`f′/f = Σᵢ 1/(λ − λᵢ)` over K's four real eigenvalues), plus `f`'s rounding over the
 //! slope. From those a bound `B` on `E_a + E_b − 2λ` follows, and a pair is kept only where
 //! its RMSD is then within `16 ε₃₂ ρ` of the exact one (ρ the larger RMS size of the two
-//! centred frames), the share of the README's `100 ε ρ` that the one-pass frames take too.
+//! centred frames), the share of the documented `100 ε ρ` that the one-pass frames take too.
 //! Other pairs (a near-perfect fit of many atoms, a double root of the polynomial: collinear
 //! frames) are aligned the two-pass way ([`mod@crate::align`]); identical frames give exactly 0.
 //!
@@ -53,7 +53,7 @@ struct FrameQuad([f64; LANES]);
 const TILE: usize = 64;
 /// Atoms per chunk: a chunk of a tile's centred coordinates is `TILE · CHUNK · D` f64.
 const CHUNK: usize = 64;
-/// The share of the README's bound of `100 ε ρ` a kept pair's rounding may take.
+/// The share of the documented bound of `100 ε ρ` a kept pair's rounding may take.
 const MARGIN: f64 = 16.0;
 
 /// What each frame needs once: its centroid `hi + lo`, `E = Σ wᵢ ‖x′ᵢ‖²`, and a key that
