@@ -58,7 +58,7 @@ rust-test:
 
 py-test: build
 	$(PY) -m mypy.stubtest shapematch --concise --mypy-config-file pyproject.toml
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto
 
 test: lint rust-test py-test
 
