@@ -22,11 +22,13 @@ demo: build
 	$(VENV)/bin/shapematch demo --out out/demo
 
 # Every picture in docs/ and the arrays beside it that tests/test_docs.py checks it by, the
-# site, and every code block of its pages run as written.
+# site, every code block of its pages run as written, and the built site checked (links and
+# anchors, every page in Chromium).
 docs: build
 	$(PY) scripts/make_docs.py
 	$(MAKE) site
-	$(PY) -m pytest -q -p no:cacheprovider tests/test_guides.py tests/test_docs.py
+	SHAPEMATCH_CI=1 $(PY) -m pytest -q -p no:cacheprovider tests/test_guides.py tests/test_docs.py \
+	  tests/test_docs_site.py
 
 $(VENV)/.docs-installed: requirements-docs.txt $(VENV)/.installed
 	$(PY) -m pip install -q -r requirements-docs.txt
