@@ -1,13 +1,20 @@
-//! Particle–particle contacts between bodies: a broad phase on the bodies' boxes, a
-//! spatial hash, inverse-mass weighted pushes and momentum-conserving impulses, serially in
-//! particle order.
+//! Particle–particle contacts between bodies: a broad phase on the bodies' boxes, a grid
+//! of cells (counting-sorted, laid out densely over the candidates' box, or hashed where
+//! that box is mostly empty) searched in parallel, inverse-mass weighted pushes and
+//! momentum-conserving impulses, serially in particle order.
 
 use super::error::SimError;
 use super::World;
 use crate::alloc::{filled, reserve, with_capacity};
 use crate::decomp::Decompose;
 use crate::mat::{Mat, Vector};
+
+use rayon::prelude::*;
 use std::collections::HashMap;
+use std::ops::Range;
+
+/// Candidates per parallel job of the narrow phase.
+const PARTICLES_PER_JOB: usize = 4096;
 
 impl<const D: usize> World<D>
 where
@@ -55,35 +62,47 @@ where
         if candidates.is_empty() {
             return Ok(pairs);
         }
-        let key = |p: &Vector<f64, D>| -> [i64; D] {
-            core::array::from_fn(|k| (p[k] / reach).floor() as i64)
-        };
-        let mut grid: HashMap<[i64; D], Vec<usize>> = HashMap::new();
-        grid.try_reserve(candidates.len())
-            .map_err(|_| SimError::OutOfMemory {
-                bytes: candidates
-                    .len()
-                    .saturating_mul(size_of::<([i64; D], Vec<usize>)>()),
-            })?;
-        for &i in &candidates {
-            let cell = grid.entry(key(&x[i])).or_default();
-            reserve(cell, 1)?;
-            cell.push(i);
+        let cells = Cells::of(candidates.iter().map(|&i| cell_of(&x[i], reach)))?;
+        let near = |slots: Range<usize>| self.pairs_near(&cells, &candidates, slots, x, reach);
+        if candidates.len() <= PARTICLES_PER_JOB {
+            return near(0..candidates.len());
         }
-        // The 3^D neighbouring cells' offsets, made as they are visited.
-        let offset = |mut c: usize| -> [i64; D] {
-            core::array::from_fn(|_| {
-                let o = (c % 3) as i64 - 1;
-                c /= 3;
-                o
-            })
-        };
-        for &i in &candidates {
-            let base = key(&x[i]);
-            for off in (0..3usize.pow(D as u32)).map(offset) {
-                let k: [i64; D] = core::array::from_fn(|d| base[d] + off[d]);
-                let Some(list) = grid.get(&k) else { continue };
-                for &j in list {
+        // In parallel jobs of consecutive candidates, joined in their order: the same pairs
+        // in the same order for any number of threads.
+        let starts: Vec<usize> = (0..candidates.len()).step_by(PARTICLES_PER_JOB).collect();
+        let jobs: Vec<Result<Vec<Contact<D>>, SimError>> = crate::threads::install(|| {
+            starts
+                .par_iter()
+                .map(|&s| near(s..(s + PARTICLES_PER_JOB).min(candidates.len())))
+                .collect()
+        });
+        let mut total = 0;
+        for job in &jobs {
+            total += job.as_ref().map_err(Clone::clone)?.len();
+        }
+        reserve(&mut pairs, total)?;
+        for job in jobs {
+            pairs.extend(job?);
+        }
+        Ok(pairs)
+    }
+
+    /// The pairs of the candidates in `slots` with the later candidates near them, in the
+    /// order of the candidates, then of their cell's neighbourhood, then of each cell's members.
+    fn pairs_near(
+        &self,
+        cells: &Cells<D>,
+        candidates: &[usize],
+        slots: Range<usize>,
+        x: &[Vector<f64, D>],
+        reach: f64,
+    ) -> Result<Vec<Contact<D>>, SimError> {
+        let mut pairs = Vec::new();
+        for slot in slots {
+            let i = candidates[slot];
+            cells.for_each_near(cells.key[slot], |near| {
+                for &j in near {
+                    let j = candidates[j];
                     if j <= i || self.body_of[i] == self.body_of[j] {
                         continue;
                     }
@@ -103,7 +122,8 @@ where
                         depth: reach - dist,
                     });
                 }
-            }
+                Ok(())
+            })?;
         }
         Ok(pairs)
     }
@@ -166,10 +186,280 @@ where
     }
 }
 
+/// The cell of a particle at `p`: a cube of side `reach` (`floor(p / reach)`, saturating far
+/// out, where the cells' neighbourhoods lose their meaning but the narrow phase's distance
+/// test does not).
+fn cell_of<const D: usize>(p: &Vector<f64, D>, reach: f64) -> [i64; D] {
+    core::array::from_fn(|k| (p[k] / reach).floor() as i64)
+}
+
+/// The `off`-th of the 3^D cells around `base` (its own included), in a fixed order; none
+/// past the end of the keys' range (where the cells saturate, which would visit one twice).
+fn neighbour<const D: usize>(base: [i64; D], mut off: usize) -> Option<[i64; D]> {
+    let mut k = base;
+    for c in &mut k {
+        *c = c.checked_add((off % 3) as i64 - 1)?;
+        off /= 3;
+    }
+    Some(k)
+}
+
+/// Grid cells per candidate beyond which the cells are hashed instead of laid out densely
+/// over the candidates' bounding box (bodies far apart, or a few particles far out).
+const DENSE_CELLS_PER_CANDIDATE: usize = 8;
+
+/// How a cell's key becomes its index: over the bounding box of the occupied cells, or a
+/// hash map of the occupied ones.
+enum Index<const D: usize> {
+    Dense { lo: [i64; D], dims: [usize; D] },
+    Hashed(HashMap<[i64; D], usize>),
+}
+
+/// The candidates of a step grouped by cell, by a counting sort (each cell's members in
+/// candidate order), so that a particle's neighbours are the members of the 3^D cells
+/// around its own, found by index: visiting them in a fixed order of the cells gives the
+/// same pairs in the same order however the cells are indexed.
+struct Cells<const D: usize> {
+    /// Each candidate's cell.
+    key: Vec<[i64; D]>,
+    index: Index<D>,
+    /// The candidates (their indices in the list given), cell by cell.
+    members: Vec<usize>,
+    /// Where each cell's members start in `members`, and the end.
+    starts: Vec<usize>,
+}
+
+impl<const D: usize> Cells<D> {
+    fn of(keys: impl ExactSizeIterator<Item = [i64; D]>) -> Result<Self, SimError> {
+        let n = keys.len();
+        let mut key = with_capacity(n)?;
+        key.extend(keys);
+        let (mut lo, mut hi) = ([i64::MAX; D], [i64::MIN; D]);
+        for k in &key {
+            for d in 0..D {
+                lo[d] = lo[d].min(k[d]);
+                hi[d] = hi[d].max(k[d]);
+            }
+        }
+        let dims: [usize; D] = core::array::from_fn(|d| {
+            usize::try_from(hi[d].abs_diff(lo[d])).map_or(usize::MAX, |e| e.saturating_add(1))
+        });
+        let dense = dims
+            .iter()
+            .try_fold(1usize, |acc, &e| acc.checked_mul(e))
+            .filter(|&cells| cells <= DENSE_CELLS_PER_CANDIDATE.saturating_mul(n).max(1 << 16));
+        let (index, cells) = match dense {
+            Some(cells) => (Index::Dense { lo, dims }, cells),
+            None => {
+                let mut ids = HashMap::new();
+                ids.try_reserve(n).map_err(|_| SimError::OutOfMemory {
+                    bytes: n.saturating_mul(size_of::<([i64; D], u32)>()),
+                })?;
+                for k in &key {
+                    let next = ids.len();
+                    ids.entry(*k).or_insert(next);
+                }
+                let cells = ids.len();
+                (Index::Hashed(ids), cells)
+            }
+        };
+        let mut cells = Cells {
+            key,
+            index,
+            members: filled(0usize, n)?,
+            starts: filled(0usize, cells + 1)?,
+        };
+        // Counting sort: the members per cell, their starts, then each candidate in its place.
+        for k in &cells.key {
+            let c = cells.find(*k).unwrap_or_default();
+            cells.starts[c + 1] += 1;
+        }
+        for c in 1..cells.starts.len() {
+            cells.starts[c] += cells.starts[c - 1];
+        }
+        let mut fill = with_capacity(cells.starts.len())?;
+        fill.extend_from_slice(&cells.starts);
+        for slot in 0..n {
+            let c = cells.find(cells.key[slot]).unwrap_or_default();
+            cells.members[fill[c]] = slot;
+            fill[c] += 1;
+        }
+        Ok(cells)
+    }
+
+    /// The index of the cell `k`, if any candidate can be in it.
+    fn find(&self, k: [i64; D]) -> Option<usize> {
+        match &self.index {
+            Index::Dense { lo, dims } => {
+                let mut c = 0usize;
+                for d in (0..D).rev() {
+                    let e = usize::try_from(k[d].checked_sub(lo[d])?).ok()?;
+                    if e >= dims[d] {
+                        return None;
+                    }
+                    c = c * dims[d] + e;
+                }
+                Some(c)
+            }
+            Index::Hashed(ids) => ids.get(&k).copied(),
+        }
+    }
+
+    /// `f` on the members of the 3^D cells around `base` (a candidate's cell), in the order
+    /// of [`neighbour`]'s offsets and, within a cell, of the candidates. Laid out densely,
+    /// the three cells of a row along the first axis hold consecutive members: one slice.
+    fn for_each_near(
+        &self,
+        base: [i64; D],
+        mut f: impl FnMut(&[usize]) -> Result<(), SimError>,
+    ) -> Result<(), SimError> {
+        let Index::Dense { lo, dims } = &self.index else {
+            for off in 0..3usize.pow(D as u32) {
+                if let Some(c) = neighbour(base, off).and_then(|k| self.find(k)) {
+                    f(&self.members[self.starts[c]..self.starts[c + 1]])?;
+                }
+            }
+            return Ok(());
+        };
+        // Every coordinate of `base` is inside the box (it is a candidate's own cell).
+        let at: [usize; D] = core::array::from_fn(|d| base[d].abs_diff(lo[d]) as usize);
+        let (first, last) = (at[0].saturating_sub(1), (at[0] + 1).min(dims[0] - 1));
+        'rows: for row in 0..3usize.pow(D as u32 - 1) {
+            let (mut row_of, mut cell, mut stride) = (row, 0, dims[0]);
+            for d in 1..D {
+                let e = (at[d] + row_of % 3).checked_sub(1);
+                row_of /= 3;
+                match e {
+                    Some(e) if e < dims[d] => cell += e * stride,
+                    _ => continue 'rows,
+                }
+                stride *= dims[d];
+            }
+            f(&self.members[self.starts[cell + first]..self.starts[cell + last + 1]])?;
+        }
+        Ok(())
+    }
+}
+
 /// Two overlapping particles of different bodies.
 pub(super) struct Contact<const D: usize> {
     i: usize,
     j: usize,
     normal: Vector<f64, D>,
     depth: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{BodyDesc, World, WorldParams};
+    use super::*;
+
+    /// A world of `bodies` jittered 4×4×4 blocks (spacing 0.1) packed so that neighbours
+    /// overlap, the first `pinned` particles pinned.
+    fn world(bodies: usize, far: Option<f64>, pinned: usize) -> World<3> {
+        let mut seed = 7u64;
+        let mut jitter = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.06
+        };
+        let mut w = World::new(WorldParams::default()).unwrap();
+        let mut add = |w: &mut World<3>, origin: [f64; 3]| {
+            let mut points = Vec::new();
+            for a in 0..4 {
+                for b in 0..4 {
+                    for c in 0..4 {
+                        let q = [a, b, c].map(|k| k as f64 * 0.1);
+                        points.push(core::array::from_fn(|k| origin[k] + q[k] + jitter()));
+                    }
+                }
+            }
+            w.add_body(BodyDesc::new(points)).unwrap();
+        };
+        for k in 0..bodies {
+            let origin = [
+                0.33 * (k % 9) as f64,
+                0.33 * ((k / 9) % 9) as f64,
+                0.33 * (k / 81) as f64,
+            ];
+            add(&mut w, origin);
+        }
+        if let Some(far) = far {
+            // Two more touching bodies far away: the candidates' box is then mostly empty.
+            add(&mut w, [far, 0.0, 0.0]);
+            add(&mut w, [far + 0.33, 0.0, 0.0]);
+        }
+        for i in 0..pinned {
+            w.set_pinned(i, true);
+        }
+        w
+    }
+
+    fn key(c: &Contact<3>) -> (usize, usize, u64, [u64; 3]) {
+        (c.i, c.j, c.depth.to_bits(), c.normal.0.map(f64::to_bits))
+    }
+
+    /// Every pair of particles of different bodies closer than `reach`, by brute force.
+    fn brute_force(w: &World<3>, reach: f64) -> Vec<(usize, usize, u64, [u64; 3])> {
+        let x = w.positions();
+        let mut out = Vec::new();
+        for i in 0..x.len() {
+            for j in i + 1..x.len() {
+                let d = x[j] - x[i];
+                let dist = d.norm();
+                let apart = w.body_of[i] != w.body_of[j] && !(w.pinned[i] && w.pinned[j]);
+                if apart && dist < reach && dist > 0.0 {
+                    let c = Contact {
+                        i,
+                        j,
+                        normal: d / dist,
+                        depth: reach - dist,
+                    };
+                    out.push(key(&c));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn pairs_are_every_close_pair_of_different_bodies_in_particle_order() {
+        // 90 bodies of 64 particles: more candidates than one job takes, so in parallel.
+        let w = world(90, None, 10);
+        let r = 0.04;
+        let pairs = w.contact_pairs(w.positions(), r).unwrap();
+        assert!(pairs.len() > 1000, "{}", pairs.len());
+        assert!(pairs.windows(2).all(|p| p[0].i <= p[1].i));
+        let mut got: Vec<_> = pairs.iter().map(key).collect();
+        got.sort_unstable();
+        let mut want = brute_force(&w, 2.0 * r);
+        want.sort_unstable();
+        assert_eq!(got, want);
+    }
+
+    #[test]
+    fn hashed_cells_give_the_same_pairs_in_the_same_order() {
+        let r = 0.04;
+        let near = world(90, None, 0);
+        let dense = near.contact_pairs(near.positions(), r).unwrap();
+        for far in [1e4, 1e12, -1e300] {
+            let w = world(90, Some(far), 0);
+            let all = w.contact_pairs(w.positions(), r).unwrap();
+            let n = near.len();
+            let first: Vec<_> = all.iter().filter(|c| c.i < n).map(key).collect();
+            assert_eq!(
+                first,
+                dense.iter().map(key).collect::<Vec<_>>(),
+                "far = {far}"
+            );
+            // The far pair of bodies touch each other too (also where 1e300 / reach
+            // saturates the cells: the distance test still decides).
+            assert!(all.iter().any(|c| c.i >= n), "far = {far}");
+            let mut keys: Vec<_> = all.iter().map(key).collect();
+            keys.sort_unstable();
+            keys.dedup();
+            assert_eq!(keys.len(), all.len(), "a pair twice, far = {far}");
+        }
+    }
 }
