@@ -22,6 +22,53 @@ struct QuadraticFit {
     inv: [f64; KMAX * KMAX],
 }
 
+impl QuadraticFit {
+    /// The goals of `cluster`'s members at `x` (centre `cm`, rotation `r`): `Ã_pq = Σ w p q̃ᵀ`
+    /// (D×K), `Ã = Ã_pq Ã_qq⁺`, `T̃ = β Ã + (1 − β)[R 0]`, each goal `T̃ q̃ + cm`. `K` is
+    /// `self.k`, the number of quadratic terms (5 in 2D, 9 in 3D).
+    fn fill<const D: usize, const K: usize>(
+        &self,
+        cluster: &Cluster<D>,
+        x: &[Vector<f64, D>],
+        cm: Vector<f64, D>,
+        r: &Mat<f64, D>,
+        beta: f64,
+        out: &mut [Vector<f64, D>],
+    ) {
+        debug_assert_eq!(self.k, K);
+        let mut apq_t = [[0.0; K]; D];
+        for ((&i, &w), t) in cluster.members.iter().zip(&cluster.w).zip(&self.qt) {
+            let p = x[i] - cm;
+            for a in 0..D {
+                for b in 0..K {
+                    apq_t[a][b] += w * p[a] * t[b];
+                }
+            }
+        }
+        let mut tt = [[0.0; K]; D];
+        for a in 0..D {
+            for b in 0..K {
+                let mut s = 0.0;
+                for c in 0..K {
+                    s += apq_t[a][c] * self.inv[c * K + b];
+                }
+                // R̃ = [R 0] acts on q = scale · q̃[..D].
+                let rigid = if b < D { r.0[a][b] * self.scale } else { 0.0 };
+                tt[a][b] = beta * s + (1.0 - beta) * rigid;
+            }
+        }
+        for (g, t) in out.iter_mut().zip(&self.qt) {
+            let mut y = cm;
+            for a in 0..D {
+                for b in 0..K {
+                    y[a] += tt[a][b] * t[b];
+                }
+            }
+            *g = y;
+        }
+    }
+}
+
 /// Relative eigenvalue threshold of `Ã_qq⁺` (on the scaled coordinates).
 const QUAD_RCOND: f64 = 1e-9;
 
@@ -278,7 +325,13 @@ where
             self.rotation = r;
         }
         self.fill(x, cm, &apq, &r, out);
-        [self.misfit(x, out), self.velocity_sum(x, v, out)]
+        // Both sums in one pass over the members (each in the order of its own pass).
+        let mut e = [0.0; 2];
+        for ((&i, &w), g) in self.members.iter().zip(&self.w).zip(&*out) {
+            e[0] += w * (*g - x[i]).norm_squared();
+            e[1] += w * v[i].dot(x[i] - *g);
+        }
+        e
     }
 
     /// `Σ wᵢ vᵢ·(xᵢ − gᵢ)`, for the goals `goals` of the positions `x`.
@@ -344,37 +397,12 @@ where
             }
             Mode::Quadratic { beta } => {
                 let quad = self.quad.as_ref().expect("quadratic data");
-                let k = quad.k;
-                // Ã_pq = Σ w p q̃ᵀ (D×K), Ã = Ã_pq Ã_qq⁺, T̃ = β Ã + (1 − β)[R 0].
-                let mut apq_t = [[0.0; KMAX]; D];
-                for ((&i, &w), t) in self.members.iter().zip(&self.w).zip(&quad.qt) {
-                    let p = x[i] - cm;
-                    for a in 0..D {
-                        for b in 0..k {
-                            apq_t[a][b] += w * p[a] * t[b];
-                        }
-                    }
-                }
-                let mut tt = [[0.0; KMAX]; D];
-                for a in 0..D {
-                    for b in 0..k {
-                        let mut s = 0.0;
-                        for c in 0..k {
-                            s += apq_t[a][c] * quad.inv[c * k + b];
-                        }
-                        // R̃ = [R 0] acts on q = scale · q̃[..D].
-                        let rigid = if b < D { r.0[a][b] * quad.scale } else { 0.0 };
-                        tt[a][b] = beta * s + (1.0 - beta) * rigid;
-                    }
-                }
-                for (g, t) in out.iter_mut().zip(&quad.qt) {
-                    let mut y = cm;
-                    for a in 0..D {
-                        for b in 0..k {
-                            y[a] += tt[a][b] * t[b];
-                        }
-                    }
-                    *g = y;
+                // The terms' count as a constant, so that the loops below unroll (the sums
+                // keep their order: the same bits).
+                if D == 2 {
+                    quad.fill::<D, 5>(self, x, cm, &r, beta, out);
+                } else {
+                    quad.fill::<D, KMAX>(self, x, cm, &r, beta, out);
                 }
             }
         }
