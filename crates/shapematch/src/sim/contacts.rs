@@ -1,7 +1,7 @@
 //! Particle–particle contacts between bodies: a broad phase on the bodies' boxes, a grid
 //! of cells (counting-sorted, laid out densely over the candidates' box, or hashed where
-//! that box is mostly empty) searched in parallel, inverse-mass weighted pushes and
-//! momentum-conserving impulses, serially in particle order.
+//! that box is mostly empty), inverse-mass weighted pushes and momentum-conserving impulses,
+//! serially in particle order.
 
 use super::error::SimError;
 use super::World;
@@ -9,12 +9,7 @@ use crate::alloc::{filled, reserve, with_capacity};
 use crate::decomp::Decompose;
 use crate::mat::{Mat, Vector};
 
-use rayon::prelude::*;
 use std::collections::HashMap;
-use std::ops::Range;
-
-/// Candidates per parallel job of the narrow phase.
-const PARTICLES_PER_JOB: usize = 4096;
 
 impl<const D: usize> World<D>
 where
@@ -58,48 +53,24 @@ where
             reserve(&mut candidates, b.len)?;
             candidates.extend(b.first..b.first + b.len);
         }
-        let mut pairs = Vec::new();
         if candidates.is_empty() {
-            return Ok(pairs);
+            return Ok(Vec::new());
         }
         let cells = Cells::of(candidates.iter().map(|&i| cell_of(&x[i], reach)))?;
-        let near = |slots: Range<usize>| self.pairs_near(&cells, &candidates, slots, x, reach);
-        if candidates.len() <= PARTICLES_PER_JOB {
-            return near(0..candidates.len());
-        }
-        // In parallel jobs of consecutive candidates, joined in their order: the same pairs
-        // in the same order for any number of threads.
-        let starts: Vec<usize> = (0..candidates.len()).step_by(PARTICLES_PER_JOB).collect();
-        let jobs: Vec<Result<Vec<Contact<D>>, SimError>> = crate::threads::install(|| {
-            starts
-                .par_iter()
-                .map(|&s| near(s..(s + PARTICLES_PER_JOB).min(candidates.len())))
-                .collect()
-        });
-        let mut total = 0;
-        for job in &jobs {
-            total += job.as_ref().map_err(Clone::clone)?.len();
-        }
-        reserve(&mut pairs, total)?;
-        for job in jobs {
-            pairs.extend(job?);
-        }
-        Ok(pairs)
+        self.pairs_near(&cells, &candidates, x, reach)
     }
 
-    /// The pairs of the candidates in `slots` with the later candidates near them, in the
-    /// order of the candidates, then of their cell's neighbourhood, then of each cell's members.
+    /// The pairs of each candidate with the later candidates near it, in the order of the
+    /// candidates, then of their cell's neighbourhood, then of each cell's members.
     fn pairs_near(
         &self,
         cells: &Cells<D>,
         candidates: &[usize],
-        slots: Range<usize>,
         x: &[Vector<f64, D>],
         reach: f64,
     ) -> Result<Vec<Contact<D>>, SimError> {
         let mut pairs = Vec::new();
-        for slot in slots {
-            let i = candidates[slot];
+        for (slot, &i) in candidates.iter().enumerate() {
             cells.for_each_near(cells.key[slot], |near| {
                 for &j in near {
                     let j = candidates[j];
@@ -269,9 +240,11 @@ impl<const D: usize> Cells<D> {
             members: filled(0usize, n)?,
             starts: filled(0usize, cells + 1)?,
         };
-        // Counting sort: the members per cell, their starts, then each candidate in its place.
-        for k in &cells.key {
-            let c = cells.find(*k).unwrap_or_default();
+        // Counting sort: each candidate's cell (every candidate's is indexed), the members per
+        // cell and their starts, then each candidate in its place.
+        let mut cell_of = with_capacity(n)?;
+        cell_of.extend(cells.key.iter().map(|&k| cells.find(k).unwrap_or_default()));
+        for &c in &cell_of {
             cells.starts[c + 1] += 1;
         }
         for c in 1..cells.starts.len() {
@@ -279,8 +252,7 @@ impl<const D: usize> Cells<D> {
         }
         let mut fill = with_capacity(cells.starts.len())?;
         fill.extend_from_slice(&cells.starts);
-        for slot in 0..n {
-            let c = cells.find(cells.key[slot]).unwrap_or_default();
+        for (slot, &c) in cell_of.iter().enumerate() {
             cells.members[fill[c]] = slot;
             fill[c] += 1;
         }
@@ -425,7 +397,7 @@ mod tests {
 
     #[test]
     fn pairs_are_every_close_pair_of_different_bodies_in_particle_order() {
-        // 90 bodies of 64 particles: more candidates than one job takes, so in parallel.
+        // 90 bodies of 64 particles.
         let w = world(90, None, 10);
         let r = 0.04;
         let pairs = w.contact_pairs(w.positions(), r).unwrap();
