@@ -99,16 +99,11 @@ def _picture_of(script: str) -> Path:
 
 
 def _example_argv(gallery_conf, script_vars) -> list[str]:
-    """Each example's command line: where to write its picture (decompose_batch prints its
-    table instead, which the gallery shows)."""
+    """Each example's command line: where to write its picture (decompose_batch draws none
+    and prints its table, which the gallery shows)."""
     GALLERY_OUT.mkdir(parents=True, exist_ok=True)
-    script = Path(script_vars["src_file"]).stem
-    picture = _picture_of(script)
+    picture = _picture_of(script_vars["src_file"])
     picture.unlink(missing_ok=True)
-    if script == "decompose_batch":
-        return []
-    if script == "mpm_snow":
-        return ["--picture", str(picture)]
     return [str(picture)]
 
 

@@ -10,9 +10,10 @@ the fixed-corotated stress with R = U Vᵀ. The transfer is moving least squares
 2018), vectorised with NumPy (no Python loop over particles). Parameters from the paper:
 θ_c = 2.5e-2, θ_s = 7.5e-3, ξ = 10, E₀ = 1.4e5, ν = 0.2, ρ₀ = 400.
 
-    python examples/mpm_snow.py [--steps N] [--out snow.gif] [--picture snow.png] [--bench]
+    python examples/mpm_snow.py [PICTURE.png] [--steps N] [--out snow.gif] [--bench]
 
-``--picture`` draws the snowball at four moments 0.1 s apart instead of the animation;
+With ``PICTURE.png`` it draws the snowball at four moments 0.1 s apart there instead of the
+animation (the gallery's picture, as every example takes its picture's path first);
 ``--bench`` times particle-steps per second with shapematch's batched SVD against
 ``numpy.linalg.svd`` on the same scene.
 """
@@ -193,7 +194,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description="MPM snow (Stomakhin et al. 2013)")
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--out", default="snow.gif")
-    parser.add_argument("--picture")
+    parser.add_argument("picture", nargs="?")
     parser.add_argument("--bench", action="store_true")
     args = parser.parse_args()
     if args.picture:
