@@ -7,6 +7,8 @@ mod common;
 
 use common::rotation;
 use shapematch::align::batch::{self, PointBatch};
+use shapematch::align::qcp;
+use shapematch::lane::{Lane, Wide, WideLane};
 use shapematch::simd::{force_simd_level, SimdLevel};
 use shapematch::{AlignOptions, Alignment, Mat, Vector};
 
@@ -201,7 +203,16 @@ fn agree_with_the_two_pass_alignment_and_across_levels() {
                     assert!(by_level.windows(2).all(|p| p[0] == p[1]), "levels differ");
                     let wide = w.map(widen);
                     for (i, got) in by_level[0].iter().enumerate() {
-                        let frame = widen(&fr[i * N * 3..][..N * 3]);
+                        let x = &fr[i * N * 3..][..N * 3];
+                        let one = batch::frame_align_reference::<f32, 3>(
+                            x,
+                            &reference,
+                            w,
+                            opts,
+                            frame_is_source,
+                        );
+                        assert_eq!(*got, one.unwrap(), "frame {i}: lane against the scalar");
+                        let frame = widen(x);
                         let r = widen(&reference);
                         let (s, t) = if frame_is_source {
                             (&frame, &r)
@@ -318,4 +329,119 @@ fn transform_moves_every_point_by_its_item() {
     assert_eq!(moved, expect(true));
     let err = batch::transform::<f32, 3>(None, &mut moved, n, &linear[..18], &translation);
     assert!(matches!(err, Err(shapematch::Error::BufferLength { .. })));
+}
+
+/// The exact rotation of `H = Q₁ diag(s) Q₂ᵀ` (closed form: `Q₂ Q₁ᵀ`, proper, with
+/// the sign of det H on the smallest value) against [`qcp::rotation_max`]: within the bound
+/// it states wherever that is finite, at most 1e-9 wherever R is well determined (κ ≤ 10;
+/// the frames path takes it below 8ε of float32), and every lane of a group equal to the scalar result bit for bit.
+fn rotation_max_case<const D: usize>(s: [f64; D], a1: [f64; 3], a2: [f64; 3]) -> (f64, f64) {
+    let h = common::with_singular_values::<D>(s, a1, a2);
+    let exact = common::rotation::<D>(a2) * common::rotation::<D>(a1).transpose();
+    let frob2: f64 = s.iter().map(|x| x * x).sum();
+    let upper = frob2.sqrt() * D as f64;
+    let (lambda, err) = qcp::lambda_max::<f64, D>(&h, upper);
+    let (r, bound) = qcp::rotation_max::<f64, D>(&h, lambda, err);
+    let got = (0..D)
+        .flat_map(|i| (0..D).map(move |j| (i, j)))
+        .map(|(i, j)| (r.0[i][j] - exact.0[i][j]).abs())
+        .fold(0.0, f64::max);
+    (got, bound)
+}
+
+#[test]
+fn rotation_max_within_its_bound_and_lane_by_lane() {
+    let angles = [
+        [0.3, -1.1, 2.0],
+        [1.0, 0.5, -0.7],
+        [2.9, 0.01, 1.3],
+        [0.0; 3],
+    ];
+    let e = f64::EPSILON;
+    // (singular values, κ = σ₁ / (σ₂ + σ₃))
+    let spectra3: [([f64; 3], f64); 9] = [
+        ([3.0, 2.0, 1.0], 1.0),
+        ([1.0, 1.0, 1.0], 0.5),
+        ([5.0, 4.0, -0.5], 5.0 / 3.5),
+        ([2.0, 1.0, 0.0], 2.0),
+        ([1.0, 1e-3, 1e-6], 1e3),
+        ([1.0, 1.0, -1.0], f64::INFINITY),
+        ([1.0, 1e-9, -1e-9 * (1.0 - 1e-3)], 1e12),
+        ([1.0, 0.0, 0.0], f64::INFINITY),
+        ([1e30, 3e29, 1e29], 2.5),
+    ];
+    // The rounding of H itself moves the exact R by about εκ: allowed on top of the bound.
+    let slack = |kappa: f64| 64.0 * e * kappa.min(1e300);
+    for (s, kappa) in spectra3 {
+        for (k, a1) in angles.iter().enumerate() {
+            let a2 = angles[(k + 1) % angles.len()];
+            let (got, bound) = rotation_max_case::<3>(s, *a1, a2);
+            let label = format!("s {s:?} angles {k}: error {got:e}, bound {bound:e}");
+            assert!(got <= bound + slack(kappa), "{label}");
+            if kappa <= 10.0 {
+                assert!(
+                    bound <= 1e-9,
+                    "{label}: too loose for the frames path to take it"
+                );
+            }
+        }
+    }
+    let spectra2: [([f64; 2], f64); 5] = [
+        ([3.0, 1.0], 0.75),
+        ([1.0, -0.5], 2.0),
+        ([1.0, 0.0], 1.0),
+        ([1.0, -1.0], f64::INFINITY),
+        ([1e-30, 1e-31], 0.9),
+    ];
+    for (s, kappa) in spectra2 {
+        for a1 in &angles {
+            let (got, bound) = rotation_max_case::<2>(s, *a1, [0.4, 0.0, 0.0]);
+            let label = format!("s {s:?}: error {got:e}, bound {bound:e}");
+            assert!(got <= bound + slack(kappa), "{label}");
+            if kappa <= 10.0 {
+                assert!(
+                    bound <= 1e-9,
+                    "{label}: too loose for the frames path to take it"
+                );
+            }
+        }
+    }
+    // Lanes: a group of eight H, each lane the scalar result to the bit.
+    let hs: Vec<Mat<f64, 3>> = spectra3
+        .iter()
+        .take(8)
+        .enumerate()
+        .map(|(k, (s, _))| {
+            common::with_singular_values::<3>(*s, angles[k % 4], angles[(k + 2) % 4])
+        })
+        .collect();
+    let mut hl = Mat::<Wide<f64, 8>, 3>::zero();
+    let mut upper = Wide::<f64, 8>::splat(0.0);
+    for (l, h) in hs.iter().enumerate() {
+        for i in 0..3 {
+            for j in 0..3 {
+                hl.0[i][j].set_lane(l, h.0[i][j]);
+            }
+        }
+        upper.set_lane(
+            l,
+            10.0 * hs[l].0.iter().flatten().map(|x| x.abs()).sum::<f64>(),
+        );
+    }
+    let (lambda, err) = qcp::lambda_max::<Wide<f64, 8>, 3>(&hl, upper);
+    let (r, bound) = qcp::rotation_max::<Wide<f64, 8>, 3>(&hl, lambda, err);
+    for (l, h) in hs.iter().enumerate() {
+        let (lam1, err1) = qcp::lambda_max::<f64, 3>(h, upper.lane(l));
+        let (r1, bound1) = qcp::rotation_max::<f64, 3>(h, lam1, err1);
+        assert_eq!(bound.lane(l).to_bits(), bound1.to_bits(), "lane {l}: bound");
+        for i in 0..3 {
+            for j in 0..3 {
+                assert_eq!(
+                    r.0[i][j].lane(l).to_bits(),
+                    r1.0[i][j].to_bits(),
+                    "lane {l}"
+                );
+            }
+        }
+    }
 }

@@ -2,7 +2,7 @@
 //! jobs; pairs go eight at a time through one lane-parallel SVD of their `H` matrices, and
 //! float32 frames against one reference through the one-pass sums of the frames path (`align/frames.rs`).
 
-pub use super::frames::{frame_fallbacks, frame_rmsd_reference};
+pub use super::frames::{frame_align_reference, frame_fallbacks, frame_rmsd_reference};
 use super::frames::{frames_rmsd, Frames, FramesGroup};
 pub use super::items::PointBatch;
 use super::items::{

@@ -24,7 +24,7 @@
 //! two-pass way.
 
 use super::items::{first_error, item, set_lane, svd_lane, Batches, PointBatch, ALIGN_GROUP};
-use super::qcp::lambda_max;
+use super::qcp::{lambda_max, rotation_max};
 use super::sums::{frame_sums, Reference, FRAME_RUN};
 use super::{rank_of, rotation_of, AlignOptions, Alignment, SAFE_HIGH, SAFE_LOW};
 use crate::alloc::with_capacity;
@@ -92,35 +92,9 @@ pub(crate) fn frame_fit<T: Real, const D: usize>(
         return None;
     }
     let rot = rotation_of(svd, rank, opts);
-    let (var_s, var_t, raw_s, raw_t) = if frame_is_source {
-        (m.variance, r.variance, m.squares, r.variance)
-    } else {
-        (r.variance, m.variance, r.variance, m.squares)
-    };
     let trh = (rot * m.h).trace();
-    let c = if opts.scale { trh / var_s } else { 1.0 };
-    let sum = var_t - 2.0 * c * trh + c * c * var_s;
-    let gamma = gamma(n);
-    let dh = gamma * (raw_s * raw_t).sqrt();
-    let bound = gamma * (raw_t + c * c * raw_s) + 2.0 * c.abs() * D as f64 * dh;
-    let rho = (var_t.max(c * c * var_s) / r.total).sqrt();
-    let fit_ok = dh <= MARGIN * eps * svd.s[0] && gamma * raw_s <= MARGIN * eps * var_s;
-    let m2 =
-        kept_msd(sum, bound, rho, r.total, eps).filter(|_| fit_ok && c > 0.0 && c.is_finite())?;
-    let (cs, ct) = if frame_is_source {
-        (m.mean, r.centre.centroid())
-    } else {
-        (r.centre.centroid(), m.mean)
-    };
-    let tr = ct - rot * cs * c;
-    let cast = |x: f64| T::splat(x);
-    Some(Alignment {
-        rotation: Mat(rot.0.map(|row| row.map(cast))),
-        translation: Vector(tr.0.map(cast)),
-        scale: cast(c),
-        rmsd: cast(m2.sqrt()),
-        rank,
-    })
+    let (c, m2) = kept_fit::<T, D>(m, r, opts, frame_is_source, n, (trh, 0.0), svd.s[0])?;
+    Some(alignment_of(m, r, &rot, c, m2, rank, frame_is_source))
 }
 
 /// The RMSD alone of a frame of `n` points from its moments and `λ = max_R tr(R H)` (QCP's
@@ -207,6 +181,29 @@ impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
     }
 }
 
+impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
+    /// One frame against `reference`, and its moments: the scalar references' start.
+    fn one(
+        frame: &'a [T],
+        reference: &'a [T],
+        weights: Option<&'a [T]>,
+        frame_is_source: bool,
+    ) -> Result<(Self, FrameMoments<D>), Error> {
+        let f = Frames {
+            frames: PointBatch {
+                data: frame,
+                items: 1,
+            },
+            reference,
+            centred: Reference::new(reference, weights)?,
+            weights,
+            frame_is_source,
+        };
+        let m = frame_moments::<T, D>(frame, weights, &f.centred, frame_is_source);
+        Ok((f, m))
+    }
+}
+
 impl<T: Real, const D: usize> Frames<'_, T, D> {
     /// Frame `x` (item `i`) aligned the two-pass way, where the one-pass sums cannot
     /// promise the bounds; counted in [`frame_fallbacks`].
@@ -234,9 +231,10 @@ pub fn frame_fallbacks() -> usize {
     FRAME_FALLBACKS.load(Ordering::Relaxed)
 }
 
-/// [`align_group`] for frames: one pass over each frame for its moments, the SVDs of all
-/// their `H` at once, then each fit from its moments, or the two-pass way where the one-pass
-/// sums cannot promise the bounds (see the module docs).
+/// [`align_group`] for frames: one pass over each frame for its moments, λ and its rotation
+/// of all their `H` at once by QCP ([`lambda_max`], [`rotation_max`]), then each fit from
+/// those ([`frame_fit_qcp`]); the SVDs of the group's `H` only where one of them cannot
+/// promise the bounds ([`frame_fit`]), and the two-pass way where that cannot either.
 #[inline(always)]
 fn frames_group<T: Real, const D: usize>(
     f: &Frames<'_, T, D>,
@@ -251,28 +249,178 @@ where
     let per = f.reference.len();
     let mut moments = [None; ALIGN_GROUP];
     let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
+    let mut upper = <f64 as Real>::Wide::splat(0.0);
     for l in 0..out.len() {
         let x = item(f.frames, first + l, per);
         let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
         set_lane(&mut h, l, &m.h);
+        upper.set_lane(l, (m.variance + f.centred.variance) * 0.5);
         moments[l] = Some(m);
     }
-    let svd = h.svd_rotations();
+    let (lambda, err) = lambda_max(&h, upper);
+    let (rot, bound) = rotation_max(&h, lambda, err);
+    let mut svd = None;
     for (l, slot) in out.iter_mut().enumerate() {
-        let one = svd_lane(&svd, l);
         let m = moments[l].as_ref().expect("moments of every frame");
         let x = item(f.frames, first + l, per);
-        let fit = if x == f.reference {
-            None
-        } else {
-            frame_fit::<T, D>(m, &f.centred, &one, opts, f.frame_is_source, per / D)
+        let qcp = Qcp {
+            lambda: lambda.lane(l),
+            err: err.lane(l),
+            rotation: Mat(core::array::from_fn(|i| {
+                core::array::from_fn(|j| rot.0[i][j].lane(l))
+            })),
+            bound: bound.lane(l),
         };
-        *slot = match fit {
-            Some(fit) => fit,
-            None => f.two_pass(x, opts, first + l)?,
-        };
+        let svd = || svd_lane(svd.get_or_insert_with(|| h.svd_rotations()), l);
+        *slot = frame_align(f, x, m, &qcp, svd, opts, first + l)?;
     }
     Ok(())
+}
+
+/// QCP's solution for one frame: λ with its error bound, and the rotation attaining it with
+/// the bound on its error.
+struct Qcp<const D: usize> {
+    lambda: f64,
+    err: f64,
+    rotation: Mat<f64, D>,
+    bound: f64,
+}
+
+/// The alignment of frame `x` (item `i`) from its moments: from QCP's solution where that
+/// promises the bounds, else from the SVD of its `H` (`svd`, computed only then), else the
+/// two-pass way (and always for a frame identical to the reference, whose RMSD is then 0).
+fn frame_align<T: Real, const D: usize>(
+    f: &Frames<'_, T, D>,
+    x: &[T],
+    m: &FrameMoments<D>,
+    qcp: &Qcp<D>,
+    svd: impl FnOnce() -> Svd<f64, D>,
+    opts: AlignOptions,
+    i: usize,
+) -> Result<Alignment<T, D>, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let n = x.len() / D;
+    let fit = (x != f.reference)
+        .then(|| {
+            frame_fit_qcp::<T, D>(m, &f.centred, qcp, opts, f.frame_is_source, n)
+                .or_else(|| frame_fit::<T, D>(m, &f.centred, &svd(), opts, f.frame_is_source, n))
+        })
+        .flatten();
+    match fit {
+        Some(fit) => Ok(fit),
+        None => f.two_pass(x, opts, i),
+    }
+}
+
+/// The alignment of a frame of `n` points from its moments and QCP's solution, or `None`
+/// where that cannot promise the bounds: where the rotation's own bound exceeds `MARGIN ε/2`
+/// (κ ≥ 1/2, so that this stays within `MARGIN εκ`), where `H`'s rank is not certainly
+/// full (`|det H|` against `σ_d > d ε σ₁`, with `σ₁ ≤ ‖H‖_F` and the product of the
+/// others at most `(‖H‖²_F / (d − 1))^((d − 1)/2)`), where a reflection is allowed and
+/// `det H < 0`, and where [`frame_fit`] itself would not keep the fit (`σ₁ ≥ ‖H‖_F / √d`
+/// standing in for the SVD's). The residual is `E_t − 2cλ + c² E_s`, λ's error added to
+/// its bound as in [`frame_rmsd`].
+#[inline(always)]
+fn frame_fit_qcp<T: Real, const D: usize>(
+    m: &FrameMoments<D>,
+    r: &Reference<D>,
+    qcp: &Qcp<D>,
+    opts: AlignOptions,
+    frame_is_source: bool,
+    n: usize,
+) -> Option<Alignment<T, D>> {
+    let eps = T::epsilon().to_f64();
+    if !(m.usable() && m.variance > 0.0 && qcp.err.is_finite()) || qcp.bound > 0.5 * MARGIN * eps {
+        return None;
+    }
+    let frob2 = m.h.0.iter().flatten().map(|x| x * x).sum::<f64>();
+    let abs_sum = m.h.0.iter().flatten().map(|x| x.abs()).sum::<f64>();
+    let g = |i: usize, j: usize| m.h.0[i][j];
+    // The plain cofactor expansion: the sums are in the safe range (`usable`).
+    let (det, others) = if D == 2 {
+        (g(0, 0) * g(1, 1) - g(0, 1) * g(1, 0), frob2.sqrt())
+    } else {
+        let minor = |a: usize, b: usize| g(1, a) * g(2, b) - g(1, b) * g(2, a);
+        let det = g(0, 0) * minor(1, 2) - g(0, 1) * minor(0, 2) + g(0, 2) * minor(0, 1);
+        (det, frob2 * 0.5)
+    };
+    let det_err = 16.0 * f64::EPSILON * abs_sum.powi(D as i32);
+    let d = D as f64;
+    if det.abs() - det_err <= d * eps * frob2.sqrt() * others || (opts.reflection && det < 0.0) {
+        return None;
+    }
+    let trace = (qcp.lambda, qcp.err);
+    let (c, m2) = kept_fit::<T, D>(m, r, opts, frame_is_source, n, trace, (frob2 / d).sqrt())?;
+    Some(alignment_of(
+        m,
+        r,
+        &qcp.rotation,
+        c,
+        m2,
+        D as u32,
+        frame_is_source,
+    ))
+}
+
+/// The scale and the mean squared deviation of a fit whose `tr(R H)` is `trace` (within
+/// `err`), or `None` where the one-pass sums cannot promise the bounds (module docs):
+/// the residual `E_t − 2c tr(RH) + c² E_s` and its rounding, `H`'s rounding against
+/// `MARGIN ε σ₁` (`sigma1` at most `H`'s largest singular value) and `E_s`'s against
+/// `MARGIN ε E_s`.
+fn kept_fit<T: Real, const D: usize>(
+    m: &FrameMoments<D>,
+    r: &Reference<D>,
+    opts: AlignOptions,
+    frame_is_source: bool,
+    n: usize,
+    (trace, err): (f64, f64),
+    sigma1: f64,
+) -> Option<(f64, f64)> {
+    let eps = T::epsilon().to_f64();
+    let (var_s, var_t, raw_s, raw_t) = if frame_is_source {
+        (m.variance, r.variance, m.squares, r.variance)
+    } else {
+        (r.variance, m.variance, r.variance, m.squares)
+    };
+    let c = if opts.scale { trace / var_s } else { 1.0 };
+    let sum = var_t - 2.0 * c * trace + c * c * var_s;
+    let gamma = gamma(n);
+    let dh = gamma * (raw_s * raw_t).sqrt();
+    let bound = gamma * (raw_t + c * c * raw_s) + 2.0 * c.abs() * (D as f64 * dh + err);
+    let rho = (var_t.max(c * c * var_s) / r.total).sqrt();
+    let fit_ok = dh <= MARGIN * eps * sigma1 && gamma * raw_s <= MARGIN * eps * var_s;
+    let m2 =
+        kept_msd(sum, bound, rho, r.total, eps).filter(|_| fit_ok && c > 0.0 && c.is_finite())?;
+    Some((c, m2))
+}
+
+/// The alignment with rotation `rot`, scale `c` and mean squared deviation `m2`: the
+/// translation from the two centroids, every value in the input's precision.
+fn alignment_of<T: Real, const D: usize>(
+    m: &FrameMoments<D>,
+    r: &Reference<D>,
+    rot: &Mat<f64, D>,
+    c: f64,
+    m2: f64,
+    rank: u32,
+    frame_is_source: bool,
+) -> Alignment<T, D> {
+    let (cs, ct) = if frame_is_source {
+        (m.mean, r.centre.centroid())
+    } else {
+        (r.centre.centroid(), m.mean)
+    };
+    let tr = ct - *rot * cs * c;
+    let cast = |x: f64| T::splat(x);
+    Alignment {
+        rotation: Mat(rot.0.map(|row| row.map(cast))),
+        translation: Vector(tr.0.map(cast)),
+        scale: cast(c),
+        rmsd: cast(m2.sqrt()),
+        rank,
+    }
 }
 
 /// [`frames_group`] as a kernel, run at AVX2 at most (as the alignment groups).
@@ -383,19 +531,34 @@ pub fn frame_rmsd_reference<T: Real, const D: usize>(
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    let f = Frames {
-        frames: PointBatch {
-            data: frame,
-            items: 1,
-        },
-        reference,
-        centred: Reference::new(reference, weights)?,
-        weights,
-        frame_is_source,
-    };
-    let m = frame_moments::<T, D>(frame, weights, &f.centred, frame_is_source);
+    let (f, m) = Frames::one(frame, reference, weights, frame_is_source)?;
     let solved = lambda_max::<f64, D>(&m.h, (m.variance + f.centred.variance) * 0.5);
     frame_rmsd_or_align(&f, frame, &m, solved, 0)
+}
+
+/// The alignment of float32 `frame` onto `reference` (or `reference` onto `frame`) the way
+/// [`super::batch::align`] takes each frame against one reference, one frame at a time in
+/// scalar arithmetic: the reference that every lane of that batch reproduces bit for bit.
+pub fn frame_align_reference<T: Real, const D: usize>(
+    frame: &[T],
+    reference: &[T],
+    weights: Option<&[T]>,
+    opts: AlignOptions,
+    frame_is_source: bool,
+) -> Result<Alignment<T, D>, Error>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let (f, m) = Frames::one(frame, reference, weights, frame_is_source)?;
+    let (lambda, err) = lambda_max::<f64, D>(&m.h, (m.variance + f.centred.variance) * 0.5);
+    let (rotation, bound) = rotation_max::<f64, D>(&m.h, lambda, err);
+    let qcp = Qcp {
+        lambda,
+        err,
+        rotation,
+        bound,
+    };
+    frame_align(&f, frame, &m, &qcp, || m.h.svd_rotations(), opts, 0)
 }
 
 /// The RMSD of each of `count` frames of `n` points against one reference, in parallel
