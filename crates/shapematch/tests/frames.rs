@@ -11,6 +11,10 @@ use shapematch::align::qcp;
 use shapematch::lane::{Lane, Wide, WideLane};
 use shapematch::simd::{force_simd_level, SimdLevel};
 use shapematch::{AlignOptions, Alignment, Mat, Vector};
+use std::sync::Mutex;
+
+/// Tests that switch the level take turns (it is process-wide).
+static LEVEL: Mutex<()> = Mutex::new(());
 
 fn lcg(seed: &mut u64) -> f64 {
     *seed = seed
@@ -91,6 +95,7 @@ fn run(
 // One test, so that the count of fallbacks it reads is its own.
 #[test]
 fn frames_one_pass_and_fallbacks() {
+    let _turn = LEVEL.lock().unwrap();
     agree_with_the_two_pass_alignment_and_across_levels();
     near_perfect_fits_fall_back_far_from_the_origin_only();
     the_rmsd_alone_lane_by_lane_and_within_the_bound();
@@ -321,12 +326,35 @@ fn transform_moves_every_point_by_its_item() {
         }
         out
     };
-    let mut dst = vec![0.0f32; src.len()];
-    batch::transform::<f32, 3>(Some(&src), &mut dst, n, &linear, &translation).unwrap();
-    assert_eq!(dst, expect(false));
+    // Every level (four points to a register at AVX2, point by point at the baseline) gives
+    // the order of the sum point by point, to the bit.
+    let _turn = LEVEL.lock().unwrap();
+    for level in [SimdLevel::Baseline, SimdLevel::Avx2, SimdLevel::Avx512] {
+        force_simd_level(Some(level));
+        let mut dst = vec![0.0f32; src.len()];
+        batch::transform::<f32, 3>(Some(&src), &mut dst, n, &linear, &translation).unwrap();
+        assert_eq!(dst, expect(false), "{level:?}");
+        let mut moved = src.clone();
+        batch::transform::<f32, 3>(None, &mut moved, n, &linear[..9], &translation[..3]).unwrap();
+        assert_eq!(moved, expect(true), "{level:?}");
+        let wide: Vec<f64> = src.iter().map(|&x| x as f64).collect();
+        let mut dst = vec![0.0f64; src.len()];
+        let (l64, t64) = (widen(&linear), widen(&translation));
+        batch::transform::<f64, 3>(Some(&wide), &mut dst, n, &l64, &t64).unwrap();
+        let want: Vec<f64> = (0..src.len())
+            .map(|k| {
+                let (i, p, a) = (k / (n * 3), k / 3 % n, k % 3);
+                let mut y = t64[i * 3 + a];
+                for c in 0..3 {
+                    y += l64[(i * 3 + a) * 3 + c] * wide[(i * n + p) * 3 + c];
+                }
+                y
+            })
+            .collect();
+        assert_eq!(dst, want, "{level:?} float64");
+    }
+    force_simd_level(None);
     let mut moved = src.clone();
-    batch::transform::<f32, 3>(None, &mut moved, n, &linear[..9], &translation[..3]).unwrap();
-    assert_eq!(moved, expect(true));
     let err = batch::transform::<f32, 3>(None, &mut moved, n, &linear[..18], &translation);
     assert!(matches!(err, Err(shapematch::Error::BufferLength { .. })));
 }

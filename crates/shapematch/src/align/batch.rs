@@ -8,6 +8,7 @@ pub use super::items::PointBatch;
 use super::items::{
     check_pairs, first_error, pair, set_lane, svd_lane, Batches, Pair, ALIGN_GROUP,
 };
+use super::sums::move_points;
 use super::{affine_item, AffineAlignment, AlignOptions, Alignment};
 use crate::alloc::with_capacity;
 use crate::decomp::Decompose;
@@ -239,32 +240,7 @@ pub fn transform<T: Real, const D: usize>(
             core::array::from_fn(|c| linear[(k * D + a) * D + c].to_f64())
         });
         let t: [f64; D] = core::array::from_fn(|a| translation[j * D + a].to_f64());
-        let moved = |p: &[T]| -> [T; D] {
-            let x: [f64; D] = core::array::from_fn(|c| p[c].to_f64());
-            core::array::from_fn(|a| {
-                let mut y = t[a];
-                for c in 0..D {
-                    y += m[a][c] * x[c];
-                }
-                T::splat(y)
-            })
-        };
-        match src {
-            Some(src) => {
-                for (p, q) in src[i * per..][..per]
-                    .chunks_exact(D)
-                    .zip(out.chunks_exact_mut(D))
-                {
-                    q.copy_from_slice(&moved(p));
-                }
-            }
-            None => {
-                for q in out.chunks_exact_mut(D) {
-                    let y = moved(q);
-                    q.copy_from_slice(&y);
-                }
-            }
-        }
+        move_points::<T, D>(src.map(|s| &s[i * per..][..per]), out, &m, &t);
     };
     let min_len = items_per_job(n);
     if items <= min_len {

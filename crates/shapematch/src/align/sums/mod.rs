@@ -94,6 +94,23 @@ trait BlockMath: Copy {
         let c = &c[..P];
         Self::from_lanes(core::array::from_fn(|k| c[k].to_f64()))
     }
+    /// [`BlockMath::block`] the other way: the block's values rounded to `T` into the `P·D`
+    /// row-major coordinates `out`.
+    #[inline(always)]
+    fn store<T: Real, const D: usize>(block: [Self; D], out: &mut [T]) {
+        store_by_value(block, out);
+    }
+}
+
+/// [`BlockMath::store`] value by value.
+#[inline(always)]
+fn store_by_value<Q: BlockMath, T: Real, const D: usize>(block: [Q; D], out: &mut [T]) {
+    let out = &mut out[..P * D];
+    for (a, q) in block.iter().enumerate() {
+        for (k, v) in q.lanes().into_iter().enumerate() {
+            out[k * D + a] = T::splat(v);
+        }
+    }
 }
 
 /// The full block of the `P·D` row-major coordinates `c`, value by value.
@@ -327,6 +344,42 @@ mod avx {
             let l = unsafe { lanes(r) };
             core::array::from_fn(|a| Avx(l[a]))
         }
+        /// 3-D blocks to f32 or f64 by shuffles and whole-register stores (rounding to f32
+        /// as `as` does, to nearest); others lane by lane.
+        #[inline(always)]
+        fn store<T: Real, const D: usize>(block: [Self; D], out: &mut [T]) {
+            let (t, p) = (TypeId::of::<T>(), out[..P * D].as_mut_ptr());
+            if D != 3 || (t != TypeId::of::<f64>() && t != TypeId::of::<f32>()) {
+                return super::store_by_value(block, out);
+            }
+            let r = unsafe { rows([block[0].0, block[1].0, block[2].0]) };
+            if t == TypeId::of::<f64>() {
+                let p = p.cast::<f64>();
+                for (i, v) in r.into_iter().enumerate() {
+                    unsafe { _mm256_storeu_pd(p.add(4 * i), v) };
+                }
+            } else {
+                let p = p.cast::<f32>();
+                for (i, v) in r.into_iter().enumerate() {
+                    unsafe { _mm_storeu_ps(p.add(4 * i), _mm256_cvtpd_ps(v)) };
+                }
+            }
+        }
+    }
+
+    /// From the lanes `x₀ x₁ x₂ x₃`, `y₀ …`, `z₀ …` back to `r0 = x₀ y₀ z₀ x₁`,
+    /// `r1 = y₁ z₁ x₂ y₂`, `r2 = z₂ x₃ y₃ z₃` ([`lanes`] undone).
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    unsafe fn rows([x, y, z]: [__m256d; 3]) -> [__m256d; 3] {
+        let a = _mm256_unpacklo_pd(x, y); // x₀ y₀ | x₂ y₂
+        let b = _mm256_blend_pd(z, x, 0b1010); // z₀ x₁ | z₂ x₃
+        let c = _mm256_unpackhi_pd(y, z); // y₁ z₁ | y₃ z₃
+        [
+            _mm256_permute2f128_pd(a, b, 0x20),
+            _mm256_permute2f128_pd(c, a, 0x30),
+            _mm256_permute2f128_pd(b, c, 0x31),
+        ]
     }
 
     /// From `r0 = x₀ y₀ z₀ x₁`, `r1 = y₁ z₁ x₂ y₂`, `r2 = z₂ x₃ y₃ z₃` to the lanes
@@ -346,8 +399,10 @@ mod avx {
 }
 
 mod frame;
+mod moves;
 mod point;
 
 pub(crate) use frame::{frame_sums, Reference, FRAME_RUN};
+pub(crate) use moves::move_points;
 pub(in crate::align) use point::plain_residual;
 pub(crate) use point::{centroids, covariance, residual, source_variance, Centre};
