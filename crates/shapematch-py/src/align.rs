@@ -9,7 +9,7 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use shapematch::align::batch::{self, PointBatch};
 use shapematch::alloc::with_capacity;
-use shapematch::{AffineAlignment, AlignOptions, Alignment, Error, Real};
+use shapematch::{AffineAlignment, AlignOptions, Error, Real};
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(align, m)?)?;
@@ -125,32 +125,43 @@ fn align_typed<'py, T: Real + Element>(
     let (s, t, w) = readonly::<T>(s, t, w)?;
     let inp = inputs(&s, &t, w.as_ref())?;
     let (b, d) = (&inp.batch, inp.d);
-    let fits = py
-        .detach(|| match d {
-            2 => batch::align::<T, 2>(inp.source, inp.target, inp.weights, opts)
-                .and_then(|v| rigid_columns(&v)),
-            _ => batch::align::<T, 3>(inp.source, inp.target, inp.weights, opts)
-                .and_then(|v| rigid_columns(&v)),
+    let rotation = zeros::<T>(py, &dims(b, &[d, d]))?;
+    let translation = zeros::<T>(py, &dims(b, &[d]))?;
+    let (scale, rmsd) = (zeros::<T>(py, b)?, zeros::<T>(py, b)?);
+    let rank = zeros::<i64>(py, b)?;
+    {
+        let (mut r, mut t) = (rotation.readwrite(), translation.readwrite());
+        let (mut c, mut e, mut k) = (scale.readwrite(), rmsd.readwrite(), rank.readwrite());
+        let contiguous = |_| PyValueError::new_err("new arrays are C-contiguous");
+        let out = batch::AlignmentColumns {
+            rotation: r.as_slice_mut().map_err(contiguous)?,
+            translation: t.as_slice_mut().map_err(contiguous)?,
+            scale: c.as_slice_mut().map_err(contiguous)?,
+            rmsd: e.as_slice_mut().map_err(contiguous)?,
+            rank: k.as_slice_mut().map_err(contiguous)?,
+        };
+        py.detach(|| match d {
+            2 => batch::align_into::<T, 2>(inp.source, inp.target, inp.weights, opts, out),
+            _ => batch::align_into::<T, 3>(inp.source, inp.target, inp.weights, opts, out),
         })
         .map_err(py_err)?;
-    let rank: Vec<i64> = fits.rank;
+    }
     tuple_any(
         py,
         [
-            shaped(py, fits.linear, &dims(b, &[d, d]))?.into_any(),
-            shaped(py, fits.translation, &dims(b, &[d]))?.into_any(),
-            shaped(py, fits.scale, b)?.into_any(),
-            shaped(py, fits.rmsd, b)?.into_any(),
-            shaped(py, rank, b)?.into_any(),
+            rotation.into_any(),
+            translation.into_any(),
+            scale.into_any(),
+            rmsd.into_any(),
+            rank.into_any(),
         ],
     )
 }
 
-/// Column-wise results of a batch of fits (`scale` stays empty for affine fits).
+/// The columns of a batch's affine fits, filled item after item.
 struct Outputs<T> {
     linear: Vec<T>,
     translation: Vec<T>,
-    scale: Vec<T>,
     rmsd: Vec<T>,
     rank: Vec<i64>,
 }
@@ -160,32 +171,16 @@ impl<T: Copy> Outputs<T> {
         Ok(Outputs {
             linear: with_capacity(b * d * d)?,
             translation: with_capacity(b * d)?,
-            scale: with_capacity(b)?,
             rmsd: with_capacity(b)?,
             rank: with_capacity(b)?,
         })
     }
-    fn push(&mut self, linear: &[T], translation: &[T], scale: Option<T>, rmsd: T, rank: u32) {
+    fn push(&mut self, linear: &[T], translation: &[T], rmsd: T, rank: u32) {
         self.linear.extend_from_slice(linear);
         self.translation.extend_from_slice(translation);
-        self.scale.extend(scale);
         self.rmsd.push(rmsd);
         self.rank.push(i64::from(rank));
     }
-}
-
-fn rigid_columns<T: Copy, const D: usize>(fits: &[Alignment<T, D>]) -> Result<Outputs<T>, Error> {
-    let mut out = Outputs::new(fits.len(), D)?;
-    for f in fits {
-        out.push(
-            f.rotation.0.as_flattened(),
-            &f.translation.0,
-            Some(f.scale),
-            f.rmsd,
-            f.rank,
-        );
-    }
-    Ok(out)
 }
 
 fn affine_columns<T: Copy, const D: usize>(
@@ -193,13 +188,7 @@ fn affine_columns<T: Copy, const D: usize>(
 ) -> Result<Outputs<T>, Error> {
     let mut out = Outputs::new(fits.len(), D)?;
     for f in fits {
-        out.push(
-            f.linear.0.as_flattened(),
-            &f.translation.0,
-            None,
-            f.rmsd,
-            f.rank,
-        );
+        out.push(f.linear.0.as_flattened(), &f.translation.0, f.rmsd, f.rank);
     }
     Ok(out)
 }

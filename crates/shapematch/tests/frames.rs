@@ -473,3 +473,48 @@ fn rotation_max_within_its_bound_and_lane_by_lane() {
         }
     }
 }
+
+/// `batch::align_into` writes into its columns exactly what `batch::align` returns, for
+/// frames against one reference and for pairs alike, in one job and in many, and refuses a
+/// column of the wrong length.
+#[test]
+fn align_into_writes_what_align_returns() {
+    fn check<T: shapematch::Real>(s: PointBatch<'_, T>, t: PointBatch<'_, T>, count: usize) {
+        let want = batch::align::<T, 3>(s, t, None, AlignOptions::default()).unwrap();
+        let zero = T::splat(0.0);
+        let (mut r, mut tr) = (vec![zero; count * 9], vec![zero; count * 3]);
+        let (mut c, mut e, mut k) = (vec![zero; count], vec![zero; count], vec![0i64; count]);
+        let cols = batch::AlignmentColumns {
+            rotation: &mut r,
+            translation: &mut tr,
+            scale: &mut c,
+            rmsd: &mut e,
+            rank: &mut k,
+        };
+        batch::align_into::<T, 3>(s, t, None, AlignOptions::default(), cols).unwrap();
+        for (i, a) in want.iter().enumerate() {
+            assert_eq!(&r[i * 9..][..9], a.rotation.0.as_flattened(), "item {i}");
+            assert_eq!(&tr[i * 3..][..3], &a.translation.0, "item {i}");
+            assert_eq!((c[i], e[i], k[i]), (a.scale, a.rmsd, i64::from(a.rank)));
+        }
+        let mut short = vec![zero; count - 1];
+        let cols = batch::AlignmentColumns {
+            rotation: &mut r,
+            translation: &mut tr,
+            scale: &mut short,
+            rmsd: &mut e,
+            rank: &mut k,
+        };
+        let err = batch::align_into::<T, 3>(s, t, None, AlignOptions::default(), cols);
+        assert!(matches!(err, Err(shapematch::Error::BufferLength { .. })));
+    }
+    // Enough frames for several parallel jobs (16,384 points each).
+    let count = 8 * 60 + 5;
+    let (reference, fr) = frames(100.0, 0.5, count);
+    fn batch_of<T>(data: &[T], items: usize) -> PointBatch<'_, T> {
+        PointBatch { data, items }
+    }
+    check::<f32>(batch_of(&fr, count), batch_of(&reference, 1), count);
+    let (wide, wide_ref) = (widen(&fr), widen(&reference));
+    check::<f64>(batch_of(&wide_ref, 1), batch_of(&wide, count), count);
+}

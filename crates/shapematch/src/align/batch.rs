@@ -126,31 +126,161 @@ where
     let frames = Frames::<T, D>::of(batches, count)?;
     let run = |first: usize, chunk: &mut [Alignment<T, D>]| -> Result<(), Error> {
         for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
-            let i0 = first + g * ALIGN_GROUP;
-            if let Some(f) = &frames {
-                dispatch(FramesGroup {
-                    f,
-                    first: i0,
-                    out: slots,
-                    opts,
-                })?;
-                continue;
-            }
-            let mut group = [(&[][..], &[][..], None); ALIGN_GROUP];
-            for (k, p) in group.iter_mut().take(slots.len()).enumerate() {
-                *p = pair(D, n, batches, i0 + k, false)?;
-            }
-            dispatch(AlignGroup {
-                pairs: &group[..slots.len()],
-                first: i0,
-                out: slots,
+            align_slots(
+                frames.as_ref(),
+                batches,
+                n,
+                first + g * ALIGN_GROUP,
+                slots,
                 opts,
-            })?;
+            )?;
         }
         Ok(())
     };
     by_jobs(&mut out, n, ALIGN_GROUP, run).map_err(|_| first_error(D, n, batches, count))?;
     Ok(out)
+}
+
+/// Where [`align_into`] writes each item's alignment: `rotation` (`D·D` values an item,
+/// row-major), `translation` (`D`), `scale`, `rmsd` and `rank` (one each, the rank as
+/// NumPy's default integer).
+pub struct AlignmentColumns<'a, T> {
+    /// `R` of every item.
+    pub rotation: &'a mut [T],
+    /// `t` of every item.
+    pub translation: &'a mut [T],
+    /// `c` of every item.
+    pub scale: &'a mut [T],
+    /// The RMSD of every item.
+    pub rmsd: &'a mut [T],
+    /// The rank of every item's `H`.
+    pub rank: &'a mut [i64],
+}
+
+/// [`align`] into columns rather than a `Vec` of [`Alignment`]s: each job aligns its groups
+/// and writes their values straight into its part of each column (one write of the results,
+/// no array of them to split afterwards).
+///
+/// # Errors
+/// Those of [`align`], and [`Error::BufferLength`] when a column does not hold one entry
+/// per item; on an error the columns' values are unspecified.
+pub fn align_into<T: Real, const D: usize>(
+    source: PointBatch<'_, T>,
+    target: PointBatch<'_, T>,
+    weights: Option<PointBatch<'_, T>>,
+    opts: AlignOptions,
+    out: AlignmentColumns<'_, T>,
+) -> Result<(), Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let batches = (source, target, weights);
+    let (count, n) = check_pairs(D, source, target, weights)?;
+    for (buffer, got, per) in [
+        ("rotation", out.rotation.len(), D * D),
+        ("translation", out.translation.len(), D),
+        ("scale", out.scale.len(), 1),
+        ("rmsd", out.rmsd.len(), 1),
+        ("rank", out.rank.len(), 1),
+    ] {
+        if got != count * per {
+            return Err(Error::BufferLength {
+                buffer: buffer.into(),
+                expected: count * per,
+                got,
+            });
+        }
+    }
+    let frames = Frames::<T, D>::of(batches, count)?;
+    let job = |first: usize, cols: AlignmentColumns<'_, T>| {
+        let AlignmentColumns {
+            rotation,
+            translation,
+            scale,
+            rmsd,
+            rank,
+        } = cols;
+        for g in (0..scale.len()).step_by(ALIGN_GROUP) {
+            let mut slots = [Alignment::unset(); ALIGN_GROUP];
+            let slots = &mut slots[..ALIGN_GROUP.min(scale.len() - g)];
+            align_slots(frames.as_ref(), batches, n, first + g, slots, opts)?;
+            for (l, a) in slots.iter().enumerate() {
+                let k = g + l;
+                rotation[k * D * D..][..D * D].copy_from_slice(a.rotation.0.as_flattened());
+                translation[k * D..][..D].copy_from_slice(&a.translation.0);
+                (scale[k], rmsd[k], rank[k]) = (a.scale, a.rmsd, i64::from(a.rank));
+            }
+        }
+        Ok::<(), Error>(())
+    };
+    let per_job = items_per_job(n).next_multiple_of(ALIGN_GROUP);
+    let done = if count <= per_job {
+        job(0, out)
+    } else {
+        let AlignmentColumns {
+            rotation,
+            translation,
+            scale,
+            rmsd,
+            rank,
+        } = out;
+        crate::threads::install(|| {
+            rotation
+                .par_chunks_mut(per_job * D * D)
+                .zip(translation.par_chunks_mut(per_job * D))
+                .zip(scale.par_chunks_mut(per_job))
+                .zip(rmsd.par_chunks_mut(per_job))
+                .zip(rank.par_chunks_mut(per_job))
+                .enumerate()
+                .try_for_each(|(j, ((((rotation, translation), scale), rmsd), rank))| {
+                    let cols = AlignmentColumns {
+                        rotation,
+                        translation,
+                        scale,
+                        rmsd,
+                        rank,
+                    };
+                    job(j * per_job, cols)
+                })
+        })
+    };
+    done.map_err(|_| first_error(D, n, batches, count))
+}
+
+/// Items `first ..` of a batch aligned into `slots` (one group at most): the frames' kernel
+/// where the batch is frames against one reference, else the pairs' groups.
+#[inline(always)]
+fn align_slots<T: Real, const D: usize>(
+    frames: Option<&Frames<'_, T, D>>,
+    batches: Batches<'_, T>,
+    n: usize,
+    first: usize,
+    slots: &mut [Alignment<T, D>],
+    opts: AlignOptions,
+) -> Result<(), Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    if let Some(f) = frames {
+        return dispatch(FramesGroup {
+            f,
+            first,
+            out: slots,
+            opts,
+        });
+    }
+    let mut group = [(&[][..], &[][..], None); ALIGN_GROUP];
+    for (k, p) in group.iter_mut().take(slots.len()).enumerate() {
+        *p = pair(D, n, batches, first + k, false)?;
+    }
+    dispatch(AlignGroup {
+        pairs: &group[..slots.len()],
+        first,
+        out: slots,
+        opts,
+    })
 }
 
 /// The RMSD of every item: after optimal rigid superposition when `superpose`, otherwise
