@@ -10,7 +10,9 @@ from the same run, each method's largest RMSD error against a float64 NumPy refe
 the first 2,000 frames, the fraction of frames that took the two-pass fallback, the time of
 one read of the frames on the same threads (the floor under any pass over them) and, on the
 large workloads, ``sm.superpose`` in place against a copy of the frames and mdtraj's
-``Trajectory.superpose``.
+``Trajectory.superpose``. NumKong's batched ``kabsch`` (SIMD kernels, float64
+accumulation; the reference as a broadcast view) is the second anchor, on the same frames and
+on 10⁴ pairs × 100 points.
 Run:
 ``python benchmarks/bench_frames.py [--threads 2]``.
 """
@@ -86,6 +88,10 @@ def main() -> None:
         import mdtraj as md
     except ImportError:
         md = None
+    try:
+        import numkong as nk
+    except ImportError:
+        nk = None
     rng = np.random.default_rng(0)
     print(f"{args.threads} threads; times in ms (best of 5), ns per atom per core in brackets")
     for label, ref, frames in workloads(rng):
@@ -114,6 +120,10 @@ def main() -> None:
                 10 * md.rmsd(tc, rc, precentered=True),
             )
             row["md.rmsd precentered"] = pre
+        if nk is not None:
+            view = np.broadcast_to(ref, frames.shape)
+            sec = best(nk.kabsch, frames, view)
+            row["numkong.kabsch"] = (sec, np.asarray(nk.kabsch(frames, view).rmsd))
         if b * n >= 10**7:
             # Superposition in place: the fit, then every atom moved (one read and one write).
             buf = frames.copy()
@@ -138,6 +148,21 @@ def main() -> None:
                 f"  {name:22s} {sec * 1e3:8.1f} ms [{per:5.2f}]  {sec / base:5.2f}x sm.rmsd's time"
                 f"  max error {err:.1e} Å"
             )
+    if nk is not None:
+        pairs(nk, rng, args.threads)
+
+
+def pairs(nk, rng, threads: int) -> None:
+    """10⁴ independent pairs × 100 points, float32: sm.align against NumKong's kabsch."""
+    a = rng.standard_normal((10_000, 100, 3)).astype(np.float32)
+    b = (a @ np.linalg.qr(rng.standard_normal((3, 3)))[0].T + 5).astype(np.float32)
+    b += rng.normal(0, 0.01, b.shape).astype(np.float32)
+    ours, theirs = best(sm.align, a, b), best(nk.kabsch, a, b)
+    err = np.abs(sm.align(a, b).rmsd - np.asarray(nk.kabsch(a, b).rmsd)).max()
+    print(f"\n10,000 pairs x 100 points float32, {threads} threads")
+    print(f"  sm.align        {ours * 1e3:8.2f} ms  ({ours / 1e4 * 1e9:.0f} ns a pair)")
+    print(f"  numkong.kabsch  {theirs * 1e3:8.2f} ms  {theirs / ours:5.2f}x sm.align's time")
+    print(f"  largest difference between their RMSDs {err:.1e}")
 
 
 if __name__ == "__main__":
