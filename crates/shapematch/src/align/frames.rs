@@ -22,6 +22,10 @@
 //! coordinates leave 29 bits between the two epsilons, so fallbacks are rare: a fit far
 //! closer than the coordinates' own spread times 2⁻¹⁹ or so. Float64 input always takes the
 //! two-pass way.
+//!
+//! R comes from QCP: λ and the eigenvector that attains it ([`rotation_max`], with its own
+//! error bound, kept below `MARGIN ε / 2`), the residual from λ; the SVD of a group's `H` is
+//! computed only where a frame's QCP solution cannot promise the bounds ([`frame_fit`]).
 
 use super::items::{first_error, item, set_lane, svd_lane, Batches, PointBatch, ALIGN_GROUP};
 use super::qcp::{lambda_max, rotation_max};
