@@ -171,6 +171,12 @@ pub(crate) fn items_per_job(n: usize) -> usize {
     (16_384 / n).max(1)
 }
 
+/// Items per parallel job of [`by_jobs`]: [`items_per_job`] rounded up to whole groups of
+/// `group` items.
+pub(crate) fn group_items_per_job(n: usize, group: usize) -> usize {
+    items_per_job(n).next_multiple_of(group)
+}
+
 /// `run(first, chunk)` over `out` (one slot per item of `n` points) in parallel jobs of
 /// whole groups of `group` items, or in one where the batch is small.
 pub(crate) fn by_jobs<O: Send>(
@@ -179,7 +185,7 @@ pub(crate) fn by_jobs<O: Send>(
     group: usize,
     run: impl Fn(usize, &mut [O]) -> Result<(), Error> + Sync,
 ) -> Result<(), Error> {
-    let per_job = items_per_job(n).next_multiple_of(group);
+    let per_job = group_items_per_job(n, group);
     if out.len() <= per_job {
         return run(0, out);
     }

@@ -352,6 +352,27 @@ fn transform_moves_every_point_by_its_item() {
             })
             .collect();
         assert_eq!(dst, want, "{level:?} float64");
+        // 2D points: the same order of the sum, the first 2×2 of each linear part.
+        let flat: Vec<f32> = src[..items * n * 2].to_vec();
+        let lin2: Vec<f32> = (0..items)
+            .flat_map(|i| [0, 1, 3, 4].map(|k| linear[i * 9 + k]))
+            .collect();
+        let t2: Vec<f32> = (0..items)
+            .flat_map(|i| [0, 1].map(|a| translation[i * 3 + a]))
+            .collect();
+        let mut dst = vec![0.0f32; flat.len()];
+        batch::transform::<f32, 2>(Some(&flat), &mut dst, n, &lin2, &t2).unwrap();
+        let want: Vec<f32> = (0..flat.len())
+            .map(|k| {
+                let (i, p, a) = (k / (n * 2), k / 2 % n, k % 2);
+                let mut y = t2[i * 2 + a] as f64;
+                for c in 0..2 {
+                    y += lin2[(i * 2 + a) * 2 + c] as f64 * flat[(i * n + p) * 2 + c] as f64;
+                }
+                y as f32
+            })
+            .collect();
+        assert_eq!(dst, want, "{level:?} 2D");
     }
     force_simd_level(None);
     let mut moved = src.clone();

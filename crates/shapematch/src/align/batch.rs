@@ -16,7 +16,7 @@ use crate::error::Error;
 use crate::lane::Real;
 use crate::mat::Mat;
 use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
-use crate::threads::{by_jobs, items_per_job};
+use crate::threads::{by_jobs, group_items_per_job, items_per_job};
 use rayon::prelude::*;
 
 /// Pair up the items of `source`, `target` and `weights` (broadcasting single items), check
@@ -214,7 +214,8 @@ where
         }
         Ok::<(), Error>(())
     };
-    let per_job = items_per_job(n).next_multiple_of(ALIGN_GROUP);
+    // The jobs of `by_jobs`, over five columns at once.
+    let per_job = group_items_per_job(n, ALIGN_GROUP);
     let done = if count <= per_job {
         job(0, out)
     } else {

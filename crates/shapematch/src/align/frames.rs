@@ -126,6 +126,11 @@ pub(crate) fn frame_rmsd<T: Real, const D: usize>(
 }
 
 impl<const D: usize> FrameMoments<D> {
+    /// `(E_x + E_r) / 2`, the bound on λ from above that QCP's Newton iteration starts at.
+    fn upper(&self, r: &Reference<D>) -> f64 {
+        (self.variance + r.variance) * 0.5
+    }
+
     /// Whether the sums are finite and inside the safe range (else the frame falls back).
     fn usable(&self) -> bool {
         let safe = SAFE_LOW..=SAFE_HIGH;
@@ -183,9 +188,7 @@ impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
             frame_is_source,
         }))
     }
-}
 
-impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
     /// One frame against `reference`, and its moments: the scalar references' start.
     fn one(
         frame: &'a [T],
@@ -209,6 +212,24 @@ impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
 }
 
 impl<T: Real, const D: usize> Frames<'_, T, D> {
+    /// The moments of frames `first .. first + count` (one group at most) and, lane by
+    /// lane, their `H` and QCP's upper bound on λ (the identity and 0 in unused lanes).
+    #[inline(always)]
+    fn group_moments(&self, first: usize, count: usize) -> GroupMoments<D> {
+        let per = self.reference.len();
+        let mut moments = [None; ALIGN_GROUP];
+        let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
+        let mut upper = <f64 as Real>::Wide::splat(0.0);
+        for (l, slot) in moments.iter_mut().take(count).enumerate() {
+            let x = item(self.frames, first + l, per);
+            let m = frame_moments::<T, D>(x, self.weights, &self.centred, self.frame_is_source);
+            set_lane(&mut h, l, &m.h);
+            upper.set_lane(l, m.upper(&self.centred));
+            *slot = Some(m);
+        }
+        (moments, h, upper)
+    }
+
     /// Frame `x` (item `i`) aligned the two-pass way, where the one-pass sums cannot
     /// promise the bounds; counted in [`frame_fallbacks`].
     fn two_pass(&self, x: &[T], opts: AlignOptions, i: usize) -> Result<Alignment<T, D>, Error>
@@ -224,6 +245,13 @@ impl<T: Real, const D: usize> Frames<'_, T, D> {
         super::align_item::<T, D>(s, t, self.weights, opts, i)
     }
 }
+
+/// A group's moments, frame by frame, and their `H` and λ's upper bounds in lanes.
+type GroupMoments<const D: usize> = (
+    [Option<FrameMoments<D>>; ALIGN_GROUP],
+    Mat<<f64 as Real>::Wide, D>,
+    <f64 as Real>::Wide,
+);
 
 /// Frames that took the two-pass way, counted since the process started ([`frame_fallbacks`]).
 static FRAME_FALLBACKS: AtomicUsize = AtomicUsize::new(0);
@@ -251,16 +279,7 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let per = f.reference.len();
-    let mut moments = [None; ALIGN_GROUP];
-    let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
-    let mut upper = <f64 as Real>::Wide::splat(0.0);
-    for l in 0..out.len() {
-        let x = item(f.frames, first + l, per);
-        let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
-        set_lane(&mut h, l, &m.h);
-        upper.set_lane(l, (m.variance + f.centred.variance) * 0.5);
-        moments[l] = Some(m);
-    }
+    let (moments, h, upper) = f.group_moments(first, out.len());
     let (lambda, err) = lambda_max(&h, upper);
     let (rot, bound) = rotation_max(&h, lambda, err);
     let mut svd = None;
@@ -462,16 +481,7 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let per = f.reference.len();
-    let mut moments = [None; ALIGN_GROUP];
-    let mut h = Mat::<<f64 as Real>::Wide, D>::zero();
-    let mut upper = <f64 as Real>::Wide::splat(0.0);
-    for l in 0..out.len() {
-        let x = item(f.frames, first + l, per);
-        let m = frame_moments::<T, D>(x, f.weights, &f.centred, f.frame_is_source);
-        set_lane(&mut h, l, &m.h);
-        upper.set_lane(l, (m.variance + f.centred.variance) * 0.5);
-        moments[l] = Some(m);
-    }
+    let (moments, h, upper) = f.group_moments(first, out.len());
     let (lambda, err) = lambda_max(&h, upper);
     for (l, slot) in out.iter_mut().enumerate() {
         let m = moments[l].as_ref().expect("moments of every frame");
@@ -536,7 +546,7 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let (f, m) = Frames::one(frame, reference, weights, frame_is_source)?;
-    let solved = lambda_max::<f64, D>(&m.h, (m.variance + f.centred.variance) * 0.5);
+    let solved = lambda_max::<f64, D>(&m.h, m.upper(&f.centred));
     frame_rmsd_or_align(&f, frame, &m, solved, 0)
 }
 
@@ -554,7 +564,7 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let (f, m) = Frames::one(frame, reference, weights, frame_is_source)?;
-    let (lambda, err) = lambda_max::<f64, D>(&m.h, (m.variance + f.centred.variance) * 0.5);
+    let (lambda, err) = lambda_max::<f64, D>(&m.h, m.upper(&f.centred));
     let (rotation, bound) = rotation_max::<f64, D>(&m.h, lambda, err);
     let qcp = Qcp {
         lambda,

@@ -36,11 +36,8 @@ pub fn lambda_max<L: Lane, const D: usize>(h: &Mat<L, D>, upper: L) -> (L, L) {
     let (sxx, sxy, sxz) = (g(0, 0), g(0, 1), g(0, 2));
     let (syx, syy, syz) = (g(1, 0), g(1, 1), g(1, 2));
     let (szx, szy, szz) = (g(2, 0), g(2, 1), g(2, 2));
-    // Horn's symmetric K, whose largest eigenvalue is max tr(R H).
-    let (k00, k11) = (sxx + syy + szz, sxx - syy - szz);
-    let (k22, k33) = (syy - sxx - szz, szz - sxx - syy);
-    let (k01, k02, k03) = (syz - szy, szx - sxz, sxy - syx);
-    let (k12, k13, k23) = (sxy + syx, szx + sxz, syz + szy);
+    let [[k00, k01, k02, k03], [_, k11, k12, k13], [_, _, k22, k23], [_, _, _, k33]] =
+        horn(&in_3d(h));
     // det K from the 2×2 minors of its first two rows times the complementary ones of its
     // last two (Laplace's expansion).
     let m = |a: L, b: L, c: L, d: L| a * b - c * d;
@@ -91,6 +88,14 @@ pub fn lambda_max<L: Lane, const D: usize>(h: &Mat<L, D>, upper: L) -> (L, L) {
     (L::select(empty, zero, lambda), L::select(empty, zero, err))
 }
 
+/// `h` as the 3×3 matrix it is in the 3D branches (`D == 3`).
+#[inline(always)]
+fn in_3d<L: Lane, const D: usize>(h: &Mat<L, D>) -> Mat<L, 3> {
+    Mat(core::array::from_fn(|i| {
+        core::array::from_fn(|j| h.0[i][j])
+    }))
+}
+
 /// Horn's symmetric quaternion matrix `K(H)` (traceless; λ is its largest eigenvalue).
 #[inline(always)]
 fn horn<L: Lane>(h: &Mat<L, 3>) -> [[L; 4]; 4] {
@@ -130,9 +135,7 @@ pub fn rotation_max<L: Lane, const D: usize>(h: &Mat<L, D>, lambda: L, err: L) -
         let ok = zero.lt(lambda) & bound.is_finite();
         return (r, L::select(ok, bound, L::splat(f64::INFINITY)));
     }
-    let h3 = Mat::<L, 3>(core::array::from_fn(|i| {
-        core::array::from_fn(|j| h.0[i][j])
-    }));
+    let h3 = in_3d(h);
     let k = horn(&h3);
     // N = λI − K, whose adjugate is P′(λ) q qᵀ at the exact λ (q the unit eigenvector).
     let n: [[L; 4]; 4] = core::array::from_fn(|i| {
@@ -176,12 +179,9 @@ pub fn rotation_max<L: Lane, const D: usize>(h: &Mat<L, D>, lambda: L, err: L) -
             a * a - b * b - c * c + d * d,
         ],
     ];
-    let mut r = Mat::<L, D>::identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            r.0[i][j] = rot[i][j];
-        }
-    }
+    let r = Mat(core::array::from_fn(|i| {
+        core::array::from_fn(|j| rot[i][j])
+    }));
     // The bound (module docs): P′(λ̂) and its distance from P′(λ₁) (λ within err, P″ at
     // most 12x² + 4‖H‖²_F between them, P′'s own rounding), the gap g below λ₁, the
     // perturbation δ of λ and of N's entries, the cofactors' rounding at entries ≤ B.
