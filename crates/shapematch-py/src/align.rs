@@ -3,7 +3,7 @@
 //! have no batch dimension: the fast path of one call).
 
 use crate::error::py_err;
-use crate::linalg::{c_order, shaped, tuple_any, zeros};
+use crate::linalg::{c_order, elements, shaped, tuple_any, zeros};
 use numpy::{Element, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -132,13 +132,12 @@ fn align_typed<'py, T: Real + Element>(
     {
         let (mut r, mut t) = (rotation.readwrite(), translation.readwrite());
         let (mut c, mut e, mut k) = (scale.readwrite(), rmsd.readwrite(), rank.readwrite());
-        let contiguous = |_| PyValueError::new_err("new arrays are C-contiguous");
         let out = batch::AlignmentColumns {
-            rotation: r.as_slice_mut().map_err(contiguous)?,
-            translation: t.as_slice_mut().map_err(contiguous)?,
-            scale: c.as_slice_mut().map_err(contiguous)?,
-            rmsd: e.as_slice_mut().map_err(contiguous)?,
-            rank: k.as_slice_mut().map_err(contiguous)?,
+            rotation: elements(&mut r)?,
+            translation: elements(&mut t)?,
+            scale: elements(&mut c)?,
+            rmsd: elements(&mut e)?,
+            rank: elements(&mut k)?,
         };
         py.detach(|| match d {
             2 => batch::align_into::<T, 2>(inp.source, inp.target, inp.weights, opts, out),

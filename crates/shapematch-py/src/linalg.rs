@@ -160,7 +160,9 @@ fn writable<'py, T: Element, const K: usize>(
 }
 
 /// The elements of a C-contiguous array borrowed by [`writable`].
-fn elements<'a, T: Element>(a: &'a mut numpy::PyReadwriteArrayDyn<'_, T>) -> PyResult<&'a mut [T]> {
+pub(crate) fn elements<'a, T: Element>(
+    a: &'a mut numpy::PyReadwriteArrayDyn<'_, T>,
+) -> PyResult<&'a mut [T]> {
     a.as_slice_mut()
         .map_err(|_| PyValueError::new_err("outputs must be C-contiguous"))
 }
