@@ -131,6 +131,9 @@ def main() -> None:
             sup = best(sm.superpose, buf, ref, out=buf)
             line = f"  superpose in place {sup * 1e3:.1f} ms, {sup / copy:.2f}x a copy"
             line += f" ({copy * 1e3:.1f} ms)"
+            # Into another array: each group of frames fitted and moved while in cache.
+            into = best(sm.superpose, frames, ref, out=np.empty_like(frames))
+            line += f"; into another array {into * 1e3:.1f} ms, {into / copy:.2f}x"
             if md is not None:
                 moved = md.Trajectory(frames / 10, top)
                 line += f", mdtraj Trajectory.superpose {best(moved.superpose, r) * 1e3:.1f} ms"

@@ -442,6 +442,36 @@ def test_python_api_contract():
         np.testing.assert_allclose(moved.coordinates, want, atol=1e-5)
 
 
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("kind", ["plain", "weights", "scale"])
+def test_superpose_all_atoms_is_align_then_apply(d, kind):
+    """Float32 frames fitted on every atom (the core fits and moves each group of frames
+    while in cache, or fits all first where they move in place): the fits are
+    ``sm.align``'s, bit for bit, and every point is moved by its frame's fit as float64
+    NumPy moves it, to the one rounding of the result; a NaN frame in place is an error
+    that leaves the frames as they were."""
+    rng = np.random.default_rng(d)
+    ref = (rng.standard_normal((57, d)) * 4 + 300).astype(np.float32)
+    frames = (ref + rng.standard_normal((1001, 57, d))).astype(np.float32)
+    kw = {"plain": {}, "weights": {"weights": rng.random(57)}, "scale": {"scale": True}}[kind]
+    fit = sm.align(frames, ref, **kw)
+    lin = (fit.rotation * fit.scale[:, None, None]).astype(np.float64)
+    want = np.einsum("fij,fnj->fni", lin, frames.astype(np.float64)) + fit.translation[:, None]
+    inplace = frames.copy()
+    for got in (sm.superpose(frames, ref, **kw), sm.superpose(inplace, ref, out=inplace, **kw)):
+        for name in ("rotation", "translation", "scale", "rmsd", "rank"):
+            np.testing.assert_array_equal(getattr(got.fit, name), getattr(fit, name), name)
+        assert got.coordinates.dtype == np.float32
+        bound = np.finfo(np.float32).eps * np.abs(want).max()
+        assert np.abs(got.coordinates - want).max() <= bound
+    bad = frames.copy()
+    bad[-1, 3, 0] = np.nan
+    before = bad.copy()
+    with pytest.raises(ValueError, match=r"1000, 3"):
+        sm.superpose(bad, ref, out=bad, **kw)
+    np.testing.assert_array_equal(bad, before)
+
+
 def test_frame_positions_and_masses_match_mdanalysis():
     # md's own reads, against MDAnalysis's universe of the same files.
     u, peer = smd.load(PSF, DCD), mda.Universe(PSF, DCD)

@@ -1,5 +1,5 @@
 # Hand-written stubs for the compiled module; kept honest by mypy.stubtest.
-from typing import Any, final
+from typing import Any, TypeAlias, final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,6 +24,7 @@ __all__ = [
     "rmsd_pair",
     "set_num_threads",
     "simd_level",
+    "superpose",
     "svd",
     "transform",
 ]
@@ -43,19 +44,22 @@ def polar(
 ) -> tuple[NDArray[np.floating], NDArray[np.floating]]: ...
 def det(a: NDArray[np.floating]) -> NDArray[np.floating]: ...
 def inv(a: NDArray[np.floating]) -> NDArray[np.floating]: ...
+#: rotation, translation, scale, rmsd and rank of a batch's alignments.
+_Alignments: TypeAlias = tuple[
+    NDArray[np.floating],
+    NDArray[np.floating],
+    NDArray[np.floating],
+    NDArray[np.floating],
+    NDArray[np.int64],
+]
+
 def align(
     source: NDArray[np.floating],
     target: NDArray[np.floating],
     weights: NDArray[np.floating] | None,
     scale: bool,
     reflection: bool,
-) -> tuple[
-    NDArray[np.floating],
-    NDArray[np.floating],
-    NDArray[np.floating],
-    NDArray[np.floating],
-    NDArray[np.int64],
-]: ...
+) -> _Alignments: ...
 def align_pair(
     source: object,
     target: object,
@@ -175,3 +179,10 @@ def transform(
     translation: NDArray[np.floating],
     src: NDArray[np.floating] | None = None,
 ) -> None: ...
+def superpose(
+    dst: NDArray[np.floating],
+    target: NDArray[np.floating],
+    weights: NDArray[np.floating] | None,
+    scale: bool,
+    src: NDArray[np.floating] | None = None,
+) -> _Alignments: ...

@@ -23,7 +23,9 @@ from shapematch._validate import (
     check_weights,
     count,
     flag,
+    input_error,
     positive,
+    prepare_pairs,
     real_array,
 )
 
@@ -245,10 +247,33 @@ def superpose(
     fit_idx = atom_indices(fit_atoms, n, "fit_atoms")
     ref_fit = _reference_fit(reference, n, d, fit_idx, ref_atoms)
     result = np.empty(f.shape, f.dtype) if out is None else _out(out, frames, f)
-    fit = align(_fit_part(f, fit_idx), ref_fit, weights=weights, scale=scale)
-    if math.prod(f.shape[:-2]):
-        apply_into(fit, f, result)
+    fit = None if fit_idx is not None else _fit_and_move(f, ref_fit, weights, scale, result)
+    if fit is None:
+        fit = align(_fit_part(f, fit_idx), ref_fit, weights=weights, scale=scale)
+        if math.prod(f.shape[:-2]):
+            apply_into(fit, f, result)
     return Superposition(result, fit)
+
+
+def _fit_and_move(
+    f: np.ndarray, ref: np.ndarray, weights: ArrayLike | None, scale: bool, result: np.ndarray
+) -> Alignment | None:
+    """Every atom fitted and moved by the core in one call (each group of frames moved
+    while in cache), or ``None`` where the batch is not one of frames of ``f``'s dtype."""
+    prep = prepare_pairs(f, ref, weights)
+    b = f.shape[:-2]
+    if prep.batch != b or not math.prod(b) or prep.source.dtype != f.dtype:
+        return None
+    n, d = f.shape[-2:]
+    view = result.reshape(-1, n, d)
+    src = None if np.shares_memory(view, prep.source) else prep.source
+    try:
+        r, t, c, e, k = _core.superpose(view, prep.target, prep.weights, scale, src)
+    except ValueError as exc:
+        raise input_error(exc, prep) from None
+    return Alignment(
+        r.reshape((*b, d, d)), t.reshape((*b, d)), c.reshape(b), e.reshape(b), k.reshape(b)
+    )
 
 
 def unconverged(moves: np.ndarray, tol: float, max_iter: int) -> RuntimeError:

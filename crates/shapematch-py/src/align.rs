@@ -18,6 +18,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rmsd, m)?)?;
     m.add_function(wrap_pyfunction!(align_affine, m)?)?;
     m.add_function(wrap_pyfunction!(transform, m)?)?;
+    m.add_function(wrap_pyfunction!(superpose, m)?)?;
     Ok(())
 }
 
@@ -125,10 +126,24 @@ fn align_typed<'py, T: Real + Element>(
     let (s, t, w) = readonly::<T>(s, t, w)?;
     let inp = inputs(&s, &t, w.as_ref())?;
     let (b, d) = (&inp.batch, inp.d);
-    let rotation = zeros::<T>(py, &dims(b, &[d, d]))?;
-    let translation = zeros::<T>(py, &dims(b, &[d]))?;
-    let (scale, rmsd) = (zeros::<T>(py, b)?, zeros::<T>(py, b)?);
-    let rank = zeros::<i64>(py, b)?;
+    alignment_arrays::<T>(py, b, d, |out| match d {
+        2 => batch::align_into::<T, 2>(inp.source, inp.target, inp.weights, opts, out),
+        _ => batch::align_into::<T, 3>(inp.source, inp.target, inp.weights, opts, out),
+    })
+}
+
+/// The five new arrays of a batch's alignments (`batch` their leading shape: rotation,
+/// translation, scale, rmsd and rank) as a tuple, filled by `fill` with the GIL released.
+fn alignment_arrays<'py, T: Real + Element>(
+    py: Python<'py>,
+    batch: &[usize],
+    d: usize,
+    fill: impl FnOnce(batch::AlignmentColumns<'_, T>) -> Result<(), Error> + Send,
+) -> PyResult<Bound<'py, PyAny>> {
+    let rotation = zeros::<T>(py, &dims(batch, &[d, d]))?;
+    let translation = zeros::<T>(py, &dims(batch, &[d]))?;
+    let (scale, rmsd) = (zeros::<T>(py, batch)?, zeros::<T>(py, batch)?);
+    let rank = zeros::<i64>(py, batch)?;
     {
         let (mut r, mut t) = (rotation.readwrite(), translation.readwrite());
         let (mut c, mut e, mut k) = (scale.readwrite(), rmsd.readwrite(), rank.readwrite());
@@ -139,11 +154,7 @@ fn align_typed<'py, T: Real + Element>(
             rmsd: elements(&mut e)?,
             rank: elements(&mut k)?,
         };
-        py.detach(|| match d {
-            2 => batch::align_into::<T, 2>(inp.source, inp.target, inp.weights, opts, out),
-            _ => batch::align_into::<T, 3>(inp.source, inp.target, inp.weights, opts, out),
-        })
-        .map_err(py_err)?;
+        py.detach(|| fill(out)).map_err(py_err)?;
     }
     tuple_any(
         py,
@@ -471,13 +482,7 @@ fn transform_typed<'py, T: Real + Element>(
     let linear: PyReadonlyArrayDyn<'py, T> = linear.extract()?;
     let translation: PyReadonlyArrayDyn<'py, T> = translation.extract()?;
     let src: Option<PyReadonlyArrayDyn<'py, T>> = src.map(|s| s.extract()).transpose()?;
-    let dst = dst.cast::<numpy::PyArrayDyn<T>>()?;
-    let mut rw = dst.try_readwrite().map_err(|e| {
-        PyValueError::new_err(match e {
-            numpy::BorrowError::NotWriteable => "the output is read-only".to_string(),
-            _ => "the output overlaps the input".to_string(),
-        })
-    })?;
+    let mut rw = writable::<T>(dst)?;
     let shape = rw.shape().to_vec();
     let (n, d) = match shape[..] {
         [_, n, d] if d == 2 || d == 3 => (n, d),
@@ -507,4 +512,75 @@ fn transform_typed<'py, T: Real + Element>(
         _ => batch::transform::<T, 3>(src, out, n, linear, translation),
     })
     .map_err(py_err)
+}
+
+/// The write borrow of an output array, or the reason there is none.
+fn writable<'py, T: Element>(
+    dst: &Bound<'py, PyAny>,
+) -> PyResult<numpy::PyReadwriteArrayDyn<'py, T>> {
+    let dst = dst.cast::<numpy::PyArrayDyn<T>>()?;
+    dst.try_readwrite().map_err(|e| {
+        PyValueError::new_err(match e {
+            numpy::BorrowError::NotWriteable => "the output is read-only".to_string(),
+            _ => "the output overlaps the input".to_string(),
+        })
+    })
+}
+
+/// Frames `(B, n, d)` moved onto `target` (`(1, n, d)`) by their fits: `src`'s frames written
+/// into `dst`, or `dst`'s moved in place; returns the fits' five columns as `align` does.
+#[pyfunction]
+#[pyo3(signature = (dst, target, weights, scale, src=None))]
+fn superpose<'py>(
+    py: Python<'py>,
+    dst: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+    scale: bool,
+    src: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    by_dtype!(superpose_typed, py, dst, target, weights, scale, src)
+}
+
+fn superpose_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    dst: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+    scale: bool,
+    src: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let target: PyReadonlyArrayDyn<'py, T> = target.extract()?;
+    let weights: Option<PyReadonlyArrayDyn<'py, T>> = weights.map(|w| w.extract()).transpose()?;
+    let src: Option<PyReadonlyArrayDyn<'py, T>> = src.map(|s| s.extract()).transpose()?;
+    let mut rw = writable::<T>(dst)?;
+    let shape = rw.shape().to_vec();
+    let (b, d) = match shape[..] {
+        [b, n, d] if (d == 2 || d == 3) && target.shape() == [1, n, d] => (b, d),
+        _ => {
+            return Err(PyValueError::new_err(
+                "expected frames (B, n, 2 or 3) and one target (1, n, d)",
+            ))
+        }
+    };
+    if src.as_ref().is_some_and(|s| s.shape() != &shape[..]) {
+        return Err(PyValueError::new_err("source and output shapes differ"));
+    }
+    let reference = c_order(&target, "target")?;
+    let weights = weights
+        .as_ref()
+        .map(|w| batch_of(w, 1, "weights").map(|(w, _)| w))
+        .transpose()?;
+    let src = src.as_ref().map(|s| c_order(s, "source")).transpose()?;
+    let out = rw
+        .as_slice_mut()
+        .map_err(|_| PyValueError::new_err("the output must be C-contiguous"))?;
+    let opts = AlignOptions {
+        scale,
+        reflection: false,
+    };
+    alignment_arrays::<T>(py, &[b], d, |cols| match d {
+        2 => batch::superpose_into::<T, 2>(src, out, reference, weights, opts, cols),
+        _ => batch::superpose_into::<T, 3>(src, out, reference, weights, opts, cols),
+    })
 }

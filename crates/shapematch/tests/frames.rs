@@ -13,7 +13,8 @@ use shapematch::simd::{force_simd_level, SimdLevel};
 use shapematch::{AlignOptions, Alignment, Mat, Vector};
 use std::sync::Mutex;
 
-/// Tests that switch the level take turns (it is process-wide).
+/// Tests that switch the level, count fallbacks or make them take turns (both are
+/// process-wide).
 static LEVEL: Mutex<()> = Mutex::new(());
 
 fn lcg(seed: &mut u64) -> f64 {
@@ -495,36 +496,68 @@ fn rotation_max_within_its_bound_and_lane_by_lane() {
     }
 }
 
+/// Columns for `count` alignments in 3D, owned, and the check that they hold `want`.
+struct Columns<T> {
+    r: Vec<T>,
+    tr: Vec<T>,
+    c: Vec<T>,
+    e: Vec<T>,
+    k: Vec<i64>,
+}
+
+impl<T: shapematch::Real> Columns<T> {
+    fn new(count: usize) -> Self {
+        let zero = T::splat(0.0);
+        let v = |len| vec![zero; len];
+        Columns {
+            r: v(count * 9),
+            tr: v(count * 3),
+            c: v(count),
+            e: v(count),
+            k: vec![0; count],
+        }
+    }
+
+    fn cols(&mut self) -> batch::AlignmentColumns<'_, T> {
+        batch::AlignmentColumns {
+            rotation: &mut self.r,
+            translation: &mut self.tr,
+            scale: &mut self.c,
+            rmsd: &mut self.e,
+            rank: &mut self.k,
+        }
+    }
+
+    fn hold(&self, want: &[Alignment<T, 3>]) {
+        for (i, a) in want.iter().enumerate() {
+            assert_eq!(
+                &self.r[i * 9..][..9],
+                a.rotation.0.as_flattened(),
+                "item {i}"
+            );
+            assert_eq!(&self.tr[i * 3..][..3], &a.translation.0, "item {i}");
+            let got = (self.c[i], self.e[i], self.k[i]);
+            assert_eq!(got, (a.scale, a.rmsd, i64::from(a.rank)), "item {i}");
+        }
+    }
+}
+
 /// `batch::align_into` writes into its columns exactly what `batch::align` returns, for
 /// frames against one reference and for pairs alike, in one job and in many, and refuses a
 /// column of the wrong length.
 #[test]
 fn align_into_writes_what_align_returns() {
+    // Its frames take the two-pass way too, which another test counts.
+    let _turn = LEVEL.lock().unwrap();
     fn check<T: shapematch::Real>(s: PointBatch<'_, T>, t: PointBatch<'_, T>, count: usize) {
         let want = batch::align::<T, 3>(s, t, None, AlignOptions::default()).unwrap();
-        let zero = T::splat(0.0);
-        let (mut r, mut tr) = (vec![zero; count * 9], vec![zero; count * 3]);
-        let (mut c, mut e, mut k) = (vec![zero; count], vec![zero; count], vec![0i64; count]);
+        let mut out = Columns::<T>::new(count);
+        batch::align_into::<T, 3>(s, t, None, AlignOptions::default(), out.cols()).unwrap();
+        out.hold(&want);
+        let mut short = vec![T::splat(0.0); count - 1];
         let cols = batch::AlignmentColumns {
-            rotation: &mut r,
-            translation: &mut tr,
-            scale: &mut c,
-            rmsd: &mut e,
-            rank: &mut k,
-        };
-        batch::align_into::<T, 3>(s, t, None, AlignOptions::default(), cols).unwrap();
-        for (i, a) in want.iter().enumerate() {
-            assert_eq!(&r[i * 9..][..9], a.rotation.0.as_flattened(), "item {i}");
-            assert_eq!(&tr[i * 3..][..3], &a.translation.0, "item {i}");
-            assert_eq!((c[i], e[i], k[i]), (a.scale, a.rmsd, i64::from(a.rank)));
-        }
-        let mut short = vec![zero; count - 1];
-        let cols = batch::AlignmentColumns {
-            rotation: &mut r,
-            translation: &mut tr,
             scale: &mut short,
-            rmsd: &mut e,
-            rank: &mut k,
+            ..out.cols()
         };
         let err = batch::align_into::<T, 3>(s, t, None, AlignOptions::default(), cols);
         assert!(matches!(err, Err(shapematch::Error::BufferLength { .. })));
@@ -538,4 +571,79 @@ fn align_into_writes_what_align_returns() {
     check::<f32>(batch_of(&fr, count), batch_of(&reference, 1), count);
     let (wide, wide_ref) = (widen(&fr), widen(&reference));
     check::<f64>(batch_of(&wide_ref, 1), batch_of(&wide, count), count);
+}
+
+/// `batch::superpose_into` writes the fits `batch::align` returns and every point moved by
+/// its frame's `c R` (rounded to the input's precision, as `Alignment::apply` takes it) and
+/// `t`, in f64 and rounded once: float32 frames fitted and moved group by group (from a
+/// source), in place (all fitted first), and float64 (aligned, then moved); a non-finite
+/// frame moved in place is an error that leaves every frame as it was.
+#[test]
+fn superpose_into_moves_each_frame_by_its_fit() {
+    // Its frames take the two-pass way too, which another test counts.
+    let _turn = LEVEL.lock().unwrap();
+    fn moved<T: shapematch::Real>(a: &Alignment<T, 3>, x: &[T]) -> Vec<T> {
+        let m = |i: usize, j: usize| (a.rotation.0[i][j] * a.scale).to_f64();
+        (x.chunks(3))
+            .flat_map(|p| {
+                let p: [f64; 3] = core::array::from_fn(|c| p[c].to_f64());
+                (0..3).map(move |i| {
+                    let y = a.translation.0[i].to_f64() + m(i, 0) * p[0];
+                    T::splat(y + m(i, 1) * p[1] + m(i, 2) * p[2])
+                })
+            })
+            .collect()
+    }
+    fn check<T: shapematch::Real>(fr: &[T], reference: &[T], w: Option<&[T]>, opts: AlignOptions) {
+        let count = fr.len() / reference.len();
+        let batch_of = |data, items| PointBatch { data, items };
+        let weights = w.map(|w| batch_of(w, 1));
+        let (s, t) = (batch_of(fr, count), batch_of(reference, 1));
+        let want = batch::align::<T, 3>(s, t, weights, opts).unwrap();
+        for in_place in [false, true] {
+            let mut out = Columns::<T>::new(count);
+            let cols = out.cols();
+            let mut dst = if in_place {
+                fr.to_vec()
+            } else {
+                vec![T::splat(0.0); fr.len()]
+            };
+            let src = (!in_place).then_some(fr);
+            batch::superpose_into::<T, 3>(src, &mut dst, reference, weights, opts, cols).unwrap();
+            out.hold(&want);
+            for (i, a) in want.iter().enumerate() {
+                let per = reference.len();
+                let x = &fr[i * per..][..per];
+                assert_eq!(
+                    &dst[i * per..][..per],
+                    &moved(a, x)[..],
+                    "item {i} {in_place}"
+                );
+            }
+        }
+    }
+    // Enough frames for several parallel jobs (16,384 points each), and a partial group.
+    let count = 8 * 60 + 5;
+    let (reference, fr) = frames(100.0, 0.5, count);
+    let w: Vec<f32> = (0..N).map(|i| 0.5 + (i % 5) as f32).collect();
+    let similarity = AlignOptions {
+        scale: true,
+        reflection: false,
+    };
+    check::<f32>(&fr, &reference, None, AlignOptions::default());
+    check::<f32>(&fr, &reference, Some(&w), similarity);
+    check::<f64>(&widen(&fr), &widen(&reference), None, similarity);
+
+    let mut bad = fr.clone();
+    *bad.last_mut().unwrap() = f32::NAN;
+    let before = bad.clone();
+    let mut out = Columns::<f32>::new(count);
+    let cols = out.cols();
+    let opts = AlignOptions::default();
+    let err = batch::superpose_into::<f32, 3>(None, &mut bad, &reference, None, opts, cols);
+    assert!(matches!(err, Err(shapematch::Error::NonFinite { item, .. }) if item == count - 1));
+    assert!(bad
+        .iter()
+        .zip(&before)
+        .all(|(a, b)| a.to_bits() == b.to_bits()));
 }

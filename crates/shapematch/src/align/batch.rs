@@ -127,7 +127,7 @@ where
     let run = |first: usize, chunk: &mut [Alignment<T, D>]| -> Result<(), Error> {
         for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
             align_slots(
-                frames.as_ref(),
+                frames.as_ref().map(|(f, x)| (f, *x)),
                 batches,
                 n,
                 first + g * ALIGN_GROUP,
@@ -157,6 +157,91 @@ pub struct AlignmentColumns<'a, T> {
     pub rank: &'a mut [i64],
 }
 
+impl<'a, T: Real> AlignmentColumns<'a, T> {
+    /// The columns checked against `count` items of dimension `d`.
+    fn check(&self, count: usize, d: usize) -> Result<(), Error> {
+        for (buffer, got, per) in [
+            ("rotation", self.rotation.len(), d * d),
+            ("translation", self.translation.len(), d),
+            ("scale", self.scale.len(), 1),
+            ("rmsd", self.rmsd.len(), 1),
+            ("rank", self.rank.len(), 1),
+        ] {
+            if got != count * per {
+                return Err(Error::BufferLength {
+                    buffer: buffer.into(),
+                    expected: count * per,
+                    got,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The columns of items `0 .. per_job`, `per_job .. 2 per_job`, … (the jobs' parts).
+    fn jobs(self, per_job: usize, d: usize) -> Vec<AlignmentColumns<'a, T>> {
+        let AlignmentColumns {
+            rotation,
+            translation,
+            scale,
+            rmsd,
+            rank,
+        } = self;
+        (rotation.chunks_mut(per_job * d * d))
+            .zip(translation.chunks_mut(per_job * d))
+            .zip(scale.chunks_mut(per_job))
+            .zip(rmsd.chunks_mut(per_job))
+            .zip(rank.chunks_mut(per_job))
+            .map(
+                |((((rotation, translation), scale), rmsd), rank)| AlignmentColumns {
+                    rotation,
+                    translation,
+                    scale,
+                    rmsd,
+                    rank,
+                },
+            )
+            .collect()
+    }
+
+    /// Item `k`'s entries set to `a`.
+    fn set<const D: usize>(&mut self, k: usize, a: &Alignment<T, D>) {
+        self.rotation[k * D * D..][..D * D].copy_from_slice(a.rotation.0.as_flattened());
+        self.translation[k * D..][..D].copy_from_slice(&a.translation.0);
+        (self.scale[k], self.rmsd[k], self.rank[k]) = (a.scale, a.rmsd, i64::from(a.rank));
+    }
+
+    /// `fit(g, slots)` for each group of items `g ..` of these columns, each item then
+    /// written and passed to `then` (with the columns, to read back).
+    fn fill<const D: usize>(
+        &mut self,
+        mut fit: impl FnMut(usize, &mut [Alignment<T, D>]) -> Result<(), Error>,
+        mut then: impl FnMut(&Self, usize),
+    ) -> Result<(), Error> {
+        for g in (0..self.scale.len()).step_by(ALIGN_GROUP) {
+            let mut slots = [Alignment::unset(); ALIGN_GROUP];
+            let slots = &mut slots[..ALIGN_GROUP.min(self.scale.len() - g)];
+            fit(g, slots)?;
+            for (l, a) in slots.iter().enumerate() {
+                self.set(g + l, a);
+                then(self, g + l);
+            }
+        }
+        Ok(())
+    }
+
+    /// Item `k`'s points `src` (or `dst` itself) moved by its alignment into `dst`, as
+    /// [`Alignment::apply`] moves them: by `c R` rounded to `T`, then `t`, in f64.
+    fn move_item<const D: usize>(&self, k: usize, src: Option<&[T]>, dst: &mut [T]) {
+        let c = self.scale[k];
+        let r = &self.rotation[k * D * D..][..D * D];
+        let m: [[f64; D]; D] =
+            core::array::from_fn(|a| core::array::from_fn(|b| (r[a * D + b] * c).to_f64()));
+        let t: [f64; D] = core::array::from_fn(|a| self.translation[k * D + a].to_f64());
+        move_points::<T, D>(src, dst, &m, &t);
+    }
+}
+
 /// [`align`] into columns rather than a `Vec` of [`Alignment`]s: each job aligns its groups
 /// and writes their values straight into its part of each column (one write of the results,
 /// no array of them to split afterwards).
@@ -177,83 +262,149 @@ where
 {
     let batches = (source, target, weights);
     let (count, n) = check_pairs(D, source, target, weights)?;
-    for (buffer, got, per) in [
-        ("rotation", out.rotation.len(), D * D),
-        ("translation", out.translation.len(), D),
-        ("scale", out.scale.len(), 1),
-        ("rmsd", out.rmsd.len(), 1),
-        ("rank", out.rank.len(), 1),
-    ] {
-        if got != count * per {
-            return Err(Error::BufferLength {
-                buffer: buffer.into(),
-                expected: count * per,
-                got,
-            });
-        }
-    }
+    out.check(count, D)?;
     let frames = Frames::<T, D>::of(batches, count)?;
-    let job = |first: usize, cols: AlignmentColumns<'_, T>| {
-        let AlignmentColumns {
-            rotation,
-            translation,
-            scale,
-            rmsd,
-            rank,
-        } = cols;
-        for g in (0..scale.len()).step_by(ALIGN_GROUP) {
-            let mut slots = [Alignment::unset(); ALIGN_GROUP];
-            let slots = &mut slots[..ALIGN_GROUP.min(scale.len() - g)];
-            align_slots(frames.as_ref(), batches, n, first + g, slots, opts)?;
-            for (l, a) in slots.iter().enumerate() {
-                let k = g + l;
-                rotation[k * D * D..][..D * D].copy_from_slice(a.rotation.0.as_flattened());
-                translation[k * D..][..D].copy_from_slice(&a.translation.0);
-                (scale[k], rmsd[k], rank[k]) = (a.scale, a.rmsd, i64::from(a.rank));
-            }
-        }
-        Ok::<(), Error>(())
+    let job = |first: usize, mut cols: AlignmentColumns<'_, T>| {
+        let fit = |g: usize, slots: &mut [Alignment<T, D>]| {
+            let frames = frames.as_ref().map(|(f, x)| (f, *x));
+            align_slots(frames, batches, n, first + g, slots, opts)
+        };
+        cols.fill(fit, |_, _| ())
     };
-    // The jobs of `by_jobs`, over five columns at once.
     let per_job = group_items_per_job(n, ALIGN_GROUP);
     let done = if count <= per_job {
         job(0, out)
     } else {
-        let AlignmentColumns {
-            rotation,
-            translation,
-            scale,
-            rmsd,
-            rank,
-        } = out;
         crate::threads::install(|| {
-            rotation
-                .par_chunks_mut(per_job * D * D)
-                .zip(translation.par_chunks_mut(per_job * D))
-                .zip(scale.par_chunks_mut(per_job))
-                .zip(rmsd.par_chunks_mut(per_job))
-                .zip(rank.par_chunks_mut(per_job))
-                .enumerate()
-                .try_for_each(|(j, ((((rotation, translation), scale), rmsd), rank))| {
-                    let cols = AlignmentColumns {
-                        rotation,
-                        translation,
-                        scale,
-                        rmsd,
-                        rank,
-                    };
-                    job(j * per_job, cols)
-                })
+            (out.jobs(per_job, D).into_par_iter().enumerate())
+                .try_for_each(|(j, cols)| job(j * per_job, cols))
         })
     };
     done.map_err(|_| first_error(D, n, batches, count))
+}
+
+/// Every frame moved onto `reference` by its rigid (or similarity) fit, the fits written
+/// into `out` as by [`align_into`] (the frames the source, `reference` the target): the
+/// frames of `src` written into `dst`, or `dst`'s own frames moved in place where `src` is
+/// `None`. Float32 frames of `src` against one reference are fitted a group of eight at a
+/// time and moved while they are in cache (one read of `src` and one write of `dst` in
+/// all). Frames moved in place are all fitted first ([`align_into`]) and moved afterwards,
+/// so that no frame is written before every fit is known and a bad frame leaves them as
+/// they were (a check of every value first costs as much as the second read it saves).
+///
+/// # Errors
+/// Those of [`align_into`]; [`Error::BufferLength`] when `dst` does not hold whole frames of
+/// `reference`'s points or `src` differs from it in length. On an error frames moved in
+/// place are unchanged; otherwise `dst` and the columns are unspecified.
+pub fn superpose_into<T: Real, const D: usize>(
+    src: Option<&[T]>,
+    dst: &mut [T],
+    reference: &[T],
+    weights: Option<PointBatch<'_, T>>,
+    opts: AlignOptions,
+    out: AlignmentColumns<'_, T>,
+) -> Result<(), Error>
+where
+    Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    let per = reference.len();
+    let count = dst.len().checked_div(per).unwrap_or(0);
+    let lengths = [
+        ("coordinates", dst.len()),
+        ("source", src.map_or(dst.len(), <[T]>::len)),
+    ];
+    if let Some(&(buffer, got)) = lengths.iter().find(|(_, got)| *got != count * per) {
+        return Err(Error::BufferLength {
+            buffer: buffer.into(),
+            expected: count * per,
+            got,
+        });
+    }
+    let n = per / D;
+    let per_job = group_items_per_job(n, ALIGN_GROUP);
+    let target = PointBatch {
+        data: reference,
+        items: 1,
+    };
+    let fused = match src {
+        Some(data) => {
+            let source = PointBatch { data, items: count };
+            check_pairs(D, source, target, weights)?;
+            out.check(count, D)?;
+            (Frames::<T, D>::apply((source, target, weights), count))
+                .then(|| Frames::<T, D>::against(reference, weights.map(|w| w.data), true))
+                .transpose()?
+                .map(|f| (f, data))
+        }
+        None => None,
+    };
+    let Some((f, src)) = fused else {
+        // Aligned first, then moved: no frame is written before every fit is known.
+        let source = PointBatch {
+            data: src.unwrap_or(dst),
+            items: count,
+        };
+        let cols = AlignmentColumns {
+            rotation: &mut *out.rotation,
+            translation: &mut *out.translation,
+            scale: &mut *out.scale,
+            rmsd: &mut *out.rmsd,
+            rank: &mut *out.rank,
+        };
+        align_into::<T, D>(source, target, weights, opts, cols)?;
+        let work =
+            |(k, x): (usize, &mut [T])| out.move_item::<D>(k, src.map(|s| &s[k * per..][..per]), x);
+        if per == 0 || count <= items_per_job(n) {
+            dst.chunks_mut(per.max(1)).enumerate().for_each(work);
+        } else {
+            crate::threads::install(|| {
+                (dst.par_chunks_mut(per).enumerate())
+                    .with_min_len(items_per_job(n))
+                    .for_each(work)
+            });
+        }
+        return Ok(());
+    };
+    let job = |first: usize, mut cols: AlignmentColumns<'_, T>, x: &mut [T]| {
+        let src = &src[first * per..][..x.len()];
+        let fit = |g: usize, slots: &mut [Alignment<T, D>]| {
+            dispatch(FramesGroup {
+                f: &f,
+                group: &src[g * per..][..slots.len() * per],
+                first: first + g,
+                out: slots,
+                opts,
+            })
+        };
+        let moved = |cols: &AlignmentColumns<'_, T>, k: usize| {
+            let one = k * per..(k + 1) * per;
+            cols.move_item::<D>(k, Some(&src[one.clone()]), &mut x[one]);
+        };
+        cols.fill(fit, moved)
+    };
+    let done = if count <= per_job {
+        job(0, out, dst)
+    } else {
+        crate::threads::install(|| {
+            (out.jobs(per_job, D).into_par_iter())
+                .zip(dst.par_chunks_mut(per_job * per))
+                .enumerate()
+                .try_for_each(|(j, (cols, x))| job(j * per_job, cols, x))
+        })
+    };
+    let source = PointBatch {
+        data: src,
+        items: count,
+    };
+    done.map_err(|_| first_error(D, n, (source, target, weights), count))
 }
 
 /// Items `first ..` of a batch aligned into `slots` (one group at most): the frames' kernel
 /// where the batch is frames against one reference, else the pairs' groups.
 #[inline(always)]
 fn align_slots<T: Real, const D: usize>(
-    frames: Option<&Frames<'_, T, D>>,
+    frames: Option<(&Frames<'_, T, D>, &[T])>,
     batches: Batches<'_, T>,
     n: usize,
     first: usize,
@@ -264,9 +415,10 @@ where
     Mat<<f64 as Real>::Wide, D>: Decompose<<f64 as Real>::Wide, D>,
     Mat<f64, D>: Decompose<f64, D>,
 {
-    if let Some(f) = frames {
+    if let Some((f, x)) = frames {
         return dispatch(FramesGroup {
             f,
+            group: &x[first * n * D..][..slots.len() * n * D],
             first,
             out: slots,
             opts,
@@ -299,8 +451,8 @@ where
     if superpose {
         let batches = (source, target, weights);
         let (count, n) = check_pairs(D, source, target, weights)?;
-        if let Some(f) = Frames::<T, D>::of(batches, count)? {
-            return frames_rmsd::<T, D>(&f, batches, count, n);
+        if let Some((f, frames)) = Frames::<T, D>::of(batches, count)? {
+            return frames_rmsd::<T, D>(&f, frames, batches, count, n);
         }
         // The pairs go through the alignment's groups of eight (one lane-parallel SVD for
         // all), which is faster than one pair at a time.

@@ -27,7 +27,7 @@
 //! error bound, kept below `MARGIN ε / 2`), the residual from λ; the SVD of a group's `H` is
 //! computed only where a frame's QCP solution cannot promise the bounds ([`frame_fit`]).
 
-use super::items::{first_error, item, set_lane, svd_lane, Batches, PointBatch, ALIGN_GROUP};
+use super::items::{first_error, set_lane, svd_lane, Batches, ALIGN_GROUP};
 use super::qcp::{lambda_max, rotation_max};
 use super::sums::{frame_sums, Reference, FRAME_RUN};
 use super::{rank_of, rotation_of, AlignOptions, Alignment, SAFE_HIGH, SAFE_LOW};
@@ -154,8 +154,8 @@ fn kept_msd(sum: f64, bound: f64, rho: f64, total: f64, eps: f64) -> Option<f64>
 }
 
 /// Frames against one reference: which side the frames are, and the reference centred once.
+/// The frames themselves are passed to each group's kernel apart (a job may be moving them).
 pub(super) struct Frames<'a, T, const D: usize> {
-    frames: PointBatch<'a, T>,
     reference: &'a [T],
     centred: Reference<D>,
     weights: Option<&'a [T]>,
@@ -163,30 +163,46 @@ pub(super) struct Frames<'a, T, const D: usize> {
 }
 
 impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
-    /// The one-pass way of this module where it applies: float32 items against one
-    /// broadcast set, with weights shared by all or none.
-    pub(super) fn of(batches: Batches<'a, T>, count: usize) -> Result<Option<Self>, Error> {
+    /// Whether the one-pass way of this module applies: float32 items against one broadcast
+    /// set, with weights shared by all or none.
+    pub(super) fn apply(batches: Batches<'_, T>, count: usize) -> bool {
         let (source, target, weights) = batches;
         let shared = weights.is_none_or(|w| w.items == 1);
-        if size_of::<T>() != 4 || count < 2 || !shared || (source.items == 1) == (target.items == 1)
-        {
+        size_of::<T>() == 4 && count >= 2 && shared && (source.items == 1) != (target.items == 1)
+    }
+
+    /// The one-pass way where it [applies](Self::apply), and the frames' values.
+    pub(super) fn of(
+        batches: Batches<'a, T>,
+        count: usize,
+    ) -> Result<Option<(Self, &'a [T])>, Error> {
+        if !Self::apply(batches, count) {
             return Ok(None);
         }
-        let weights = weights.map(|w| w.data);
-        super::validate_weights(weights, 0)?;
+        let (source, target, weights) = batches;
         let frame_is_source = target.items == 1;
         let (frames, reference) = if frame_is_source {
             (source, target.data)
         } else {
             (target, source.data)
         };
-        Ok(Some(Frames {
-            frames,
+        let f = Self::against(reference, weights.map(|w| w.data), frame_is_source)?;
+        Ok(Some((f, frames.data)))
+    }
+
+    /// Frames against `reference`, the weights (one per point or none) checked.
+    pub(super) fn against(
+        reference: &'a [T],
+        weights: Option<&'a [T]>,
+        frame_is_source: bool,
+    ) -> Result<Self, Error> {
+        super::validate_weights(weights, 0)?;
+        Ok(Frames {
             reference,
             centred: Reference::new(reference, weights)?,
             weights,
             frame_is_source,
-        }))
+        })
     }
 
     /// One frame against `reference`, and its moments: the scalar references' start.
@@ -196,32 +212,23 @@ impl<'a, T: Real, const D: usize> Frames<'a, T, D> {
         weights: Option<&'a [T]>,
         frame_is_source: bool,
     ) -> Result<(Self, FrameMoments<D>), Error> {
-        let f = Frames {
-            frames: PointBatch {
-                data: frame,
-                items: 1,
-            },
-            reference,
-            centred: Reference::new(reference, weights)?,
-            weights,
-            frame_is_source,
-        };
+        let f = Self::against(reference, weights, frame_is_source)?;
         let m = frame_moments::<T, D>(frame, weights, &f.centred, frame_is_source);
         Ok((f, m))
     }
 }
 
 impl<T: Real, const D: usize> Frames<'_, T, D> {
-    /// The moments of frames `first .. first + count` (one group at most) and, lane by
-    /// lane, their `H` and QCP's upper bound on λ (the identity and 0 in unused lanes).
+    /// The moments of the frames of `group` (one group at most, frame after frame) and,
+    /// lane by lane, their `H` and QCP's upper bound on λ (the identity and 0 in unused
+    /// lanes).
     #[inline(always)]
-    fn group_moments(&self, first: usize, count: usize) -> GroupMoments<D> {
-        let per = self.reference.len();
+    fn group_moments(&self, group: &[T]) -> GroupMoments<D> {
         let mut moments = [None; ALIGN_GROUP];
         let mut h = Mat::<<f64 as Real>::Wide, D>::identity();
         let mut upper = <f64 as Real>::Wide::splat(0.0);
-        for (l, slot) in moments.iter_mut().take(count).enumerate() {
-            let x = item(self.frames, first + l, per);
+        let frames = group.chunks_exact(self.reference.len());
+        for (l, (x, slot)) in frames.zip(&mut moments).enumerate() {
             let m = frame_moments::<T, D>(x, self.weights, &self.centred, self.frame_is_source);
             set_lane(&mut h, l, &m.h);
             upper.set_lane(l, m.upper(&self.centred));
@@ -270,6 +277,7 @@ pub fn frame_fallbacks() -> usize {
 #[inline(always)]
 fn frames_group<T: Real, const D: usize>(
     f: &Frames<'_, T, D>,
+    group: &[T],
     first: usize,
     out: &mut [Alignment<T, D>],
     opts: AlignOptions,
@@ -279,13 +287,13 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let per = f.reference.len();
-    let (moments, h, upper) = f.group_moments(first, out.len());
+    let (moments, h, upper) = f.group_moments(group);
     let (lambda, err) = lambda_max(&h, upper);
     let (rot, bound) = rotation_max(&h, lambda, err);
     let mut svd = None;
     for (l, slot) in out.iter_mut().enumerate() {
         let m = moments[l].as_ref().expect("moments of every frame");
-        let x = item(f.frames, first + l, per);
+        let x = &group[l * per..][..per];
         let qcp = Qcp {
             lambda: lambda.lane(l),
             err: err.lane(l),
@@ -446,9 +454,11 @@ fn alignment_of<T: Real, const D: usize>(
     }
 }
 
-/// [`frames_group`] as a kernel, run at AVX2 at most (as the alignment groups).
+/// [`frames_group`] as a kernel, run at AVX2 at most (as the alignment groups): `group`
+/// holds the frames `first ..` that `out` is for.
 pub(super) struct FramesGroup<'a, 'f, T: Real, const D: usize> {
     pub(super) f: &'a Frames<'f, T, D>,
+    pub(super) group: &'a [T],
     pub(super) first: usize,
     pub(super) out: &'a mut [Alignment<T, D>],
     pub(super) opts: AlignOptions,
@@ -464,7 +474,7 @@ where
 
     #[inline(always)]
     fn run<S: Isa>(self) -> Self::Output {
-        frames_group::<T, D>(self.f, self.first, self.out, self.opts)
+        frames_group::<T, D>(self.f, self.group, self.first, self.out, self.opts)
     }
 }
 
@@ -474,6 +484,7 @@ where
 #[inline(always)]
 fn frames_rmsd_group<T: Real, const D: usize>(
     f: &Frames<'_, T, D>,
+    group: &[T],
     first: usize,
     out: &mut [T],
 ) -> Result<(), Error>
@@ -481,11 +492,11 @@ where
     Mat<f64, D>: Decompose<f64, D>,
 {
     let per = f.reference.len();
-    let (moments, h, upper) = f.group_moments(first, out.len());
+    let (moments, h, upper) = f.group_moments(group);
     let (lambda, err) = lambda_max(&h, upper);
     for (l, slot) in out.iter_mut().enumerate() {
         let m = moments[l].as_ref().expect("moments of every frame");
-        let x = item(f.frames, first + l, per);
+        let x = &group[l * per..][..per];
         *slot = frame_rmsd_or_align(f, x, m, (lambda.lane(l), err.lane(l)), first + l)?;
     }
     Ok(())
@@ -516,6 +527,7 @@ where
 /// [`frames_rmsd_group`] as a kernel, run at AVX2 at most (as the alignment groups).
 struct FramesRmsdGroup<'a, 'f, T: Real, const D: usize> {
     f: &'a Frames<'f, T, D>,
+    group: &'a [T],
     first: usize,
     out: &'a mut [T],
 }
@@ -529,7 +541,7 @@ where
 
     #[inline(always)]
     fn run<S: Isa>(self) -> Self::Output {
-        frames_rmsd_group::<T, D>(self.f, self.first, self.out)
+        frames_rmsd_group::<T, D>(self.f, self.group, self.first, self.out)
     }
 }
 
@@ -579,6 +591,7 @@ where
 /// jobs of whole groups.
 pub(super) fn frames_rmsd<T: Real, const D: usize>(
     f: &Frames<'_, T, D>,
+    frames: &[T],
     batches: Batches<'_, T>,
     count: usize,
     n: usize,
@@ -590,9 +603,11 @@ where
     out.resize(count, T::splat(0.0));
     let run = |first: usize, chunk: &mut [T]| -> Result<(), Error> {
         for (g, slots) in chunk.chunks_mut(ALIGN_GROUP).enumerate() {
+            let first = first + g * ALIGN_GROUP;
             dispatch(FramesRmsdGroup {
                 f,
-                first: first + g * ALIGN_GROUP,
+                group: &frames[first * n * D..][..slots.len() * n * D],
+                first,
                 out: slots,
             })?;
         }
