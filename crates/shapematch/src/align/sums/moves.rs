@@ -8,8 +8,11 @@ use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 
 /// `out[i] = M src[i] + t` for every point, in f64 and rounded once: each coordinate
 /// `((t_a + m_a0 x_0) + m_a1 x_1) + …`, multiplies and adds apart, on every level (so that
-/// every level gives the same bits as this order point by point). `src` of `None` moves
-/// `out` in place.
+/// every level gives the same bits as this order point by point). Where the points are
+/// float32 and `M` holds float32 values (as `Alignment::apply` passes it for float32), each
+/// product is exact in f64 (48 significant bits, never out of range), so the AVX2 copy adds
+/// it by one fused multiply-add and still gives those bits. `src` of `None` moves `out` in
+/// place.
 #[inline(always)]
 pub(crate) fn move_points<T: Real, const D: usize>(
     src: Option<&[T]>,
@@ -35,14 +38,21 @@ impl<T: Real, const D: usize> Kernel for Moves<'_, T, D> {
     fn run<S: Isa>(self) {
         #[cfg(target_arch = "x86_64")]
         if S::LEVEL >= SimdLevel::Avx2 {
-            return moves::<T, D, super::avx::Avx>(self.src, self.out, self.m, self.t);
+            type Avx = super::avx::Avx;
+            let narrow = |x: &f64| f64::from(*x as f32) == *x;
+            if size_of::<T>() == 4 && self.m.iter().flatten().all(narrow) {
+                return moves::<T, D, Avx, true>(self.src, self.out, self.m, self.t);
+            }
+            return moves::<T, D, Avx, false>(self.src, self.out, self.m, self.t);
         }
-        moves::<T, D, Block>(self.src, self.out, self.m, self.t);
+        moves::<T, D, Block, false>(self.src, self.out, self.m, self.t);
     }
 }
 
+/// The move on blocks `Q`; `EXACT` where every product `m_ab x_b` is exact in f64, so that
+/// one fused multiply-add rounds as the multiply and the add apart.
 #[inline(always)]
-fn moves<T: Real, const D: usize, Q: BlockMath>(
+fn moves<T: Real, const D: usize, Q: BlockMath, const EXACT: bool>(
     src: Option<&[T]>,
     out: &mut [T],
     m: &[[f64; D]; D],
@@ -58,7 +68,11 @@ fn moves<T: Real, const D: usize, Q: BlockMath>(
         let y: [Q; D] = core::array::from_fn(|a| {
             let mut acc = tq[a];
             for c in 0..D {
-                acc = acc.add(mq[a][c].mul(x[c]));
+                acc = if EXACT {
+                    mq[a][c].mul_add(x[c], acc)
+                } else {
+                    acc.add(mq[a][c].mul(x[c]))
+                };
             }
             acc
         });
