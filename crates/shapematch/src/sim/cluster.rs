@@ -26,6 +26,7 @@ impl QuadraticFit {
     /// The goals of `cluster`'s members at `x` (centre `cm`, rotation `r`): `Ã_pq = Σ w p q̃ᵀ`
     /// (D×K), `Ã = Ã_pq Ã_qq⁺`, `T̃ = β Ã + (1 − β)[R 0]`, each goal `T̃ q̃ + cm`. `K` is
     /// `self.k`, the number of quadratic terms (5 in 2D, 9 in 3D).
+    #[inline(always)]
     fn fill<const D: usize, const K: usize>(
         &self,
         cluster: &Cluster<D>,
@@ -174,6 +175,15 @@ fn pinv_sym(a: &[f64; KMAX * KMAX], k: usize, rcond: f64) -> [f64; KMAX * KMAX] 
     out
 }
 
+/// A cluster's centre and `A_pq` at the current positions, and the rotation of `A_pq`'s
+/// polar decomposition where the caller computed it.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Moment<const D: usize> {
+    pub(super) cm: Vector<f64, D>,
+    pub(super) apq: Mat<f64, D>,
+    pub(super) polar: Option<Mat<f64, D>>,
+}
+
 impl<const D: usize> Cluster<D>
 where
     Mat<f64, D>: Decompose<f64, D>,
@@ -297,9 +307,33 @@ where
         }
     }
 
-    /// Goal positions of the members (into `out`), from the positions `x`. With
-    /// `update_state`, first the plastic flow, then the warm-start rotation advance. Returns
-    /// `[Σ wᵢ ‖xᵢ − gᵢ‖², Σ wᵢ vᵢ·(xᵢ − gᵢ)]` with the velocities `v` (of all particles).
+    /// The members' centre at the positions `x` and `A_pq` about it: the first pass of
+    /// [`Self::goals`].
+    #[inline(always)]
+    pub(super) fn moment(&self, x: &[Vector<f64, D>]) -> Moment<D> {
+        let mut cm = Vector::zero();
+        for (&i, &w) in self.members.iter().zip(&self.w) {
+            cm = cm + x[i] * w;
+        }
+        let cm = cm / self.total;
+        Moment {
+            cm,
+            apq: self.apq(x, cm),
+            polar: None,
+        }
+    }
+
+    /// Whether the cluster's rotation is the exact polar one of `A_pq`, which the caller may
+    /// then compute for several clusters at once (into [`Moment::polar`]).
+    pub(super) fn exact_polar(&self) -> bool {
+        matches!(self.method, RotationMethod::Polar)
+    }
+
+    /// Goal positions of the members (into `out`), from the positions `x` and their
+    /// [`Self::moment`]. With `update_state`, first the plastic flow, then the warm-start
+    /// rotation advance. Returns `[Σ wᵢ ‖xᵢ − gᵢ‖², Σ wᵢ vᵢ·(xᵢ − gᵢ)]` with the velocities
+    /// `v` (of all particles).
+    #[inline(always)]
     pub(super) fn goals(
         &mut self,
         x: &[Vector<f64, D>],
@@ -307,14 +341,10 @@ where
         out: &mut [Vector<f64, D>],
         h: f64,
         update_state: bool,
+        m: Moment<D>,
     ) -> [f64; 2] {
-        let mut cm = Vector::zero();
-        for (&i, &w) in self.members.iter().zip(&self.w) {
-            cm = cm + x[i] * w;
-        }
-        let cm = cm / self.total;
-        let mut apq = self.apq(x, cm);
-        let mut r = self.rotation_of(&apq);
+        let Moment { cm, mut apq, polar } = m;
+        let mut r = polar.unwrap_or_else(|| self.rotation_of(&apq));
         if update_state {
             if let Some(p) = self.plasticity {
                 if self.plastic_flow(x, cm, (apq, r), out, h, p) {
@@ -349,6 +379,7 @@ where
     }
 
     /// `A_pq = Σ wᵢ (xᵢ − c) qᵢᵀ`.
+    #[inline(always)]
     fn apq(&self, x: &[Vector<f64, D>], cm: Vector<f64, D>) -> Mat<f64, D> {
         let mut apq = Mat::<f64, D>::zero();
         for ((&i, &w), q) in self.members.iter().zip(&self.w).zip(&self.q) {
@@ -367,6 +398,7 @@ where
     }
 
     /// The goals for positions `x`, centre `cm`, moment `apq` and rotation `r`.
+    #[inline(always)]
     fn fill(
         &self,
         x: &[Vector<f64, D>],

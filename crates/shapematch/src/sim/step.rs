@@ -2,12 +2,14 @@
 //! parallel, into its own slots, so the result does not depend on the threads), then the
 //! walls, contacts and damping, and the energy budget of [`super::energy`].
 
-use super::cluster::Cluster;
+use super::cluster::{Cluster, Moment};
 use super::error::SimError;
 use super::{check_time_step, World, PARALLEL_CLUSTERS, PARALLEL_PARTICLES};
 use crate::alloc::{reserve, with_capacity};
 use crate::decomp::Decompose;
+use crate::lane::{Real, WideLane};
 use crate::mat::{Mat, Vector};
+use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 use rayon::prelude::*;
 
 impl<const D: usize> World<D>
@@ -191,7 +193,8 @@ impl<const D: usize> ClusterRun<'_, D>
 where
     Mat<f64, D>: Decompose<f64, D>,
 {
-    /// Every cluster's goals and misfits from positions `x` and velocities `v`, in order.
+    /// Every cluster's goals and misfits from positions `x` and velocities `v`, in order:
+    /// compiled for the SIMD level in use ([`GoalsKernel`]).
     pub(super) fn goals(
         self,
         x: &[Vector<f64, D>],
@@ -199,12 +202,42 @@ where
         h: f64,
         update_state: bool,
     ) {
+        dispatch(GoalsKernel {
+            run: self,
+            x,
+            v,
+            h,
+            update_state,
+        });
+    }
+
+    /// [`Self::goals`]' work.
+    #[inline(always)]
+    fn goals_here(self, x: &[Vector<f64, D>], v: &[Vector<f64, D>], h: f64, update_state: bool) {
         let mut rest = self.goals;
-        for (k, (c, e)) in self.clusters.iter_mut().zip(self.misfits).enumerate() {
-            let len = self.offsets[k + 1] - self.offsets[k];
-            let (out, tail) = std::mem::take(&mut rest).split_at_mut(len);
-            *e = c.goals(x, v, out, h, update_state);
-            rest = tail;
+        let groups = self.clusters.chunks_mut(POLAR_GROUP);
+        for (g, (group, misfits)) in groups.zip(self.misfits.chunks_mut(POLAR_GROUP)).enumerate() {
+            let mut moments = [None; POLAR_GROUP];
+            for (m, c) in moments.iter_mut().zip(&*group) {
+                *m = Some(c.moment(x));
+            }
+            // The exact polar rotations of the group's A_pq at once, in lanes.
+            if group.iter().any(Cluster::exact_polar) {
+                dispatch(PolarLanes {
+                    moments: &mut moments,
+                });
+            }
+            for (l, (c, e)) in group.iter_mut().zip(misfits).enumerate() {
+                let k = g * POLAR_GROUP + l;
+                let len = self.offsets[k + 1] - self.offsets[k];
+                let (out, tail) = std::mem::take(&mut rest).split_at_mut(len);
+                let mut m = moments[l].expect("a moment for every cluster");
+                if !c.exact_polar() {
+                    m.polar = None;
+                }
+                *e = c.goals(x, v, out, h, update_state, m);
+                rest = tail;
+            }
         }
     }
 
@@ -242,5 +275,137 @@ where
             || halves.0.goals_in_parallel(x, v, h, update_state),
             || halves.1.goals_in_parallel(x, v, h, update_state),
         );
+    }
+}
+
+/// [`ClusterRun::goals`] as a kernel: the same IEEE operations in the same order on every
+/// level (so the same bits), the passes over each cluster's members and its 3×9 quadratic
+/// terms vectorised by the compiler to the level's width.
+struct GoalsKernel<'a, 'r, const D: usize> {
+    run: ClusterRun<'r, D>,
+    x: &'a [Vector<f64, D>],
+    v: &'a [Vector<f64, D>],
+    h: f64,
+    update_state: bool,
+}
+
+impl<const D: usize> Kernel for GoalsKernel<'_, '_, D>
+where
+    Mat<f64, D>: Decompose<f64, D>,
+{
+    type Output = ();
+    const WIDEST: SimdLevel = SimdLevel::Avx2;
+
+    #[inline(always)]
+    fn run<S: Isa>(self) {
+        self.run
+            .goals_here(self.x, self.v, self.h, self.update_state);
+    }
+}
+
+/// Clusters whose polar rotations are computed together: one lane each.
+const POLAR_GROUP: usize = <<f64 as Real>::Wide as WideLane>::LANES;
+
+/// The polar rotation of each moment's `A_pq` (into its `polar`), all in one lane-parallel
+/// polar decomposition: the algorithm of `Mat::polar`, lane by lane the same bits.
+struct PolarLanes<'a, const D: usize> {
+    moments: &'a mut [Option<Moment<D>>; POLAR_GROUP],
+}
+
+impl<const D: usize> Kernel for PolarLanes<'_, D> {
+    type Output = ();
+    const WIDEST: SimdLevel = SimdLevel::Avx2;
+
+    #[inline(always)]
+    fn run<S: Isa>(self) {
+        match D {
+            2 => polar_lanes::<D, 2>(self.moments),
+            _ => polar_lanes::<D, 3>(self.moments),
+        }
+    }
+}
+
+/// [`PolarLanes`] at `N = D` (a generic `D` has no `Decompose` for wide lanes to call; the
+/// values go across by index). Unused lanes hold the identity.
+#[inline(always)]
+fn polar_lanes<const D: usize, const N: usize>(moments: &mut [Option<Moment<D>>; POLAR_GROUP])
+where
+    Mat<<f64 as Real>::Wide, N>: Decompose<<f64 as Real>::Wide, N>,
+{
+    type W = <f64 as Real>::Wide;
+    let a = Mat::<W, N>(core::array::from_fn(|i| {
+        core::array::from_fn(|j| {
+            W::from_fn(|l| match &moments[l] {
+                Some(m) => m.apq.0[i][j],
+                None => f64::from(u8::from(i == j)),
+            })
+        })
+    }));
+    let r = a.polar().rotation;
+    for (l, m) in moments.iter_mut().enumerate() {
+        if let Some(m) = m {
+            m.polar = Some(Mat(core::array::from_fn(|i| {
+                core::array::from_fn(|j| r.0[i][j].lane(l))
+            })));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simd::force_simd_level;
+
+    /// The lanes' polar rotations equal `Mat::polar`'s, bit for bit, on every level, with
+    /// lanes left empty (a short last group) and `A_pq` of every kind: general, inverted,
+    /// rank-deficient, zero.
+    #[test]
+    fn polar_lanes_are_the_scalar_polar() {
+        fn check<const D: usize>()
+        where
+            Mat<f64, D>: Decompose<f64, D>,
+        {
+            let mut seed = 3u64;
+            let mut next = || {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+            };
+            let mut all: Vec<Mat<f64, D>> = (0..2 * POLAR_GROUP + 3)
+                .map(|_| Mat(core::array::from_fn(|_| core::array::from_fn(|_| next()))))
+                .collect();
+            all[1].0[0] = [-1.0; D];
+            all[2] = Mat::zero();
+            all[3].0[1] = all[3].0[0];
+            for level in [Some(SimdLevel::Baseline), None] {
+                force_simd_level(level);
+                for group in all.chunks(POLAR_GROUP) {
+                    let mut moments = [None; POLAR_GROUP];
+                    for (m, a) in moments.iter_mut().zip(group) {
+                        *m = Some(Moment {
+                            cm: Vector::zero(),
+                            apq: *a,
+                            polar: None,
+                        });
+                    }
+                    dispatch(PolarLanes {
+                        moments: &mut moments,
+                    });
+                    for (m, a) in moments.iter().zip(group) {
+                        let got = m.expect("filled").polar.expect("computed");
+                        let want = a.polar().rotation;
+                        assert_eq!(
+                            got.0.map(|r| r.map(f64::to_bits)),
+                            want.0.map(|r| r.map(f64::to_bits))
+                        );
+                    }
+                    assert!(moments[group.len()..].iter().all(Option::is_none));
+                }
+            }
+            force_simd_level(None);
+        }
+        check::<2>();
+        check::<3>();
     }
 }
