@@ -355,8 +355,8 @@ where
         align_into::<T, D>(source, target, weights, opts, cols)?;
         let work =
             |(k, x): (usize, &mut [T])| out.move_item::<D>(k, src.map(|s| &s[k * per..][..per]), x);
-        if per == 0 || count <= items_per_job(n) {
-            dst.chunks_mut(per.max(1)).enumerate().for_each(work);
+        if count <= items_per_job(n) {
+            dst.chunks_mut(per).enumerate().for_each(work);
         } else {
             crate::threads::install(|| {
                 (dst.par_chunks_mut(per).enumerate())
