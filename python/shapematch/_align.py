@@ -152,6 +152,20 @@ def _quaternion_3d(r: np.ndarray) -> np.ndarray:
     return q
 
 
+def alignments(columns: tuple[np.ndarray, ...], batch: tuple[int, ...]) -> Alignment:
+    """The core's five flat columns (rotation, translation, scale, rmsd, rank) shaped as the
+    batch's :class:`Alignment`."""
+    r, t, c, e, k = columns
+    d = t.shape[-1]
+    return Alignment(
+        r.reshape((*batch, d, d)),
+        t.reshape((*batch, d)),
+        c.reshape(batch),
+        e.reshape(batch),
+        k.reshape(batch),
+    )
+
+
 class AffineAlignment(NamedTuple):
     """The affine map ``x ↦ linear · x + translation`` found by :func:`align_affine`.
 
@@ -266,13 +280,10 @@ def align(
     if math.prod(prep.batch) == 0:
         return Alignment(*empty_results(prep, (d, d), (d,), (), ()))
     try:
-        r, t, c, e, k = _core.align(prep.source, prep.target, prep.weights, scale, reflection)
+        columns = _core.align(prep.source, prep.target, prep.weights, scale, reflection)
     except ValueError as exc:
         raise input_error(exc, prep) from None
-    b = prep.batch
-    return Alignment(
-        r.reshape((*b, d, d)), t.reshape((*b, d)), c.reshape(b), e.reshape(b), k.reshape(b)
-    )
+    return alignments(columns, prep.batch)
 
 
 def rmsd(

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
-from shapematch._align import Alignment, align
+from shapematch._align import Alignment, align, alignments
 from shapematch._procrustes import gpa
 from shapematch._shape_space import centre_size
 from shapematch._validate import (
@@ -268,12 +268,10 @@ def _fit_and_move(
     view = result.reshape(-1, n, d)
     src = None if np.shares_memory(view, prep.source) else prep.source
     try:
-        r, t, c, e, k = _core.superpose(view, prep.target, prep.weights, scale, src)
+        columns = _core.superpose(view, prep.target, prep.weights, scale, src)
     except ValueError as exc:
         raise input_error(exc, prep) from None
-    return Alignment(
-        r.reshape((*b, d, d)), t.reshape((*b, d)), c.reshape(b), e.reshape(b), k.reshape(b)
-    )
+    return alignments(columns, b)
 
 
 def unconverged(moves: np.ndarray, tol: float, max_iter: int) -> RuntimeError:
