@@ -55,14 +55,19 @@ lint: $(VENV)/.installed
 	$(VENV)/bin/ruff check python tests benchmarks examples scripts docs
 	$(VENV)/bin/ruff format --check python tests benchmarks examples scripts docs
 
+# The core's tests build in a target folder of their own: cargo locks a target folder per
+# build, and `make test` compiles them beside the linter and the extension's release build
+# (whose long single-threaded link would otherwise leave a core idle).
 rust-test:
-	cargo test -p shapematch --profile test-release
+	CARGO_TARGET_DIR=target/rust-test cargo test -p shapematch --profile test-release
 
 py-test: build
 	$(PY) -m mypy.stubtest shapematch --concise --mypy-config-file pyproject.toml
 	$(PY) -m pytest -n auto
 
-test: lint rust-test py-test
+test:
+	$(MAKE) -j3 --output-sync=target rust-test lint build
+	$(MAKE) py-test
 
 # The 2 GB bounded-memory Dask run and the simulator's energy property test at 10⁴ steps with
 # more examples (not part of `make test` or CI).
@@ -82,6 +87,7 @@ bench: build $(VENV)/.bench-installed
 	$(PY) benchmarks/bench_reorder.py
 	$(PY) benchmarks/bench_memory.py
 	$(PY) benchmarks/bench_rmsd_matrix.py
+	$(PY) benchmarks/bench_torch.py
 	cd benchmarks && ../$(PY) bench_peers.py
 	cd benchmarks && ../$(PY) bench_procrustes.py
 	cd benchmarks && ../$(PY) bench_md.py

@@ -49,6 +49,7 @@ API_MODULES = {
     "shapematch.sim": "Deformable bodies (shapematch.sim)",
     "shapematch.md": "Trajectories through MDAnalysis (shapematch.md)",
     "shapematch.dask": "Bigger than memory (shapematch.dask)",
+    "shapematch.torch": "Differentiable, in PyTorch (shapematch.torch)",
     "shapematch.io": "Point files (shapematch.io)",
     "shapematch.plot": "Figures (shapematch.plot)",
 }

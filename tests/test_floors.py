@@ -24,6 +24,7 @@ FLOORS = {
     "pairwise": 4,
     "icp": 4,
     "sim": 4,
+    "grad": 4,
 }
 
 

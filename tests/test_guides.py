@@ -143,6 +143,28 @@ def _dask(ns: dict, folder: Path) -> None:
     assert not np.any(np.asarray(z[:]) == 0)
 
 
+def _torch(ns: dict, folder: Path) -> None:
+    import torch
+
+    import shapematch.torch as smt
+
+    assert float(smt.rmsd(ns["points"].detach(), ns["target"])) < 1e-6
+    assert not bool(ns["fit"].degenerate) and bool(ns["flat"].degenerate)
+    # ∂θ/∂source of the square's turn: its points move about the centroid, tangentially,
+    # by 1/Σ|x′|² each (Σ|x′|² = 2 for the unit square).
+    centred = ns["square"] - ns["square"].mean(0)
+    tangent = torch.stack([centred[:, 1], -centred[:, 0]], dim=1) / 2
+    assert torch.allclose(ns["source"].grad, tangent, atol=1e-12)
+    # The reference's gradient: the mean over the frames of ρ / (n e), ρ the residuals after
+    # each frame's NumPy-API fit.
+    frames, ref = ns["frames"].double().numpy(), ns["reference"].detach().double().numpy()
+    fits = sm.align(frames, ref)
+    moved = (frames - frames.mean(1, keepdims=True)) @ np.swapaxes(fits.rotation, 1, 2)
+    rho = (ref - ref.mean(0)) - moved
+    expected = (rho / (len(ref) * fits.rmsd[:, None, None])).mean(0)
+    assert np.allclose(ns["reference"].grad.numpy(), expected, atol=1e-5)
+
+
 #: What each page claims, checked after it ran; a page without claims has no row.
 CLAIMS: dict[str, Callable[[dict, Path], None]] = {
     "guides/aligning.md": _aligning,
@@ -152,6 +174,7 @@ CLAIMS: dict[str, Callable[[dict, Path], None]] = {
     "guides/simulation.md": _simulation,
     "guides/decompositions.md": _decompositions,
     "guides/dask.md": _dask,
+    "guides/torch.md": _torch,
 }
 
 

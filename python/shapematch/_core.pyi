@@ -20,6 +20,7 @@ __all__ = [
     "pair_fallbacks",
     "polar",
     "rmsd",
+    "rmsd_gradient",
     "rmsd_matrix",
     "rmsd_pair",
     "set_num_threads",
@@ -179,6 +180,18 @@ def transform(
     linear: NDArray[np.floating],
     translation: NDArray[np.floating],
     src: NDArray[np.floating] | None = None,
+) -> None: ...
+def rmsd_gradient(
+    source: NDArray[np.floating],
+    target: NDArray[np.floating],
+    weights: NDArray[np.floating] | None,
+    linear: NDArray[np.floating],
+    translation: NDArray[np.floating],
+    rmsd: NDArray[np.floating],
+    upstream: NDArray[np.floating],
+    grad_source: NDArray[np.floating] | None = None,
+    grad_target: NDArray[np.floating] | None = None,
+    grad_weights: NDArray[np.floating] | None = None,
 ) -> None: ...
 def superpose(
     dst: NDArray[np.floating],

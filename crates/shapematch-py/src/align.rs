@@ -515,7 +515,7 @@ fn transform_typed<'py, T: Real + Element>(
 }
 
 /// The write borrow of an output array, or the reason there is none.
-fn writable<'py, T: Element>(
+pub(crate) fn writable<'py, T: Element>(
     dst: &Bound<'py, PyAny>,
 ) -> PyResult<numpy::PyReadwriteArrayDyn<'py, T>> {
     let dst = dst.cast::<numpy::PyArrayDyn<T>>()?;

@@ -10,6 +10,7 @@
 
 mod align;
 mod error;
+mod grad;
 mod icp;
 mod linalg;
 mod pairwise;
@@ -117,6 +118,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     icp::register_functions(m)?;
     sim::register(m)?;
     pairwise::register(m)?;
+    grad::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

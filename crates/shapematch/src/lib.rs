@@ -22,6 +22,7 @@ pub mod align;
 pub mod alloc;
 pub mod decomp;
 mod error;
+pub mod grad;
 pub mod icp;
 pub mod lane;
 pub mod mat;

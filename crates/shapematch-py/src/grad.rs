@@ -1,0 +1,131 @@
+//! The gradients of `shapematch.torch`'s CPU path: the core's `grad` kernels on the tensors'
+//! own memory (NumPy views of them), the GIL released.
+
+use crate::align::writable;
+use crate::error::py_err;
+use crate::linalg::c_order;
+use numpy::{Element, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use shapematch::grad::{rmsd_gradient as kernel, Gradients, RmsdFits};
+use shapematch::Real;
+
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(rmsd_gradient, m)?)?;
+    Ok(())
+}
+
+/// ∂(Σ upstream · rmsd) written into `grad_source`, `grad_target`, `grad_weights` (each the
+/// shape of its input, C-contiguous; None: not wanted) from the forward's fits. `source`
+/// and `target` `(B or 1, n, d)`, `weights` `(B or 1, n)` or None, `linear` (`c R`)
+/// `(B, d, d)`, `translation` `(B, d)`, `rmsd` and `upstream` `(B,)`, all of one dtype.
+#[pyfunction]
+#[pyo3(signature = (source, target, weights, linear, translation, rmsd, upstream,
+    grad_source=None, grad_target=None, grad_weights=None))]
+#[allow(clippy::too_many_arguments)]
+fn rmsd_gradient<'py>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+    linear: &Bound<'py, PyAny>,
+    translation: &Bound<'py, PyAny>,
+    rmsd: &Bound<'py, PyAny>,
+    upstream: &Bound<'py, PyAny>,
+    grad_source: Option<&Bound<'py, PyAny>>,
+    grad_target: Option<&Bound<'py, PyAny>>,
+    grad_weights: Option<&Bound<'py, PyAny>>,
+) -> PyResult<()> {
+    let args = (
+        source,
+        target,
+        weights,
+        [linear, translation, rmsd, upstream],
+        [grad_source, grad_target, grad_weights],
+    );
+    if source.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
+        typed::<f32>(py, args)
+    } else if source.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
+        typed::<f64>(py, args)
+    } else {
+        Err(PyTypeError::new_err(
+            "expected float32 or float64 point arrays",
+        ))
+    }
+}
+
+type Args<'a, 'py> = (
+    &'a Bound<'py, PyAny>,
+    &'a Bound<'py, PyAny>,
+    Option<&'a Bound<'py, PyAny>>,
+    [&'a Bound<'py, PyAny>; 4],
+    [Option<&'a Bound<'py, PyAny>>; 3],
+);
+
+fn typed<'py, T: Real + Element>(py: Python<'py>, args: Args<'_, 'py>) -> PyResult<()> {
+    let (source, target, weights, fits, grads) = args;
+    let read = |a: &Bound<'py, PyAny>| a.extract::<PyReadonlyArrayDyn<'py, T>>();
+    let (source, target) = (read(source)?, read(target)?);
+    let weights = weights.map(read).transpose()?;
+    let [linear, translation, rmsd, upstream] = fits;
+    let fits = [
+        read(linear)?,
+        read(translation)?,
+        read(rmsd)?,
+        read(upstream)?,
+    ];
+    let shape = source.shape();
+    let (n, d) = match shape[..] {
+        [_, n, d] if d == 2 || d == 3 => (n, d),
+        _ => {
+            return Err(PyValueError::new_err(
+                "source must have shape (B, n, 2 or 3)",
+            ))
+        }
+    };
+    let mut outs = grads
+        .map(|g| g.map(writable::<T>).transpose())
+        .into_iter()
+        .collect::<PyResult<Vec<_>>>()?;
+    let mut slices = outs.iter_mut().map(|g| {
+        g.as_mut()
+            .map(|a| {
+                a.as_slice_mut()
+                    .map_err(|_| PyValueError::new_err("gradients must be C-contiguous"))
+            })
+            .transpose()
+    });
+    let (gs, gt, gw) = (
+        slices.next().transpose()?.flatten(),
+        slices.next().transpose()?.flatten(),
+        slices.next().transpose()?.flatten(),
+    );
+    let source = c_order(&source, "source")?;
+    let target = c_order(&target, "target")?;
+    let weights = weights
+        .as_ref()
+        .map(|w| c_order(w, "weights"))
+        .transpose()?;
+    let [linear, translation, rmsd, upstream] = [
+        c_order(&fits[0], "linear")?,
+        c_order(&fits[1], "translation")?,
+        c_order(&fits[2], "rmsd")?,
+        c_order(&fits[3], "upstream")?,
+    ];
+    let fits = RmsdFits {
+        linear,
+        translation,
+        rmsd,
+        upstream,
+    };
+    let out = Gradients {
+        source: gs,
+        target: gt,
+        weights: gw,
+    };
+    py.detach(|| match d {
+        2 => kernel::<T, 2>(source, target, weights, n, fits, out),
+        _ => kernel::<T, 3>(source, target, weights, n, fits, out),
+    })
+    .map_err(py_err)
+}

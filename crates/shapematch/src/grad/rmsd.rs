@@ -1,0 +1,249 @@
+//! The RMSD's gradient by the envelope theorem (derivations/gradients.md, section 1).
+//!
+//! The fit is optimal, so the RMSD's derivative is its partial derivative at the fit: with
+//! ρᵢ = yᵢ − (M xᵢ + t), M = c R, W = Σ wᵢ and e the RMSD,
+//! ∂e/∂yᵢ = wᵢ ρᵢ / (W e), ∂e/∂xᵢ = −wᵢ Mᵀρᵢ / (W e), ∂e/∂wᵢ = (‖ρᵢ‖² − e²) / (2 W e),
+//! and 0 where e = 0. No singular values, no rotation derivative: one read of the points and
+//! one write of their gradient, in f64 and rounded once.
+
+use rayon::prelude::*;
+
+use crate::alloc::filled;
+use crate::lane::Real;
+use crate::threads::{install, items_per_job};
+use crate::Error;
+
+/// Each item's fit as the forward returned it, and the loss's derivative in its RMSD.
+pub struct RmsdFits<'a, T> {
+    /// `c R` of each item, row-major (`B·D·D`).
+    pub linear: &'a [T],
+    /// `t` of each item (`B·D`).
+    pub translation: &'a [T],
+    /// The RMSD of each item (`B`): the batch's size.
+    pub rmsd: &'a [T],
+    /// ∂L/∂e of each item (`B`).
+    pub upstream: &'a [T],
+}
+
+/// Where the gradients go, each as long as its input (`None`: not wanted). An input shared by
+/// the batch (one point set or weight vector for all items) gets the sum over the items.
+pub struct Gradients<'a, T> {
+    /// ∂L/∂source.
+    pub source: Option<&'a mut [T]>,
+    /// ∂L/∂target.
+    pub target: Option<&'a mut [T]>,
+    /// ∂L/∂weights.
+    pub weights: Option<&'a mut [T]>,
+}
+
+/// Where one job puts one input's gradient: its items' own slice, its own sum over its
+/// items (a shared input's, added in job order afterwards), or nowhere.
+enum Sink<'a, T> {
+    Skip,
+    Write(&'a mut [T]),
+    Add(Vec<f64>),
+}
+
+impl<T: Real> Sink<'_, T> {
+    #[inline(always)]
+    fn put(&mut self, at: usize, shared_at: usize, value: f64) {
+        match self {
+            Sink::Skip => {}
+            Sink::Write(out) => out[at] = T::splat(value),
+            Sink::Add(sum) => sum[shared_at] += value,
+        }
+    }
+}
+
+struct Job<'a, T> {
+    first: usize,
+    count: usize,
+    sinks: [Sink<'a, T>; 3],
+}
+
+fn mismatch(buffer: &str, expected: usize, got: usize) -> Error {
+    Error::BufferLength {
+        buffer: buffer.into(),
+        expected,
+        got,
+    }
+}
+
+/// The gradient of `Σ_b upstream_b · rmsd_b` in the source, target and weights of a batch of
+/// `B` items of `n` points in `D` dimensions (each input one per item or one for all, the
+/// weights optional), from the forward's fits.
+///
+/// A shared input's sum over the items runs over fixed jobs of whole items (set by `n`
+/// alone), then in job order, so the bits do not depend on the number of threads.
+///
+/// # Errors
+/// [`Error::BufferLength`] when a buffer does not match `n`, `D` and the batch;
+/// [`Error::OutOfMemory`] when the shared sums cannot be allocated.
+pub fn rmsd_gradient<T: Real, const D: usize>(
+    source: &[T],
+    target: &[T],
+    weights: Option<&[T]>,
+    n: usize,
+    fits: RmsdFits<'_, T>,
+    out: Gradients<'_, T>,
+) -> Result<(), Error> {
+    let items = fits.rmsd.len();
+    // Whether an input is one for the whole batch (a batch of one counts as per item).
+    let is_shared = |buffer: &str, got: usize, one: usize| {
+        if got == items * one {
+            Ok(false)
+        } else if got == one {
+            Ok(true)
+        } else {
+            Err(mismatch(buffer, items * one, got))
+        }
+    };
+    let shared = [
+        is_shared("source", source.len(), n * D)?,
+        is_shared("target", target.len(), n * D)?,
+        weights.map_or(Ok(false), |w| is_shared("weights", w.len(), n))?,
+    ];
+    for (name, got, one) in [
+        ("linear", fits.linear.len(), D * D),
+        ("translation", fits.translation.len(), D),
+        ("upstream", fits.upstream.len(), 1),
+    ] {
+        if got != items * one {
+            return Err(mismatch(name, items * one, got));
+        }
+    }
+    let inputs = [source.len(), target.len(), weights.map_or(0, <[T]>::len)];
+    let outputs = [out.source, out.target, out.weights];
+    for (k, name) in ["source gradient", "target gradient", "weights gradient"]
+        .into_iter()
+        .enumerate()
+    {
+        match &outputs[k] {
+            Some(g) if g.len() != inputs[k] || (k == 2 && weights.is_none()) => {
+                return Err(mismatch(name, inputs[k], g.len()))
+            }
+            _ => {}
+        }
+    }
+    if items == 0 || n == 0 {
+        return Ok(());
+    }
+    // The shared inputs' gradients are written after the jobs' sums; the others by the jobs.
+    let mut totals: [Option<&mut [T]>; 3] = [None, None, None];
+    let mut per_item: [Option<&mut [T]>; 3] = [None, None, None];
+    for (k, g) in outputs.into_iter().enumerate() {
+        if shared[k] {
+            totals[k] = g;
+        } else {
+            per_item[k] = g;
+        }
+    }
+    let lens = [n * D, n * D, n];
+    let per_job = items_per_job(n);
+    let mut jobs = Vec::new();
+    let mut first = 0;
+    while first < items {
+        let count = per_job.min(items - first);
+        let mut sinks = [Sink::Skip, Sink::Skip, Sink::Skip];
+        for k in 0..3 {
+            if totals[k].is_some() {
+                sinks[k] = Sink::Add(filled(0.0, lens[k])?);
+            } else if let Some(rest) = per_item[k].take() {
+                let (head, tail) = rest.split_at_mut(count * lens[k]);
+                sinks[k] = Sink::Write(head);
+                per_item[k] = Some(tail);
+            }
+        }
+        jobs.push(Job {
+            first,
+            count,
+            sinks,
+        });
+        first += count;
+    }
+    let run = |job: &mut Job<'_, T>| {
+        for i in 0..job.count {
+            let item = job.first + i;
+            let at = |k: usize| if shared[k] { 0 } else { item * lens[k] };
+            let xs = &source[at(0)..][..n * D];
+            let ys = &target[at(1)..][..n * D];
+            let ws = weights.map(|w| &w[at(2)..][..n]);
+            let m: [[f64; D]; D] = core::array::from_fn(|a| {
+                core::array::from_fn(|c| fits.linear[(item * D + a) * D + c].to_f64())
+            });
+            let t: [f64; D] = core::array::from_fn(|a| fits.translation[item * D + a].to_f64());
+            let e = fits.rmsd[item].to_f64();
+            let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
+            let k = if e > 0.0 {
+                fits.upstream[item].to_f64() / (e * total)
+            } else {
+                0.0
+            };
+            let [sx, sy, sw] = &mut job.sinks;
+            point_terms::<T, D>(xs, ys, ws, &m, &t, k, e * e, i * n, [sx, sy, sw]);
+        }
+    };
+    if jobs.len() == 1 {
+        run(&mut jobs[0]);
+    } else {
+        install(|| jobs.par_iter_mut().for_each(run));
+    }
+    for (k, total) in totals.iter_mut().enumerate() {
+        let Some(out) = total.as_deref_mut() else {
+            continue;
+        };
+        let mut sum = vec![0.0f64; 0];
+        for job in &mut jobs {
+            if let Sink::Add(part) = core::mem::replace(&mut job.sinks[k], Sink::Skip) {
+                if sum.is_empty() {
+                    sum = part;
+                } else {
+                    sum.iter_mut().zip(&part).for_each(|(a, b)| *a += b);
+                }
+            }
+        }
+        out.iter_mut()
+            .zip(&sum)
+            .for_each(|(o, v)| *o = T::splat(*v));
+    }
+    Ok(())
+}
+
+/// One item's terms: ρ = y − (M x + t), then k w ρ, −k w Mᵀρ and k (‖ρ‖² − e²) / 2 into
+/// the sinks (at the item's `local` offset within its job for per-item ones).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn point_terms<T: Real, const D: usize>(
+    xs: &[T],
+    ys: &[T],
+    ws: Option<&[T]>,
+    m: &[[f64; D]; D],
+    t: &[f64; D],
+    k: f64,
+    e2: f64,
+    local: usize,
+    [sx, sy, sw]: [&mut Sink<'_, T>; 3],
+) {
+    for j in 0..xs.len() / D {
+        let kw = k * ws.map_or(1.0, |w| w[j].to_f64());
+        let x: [f64; D] = core::array::from_fn(|a| xs[j * D + a].to_f64());
+        let rho: [f64; D] = core::array::from_fn(|a| {
+            let mut v = t[a];
+            for c in 0..D {
+                v += m[a][c] * x[c];
+            }
+            ys[j * D + a].to_f64() - v
+        });
+        let mut norm = 0.0;
+        for a in 0..D {
+            norm += rho[a] * rho[a];
+            sy.put((local + j) * D + a, j * D + a, kw * rho[a]);
+            let mut back = 0.0;
+            for c in 0..D {
+                back += m[c][a] * rho[c];
+            }
+            sx.put((local + j) * D + a, j * D + a, -kw * back);
+        }
+        sw.put(local + j, j, 0.5 * k * (norm - e2));
+    }
+}

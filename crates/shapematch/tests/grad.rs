@@ -1,0 +1,210 @@
+//! `grad::rmsd_gradient` against central differences of the RMSD after re-fitting (the
+//! envelope theorem's claim, checked from the forward alone), and its shared inputs' sums
+//! against the per-item gradients, bit for bit on any number of threads.
+
+use shapematch::grad::{rmsd_gradient, Gradients, RmsdFits};
+use shapematch::threads::set_num_threads;
+use shapematch::{align, AlignOptions, Points};
+
+fn lcg(seed: &mut u64) -> f64 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+}
+
+fn rmsd(x: &[f64], y: &[f64], w: &[f64], opts: AlignOptions) -> f64 {
+    let source = Points {
+        coords: x,
+        weights: Some(w),
+    };
+    align::<f64, 3>(source, y, opts).unwrap().rmsd
+}
+
+/// The forward's columns for each item of a batch (`c R`, `t`, e).
+fn fits(
+    x: &[f64],
+    y: &[f64],
+    w: &[f64],
+    n: usize,
+    items: usize,
+    opts: AlignOptions,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let (mut m, mut t, mut e) = (vec![], vec![], vec![]);
+    for b in 0..items {
+        let xs = &x[(b * n * 3) % x.len()..][..n * 3];
+        let ys = &y[(b * n * 3) % y.len()..][..n * 3];
+        let ws = &w[(b * n) % w.len()..][..n];
+        let source = Points {
+            coords: xs,
+            weights: Some(ws),
+        };
+        let fit = align::<f64, 3>(source, ys, opts).unwrap();
+        for a in 0..3 {
+            for c in 0..3 {
+                m.push(fit.scale * fit.rotation.0[a][c]);
+            }
+            t.push(fit.translation.0[a]);
+        }
+        e.push(fit.rmsd);
+    }
+    (m, t, e)
+}
+
+#[test]
+fn the_gradient_is_the_refitted_rmsds_derivative() {
+    let n = 9;
+    let mut s = 7;
+    for opts in [
+        AlignOptions::default(),
+        AlignOptions {
+            scale: true,
+            reflection: false,
+        },
+        AlignOptions {
+            scale: false,
+            reflection: true,
+        },
+    ] {
+        let x: Vec<f64> = (0..n * 3).map(|_| lcg(&mut s)).collect();
+        let y: Vec<f64> = (0..n * 3).map(|_| 2.0 + lcg(&mut s)).collect();
+        let w: Vec<f64> = (0..n).map(|_| 1.1 + lcg(&mut s)).collect();
+        let (m, t, e) = fits(&x, &y, &w, n, 1, opts);
+        let (mut gx, mut gy, mut gw) = (vec![0.0; n * 3], vec![0.0; n * 3], vec![0.0; n]);
+        rmsd_gradient::<f64, 3>(
+            &x,
+            &y,
+            Some(&w),
+            n,
+            RmsdFits {
+                linear: &m,
+                translation: &t,
+                rmsd: &e,
+                upstream: &[1.0],
+            },
+            Gradients {
+                source: Some(&mut gx),
+                target: Some(&mut gy),
+                weights: Some(&mut gw),
+            },
+        )
+        .unwrap();
+        let h = 1e-6;
+        let diff = |which: usize, k: usize| {
+            let mut p = [x.clone(), y.clone(), w.clone()];
+            p[which][k] += h;
+            let up = rmsd(&p[0], &p[1], &p[2], opts);
+            p[which][k] -= 2.0 * h;
+            let down = rmsd(&p[0], &p[1], &p[2], opts);
+            (up - down) / (2.0 * h)
+        };
+        for (which, got) in [&gx, &gy, &gw].into_iter().enumerate() {
+            for (k, g) in got.iter().enumerate() {
+                let fd = diff(which, k);
+                assert!(
+                    (g - fd).abs() < 1e-7,
+                    "{opts:?} input {which}[{k}]: {g} vs {fd}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_shared_input_gets_the_sum_of_the_items_gradients_on_any_thread_count() {
+    // More items than one job holds, so that the sums run over several jobs.
+    let (n, items) = (40, 1500);
+    let mut s = 3;
+    let x: Vec<f32> = (0..items * n * 3).map(|_| lcg(&mut s) as f32).collect();
+    let y: Vec<f32> = (0..n * 3).map(|_| lcg(&mut s) as f32).collect();
+    let w: Vec<f32> = (0..n).map(|_| 1.5 + lcg(&mut s) as f32).collect();
+    let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<f64>>();
+    let (m, t, e) = fits(
+        &to64(&x),
+        &to64(&y),
+        &to64(&w),
+        n,
+        items,
+        AlignOptions::default(),
+    );
+    let to32 = |v: &[f64]| v.iter().map(|&a| a as f32).collect::<Vec<f32>>();
+    let (m, t, e) = (to32(&m), to32(&t), to32(&e));
+    let up: Vec<f32> = (0..items).map(|i| 1.0 + (i % 7) as f32).collect();
+    let run = |threads: usize| {
+        set_num_threads(threads).unwrap();
+        let (mut gx, mut gy, mut gw) = (vec![0f32; x.len()], vec![0f32; y.len()], vec![0f32; n]);
+        rmsd_gradient::<f32, 3>(
+            &x,
+            &y,
+            Some(&w),
+            n,
+            RmsdFits {
+                linear: &m,
+                translation: &t,
+                rmsd: &e,
+                upstream: &up,
+            },
+            Gradients {
+                source: Some(&mut gx),
+                target: Some(&mut gy),
+                weights: Some(&mut gw),
+            },
+        )
+        .unwrap();
+        (gx, gy, gw)
+    };
+    let one = run(1);
+    assert_eq!(one, run(2));
+    assert_eq!(one, run(3));
+    // The sum over the items of each item's own gradient (the target and weights repeated).
+    let yy: Vec<f32> = y.iter().cycle().take(x.len()).copied().collect();
+    let ww: Vec<f32> = w.iter().cycle().take(items * n).copied().collect();
+    let (mut gy, mut gw) = (vec![0f32; x.len()], vec![0f32; items * n]);
+    rmsd_gradient::<f32, 3>(
+        &x,
+        &yy,
+        Some(&ww),
+        n,
+        RmsdFits {
+            linear: &m,
+            translation: &t,
+            rmsd: &e,
+            upstream: &up,
+        },
+        Gradients {
+            source: None,
+            target: Some(&mut gy),
+            weights: Some(&mut gw),
+        },
+    )
+    .unwrap();
+    for (got, each, len) in [(&one.1, &gy, n * 3), (&one.2, &gw, n)] {
+        for k in 0..len {
+            let sum: f64 = (0..items).map(|b| each[b * len + k] as f64).sum();
+            let scale: f64 = (0..items).map(|b| (each[b * len + k] as f64).abs()).sum();
+            assert!(
+                ((got[k] as f64) - sum).abs() <= 1e-6 * scale,
+                "{k}: {} vs {sum}",
+                got[k]
+            );
+        }
+    }
+}
+
+#[test]
+fn mis_sized_buffers_are_refused() {
+    let x = [0.0f64; 12];
+    let mut g = [0.0f64; 9];
+    let fits = RmsdFits {
+        linear: &[1.0, 0., 0., 0., 1., 0., 0., 0., 1.],
+        translation: &[0.0; 3],
+        rmsd: &[1.0],
+        upstream: &[1.0],
+    };
+    let out = Gradients {
+        source: Some(&mut g),
+        target: None,
+        weights: None,
+    };
+    assert!(rmsd_gradient::<f64, 3>(&x, &x, None, 4, fits, out).is_err());
+}

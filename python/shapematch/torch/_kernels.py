@@ -1,0 +1,258 @@
+"""The forward and backward passes as batched torch operations, on any device.
+
+The forward is the CUDA path (the CPU's runs the Rust core, ``_ops.py``) and is tested on
+CPU tensors against it; the backward serves both. Everything is computed in float64 and
+returned in the caller's dtype. The formulas are ``derivations/gradients.md``'s, section by
+section. Shapes: point sets ``(B, n, d)`` or ``(n, d)`` (one side shared by the batch),
+weights ``(B, n)``, ``(n,)`` or None.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+
+class Fit(NamedTuple):
+    """Everything of one alignment that its derivatives need, in float64."""
+
+    xc: Tensor  # centroids (B, d)
+    yc: Tensor
+    x: Tensor  # centred points
+    y: Tensor
+    w: Tensor  # weights, (B, n) or (n,) (ones without weights)
+    total: Tensor  # Σw, (B,) or ()
+    u: Tensor  # H = U diag(S) Vᵀ
+    s: Tensor
+    v: Tensor
+    signed: Tensor  # σ̃: S with the last carrying det(V Uᵀ) unless reflections are allowed
+
+
+def threshold(dtype: torch.dtype, d: int) -> float:
+    """d·ε of the computing dtype: the rank's and the degenerate rule's relative cut."""
+    return d * torch.finfo(dtype).eps
+
+
+def fit(source: Tensor, target: Tensor, weights: Tensor | None, reflection: bool) -> Fit:
+    x, y = source.double(), target.double()
+    n = x.shape[-2]
+    w = torch.ones(n, dtype=torch.float64, device=x.device) if weights is None else weights
+    w = w.double()
+    total = w.sum(-1)
+    xc = (w[..., None] * x).sum(-2) / total[..., None]
+    yc = (w[..., None] * y).sum(-2) / total[..., None]
+    x = x - xc[..., None, :]
+    y = y - yc[..., None, :]
+    h = (w[..., None] * x).mT @ y
+    u, s, vh = torch.linalg.svd(h)
+    v = vh.mT
+    signed = s.clone()
+    if not reflection:
+        sign = torch.sign(torch.linalg.det(u) * torch.linalg.det(v))
+        signed[..., -1] = s[..., -1] * sign
+    return Fit(xc, yc, x, y, w, total, u, s, v, signed)
+
+
+def degenerate(f: Fit, dtype: torch.dtype, reflection: bool) -> Tensor:
+    """σ_{d−1} + σ̃_d ≤ d ε σ₁ (also where σ₁ = 0), or with reflections allowed σ_d ≤ d ε σ₁:
+    the fit is not unique to working precision, and its derivative is lost."""
+    d = f.s.shape[-1]
+    gap = f.s[..., -1] if reflection else f.s[..., -2] + f.signed[..., -1]
+    return gap <= threshold(dtype, d) * f.s[..., 0]
+
+
+def rank(f: Fit, dtype: torch.dtype) -> Tensor:
+    d = f.s.shape[-1]
+    return (f.s > threshold(dtype, d) * f.s[..., :1]).sum(-1)
+
+
+def align(
+    source: Tensor, target: Tensor, weights: Tensor | None, scale: bool, reflection: bool
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Rotation, translation, scale, rmsd, rank and degenerate, as the core computes them
+    (the identity and scale 1 where σ₁ = 0)."""
+    dtype = source.dtype
+    f = fit(source, target, weights, reflection)
+    d = f.s.shape[-1]
+    ones = torch.ones_like(f.signed)
+    # D's last entry is sign det(V Uᵀ) (even where σ_d = 0, so that det R = +1).
+    if not reflection:
+        ones[..., -1] = torch.sign(torch.linalg.det(f.u) * torch.linalg.det(f.v))
+    r = (f.v * ones[..., None, :]) @ f.u.mT
+    empty = f.s[..., 0] == 0
+    eye = torch.eye(d, dtype=torch.float64, device=r.device)
+    r = torch.where(empty[..., None, None], eye, r)
+    c = torch.ones_like(f.s[..., 0])
+    if scale:
+        sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
+        c = torch.where(empty | (sx == 0), c, f.signed.sum(-1) / torch.where(sx == 0, 1, sx))
+    t = f.yc - c[..., None] * (r @ f.xc[..., None])[..., 0]
+    e = rmsd_of(f, r, c)
+    return (
+        r.to(dtype),
+        t.to(dtype),
+        c.to(dtype),
+        e.to(dtype),
+        rank(f, dtype),
+        degenerate(f, dtype, reflection),
+    )
+
+
+def residuals(f: Fit, r: Tensor, c: Tensor) -> Tensor:
+    """ρᵢ = y′ᵢ − c R x′ᵢ, (B, n, d)."""
+    return f.y - c[..., None, None] * (f.x @ r.mT)
+
+
+def rmsd_of(f: Fit, r: Tensor, c: Tensor) -> Tensor:
+    rho = residuals(f, r, c)
+    return ((f.w * (rho * rho).sum(-1)).sum(-1) / f.total).sqrt()
+
+
+def rmsd_backward(
+    f: Fit, r: Tensor, c: Tensor, e: Tensor, ge: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Section 1: ∂e/∂x, ∂e/∂y, ∂e/∂w times ``ge``, by the envelope theorem (0 where e = 0)."""
+    rho = residuals(f, r, c)
+    e = e.double()
+    k = torch.where(e > 0, ge.double() / torch.where(e > 0, e, 1), 0) / f.total
+    gy = (k[..., None] * f.w)[..., None] * rho
+    gx = -c[..., None, None] * (gy @ r)
+    gw = 0.5 * k[..., None] * ((rho * rho).sum(-1) - (e * e)[..., None])
+    return gx, gy, gw
+
+
+def rmsd_gradient(
+    source: Tensor,
+    target: Tensor,
+    weights: Tensor | None,
+    r: Tensor,
+    t: Tensor,
+    c: Tensor,
+    e: Tensor,
+    ge: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Section 1 from the forward's fit alone, no SVD: ρᵢ = yᵢ − c R xᵢ − t in float64 (the
+    subtraction of nearly equal points is exact there for float32 inputs)."""
+    x, y = source.double(), target.double()
+    w = (
+        torch.ones(x.shape[-2], dtype=torch.float64, device=x.device)
+        if weights is None
+        else weights.double()
+    )
+    r, t, c, e = r.double(), t.double(), c.double(), e.double()
+    rho = y - (x @ (c[..., None, None] * r).mT + t[..., None, :])
+    k = torch.where(e > 0, ge.double() / torch.where(e > 0, e, 1), 0) / w.sum(-1)
+    gy = (k[..., None] * w)[..., None] * rho
+    gx = -c[..., None, None] * (gy @ r)
+    gw = 0.5 * k[..., None] * ((rho * rho).sum(-1) - (e * e)[..., None])
+    return gx, gy, gw
+
+
+def rotation_vjp(
+    u: Tensor, signed: Tensor, s1: Tensor, r: Tensor, g: Tensor, dtype: torch.dtype
+) -> Tensor:
+    """Section 2: Ā = 2 R U (F ∘ skew(Uᵀ Rᵀ Ḡ U)) Uᵀ for the polar factor R of A = R S,
+    S = U diag(σ̃) Uᵀ; pairs with σ̃ᵢ + σ̃ⱼ ≤ d ε σ₁ (ε of the caller's ``dtype``, the
+    degenerate rule's) get F = 0."""
+    d = signed.shape[-1]
+    pair = signed[..., :, None] + signed[..., None, :]
+    cut = threshold(dtype, d) * s1[..., None, None]
+    keep = pair > cut
+    f = torch.where(keep, 1 / torch.where(keep, pair, 1), 0)
+    gh = u.mT @ r.mT @ g @ u
+    y = f * (gh - gh.mT) / 2
+    return 2 * r @ u @ y @ u.mT
+
+
+def align_backward(
+    f: Fit,
+    r: Tensor,
+    c: Tensor,
+    e: Tensor,
+    grads: tuple[Tensor | None, Tensor | None, Tensor | None, Tensor | None],
+    scale: bool,
+    dtype: torch.dtype,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """∂L/∂x, ∂L/∂y, ∂L/∂w (float64, per item of the batch ``B``) from the outputs'
+    gradients (rotation, translation, scale, rmsd; None for those the loss does not use)."""
+    g_r, g_t, g_c, g_e = (None if g is None else g.double() for g in grads)
+    b = f.s.shape[:-1]
+    d = f.s.shape[-1]
+    zeros = torch.zeros
+    dev = r.device
+    gx = zeros((*b, f.x.shape[-2], d), dtype=torch.float64, device=dev)
+    gy = torch.zeros_like(gx)
+    gw = zeros(gx.shape[:-1], dtype=torch.float64, device=dev)
+    gr = zeros((*b, d, d), dtype=torch.float64, device=dev) if g_r is None else g_r
+    gc = zeros(b, dtype=torch.float64, device=dev) if g_c is None else g_c.clone()
+    gxc = zeros((*b, d), dtype=torch.float64, device=dev)
+    gyc = zeros((*b, d), dtype=torch.float64, device=dev)
+    if g_t is not None:  # section 3: t = ȳ − c R x̄
+        gyc = gyc + g_t
+        gxc = gxc - c[..., None] * (r.mT @ g_t[..., None])[..., 0]
+        gr = gr - c[..., None, None] * (g_t[..., :, None] * f.xc[..., None, :])
+        gc = gc - (g_t * (r @ f.xc[..., None])[..., 0]).sum(-1)
+    if g_e is not None:  # section 1
+        ex, ey, ew = rmsd_backward(f, r, c, e, g_e)
+        gx, gy, gw = gx + ex, gy + ey, gw + ew
+    gh = zeros((*b, d, d), dtype=torch.float64, device=dev)
+    empty = f.s[..., 0] == 0
+    if scale:  # section 3: c = Σσ̃ / Sₓ
+        sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
+        live = ~empty & (sx > 0)
+        k = torch.where(live, gc / torch.where(live, sx, 1), 0)
+        gh = gh + k[..., None, None] * r.mT
+        gx = gx - (2 * (k * c)[..., None] * f.w)[..., None] * f.x
+        gw = gw - (k * c)[..., None] * (f.x * f.x).sum(-1)
+    # Section 2 on A = Hᵀ (whose polar factor is R, with S's eigenvectors U).
+    ga = rotation_vjp(f.u, f.signed, f.s[..., 0], r, gr, dtype)
+    gh = gh + torch.where(empty[..., None, None], 0, ga.mT)
+    # Section 4: H = Σ wᵢ x′ᵢ y′ᵢᵀ, then the centroids.
+    gx = gx + f.w[..., None] * (f.y @ gh.mT)
+    gy = gy + f.w[..., None] * (f.x @ gh)
+    gw = gw + ((f.x @ gh) * f.y).sum(-1)
+    wn = f.w / f.total[..., None]
+    gx = gx + wn[..., None] * gxc[..., None, :]
+    gy = gy + wn[..., None] * gyc[..., None, :]
+    gw = gw + ((f.x @ gxc[..., None])[..., 0] + (f.y @ gyc[..., None])[..., 0]) / f.total[..., None]
+    return gx, gy, gw
+
+
+def polar(a: Tensor) -> tuple[Tensor, Tensor]:
+    """Section 5's forward: R = U_A D V_Aᵀ (proper), S = sym(Rᵀ A)."""
+    r, s, _ = polar_fit(a)
+    return r.to(a.dtype), s.to(a.dtype)
+
+
+def polar_fit(a: Tensor) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor, Tensor]]:
+    """R, S and (S's eigenvectors, σ̃, σ₁); NaN for the matrices with a NaN or Inf, as the
+    core's (the SVD itself gets zeros there)."""
+    bad = ~torch.isfinite(a).all(-1).all(-1)[..., None, None]
+    a64 = torch.where(bad, 0, a.double())
+    u, s, vh = torch.linalg.svd(a64)
+    v = vh.mT
+    sign = torch.sign(torch.linalg.det(u) * torch.linalg.det(v))
+    ones = torch.ones_like(s)
+    ones[..., -1] = sign
+    r = (u * ones[..., None, :]) @ vh
+    st = r.mT @ a64
+    signed = s * ones
+    nan = torch.tensor(torch.nan, dtype=torch.float64, device=a.device)
+    r = torch.where(bad, nan, r)
+    return r, torch.where(bad, nan, (st + st.mT) / 2), (v, signed, s[..., 0])
+
+
+def polar_backward(a: Tensor, g_r: Tensor | None, g_s: Tensor | None) -> Tensor:
+    """Section 5: Ā from R̄ and S̄ (float64; the degenerate rule in ``a``'s dtype)."""
+    r, _, (v, signed, s1) = polar_fit(a)
+    a64 = a.double()  # NaN in, NaN gradient out: r is NaN there
+    gr = torch.zeros_like(r) if g_r is None else g_r.double()
+    ga = torch.zeros_like(r)
+    if g_s is not None:
+        gs = g_s.double()
+        gs = (gs + gs.mT) / 2
+        gr = gr + a64 @ gs
+        ga = ga + r @ gs
+    return ga + rotation_vjp(v, signed, s1, r, gr, a.dtype)

@@ -1,0 +1,311 @@
+"""The operators ``shapematch::align``, ``shapematch::rmsd`` and ``shapematch::polar``,
+registered with ``torch.library`` (fake tensors for ``torch.compile``, autograd by
+``derivations/gradients.md``).
+
+CPU tensors run the Rust core (the arrays are the tensors' own memory, the GIL released);
+other devices run ``_kernels.py``'s batched torch operations. The inputs arrive validated and
+in one dtype, float32 or float64, with their shapes checked and their batch shapes as the
+caller's; the values are checked here (the core checks its own), where ``torch.compile``
+leaves data-dependent checks to run time.
+"""
+
+# No `from __future__ import annotations`: torch.library reads the schema from the
+# annotations themselves.
+from typing import Optional
+
+import numpy as np
+import torch
+from torch import Tensor
+
+import shapematch as sm
+from shapematch import _core
+from shapematch.torch import _checks, _kernels
+
+Six = tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]
+
+
+def _array(t: Tensor) -> np.ndarray:
+    return t.detach().numpy()
+
+
+def uses_core(t: Tensor) -> bool:
+    """Whether ``t`` goes to the Rust core (CPU tensors; the tests also run the other path
+    on CPU tensors by replacing this)."""
+    return t.device.type == "cpu"
+
+
+def _forward(
+    source: Tensor,
+    target: Tensor,
+    weights: Optional[Tensor],
+    scale: bool,
+    reflection: bool,
+    mask: bool = True,
+) -> Six:
+    """The six outputs; without ``mask``, ``degenerate`` is left all False (the RMSD's
+    gradient needs no rotation derivative, so ``rmsd_op`` skips the singular values)."""
+    if not uses_core(source):
+        _checks.pair_values(source, target, weights)
+        return _kernels.align(source, target, weights, scale, reflection)
+    fit = sm.align(
+        _array(source),
+        _array(target),
+        weights=None if weights is None else _array(weights),
+        scale=scale,
+        reflection=reflection,
+    )
+    r, t, c, e, k = (torch.from_numpy(np.asarray(a)) for a in fit)
+    if not mask:
+        return r, t, c, e, k, torch.zeros(k.shape, dtype=torch.bool)
+    # The degenerate rule needs the signed singular values, which the core does not return.
+    f = _kernels.fit(source, target, weights, reflection)
+    return r, t, c, e, k, _kernels.degenerate(f, r.dtype, reflection)
+
+
+def _shapes(source: Tensor, target: Tensor, weights: Optional[Tensor]) -> tuple[int, ...]:
+    shapes = [source.shape[:-2], target.shape[:-2]]
+    if weights is not None:
+        shapes.append(weights.shape[:-1])
+    return tuple(torch.broadcast_shapes(*shapes))
+
+
+@torch.library.custom_op("shapematch::align", mutates_args=())
+def align_op(
+    source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
+) -> Six:
+    """rotation, translation, scale, rmsd, rank, degenerate."""
+    return _forward(source, target, weights, scale, reflection)
+
+
+@align_op.register_fake
+def _(source, target, weights, scale, reflection):  # type: ignore[no-untyped-def]
+    b, d = _shapes(source, target, weights), source.shape[-1]
+    new = source.new_empty
+    return (
+        new((*b, d, d)),
+        new((*b, d)),
+        new(b),
+        new(b),
+        new(b, dtype=torch.int64),
+        new(b, dtype=torch.bool),
+    )
+
+
+@torch.library.custom_op("shapematch::rmsd", mutates_args=())
+def rmsd_op(
+    source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """rmsd, with the rotation, translation and scale its gradient is formed from."""
+    r, t, c, e, _, _ = _forward(source, target, weights, scale, reflection, mask=False)
+    return e, r, t, c
+
+
+@rmsd_op.register_fake
+def _(source, target, weights, scale, reflection):  # type: ignore[no-untyped-def]
+    b, d = _shapes(source, target, weights), source.shape[-1]
+    new = source.new_empty
+    return new(b), new((*b, d, d)), new((*b, d)), new(b)
+
+
+def _no_second_derivatives() -> None:
+    if torch.is_grad_enabled():
+        raise RuntimeError(
+            "shapematch.torch provides first derivatives only: backward(create_graph=True) "
+            "through it is not supported"
+        )
+
+
+def _to_inputs(
+    ctx: object, gx: Tensor, gy: Tensor, gw: Tensor
+) -> tuple[Optional[Tensor], Optional[Tensor], Optional[Tensor], None, None]:
+    """Per-item float64 gradients summed over the batch where an input was shared, in the
+    inputs' dtype, None for inputs that need none."""
+    source, target, weights = ctx.saved_tensors[:3]  # type: ignore[attr-defined]
+    needs = ctx.needs_input_grad  # type: ignore[attr-defined]
+
+    def shaped(g: Tensor, like: Tensor) -> Tensor:
+        return g.sum_to_size(like.shape).to(like.dtype)
+
+    return (
+        shaped(gx, source) if needs[0] else None,
+        shaped(gy, target) if needs[1] else None,
+        shaped(gw, weights) if weights is not None and needs[2] else None,
+        None,
+        None,
+    )
+
+
+def _setup(ctx, inputs, output):  # type: ignore[no-untyped-def]
+    source, target, weights, scale, reflection = inputs
+    ctx.save_for_backward(source, target, weights, *output[:4])
+    ctx.scale, ctx.reflection = scale, reflection
+
+
+def _align_backward(ctx, g_r, g_t, g_c, g_e, _g_rank, _g_degenerate):  # type: ignore[no-untyped-def]
+    _no_second_derivatives()
+    source, target, weights, r, _, c, e = ctx.saved_tensors
+    f = _kernels.fit(source, target, weights, ctx.reflection)
+    grads = _kernels.align_backward(
+        f, r.double(), c.double(), e, (g_r, g_t, g_c, g_e), ctx.scale, source.dtype
+    )
+    return _to_inputs(ctx, *grads)
+
+
+def _rmsd_backward(ctx, g_e, _g_r, _g_t, _g_c):  # type: ignore[no-untyped-def]
+    _no_second_derivatives()
+    source, target, weights, e, r, t, c = ctx.saved_tensors
+    g_e = torch.zeros_like(e) if g_e is None else g_e
+    needs = [bool(k) for k in ctx.needs_input_grad[:3]]
+    needs[2] = needs[2] and weights is not None
+    grads = rmsd_gradient_op(needs, source, target, weights, r, t, c, e, g_e)
+    return (*(g if k else None for g, k in zip(grads, needs)), None, None)
+
+
+@torch.library.custom_op("shapematch::rmsd_gradient", mutates_args=())
+def rmsd_gradient_op(
+    needs: list[bool],
+    source: Tensor,
+    target: Tensor,
+    weights: Optional[Tensor],
+    r: Tensor,
+    t: Tensor,
+    c: Tensor,
+    e: Tensor,
+    g_e: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """∂L/∂source, ∂L/∂target, ∂L/∂weights, each its input's shape (empty where not in
+    ``needs``)."""
+    if uses_core(source):
+        got = _core_rmsd_gradient(needs, source, target, weights, r, t, c, e, g_e)
+    else:
+        per_item = _kernels.rmsd_gradient(source, target, weights, r, t, c, e, g_e)
+        got = [
+            g.sum_to_size(x.shape).to(x.dtype) if x is not None and k else None
+            for g, x, k in zip(per_item, (source, target, weights), needs)
+        ]
+    return tuple(source.new_empty(0) if g is None else g for g in got)
+
+
+@rmsd_gradient_op.register_fake
+def _(needs, source, target, weights, r, t, c, e, g_e):  # type: ignore[no-untyped-def]
+    return tuple(
+        torch.empty_like(x) if k and x is not None else source.new_empty(0)
+        for x, k in zip((source, target, weights), needs)
+    )
+
+
+def _core_rmsd_gradient(
+    needs: list[bool],
+    source: Tensor,
+    target: Tensor,
+    weights: Optional[Tensor],
+    r: Tensor,
+    t: Tensor,
+    c: Tensor,
+    e: Tensor,
+    g_e: Tensor,
+) -> list[Optional[Tensor]]:
+    """The core's RMSD gradient, written straight into the gradients' memory. An input shared
+    by the whole batch goes in once (the core sums its gradient over the items); one that
+    broadcasts otherwise is expanded, and its gradient summed back."""
+    batch = tuple(e.shape)
+    items = e.numel()
+    d = source.shape[-1]
+
+    def flat(x: Tensor, tail: int) -> tuple[Tensor, bool]:
+        one = x[(0,) * (x.ndim - tail)].numel() == x.numel()
+        if one or tuple(x.shape[:-tail]) == batch:
+            return x.reshape(1 if one else items, *x.shape[-tail:]).contiguous(), False
+        return x.expand(*batch, *x.shape[-tail:]).reshape(
+            items, *x.shape[-tail:]
+        ).contiguous(), True
+
+    inputs = [flat(source, 2), flat(target, 2)]
+    if weights is not None:
+        inputs.append(flat(weights, 1))
+    grads = [torch.empty_like(x) if want else None for (x, _), want in zip(inputs, needs)]
+    linear = (c[..., None, None] * r).reshape(items, d, d).contiguous()
+    _core.rmsd_gradient(
+        inputs[0][0].numpy(),
+        inputs[1][0].numpy(),
+        inputs[2][0].numpy() if weights is not None else None,
+        linear.numpy(),
+        t.reshape(items, d).contiguous().numpy(),
+        e.reshape(items).contiguous().numpy(),
+        g_e.reshape(items).contiguous().numpy(),
+        *(None if g is None else g.numpy() for g in grads),
+    )
+    originals = [source, target, weights]
+    out: list[Optional[Tensor]] = [None, None, None]
+    for k, g in enumerate(grads):
+        if g is not None:
+            x = originals[k]
+            assert x is not None
+            g = g.reshape(*batch, *x.shape[x.ndim - (2 if k < 2 else 1) :]) if inputs[k][1] else g
+            out[k] = g.sum_to_size(x.shape) if inputs[k][1] else g.reshape(x.shape)
+    return out
+
+
+align_op.register_autograd(_align_backward, setup_context=_setup)
+rmsd_op.register_autograd(_rmsd_backward, setup_context=_setup)
+
+
+@torch.library.custom_op("shapematch::polar", mutates_args=())
+def polar_op(a: Tensor) -> tuple[Tensor, Tensor]:
+    """rotation, stretch."""
+    if not uses_core(a):
+        return _kernels.polar(a)
+    r, s = sm.polar(a.detach().numpy())
+    return torch.from_numpy(r), torch.from_numpy(s)
+
+
+@polar_op.register_fake
+def _(a):  # type: ignore[no-untyped-def]
+    return torch.empty_like(a), torch.empty_like(a)
+
+
+def _polar_setup(ctx, inputs, output):  # type: ignore[no-untyped-def]
+    ctx.save_for_backward(inputs[0])
+
+
+def _polar_backward(ctx, g_r, g_s):  # type: ignore[no-untyped-def]
+    _no_second_derivatives()
+    (a,) = ctx.saved_tensors
+    return _kernels.polar_backward(a, g_r, g_s).to(a.dtype)
+
+
+polar_op.register_autograd(_polar_backward, setup_context=_polar_setup)
+
+
+def _vmap_batch(in_dims: tuple[Optional[int], ...], *args: object) -> tuple[object, ...]:
+    """The mapped axis of every mapped tensor first, padded so that it stays in front when the
+    operator broadcasts the batch shapes (which align from the right)."""
+    tails = {0: 2, 1: 2, 2: 1}  # the core axes of source, target and weights
+
+    def rank(i: int, t: Tensor) -> int:
+        return t.ndim - 1 - tails.get(i, 2)
+
+    mapped = [(i, a) for i, (a, d) in enumerate(zip(args, in_dims)) if d is not None]
+    depth = max(rank(i, torch.movedim(a, in_dims[i], 0)) for i, a in mapped)
+    out = list(args)
+    for i, a in mapped:
+        t = torch.movedim(a, in_dims[i], 0)
+        out[i] = t.reshape(t.shape[0], *[1] * (depth - rank(i, t)), *t.shape[1:])
+    return tuple(out)
+
+
+@torch.library.register_vmap("shapematch::align")
+def _(info, in_dims, source, target, weights, scale, reflection):  # type: ignore[no-untyped-def]
+    args = _vmap_batch(in_dims, source, target, weights)
+    return align_op(*args, scale, reflection), (0,) * 6
+
+
+@torch.library.register_vmap("shapematch::rmsd")
+def _(info, in_dims, source, target, weights, scale, reflection):  # type: ignore[no-untyped-def]
+    args = _vmap_batch(in_dims, source, target, weights)
+    return rmsd_op(*args, scale, reflection), (0,) * 4
+
+
+@torch.library.register_vmap("shapematch::polar")
+def _(info, in_dims, a):  # type: ignore[no-untyped-def]
+    return polar_op(torch.movedim(a, in_dims[0], 0)), (0, 0)
