@@ -19,6 +19,7 @@ __all__ = [
     "num_threads",
     "pair_fallbacks",
     "polar",
+    "polar_gradient",
     "rmsd",
     "rmsd_gradient",
     "rmsd_matrix",
@@ -180,6 +181,12 @@ def transform(
     linear: NDArray[np.floating],
     translation: NDArray[np.floating],
     src: NDArray[np.floating] | None = None,
+) -> None: ...
+def polar_gradient(
+    a: NDArray[np.floating],
+    grad_rotation: NDArray[np.floating] | None,
+    grad_stretch: NDArray[np.floating] | None,
+    out: NDArray[np.floating],
 ) -> None: ...
 def rmsd_gradient(
     source: NDArray[np.floating],

@@ -7,11 +7,14 @@ use crate::linalg::c_order;
 use numpy::{Element, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use shapematch::grad::{rmsd_gradient as kernel, Gradients, RmsdFits};
+use shapematch::grad::{
+    polar_gradient as polar_kernel, rmsd_gradient as kernel, Gradients, RmsdFits,
+};
 use shapematch::Real;
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rmsd_gradient, m)?)?;
+    m.add_function(wrap_pyfunction!(polar_gradient, m)?)?;
     Ok(())
 }
 
@@ -126,6 +129,66 @@ fn typed<'py, T: Real + Element>(py: Python<'py>, args: Args<'_, 'py>) -> PyResu
     py.detach(|| match d {
         2 => kernel::<T, 2>(source, target, weights, n, fits, out),
         _ => kernel::<T, 3>(source, target, weights, n, fits, out),
+    })
+    .map_err(py_err)
+}
+
+/// Ā of the polar decomposition of every matrix of `a` `(B, n, n)` from the loss's
+/// derivatives in the rotation and the stretch (each `(B, n, n)` or None), written into
+/// `out` `(B, n, n)`; all C-contiguous, of one dtype.
+#[pyfunction]
+#[pyo3(signature = (a, grad_rotation, grad_stretch, out))]
+fn polar_gradient<'py>(
+    py: Python<'py>,
+    a: &Bound<'py, PyAny>,
+    grad_rotation: Option<&Bound<'py, PyAny>>,
+    grad_stretch: Option<&Bound<'py, PyAny>>,
+    out: &Bound<'py, PyAny>,
+) -> PyResult<()> {
+    if a.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
+        polar_typed::<f32>(py, a, grad_rotation, grad_stretch, out)
+    } else if a.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
+        polar_typed::<f64>(py, a, grad_rotation, grad_stretch, out)
+    } else {
+        Err(PyTypeError::new_err("expected float32 or float64 matrices"))
+    }
+}
+
+fn polar_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    a: &Bound<'py, PyAny>,
+    grad_rotation: Option<&Bound<'py, PyAny>>,
+    grad_stretch: Option<&Bound<'py, PyAny>>,
+    out: &Bound<'py, PyAny>,
+) -> PyResult<()> {
+    let read = |a: &Bound<'py, PyAny>| a.extract::<PyReadonlyArrayDyn<'py, T>>();
+    let a = read(a)?;
+    let n = match a.shape() {
+        [_, n, m] if n == m && (*n == 2 || *n == 3) => *n,
+        _ => {
+            return Err(PyValueError::new_err(
+                "a must have shape (B, 2, 2) or (B, 3, 3)",
+            ))
+        }
+    };
+    let g_r = grad_rotation.map(read).transpose()?;
+    let g_s = grad_stretch.map(read).transpose()?;
+    let mut o = writable::<T>(out)?;
+    let o = o
+        .as_slice_mut()
+        .map_err(|_| PyValueError::new_err("the gradient must be C-contiguous"))?;
+    let a = c_order(&a, "a")?;
+    let g_r = g_r
+        .as_ref()
+        .map(|g| c_order(g, "rotation gradient"))
+        .transpose()?;
+    let g_s = g_s
+        .as_ref()
+        .map(|g| c_order(g, "stretch gradient"))
+        .transpose()?;
+    py.detach(|| match n {
+        2 => polar_kernel::<T, 2>(a, g_r, g_s, o),
+        _ => polar_kernel::<T, 3>(a, g_r, g_s, o),
     })
     .map_err(py_err)
 }

@@ -208,3 +208,56 @@ fn mis_sized_buffers_are_refused() {
     };
     assert!(rmsd_gradient::<f64, 3>(&x, &x, None, 4, fits, out).is_err());
 }
+
+#[test]
+fn the_polar_gradient_is_the_factors_derivative() {
+    use shapematch::grad::polar_gradient;
+    use shapematch::{Decompose, Mat};
+    let mut s = 11;
+    // Random, repeated singular values (a scaled rotation), det < 0, nearly singular.
+    let mut items: Vec<[[f64; 3]; 3]> = (0..4)
+        .map(|_| core::array::from_fn(|_| core::array::from_fn(|_| lcg(&mut s))))
+        .collect();
+    items.push([[0.0, -2.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, 2.0]]);
+    items.push([[1.0, 0.2, 0.0], [0.1, -2.0, 0.3], [0.0, 0.4, 0.5]]);
+    items.push([[1.0, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 1e-3]]);
+    let a: Vec<f64> = items.iter().flatten().flatten().copied().collect();
+    let g_r: Vec<f64> = (0..a.len()).map(|_| lcg(&mut s)).collect();
+    let g_s: Vec<f64> = (0..a.len()).map(|_| lcg(&mut s)).collect();
+    let mut out = vec![0.0; a.len()];
+    polar_gradient::<f64, 3>(&a, Some(&g_r), Some(&g_s), &mut out).unwrap();
+    // L = ⟨Ḡ_R, R⟩ + ⟨Ḡ_S, S⟩ by central differences of the core's polar.
+    let loss = |m: &[f64], b: usize| {
+        let p = Mat::<f64, 3>(core::array::from_fn(|i| {
+            core::array::from_fn(|j| m[i * 3 + j])
+        }))
+        .polar();
+        (0..9)
+            .map(|k| {
+                g_r[b * 9 + k] * p.rotation.0[k / 3][k % 3]
+                    + g_s[b * 9 + k] * p.stretch.0[k / 3][k % 3]
+            })
+            .sum::<f64>()
+    };
+    let h = 1e-7;
+    for b in 0..items.len() {
+        for k in 0..9 {
+            let mut m = a[b * 9..b * 9 + 9].to_vec();
+            m[k] += h;
+            let up = loss(&m, b);
+            m[k] -= 2.0 * h;
+            let fd = (up - loss(&m, b)) / (2.0 * h);
+            let got = out[b * 9 + k];
+            assert!(
+                (got - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+                "item {b}[{k}]: {got} vs {fd}"
+            );
+        }
+    }
+    // NaN in, NaN out, for that matrix only.
+    let mut bad = a[..18].to_vec();
+    bad[9] = f64::NAN;
+    let mut out = vec![0.0; 18];
+    polar_gradient::<f64, 3>(&bad, Some(&g_r[..18]), None, &mut out).unwrap();
+    assert!(out[..9].iter().all(|x| x.is_finite()) && out[9..].iter().all(|x| x.is_nan()));
+}

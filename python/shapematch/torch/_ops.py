@@ -271,7 +271,32 @@ def _polar_setup(ctx, inputs, output):  # type: ignore[no-untyped-def]
 def _polar_backward(ctx, g_r, g_s):  # type: ignore[no-untyped-def]
     _no_second_derivatives()
     (a,) = ctx.saved_tensors
-    return _kernels.polar_backward(a, g_r, g_s).to(a.dtype)
+    return polar_gradient_op(a, g_r, g_s)
+
+
+@torch.library.custom_op("shapematch::polar_gradient", mutates_args=())
+def polar_gradient_op(a: Tensor, g_r: Optional[Tensor], g_s: Optional[Tensor]) -> Tensor:
+    """Ā from R̄ and S̄ (None for zero)."""
+    if not uses_core(a):
+        return _kernels.polar_backward(a, g_r, g_s).to(a.dtype)
+    n = a.shape[-1]
+    out = torch.empty(a.shape, dtype=a.dtype)
+
+    def flat(t: Tensor) -> np.ndarray:
+        return t.detach().reshape(-1, n, n).contiguous().numpy()
+
+    _core.polar_gradient(
+        flat(a),
+        None if g_r is None else flat(g_r),
+        None if g_s is None else flat(g_s),
+        out.view(-1, n, n).numpy(),
+    )
+    return out
+
+
+@polar_gradient_op.register_fake
+def _(a, g_r, g_s):  # type: ignore[no-untyped-def]
+    return torch.empty_like(a)
 
 
 polar_op.register_autograd(_polar_backward, setup_context=_polar_setup)

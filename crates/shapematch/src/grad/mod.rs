@@ -1,7 +1,9 @@
 //! Derivatives of the alignment's outputs, for automatic differentiation
 //! (derivations/gradients.md): the RMSD's gradient in both point sets and the weights, from
-//! each item's fit alone.
+//! each item's fit alone; the polar decomposition's, over the signed singular values.
 
+mod polar;
 mod rmsd;
 
+pub use polar::polar_gradient;
 pub use rmsd::{rmsd_gradient, Gradients, RmsdFits};
