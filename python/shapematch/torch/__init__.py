@@ -18,7 +18,9 @@ float32 and float64 as the NumPy API (mixed inputs promote to float64); float16 
 are computed in float32 and returned in their dtype. Second derivatives are not provided:
 ``backward(create_graph=True)`` through these functions raises. The operators are
 registered with ``torch.library`` (``shapematch::align``, ``shapematch::rmsd``,
-``shapematch::polar``), so ``torch.compile(fullgraph=True)`` traces them. CPU tensors run the
+``shapematch::polar``), so ``torch.compile(fullgraph=True)`` traces them and
+``torch.func.vmap`` maps over them (``torch.func.grad`` does not: use ``backward`` or
+``torch.autograd.grad``). CPU tensors run the
 Rust core on the tensors' memory; CUDA tensors run the same algorithms as batched torch
 operations. Needs the extra ``shapematch[torch]`` (torch >= 2.4).
 
