@@ -4,7 +4,7 @@
 
 use shapematch::grad::{rmsd_gradient, Gradients, RmsdFits};
 use shapematch::threads::set_num_threads;
-use shapematch::{align, AlignOptions, Points};
+use shapematch::{align, AlignOptions, Points, Real};
 
 fn lcg(seed: &mut u64) -> f64 {
     *seed = seed
@@ -51,6 +51,37 @@ fn fits(
     (m, t, e)
 }
 
+/// The three gradients (all of the weights' too) of the fits `(c R, t, e)` and the loss's
+/// `upstream`, each as long as its input.
+fn gradients<T: Real>(
+    (x, y, w): (&[T], &[T], &[T]),
+    n: usize,
+    (m, t, e): (&[T], &[T], &[T]),
+    upstream: &[T],
+) -> (Vec<T>, Vec<T>, Vec<T>) {
+    let zeros = |len: usize| vec![T::splat(0.0); len];
+    let (mut gx, mut gy, mut gw) = (zeros(x.len()), zeros(y.len()), zeros(w.len()));
+    rmsd_gradient::<T, 3>(
+        x,
+        y,
+        Some(w),
+        n,
+        RmsdFits {
+            linear: m,
+            translation: t,
+            rmsd: e,
+            upstream,
+        },
+        Gradients {
+            source: Some(&mut gx),
+            target: Some(&mut gy),
+            weights: Some(&mut gw),
+        },
+    )
+    .unwrap();
+    (gx, gy, gw)
+}
+
 #[test]
 fn the_gradient_is_the_refitted_rmsds_derivative() {
     let n = 9;
@@ -70,25 +101,7 @@ fn the_gradient_is_the_refitted_rmsds_derivative() {
         let y: Vec<f64> = (0..n * 3).map(|_| 2.0 + lcg(&mut s)).collect();
         let w: Vec<f64> = (0..n).map(|_| 1.1 + lcg(&mut s)).collect();
         let (m, t, e) = fits(&x, &y, &w, n, 1, opts);
-        let (mut gx, mut gy, mut gw) = (vec![0.0; n * 3], vec![0.0; n * 3], vec![0.0; n]);
-        rmsd_gradient::<f64, 3>(
-            &x,
-            &y,
-            Some(&w),
-            n,
-            RmsdFits {
-                linear: &m,
-                translation: &t,
-                rmsd: &e,
-                upstream: &[1.0],
-            },
-            Gradients {
-                source: Some(&mut gx),
-                target: Some(&mut gy),
-                weights: Some(&mut gw),
-            },
-        )
-        .unwrap();
+        let (gx, gy, gw) = gradients((&x, &y, &w), n, (&m, &t, &e), &[1.0]);
         let h = 1e-6;
         let diff = |which: usize, k: usize| {
             let mut p = [x.clone(), y.clone(), w.clone()];
@@ -132,26 +145,7 @@ fn a_shared_input_gets_the_sum_of_the_items_gradients_on_any_thread_count() {
     let up: Vec<f32> = (0..items).map(|i| 1.0 + (i % 7) as f32).collect();
     let run = |threads: usize| {
         set_num_threads(threads).unwrap();
-        let (mut gx, mut gy, mut gw) = (vec![0f32; x.len()], vec![0f32; y.len()], vec![0f32; n]);
-        rmsd_gradient::<f32, 3>(
-            &x,
-            &y,
-            Some(&w),
-            n,
-            RmsdFits {
-                linear: &m,
-                translation: &t,
-                rmsd: &e,
-                upstream: &up,
-            },
-            Gradients {
-                source: Some(&mut gx),
-                target: Some(&mut gy),
-                weights: Some(&mut gw),
-            },
-        )
-        .unwrap();
-        (gx, gy, gw)
+        gradients((&x, &y, &w), n, (&m, &t, &e), &up)
     };
     let one = run(1);
     assert_eq!(one, run(2));
@@ -159,25 +153,7 @@ fn a_shared_input_gets_the_sum_of_the_items_gradients_on_any_thread_count() {
     // The sum over the items of each item's own gradient (the target and weights repeated).
     let yy: Vec<f32> = y.iter().cycle().take(x.len()).copied().collect();
     let ww: Vec<f32> = w.iter().cycle().take(items * n).copied().collect();
-    let (mut gy, mut gw) = (vec![0f32; x.len()], vec![0f32; items * n]);
-    rmsd_gradient::<f32, 3>(
-        &x,
-        &yy,
-        Some(&ww),
-        n,
-        RmsdFits {
-            linear: &m,
-            translation: &t,
-            rmsd: &e,
-            upstream: &up,
-        },
-        Gradients {
-            source: None,
-            target: Some(&mut gy),
-            weights: Some(&mut gw),
-        },
-    )
-    .unwrap();
+    let (_, gy, gw) = gradients((&x, &yy, &ww), n, (&m, &t, &e), &up);
     for (got, each, len) in [(&one.1, &gy, n * 3), (&one.2, &gw, n)] {
         for k in 0..len {
             let sum: f64 = (0..items).map(|b| each[b * len + k] as f64).sum();

@@ -27,7 +27,8 @@ class Fit(NamedTuple):
     u: Tensor  # H = U diag(S) Vᵀ
     s: Tensor
     v: Tensor
-    signed: Tensor  # σ̃: S with the last carrying det(V Uᵀ) unless reflections are allowed
+    diagonal: Tensor  # D of R = V D Uᵀ: ones, the last sign det(V Uᵀ) unless reflections
+    signed: Tensor  # σ̃ = D S
 
 
 def threshold(dtype: torch.dtype, d: int) -> float:
@@ -48,11 +49,16 @@ def fit(source: Tensor, target: Tensor, weights: Tensor | None, reflection: bool
     h = (w[..., None] * x).mT @ y
     u, s, vh = torch.linalg.svd(h)
     v = vh.mT
-    signed = s.clone()
-    if not reflection:
-        sign = torch.sign(torch.linalg.det(u) * torch.linalg.det(v))
-        signed[..., -1] = s[..., -1] * sign
-    return Fit(xc, yc, x, y, w, total, u, s, v, signed)
+    diagonal = torch.ones_like(s) if reflection else proper(u, v)
+    return Fit(xc, yc, x, y, w, total, u, s, v, diagonal, diagonal * s)
+
+
+def proper(u: Tensor, v: Tensor) -> Tensor:
+    """D = diag(1, …, 1, sign det(U Vᵀ)), which makes U D Vᵀ (or V D Uᵀ) a rotation, also
+    where the last singular value is 0."""
+    d = torch.ones(u.shape[:-1], dtype=u.dtype, device=u.device)
+    d[..., -1] = torch.sign(torch.linalg.det(u) * torch.linalg.det(v))
+    return d
 
 
 def degenerate(f: Fit, dtype: torch.dtype, reflection: bool) -> Tensor:
@@ -76,11 +82,7 @@ def align(
     dtype = source.dtype
     f = fit(source, target, weights, reflection)
     d = f.s.shape[-1]
-    ones = torch.ones_like(f.signed)
-    # D's last entry is sign det(V Uᵀ) (even where σ_d = 0, so that det R = +1).
-    if not reflection:
-        ones[..., -1] = torch.sign(torch.linalg.det(f.u) * torch.linalg.det(f.v))
-    r = (f.v * ones[..., None, :]) @ f.u.mT
+    r = (f.v * f.diagonal[..., None, :]) @ f.u.mT
     empty = f.s[..., 0] == 0
     eye = torch.eye(d, dtype=torch.float64, device=r.device)
     r = torch.where(empty[..., None, None], eye, r)
@@ -100,27 +102,10 @@ def align(
     )
 
 
-def residuals(f: Fit, r: Tensor, c: Tensor) -> Tensor:
-    """ρᵢ = y′ᵢ − c R x′ᵢ, (B, n, d)."""
-    return f.y - c[..., None, None] * (f.x @ r.mT)
-
-
 def rmsd_of(f: Fit, r: Tensor, c: Tensor) -> Tensor:
-    rho = residuals(f, r, c)
+    """From the residuals ρᵢ = y′ᵢ − c R x′ᵢ (not from the singular values: no cancellation)."""
+    rho = f.y - c[..., None, None] * (f.x @ r.mT)
     return ((f.w * (rho * rho).sum(-1)).sum(-1) / f.total).sqrt()
-
-
-def rmsd_backward(
-    f: Fit, r: Tensor, c: Tensor, e: Tensor, ge: Tensor
-) -> tuple[Tensor, Tensor, Tensor]:
-    """Section 1: ∂e/∂x, ∂e/∂y, ∂e/∂w times ``ge``, by the envelope theorem (0 where e = 0)."""
-    rho = residuals(f, r, c)
-    e = e.double()
-    k = torch.where(e > 0, ge.double() / torch.where(e > 0, e, 1), 0) / f.total
-    gy = (k[..., None] * f.w)[..., None] * rho
-    gx = -c[..., None, None] * (gy @ r)
-    gw = 0.5 * k[..., None] * ((rho * rho).sum(-1) - (e * e)[..., None])
-    return gx, gy, gw
 
 
 def rmsd_gradient(
@@ -168,7 +153,9 @@ def rotation_vjp(
 
 def align_backward(
     f: Fit,
+    inputs: tuple[Tensor, Tensor, Tensor | None],
     r: Tensor,
+    t: Tensor,
     c: Tensor,
     e: Tensor,
     grads: tuple[Tensor | None, Tensor | None, Tensor | None, Tensor | None],
@@ -195,7 +182,7 @@ def align_backward(
         gr = gr - c[..., None, None] * (g_t[..., :, None] * f.xc[..., None, :])
         gc = gc - (g_t * (r @ f.xc[..., None])[..., 0]).sum(-1)
     if g_e is not None:  # section 1
-        ex, ey, ew = rmsd_backward(f, r, c, e, g_e)
+        ex, ey, ew = rmsd_gradient(*inputs, r, t, c, e, g_e)
         gx, gy, gw = gx + ex, gy + ey, gw + ew
     gh = zeros((*b, d, d), dtype=torch.float64, device=dev)
     empty = f.s[..., 0] == 0
@@ -233,12 +220,10 @@ def polar_fit(a: Tensor) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor, Tensor]]
     a64 = torch.where(bad, 0, a.double())
     u, s, vh = torch.linalg.svd(a64)
     v = vh.mT
-    sign = torch.sign(torch.linalg.det(u) * torch.linalg.det(v))
-    ones = torch.ones_like(s)
-    ones[..., -1] = sign
-    r = (u * ones[..., None, :]) @ vh
+    diagonal = proper(u, v)
+    r = (u * diagonal[..., None, :]) @ vh
     st = r.mT @ a64
-    signed = s * ones
+    signed = s * diagonal
     nan = torch.tensor(torch.nan, dtype=torch.float64, device=a.device)
     r = torch.where(bad, nan, r)
     return r, torch.where(bad, nan, (st + st.mT) / 2), (v, signed, s[..., 0])

@@ -115,24 +115,23 @@ def _no_second_derivatives() -> None:
         )
 
 
+def _summed(
+    grads: tuple[Tensor, ...], inputs: tuple[Optional[Tensor], ...], needs: list[bool]
+) -> list[Optional[Tensor]]:
+    """Per-item float64 gradients summed over the batch where an input was broadcast, in the
+    inputs' dtype; None for inputs that need none."""
+    return [
+        g.sum_to_size(x.shape).to(x.dtype) if x is not None and k else None
+        for g, x, k in zip(grads, inputs, needs)
+    ]
+
+
 def _to_inputs(
     ctx: object, gx: Tensor, gy: Tensor, gw: Tensor
 ) -> tuple[Optional[Tensor], Optional[Tensor], Optional[Tensor], None, None]:
-    """Per-item float64 gradients summed over the batch where an input was shared, in the
-    inputs' dtype, None for inputs that need none."""
-    source, target, weights = ctx.saved_tensors[:3]  # type: ignore[attr-defined]
-    needs = ctx.needs_input_grad  # type: ignore[attr-defined]
-
-    def shaped(g: Tensor, like: Tensor) -> Tensor:
-        return g.sum_to_size(like.shape).to(like.dtype)
-
-    return (
-        shaped(gx, source) if needs[0] else None,
-        shaped(gy, target) if needs[1] else None,
-        shaped(gw, weights) if weights is not None and needs[2] else None,
-        None,
-        None,
-    )
+    inputs = tuple(ctx.saved_tensors[:3])  # type: ignore[attr-defined]
+    needs = [bool(k) for k in ctx.needs_input_grad[:3]]  # type: ignore[attr-defined]
+    return (*_summed((gx, gy, gw), inputs, needs), None, None)  # type: ignore[return-value]
 
 
 def _setup(ctx, inputs, output):  # type: ignore[no-untyped-def]
@@ -143,10 +142,18 @@ def _setup(ctx, inputs, output):  # type: ignore[no-untyped-def]
 
 def _align_backward(ctx, g_r, g_t, g_c, g_e, _g_rank, _g_degenerate):  # type: ignore[no-untyped-def]
     _no_second_derivatives()
-    source, target, weights, r, _, c, e = ctx.saved_tensors
+    source, target, weights, r, t, c, e = ctx.saved_tensors
     f = _kernels.fit(source, target, weights, ctx.reflection)
     grads = _kernels.align_backward(
-        f, r.double(), c.double(), e, (g_r, g_t, g_c, g_e), ctx.scale, source.dtype
+        f,
+        (source, target, weights),
+        r.double(),
+        t,
+        c.double(),
+        e,
+        (g_r, g_t, g_c, g_e),
+        ctx.scale,
+        source.dtype,
     )
     return _to_inputs(ctx, *grads)
 
@@ -179,10 +186,7 @@ def rmsd_gradient_op(
         got = _core_rmsd_gradient(needs, source, target, weights, r, t, c, e, g_e)
     else:
         per_item = _kernels.rmsd_gradient(source, target, weights, r, t, c, e, g_e)
-        got = [
-            g.sum_to_size(x.shape).to(x.dtype) if x is not None and k else None
-            for g, x, k in zip(per_item, (source, target, weights), needs)
-        ]
+        got = _summed(per_item, (source, target, weights), needs)
     return tuple(source.new_empty(0) if g is None else g for g in got)
 
 
@@ -235,14 +239,15 @@ def _core_rmsd_gradient(
         g_e.reshape(items).contiguous().numpy(),
         *(None if g is None else g.numpy() for g in grads),
     )
-    originals = [source, target, weights]
     out: list[Optional[Tensor]] = [None, None, None]
-    for k, g in enumerate(grads):
-        if g is not None:
-            x = originals[k]
-            assert x is not None
-            g = g.reshape(*batch, *x.shape[x.ndim - (2 if k < 2 else 1) :]) if inputs[k][1] else g
-            out[k] = g.sum_to_size(x.shape) if inputs[k][1] else g.reshape(x.shape)
+    for k, (g, x) in enumerate(zip(grads, (source, target, weights))):
+        if g is not None and x is not None:
+            expanded = inputs[k][1]
+            out[k] = (
+                g.reshape(*batch, *g.shape[1:]).sum_to_size(x.shape)
+                if expanded
+                else g.reshape(x.shape)
+            )
     return out
 
 
