@@ -163,6 +163,20 @@ def _torch(ns: dict, folder: Path) -> None:
     rho = (ref - ref.mean(0)) - moved
     expected = (rho / (len(ref) * fits.rmsd[:, None, None])).mean(0)
     assert np.allclose(ns["reference"].grad.numpy(), expected, atol=1e-5)
+    # svd: central differences of the NumPy API's polar factor; eigh: of NumPy's eigvalsh on
+    # the lower triangle.
+    a, h = ns["a"].detach().numpy(), 1e-6
+    for i, j in np.ndindex(3, 3):
+        d = np.zeros((3, 3))
+        d[i, j] = h
+        fd = (sm.polar(a + d).rotation[1, 2] - sm.polar(a - d).rotation[1, 2]) / (2 * h)
+        assert abs(ns["a"].grad[i, j].item() - fd) < 1e-6  # float32
+    c = ns["c"].detach().numpy()
+    for i, j in [(0, 0), (1, 0), (1, 1), (0, 1)]:
+        d = np.zeros((2, 2))
+        d[i, j] = h
+        fd = (np.linalg.eigvalsh(c + d)[1] - np.linalg.eigvalsh(c - d)[1]) / (2 * h)
+        assert abs(ns["c"].grad[i, j].item() - fd) < 1e-6
 
 
 #: What each page claims, checked after it ran; a page without claims has no row.

@@ -396,6 +396,9 @@ LAYOUT_CALLS = {
     "align": lambda x, ref: (lambda f: (f.rotation, f.translation, f.rmsd))(smt.align(x, ref)),
     "rmsd": lambda x, ref: (smt.rmsd(x, ref, weights=torch.ones(8, dtype=x.dtype)),),
     "polar": lambda x, ref: tuple(smt.polar(x[:, :3])),
+    # Losses that do not depend on the factors' signs, which may follow the layout's rounding.
+    "svd": lambda x, ref: (lambda f: (f.S, f.U @ f.Vh))(smt.svd(x[:, 2:5])),
+    "eigh": lambda x, ref: (lambda f: (f.eigenvalues,))(smt.eigh(x[:, 3:6])),
 }
 
 

@@ -241,3 +241,92 @@ def polar_backward(a: Tensor, g_r: Tensor | None, g_s: Tensor | None) -> Tensor:
         gr = gr + a64 @ gs
         ga = ga + r @ gs
     return ga + rotation_vjp(v, signed, s1, r, gr, a.dtype)
+
+
+def _finite_or_zero(a: Tensor, lower: bool = False) -> tuple[Tensor, Tensor]:
+    """``a`` in float64 with the non-finite matrices zeroed (LAPACK is not asked about them),
+    and the mask of those matrices, shaped to broadcast over a matrix."""
+    read = a.tril() if lower else a
+    bad = ~torch.isfinite(read).all(-1).all(-1)[..., None, None]
+    return torch.where(bad, 0, a.double()), bad
+
+
+def svd(a: Tensor, rotations: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """U, S, Vh as the core returns them: S descending; with ``rotations``, det U = det Vh = 1
+    and the sign on the last singular value. NaN for the matrices with a NaN or Inf."""
+    a64, bad = _finite_or_zero(a)
+    u, s, vh = torch.linalg.svd(a64)
+    if rotations:
+        du, dv = torch.sign(torch.linalg.det(u)), torch.sign(torch.linalg.det(vh))
+        last = torch.ones_like(s)
+        u = u * torch.cat([last[..., :-1], du[..., None]], -1)[..., None, :]
+        vh = vh * torch.cat([last[..., :-1], dv[..., None]], -1)[..., :, None]
+        s = torch.cat([s[..., :-1], (s[..., -1] * du * dv)[..., None]], -1)
+    nan = torch.tensor(torch.nan, dtype=torch.float64, device=a.device)
+    u, vh = torch.where(bad, nan, u), torch.where(bad, nan, vh)
+    s = torch.where(bad[..., 0], nan, s)
+    # LAPACK's factors come column-major; the core's (and the fake tensors') are row-major.
+    return (
+        u.to(a.dtype).contiguous(),
+        s.to(a.dtype),
+        vh.to(a.dtype).contiguous(),
+    )
+
+
+def _inverse_gaps(values: Tensor, sign: int, dtype: torch.dtype) -> Tensor:
+    """``1/(λⱼ + sign·λᵢ)`` at ``[..., i, j]``, 0 where ``|λⱼ + sign·λᵢ| ≤ n ε max|λ|`` (the
+    diagonal of the differences included): section 6's tolerance band."""
+    n = values.shape[-1]
+    gap = values[..., None, :] + sign * values[..., :, None]
+    cut = threshold(dtype, n) * values.abs().amax(-1)[..., None, None]
+    keep = gap.abs() > cut
+    return torch.where(keep, 1 / torch.where(keep, gap, 1), 0)
+
+
+def svd_backward(
+    u: Tensor,
+    s: Tensor,
+    vh: Tensor,
+    grads: tuple[Tensor | None, Tensor | None, Tensor | None],
+    dtype: torch.dtype,
+) -> Tensor:
+    """Section 6: Ā = U (diag S̄ + ½ E ∘ (X − Xᵀ) + ½ G ∘ (Y − Yᵀ)) Vᵀ with X = UᵀŪ + VᵀV̄,
+    Y = UᵀŪ − VᵀV̄, Eᵢⱼ = 1/(σⱼ − σᵢ), Gᵢⱼ = 1/(σⱼ + σᵢ) over the (signed) singular values,
+    both 0 inside the band (float64; the band in ``dtype``'s ε)."""
+    u, s, vh = u.double(), s.double(), vh.double()
+    g_u, g_s, g_vh = (None if g is None else g.double() for g in grads)
+    p = torch.zeros_like(u) if g_s is None else torch.diag_embed(g_s)
+    if g_u is not None or g_vh is not None:
+        j = torch.zeros_like(u) if g_u is None else u.mT @ g_u
+        k = torch.zeros_like(u) if g_vh is None else vh @ g_vh.mT
+        x, y = j + k, j - k
+        p = p + 0.5 * (
+            _inverse_gaps(s, -1, dtype) * (x - x.mT) + _inverse_gaps(s, 1, dtype) * (y - y.mT)
+        )
+    return u @ p @ vh
+
+
+def eigh(a: Tensor) -> tuple[Tensor, Tensor]:
+    """Eigenvalues ascending and eigenvectors from the lower triangle; NaN for the matrices
+    with a NaN or Inf there."""
+    a64, bad = _finite_or_zero(a, lower=True)
+    w, v = torch.linalg.eigh(a64, UPLO="L")
+    nan = torch.tensor(torch.nan, dtype=torch.float64, device=a.device)
+    v = torch.where(bad, nan, v).to(a.dtype).contiguous()
+    return torch.where(bad[..., 0], nan, w).to(a.dtype), v
+
+
+def eigh_backward(
+    w: Tensor, v: Tensor, grads: tuple[Tensor | None, Tensor | None], dtype: torch.dtype
+) -> Tensor:
+    """Section 7: the symmetric Ā = V (diag Λ̄ + F ∘ skew(VᵀV̄)) Vᵀ, Fᵢⱼ = 1/(λⱼ − λᵢ) (0 inside
+    the band), returned on the lower triangle that the forward reads (the entries below the
+    diagonal stand for both of their places)."""
+    w, v = w.double(), v.double()
+    g_w, g_v = (None if g is None else g.double() for g in grads)
+    m = torch.zeros_like(v) if g_w is None else torch.diag_embed(g_w)
+    if g_v is not None:
+        x = v.mT @ g_v
+        m = m + _inverse_gaps(w, -1, dtype) * (x - x.mT) / 2
+    sym = v @ m @ v.mT
+    return sym.tril() + sym.tril(-1)

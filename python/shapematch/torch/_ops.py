@@ -1,6 +1,6 @@
-"""The operators ``shapematch::align``, ``shapematch::rmsd`` and ``shapematch::polar``,
-registered with ``torch.library`` (fake tensors for ``torch.compile``, autograd by
-``derivations/gradients.md``).
+"""The operators ``shapematch::align``, ``shapematch::rmsd``, ``shapematch::polar``,
+``shapematch::svd`` and ``shapematch::eigh``, registered with ``torch.library`` (fake tensors
+for ``torch.compile``, autograd by ``derivations/gradients.md``).
 
 CPU tensors run the Rust core (the arrays are the tensors' own memory, the GIL released);
 other devices run ``_kernels.py``'s batched torch operations. The inputs arrive validated and
@@ -339,3 +339,63 @@ def _(info, in_dims, source, target, weights, scale, reflection):  # type: ignor
 @torch.library.register_vmap("shapematch::polar")
 def _(info, in_dims, a):  # type: ignore[no-untyped-def]
     return polar_op(torch.movedim(a, in_dims[0], 0)), (0, 0)
+
+
+@torch.library.custom_op("shapematch::svd", mutates_args=())
+def svd_op(a: Tensor, rotations: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """U, S, Vh."""
+    if not uses_core(a):
+        return _kernels.svd(a, rotations)
+    u, s, vh = sm.svd(_array(a), rotations=rotations)
+    return torch.from_numpy(u), torch.from_numpy(s), torch.from_numpy(vh)
+
+
+@svd_op.register_fake
+def _(a, rotations):  # type: ignore[no-untyped-def]
+    return torch.empty_like(a), a.new_empty(a.shape[:-1]), torch.empty_like(a)
+
+
+def _save_outputs(ctx, inputs, output):  # type: ignore[no-untyped-def]
+    ctx.save_for_backward(*output)
+
+
+def _svd_backward(ctx, g_u, g_s, g_vh):  # type: ignore[no-untyped-def]
+    _no_second_derivatives()
+    u, s, vh = ctx.saved_tensors
+    return _kernels.svd_backward(u, s, vh, (g_u, g_s, g_vh), u.dtype).to(u.dtype), None
+
+
+svd_op.register_autograd(_svd_backward, setup_context=_save_outputs)
+
+
+@torch.library.register_vmap("shapematch::svd")
+def _(info, in_dims, a, rotations):  # type: ignore[no-untyped-def]
+    return svd_op(torch.movedim(a, in_dims[0], 0), rotations), (0, 0, 0)
+
+
+@torch.library.custom_op("shapematch::eigh", mutates_args=())
+def eigh_op(a: Tensor) -> tuple[Tensor, Tensor]:
+    """eigenvalues, eigenvectors."""
+    if not uses_core(a):
+        return _kernels.eigh(a)
+    w, v = sm.eigh(_array(a))
+    return torch.from_numpy(w), torch.from_numpy(v)
+
+
+@eigh_op.register_fake
+def _(a):  # type: ignore[no-untyped-def]
+    return a.new_empty(a.shape[:-1]), torch.empty_like(a)
+
+
+def _eigh_backward(ctx, g_w, g_v):  # type: ignore[no-untyped-def]
+    _no_second_derivatives()
+    w, v = ctx.saved_tensors
+    return _kernels.eigh_backward(w, v, (g_w, g_v), v.dtype).to(v.dtype)
+
+
+eigh_op.register_autograd(_eigh_backward, setup_context=_save_outputs)
+
+
+@torch.library.register_vmap("shapematch::eigh")
+def _(info, in_dims, a):  # type: ignore[no-untyped-def]
+    return eigh_op(torch.movedim(a, in_dims[0], 0)), (0, 0)
