@@ -88,6 +88,7 @@ bench: build $(VENV)/.bench-installed
 	$(PY) benchmarks/bench_memory.py
 	$(PY) benchmarks/bench_rmsd_matrix.py
 	$(PY) benchmarks/bench_torch.py
+	$(PY) benchmarks/torch_gradient_errors.py
 	cd benchmarks && ../$(PY) bench_peers.py
 	cd benchmarks && ../$(PY) bench_procrustes.py
 	cd benchmarks && ../$(PY) bench_md.py

@@ -42,15 +42,23 @@ def fit(source: Tensor, target: Tensor, weights: Tensor | None, reflection: bool
     w = torch.ones(n, dtype=torch.float64, device=x.device) if weights is None else weights
     w = w.double()
     total = w.sum(-1)
-    xc = (w[..., None] * x).sum(-2) / total[..., None]
-    yc = (w[..., None] * y).sum(-2) / total[..., None]
-    x = x - xc[..., None, :]
-    y = y - yc[..., None, :]
+    xc, x = _centred(x, w, total)
+    yc, y = _centred(y, w, total)
     h = (w[..., None] * x).mT @ y
     u, s, vh = torch.linalg.svd(h)
     v = vh.mT
     diagonal = torch.ones_like(s) if reflection else proper(u, v)
     return Fit(xc, yc, x, y, w, total, u, s, v, diagonal, diagonal * s)
+
+
+def _centred(p: Tensor, w: Tensor, total: Tensor) -> tuple[Tensor, Tensor]:
+    """The weighted centroid and the centred points, by two passes: the second removes the
+    first centroid's rounding (offset × ε, shared by every point), which section 4's
+    gradients would otherwise carry, as they rely on Σ wᵢ p′ᵢ = 0."""
+    first = (w[..., None] * p).sum(-2) / total[..., None]
+    p = p - first[..., None, :]
+    second = (w[..., None] * p).sum(-2) / total[..., None]
+    return first + second, p - second[..., None, :]
 
 
 def proper(u: Tensor, v: Tensor) -> Tensor:
@@ -81,11 +89,8 @@ def align(
     (the identity and scale 1 where σ₁ = 0)."""
     dtype = source.dtype
     f = fit(source, target, weights, reflection)
-    d = f.s.shape[-1]
-    r = (f.v * f.diagonal[..., None, :]) @ f.u.mT
+    r = rotation(f)
     empty = f.s[..., 0] == 0
-    eye = torch.eye(d, dtype=torch.float64, device=r.device)
-    r = torch.where(empty[..., None, None], eye, r)
     c = torch.ones_like(f.s[..., 0])
     if scale:
         sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
@@ -100,6 +105,13 @@ def align(
         rank(f, dtype),
         degenerate(f, dtype, reflection),
     )
+
+
+def rotation(f: Fit) -> Tensor:
+    """R = V D Uᵀ in float64, the identity where σ₁ = 0."""
+    r = (f.v * f.diagonal[..., None, :]) @ f.u.mT
+    eye = torch.eye(r.shape[-1], dtype=torch.float64, device=r.device)
+    return torch.where((f.s[..., 0] == 0)[..., None, None], eye, r)
 
 
 def rmsd_of(f: Fit, r: Tensor, c: Tensor) -> Tensor:
@@ -163,8 +175,13 @@ def align_backward(
     dtype: torch.dtype,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """∂L/∂x, ∂L/∂y, ∂L/∂w (float64, per item of the batch ``B``) from the outputs'
-    gradients (rotation, translation, scale, rmsd; None for those the loss does not use)."""
+    gradients (rotation, translation, scale, rmsd; None for those the loss does not use).
+
+    Section 1 takes the forward's ``r``, ``t`` and ``c`` (the residuals are formed from
+    them); sections 2 and 3 take R from ``f``'s float64 SVD of the two-pass H, whose error
+    does not grow with the points' offset (a far offset costs the core's R digits)."""
     g_r, g_t, g_c, g_e = (None if g is None else g.double() for g in grads)
+    forward_r, r = r, rotation(f)
     b = f.s.shape[:-1]
     d = f.s.shape[-1]
     zeros = torch.zeros
@@ -182,7 +199,7 @@ def align_backward(
         gr = gr - c[..., None, None] * (g_t[..., :, None] * f.xc[..., None, :])
         gc = gc - (g_t * (r @ f.xc[..., None])[..., 0]).sum(-1)
     if g_e is not None:  # section 1
-        ex, ey, ew = rmsd_gradient(*inputs, r, t, c, e, g_e)
+        ex, ey, ew = rmsd_gradient(*inputs, forward_r, t, c, e, g_e)
         gx, gy, gw = gx + ex, gy + ey, gw + ew
     gh = zeros((*b, d, d), dtype=torch.float64, device=dev)
     empty = f.s[..., 0] == 0
