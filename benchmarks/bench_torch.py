@@ -6,7 +6,9 @@ CPU tensors, float32, ``--threads`` threads for torch and shapematch alike. Work
   ``rigid_points_registration`` then the RMSD of the moved points; the Kabsch with
   ``torch.linalg.svd`` as PyTorch3D's ``corresponding_points_alignment`` writes it);
 - 10⁴ frames × 1,000 atoms against one reference, against the floor of one read of the
-  frames and one write of their gradient (a ``clone``);
+  frames and one write of their gradient: a ``clone`` (fresh memory from torch's allocator,
+  4 KiB pages), and a copy into fresh memory from NumPy's (huge pages, which the gradient
+  uses);
 - one call on 100 points, forward + backward, against a no-op ``custom_op`` of the same
   signature;
 - 10⁶ 3×3 polar decompositions with their backward, against roma's ``special_procrustes``
@@ -23,6 +25,7 @@ import statistics
 import time
 from collections.abc import Callable
 
+import numpy as np
 import torch
 
 import shapematch as sm
@@ -112,9 +115,14 @@ def pairs_workload(pairs: int, rounds: int, g: torch.Generator) -> None:
 def frames_workload(rounds: int, g: torch.Generator) -> None:
     frames = torch.randn(10_000, 1_000, 3, generator=g)
     ref = frames[0] + 0.1 * torch.randn(1_000, 3, generator=g)
+
+    def into_numpy_memory(f: torch.Tensor) -> None:
+        torch.from_numpy(np.empty(tuple(f.shape), np.float32)).copy_(f)
+
     rows = {
         "shapematch.torch.rmsd": lambda: timed(forward_backward(smt.rmsd, ref), frames, 1),
-        "floor: read the frames, write a gradient": lambda: timed(lambda f: f.clone(), frames, 1),
+        "floor: clone (torch's allocator)": lambda: timed(lambda f: f.clone(), frames, 1),
+        "floor: copy into NumPy's (huge pages)": lambda: timed(into_numpy_memory, frames, 1),
     }
     table("10,000 frames × 1,000 atoms against one reference", rows, rounds, "ms")
 

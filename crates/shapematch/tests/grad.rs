@@ -1,8 +1,10 @@
 //! `grad::rmsd_gradient` against central differences of the RMSD after re-fitting (the
 //! envelope theorem's claim, checked from the forward alone), and its shared inputs' sums
-//! against the per-item gradients, bit for bit on any number of threads.
+//! against the per-item gradients, bit for bit on any number of threads; the kernel at every
+//! instruction-set level against the formula written point by point, bit for bit.
 
 use shapematch::grad::{rmsd_gradient, Gradients, RmsdFits};
+use shapematch::simd::{force_simd_level, SimdLevel};
 use shapematch::threads::set_num_threads;
 use shapematch::{align, AlignOptions, Points, Real};
 
@@ -121,6 +123,83 @@ fn the_gradient_is_the_refitted_rmsds_derivative() {
             }
         }
     }
+}
+
+/// Section 1 point by point, in the kernel's order of operations: the scalar reference.
+fn reference<T: Real>(
+    (x, y, w): (&[T], &[T], &[T]),
+    n: usize,
+    (m, t, e): (&[T], &[T], &[T]),
+    upstream: &[T],
+) -> (Vec<T>, Vec<T>, Vec<T>) {
+    let (mut gx, mut gy, mut gw) = (vec![], vec![], vec![]);
+    for b in 0..e.len() {
+        let f = |v: &[T], k: usize| v[k].to_f64();
+        let total: f64 = (0..n).map(|j| f(w, b * n + j)).sum();
+        let eb = f(e, b);
+        let k = if eb > 0.0 {
+            f(upstream, b) / (eb * total)
+        } else {
+            0.0
+        };
+        for j in 0..n {
+            let p = (b * n + j) * 3;
+            let kw = k * f(w, b * n + j);
+            let rho: [f64; 3] = core::array::from_fn(|a| {
+                let mut v = f(t, b * 3 + a);
+                for c in 0..3 {
+                    v += f(m, b * 9 + a * 3 + c) * f(x, p + c);
+                }
+                f(y, p + a) - v
+            });
+            let mut norm = 0.0;
+            for a in 0..3 {
+                gy.push(T::splat(kw * rho[a]));
+                let mut back = 0.0;
+                for c in 0..3 {
+                    back += f(m, b * 9 + c * 3 + a) * rho[c];
+                }
+                gx.push(T::splat(-kw * back));
+                norm += rho[a] * rho[a];
+            }
+            gw.push(T::splat(0.5 * k * (norm - eb * eb)));
+        }
+    }
+    (gx, gy, gw)
+}
+
+fn every_level_is_the_reference<T: Real>(cast: impl Fn(f64) -> T) {
+    // Point counts around the kernel's blocks (whole, short last block, shorter than one).
+    for n in [5, 32, 37, 100] {
+        let items = 4;
+        let mut s = n as u64;
+        let mut draw = |len: usize, shift: f64| -> Vec<T> {
+            (0..len).map(|_| cast(shift + lcg(&mut s))).collect()
+        };
+        let (x, y, w) = (
+            draw(items * n * 3, 0.0),
+            draw(items * n * 3, 3.0),
+            draw(items * n, 1.5),
+        );
+        let m = draw(items * 9, 0.0);
+        let t = draw(items * 3, 0.0);
+        let mut e = draw(items, 2.0);
+        e[1] = T::splat(0.0); // an exact fit: its gradient is 0
+        let up = draw(items, 0.0);
+        let want = reference((&x, &y, &w), n, (&m, &t, &e), &up);
+        for level in [SimdLevel::Baseline, SimdLevel::Avx2, SimdLevel::Avx512] {
+            force_simd_level(Some(level));
+            let got = gradients((&x, &y, &w), n, (&m, &t, &e), &up);
+            assert!(got == want, "n = {n}, {level:?}");
+        }
+        force_simd_level(None);
+    }
+}
+
+#[test]
+fn every_simd_level_gives_the_point_by_point_formulas_bits() {
+    every_level_is_the_reference::<f64>(|v| v);
+    every_level_is_the_reference::<f32>(|v| v as f32);
 }
 
 #[test]

@@ -5,6 +5,7 @@ The messages are the NumPy API's (``shapematch._validate``), in the caller's ind
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from shapematch._text import one_line
@@ -77,11 +78,15 @@ def point_pairs(
         )
     if source.shape[-2] == 0:
         raise ValueError("source and target have no points")
+    shapes = [tuple(source.shape[:-2]), tuple(target.shape[:-2])]
+    if weights is not None:
+        shapes.append(tuple(weights.shape[:-1]))
     try:
-        batch = torch.broadcast_shapes(source.shape[:-2], target.shape[:-2])
-        if weights is not None:
-            batch = torch.broadcast_shapes(batch, weights.shape[:-1])
-    except RuntimeError:
+        # NumPy's rule, and a few times faster than torch.broadcast_shapes on a small call.
+        batch = (
+            shapes[0] if shapes.count(shapes[0]) == len(shapes) else np.broadcast_shapes(*shapes)
+        )
+    except ValueError:
         raise ValueError(
             "the batch shapes do not broadcast: source "
             f"{tuple(source.shape)}, target {tuple(target.shape)}"

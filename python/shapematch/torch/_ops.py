@@ -11,6 +11,7 @@ leaves data-dependent checks to run time.
 
 # No `from __future__ import annotations`: torch.library reads the schema from the
 # annotations themselves.
+import math
 from typing import Optional
 
 import numpy as np
@@ -41,9 +42,9 @@ def _forward(
     scale: bool,
     reflection: bool,
     mask: bool = True,
-) -> Six:
-    """The six outputs; without ``mask``, ``degenerate`` is left all False (the RMSD's
-    gradient needs no rotation derivative, so ``rmsd_op`` skips the singular values)."""
+) -> tuple[Tensor, ...]:
+    """The six outputs; without ``mask``, the first four (the RMSD's gradient needs no
+    rotation derivative, so ``rmsd_op`` skips the singular values)."""
     if not uses_core(source):
         _checks.pair_values(source, target, weights)
         return _kernels.align(source, target, weights, scale, reflection)
@@ -54,9 +55,9 @@ def _forward(
         scale=scale,
         reflection=reflection,
     )
-    r, t, c, e, k = (torch.from_numpy(np.asarray(a)) for a in fit)
     if not mask:
-        return r, t, c, e, k, torch.zeros(k.shape, dtype=torch.bool)
+        return tuple(torch.from_numpy(np.asarray(a)) for a in fit[:4])
+    r, t, c, e, k = (torch.from_numpy(np.asarray(a)) for a in fit)
     # The degenerate rule needs the signed singular values, which the core does not return.
     f = _kernels.fit(source, target, weights, reflection)
     return r, t, c, e, k, _kernels.degenerate(f, r.dtype, reflection)
@@ -74,7 +75,7 @@ def align_op(
     source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
 ) -> Six:
     """rotation, translation, scale, rmsd, rank, degenerate."""
-    return _forward(source, target, weights, scale, reflection)
+    return _forward(source, target, weights, scale, reflection)  # type: ignore[return-value]
 
 
 @align_op.register_fake
@@ -96,7 +97,7 @@ def rmsd_op(
     source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """rmsd, with the rotation, translation and scale its gradient is formed from."""
-    r, t, c, e, _, _ = _forward(source, target, weights, scale, reflection, mask=False)
+    r, t, c, e = _forward(source, target, weights, scale, reflection, mask=False)[:4]
     return e, r, t, c
 
 
@@ -164,7 +165,8 @@ def _rmsd_backward(ctx, g_e, _g_r, _g_t, _g_c):  # type: ignore[no-untyped-def]
     g_e = torch.zeros_like(e) if g_e is None else g_e
     needs = [bool(k) for k in ctx.needs_input_grad[:3]]
     needs[2] = needs[2] and weights is not None
-    grads = rmsd_gradient_op(needs, source, target, weights, r, t, c, e, g_e)
+    args = (needs, source, target, weights, r, t, c, e, g_e)
+    grads = _rmsd_gradient(*args) if _eager(source, target) else rmsd_gradient_op(*args)
     return (*(g if k else None for g, k in zip(grads, needs)), None, None)
 
 
@@ -182,6 +184,28 @@ def rmsd_gradient_op(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """∂L/∂source, ∂L/∂target, ∂L/∂weights, each its input's shape (empty where not in
     ``needs``)."""
+    return _rmsd_gradient(needs, source, target, weights, r, t, c, e, g_e)
+
+
+def _eager(*tensors: Tensor) -> bool:
+    """Whether a backward runs eagerly on plain tensors, where it calls an operator's body
+    directly: dispatching a ``custom_op`` costs about as much as the whole backward of a
+    small call. Traced (``torch.compile``, fake or functional tensors), it calls the operator,
+    which the tracer sees."""
+    return not torch.compiler.is_compiling() and all(type(t) is Tensor for t in tensors)
+
+
+def _rmsd_gradient(
+    needs: list[bool],
+    source: Tensor,
+    target: Tensor,
+    weights: Optional[Tensor],
+    r: Tensor,
+    t: Tensor,
+    c: Tensor,
+    e: Tensor,
+    g_e: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
     if uses_core(source):
         got = _core_rmsd_gradient(needs, source, target, weights, r, t, c, e, g_e)
     else:
@@ -198,6 +222,13 @@ def _(needs, source, target, weights, r, t, c, e, g_e):  # type: ignore[no-untyp
     )
 
 
+def _fresh(like: Tensor) -> Tensor:
+    """An uninitialised tensor from NumPy's allocator, which asks for transparent huge pages
+    for large arrays: first touching 100 MB of torch's 4 KiB pages costs several times the
+    kernel that writes them."""
+    return torch.from_numpy(np.empty(tuple(like.shape), dtype=like.numpy().dtype))
+
+
 def _core_rmsd_gradient(
     needs: list[bool],
     source: Tensor,
@@ -211,44 +242,40 @@ def _core_rmsd_gradient(
 ) -> list[Optional[Tensor]]:
     """The core's RMSD gradient, written straight into the gradients' memory. An input shared
     by the whole batch goes in once (the core sums its gradient over the items); one that
-    broadcasts otherwise is expanded, and its gradient summed back."""
+    broadcasts otherwise is expanded, and its gradient summed back. The reshaping is done on
+    NumPy views (a fraction of torch's per-operation cost, which dominates a small call)."""
     batch = tuple(e.shape)
     items = e.numel()
     d = source.shape[-1]
-
-    def flat(x: Tensor, tail: int) -> tuple[Tensor, bool]:
-        one = x[(0,) * (x.ndim - tail)].numel() == x.numel()
-        if one or tuple(x.shape[:-tail]) == batch:
-            return x.reshape(1 if one else items, *x.shape[-tail:]).contiguous(), False
-        return x.expand(*batch, *x.shape[-tail:]).reshape(
-            items, *x.shape[-tail:]
-        ).contiguous(), True
-
-    inputs = [flat(source, 2), flat(target, 2)]
-    if weights is not None:
-        inputs.append(flat(weights, 1))
-    grads = [torch.empty_like(x) if want else None for (x, _), want in zip(inputs, needs)]
-    linear = (c[..., None, None] * r).reshape(items, d, d).contiguous()
+    inputs = [source, target] if weights is None else [source, target, weights]
+    flats, grads, out = [], [], []
+    for k, (x, want) in enumerate(zip(inputs, needs)):
+        a = _array(x)
+        tail = 1 if k == 2 else 2
+        lead, core = a.shape[: a.ndim - tail], a.shape[a.ndim - tail :]
+        one = math.prod(lead) == 1
+        if not (one or lead == batch):  # broadcast along some axes: expanded
+            a = np.broadcast_to(a, (*batch, *core))
+        flats.append(np.ascontiguousarray(a).reshape(1 if one else items, *core))
+        g = np.empty(a.shape, a.dtype) if want else None
+        grads.append(None if g is None else g.reshape(flats[-1].shape))
+        out.append(None if g is None else torch.from_numpy(g))
+    linear = (_array(c)[..., None, None] * _array(r)).reshape(items, d, d)
     _core.rmsd_gradient(
-        inputs[0][0].numpy(),
-        inputs[1][0].numpy(),
-        inputs[2][0].numpy() if weights is not None else None,
-        linear.numpy(),
-        t.reshape(items, d).contiguous().numpy(),
-        e.reshape(items).contiguous().numpy(),
-        g_e.reshape(items).contiguous().numpy(),
-        *(None if g is None else g.numpy() for g in grads),
+        flats[0],
+        flats[1],
+        flats[2] if weights is not None else None,
+        linear,
+        np.ascontiguousarray(_array(t)).reshape(items, d),
+        np.ascontiguousarray(_array(e)).reshape(items),
+        np.ascontiguousarray(_array(g_e)).reshape(items),
+        *grads,
     )
-    out: list[Optional[Tensor]] = [None, None, None]
-    for k, (g, x) in enumerate(zip(grads, (source, target, weights))):
-        if g is not None and x is not None:
-            expanded = inputs[k][1]
-            out[k] = (
-                g.reshape(*batch, *g.shape[1:]).sum_to_size(x.shape)
-                if expanded
-                else g.reshape(x.shape)
-            )
-    return out
+    # An expanded input's gradient, summed back to its shape.
+    return [
+        g if g is None or g.shape == x.shape else g.sum_to_size(x.shape)
+        for g, x in zip(out, inputs)
+    ] + [None] * (3 - len(out))
 
 
 align_op.register_autograd(_align_backward, setup_context=_setup)
@@ -285,7 +312,7 @@ def polar_gradient_op(a: Tensor, g_r: Optional[Tensor], g_s: Optional[Tensor]) -
     if not uses_core(a):
         return _kernels.polar_backward(a, g_r, g_s).to(a.dtype)
     n = a.shape[-1]
-    out = torch.empty(a.shape, dtype=a.dtype)
+    out = _fresh(a.detach())
 
     def flat(t: Tensor) -> np.ndarray:
         return t.detach().reshape(-1, n, n).contiguous().numpy()

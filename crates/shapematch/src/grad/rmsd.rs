@@ -10,6 +10,7 @@ use rayon::prelude::*;
 
 use crate::alloc::filled;
 use crate::lane::Real;
+use crate::simd::{dispatch, Isa, Kernel};
 use crate::threads::{install, items_per_job};
 use crate::Error;
 
@@ -45,12 +46,40 @@ enum Sink<'a, T> {
 }
 
 impl<T: Real> Sink<'_, T> {
+    fn wanted(&self) -> bool {
+        !matches!(self, Sink::Skip)
+    }
+
+    /// `len` points' values, `value(a, j)` for axis `a < width` of point `j`, into the sink
+    /// from point `first` of the item at `item` within the job (for a per-item sink; a
+    /// shared one adds at `first` of its sum). One match per block of points.
     #[inline(always)]
-    fn put(&mut self, at: usize, shared_at: usize, value: f64) {
+    fn put(
+        &mut self,
+        (item, n): (usize, usize),
+        (first, len, width): (usize, usize, usize),
+        value: impl Fn(usize, usize) -> f64,
+    ) {
+        let fill = |out: &mut [T]| {
+            for (j, p) in out.chunks_exact_mut(width).enumerate() {
+                for (a, o) in p.iter_mut().enumerate() {
+                    *o = T::splat(value(a, j));
+                }
+            }
+        };
         match self {
             Sink::Skip => {}
-            Sink::Write(out) => out[at] = T::splat(value),
-            Sink::Add(sum) => sum[shared_at] += value,
+            Sink::Write(out) => fill(&mut out[(item * n + first) * width..][..len * width]),
+            Sink::Add(sum) => {
+                for (j, p) in sum[first * width..][..len * width]
+                    .chunks_exact_mut(width)
+                    .enumerate()
+                {
+                    for (a, o) in p.iter_mut().enumerate() {
+                        *o += value(a, j);
+                    }
+                }
+            }
         }
     }
 }
@@ -161,27 +190,19 @@ pub fn rmsd_gradient<T: Real, const D: usize>(
         });
         first += count;
     }
+    let inputs = Inputs {
+        source,
+        target,
+        weights,
+        fits: &fits,
+        shared,
+        n,
+    };
     let run = |job: &mut Job<'_, T>| {
-        for i in 0..job.count {
-            let item = job.first + i;
-            let at = |k: usize| if shared[k] { 0 } else { item * lens[k] };
-            let xs = &source[at(0)..][..n * D];
-            let ys = &target[at(1)..][..n * D];
-            let ws = weights.map(|w| &w[at(2)..][..n]);
-            let m: [[f64; D]; D] = core::array::from_fn(|a| {
-                core::array::from_fn(|c| fits.linear[(item * D + a) * D + c].to_f64())
-            });
-            let t: [f64; D] = core::array::from_fn(|a| fits.translation[item * D + a].to_f64());
-            let e = fits.rmsd[item].to_f64();
-            let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
-            let k = if e > 0.0 {
-                fits.upstream[item].to_f64() / (e * total)
-            } else {
-                0.0
-            };
-            let [sx, sy, sw] = &mut job.sinks;
-            point_terms::<T, D>(xs, ys, ws, &m, &t, k, e * e, i * n, [sx, sy, sw]);
-        }
+        dispatch(JobKernel::<T, D> {
+            job,
+            inputs: &inputs,
+        })
     };
     if jobs.len() == 1 {
         run(&mut jobs[0]);
@@ -209,41 +230,133 @@ pub fn rmsd_gradient<T: Real, const D: usize>(
     Ok(())
 }
 
+/// What every job reads.
+struct Inputs<'a, 'f, T> {
+    source: &'a [T],
+    target: &'a [T],
+    weights: Option<&'a [T]>,
+    fits: &'f RmsdFits<'a, T>,
+    shared: [bool; 3],
+    n: usize,
+}
+
+/// One job's items, compiled for the best instruction set (the point loop's blocks
+/// vectorise; the operations and their order are the same at every level).
+struct JobKernel<'j, 'a, 'i, 'f, T, const D: usize> {
+    job: &'j mut Job<'a, T>,
+    inputs: &'j Inputs<'i, 'f, T>,
+}
+
+impl<T: Real, const D: usize> Kernel for JobKernel<'_, '_, '_, '_, T, D> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<S: Isa>(self) {
+        let Inputs {
+            source,
+            target,
+            weights,
+            fits,
+            shared,
+            n,
+        } = *self.inputs;
+        let job = self.job;
+        let lens = [n * D, n * D, n];
+        for i in 0..job.count {
+            let item = job.first + i;
+            let at = |k: usize| if shared[k] { 0 } else { item * lens[k] };
+            let xs = &source[at(0)..][..n * D];
+            let ys = &target[at(1)..][..n * D];
+            let ws = weights.map(|w| &w[at(2)..][..n]);
+            let m: [[f64; D]; D] = core::array::from_fn(|a| {
+                core::array::from_fn(|c| fits.linear[(item * D + a) * D + c].to_f64())
+            });
+            let t: [f64; D] = core::array::from_fn(|a| fits.translation[item * D + a].to_f64());
+            let e = fits.rmsd[item].to_f64();
+            let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
+            let k = if e > 0.0 {
+                fits.upstream[item].to_f64() / (e * total)
+            } else {
+                0.0
+            };
+            let [sx, sy, sw] = &mut job.sinks;
+            point_terms::<T, D>(xs, ys, ws, (&m, &t), (k, e * e), (i, [sx, sy, sw]));
+        }
+    }
+}
+
+/// Points per block of [`point_terms`]: the coordinates are taken apart into one array per
+/// axis, so that each formula runs over the block in lanes.
+const BLOCK: usize = 32;
+
 /// One item's terms: ρ = y − (M x + t), then k w ρ, −k w Mᵀρ and k (‖ρ‖² − e²) / 2 into
-/// the sinks (at the item's `local` offset within its job for per-item ones).
+/// the target's, source's and weights' sinks, block by block, for the job's `item`-th item.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn point_terms<T: Real, const D: usize>(
     xs: &[T],
     ys: &[T],
     ws: Option<&[T]>,
-    m: &[[f64; D]; D],
-    t: &[f64; D],
-    k: f64,
-    e2: f64,
-    local: usize,
-    [sx, sy, sw]: [&mut Sink<'_, T>; 3],
+    (m, t): (&[[f64; D]; D], &[f64; D]),
+    (k, e2): (f64, f64),
+    (item, [sx, sy, sw]): (usize, [&mut Sink<'_, T>; 3]),
 ) {
-    for j in 0..xs.len() / D {
-        let kw = k * ws.map_or(1.0, |w| w[j].to_f64());
-        let x: [f64; D] = core::array::from_fn(|a| xs[j * D + a].to_f64());
-        let rho: [f64; D] = core::array::from_fn(|a| {
-            let mut v = t[a];
-            for c in 0..D {
-                v += m[a][c] * x[c];
+    let n = xs.len() / D;
+    let (want_x, want_w) = (sx.wanted(), sw.wanted());
+    let mut start = 0;
+    while start < n {
+        let len = BLOCK.min(n - start);
+        let (xb, yb) = (&xs[start * D..][..len * D], &ys[start * D..][..len * D]);
+        let mut x = [[0.0f64; BLOCK]; D];
+        let mut y = [[0.0f64; BLOCK]; D];
+        for (j, (p, q)) in xb.chunks_exact(D).zip(yb.chunks_exact(D)).enumerate() {
+            for a in 0..D {
+                x[a][j] = p[a].to_f64();
+                y[a][j] = q[a].to_f64();
             }
-            ys[j * D + a].to_f64() - v
-        });
-        let mut norm = 0.0;
-        for a in 0..D {
-            norm += rho[a] * rho[a];
-            sy.put((local + j) * D + a, j * D + a, kw * rho[a]);
-            let mut back = 0.0;
-            for c in 0..D {
-                back += m[c][a] * rho[c];
-            }
-            sx.put((local + j) * D + a, j * D + a, -kw * back);
         }
-        sw.put(local + j, j, 0.5 * k * (norm - e2));
+        let mut kw = [k; BLOCK];
+        if let Some(w) = ws {
+            for (slot, v) in kw.iter_mut().zip(&w[start..start + len]) {
+                *slot = k * v.to_f64();
+            }
+        }
+        // ρ = y − (M x + t), in y's place.
+        for a in 0..D {
+            for j in 0..BLOCK {
+                let mut v = t[a];
+                for c in 0..D {
+                    v += m[a][c] * x[c][j];
+                }
+                y[a][j] -= v;
+            }
+        }
+        let rho = y;
+        let block = (start, len, D);
+        sy.put((item, n), block, |a, j| kw[j] * rho[a][j]);
+        if want_x {
+            // −k w Mᵀρ, in x's place.
+            for a in 0..D {
+                for j in 0..BLOCK {
+                    let mut back = 0.0;
+                    for c in 0..D {
+                        back += m[c][a] * rho[c][j];
+                    }
+                    x[a][j] = -kw[j] * back;
+                }
+            }
+            sx.put((item, n), block, |a, j| x[a][j]);
+        }
+        if want_w {
+            let mut g = [0.0f64; BLOCK];
+            for (j, slot) in g.iter_mut().enumerate() {
+                let mut norm = 0.0;
+                for r in &rho {
+                    norm += r[j] * r[j];
+                }
+                *slot = 0.5 * k * (norm - e2);
+            }
+            sw.put((item, n), (start, len, 1), |_, j| g[j]);
+        }
+        start += len;
     }
 }
