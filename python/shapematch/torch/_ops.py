@@ -170,23 +170,6 @@ def _rmsd_backward(ctx, g_e, _g_r, _g_t, _g_c):  # type: ignore[no-untyped-def]
     return (*(g if k else None for g, k in zip(grads, needs)), None, None)
 
 
-@torch.library.custom_op("shapematch::rmsd_gradient", mutates_args=())
-def rmsd_gradient_op(
-    needs: list[bool],
-    source: Tensor,
-    target: Tensor,
-    weights: Optional[Tensor],
-    r: Tensor,
-    t: Tensor,
-    c: Tensor,
-    e: Tensor,
-    g_e: Tensor,
-) -> tuple[Tensor, Tensor, Tensor]:
-    """∂L/∂source, ∂L/∂target, ∂L/∂weights, each its input's shape (empty where not in
-    ``needs``)."""
-    return _rmsd_gradient(needs, source, target, weights, r, t, c, e, g_e)
-
-
 def _eager(*tensors: Tensor) -> bool:
     """Whether a backward runs eagerly on plain tensors, where it calls an operator's body
     directly: dispatching a ``custom_op`` costs about as much as the whole backward of a
@@ -212,6 +195,13 @@ def _rmsd_gradient(
         per_item = _kernels.rmsd_gradient(source, target, weights, r, t, c, e, g_e)
         got = _summed(per_item, (source, target, weights), needs)
     return tuple(source.new_empty(0) if g is None else g for g in got)
+
+
+#: ∂L/∂source, ∂L/∂target, ∂L/∂weights, each its input's shape (empty where not in
+#: ``needs``): the operator that traced backward passes call.
+rmsd_gradient_op = torch.library.custom_op("shapematch::rmsd_gradient", mutates_args=())(
+    _rmsd_gradient
+)
 
 
 @rmsd_gradient_op.register_fake
