@@ -18,6 +18,7 @@ __all__ = [
     "inv",
     "num_threads",
     "pair_fallbacks",
+    "pair_moments",
     "polar",
     "polar_gradient",
     "rmsd",
@@ -181,6 +182,12 @@ def transform(
     linear: NDArray[np.floating],
     translation: NDArray[np.floating],
     src: NDArray[np.floating] | None = None,
+) -> None: ...
+def pair_moments(
+    source: NDArray[np.floating],
+    target: NDArray[np.floating],
+    weights: NDArray[np.floating] | None,
+    out: NDArray[np.float64],
 ) -> None: ...
 def polar_gradient(
     a: NDArray[np.floating],

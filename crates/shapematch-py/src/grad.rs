@@ -8,13 +8,15 @@ use numpy::{Element, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use shapematch::grad::{
-    polar_gradient as polar_kernel, rmsd_gradient as kernel, Gradients, RmsdFits,
+    pair_moments as moments_kernel, polar_gradient as polar_kernel, rmsd_gradient as kernel,
+    Gradients, RmsdFits,
 };
 use shapematch::Real;
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rmsd_gradient, m)?)?;
     m.add_function(wrap_pyfunction!(polar_gradient, m)?)?;
+    m.add_function(wrap_pyfunction!(pair_moments, m)?)?;
     Ok(())
 }
 
@@ -189,6 +191,64 @@ fn polar_typed<'py, T: Real + Element>(
     py.detach(|| match n {
         2 => polar_kernel::<T, 2>(a, g_r, g_s, o),
         _ => polar_kernel::<T, 3>(a, g_r, g_s, o),
+    })
+    .map_err(py_err)
+}
+
+/// Each item's x̄, ȳ and H = Σ wᵢ x′ᵢ y′ᵢᵀ in float64, written into `out` `(B, 2d + d²)`:
+/// `source` and `target` `(B or 1, n, d)`, `weights` `(B or 1, n)` or None, of one dtype,
+/// C-contiguous.
+#[pyfunction]
+#[pyo3(signature = (source, target, weights, out))]
+fn pair_moments<'py>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+    out: &Bound<'py, PyAny>,
+) -> PyResult<()> {
+    if source.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
+        moments_typed::<f32>(py, source, target, weights, out)
+    } else if source.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
+        moments_typed::<f64>(py, source, target, weights, out)
+    } else {
+        Err(PyTypeError::new_err(
+            "expected float32 or float64 point arrays",
+        ))
+    }
+}
+
+fn moments_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+    out: &Bound<'py, PyAny>,
+) -> PyResult<()> {
+    let read = |a: &Bound<'py, PyAny>| a.extract::<PyReadonlyArrayDyn<'py, T>>();
+    let (source, target) = (read(source)?, read(target)?);
+    let weights = weights.map(read).transpose()?;
+    let (n, d) = match source.shape()[..] {
+        [_, n, d] if d == 2 || d == 3 => (n, d),
+        _ => {
+            return Err(PyValueError::new_err(
+                "source must have shape (B, n, 2 or 3)",
+            ))
+        }
+    };
+    let mut o = writable::<f64>(out)?;
+    let o = o
+        .as_slice_mut()
+        .map_err(|_| PyValueError::new_err("the moments must be C-contiguous"))?;
+    let source = c_order(&source, "source")?;
+    let target = c_order(&target, "target")?;
+    let weights = weights
+        .as_ref()
+        .map(|w| c_order(w, "weights"))
+        .transpose()?;
+    py.detach(|| match d {
+        2 => moments_kernel::<T, 2>(source, target, weights, n, o),
+        _ => moments_kernel::<T, 3>(source, target, weights, n, o),
     })
     .map_err(py_err)
 }

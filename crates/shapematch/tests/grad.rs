@@ -316,3 +316,43 @@ fn the_polar_gradient_is_the_factors_derivative() {
     polar_gradient::<f64, 3>(&bad, Some(&g_r[..18]), None, &mut out).unwrap();
     assert!(out[..9].iter().all(|x| x.is_finite()) && out[9..].iter().all(|x| x.is_nan()));
 }
+
+#[test]
+fn the_moments_are_the_centred_sums_with_shared_inputs_and_far_offsets() {
+    use shapematch::grad::{moments_len, pair_moments};
+    let (n, items) = (7, 3);
+    let mut s = 11;
+    // Far from the origin: the two-pass centroids keep H exact where one pass would not.
+    let x: Vec<f64> = (0..items * n * 3).map(|_| 1e8 + lcg(&mut s)).collect();
+    let y: Vec<f64> = (0..n * 3).map(|_| lcg(&mut s)).collect();
+    let w: Vec<f64> = (0..n).map(|_| 1.5 + lcg(&mut s)).collect();
+    let mut out = vec![0.0; items * moments_len(3)];
+    pair_moments::<f64, 3>(&x, &y, Some(&w), n, &mut out).unwrap();
+    for b in 0..items {
+        let xs = &x[b * n * 3..][..n * 3];
+        let total: f64 = w.iter().sum();
+        // The reference in exact rational steps: centre on the first point (exact for these
+        // magnitudes), then the plain weighted sums.
+        let mean = |p: &[f64], a: usize| {
+            let base = p[a];
+            base + (0..n).map(|j| w[j] * (p[j * 3 + a] - base)).sum::<f64>() / total
+        };
+        let row = &out[b * moments_len(3)..][..moments_len(3)];
+        for a in 0..3 {
+            assert!((row[a] - mean(xs, a)).abs() <= 1e-7, "x̄ {b} {a}");
+            assert!((row[3 + a] - mean(&y, a)).abs() <= 1e-15, "ȳ {b} {a}");
+        }
+        for a in 0..3 {
+            for c in 0..3 {
+                let (xa, yc) = (mean(xs, a), mean(&y, c));
+                let h: f64 = (0..n)
+                    .map(|j| w[j] * (xs[j * 3 + a] - xa) * (y[j * 3 + c] - yc))
+                    .sum();
+                assert!((row[6 + a * 3 + c] - h).abs() <= 1e-12, "H {b} {a}{c}");
+            }
+        }
+    }
+    let mut short = vec![0.0; 5];
+    assert!(pair_moments::<f64, 3>(&x, &y, None, n, &mut short).is_err());
+    assert!(pair_moments::<f64, 3>(&x[1..], &y, None, n, &mut out).is_err());
+}

@@ -10,7 +10,7 @@ every floating input (``derivations/gradients.md``):
 - the rotation's comes from the signed singular values σ̃ of the cross-covariance, through
   ``1/(σ̃ᵢ + σ̃ⱼ)``; it exists wherever the rotation is unique, repeated singular values
   included, and grows like the condition number ``κ = σ₁/(σ_{d−1} + σ̃_d)``. Where
-  ``σ_{d−1} + σ̃_d ≤ d ε σ₁``, :class:`Alignment`'s ``degenerate`` is set and the terms of
+  ``σ_{d−1} + σ̃_d ≤ 4 d ε σ₁``, :class:`Alignment`'s ``degenerate`` is set and the terms of
   the pairs below that cut are 0 (the rotation taken not to move where the data do not fix
   it): gradients stay finite, never NaN or Inf;
 - :func:`svd`'s and :func:`eigh`'s are exact where the factors are unique; inside a repeated
@@ -73,7 +73,7 @@ class Alignment(NamedTuple):
     rank : (...) int64
         As :class:`shapematch.Alignment`'s (not differentiable).
     degenerate : (...) bool
-        ``σ_{d−1} + σ̃_d ≤ d ε σ₁`` (with ``reflection=True``, ``σ_d ≤ d ε σ₁``): the fit
+        ``σ_{d−1} + σ̃_d ≤ 4 d ε σ₁`` (with ``reflection=True``, ``σ_d ≤ 4 d ε σ₁``): the fit
         is not determined by the points to working precision, and the rotation's gradient
         drops the undetermined directions.
 
@@ -284,7 +284,7 @@ def polar(a: object) -> PolarResult:
     PolarResult
         ``rotation`` and ``stretch``. Their gradient is ``derivations/gradients.md``'s
         section 5; where the smallest pair of signed singular values sums to at most
-        ``n ε σ₁``, that pair's terms are 0.
+        ``4 n ε σ₁``, that pair's terms are 0.
 
     Examples
     --------
@@ -323,7 +323,7 @@ def svd(a: object, *, rotations: bool = False) -> SVDResult:
 
     Notes
     -----
-    Where two singular values are within ``n ε σ₁`` of each other (or, for the pair sums,
+    Where two singular values are within ``4 n ε σ₁`` of each other (or, for the pair sums,
     of minus each other), U and V are not unique, and the gradient's term for that pair is
     taken as 0: U and V do not rotate inside the repeated block. That is the exact gradient
     of every loss that is unchanged by such rotations near the input (functions of ``S``, of
@@ -366,7 +366,7 @@ def eigh(a: object) -> EighResult:
     The gradient is the derivative in the lower triangle's entries: an entry below the
     diagonal stands for both of its places, so its gradient is twice the symmetric
     gradient's, and the entries above get 0. Where two eigenvalues are within
-    ``n ε max|λ|`` of each other, their term is taken as 0, as for :func:`svd`.
+    ``4 n ε max|λ|`` of each other, their term is taken as 0, as for :func:`svd`.
 
     Examples
     --------

@@ -31,9 +31,16 @@ class Fit(NamedTuple):
     signed: Tensor  # σ̃ = D S
 
 
+#: The degenerate rule's cut in units of d ε σ₁: the computed singular values' own rounding
+#: (a few ε σ₁ from H's sums and the SVD) stays below it, so that exactly degenerate inputs
+#: are flagged whatever the rounding.
+CUT = 4
+
+
 def threshold(dtype: torch.dtype, d: int) -> float:
-    """d·ε of the computing dtype: the rank's and the degenerate rule's relative cut."""
-    return d * torch.finfo(dtype).eps
+    """4 d ε of the computing dtype: the degenerate rule's relative cut, and the tolerance
+    band's of the pairs' terms."""
+    return CUT * d * torch.finfo(dtype).eps
 
 
 def fit(source: Tensor, target: Tensor, weights: Tensor | None, reflection: bool) -> Fit:
@@ -70,7 +77,7 @@ def proper(u: Tensor, v: Tensor) -> Tensor:
 
 
 def degenerate(f: Fit, dtype: torch.dtype, reflection: bool) -> Tensor:
-    """σ_{d−1} + σ̃_d ≤ d ε σ₁ (also where σ₁ = 0), or with reflections allowed σ_d ≤ d ε σ₁:
+    """σ_{d−1} + σ̃_d ≤ 4 d ε σ₁ (also where σ₁ = 0), or with reflections allowed σ_d ≤ 4 d ε σ₁:
     the fit is not unique to working precision, and its derivative is lost."""
     d = f.s.shape[-1]
     gap = f.s[..., -1] if reflection else f.s[..., -2] + f.signed[..., -1]
@@ -79,7 +86,7 @@ def degenerate(f: Fit, dtype: torch.dtype, reflection: bool) -> Tensor:
 
 def rank(f: Fit, dtype: torch.dtype) -> Tensor:
     d = f.s.shape[-1]
-    return (f.s > threshold(dtype, d) * f.s[..., :1]).sum(-1)
+    return (f.s > d * torch.finfo(dtype).eps * f.s[..., :1]).sum(-1)  # the core's rank
 
 
 def align(
@@ -151,7 +158,7 @@ def rotation_vjp(
     u: Tensor, signed: Tensor, s1: Tensor, r: Tensor, g: Tensor, dtype: torch.dtype
 ) -> Tensor:
     """Section 2: Ā = 2 R U (F ∘ skew(Uᵀ Rᵀ Ḡ U)) Uᵀ for the polar factor R of A = R S,
-    S = U diag(σ̃) Uᵀ; pairs with σ̃ᵢ + σ̃ⱼ ≤ d ε σ₁ (ε of the caller's ``dtype``, the
+    S = U diag(σ̃) Uᵀ; pairs with σ̃ᵢ + σ̃ⱼ ≤ 4 d ε σ₁ (ε of the caller's ``dtype``, the
     degenerate rule's) get F = 0."""
     d = signed.shape[-1]
     pair = signed[..., :, None] + signed[..., None, :]
@@ -291,7 +298,7 @@ def svd(a: Tensor, rotations: bool) -> tuple[Tensor, Tensor, Tensor]:
 
 
 def _inverse_gaps(values: Tensor, sign: int, dtype: torch.dtype) -> Tensor:
-    """``1/(λⱼ + sign·λᵢ)`` at ``[..., i, j]``, 0 where ``|λⱼ + sign·λᵢ| ≤ n ε max|λ|`` (the
+    """``1/(λⱼ + sign·λᵢ)`` at ``[..., i, j]``, 0 where ``|λⱼ + sign·λᵢ| ≤ 4 n ε max|λ|`` (the
     diagonal of the differences included): section 6's tolerance band."""
     n = values.shape[-1]
     gap = values[..., None, :] + sign * values[..., :, None]

@@ -58,9 +58,9 @@ def _forward(
     if not mask:
         return tuple(torch.from_numpy(np.asarray(a)) for a in fit[:4])
     r, t, c, e, k = (torch.from_numpy(np.asarray(a)) for a in fit)
-    # The degenerate rule needs the signed singular values, which the core does not return.
-    f = _kernels.fit(source, target, weights, reflection)
-    return r, t, c, e, k, _kernels.degenerate(f, r.dtype, reflection)
+    # The degenerate rule needs the signed singular values, which the core's align does not
+    # return.
+    return r, t, c, e, k, _core_degenerate(source, target, weights, reflection, tuple(e.shape))
 
 
 def _shapes(source: Tensor, target: Tensor, weights: Optional[Tensor]) -> tuple[int, ...]:
@@ -219,6 +219,38 @@ def _fresh(like: Tensor) -> Tensor:
     return torch.from_numpy(np.empty(tuple(like.shape), dtype=like.numpy().dtype))
 
 
+def _flat(x: Tensor, tail: int, batch: tuple[int, ...]) -> np.ndarray:
+    """``x``'s array as ``(1 or B, *core)`` for the core, C-contiguous (its last ``tail`` axes
+    are one item's): as it is where it is one for the whole batch or one per item, expanded
+    where it broadcasts along some axes only."""
+    a = _array(x)
+    lead, core = a.shape[: a.ndim - tail], a.shape[a.ndim - tail :]
+    one = math.prod(lead) == 1
+    if not (one or lead == batch):
+        a = np.broadcast_to(a, (*batch, *core))
+    return np.ascontiguousarray(a).reshape(1 if one else math.prod(batch), *core)
+
+
+def _core_degenerate(
+    source: Tensor, target: Tensor, weights: Optional[Tensor], reflection: bool, batch: tuple
+) -> Tensor:
+    """The degenerate rule from the core's moments (two-pass centroids, H in float64) and its
+    signed SVD (σ̃, with the sign of det H on the last value)."""
+    d = source.shape[-1]
+    m = np.empty((math.prod(batch), 2 * d + d * d))
+    _core.pair_moments(
+        _flat(source, 2, batch),
+        _flat(target, 2, batch),
+        None if weights is None else _flat(weights, 1, batch),
+        m,
+    )
+    signed = sm.svd(m[:, 2 * d :].reshape(-1, d, d), rotations=True).S
+    s = np.abs(signed)
+    gap = s[:, -1] if reflection else s[:, -2] + signed[:, -1]
+    cut = _kernels.threshold(source.dtype, d) * s[:, 0]
+    return torch.from_numpy((gap <= cut).reshape(batch))
+
+
 def _core_rmsd_gradient(
     needs: list[bool],
     source: Tensor,
@@ -240,16 +272,15 @@ def _core_rmsd_gradient(
     inputs = [source, target] if weights is None else [source, target, weights]
     flats, grads, out = [], [], []
     for k, (x, want) in enumerate(zip(inputs, needs)):
-        a = _array(x)
-        tail = 1 if k == 2 else 2
-        lead, core = a.shape[: a.ndim - tail], a.shape[a.ndim - tail :]
-        one = math.prod(lead) == 1
-        if not (one or lead == batch):  # broadcast along some axes: expanded
-            a = np.broadcast_to(a, (*batch, *core))
-        flats.append(np.ascontiguousarray(a).reshape(1 if one else items, *core))
-        g = np.empty(a.shape, a.dtype) if want else None
-        grads.append(None if g is None else g.reshape(flats[-1].shape))
-        out.append(None if g is None else torch.from_numpy(g))
+        flats.append(_flat(x, 1 if k == 2 else 2, batch))
+        g = np.empty(flats[-1].shape, flats[-1].dtype) if want else None
+        grads.append(g)
+        if g is None:
+            out.append(None)
+        elif len(g) == items and tuple(x.shape[: len(batch)]) != batch:  # expanded
+            out.append(torch.from_numpy(g.reshape(*batch, *g.shape[1:])).sum_to_size(x.shape))
+        else:
+            out.append(torch.from_numpy(g.reshape(x.shape)))
     linear = (_array(c)[..., None, None] * _array(r)).reshape(items, d, d)
     _core.rmsd_gradient(
         flats[0],
@@ -261,11 +292,7 @@ def _core_rmsd_gradient(
         np.ascontiguousarray(_array(g_e)).reshape(items),
         *grads,
     )
-    # An expanded input's gradient, summed back to its shape.
-    return [
-        g if g is None or g.shape == x.shape else g.sum_to_size(x.shape)
-        for g, x in zip(out, inputs)
-    ] + [None] * (3 - len(out))
+    return out + [None] * (3 - len(out))
 
 
 align_op.register_autograd(_align_backward, setup_context=_setup)

@@ -1,9 +1,12 @@
 //! Derivatives of the alignment's outputs, for automatic differentiation
 //! (derivations/gradients.md): the RMSD's gradient in both point sets and the weights, from
-//! each item's fit alone; the polar decomposition's, over the signed singular values.
+//! each item's fit alone; the polar decomposition's, over the signed singular values; each
+//! item's centroids and cross-covariance, from which the alignment's derivative starts.
 
+mod moments;
 mod polar;
 mod rmsd;
 
+pub use moments::{moments_len, pair_moments};
 pub use polar::polar_gradient;
 pub use rmsd::{rmsd_gradient, Gradients, RmsdFits};

@@ -44,7 +44,8 @@ where
             }
         }
     }
-    let cut = N as f64 * T::epsilon().to_f64();
+    // Section 5's cut, 4 n ε σ₁: above the computed singular values' own rounding.
+    let cut = 4.0 * N as f64 * T::epsilon().to_f64();
     let failed = core::sync::atomic::AtomicBool::new(false);
     run_chunked(a, nn, [("gradient", out, nn)], |first, a, [o]| {
         let Ok((a64, u, s, vt)) = chunk_svd::<T, N>(a) else {
