@@ -375,6 +375,22 @@ def test_a_shared_reference_gets_the_summed_gradient(path):
     np.testing.assert_allclose(ref.grad.numpy(), sum(g[0] for g in one_by_one).numpy(), atol=1e-12)
     np.testing.assert_allclose(w.grad.numpy(), sum(g[1] for g in one_by_one).numpy(), atol=1e-12)
     assert ref.grad.shape == ref.shape and w.grad.shape == w.shape
+    # The whole alignment's gradient, the same way (the core sums the shared inputs' terms).
+    g = torch.Generator().manual_seed(2)
+    coefs = [torch.randn(s, generator=g, dtype=torch.float64) for s in [(6, 3, 3), (6, 3), (6,)]]
+
+    def loss(f, i=slice(None)):
+        fields = (f.rotation, f.translation, f.scale)
+        return sum((c[i] * x).sum() for c, x in zip(coefs, fields)) + f.rmsd.sum()
+
+    ref.grad = w.grad = None
+    loss(smt.align(frames, ref, weights=w, scale=True)).backward()
+    one_by_one = [
+        torch.autograd.grad(loss(smt.align(frames[i], ref, weights=w, scale=True), i), (ref, w))
+        for i in range(6)
+    ]
+    np.testing.assert_allclose(ref.grad.numpy(), sum(g[0] for g in one_by_one).numpy(), atol=1e-12)
+    np.testing.assert_allclose(w.grad.numpy(), sum(g[1] for g in one_by_one).numpy(), atol=1e-12)
 
 
 def _views(data: np.ndarray):

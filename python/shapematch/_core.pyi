@@ -206,6 +206,7 @@ def rmsd_gradient(
     grad_source: NDArray[np.floating] | None = None,
     grad_target: NDArray[np.floating] | None = None,
     grad_weights: NDArray[np.floating] | None = None,
+    align: NDArray[np.float64] | None = None,
 ) -> None: ...
 def superpose(
     dst: NDArray[np.floating],

@@ -23,10 +23,12 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 /// ∂(Σ upstream · rmsd) written into `grad_source`, `grad_target`, `grad_weights` (each the
 /// shape of its input, C-contiguous; None: not wanted) from the forward's fits. `source`
 /// and `target` `(B or 1, n, d)`, `weights` `(B or 1, n)` or None, `linear` (`c R`)
-/// `(B, d, d)`, `translation` `(B, d)`, `rmsd` and `upstream` `(B,)`, all of one dtype.
+/// `(B, d, d)`, `translation` `(B, d)`, `rmsd` and `upstream` `(B,)`, all of one dtype;
+/// `align` `(B, 4d + d² + 1)` float64 or None: the rest of the alignment's derivative
+/// (`grad::align_terms_len`).
 #[pyfunction]
 #[pyo3(signature = (source, target, weights, linear, translation, rmsd, upstream,
-    grad_source=None, grad_target=None, grad_weights=None))]
+    grad_source=None, grad_target=None, grad_weights=None, align=None))]
 #[allow(clippy::too_many_arguments)]
 fn rmsd_gradient<'py>(
     py: Python<'py>,
@@ -40,6 +42,7 @@ fn rmsd_gradient<'py>(
     grad_source: Option<&Bound<'py, PyAny>>,
     grad_target: Option<&Bound<'py, PyAny>>,
     grad_weights: Option<&Bound<'py, PyAny>>,
+    align: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<()> {
     let args = (
         source,
@@ -47,6 +50,7 @@ fn rmsd_gradient<'py>(
         weights,
         [linear, translation, rmsd, upstream],
         [grad_source, grad_target, grad_weights],
+        align,
     );
     if source.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
         typed::<f32>(py, args)
@@ -65,10 +69,14 @@ type Args<'a, 'py> = (
     Option<&'a Bound<'py, PyAny>>,
     [&'a Bound<'py, PyAny>; 4],
     [Option<&'a Bound<'py, PyAny>>; 3],
+    Option<&'a Bound<'py, PyAny>>,
 );
 
 fn typed<'py, T: Real + Element>(py: Python<'py>, args: Args<'_, 'py>) -> PyResult<()> {
-    let (source, target, weights, fits, grads) = args;
+    let (source, target, weights, fits, grads, align) = args;
+    let align = align
+        .map(|a| a.extract::<PyReadonlyArrayDyn<'py, f64>>())
+        .transpose()?;
     let read = |a: &Bound<'py, PyAny>| a.extract::<PyReadonlyArrayDyn<'py, T>>();
     let (source, target) = (read(source)?, read(target)?);
     let weights = weights.map(read).transpose()?;
@@ -117,11 +125,16 @@ fn typed<'py, T: Real + Element>(py: Python<'py>, args: Args<'_, 'py>) -> PyResu
         c_order(&fits[2], "rmsd")?,
         c_order(&fits[3], "upstream")?,
     ];
+    let align = align
+        .as_ref()
+        .map(|a| c_order(a, "align terms"))
+        .transpose()?;
     let fits = RmsdFits {
         linear,
         translation,
         rmsd,
         upstream,
+        align,
     };
     let out = Gradients {
         source: gs,

@@ -73,6 +73,7 @@ fn gradients<T: Real>(
             translation: t,
             rmsd: e,
             upstream,
+            align: None,
         },
         Gradients {
             source: Some(&mut gx),
@@ -255,6 +256,7 @@ fn mis_sized_buffers_are_refused() {
         translation: &[0.0; 3],
         rmsd: &[1.0],
         upstream: &[1.0],
+        align: None,
     };
     let out = Gradients {
         source: Some(&mut g),
@@ -351,6 +353,14 @@ fn the_moments_are_the_centred_sums_with_shared_inputs_and_far_offsets() {
                 assert!((row[6 + a * 3 + c] - h).abs() <= 1e-12, "H {b} {a}{c}");
             }
         }
+        let sx: f64 = (0..n)
+            .map(|j| {
+                (0..3)
+                    .map(|a| w[j] * (xs[j * 3 + a] - mean(xs, a)).powi(2))
+                    .sum::<f64>()
+            })
+            .sum();
+        assert!((row[15] - sx).abs() <= 1e-12 * sx, "Sx {b}");
     }
     let mut short = vec![0.0; 5];
     assert!(pair_moments::<f64, 3>(&x, &y, None, n, &mut short).is_err());

@@ -170,6 +170,56 @@ def rotation_vjp(
     return 2 * r @ u @ y @ u.mT
 
 
+class ItemTerms(NamedTuple):
+    """The alignment's derivative reduced to each item (float64): what every point then gets
+    from sections 3 and 4 (``H̄``, the centroids' x̄̄ and ȳ̄, and ``k c`` of the scale)."""
+
+    h: Tensor  # (B, d, d)
+    gxc: Tensor  # (B, d)
+    gyc: Tensor
+    kc: Tensor  # (B,)
+
+
+def item_terms(
+    f: Fit,
+    sx: Tensor,
+    c: Tensor,
+    grads: tuple[Tensor | None, Tensor | None, Tensor | None],
+    scale: bool,
+    dtype: torch.dtype,
+) -> ItemTerms:
+    """Sections 2 and 3 per item from the rotation's, translation's and scale's gradients
+    (None where the loss does not use them): R from ``f``'s float64 SVD of the two-pass H,
+    whose error does not grow with the points' offset (a far offset costs the core's R
+    digits); only the per-item fields of ``f`` are read. ``sx`` is Σ wᵢ ‖x′ᵢ‖²."""
+    g_r, g_t, g_c = (None if g is None else g.double() for g in grads)
+    r = rotation(f)
+    b, d = f.s.shape[:-1], f.s.shape[-1]
+    dev = r.device
+    zeros = torch.zeros
+    gr = zeros((*b, d, d), dtype=torch.float64, device=dev) if g_r is None else g_r
+    gc = zeros(b, dtype=torch.float64, device=dev) if g_c is None else g_c.clone()
+    gxc = zeros((*b, d), dtype=torch.float64, device=dev)
+    gyc = zeros((*b, d), dtype=torch.float64, device=dev)
+    if g_t is not None:  # section 3: t = ȳ − c R x̄
+        gyc = gyc + g_t
+        gxc = gxc - c[..., None] * (r.mT @ g_t[..., None])[..., 0]
+        gr = gr - c[..., None, None] * (g_t[..., :, None] * f.xc[..., None, :])
+        gc = gc - (g_t * (r @ f.xc[..., None])[..., 0]).sum(-1)
+    gh = zeros((*b, d, d), dtype=torch.float64, device=dev)
+    kc = zeros(b, dtype=torch.float64, device=dev)
+    empty = f.s[..., 0] == 0
+    if scale:  # section 3: c = Σσ̃ / Sₓ
+        live = ~empty & (sx > 0)
+        k = torch.where(live, gc / torch.where(live, sx, 1), 0)
+        gh = gh + k[..., None, None] * r.mT
+        kc = k * c
+    # Section 2 on A = Hᵀ (whose polar factor is R, with S's eigenvectors U).
+    ga = rotation_vjp(f.u, f.signed, f.s[..., 0], r, gr, dtype)
+    gh = gh + torch.where(empty[..., None, None], 0, ga.mT)
+    return ItemTerms(gh, gxc, gyc, kc)
+
+
 def align_backward(
     f: Fit,
     inputs: tuple[Tensor, Tensor, Tensor | None],
@@ -185,49 +235,28 @@ def align_backward(
     gradients (rotation, translation, scale, rmsd; None for those the loss does not use).
 
     Section 1 takes the forward's ``r``, ``t`` and ``c`` (the residuals are formed from
-    them); sections 2 and 3 take R from ``f``'s float64 SVD of the two-pass H, whose error
-    does not grow with the points' offset (a far offset costs the core's R digits)."""
-    g_r, g_t, g_c, g_e = (None if g is None else g.double() for g in grads)
-    forward_r, r = r, rotation(f)
-    b = f.s.shape[:-1]
-    d = f.s.shape[-1]
-    zeros = torch.zeros
-    dev = r.device
-    gx = zeros((*b, f.x.shape[-2], d), dtype=torch.float64, device=dev)
-    gy = torch.zeros_like(gx)
-    gw = zeros(gx.shape[:-1], dtype=torch.float64, device=dev)
-    gr = zeros((*b, d, d), dtype=torch.float64, device=dev) if g_r is None else g_r
-    gc = zeros(b, dtype=torch.float64, device=dev) if g_c is None else g_c.clone()
-    gxc = zeros((*b, d), dtype=torch.float64, device=dev)
-    gyc = zeros((*b, d), dtype=torch.float64, device=dev)
-    if g_t is not None:  # section 3: t = ȳ − c R x̄
-        gyc = gyc + g_t
-        gxc = gxc - c[..., None] * (r.mT @ g_t[..., None])[..., 0]
-        gr = gr - c[..., None, None] * (g_t[..., :, None] * f.xc[..., None, :])
-        gc = gc - (g_t * (r @ f.xc[..., None])[..., 0]).sum(-1)
-    if g_e is not None:  # section 1
-        ex, ey, ew = rmsd_gradient(*inputs, forward_r, t, c, e, g_e)
-        gx, gy, gw = gx + ex, gy + ey, gw + ew
-    gh = zeros((*b, d, d), dtype=torch.float64, device=dev)
-    empty = f.s[..., 0] == 0
-    if scale:  # section 3: c = Σσ̃ / Sₓ
-        sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
-        live = ~empty & (sx > 0)
-        k = torch.where(live, gc / torch.where(live, sx, 1), 0)
-        gh = gh + k[..., None, None] * r.mT
-        gx = gx - (2 * (k * c)[..., None] * f.w)[..., None] * f.x
-        gw = gw - (k * c)[..., None] * (f.x * f.x).sum(-1)
-    # Section 2 on A = Hᵀ (whose polar factor is R, with S's eigenvectors U).
-    ga = rotation_vjp(f.u, f.signed, f.s[..., 0], r, gr, dtype)
-    gh = gh + torch.where(empty[..., None, None], 0, ga.mT)
+    them); the others :func:`item_terms`, then section 4 point by point."""
+    sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
+    m = item_terms(f, sx, c.double(), grads[:3], scale, dtype)
+    if grads[3] is not None:  # section 1
+        gx, gy, gw = rmsd_gradient(*inputs, r, t, c, e, grads[3])
+    else:
+        gx, gy = torch.zeros_like(f.x), torch.zeros_like(f.y)
+        gw = torch.zeros(f.x.shape[:-1], dtype=torch.float64, device=f.x.device)
+    kc = m.kc[..., None]
+    gx = gx - (2 * kc * f.w)[..., None] * f.x
+    gw = gw - kc * (f.x * f.x).sum(-1)
     # Section 4: H = Σ wᵢ x′ᵢ y′ᵢᵀ, then the centroids.
-    gx = gx + f.w[..., None] * (f.y @ gh.mT)
-    gy = gy + f.w[..., None] * (f.x @ gh)
-    gw = gw + ((f.x @ gh) * f.y).sum(-1)
+    gx = gx + f.w[..., None] * (f.y @ m.h.mT)
+    gy = gy + f.w[..., None] * (f.x @ m.h)
+    gw = gw + ((f.x @ m.h) * f.y).sum(-1)
     wn = f.w / f.total[..., None]
-    gx = gx + wn[..., None] * gxc[..., None, :]
-    gy = gy + wn[..., None] * gyc[..., None, :]
-    gw = gw + ((f.x @ gxc[..., None])[..., 0] + (f.y @ gyc[..., None])[..., 0]) / f.total[..., None]
+    gx = gx + wn[..., None] * m.gxc[..., None, :]
+    gy = gy + wn[..., None] * m.gyc[..., None, :]
+    gw = (
+        gw
+        + ((f.x @ m.gxc[..., None])[..., 0] + (f.y @ m.gyc[..., None])[..., 0]) / f.total[..., None]
+    )
     return gx, gy, gw
 
 

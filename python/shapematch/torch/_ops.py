@@ -144,6 +144,9 @@ def _setup(ctx, inputs, output):  # type: ignore[no-untyped-def]
 def _align_backward(ctx, g_r, g_t, g_c, g_e, _g_rank, _g_degenerate):  # type: ignore[no-untyped-def]
     _no_second_derivatives()
     source, target, weights, r, t, c, e = ctx.saved_tensors
+    if uses_core(source) and _eager(source, target):
+        got = _core_align_gradient(ctx, (g_r, g_t, g_c, g_e))
+        return (*got, None, None)
     f = _kernels.fit(source, target, weights, ctx.reflection)
     grads = _kernels.align_backward(
         f,
@@ -237,14 +240,14 @@ def _core_degenerate(
     """The degenerate rule from the core's moments (two-pass centroids, H in float64) and its
     signed SVD (σ̃, with the sign of det H on the last value)."""
     d = source.shape[-1]
-    m = np.empty((math.prod(batch), 2 * d + d * d))
+    m = np.empty((math.prod(batch), 2 * d + d * d + 1))
     _core.pair_moments(
         _flat(source, 2, batch),
         _flat(target, 2, batch),
         None if weights is None else _flat(weights, 1, batch),
         m,
     )
-    signed = sm.svd(m[:, 2 * d :].reshape(-1, d, d), rotations=True).S
+    signed = sm.svd(m[:, 2 * d : 2 * d + d * d].reshape(-1, d, d), rotations=True).S
     s = np.abs(signed)
     gap = s[:, -1] if reflection else s[:, -2] + signed[:, -1]
     cut = _kernels.threshold(source.dtype, d) * s[:, 0]
@@ -261,26 +264,19 @@ def _core_rmsd_gradient(
     c: Tensor,
     e: Tensor,
     g_e: Tensor,
+    align: Optional[np.ndarray] = None,
 ) -> list[Optional[Tensor]]:
-    """The core's RMSD gradient, written straight into the gradients' memory. An input shared
-    by the whole batch goes in once (the core sums its gradient over the items); one that
-    broadcasts otherwise is expanded, and its gradient summed back. The reshaping is done on
-    NumPy views (a fraction of torch's per-operation cost, which dominates a small call)."""
+    """The core's RMSD gradient (with ``align``'s rows, the whole alignment's), written
+    straight into the gradients' memory. An input shared by the whole batch goes in once
+    (the core sums its gradient over the items); one that broadcasts otherwise is expanded,
+    and its gradient summed back. The reshaping is done on NumPy views (a fraction of torch's
+    per-operation cost, which dominates a small call)."""
     batch = tuple(e.shape)
     items = e.numel()
     d = source.shape[-1]
     inputs = [source, target] if weights is None else [source, target, weights]
-    flats, grads, out = [], [], []
-    for k, (x, want) in enumerate(zip(inputs, needs)):
-        flats.append(_flat(x, 1 if k == 2 else 2, batch))
-        g = np.empty(flats[-1].shape, flats[-1].dtype) if want else None
-        grads.append(g)
-        if g is None:
-            out.append(None)
-        elif len(g) == items and tuple(x.shape[: len(batch)]) != batch:  # expanded
-            out.append(torch.from_numpy(g.reshape(*batch, *g.shape[1:])).sum_to_size(x.shape))
-        else:
-            out.append(torch.from_numpy(g.reshape(x.shape)))
+    flats = [_flat(x, 1 if k == 2 else 2, batch) for k, x in enumerate(inputs)]
+    grads = [np.empty(a.shape, a.dtype) if want else None for a, want in zip(flats, needs)]
     linear = (_array(c)[..., None, None] * _array(r)).reshape(items, d, d)
     _core.rmsd_gradient(
         flats[0],
@@ -291,8 +287,54 @@ def _core_rmsd_gradient(
         np.ascontiguousarray(_array(e)).reshape(items),
         np.ascontiguousarray(_array(g_e)).reshape(items),
         *grads,
+        align=align,
     )
-    return out + [None] * (3 - len(out))
+    out: list[Optional[Tensor]] = [None, None, None]
+    for k, (g, x) in enumerate(zip(grads, inputs)):
+        if g is None:
+            continue
+        if len(g) == items and tuple(x.shape[: len(batch)]) != batch:  # expanded: sum back
+            out[k] = torch.from_numpy(g.reshape(*batch, *g.shape[1:])).sum_to_size(x.shape)
+        else:
+            out[k] = torch.from_numpy(g.reshape(x.shape))
+    return out
+
+
+def _core_align_gradient(
+    ctx: object, grads: tuple[Optional[Tensor], ...]
+) -> list[Optional[Tensor]]:
+    """The alignment's backward on the core: each item's moments (``pair_moments``) and SVD,
+    sections 2 and 3 per item (``_kernels.item_terms``, on ``(B, d, d)`` tensors), then one
+    pass over the points (``rmsd_gradient`` with the items' terms)."""
+    source, target, weights, r, t, c, e = ctx.saved_tensors  # type: ignore[attr-defined]
+    batch, d = tuple(e.shape), source.shape[-1]
+    items = e.numel()
+    m = np.empty((items, 2 * d + d * d + 1))
+    _core.pair_moments(
+        _flat(source, 2, batch),
+        _flat(target, 2, batch),
+        None if weights is None else _flat(weights, 1, batch),
+        m,
+    )
+    u, s, vh = (torch.from_numpy(a) for a in sm.svd(m[:, 2 * d : 2 * d + d * d].reshape(-1, d, d)))
+    v = vh.mT
+    diagonal = torch.ones_like(s) if ctx.reflection else _kernels.proper(u, v)  # type: ignore[attr-defined]
+    xc, yc = torch.from_numpy(m[:, :d]), torch.from_numpy(m[:, d : 2 * d])
+    none = torch.empty(0, dtype=torch.float64)  # item_terms reads the per-item fields only
+    f = _kernels.Fit(xc, yc, none, none, none, none, u, s, v, diagonal, diagonal * s)
+    g_r, g_t, g_c, g_e = (
+        None if g is None else g.reshape(items, *g.shape[len(batch) :]) for g in grads
+    )
+    sx = torch.from_numpy(m[:, -1])
+    c64 = c.reshape(items).double()
+    terms = _kernels.item_terms(f, sx, c64, (g_r, g_t, g_c), ctx.scale, source.dtype)  # type: ignore[attr-defined]
+    rows = torch.cat(
+        [xc, yc, terms.h.reshape(items, -1), terms.gxc, terms.gyc, terms.kc[:, None]], 1
+    ).numpy()
+    needs = [bool(k) for k in ctx.needs_input_grad[:3]]  # type: ignore[attr-defined]
+    needs[2] = needs[2] and weights is not None
+    upstream = torch.zeros_like(e) if g_e is None else g_e.reshape(batch)
+    return _core_rmsd_gradient(needs, source, target, weights, r, t, c, e, upstream, rows)
 
 
 align_op.register_autograd(_align_backward, setup_context=_setup)

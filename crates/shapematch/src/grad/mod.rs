@@ -9,4 +9,4 @@ mod rmsd;
 
 pub use moments::{moments_len, pair_moments};
 pub use polar::polar_gradient;
-pub use rmsd::{rmsd_gradient, Gradients, RmsdFits};
+pub use rmsd::{align_terms_len, rmsd_gradient, Gradients, RmsdFits};

@@ -1,7 +1,7 @@
 //! Each item's weighted centroids and cross-covariance in f64, what the alignment's derivative
 //! starts from (derivations/gradients.md, sections 2–4): the centroids by two passes (the
 //! second removes the first's rounding, offset × ε, which section 4's gradients would carry),
-//! then H = Σ wᵢ x′ᵢ y′ᵢᵀ over the centred points.
+//! then H = Σ wᵢ x′ᵢ y′ᵢᵀ and Sₓ = Σ wᵢ ‖x′ᵢ‖² over the centred points.
 
 use rayon::prelude::*;
 
@@ -9,9 +9,10 @@ use crate::lane::Real;
 use crate::threads::{install, items_per_job};
 use crate::Error;
 
-/// Values per item in [`pair_moments`]'s output: x̄ (`D`), ȳ (`D`), H row-major (`D·D`).
+/// Values per item in [`pair_moments`]'s output: x̄ (`D`), ȳ (`D`), H row-major (`D·D`) and
+/// Sₓ = Σ wᵢ ‖x′ᵢ‖² (the scale's denominator).
 pub const fn moments_len(d: usize) -> usize {
-    2 * d + d * d
+    2 * d + d * d + 1
 }
 
 /// The moments of a batch of `B = out.len() / moments_len(D)` pairs of `n` points, each
@@ -94,13 +95,15 @@ fn item_moments<T: Real, const D: usize>(xs: &[T], ys: &[T], ws: Option<&[T]>, o
     let (xc, yc) = (centroid(xs, &[0.0; D]), centroid(ys, &[0.0; D]));
     let (xc, yc) = (centroid(xs, &xc), centroid(ys, &yc));
     let mut h = [[0.0; D]; D];
+    let mut sx = 0.0;
     for (j, (p, q)) in xs.chunks_exact(D).zip(ys.chunks_exact(D)).enumerate() {
         let w = weight(j);
-        let x: [f64; D] = core::array::from_fn(|a| w * (p[a].to_f64() - xc[a]));
+        let x: [f64; D] = core::array::from_fn(|a| p[a].to_f64() - xc[a]);
         let y: [f64; D] = core::array::from_fn(|a| q[a].to_f64() - yc[a]);
         for a in 0..D {
+            sx += w * x[a] * x[a];
             for b in 0..D {
-                h[a][b] += x[a] * y[b];
+                h[a][b] += w * x[a] * y[b];
             }
         }
     }
@@ -109,4 +112,5 @@ fn item_moments<T: Real, const D: usize>(xs: &[T], ys: &[T], ws: Option<&[T]>, o
     for a in 0..D {
         out[2 * D + a * D..][..D].copy_from_slice(&h[a]);
     }
+    out[2 * D + D * D] = sx;
 }

@@ -24,6 +24,18 @@ pub struct RmsdFits<'a, T> {
     pub rmsd: &'a [T],
     /// ∂L/∂e of each item (`B`).
     pub upstream: &'a [T],
+    /// The rest of the alignment's derivative, where the loss uses its rotation, translation
+    /// or scale (`align_terms_len(D)` values per item), or `None` for the RMSD's alone.
+    pub align: Option<&'a [f64]>,
+}
+
+/// Values per item of [`RmsdFits::align`]: x̄ and ȳ (`D` each), H̄ = ∂L/∂H row-major
+/// (`D·D`), the centroids' own derivatives x̄̄ and ȳ̄ (`D` each), and `k c`, the scale's
+/// coefficient of −2 wᵢ x′ᵢ (derivations/gradients.md, sections 3 and 4). Every point then
+/// gains ∂L/∂xᵢ += wᵢ (H̄ y′ᵢ − 2 k c x′ᵢ + x̄̄ / W), ∂L/∂yᵢ += wᵢ (H̄ᵀ x′ᵢ + ȳ̄ / W),
+/// ∂L/∂wᵢ += x′ᵢᵀ H̄ y′ᵢ − k c ‖x′ᵢ‖² + (x′ᵢ · x̄̄ + y′ᵢ · ȳ̄) / W.
+pub const fn align_terms_len(d: usize) -> usize {
+    4 * d + d * d + 1
 }
 
 /// Where the gradients go, each as long as its input (`None`: not wanted). An input shared by
@@ -136,6 +148,11 @@ pub fn rmsd_gradient<T: Real, const D: usize>(
         ("linear", fits.linear.len(), D * D),
         ("translation", fits.translation.len(), D),
         ("upstream", fits.upstream.len(), 1),
+        (
+            "align terms",
+            fits.align.map_or(items * align_terms_len(D), <[f64]>::len),
+            align_terms_len(D),
+        ),
     ] {
         if got != items * one {
             return Err(mismatch(name, items * one, got));
@@ -279,8 +296,37 @@ impl<T: Real, const D: usize> Kernel for JobKernel<'_, '_, '_, '_, T, D> {
             } else {
                 0.0
             };
+            let extra = fits.align.map(|a| {
+                let row = &a[item * align_terms_len(D)..][..align_terms_len(D)];
+                AlignTerms::<D>::of(row, total)
+            });
             let [sx, sy, sw] = &mut job.sinks;
-            point_terms::<T, D>(xs, ys, ws, (&m, &t), (k, e * e), (i, [sx, sy, sw]));
+            let fit = (&m, &t, extra.as_ref());
+            point_terms::<T, D>(xs, ys, ws, fit, (k, e * e), (i, [sx, sy, sw]));
+        }
+    }
+}
+
+/// One item's [`RmsdFits::align`] row, the centroids' derivatives divided by W.
+struct AlignTerms<const D: usize> {
+    xc: [f64; D],
+    yc: [f64; D],
+    h: [[f64; D]; D],
+    gxc: [f64; D],
+    gyc: [f64; D],
+    kc: f64,
+}
+
+impl<const D: usize> AlignTerms<D> {
+    fn of(row: &[f64], total: f64) -> Self {
+        let at = |k: usize| row[k];
+        AlignTerms {
+            xc: core::array::from_fn(at),
+            yc: core::array::from_fn(|a| at(D + a)),
+            h: core::array::from_fn(|a| core::array::from_fn(|c| at(2 * D + a * D + c))),
+            gxc: core::array::from_fn(|a| at(2 * D + D * D + a) / total),
+            gyc: core::array::from_fn(|a| at(3 * D + D * D + a) / total),
+            kc: at(4 * D + D * D),
         }
     }
 }
@@ -296,7 +342,7 @@ fn point_terms<T: Real, const D: usize>(
     xs: &[T],
     ys: &[T],
     ws: Option<&[T]>,
-    (m, t): (&[[f64; D]; D], &[f64; D]),
+    (m, t, extra): (&[[f64; D]; D], &[f64; D], Option<&AlignTerms<D>>),
     (k, e2): (f64, f64),
     (item, [sx, sy, sw]): (usize, [&mut Sink<'_, T>; 3]),
 ) {
@@ -315,11 +361,25 @@ fn point_terms<T: Real, const D: usize>(
             }
         }
         let mut kw = [k; BLOCK];
+        let mut wj = [1.0f64; BLOCK];
         if let Some(w) = ws {
-            for (slot, v) in kw.iter_mut().zip(&w[start..start + len]) {
-                *slot = k * v.to_f64();
+            for ((slot, wv), v) in kw.iter_mut().zip(&mut wj).zip(&w[start..start + len]) {
+                *wv = v.to_f64();
+                *slot = k * *wv;
             }
         }
+        // The centred points, for the alignment's own terms (before ρ takes y's place).
+        let centred = extra.map(|e| {
+            let mut xp = [[0.0f64; BLOCK]; D];
+            let mut yp = [[0.0f64; BLOCK]; D];
+            for a in 0..D {
+                for j in 0..BLOCK {
+                    xp[a][j] = x[a][j] - e.xc[a];
+                    yp[a][j] = y[a][j] - e.yc[a];
+                }
+            }
+            (e, xp, yp)
+        });
         // ρ = y − (M x + t), in y's place.
         for a in 0..D {
             for j in 0..BLOCK {
@@ -332,7 +392,22 @@ fn point_terms<T: Real, const D: usize>(
         }
         let rho = y;
         let block = (start, len, D);
-        sy.put((item, n), block, |a, j| kw[j] * rho[a][j]);
+        if let Some((e, xp, _)) = &centred {
+            // + wᵢ (H̄ᵀ x′ᵢ + ȳ̄ / W), on top of the RMSD's term.
+            let mut g = [[0.0f64; BLOCK]; D];
+            for a in 0..D {
+                for j in 0..BLOCK {
+                    let mut v = e.gyc[a];
+                    for c in 0..D {
+                        v += e.h[c][a] * xp[c][j];
+                    }
+                    g[a][j] = kw[j] * rho[a][j] + wj[j] * v;
+                }
+            }
+            sy.put((item, n), block, |a, j| g[a][j]);
+        } else {
+            sy.put((item, n), block, |a, j| kw[j] * rho[a][j]);
+        }
         if want_x {
             // −k w Mᵀρ, in x's place.
             for a in 0..D {
@@ -342,6 +417,18 @@ fn point_terms<T: Real, const D: usize>(
                         back += m[c][a] * rho[c][j];
                     }
                     x[a][j] = -kw[j] * back;
+                }
+            }
+            if let Some((e, xp, yp)) = &centred {
+                // + wᵢ (H̄ y′ᵢ − 2 k c x′ᵢ + x̄̄ / W).
+                for a in 0..D {
+                    for j in 0..BLOCK {
+                        let mut v = e.gxc[a] - 2.0 * e.kc * xp[a][j];
+                        for c in 0..D {
+                            v += e.h[a][c] * yp[c][j];
+                        }
+                        x[a][j] += wj[j] * v;
+                    }
                 }
             }
             sx.put((item, n), block, |a, j| x[a][j]);
@@ -354,6 +441,18 @@ fn point_terms<T: Real, const D: usize>(
                     norm += r[j] * r[j];
                 }
                 *slot = 0.5 * k * (norm - e2);
+                if let Some((e, xp, yp)) = &centred {
+                    // + x′ᵢᵀ H̄ y′ᵢ − k c ‖x′ᵢ‖² + (x′ᵢ · x̄̄ + y′ᵢ · ȳ̄) / W.
+                    let mut v = 0.0;
+                    for a in 0..D {
+                        let mut hy = e.gxc[a] - e.kc * xp[a][j];
+                        for c in 0..D {
+                            hy += e.h[a][c] * yp[c][j];
+                        }
+                        v += xp[a][j] * hy + yp[a][j] * e.gyc[a];
+                    }
+                    *slot += v;
+                }
             }
             sw.put((item, n), (start, len, 1), |_, j| g[j]);
         }
