@@ -455,6 +455,23 @@ def test_batch_shapes_broadcast_as_numpys(path):
     np.testing.assert_allclose(got.rotation.numpy(), ref.rotation, atol=1e-12)
     one = smt.align(torch.tensor(x[0, 0]), torch.tensor(y[0]))
     assert one.rotation.shape == (3, 3) and one.rmsd.shape == () and one.degenerate.shape == ()
+    # Gradients of broadcast inputs: those of materialised copies, summed back.
+    leaves = [torch.tensor(a, requires_grad=True) for a in (x, y, w)]
+    copies = [
+        leaves[0].detach().expand(2, 4, 6, 3).clone().requires_grad_(),
+        leaves[1].detach().expand(2, 4, 6, 3).clone().requires_grad_(),
+        leaves[2].detach().expand(2, 4, 6).clone().requires_grad_(),
+    ]
+    g = torch.Generator().manual_seed(3)
+    coefs = [torch.randn(s, generator=g, dtype=torch.float64) for s in [(2, 4, 3, 3), (2, 4)]]
+    for inputs in (leaves, copies):
+        f = smt.align(inputs[0], inputs[1], weights=inputs[2], scale=True)
+        e = smt.rmsd(inputs[0], inputs[1], weights=inputs[2])
+        ((coefs[0] * f.rotation).sum() + (coefs[1] * (f.rmsd + e)).sum()).backward()
+    for leaf, copy in zip(leaves, copies):
+        np.testing.assert_allclose(
+            leaf.grad.numpy(), copy.grad.sum_to_size(leaf.shape).numpy(), atol=1e-12
+        )
 
 
 # ---------------------------------------------------------------------------------------
