@@ -12,6 +12,7 @@ __all__ = [
     "align_pair",
     "det",
     "eigh",
+    "factors_gradient",
     "frame_fallbacks",
     "grid_clusters",
     "icp",
@@ -182,6 +183,11 @@ def transform(
     linear: NDArray[np.floating],
     translation: NDArray[np.floating],
     src: NDArray[np.floating] | None = None,
+) -> None: ...
+def factors_gradient(
+    factors: list[NDArray[np.floating]],
+    grads: list[NDArray[np.floating] | None],
+    out: NDArray[np.floating],
 ) -> None: ...
 def pair_moments(
     source: NDArray[np.floating],

@@ -8,8 +8,8 @@ use numpy::{Element, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use shapematch::grad::{
-    pair_moments as moments_kernel, polar_gradient as polar_kernel, rmsd_gradient as kernel,
-    Gradients, RmsdFits,
+    eigh_gradient as eigh_kernel, pair_moments as moments_kernel, polar_gradient as polar_kernel,
+    rmsd_gradient as kernel, svd_gradient as svd_kernel, FactorGradients, Gradients, RmsdFits,
 };
 use shapematch::Real;
 
@@ -17,6 +17,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rmsd_gradient, m)?)?;
     m.add_function(wrap_pyfunction!(polar_gradient, m)?)?;
     m.add_function(wrap_pyfunction!(pair_moments, m)?)?;
+    m.add_function(wrap_pyfunction!(factors_gradient, m)?)?;
     Ok(())
 }
 
@@ -262,6 +263,94 @@ fn moments_typed<'py, T: Real + Element>(
     py.detach(|| match d {
         2 => moments_kernel::<T, 2>(source, target, weights, n, o),
         _ => moments_kernel::<T, 3>(source, target, weights, n, o),
+    })
+    .map_err(py_err)
+}
+
+/// Ā of the SVD (`factors` = `(U, S, Vh)`, `grads` their derivatives or None) or of the
+/// symmetric eigendecomposition (`factors` = `(eigenvalues, eigenvectors)`, `grads` likewise,
+/// Ā on the lower triangle), written into `out` `(B, n, n)`; all C-contiguous, of one dtype.
+#[pyfunction]
+#[pyo3(signature = (factors, grads, out))]
+fn factors_gradient<'py>(
+    py: Python<'py>,
+    factors: Vec<Bound<'py, PyAny>>,
+    grads: Vec<Option<Bound<'py, PyAny>>>,
+    out: &Bound<'py, PyAny>,
+) -> PyResult<()> {
+    if out.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
+        factors_typed::<f32>(py, &factors, &grads, out)
+    } else if out.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
+        factors_typed::<f64>(py, &factors, &grads, out)
+    } else {
+        Err(PyTypeError::new_err("expected float32 or float64 factors"))
+    }
+}
+
+fn factors_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    factors: &[Bound<'py, PyAny>],
+    grads: &[Option<Bound<'py, PyAny>>],
+    out: &Bound<'py, PyAny>,
+) -> PyResult<()> {
+    if !matches!(factors.len(), 2 | 3) || grads.len() != factors.len() {
+        return Err(PyValueError::new_err(
+            "expected (U, S, Vh) or (eigenvalues, eigenvectors) and one gradient each",
+        ));
+    }
+    let read = |a: &Bound<'py, PyAny>| a.extract::<PyReadonlyArrayDyn<'py, T>>();
+    let f = factors.iter().map(read).collect::<PyResult<Vec<_>>>()?;
+    let g = grads
+        .iter()
+        .map(|g| g.as_ref().map(read).transpose())
+        .collect::<PyResult<Vec<_>>>()?;
+    let mut o = writable::<T>(out)?;
+    let n = match o.shape() {
+        [_, n, m] if n == m && (*n == 2 || *n == 3) => *n,
+        _ => {
+            return Err(PyValueError::new_err(
+                "out must have shape (B, 2, 2) or (B, 3, 3)",
+            ))
+        }
+    };
+    let o = o
+        .as_slice_mut()
+        .map_err(|_| PyValueError::new_err("the gradient must be C-contiguous"))?;
+    let f = f
+        .iter()
+        .map(|a| c_order(a, "factor"))
+        .collect::<PyResult<Vec<_>>>()?;
+    let g = g
+        .iter()
+        .map(|a| {
+            a.as_ref()
+                .map(|a| c_order(a, "factor gradient"))
+                .transpose()
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    py.detach(|| {
+        if f.len() == 3 {
+            let grads = FactorGradients {
+                vectors: g[0],
+                values: g[1],
+                right: g[2],
+            };
+            let factors = (f[0], f[1], f[2]);
+            match n {
+                2 => svd_kernel::<T, 2>(factors, grads, o),
+                _ => svd_kernel::<T, 3>(factors, grads, o),
+            }
+        } else {
+            let grads = FactorGradients {
+                vectors: g[1],
+                values: g[0],
+                right: None,
+            };
+            match n {
+                2 => eigh_kernel::<T, 2>((f[0], f[1]), grads, o),
+                _ => eigh_kernel::<T, 3>((f[0], f[1]), grads, o),
+            }
+        }
     })
     .map_err(py_err)
 }

@@ -366,3 +366,101 @@ fn the_moments_are_the_centred_sums_with_shared_inputs_and_far_offsets() {
     assert!(pair_moments::<f64, 3>(&x, &y, None, n, &mut short).is_err());
     assert!(pair_moments::<f64, 3>(&x[1..], &y, None, n, &mut out).is_err());
 }
+
+/// `L(A) = Σ σ³ + ⟨G, U Vh⟩` (gauge-invariant: the same for any choice of the factors), and its
+/// analogue for eigh, `Σ λ³ + ⟨G, v vᵀ⟩` of the largest eigenvalue's vector.
+fn factor_losses(a: &shapematch::Mat<f64, 3>, g: &[[f64; 3]; 3], rotations: bool) -> [f64; 2] {
+    use shapematch::Decompose;
+    let svd = if rotations {
+        a.svd_rotations()
+    } else {
+        a.svd()
+    };
+    let polar = svd.u * svd.v.transpose();
+    let eig = a.eigh();
+    let top: [f64; 3] = core::array::from_fn(|i| eig.vectors.0[i][2]);
+    let mut l = [0.0; 2];
+    for i in 0..3 {
+        l[0] += svd.s.0[i].powi(3);
+        l[1] += eig.values.0[i].powi(3);
+        for j in 0..3 {
+            l[0] += g[i][j] * polar.0[i][j];
+            l[1] += g[i][j] * top[i] * top[j];
+        }
+    }
+    l
+}
+
+#[test]
+fn the_factors_gradients_are_the_losses_derivatives() {
+    use shapematch::grad::{eigh_gradient, svd_gradient, FactorGradients};
+    use shapematch::{Decompose, Mat};
+    let mut s = 5;
+    for rotations in [false, true] {
+        let entries: [[f64; 3]; 3] =
+            core::array::from_fn(|_| core::array::from_fn(|_| lcg(&mut s)));
+        // Symmetric in its lower triangle for eigh; the upper one is not read.
+        let a = Mat(entries);
+        let g: [[f64; 3]; 3] = core::array::from_fn(|_| core::array::from_fn(|_| lcg(&mut s)));
+        let svd = if rotations {
+            a.svd_rotations()
+        } else {
+            a.svd()
+        };
+        let flat = |m: &Mat<f64, 3>| m.0.iter().flatten().copied().collect::<Vec<f64>>();
+        let (u, vh) = (flat(&svd.u), flat(&svd.v.transpose()));
+        let sv = svd.s.0.to_vec();
+        // ∂/∂U of ⟨G, U Vh⟩ is G Vhᵀ, ∂/∂Vh is Uᵀ G; ∂/∂σ of Σσ³ is 3σ².
+        let gm = Mat(g);
+        let (gu, gvh) = (flat(&(gm * svd.v)), flat(&(svd.u.transpose() * gm)));
+        let gs: Vec<f64> = sv.iter().map(|x| 3.0 * x * x).collect();
+        let mut out = vec![0.0; 9];
+        let grads = FactorGradients {
+            vectors: Some(&gu),
+            values: Some(&gs),
+            right: Some(&gvh),
+        };
+        svd_gradient::<f64, 3>((&u, &sv, &vh), grads, &mut out).unwrap();
+        let eig = a.eigh();
+        let (w, v) = (eig.values.0.to_vec(), flat(&eig.vectors));
+        let top: [f64; 3] = core::array::from_fn(|i| eig.vectors.0[i][2]);
+        // ∂/∂V of ⟨G, v vᵀ⟩ (v the last column) is (G + Gᵀ) v in that column.
+        let mut gv = vec![0.0; 9];
+        for i in 0..3 {
+            gv[i * 3 + 2] = (0..3).map(|j| (g[i][j] + g[j][i]) * top[j]).sum();
+        }
+        let gw: Vec<f64> = w.iter().map(|x| 3.0 * x * x).collect();
+        let mut eout = vec![0.0; 9];
+        let grads = FactorGradients {
+            vectors: Some(&gv),
+            values: Some(&gw),
+            right: None,
+        };
+        eigh_gradient::<f64, 3>((&w, &v), grads, &mut eout).unwrap();
+        let h = 1e-6;
+        for k in 0..9 {
+            let (i, j) = (k / 3, k % 3);
+            let mut up = a;
+            up.0[i][j] += h;
+            let mut down = a;
+            down.0[i][j] -= h;
+            let (lu, ld) = (
+                factor_losses(&up, &g, rotations),
+                factor_losses(&down, &g, rotations),
+            );
+            let fd = [(lu[0] - ld[0]) / (2.0 * h), (lu[1] - ld[1]) / (2.0 * h)];
+            assert!(
+                (out[k] - fd[0]).abs() < 1e-6,
+                "svd {rotations} [{k}]: {} vs {}",
+                out[k],
+                fd[0]
+            );
+            assert!(
+                (eout[k] - fd[1]).abs() < 1e-6,
+                "eigh [{k}]: {} vs {}",
+                eout[k],
+                fd[1]
+            );
+        }
+    }
+}

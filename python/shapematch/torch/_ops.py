@@ -286,7 +286,9 @@ def _core_rmsd_gradient(
         np.ascontiguousarray(_array(t)).reshape(items, d),
         np.ascontiguousarray(_array(e)).reshape(items),
         np.ascontiguousarray(_array(g_e)).reshape(items),
-        *grads,
+        grad_source=grads[0],
+        grad_target=grads[1],
+        grad_weights=grads[2] if weights is not None else None,
         align=align,
     )
     out: list[Optional[Tensor]] = [None, None, None]
@@ -445,9 +447,32 @@ def _save_outputs(ctx, inputs, output):  # type: ignore[no-untyped-def]
     ctx.save_for_backward(*output)
 
 
+def _core_factors_gradient(
+    factors: tuple[Tensor, ...], grads: tuple[Optional[Tensor], ...]
+) -> Tensor:
+    """Ā from the core's ``grad::svd_gradient`` (factors ``(U, S, Vh)``) or
+    ``grad::eigh_gradient`` (``(eigenvalues, eigenvectors)``), on NumPy views."""
+    matrices = factors[-1]
+    n = matrices.shape[-1]
+
+    def flat(t: Tensor, values: bool) -> np.ndarray:
+        return np.ascontiguousarray(_array(t)).reshape((-1, n) if values else (-1, n, n))
+
+    kinds = [f.ndim == matrices.ndim - 1 for f in factors]  # the values' vector or a matrix
+    out = np.empty((math.prod(matrices.shape[:-2]), n, n), _array(matrices).dtype)
+    _core.factors_gradient(
+        [flat(f, k) for f, k in zip(factors, kinds)],
+        [None if g is None else flat(g, k) for g, k in zip(grads, kinds)],
+        out,
+    )
+    return torch.from_numpy(out.reshape(matrices.shape))
+
+
 def _svd_backward(ctx, g_u, g_s, g_vh):  # type: ignore[no-untyped-def]
     _no_second_derivatives()
     u, s, vh = ctx.saved_tensors
+    if uses_core(u) and _eager(u, s, vh):
+        return _core_factors_gradient((u, s, vh), (g_u, g_s, g_vh)), None
     return _kernels.svd_backward(u, s, vh, (g_u, g_s, g_vh), u.dtype).to(u.dtype), None
 
 
@@ -476,6 +501,8 @@ def _(a):  # type: ignore[no-untyped-def]
 def _eigh_backward(ctx, g_w, g_v):  # type: ignore[no-untyped-def]
     _no_second_derivatives()
     w, v = ctx.saved_tensors
+    if uses_core(v) and _eager(w, v):
+        return _core_factors_gradient((w, v), (g_w, g_v))
     return _kernels.eigh_backward(w, v, (g_w, g_v), v.dtype).to(v.dtype)
 
 

@@ -2,7 +2,7 @@
 //! and 5): from A = U diag(σ̃) Vᵀ with proper U, V (the signed SVD), R = U Vᵀ and
 //! S = V diag(σ̃) Vᵀ, so
 //! Ā = R S̄ₛ + 2 R V (F ∘ skew(Vᵀ Rᵀ (R̄ + A S̄ₛ) V)) Vᵀ, Fᵢⱼ = 1/(σ̃ᵢ + σ̃ⱼ),
-//! S̄ₛ the symmetric part of S̄, and F = 0 for the pairs with σ̃ᵢ + σ̃ⱼ ≤ N ε σ₁ (the
+//! S̄ₛ the symmetric part of S̄, and F = 0 for the pairs with σ̃ᵢ + σ̃ⱼ ≤ 4 N ε σ₁ (the
 //! degenerate rule, ε of the input's precision). Each matrix in f64, rounded once.
 
 use crate::alloc::filled;
