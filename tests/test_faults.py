@@ -305,7 +305,13 @@ def test_a_signal_before_the_rename_leaves_everything_as_it_was(
         return real_replace(src, dst, **kw)
 
     monkeypatch.setattr(_output.os, "replace", interrupted)
-    result, _, _ = invoke(expand(row, d, out), d)
+    # Python's own SIGINT handler, also where the tests run with SIGINT ignored (a background
+    # job starts Python so, and Python then leaves it ignored).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        result, _, _ = invoke(expand(row, d, out), d)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     code = 128 + sig
     assert result.exit_code == code, (result.exit_code, result.output, result.exception)
     assert len(result.stderr.splitlines()) <= 1 and "Traceback" not in result.output
