@@ -14,13 +14,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
 import stat
 import sys
 import tempfile
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +41,30 @@ def _terminate(signum, frame) -> None:
 
 def install_signal_handlers() -> None:
     signal.signal(signal.SIGTERM, _terminate)
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM held until the block ends, then raised again. A blocked signal mask
+    is not enough: the kernel hands a signal the main thread blocks to another thread (the
+    progress display's), and Python still runs its handler on the main thread at the next
+    bytecode. So the handlers themselves are swapped for a recorder (on the main thread, the
+    only one Python runs handlers on)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    previous = {
+        s: signal.signal(s, lambda signum, frame: held.append(signum))
+        for s in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+        for signum in held:
+            signal.raise_signal(signum)
 
 
 def cleanup() -> None:
@@ -169,14 +195,11 @@ class Outputs:
             return self._stage_store(out, folder, name, suffix)
         # A signal between creating the temporary and registering it would leave it behind
         # (the CLI tests signal the moment the file appears): hold them off until then.
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        try:
+        with _signals_held():
             fd, tmp = tempfile.mkstemp(
                 dir=folder or ".", prefix=f".{name}.", suffix=f".tmp{suffix}"
             )
             _PENDING.add(tmp)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         try:
             mode = stat.S_IMODE(os.stat(out.real).st_mode)
         except FileNotFoundError:
@@ -194,12 +217,9 @@ class Outputs:
 
     @staticmethod
     def _stage_store(out: _Planned, folder: str, name: str, suffix: str) -> str:
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        try:
+        with _signals_held():
             tmp = tempfile.mkdtemp(dir=folder or ".", prefix=f".{name}.", suffix=f".tmp{suffix}")
             _PENDING.add(tmp)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         os.chmod(tmp, 0o777 & ~_umask())
         if out.write is not None:
             try:
