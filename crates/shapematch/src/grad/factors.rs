@@ -11,11 +11,7 @@ use crate::mat::Mat;
 use crate::threads::run_chunked;
 use crate::Error;
 
-fn to_mat<T: Real, const N: usize>(a: &[T]) -> Mat<f64, N> {
-    Mat(core::array::from_fn(|i| {
-        core::array::from_fn(|j| a[i * N + j].to_f64())
-    }))
-}
+use super::to_mat;
 
 fn check<T>(name: &str, g: Option<&[T]>, len: usize) -> Result<(), Error> {
     match g {

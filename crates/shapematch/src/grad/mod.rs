@@ -9,7 +9,18 @@ mod moments;
 mod polar;
 mod rmsd;
 
+use crate::lane::Real;
+use crate::mat::Mat;
+
 pub use factors::{eigh_gradient, svd_gradient, FactorGradients};
 pub use moments::{moments_len, pair_moments};
 pub use polar::polar_gradient;
 pub use rmsd::{align_terms_len, rmsd_gradient, Gradients, RmsdFits};
+
+/// One row-major `N×N` matrix of `a`, widened to f64: the backward kernels compute each
+/// matrix in f64 and round once.
+fn to_mat<T: Real, const N: usize>(a: &[T]) -> Mat<f64, N> {
+    Mat(core::array::from_fn(|i| {
+        core::array::from_fn(|j| a[i * N + j].to_f64())
+    }))
+}

@@ -12,6 +12,8 @@ use crate::mat::Mat;
 use crate::threads::run_chunked;
 use crate::Error;
 
+use super::to_mat;
+
 /// `Ā` for every matrix of `a` (`B·N·N`, row-major) from the loss's derivatives in the
 /// rotation and the stretch (each `B·N·N`, or `None` for zero), into `out` (`B·N·N`); NaN
 /// where the matrix has a NaN or Inf, as its factors.
@@ -95,12 +97,6 @@ where
     let mut s = filled(0.0, a.len() / N)?;
     batch::svd::<f64, N>(&a64, true, &mut u, &mut s, &mut vt)?;
     Ok((a64, u, s, vt))
-}
-
-fn to_mat<T: Real, const N: usize>(a: &[T]) -> Mat<f64, N> {
-    Mat(core::array::from_fn(|i| {
-        core::array::from_fn(|j| a[i * N + j].to_f64())
-    }))
 }
 
 /// One matrix's Ā from its signed SVD (`Decompose::svd_rotations`: proper U and V).
