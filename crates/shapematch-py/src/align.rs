@@ -5,7 +5,7 @@
 use crate::error::py_err;
 use crate::linalg::{c_order, elements, shaped, tuple_any, zeros};
 use numpy::{Element, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use shapematch::align::batch::{self, PointBatch};
 use shapematch::alloc::with_capacity;
@@ -201,19 +201,6 @@ fn affine_columns<T: Copy, const D: usize>(
         out.push(f.linear.0.as_flattened(), &f.translation.0, f.rmsd, f.rank);
     }
     Ok(out)
-}
-
-/// Runs `f` for the dtype of `source` (the Python layer makes all inputs share it).
-macro_rules! by_dtype {
-    ($f:ident, $py:expr, $s:expr $(, $arg:expr)*) => {{
-        if $s.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
-            $f::<f32>($py, $s $(, $arg)*)
-        } else if $s.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
-            $f::<f64>($py, $s $(, $arg)*)
-        } else {
-            Err(PyTypeError::new_err("expected float32 or float64 point arrays"))
-        }
-    }};
 }
 
 /// A new array of `shape` holding `values` (row-major). Allocated by NumPy and filled in

@@ -3,9 +3,9 @@
 
 use crate::align::writable;
 use crate::error::py_err;
-use crate::linalg::c_order;
+use crate::linalg::{c_order, elements};
 use numpy::{Element, PyReadonlyArrayDyn, PyUntypedArrayMethods};
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use shapematch::grad::{
     eigh_gradient as eigh_kernel, pair_moments as moments_kernel, polar_gradient as polar_kernel,
@@ -45,103 +45,76 @@ fn rmsd_gradient<'py>(
     grad_weights: Option<&Bound<'py, PyAny>>,
     align: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<()> {
-    let args = (
-        source,
-        target,
-        weights,
-        [linear, translation, rmsd, upstream],
-        [grad_source, grad_target, grad_weights],
-        align,
-    );
-    if source.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
-        typed::<f32>(py, args)
-    } else if source.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
-        typed::<f64>(py, args)
-    } else {
-        Err(PyTypeError::new_err(
-            "expected float32 or float64 point arrays",
-        ))
+    let fits = [linear, translation, rmsd, upstream];
+    let grads = [grad_source, grad_target, grad_weights];
+    by_dtype!(rmsd_typed, py, source, target, weights, fits, grads, align)
+}
+
+/// A read-only borrow of an input array of dtype `T`.
+fn read<'py, T: Element>(a: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArrayDyn<'py, T>> {
+    a.extract()
+}
+
+/// `(n, d)` of a `(B, n, d)` point stack.
+fn points_shape(shape: &[usize]) -> PyResult<(usize, usize)> {
+    match shape[..] {
+        [_, n, d] if d == 2 || d == 3 => Ok((n, d)),
+        _ => Err(PyValueError::new_err(
+            "source must have shape (B, n, 2 or 3)",
+        )),
     }
 }
 
-type Args<'a, 'py> = (
-    &'a Bound<'py, PyAny>,
-    &'a Bound<'py, PyAny>,
-    Option<&'a Bound<'py, PyAny>>,
-    [&'a Bound<'py, PyAny>; 4],
-    [Option<&'a Bound<'py, PyAny>>; 3],
-    Option<&'a Bound<'py, PyAny>>,
-);
+/// `n` of a `(B, n, n)` matrix stack, `n` 2 or 3.
+fn matrix_size(what: &str, shape: &[usize]) -> PyResult<usize> {
+    match shape[..] {
+        [_, n, m] if n == m && (n == 2 || n == 3) => Ok(n),
+        _ => Err(PyValueError::new_err(format!(
+            "{what} must have shape (B, 2, 2) or (B, 3, 3)"
+        ))),
+    }
+}
 
-fn typed<'py, T: Real + Element>(py: Python<'py>, args: Args<'_, 'py>) -> PyResult<()> {
-    let (source, target, weights, fits, grads, align) = args;
-    let align = align
-        .map(|a| a.extract::<PyReadonlyArrayDyn<'py, f64>>())
-        .transpose()?;
-    let read = |a: &Bound<'py, PyAny>| a.extract::<PyReadonlyArrayDyn<'py, T>>();
-    let (source, target) = (read(source)?, read(target)?);
-    let weights = weights.map(read).transpose()?;
+#[allow(clippy::too_many_arguments)]
+fn rmsd_typed<'py, T: Real + Element>(
+    py: Python<'py>,
+    source: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+    fits: [&Bound<'py, PyAny>; 4],
+    grads: [Option<&Bound<'py, PyAny>>; 3],
+    align: Option<&Bound<'py, PyAny>>,
+) -> PyResult<()> {
+    let align = align.map(read::<f64>).transpose()?;
+    let (source, target) = (read::<T>(source)?, read::<T>(target)?);
+    let weights = weights.map(read::<T>).transpose()?;
+    let fits = fits.map(read::<T>);
+    let (n, d) = points_shape(source.shape())?;
+    let [gs, gt, gw] = grads.map(|g| g.map(writable::<T>).transpose());
+    let (mut gs, mut gt, mut gw) = (gs?, gt?, gw?);
     let [linear, translation, rmsd, upstream] = fits;
-    let fits = [
-        read(linear)?,
-        read(translation)?,
-        read(rmsd)?,
-        read(upstream)?,
-    ];
-    let shape = source.shape();
-    let (n, d) = match shape[..] {
-        [_, n, d] if d == 2 || d == 3 => (n, d),
-        _ => {
-            return Err(PyValueError::new_err(
-                "source must have shape (B, n, 2 or 3)",
-            ))
-        }
+    let (linear, translation, rmsd, upstream) = (linear?, translation?, rmsd?, upstream?);
+    let fits = RmsdFits {
+        linear: c_order(&linear, "linear")?,
+        translation: c_order(&translation, "translation")?,
+        rmsd: c_order(&rmsd, "rmsd")?,
+        upstream: c_order(&upstream, "upstream")?,
+        align: align
+            .as_ref()
+            .map(|a| c_order(a, "align terms"))
+            .transpose()?,
     };
-    let mut outs = grads
-        .map(|g| g.map(writable::<T>).transpose())
-        .into_iter()
-        .collect::<PyResult<Vec<_>>>()?;
-    let mut slices = outs.iter_mut().map(|g| {
-        g.as_mut()
-            .map(|a| {
-                a.as_slice_mut()
-                    .map_err(|_| PyValueError::new_err("gradients must be C-contiguous"))
-            })
-            .transpose()
-    });
-    let (gs, gt, gw) = (
-        slices.next().transpose()?.flatten(),
-        slices.next().transpose()?.flatten(),
-        slices.next().transpose()?.flatten(),
-    );
+    let out = Gradients {
+        source: gs.as_mut().map(elements).transpose()?,
+        target: gt.as_mut().map(elements).transpose()?,
+        weights: gw.as_mut().map(elements).transpose()?,
+    };
     let source = c_order(&source, "source")?;
     let target = c_order(&target, "target")?;
     let weights = weights
         .as_ref()
         .map(|w| c_order(w, "weights"))
         .transpose()?;
-    let [linear, translation, rmsd, upstream] = [
-        c_order(&fits[0], "linear")?,
-        c_order(&fits[1], "translation")?,
-        c_order(&fits[2], "rmsd")?,
-        c_order(&fits[3], "upstream")?,
-    ];
-    let align = align
-        .as_ref()
-        .map(|a| c_order(a, "align terms"))
-        .transpose()?;
-    let fits = RmsdFits {
-        linear,
-        translation,
-        rmsd,
-        upstream,
-        align,
-    };
-    let out = Gradients {
-        source: gs,
-        target: gt,
-        weights: gw,
-    };
     py.detach(|| match d {
         2 => kernel::<T, 2>(source, target, weights, n, fits, out),
         _ => kernel::<T, 3>(source, target, weights, n, fits, out),
@@ -161,13 +134,7 @@ fn polar_gradient<'py>(
     grad_stretch: Option<&Bound<'py, PyAny>>,
     out: &Bound<'py, PyAny>,
 ) -> PyResult<()> {
-    if a.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
-        polar_typed::<f32>(py, a, grad_rotation, grad_stretch, out)
-    } else if a.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
-        polar_typed::<f64>(py, a, grad_rotation, grad_stretch, out)
-    } else {
-        Err(PyTypeError::new_err("expected float32 or float64 matrices"))
-    }
+    by_dtype!(polar_typed, py, a, grad_rotation, grad_stretch, out)
 }
 
 fn polar_typed<'py, T: Real + Element>(
@@ -177,22 +144,12 @@ fn polar_typed<'py, T: Real + Element>(
     grad_stretch: Option<&Bound<'py, PyAny>>,
     out: &Bound<'py, PyAny>,
 ) -> PyResult<()> {
-    let read = |a: &Bound<'py, PyAny>| a.extract::<PyReadonlyArrayDyn<'py, T>>();
-    let a = read(a)?;
-    let n = match a.shape() {
-        [_, n, m] if n == m && (*n == 2 || *n == 3) => *n,
-        _ => {
-            return Err(PyValueError::new_err(
-                "a must have shape (B, 2, 2) or (B, 3, 3)",
-            ))
-        }
-    };
-    let g_r = grad_rotation.map(read).transpose()?;
-    let g_s = grad_stretch.map(read).transpose()?;
+    let a = read::<T>(a)?;
+    let n = matrix_size("a", a.shape())?;
+    let g_r = grad_rotation.map(read::<T>).transpose()?;
+    let g_s = grad_stretch.map(read::<T>).transpose()?;
     let mut o = writable::<T>(out)?;
-    let o = o
-        .as_slice_mut()
-        .map_err(|_| PyValueError::new_err("the gradient must be C-contiguous"))?;
+    let o = elements(&mut o)?;
     let a = c_order(&a, "a")?;
     let g_r = g_r
         .as_ref()
@@ -221,15 +178,7 @@ fn pair_moments<'py>(
     weights: Option<&Bound<'py, PyAny>>,
     out: &Bound<'py, PyAny>,
 ) -> PyResult<()> {
-    if source.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
-        moments_typed::<f32>(py, source, target, weights, out)
-    } else if source.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
-        moments_typed::<f64>(py, source, target, weights, out)
-    } else {
-        Err(PyTypeError::new_err(
-            "expected float32 or float64 point arrays",
-        ))
-    }
+    by_dtype!(moments_typed, py, source, target, weights, out)
 }
 
 fn moments_typed<'py, T: Real + Element>(
@@ -239,21 +188,11 @@ fn moments_typed<'py, T: Real + Element>(
     weights: Option<&Bound<'py, PyAny>>,
     out: &Bound<'py, PyAny>,
 ) -> PyResult<()> {
-    let read = |a: &Bound<'py, PyAny>| a.extract::<PyReadonlyArrayDyn<'py, T>>();
-    let (source, target) = (read(source)?, read(target)?);
-    let weights = weights.map(read).transpose()?;
-    let (n, d) = match source.shape()[..] {
-        [_, n, d] if d == 2 || d == 3 => (n, d),
-        _ => {
-            return Err(PyValueError::new_err(
-                "source must have shape (B, n, 2 or 3)",
-            ))
-        }
-    };
+    let (source, target) = (read::<T>(source)?, read::<T>(target)?);
+    let weights = weights.map(read::<T>).transpose()?;
+    let (n, d) = points_shape(source.shape())?;
     let mut o = writable::<f64>(out)?;
-    let o = o
-        .as_slice_mut()
-        .map_err(|_| PyValueError::new_err("the moments must be C-contiguous"))?;
+    let o = elements(&mut o)?;
     let source = c_order(&source, "source")?;
     let target = c_order(&target, "target")?;
     let weights = weights
@@ -278,44 +217,31 @@ fn factors_gradient<'py>(
     grads: Vec<Option<Bound<'py, PyAny>>>,
     out: &Bound<'py, PyAny>,
 ) -> PyResult<()> {
-    if out.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
-        factors_typed::<f32>(py, &factors, &grads, out)
-    } else if out.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
-        factors_typed::<f64>(py, &factors, &grads, out)
-    } else {
-        Err(PyTypeError::new_err("expected float32 or float64 factors"))
-    }
+    by_dtype!(factors_typed, py, out, &factors, &grads)
 }
 
 fn factors_typed<'py, T: Real + Element>(
     py: Python<'py>,
+    out: &Bound<'py, PyAny>,
     factors: &[Bound<'py, PyAny>],
     grads: &[Option<Bound<'py, PyAny>>],
-    out: &Bound<'py, PyAny>,
 ) -> PyResult<()> {
     if !matches!(factors.len(), 2 | 3) || grads.len() != factors.len() {
         return Err(PyValueError::new_err(
             "expected (U, S, Vh) or (eigenvalues, eigenvectors) and one gradient each",
         ));
     }
-    let read = |a: &Bound<'py, PyAny>| a.extract::<PyReadonlyArrayDyn<'py, T>>();
-    let f = factors.iter().map(read).collect::<PyResult<Vec<_>>>()?;
+    let f = factors
+        .iter()
+        .map(read::<T>)
+        .collect::<PyResult<Vec<_>>>()?;
     let g = grads
         .iter()
-        .map(|g| g.as_ref().map(read).transpose())
+        .map(|g| g.as_ref().map(read::<T>).transpose())
         .collect::<PyResult<Vec<_>>>()?;
     let mut o = writable::<T>(out)?;
-    let n = match o.shape() {
-        [_, n, m] if n == m && (*n == 2 || *n == 3) => *n,
-        _ => {
-            return Err(PyValueError::new_err(
-                "out must have shape (B, 2, 2) or (B, 3, 3)",
-            ))
-        }
-    };
-    let o = o
-        .as_slice_mut()
-        .map_err(|_| PyValueError::new_err("the gradient must be C-contiguous"))?;
+    let n = matrix_size("out", o.shape())?;
+    let o = elements(&mut o)?;
     let f = f
         .iter()
         .map(|a| c_order(a, "factor"))

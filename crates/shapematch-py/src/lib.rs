@@ -8,6 +8,22 @@
 //! that `except Exception` does not catch. Every failure is a `PyErr` instead.
 #![deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+/// Runs `f::<T>(py, first, args…)` for the dtype `T` of the array `first` (the Python layer
+/// makes all the arrays of one call share it).
+macro_rules! by_dtype {
+    ($f:ident, $py:expr, $first:expr $(, $arg:expr)*) => {{
+        if $first.cast::<numpy::PyArrayDyn<f32>>().is_ok() {
+            $f::<f32>($py, $first $(, $arg)*)
+        } else if $first.cast::<numpy::PyArrayDyn<f64>>().is_ok() {
+            $f::<f64>($py, $first $(, $arg)*)
+        } else {
+            Err(pyo3::exceptions::PyTypeError::new_err(
+                "expected float32 or float64 arrays",
+            ))
+        }
+    }};
+}
+
 mod align;
 mod error;
 mod grad;
