@@ -15,20 +15,32 @@ import torch
 from torch import Tensor
 
 
-class Fit(NamedTuple):
-    """Everything of one alignment that its derivatives need, in float64."""
+class ItemFit(NamedTuple):
+    """One alignment's per-item quantities, in float64: its centroids and the signed SVD of
+    its cross-covariance."""
 
     xc: Tensor  # centroids (B, d)
     yc: Tensor
-    x: Tensor  # centred points
-    y: Tensor
-    w: Tensor  # weights, (B, n) or (n,) (ones without weights)
-    total: Tensor  # Σw, (B,) or ()
     u: Tensor  # H = U diag(S) Vᵀ
     s: Tensor
     v: Tensor
     diagonal: Tensor  # D of R = V D Uᵀ: ones, the last sign det(V Uᵀ) unless reflections
     signed: Tensor  # σ̃ = D S
+
+
+def item_fit(xc: Tensor, yc: Tensor, u: Tensor, s: Tensor, v: Tensor, reflection: bool) -> ItemFit:
+    diagonal = torch.ones_like(s) if reflection else proper(u, v)
+    return ItemFit(xc, yc, u, s, v, diagonal, diagonal * s)
+
+
+class Fit(NamedTuple):
+    """Everything of one alignment that its derivatives need, in float64."""
+
+    item: ItemFit
+    x: Tensor  # centred points
+    y: Tensor
+    w: Tensor  # weights, (B, n) or (n,) (ones without weights)
+    total: Tensor  # Σw, (B,) or ()
 
 
 #: The degenerate rule's cut in units of d ε σ₁: the computed singular values' own rounding
@@ -53,9 +65,7 @@ def fit(source: Tensor, target: Tensor, weights: Tensor | None, reflection: bool
     yc, y = _centred(y, w, total)
     h = (w[..., None] * x).mT @ y
     u, s, vh = torch.linalg.svd(h)
-    v = vh.mT
-    diagonal = torch.ones_like(s) if reflection else proper(u, v)
-    return Fit(xc, yc, x, y, w, total, u, s, v, diagonal, diagonal * s)
+    return Fit(item_fit(xc, yc, u, s, vh.mT, reflection), x, y, w, total)
 
 
 def _centred(p: Tensor, w: Tensor, total: Tensor) -> tuple[Tensor, Tensor]:
@@ -76,7 +86,7 @@ def proper(u: Tensor, v: Tensor) -> Tensor:
     return d
 
 
-def degenerate(f: Fit, dtype: torch.dtype, reflection: bool) -> Tensor:
+def degenerate(f: ItemFit, dtype: torch.dtype, reflection: bool) -> Tensor:
     """σ_{d−1} + σ̃_d ≤ 4 d ε σ₁ (also where σ₁ = 0), or with reflections allowed σ_d ≤ 4 d ε σ₁:
     the fit is not unique to working precision, and its derivative is lost."""
     d = f.s.shape[-1]
@@ -84,7 +94,7 @@ def degenerate(f: Fit, dtype: torch.dtype, reflection: bool) -> Tensor:
     return gap <= threshold(dtype, d) * f.s[..., 0]
 
 
-def rank(f: Fit, dtype: torch.dtype) -> Tensor:
+def rank(f: ItemFit, dtype: torch.dtype) -> Tensor:
     d = f.s.shape[-1]
     return (f.s > d * torch.finfo(dtype).eps * f.s[..., :1]).sum(-1)  # the core's rank
 
@@ -96,25 +106,26 @@ def align(
     (the identity and scale 1 where σ₁ = 0)."""
     dtype = source.dtype
     f = fit(source, target, weights, reflection)
-    r = rotation(f)
-    empty = f.s[..., 0] == 0
-    c = torch.ones_like(f.s[..., 0])
+    m = f.item
+    r = rotation(m)
+    empty = m.s[..., 0] == 0
+    c = torch.ones_like(m.s[..., 0])
     if scale:
         sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
-        c = torch.where(empty | (sx == 0), c, f.signed.sum(-1) / torch.where(sx == 0, 1, sx))
-    t = f.yc - c[..., None] * (r @ f.xc[..., None])[..., 0]
+        c = torch.where(empty | (sx == 0), c, m.signed.sum(-1) / torch.where(sx == 0, 1, sx))
+    t = m.yc - c[..., None] * (r @ m.xc[..., None])[..., 0]
     e = rmsd_of(f, r, c)
     return (
         r.to(dtype),
         t.to(dtype),
         c.to(dtype),
         e.to(dtype),
-        rank(f, dtype),
-        degenerate(f, dtype, reflection),
+        rank(m, dtype),
+        degenerate(m, dtype, reflection),
     )
 
 
-def rotation(f: Fit) -> Tensor:
+def rotation(f: ItemFit) -> Tensor:
     """R = V D Uᵀ in float64, the identity where σ₁ = 0."""
     r = (f.v * f.diagonal[..., None, :]) @ f.u.mT
     eye = torch.eye(r.shape[-1], dtype=torch.float64, device=r.device)
@@ -181,7 +192,7 @@ class ItemTerms(NamedTuple):
 
 
 def item_terms(
-    f: Fit,
+    f: ItemFit,
     sx: Tensor,
     c: Tensor,
     grads: tuple[Tensor | None, Tensor | None, Tensor | None],
@@ -191,7 +202,7 @@ def item_terms(
     """Sections 2 and 3 per item from the rotation's, translation's and scale's gradients
     (None where the loss does not use them): R from ``f``'s float64 SVD of the two-pass H,
     whose error does not grow with the points' offset (a far offset costs the core's R
-    digits); only the per-item fields of ``f`` are read. ``sx`` is Σ wᵢ ‖x′ᵢ‖²."""
+    digits). ``sx`` is Σ wᵢ ‖x′ᵢ‖²."""
     g_r, g_t, g_c = (None if g is None else g.double() for g in grads)
     r = rotation(f)
     b, d = f.s.shape[:-1], f.s.shape[-1]
@@ -237,7 +248,7 @@ def align_backward(
     Section 1 takes the forward's ``r``, ``t`` and ``c`` (the residuals are formed from
     them); the others :func:`item_terms`, then section 4 point by point."""
     sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
-    m = item_terms(f, sx, c.double(), grads[:3], scale, dtype)
+    m = item_terms(f.item, sx, c.double(), grads[:3], scale, dtype)
     if grads[3] is not None:  # section 1
         gx, gy, gw = rmsd_gradient(*inputs, r, t, c, e, grads[3])
     else:

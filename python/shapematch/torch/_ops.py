@@ -319,11 +319,8 @@ def _core_align_gradient(
         m,
     )
     u, s, vh = (torch.from_numpy(a) for a in sm.svd(m[:, 2 * d : 2 * d + d * d].reshape(-1, d, d)))
-    v = vh.mT
-    diagonal = torch.ones_like(s) if ctx.reflection else _kernels.proper(u, v)  # type: ignore[attr-defined]
     xc, yc = torch.from_numpy(m[:, :d]), torch.from_numpy(m[:, d : 2 * d])
-    none = torch.empty(0, dtype=torch.float64)  # item_terms reads the per-item fields only
-    f = _kernels.Fit(xc, yc, none, none, none, none, u, s, v, diagonal, diagonal * s)
+    f = _kernels.item_fit(xc, yc, u, s, vh.mT, ctx.reflection)  # type: ignore[attr-defined]
     g_r, g_t, g_c, g_e = (
         None if g is None else g.reshape(items, *g.shape[len(batch) :]) for g in grads
     )
