@@ -215,13 +215,6 @@ def _(needs, source, target, weights, r, t, c, e, g_e):  # type: ignore[no-untyp
     )
 
 
-def _fresh(like: Tensor) -> Tensor:
-    """An uninitialised tensor from NumPy's allocator, which asks for transparent huge pages
-    for large arrays: first touching 100 MB of torch's 4 KiB pages costs several times the
-    kernel that writes them."""
-    return torch.from_numpy(np.empty(tuple(like.shape), dtype=like.numpy().dtype))
-
-
 def _flat(x: Tensor, tail: int, batch: tuple[int, ...]) -> np.ndarray:
     """``x``'s array as ``(1 or B, *core)`` for the core, C-contiguous (its last ``tail`` axes
     are one item's): as it is where it is one for the whole batch or one per item, expanded
@@ -370,7 +363,9 @@ def polar_gradient_op(a: Tensor, g_r: Optional[Tensor], g_s: Optional[Tensor]) -
     if not uses_core(a):
         return _kernels.polar_backward(a, g_r, g_s).to(a.dtype)
     n = a.shape[-1]
-    out = _fresh(a.detach())
+    # From NumPy's allocator, which asks for transparent huge pages for large arrays: first
+    # touching 100 MB of torch's 4 KiB pages costs several times the kernel that writes them.
+    out = torch.from_numpy(np.empty(tuple(a.shape), _array(a).dtype))
 
     def flat(t: Tensor) -> np.ndarray:
         return t.detach().reshape(-1, n, n).contiguous().numpy()
