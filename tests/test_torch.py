@@ -8,6 +8,8 @@ operations that CUDA tensors take, here on CPU tensors.
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import mpmath
 import numpy as np
 import pytest
@@ -237,6 +239,60 @@ def test_values_are_the_numpy_apis(path, dtype, d, options):
     rr, ss = sm.polar(a)
     np.testing.assert_allclose(r.double().numpy(), rr, atol=tol)
     np.testing.assert_allclose(s.double().numpy(), ss, atol=tol)
+
+
+def exactly_centred(p: np.ndarray) -> np.ndarray:
+    """The points less their exact centroid, rounded once to float64."""
+    q = [[Fraction(float(v)) for v in row] for row in p]
+    c = [sum(col) / len(q) for col in zip(*q)]
+    return np.array([[float(v - m) for v, m in zip(row, c)] for row in q])
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("d", [2, 3])
+def test_numeric_classes_against_the_exact_reference(path, dtype, d):
+    """tests/test_ranges.py's classes (offsets to 2⁴⁰ of the spread, 2¹⁶ in float32, scales
+    over the dtype's range) against its exact (rational, 60-digit) fit: the values within
+    the guarantees the NumPy API states, and the RMSD's gradient within
+    ‖ḡ − g‖ ≤ 100 ε (κ + 1) (ρ / rmsd) ‖g‖ of g = −c wᵢ Rᵀρᵢ / (W rmsd) and wᵢ ρᵢ / (W rmsd)
+    (ρᵢ = y′ᵢ − c R x′ᵢ from the exact fit); finite everywhere."""
+    from test_rmsd_matrix import range_classes
+
+    ranges = pytest.importorskip("test_ranges")
+    eps, bound = ranges.EPS[dtype], ranges.BOUND
+    for label, frames in range_classes(dtype, d):
+        tgt = torch.tensor(frames[0], requires_grad=True)
+        for k in range(1, len(frames)):
+            src = torch.tensor(frames[k], requires_grad=True)
+            for scale in (False, True):
+                what = f"{label} frame {k} scale={scale}"
+                r_ex, t_ex, c_ex, e_ex, kappa, rho, ns, nt, rms_s = ranges.exact_fit(
+                    frames[k], frames[0], None, scale
+                )
+                fit = smt.align(src.detach(), tgt.detach(), scale=scale)
+                assert fit.rotation.dtype == torch.float32 if dtype == np.float32 else True
+                if np.isfinite(kappa) and int(fit.rank) >= d - 1:
+                    r_err = np.abs(fit.rotation.double().numpy() - r_ex).max()
+                    assert r_err <= bound * eps * kappa, f"{what}: R off by {r_err / eps:.3g} ε"
+                    c_err = abs(float(fit.scale) - c_ex)
+                    assert c_err <= bound * eps * kappa * c_ex, f"{what}: c off by {c_err:.3g}"
+                    t_tol = bound * eps * (nt + c_ex * ns + kappa * c_ex * rms_s) * np.sqrt(d)
+                    t_err = np.abs(fit.translation.double().numpy() - t_ex).max()
+                    assert t_err <= t_tol, f"{what}: t off by {t_err:.3g} > {t_tol:.3g}"
+                e = smt.rmsd(src, tgt, scale=scale)
+                e_err = abs(float(e) - e_ex)
+                assert e_err <= bound * eps * rho, f"{what}: rmsd off by {e_err / eps / rho:.3g} ερ"
+                gs, gt = torch.autograd.grad(e, (src, tgt))
+                assert torch.isfinite(gs).all() and torch.isfinite(gt).all(), f"{what}: {gs} {gt}"
+                if not (np.isfinite(kappa) and e_ex > 1e-3 * rho):
+                    continue  # the direction of a near-zero residual is rounding's
+                xs, ys = exactly_centred(frames[k]), exactly_centred(frames[0])
+                res = ys - c_ex * xs @ r_ex.T
+                n = len(xs)
+                for got, want in ((gs, -c_ex * res @ r_ex / (n * e_ex)), (gt, res / (n * e_ex))):
+                    err = np.linalg.norm(got.double().numpy() - want) / np.linalg.norm(want)
+                    tol = bound * eps * (kappa + 1) * rho / e_ex
+                    assert err <= tol, f"{what}: gradient off by {err / eps:.3g} ε (tol {tol:.3g})"
 
 
 def degenerate_cases():

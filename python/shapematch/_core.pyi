@@ -206,7 +206,6 @@ def rmsd_gradient(
     target: NDArray[np.floating],
     weights: NDArray[np.floating] | None,
     linear: NDArray[np.floating],
-    translation: NDArray[np.floating],
     rmsd: NDArray[np.floating],
     upstream: NDArray[np.floating],
     grad_source: NDArray[np.floating] | None = None,

@@ -24,11 +24,11 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 /// ∂(Σ upstream · rmsd) written into `grad_source`, `grad_target`, `grad_weights` (each the
 /// shape of its input, C-contiguous; None: not wanted) from the forward's fits. `source`
 /// and `target` `(B or 1, n, d)`, `weights` `(B or 1, n)` or None, `linear` (`c R`)
-/// `(B, d, d)`, `translation` `(B, d)`, `rmsd` and `upstream` `(B,)`, all of one dtype;
-/// `align` `(B, 4d + d² + 1)` float64 or None: the rest of the alignment's derivative
+/// `(B, d, d)`, `rmsd` and `upstream` `(B,)`, all of one dtype;
+/// `align` `(B, 2d + d² + 1)` float64 or None: the rest of the alignment's derivative
 /// (`grad::align_terms_len`).
 #[pyfunction]
-#[pyo3(signature = (source, target, weights, linear, translation, rmsd, upstream,
+#[pyo3(signature = (source, target, weights, linear, rmsd, upstream,
     grad_source=None, grad_target=None, grad_weights=None, align=None))]
 #[allow(clippy::too_many_arguments)]
 fn rmsd_gradient<'py>(
@@ -37,7 +37,6 @@ fn rmsd_gradient<'py>(
     target: &Bound<'py, PyAny>,
     weights: Option<&Bound<'py, PyAny>>,
     linear: &Bound<'py, PyAny>,
-    translation: &Bound<'py, PyAny>,
     rmsd: &Bound<'py, PyAny>,
     upstream: &Bound<'py, PyAny>,
     grad_source: Option<&Bound<'py, PyAny>>,
@@ -45,7 +44,7 @@ fn rmsd_gradient<'py>(
     grad_weights: Option<&Bound<'py, PyAny>>,
     align: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<()> {
-    let fits = [linear, translation, rmsd, upstream];
+    let fits = [linear, rmsd, upstream];
     let grads = [grad_source, grad_target, grad_weights];
     by_dtype!(rmsd_typed, py, source, target, weights, fits, grads, align)
 }
@@ -81,7 +80,7 @@ fn rmsd_typed<'py, T: Real + Element>(
     source: &Bound<'py, PyAny>,
     target: &Bound<'py, PyAny>,
     weights: Option<&Bound<'py, PyAny>>,
-    fits: [&Bound<'py, PyAny>; 4],
+    fits: [&Bound<'py, PyAny>; 3],
     grads: [Option<&Bound<'py, PyAny>>; 3],
     align: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<()> {
@@ -92,11 +91,10 @@ fn rmsd_typed<'py, T: Real + Element>(
     let (n, d) = points_shape(source.shape())?;
     let [gs, gt, gw] = grads.map(|g| g.map(writable::<T>).transpose());
     let (mut gs, mut gt, mut gw) = (gs?, gt?, gw?);
-    let [linear, translation, rmsd, upstream] = fits;
-    let (linear, translation, rmsd, upstream) = (linear?, translation?, rmsd?, upstream?);
+    let [linear, rmsd, upstream] = fits;
+    let (linear, rmsd, upstream) = (linear?, rmsd?, upstream?);
     let fits = RmsdFits {
         linear: c_order(&linear, "linear")?,
-        translation: c_order(&translation, "translation")?,
         rmsd: c_order(&rmsd, "rmsd")?,
         upstream: c_order(&upstream, "upstream")?,
         align: align

@@ -23,7 +23,7 @@ fn rmsd(x: &[f64], y: &[f64], w: &[f64], opts: AlignOptions) -> f64 {
     align::<f64, 3>(source, y, opts).unwrap().rmsd
 }
 
-/// The forward's columns for each item of a batch (`c R`, `t`, e).
+/// The forward's columns for each item of a batch (`c R`, e).
 fn fits(
     x: &[f64],
     y: &[f64],
@@ -31,8 +31,8 @@ fn fits(
     n: usize,
     items: usize,
     opts: AlignOptions,
-) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-    let (mut m, mut t, mut e) = (vec![], vec![], vec![]);
+) -> (Vec<f64>, Vec<f64>) {
+    let (mut m, mut e) = (vec![], vec![]);
     for b in 0..items {
         let xs = &x[(b * n * 3) % x.len()..][..n * 3];
         let ys = &y[(b * n * 3) % y.len()..][..n * 3];
@@ -46,19 +46,18 @@ fn fits(
             for c in 0..3 {
                 m.push(fit.scale * fit.rotation.0[a][c]);
             }
-            t.push(fit.translation.0[a]);
         }
         e.push(fit.rmsd);
     }
-    (m, t, e)
+    (m, e)
 }
 
-/// The three gradients (all of the weights' too) of the fits `(c R, t, e)` and the loss's
+/// The three gradients (all of the weights' too) of the fits `(c R, e)` and the loss's
 /// `upstream`, each as long as its input.
 fn gradients<T: Real>(
     (x, y, w): (&[T], &[T], &[T]),
     n: usize,
-    (m, t, e): (&[T], &[T], &[T]),
+    (m, e): (&[T], &[T]),
     upstream: &[T],
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
     let zeros = |len: usize| vec![T::splat(0.0); len];
@@ -70,7 +69,6 @@ fn gradients<T: Real>(
         n,
         RmsdFits {
             linear: m,
-            translation: t,
             rmsd: e,
             upstream,
             align: None,
@@ -103,8 +101,8 @@ fn the_gradient_is_the_refitted_rmsds_derivative() {
         let x: Vec<f64> = (0..n * 3).map(|_| lcg(&mut s)).collect();
         let y: Vec<f64> = (0..n * 3).map(|_| 2.0 + lcg(&mut s)).collect();
         let w: Vec<f64> = (0..n).map(|_| 1.1 + lcg(&mut s)).collect();
-        let (m, t, e) = fits(&x, &y, &w, n, 1, opts);
-        let (gx, gy, gw) = gradients((&x, &y, &w), n, (&m, &t, &e), &[1.0]);
+        let (m, e) = fits(&x, &y, &w, n, 1, opts);
+        let (gx, gy, gw) = gradients((&x, &y, &w), n, (&m, &e), &[1.0]);
         let h = 1e-6;
         let diff = |which: usize, k: usize| {
             let mut p = [x.clone(), y.clone(), w.clone()];
@@ -126,32 +124,58 @@ fn the_gradient_is_the_refitted_rmsds_derivative() {
     }
 }
 
-/// Section 1 point by point, in the kernel's order of operations: the scalar reference.
+/// Section 1 point by point, in the kernel's order of operations: the scalar reference
+/// (each centroid `hi + lo`, the mean and for f64 inputs the mean of the points less it,
+/// and a point less it `(p − hi) − lo`).
 fn reference<T: Real>(
     (x, y, w): (&[T], &[T], &[T]),
     n: usize,
-    (m, t, e): (&[T], &[T], &[T]),
+    (m, e): (&[T], &[T]),
     upstream: &[T],
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
     let (mut gx, mut gy, mut gw) = (vec![], vec![], vec![]);
     for b in 0..e.len() {
         let f = |v: &[T], k: usize| v[k].to_f64();
         let total: f64 = (0..n).map(|j| f(w, b * n + j)).sum();
+        // Point j summed into the j % 4-th of four sums, added pairwise.
+        let mean = |v: &[T], shift: [f64; 3]| -> [f64; 3] {
+            let mut sum = [[0.0; 4]; 3];
+            for j in 0..n {
+                for a in 0..3 {
+                    sum[a][j % 4] += f(w, b * n + j) * (f(v, (b * n + j) * 3 + a) - shift[a]);
+                }
+            }
+            sum.map(|s| ((s[0] + s[1]) + (s[2] + s[3])) / total)
+        };
+        let (xc, yc) = (mean(x, [0.0; 3]), mean(y, [0.0; 3]));
+        // f32 inputs: the f64 mean is the centroid to well below their rounding.
+        let (xl, yl) = if T::epsilon().to_f64() > 1e-10 {
+            ([0.0; 3], [0.0; 3])
+        } else {
+            (mean(x, xc), mean(y, yc))
+        };
+        // ρ and e in units of a power of two near e.
         let eb = f(e, b);
+        let unit = if eb > 0.0 && eb.is_finite() {
+            2.0f64.powi(-(eb.log2().floor() as i32).clamp(-1000, 1000))
+        } else {
+            1.0
+        };
         let k = if eb > 0.0 {
-            f(upstream, b) / (eb * total)
+            f(upstream, b) / (eb * unit * total)
         } else {
             0.0
         };
+        let eb = eb * unit;
         for j in 0..n {
             let p = (b * n + j) * 3;
             let kw = k * f(w, b * n + j);
             let rho: [f64; 3] = core::array::from_fn(|a| {
-                let mut v = f(t, b * 3 + a);
+                let mut v = 0.0;
                 for c in 0..3 {
-                    v += f(m, b * 9 + a * 3 + c) * f(x, p + c);
+                    v += f(m, b * 9 + a * 3 + c) * ((f(x, p + c) - xc[c]) - xl[c]);
                 }
-                f(y, p + a) - v
+                (((f(y, p + a) - yc[a]) - yl[a]) - v) * unit
             });
             let mut norm = 0.0;
             for a in 0..3 {
@@ -163,7 +187,7 @@ fn reference<T: Real>(
                 gx.push(T::splat(-kw * back));
                 norm += rho[a] * rho[a];
             }
-            gw.push(T::splat(0.5 * k * (norm - eb * eb)));
+            gw.push(T::splat(0.5 * k * (norm - eb * eb) / unit));
         }
     }
     (gx, gy, gw)
@@ -183,14 +207,13 @@ fn every_level_is_the_reference<T: Real>(cast: impl Fn(f64) -> T) {
             draw(items * n, 1.5),
         );
         let m = draw(items * 9, 0.0);
-        let t = draw(items * 3, 0.0);
         let mut e = draw(items, 2.0);
         e[1] = T::splat(0.0); // an exact fit: its gradient is 0
         let up = draw(items, 0.0);
-        let want = reference((&x, &y, &w), n, (&m, &t, &e), &up);
+        let want = reference((&x, &y, &w), n, (&m, &e), &up);
         for level in [SimdLevel::Baseline, SimdLevel::Avx2, SimdLevel::Avx512] {
             force_simd_level(Some(level));
-            let got = gradients((&x, &y, &w), n, (&m, &t, &e), &up);
+            let got = gradients((&x, &y, &w), n, (&m, &e), &up);
             assert!(got == want, "n = {n}, {level:?}");
         }
         force_simd_level(None);
@@ -212,7 +235,7 @@ fn a_shared_input_gets_the_sum_of_the_items_gradients_on_any_thread_count() {
     let y: Vec<f32> = (0..n * 3).map(|_| lcg(&mut s) as f32).collect();
     let w: Vec<f32> = (0..n).map(|_| 1.5 + lcg(&mut s) as f32).collect();
     let to64 = |v: &[f32]| v.iter().map(|&a| a as f64).collect::<Vec<f64>>();
-    let (m, t, e) = fits(
+    let (m, e) = fits(
         &to64(&x),
         &to64(&y),
         &to64(&w),
@@ -221,11 +244,11 @@ fn a_shared_input_gets_the_sum_of_the_items_gradients_on_any_thread_count() {
         AlignOptions::default(),
     );
     let to32 = |v: &[f64]| v.iter().map(|&a| a as f32).collect::<Vec<f32>>();
-    let (m, t, e) = (to32(&m), to32(&t), to32(&e));
+    let (m, e) = (to32(&m), to32(&e));
     let up: Vec<f32> = (0..items).map(|i| 1.0 + (i % 7) as f32).collect();
     let run = |threads: usize| {
         set_num_threads(threads).unwrap();
-        gradients((&x, &y, &w), n, (&m, &t, &e), &up)
+        gradients((&x, &y, &w), n, (&m, &e), &up)
     };
     let one = run(1);
     assert_eq!(one, run(2));
@@ -233,7 +256,7 @@ fn a_shared_input_gets_the_sum_of_the_items_gradients_on_any_thread_count() {
     // The sum over the items of each item's own gradient (the target and weights repeated).
     let yy: Vec<f32> = y.iter().cycle().take(x.len()).copied().collect();
     let ww: Vec<f32> = w.iter().cycle().take(items * n).copied().collect();
-    let (_, gy, gw) = gradients((&x, &yy, &ww), n, (&m, &t, &e), &up);
+    let (_, gy, gw) = gradients((&x, &yy, &ww), n, (&m, &e), &up);
     for (got, each, len) in [(&one.1, &gy, n * 3), (&one.2, &gw, n)] {
         for k in 0..len {
             let sum: f64 = (0..items).map(|b| each[b * len + k] as f64).sum();
@@ -253,7 +276,6 @@ fn mis_sized_buffers_are_refused() {
     let mut g = [0.0f64; 9];
     let fits = RmsdFits {
         linear: &[1.0, 0., 0., 0., 1., 0., 0., 0., 1.],
-        translation: &[0.0; 3],
         rmsd: &[1.0],
         upstream: &[1.0],
         align: None,

@@ -103,18 +103,34 @@ def align(
     source: Tensor, target: Tensor, weights: Tensor | None, scale: bool, reflection: bool
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Rotation, translation, scale, rmsd, rank and degenerate, as the core computes them
-    (the identity and scale 1 where σ₁ = 0)."""
+    (the identity and scale 1 where σ₁ = 0). Each item's point sets are first rescaled by
+    powers of two (exactly) that bring their largest coordinates near 1, and its weights
+    their largest: H's products then stay within float64's range at either end of the
+    input's, and the residuals are formed in one unit for both sets."""
     dtype = source.dtype
-    f = fit(source, target, weights, reflection)
+    x, y = source.double(), target.double()
+    sx, sy = (binade(p.abs().amax((-2, -1))) for p in (x, y))
+    w = None if weights is None else weights.double()
+    if w is not None:
+        w = w * binade(w.amax(-1))[..., None]
+    f = fit(x * sx[..., None, None], y * sy[..., None, None], w, reflection)
     m = f.item
     r = rotation(m)
     empty = m.s[..., 0] == 0
     c = torch.ones_like(m.s[..., 0])
     if scale:
-        sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
-        c = torch.where(empty | (sx == 0), c, m.signed.sum(-1) / torch.where(sx == 0, 1, sx))
-    t = m.yc - c[..., None] * (r @ m.xc[..., None])[..., 0]
-    e = rmsd_of(f, r, c)
+        # In the rescaled units ŷ ≈ ĉ R x̂, so that c = ĉ sx / sy, and ρ sy = ŷ − ĉ R x̂.
+        ss = (f.w * (f.x * f.x).sum(-1)).sum(-1)
+        c = torch.where(empty | (ss == 0), c, m.signed.sum(-1) / torch.where(ss == 0, 1, ss))
+        rho = f.y - c[..., None, None] * (f.x @ r.mT)
+        t = (m.yc - c[..., None] * (r @ m.xc[..., None])[..., 0]) / sy[..., None]
+        e = mean_square(f, rho).sqrt() / sy
+        c = c * sx / sy
+    else:
+        unit = torch.minimum(sx, sy)  # the larger set's: the other's rounding is below it
+        rho = f.y * (unit / sy)[..., None, None] - f.x @ r.mT * (unit / sx)[..., None, None]
+        t = m.yc / sy[..., None] - (r @ m.xc[..., None])[..., 0] / sx[..., None]
+        e = mean_square(f, rho).sqrt() / unit
     return (
         r.to(dtype),
         t.to(dtype),
@@ -125,6 +141,12 @@ def align(
     )
 
 
+def mean_square(f: Fit, rho: Tensor) -> Tensor:
+    """Σ wᵢ ‖ρᵢ‖² / W of residuals formed from the centred points (not from the singular
+    values: no cancellation)."""
+    return (f.w * (rho * rho).sum(-1)).sum(-1) / f.total
+
+
 def rotation(f: ItemFit) -> Tensor:
     """R = V D Uᵀ in float64, the identity where σ₁ = 0."""
     r = (f.v * f.diagonal[..., None, :]) @ f.u.mT
@@ -132,37 +154,45 @@ def rotation(f: ItemFit) -> Tensor:
     return torch.where((f.s[..., 0] == 0)[..., None, None], eye, r)
 
 
-def rmsd_of(f: Fit, r: Tensor, c: Tensor) -> Tensor:
-    """From the residuals ρᵢ = y′ᵢ − c R x′ᵢ (not from the singular values: no cancellation)."""
-    rho = f.y - c[..., None, None] * (f.x @ r.mT)
-    return ((f.w * (rho * rho).sum(-1)).sum(-1) / f.total).sqrt()
-
-
 def rmsd_gradient(
     source: Tensor,
     target: Tensor,
     weights: Tensor | None,
     r: Tensor,
-    t: Tensor,
     c: Tensor,
     e: Tensor,
     ge: Tensor,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Section 1 from the forward's fit alone, no SVD: ρᵢ = yᵢ − c R xᵢ − t in float64 (the
-    subtraction of nearly equal points is exact there for float32 inputs)."""
+    """Section 1 from the forward's c R alone, no SVD: ρᵢ = y′ᵢ − c R x′ᵢ in float64 over
+    the points less their two-pass centroids (formed from the forward's t, ρᵢ would carry
+    the offset's rounding, |t| ε, into every point's gradient)."""
     x, y = source.double(), target.double()
     w = (
         torch.ones(x.shape[-2], dtype=torch.float64, device=x.device)
         if weights is None
         else weights.double()
     )
-    r, t, c, e = r.double(), t.double(), c.double(), e.double()
-    rho = y - (x @ (c[..., None, None] * r).mT + t[..., None, :])
-    k = torch.where(e > 0, ge.double() / torch.where(e > 0, e, 1), 0) / w.sum(-1)
+    total = w.sum(-1)
+    x, y = _centred(x, w, total)[1], _centred(y, w, total)[1]
+    r, c, e = r.double(), c.double(), e.double()
+    # ρ and e in units of a power of two near e (an exact rescaling): 1/e, ‖ρ‖² and e² leave
+    # float64's range at the ends of the input's otherwise.
+    unit = binade(e)
+    rho = (y - x @ (c[..., None, None] * r).mT) * unit[..., None, None]
+    e = e * unit
+    k = torch.where(e > 0, ge.double() / torch.where(e > 0, e, 1), 0) / total
     gy = (k[..., None] * w)[..., None] * rho
     gx = -c[..., None, None] * (gy @ r)
-    gw = 0.5 * k[..., None] * ((rho * rho).sum(-1) - (e * e)[..., None])
+    gw = 0.5 * k[..., None] * ((rho * rho).sum(-1) - (e * e)[..., None]) / unit[..., None]
     return gx, gy, gw
+
+
+def binade(m: Tensor) -> Tensor:
+    """A power of two near 1/m, within 2^±1000 (1 where m is 0 or not finite): an exact
+    rescaling that brings m near 1."""
+    live = torch.isfinite(m) & (m > 0)
+    exponent = torch.frexp(torch.where(live, m, 1)).exponent.clamp(-1000, 1000)
+    return torch.where(live, torch.ldexp(torch.ones_like(m), -exponent), 1)
 
 
 def rotation_vjp(
@@ -235,7 +265,6 @@ def align_backward(
     f: Fit,
     inputs: tuple[Tensor, Tensor, Tensor | None],
     r: Tensor,
-    t: Tensor,
     c: Tensor,
     e: Tensor,
     grads: tuple[Tensor | None, Tensor | None, Tensor | None, Tensor | None],
@@ -245,12 +274,12 @@ def align_backward(
     """∂L/∂x, ∂L/∂y, ∂L/∂w (float64, per item of the batch ``B``) from the outputs'
     gradients (rotation, translation, scale, rmsd; None for those the loss does not use).
 
-    Section 1 takes the forward's ``r``, ``t`` and ``c`` (the residuals are formed from
-    them); the others :func:`item_terms`, then section 4 point by point."""
+    Section 1 takes the forward's ``r`` and ``c`` (the residuals are formed from them and
+    the centred points); the others :func:`item_terms`, then section 4 point by point."""
     sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
     m = item_terms(f.item, sx, c.double(), grads[:3], scale, dtype)
     if grads[3] is not None:  # section 1
-        gx, gy, gw = rmsd_gradient(*inputs, r, t, c, e, grads[3])
+        gx, gy, gw = rmsd_gradient(*inputs, r, c, e, grads[3])
     else:
         gx, gy = torch.zeros_like(f.x), torch.zeros_like(f.y)
         gw = torch.zeros(f.x.shape[:-1], dtype=torch.float64, device=f.x.device)

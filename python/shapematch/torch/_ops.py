@@ -95,17 +95,17 @@ def _(source, target, weights, scale, reflection):  # type: ignore[no-untyped-de
 @torch.library.custom_op("shapematch::rmsd", mutates_args=())
 def rmsd_op(
     source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """rmsd, with the rotation, translation and scale its gradient is formed from."""
-    r, t, c, e = _forward(source, target, weights, scale, reflection, mask=False)[:4]
-    return e, r, t, c
+) -> tuple[Tensor, Tensor, Tensor]:
+    """rmsd, with the rotation and scale its gradient is formed from."""
+    r, _, c, e = _forward(source, target, weights, scale, reflection, mask=False)[:4]
+    return e, r, c
 
 
 @rmsd_op.register_fake
 def _(source, target, weights, scale, reflection):  # type: ignore[no-untyped-def]
     b, d = _shapes(source, target, weights), source.shape[-1]
     new = source.new_empty
-    return new(b), new((*b, d, d)), new((*b, d)), new(b)
+    return new(b), new((*b, d, d)), new(b)
 
 
 def _no_second_derivatives() -> None:
@@ -143,7 +143,7 @@ def _setup(ctx, inputs, output):  # type: ignore[no-untyped-def]
 
 def _align_backward(ctx, g_r, g_t, g_c, g_e, _g_rank, _g_degenerate):  # type: ignore[no-untyped-def]
     _no_second_derivatives()
-    source, target, weights, r, t, c, e = ctx.saved_tensors
+    source, target, weights, r, _, c, e = ctx.saved_tensors
     if uses_core(source) and _eager(source, target):
         got = _core_align_gradient(ctx, (g_r, g_t, g_c, g_e))
         return (*got, None, None)
@@ -152,7 +152,6 @@ def _align_backward(ctx, g_r, g_t, g_c, g_e, _g_rank, _g_degenerate):  # type: i
         f,
         (source, target, weights),
         r.double(),
-        t,
         c.double(),
         e,
         (g_r, g_t, g_c, g_e),
@@ -162,13 +161,13 @@ def _align_backward(ctx, g_r, g_t, g_c, g_e, _g_rank, _g_degenerate):  # type: i
     return _to_inputs(ctx, *grads)
 
 
-def _rmsd_backward(ctx, g_e, _g_r, _g_t, _g_c):  # type: ignore[no-untyped-def]
+def _rmsd_backward(ctx, g_e, _g_r, _g_c):  # type: ignore[no-untyped-def]
     _no_second_derivatives()
-    source, target, weights, e, r, t, c = ctx.saved_tensors
+    source, target, weights, e, r, c = ctx.saved_tensors
     g_e = torch.zeros_like(e) if g_e is None else g_e
     needs = [bool(k) for k in ctx.needs_input_grad[:3]]
     needs[2] = needs[2] and weights is not None
-    args = (needs, source, target, weights, r, t, c, e, g_e)
+    args = (needs, source, target, weights, r, c, e, g_e)
     grads = _rmsd_gradient(*args) if _eager(source, target) else rmsd_gradient_op(*args)
     return (*(g if k else None for g, k in zip(grads, needs)), None, None)
 
@@ -187,15 +186,14 @@ def _rmsd_gradient(
     target: Tensor,
     weights: Optional[Tensor],
     r: Tensor,
-    t: Tensor,
     c: Tensor,
     e: Tensor,
     g_e: Tensor,
 ) -> tuple[Tensor, Tensor, Tensor]:
     if uses_core(source):
-        got = _core_rmsd_gradient(needs, source, target, weights, r, t, c, e, g_e)
+        got = _core_rmsd_gradient(needs, source, target, weights, r, c, e, g_e)
     else:
-        per_item = _kernels.rmsd_gradient(source, target, weights, r, t, c, e, g_e)
+        per_item = _kernels.rmsd_gradient(source, target, weights, r, c, e, g_e)
         got = _summed(per_item, (source, target, weights), needs)
     return tuple(source.new_empty(0) if g is None else g for g in got)
 
@@ -208,7 +206,7 @@ rmsd_gradient_op = torch.library.custom_op("shapematch::rmsd_gradient", mutates_
 
 
 @rmsd_gradient_op.register_fake
-def _(needs, source, target, weights, r, t, c, e, g_e):  # type: ignore[no-untyped-def]
+def _(needs, source, target, weights, r, c, e, g_e):  # type: ignore[no-untyped-def]
     return tuple(
         torch.empty_like(x) if k and x is not None else source.new_empty(0)
         for x, k in zip((source, target, weights), needs)
@@ -253,7 +251,6 @@ def _core_rmsd_gradient(
     target: Tensor,
     weights: Optional[Tensor],
     r: Tensor,
-    t: Tensor,
     c: Tensor,
     e: Tensor,
     g_e: Tensor,
@@ -276,7 +273,6 @@ def _core_rmsd_gradient(
         flats[1],
         flats[2] if weights is not None else None,
         linear,
-        np.ascontiguousarray(_array(t)).reshape(items, d),
         np.ascontiguousarray(_array(e)).reshape(items),
         np.ascontiguousarray(_array(g_e)).reshape(items),
         grad_source=grads[0],
@@ -301,7 +297,7 @@ def _core_align_gradient(
     """The alignment's backward on the core: each item's moments (``pair_moments``) and SVD,
     sections 2 and 3 per item (``_kernels.item_terms``, on ``(B, d, d)`` tensors), then one
     pass over the points (``rmsd_gradient`` with the items' terms)."""
-    source, target, weights, r, t, c, e = ctx.saved_tensors  # type: ignore[attr-defined]
+    source, target, weights, r, _, c, e = ctx.saved_tensors  # type: ignore[attr-defined]
     batch, d = tuple(e.shape), source.shape[-1]
     items = e.numel()
     m = np.empty((items, 2 * d + d * d + 1))
@@ -320,13 +316,12 @@ def _core_align_gradient(
     sx = torch.from_numpy(m[:, -1])
     c64 = c.reshape(items).double()
     terms = _kernels.item_terms(f, sx, c64, (g_r, g_t, g_c), ctx.scale, source.dtype)  # type: ignore[attr-defined]
-    rows = torch.cat(
-        [xc, yc, terms.h.reshape(items, -1), terms.gxc, terms.gyc, terms.kc[:, None]], 1
-    ).numpy()
+    rows = torch.cat([terms.h.reshape(items, -1), terms.gxc, terms.gyc, terms.kc[:, None]], 1)
+    rows = rows.numpy()
     needs = [bool(k) for k in ctx.needs_input_grad[:3]]  # type: ignore[attr-defined]
     needs[2] = needs[2] and weights is not None
     upstream = torch.zeros_like(e) if g_e is None else g_e.reshape(batch)
-    return _core_rmsd_gradient(needs, source, target, weights, r, t, c, e, upstream, rows)
+    return _core_rmsd_gradient(needs, source, target, weights, r, c, e, upstream, rows)
 
 
 align_op.register_autograd(_align_backward, setup_context=_setup)
@@ -413,7 +408,7 @@ def _(info, in_dims, source, target, weights, scale, reflection):  # type: ignor
 @torch.library.register_vmap("shapematch::rmsd")
 def _(info, in_dims, source, target, weights, scale, reflection):  # type: ignore[no-untyped-def]
     args = _vmap_batch(in_dims, source, target, weights)
-    return rmsd_op(*args, scale, reflection), (0,) * 4
+    return rmsd_op(*args, scale, reflection), (0,) * 3
 
 
 @torch.library.register_vmap("shapematch::polar")

@@ -1,7 +1,10 @@
 //! The RMSD's gradient by the envelope theorem (derivations/gradients.md, section 1).
 //!
 //! The fit is optimal, so the RMSD's derivative is its partial derivative at the fit: with
-//! ρᵢ = yᵢ − (M xᵢ + t), M = c R, W = Σ wᵢ and e the RMSD,
+//! ρᵢ = y′ᵢ − M x′ᵢ over the points less their centroids (two passes in f64, each centroid
+//! an unevaluated sum: formed from the points and the forward's t, or from one rounded
+//! centroid, ρᵢ would carry the offset's rounding, |t| ε, into every point's gradient),
+//! M = c R, W = Σ wᵢ and e the RMSD,
 //! ∂e/∂yᵢ = wᵢ ρᵢ / (W e), ∂e/∂xᵢ = −wᵢ Mᵀρᵢ / (W e), ∂e/∂wᵢ = (‖ρᵢ‖² − e²) / (2 W e),
 //! and 0 where e = 0. No singular values, no rotation derivative: one read of the points and
 //! one write of their gradient, in f64 and rounded once.
@@ -14,12 +17,12 @@ use crate::simd::{dispatch, Isa, Kernel};
 use crate::threads::{install, items_per_job};
 use crate::Error;
 
+use super::moments::{centroid, Centroid};
+
 /// Each item's fit as the forward returned it, and the loss's derivative in its RMSD.
 pub struct RmsdFits<'a, T> {
     /// `c R` of each item, row-major (`B·D·D`).
     pub linear: &'a [T],
-    /// `t` of each item (`B·D`).
-    pub translation: &'a [T],
     /// The RMSD of each item (`B`): the batch's size.
     pub rmsd: &'a [T],
     /// ∂L/∂e of each item (`B`).
@@ -29,13 +32,13 @@ pub struct RmsdFits<'a, T> {
     pub align: Option<&'a [f64]>,
 }
 
-/// Values per item of [`RmsdFits::align`]: x̄ and ȳ (`D` each), H̄ = ∂L/∂H row-major
-/// (`D·D`), the centroids' own derivatives x̄̄ and ȳ̄ (`D` each), and `k c`, the scale's
+/// Values per item of [`RmsdFits::align`]: H̄ = ∂L/∂H row-major (`D·D`), the centroids'
+/// own derivatives x̄̄ and ȳ̄ (`D` each), and `k c`, the scale's
 /// coefficient of −2 wᵢ x′ᵢ (derivations/gradients.md, sections 3 and 4). Every point then
 /// gains ∂L/∂xᵢ += wᵢ (H̄ y′ᵢ − 2 k c x′ᵢ + x̄̄ / W), ∂L/∂yᵢ += wᵢ (H̄ᵀ x′ᵢ + ȳ̄ / W),
 /// ∂L/∂wᵢ += x′ᵢᵀ H̄ y′ᵢ − k c ‖x′ᵢ‖² + (x′ᵢ · x̄̄ + y′ᵢ · ȳ̄) / W.
 pub const fn align_terms_len(d: usize) -> usize {
-    4 * d + d * d + 1
+    2 * d + d * d + 1
 }
 
 /// Where the gradients go, each as long as its input (`None`: not wanted). An input shared by
@@ -146,7 +149,6 @@ pub fn rmsd_gradient<T: Real, const D: usize>(
     ];
     for (name, got, one) in [
         ("linear", fits.linear.len(), D * D),
-        ("translation", fits.translation.len(), D),
         ("upstream", fits.upstream.len(), 1),
         (
             "align terms",
@@ -279,6 +281,11 @@ impl<T: Real, const D: usize> Kernel for JobKernel<'_, '_, '_, '_, T, D> {
         } = *self.inputs;
         let job = self.job;
         let lens = [n * D, n * D, n];
+        let shared_yc = (shared[1] && (weights.is_none() || shared[2])).then(|| {
+            let ws = weights.map(|w| &w[..n]);
+            let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
+            centroid::<T, D>(&target[..n * D], ws, total)
+        });
         for i in 0..job.count {
             let item = job.first + i;
             let at = |k: usize| if shared[k] { 0 } else { item * lens[k] };
@@ -288,11 +295,13 @@ impl<T: Real, const D: usize> Kernel for JobKernel<'_, '_, '_, '_, T, D> {
             let m: [[f64; D]; D] = core::array::from_fn(|a| {
                 core::array::from_fn(|c| fits.linear[(item * D + a) * D + c].to_f64())
             });
-            let t: [f64; D] = core::array::from_fn(|a| fits.translation[item * D + a].to_f64());
             let e = fits.rmsd[item].to_f64();
             let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
+            // ρ and e in units of a power of two near e (an exact rescaling): 1/e, ‖ρ‖² and e²
+            // leave f64's range at the ends of the input's otherwise.
+            let s = unit_of(e);
             let k = if e > 0.0 {
-                fits.upstream[item].to_f64() / (e * total)
+                fits.upstream[item].to_f64() / (e * s * total)
             } else {
                 0.0
             };
@@ -300,17 +309,31 @@ impl<T: Real, const D: usize> Kernel for JobKernel<'_, '_, '_, '_, T, D> {
                 let row = &a[item * align_terms_len(D)..][..align_terms_len(D)];
                 AlignTerms::<D>::of(row, total)
             });
+            let xc = centroid::<T, D>(xs, ws, total);
+            // A reference shared by the batch (with its weights) has one centroid.
+            let yc = match shared_yc {
+                Some(c) => c,
+                None => centroid::<T, D>(ys, ws, total),
+            };
             let [sx, sy, sw] = &mut job.sinks;
-            let fit = (&m, &t, extra.as_ref());
-            point_terms::<T, D>(xs, ys, ws, fit, (k, e * e), (i, [sx, sy, sw]));
+            let fit = (&m, (&xc, &yc), extra.as_ref());
+            point_terms::<T, D>(xs, ys, ws, fit, (k, e * s, s), (i, [sx, sy, sw]));
         }
+    }
+}
+
+/// A power of two near 1/e (1 where e is 0 or not finite), within 2^±1000 so that it and
+/// its inverse are normal numbers.
+fn unit_of(e: f64) -> f64 {
+    if e > 0.0 && e.is_finite() {
+        2.0f64.powi(-(e.log2().floor() as i32).clamp(-1000, 1000))
+    } else {
+        1.0
     }
 }
 
 /// One item's [`RmsdFits::align`] row, the centroids' derivatives divided by W.
 struct AlignTerms<const D: usize> {
-    xc: [f64; D],
-    yc: [f64; D],
     h: [[f64; D]; D],
     gxc: [f64; D],
     gyc: [f64; D],
@@ -321,12 +344,10 @@ impl<const D: usize> AlignTerms<D> {
     fn of(row: &[f64], total: f64) -> Self {
         let at = |k: usize| row[k];
         AlignTerms {
-            xc: core::array::from_fn(at),
-            yc: core::array::from_fn(|a| at(D + a)),
-            h: core::array::from_fn(|a| core::array::from_fn(|c| at(2 * D + a * D + c))),
-            gxc: core::array::from_fn(|a| at(2 * D + D * D + a) / total),
-            gyc: core::array::from_fn(|a| at(3 * D + D * D + a) / total),
-            kc: at(4 * D + D * D),
+            h: core::array::from_fn(|a| core::array::from_fn(|c| at(a * D + c))),
+            gxc: core::array::from_fn(|a| at(D * D + a) / total),
+            gyc: core::array::from_fn(|a| at(D + D * D + a) / total),
+            kc: at(2 * D + D * D),
         }
     }
 }
@@ -335,15 +356,20 @@ impl<const D: usize> AlignTerms<D> {
 /// axis, so that each formula runs over the block in lanes.
 const BLOCK: usize = 32;
 
-/// One item's terms: ρ = y − (M x + t), then k w ρ, −k w Mᵀρ and k (‖ρ‖² − e²) / 2 into
-/// the target's, source's and weights' sinks, block by block, for the job's `item`-th item.
+/// One item's terms, with ρ = (y′ − M x′) s and `e` e s (in units of [`unit_of`]): k w ρ,
+/// −k w Mᵀρ and k (‖ρ‖² − e²) / 2s into the target's, source's and weights' sinks, block by
+/// block, for the job's `item`-th item.
 #[inline(always)]
 fn point_terms<T: Real, const D: usize>(
     xs: &[T],
     ys: &[T],
     ws: Option<&[T]>,
-    (m, t, extra): (&[[f64; D]; D], &[f64; D], Option<&AlignTerms<D>>),
-    (k, e2): (f64, f64),
+    (m, (xc, yc), extra): (
+        &[[f64; D]; D],
+        (&Centroid<D>, &Centroid<D>),
+        Option<&AlignTerms<D>>,
+    ),
+    (k, e, s): (f64, f64, f64),
     (item, [sx, sy, sw]): (usize, [&mut Sink<'_, T>; 3]),
 ) {
     let n = xs.len() / D;
@@ -356,8 +382,8 @@ fn point_terms<T: Real, const D: usize>(
         let mut y = [[0.0f64; BLOCK]; D];
         for (j, (p, q)) in xb.chunks_exact(D).zip(yb.chunks_exact(D)).enumerate() {
             for a in 0..D {
-                x[a][j] = p[a].to_f64();
-                y[a][j] = q[a].to_f64();
+                x[a][j] = xc.centre(a, p[a].to_f64());
+                y[a][j] = yc.centre(a, q[a].to_f64());
             }
         }
         let mut kw = [k; BLOCK];
@@ -368,26 +394,16 @@ fn point_terms<T: Real, const D: usize>(
                 *slot = k * *wv;
             }
         }
-        // The centred points, for the alignment's own terms (before ρ takes y's place).
-        let centred = extra.map(|e| {
-            let mut xp = [[0.0f64; BLOCK]; D];
-            let mut yp = [[0.0f64; BLOCK]; D];
-            for a in 0..D {
-                for j in 0..BLOCK {
-                    xp[a][j] = x[a][j] - e.xc[a];
-                    yp[a][j] = y[a][j] - e.yc[a];
-                }
-            }
-            (e, xp, yp)
-        });
-        // ρ = y − (M x + t), in y's place.
+        // The centred points kept for the alignment's own terms (ρ takes y′'s place).
+        let centred = extra.map(|e| (e, x, y));
+        // ρ = y′ − M x′, in y′'s place.
         for a in 0..D {
             for j in 0..BLOCK {
-                let mut v = t[a];
+                let mut v = 0.0;
                 for c in 0..D {
                     v += m[a][c] * x[c][j];
                 }
-                y[a][j] -= v;
+                y[a][j] = (y[a][j] - v) * s;
             }
         }
         let rho = y;
@@ -440,7 +456,7 @@ fn point_terms<T: Real, const D: usize>(
                 for r in &rho {
                     norm += r[j] * r[j];
                 }
-                *slot = 0.5 * k * (norm - e2);
+                *slot = 0.5 * k * (norm - e * e) / s;
                 if let Some((e, xp, yp)) = &centred {
                     // + x′ᵢᵀ H̄ y′ᵢ − k c ‖x′ᵢ‖² + (x′ᵢ · x̄̄ + y′ᵢ · ȳ̄) / W.
                     let mut v = 0.0;
