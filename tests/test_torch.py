@@ -93,7 +93,8 @@ def exact_directional(x, y, w, du, coefs, scale=False, reflection=False):
 
 
 def our_directional(x, y, w, du, coefs, scale=False, reflection=False):
-    """The same from smt.align's backward, in float64; also the fit."""
+    """The same from smt.align's backward, in float64; also the fit, and Σ |∂L/∂uᵢ duᵢ|, the
+    scale of the derivative's own rounding."""
     xt, yt, wt = (torch.tensor(a, requires_grad=True) for a in (x, y, w))
     fit = smt.align(xt, yt, weights=wt, scale=scale, reflection=reflection)
     gr, gt, gc, ge = (torch.tensor(np.asarray(c, dtype=float)) for c in coefs)
@@ -101,7 +102,9 @@ def our_directional(x, y, w, du, coefs, scale=False, reflection=False):
     (loss + fit.rmsd * ge).backward()
     grads = (xt.grad, yt.grad, wt.grad)
     assert all(torch.isfinite(g).all() for g in grads)
-    return float(sum((g * torch.tensor(u)).sum() for g, u in zip(grads, du))), fit
+    products = [g.double() * torch.tensor(u) for g, u in zip(grads, du)]
+    size = float(sum(p.abs().sum() for p in products))
+    return float(sum(p.sum() for p in products)), fit, size
 
 
 def whitened(d: int) -> np.ndarray:
@@ -167,7 +170,7 @@ def test_gradients_are_the_exact_derivatives(path, case, options):
     coefs = (rng.standard_normal((d, d)), s * rng.standard_normal(d), rng.standard_normal(), 0.0)
     if uses_rmsd:
         coefs = (*coefs[:3], s * rng.standard_normal())
-    ours, fit = our_directional(x, y, w, du, coefs, **options)
+    ours, fit, _ = our_directional(x, y, w, du, coefs, **options)
     sig, sign = sigmas(x, y, w)
     if options.get("reflection") and sig[-1] <= 1e-12 * sig[0]:
         # A singular H with reflections allowed: the fit and its mirror are both optimal,
@@ -295,6 +298,42 @@ def test_numeric_classes_against_the_exact_reference(path, dtype, d):
                     assert err <= tol, f"{what}: gradient off by {err / eps:.3g} ε (tol {tol:.3g})"
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("d", [2, 3])
+def test_alignment_gradients_over_the_numeric_classes(path, dtype, d):
+    """The rotation's, translation's, scale's and RMSD's gradients over tests/test_ranges.py's
+    classes (offsets to 2⁴⁰ of the spread, scales over the whole range): a directional
+    derivative against the exact fit's in 60 digits, within 1e3 ε κ² (1 + Σ |∂L/∂uᵢ duᵢ|),
+    the loss's terms each O(1) (a far offset makes its products large, their sum not)."""
+    from test_rmsd_matrix import range_classes
+
+    rng = np.random.default_rng(d)
+    for label, frames in range_classes(dtype, d):
+        y = frames[0].astype(np.float64)
+        spread = float(np.abs(y - y.mean(0)).max())
+        for k in (1, 2, 3):
+            x = frames[k].astype(np.float64)
+            w = np.ones(len(x))
+            du = (spread * rng.standard_normal(x.shape), spread * rng.standard_normal(x.shape))
+            du = (*du, rng.standard_normal(w.shape))
+            for scale in (False, True):
+                c = (rng.standard_normal((d, d)), rng.standard_normal(d) / spread)
+                # Frame 1 fits exactly (rmsd 0, where the RMSD is not differentiable).
+                c = (*c, rng.standard_normal(), 0.0 if k == 1 else rng.standard_normal() / spread)
+                ours, _, size = our_directional(
+                    frames[k], frames[0], w.astype(dtype), du, c, scale=scale
+                )
+                exact = exact_directional(x, y, w, du, c, scale=scale)
+                sig, sign = sigmas(x / spread, y / spread, w)
+                kappa = sig[0] / (sig[-2] + sign * sig[-1])
+                tol = 1e3 * EPS[torch.float32 if dtype == np.float32 else torch.float64]
+                tol *= kappa**2 * (1 + size)
+                assert abs(ours - exact) <= tol, (
+                    f"{label} frame {k} scale={scale}: {ours} vs {exact} "
+                    f"({abs(ours - exact) / tol * 1e3:.3g} of 1e3)"
+                )
+
+
 def degenerate_cases():
     rng = np.random.default_rng(11)
     t = np.arange(5.0)
@@ -337,7 +376,7 @@ def test_degenerate_inputs_give_finite_gradients_and_the_mask(path, case, dtype)
         rng = np.random.default_rng(1)
         du = (np.zeros_like(x), rng.standard_normal(y.shape), np.zeros(len(x)))
         coefs = (np.zeros((d, d)), np.zeros(d), 0.0, 1.0)
-        ours, _ = our_directional(x, y, np.ones(len(x)), du, coefs)
+        ours = our_directional(x, y, np.ones(len(x)), du, coefs)[0]
         exact = exact_directional(x, y, np.ones(len(x)), du, coefs)
         if abs(exact) > 1e-12:
             assert abs(ours - exact) <= 1e-9 * (1 + abs(exact)), name

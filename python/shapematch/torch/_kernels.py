@@ -187,6 +187,38 @@ def rmsd_gradient(
     return gx, gy, gw
 
 
+#: Where products of two coordinates and a weight stay within float64's range (H's sums, Sₓ,
+#: the squared residuals), for coordinates and weights of at most this size and at least its
+#: inverse.
+SAFE = 2.0**250
+
+
+def rescaling(
+    source: Tensor, target: Tensor, weights: Tensor | None, check: bool
+) -> tuple[Tensor, Tensor | None, tuple[Tensor, Tensor, Tensor | None]] | None:
+    """For float64 inputs: per item a power of two s near 1/max |coordinate| (one for both
+    sets) and sw near 1/max w, and the inputs times them (broadcast to the batch); with
+    ``check``, None where every coordinate and weight is within [1/SAFE, SAFE] (the check
+    reads the values, which a traced backward cannot branch on). None for float32 inputs,
+    whose values cannot get there."""
+    if source.dtype != torch.float64:
+        return None
+    m = torch.maximum(source.abs().amax((-2, -1)), target.abs().amax((-2, -1)))
+    wm = None if weights is None else weights.amax(-1)
+
+    def outside(v: Tensor) -> bool:
+        return bool((((v > SAFE) | ((v < 1 / SAFE) & (v > 0))) & torch.isfinite(v)).any())
+
+    if check and not outside(m) and (wm is None or not outside(wm)):
+        return None
+    s = binade(m)
+    x, y = source * s[..., None, None], target * s[..., None, None]
+    if weights is None or wm is None:
+        return s, None, (x, y, None)
+    sw = binade(wm)
+    return s, sw, (x, y, weights * sw[..., None])
+
+
 def binade(m: Tensor) -> Tensor:
     """A power of two near 1/m, within 2^±1000 (1 where m is 0 or not finite): an exact
     rescaling that brings m near 1."""

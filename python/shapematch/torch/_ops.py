@@ -144,21 +144,30 @@ def _setup(ctx, inputs, output):  # type: ignore[no-untyped-def]
 def _align_backward(ctx, g_r, g_t, g_c, g_e, _g_rank, _g_degenerate):  # type: ignore[no-untyped-def]
     _no_second_derivatives()
     source, target, weights, r, _, c, e = ctx.saved_tensors
-    if uses_core(source) and _eager(source, target):
-        got = _core_align_gradient(ctx, (g_r, g_t, g_c, g_e))
-        return (*got, None, None)
-    f = _kernels.fit(source, target, weights, ctx.reflection)
-    grads = _kernels.align_backward(
-        f,
-        (source, target, weights),
-        r.double(),
-        c.double(),
-        e,
-        (g_r, g_t, g_c, g_e),
-        ctx.scale,
-        source.dtype,
-    )
-    return _to_inputs(ctx, *grads)
+    inputs, grads = (source, target, weights), (g_r, g_t, g_c, g_e)
+    eager = _eager(source, target)
+    scaling = _kernels.rescaling(source, target, weights, check=eager)
+    if scaling is not None:
+        # R and c do not change when both sets are scaled by s (t and e scale with them) or
+        # the weights by any factor: the gradient is the rescaled problem's, whose products
+        # stay within float64's range, times the factors.
+        s, sw, inputs = scaling
+        e = e * s
+        g_t = None if g_t is None else g_t / s[..., None]
+        grads = (g_r, g_t, g_c, None if g_e is None else g_e / s)
+    if uses_core(source) and eager:
+        got = _core_align_gradient(ctx, inputs, r, c, e, grads)
+    else:
+        f = _kernels.fit(*inputs, ctx.reflection)
+        got = list(
+            _kernels.align_backward(
+                f, inputs, r.double(), c.double(), e, grads, ctx.scale, source.dtype
+            )
+        )
+    if scaling is not None:
+        factors = (s[..., None, None], s[..., None, None], None if sw is None else sw[..., None])
+        got = [g if g is None or k is None else g * k for g, k in zip(got, factors)]
+    return _to_inputs(ctx, *got)
 
 
 def _rmsd_backward(ctx, g_e, _g_r, _g_c):  # type: ignore[no-untyped-def]
@@ -292,12 +301,18 @@ def _core_rmsd_gradient(
 
 
 def _core_align_gradient(
-    ctx: object, grads: tuple[Optional[Tensor], ...]
+    ctx: object,
+    inputs: tuple[Tensor, Tensor, Optional[Tensor]],
+    r: Tensor,
+    c: Tensor,
+    e: Tensor,
+    grads: tuple[Optional[Tensor], ...],
 ) -> list[Optional[Tensor]]:
     """The alignment's backward on the core: each item's moments (``pair_moments``) and SVD,
     sections 2 and 3 per item (``_kernels.item_terms``, on ``(B, d, d)`` tensors), then one
-    pass over the points (``rmsd_gradient`` with the items' terms)."""
-    source, target, weights, r, _, c, e = ctx.saved_tensors  # type: ignore[attr-defined]
+    pass over the points (``rmsd_gradient`` with the items' terms); the gradients of
+    ``inputs``, each of its shape."""
+    source, target, weights = inputs
     batch, d = tuple(e.shape), source.shape[-1]
     items = e.numel()
     m = np.empty((items, 2 * d + d * d + 1))
