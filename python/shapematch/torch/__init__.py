@@ -177,6 +177,9 @@ def _prepare(
     w = None if weights is None else _checks.real_tensor(weights, "weights")
     _checks.same_device(source=x, target=y, weights=w)
     _checks.point_pairs(x, y, w)
+    dtype = x.dtype
+    if dtype in _checks.COMPUTED and y.dtype == dtype and (w is None or w.dtype == dtype):
+        return x, y, w, dtype  # the common case, without the conversions' calls
     dtype = _checks.compute_dtype(x, y, w)
     out = _checks.result_dtype(x, y, w)
     x, y = x.to(dtype), y.to(dtype)
@@ -225,7 +228,8 @@ def rmsd(
     0.0
     """
     x, y, w, out = _prepare(source, target, weights)
-    return _ops.rmsd_op(x, y, w, bool(scale), bool(reflection))[0].to(out)
+    e = _ops.rmsd_op(x, y, w, bool(scale), bool(reflection))[0]
+    return e if e.dtype == out else e.to(out)
 
 
 def align(

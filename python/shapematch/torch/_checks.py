@@ -11,6 +11,8 @@ import torch
 from shapematch._text import one_line
 
 _LOW = (torch.float16, torch.bfloat16)
+#: The dtypes the kernels compute in (and return for inputs all of one of them).
+COMPUTED = (torch.float32, torch.float64)
 
 
 def compute_dtype(*tensors: torch.Tensor | None) -> torch.dtype:
@@ -42,11 +44,11 @@ def real_tensor(value: object, name: str) -> torch.Tensor:
 
 def same_device(**tensors: torch.Tensor | None) -> torch.device:
     given = {k: t for k, t in tensors.items() if t is not None}
-    devices = {t.device for t in given.values()}
-    if len(devices) > 1:
+    devices = [t.device for t in given.values()]
+    if any(d != devices[0] for d in devices):
         listed = ", ".join(f"{k} on {t.device}" for k, t in given.items())
         raise ValueError(f"inputs must be on one device, got {listed}")
-    return next(iter(devices))
+    return devices[0]
 
 
 def finite(t: torch.Tensor, name: str, trailing: int, what: str) -> None:

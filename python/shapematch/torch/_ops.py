@@ -43,11 +43,12 @@ def _forward(
     reflection: bool,
     mask: bool = True,
 ) -> tuple[Tensor, ...]:
-    """The six outputs; without ``mask``, the first four (the RMSD's gradient needs no
-    rotation derivative, so ``rmsd_op`` skips the singular values)."""
+    """The six outputs; without ``mask``, the rotation, scale and rmsd (the RMSD's gradient
+    needs no rotation derivative, so ``rmsd_op`` skips the singular values)."""
     if not uses_core(source):
         _checks.pair_values(source, target, weights)
-        return _kernels.align(source, target, weights, scale, reflection)
+        six = _kernels.align(source, target, weights, scale, reflection)
+        return six if mask else (six[0], six[2], six[3])
     fit = sm.align(
         _array(source),
         _array(target),
@@ -55,8 +56,8 @@ def _forward(
         scale=scale,
         reflection=reflection,
     )
-    if not mask:
-        return tuple(torch.from_numpy(np.asarray(a)) for a in fit[:4])
+    if not mask:  # the rotation, scale and rmsd
+        return tuple(torch.from_numpy(np.asarray(a)) for a in (fit[0], fit[2], fit[3]))
     r, t, c, e, k = (torch.from_numpy(np.asarray(a)) for a in fit)
     # The degenerate rule needs the signed singular values, which the core's align does not
     # return.
@@ -97,7 +98,7 @@ def rmsd_op(
     source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
 ) -> tuple[Tensor, Tensor, Tensor]:
     """rmsd, with the rotation and scale its gradient is formed from."""
-    r, _, c, e = _forward(source, target, weights, scale, reflection, mask=False)[:4]
+    r, c, e = _forward(source, target, weights, scale, reflection, mask=False)
     return e, r, c
 
 
@@ -177,7 +178,9 @@ def _rmsd_backward(ctx, g_e, _g_r, _g_c):  # type: ignore[no-untyped-def]
     needs = [bool(k) for k in ctx.needs_input_grad[:3]]
     needs[2] = needs[2] and weights is not None
     args = (needs, source, target, weights, r, c, e, g_e)
-    grads = _rmsd_gradient(*args) if _eager(source, target) else rmsd_gradient_op(*args)
+    if _eager(source, target):
+        return (*_gradients(*args), None, None)
+    grads = rmsd_gradient_op(*args)
     return (*(g if k else None for g, k in zip(grads, needs)), None, None)
 
 
@@ -187,6 +190,23 @@ def _eager(*tensors: Tensor) -> bool:
     small call. Traced (``torch.compile``, fake or functional tensors), it calls the operator,
     which the tracer sees."""
     return not torch.compiler.is_compiling() and all(type(t) is Tensor for t in tensors)
+
+
+def _gradients(
+    needs: list[bool],
+    source: Tensor,
+    target: Tensor,
+    weights: Optional[Tensor],
+    r: Tensor,
+    c: Tensor,
+    e: Tensor,
+    g_e: Tensor,
+) -> list[Optional[Tensor]]:
+    """∂L/∂source, ∂L/∂target, ∂L/∂weights, None where not in ``needs``."""
+    if uses_core(source):
+        return _core_rmsd_gradient(needs, source, target, weights, r, c, e, g_e)
+    per_item = _kernels.rmsd_gradient(source, target, weights, r, c, e, g_e)
+    return _summed(per_item, (source, target, weights), needs)
 
 
 def _rmsd_gradient(
@@ -199,11 +219,7 @@ def _rmsd_gradient(
     e: Tensor,
     g_e: Tensor,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    if uses_core(source):
-        got = _core_rmsd_gradient(needs, source, target, weights, r, c, e, g_e)
-    else:
-        per_item = _kernels.rmsd_gradient(source, target, weights, r, c, e, g_e)
-        got = _summed(per_item, (source, target, weights), needs)
+    got = _gradients(needs, source, target, weights, r, c, e, g_e)
     return tuple(source.new_empty(0) if g is None else g for g in got)
 
 
