@@ -178,9 +178,7 @@ def _rmsd_backward(ctx, g_e, _g_r, _g_c):  # type: ignore[no-untyped-def]
     needs = [bool(k) for k in ctx.needs_input_grad[:3]]
     needs[2] = needs[2] and weights is not None
     args = (needs, source, target, weights, r, c, e, g_e)
-    if _eager(source, target):
-        return (*_gradients(*args), None, None)
-    grads = rmsd_gradient_op(*args)
+    grads = _rmsd_gradient(*args) if _eager(source, target) else rmsd_gradient_op(*args)
     return (*(g if k else None for g, k in zip(grads, needs)), None, None)
 
 
@@ -190,23 +188,6 @@ def _eager(*tensors: Tensor) -> bool:
     small call. Traced (``torch.compile``, fake or functional tensors), it calls the operator,
     which the tracer sees."""
     return not torch.compiler.is_compiling() and all(type(t) is Tensor for t in tensors)
-
-
-def _gradients(
-    needs: list[bool],
-    source: Tensor,
-    target: Tensor,
-    weights: Optional[Tensor],
-    r: Tensor,
-    c: Tensor,
-    e: Tensor,
-    g_e: Tensor,
-) -> list[Optional[Tensor]]:
-    """∂L/∂source, ∂L/∂target, ∂L/∂weights, None where not in ``needs``."""
-    if uses_core(source):
-        return _core_rmsd_gradient(needs, source, target, weights, r, c, e, g_e)
-    per_item = _kernels.rmsd_gradient(source, target, weights, r, c, e, g_e)
-    return _summed(per_item, (source, target, weights), needs)
 
 
 def _rmsd_gradient(
@@ -219,7 +200,11 @@ def _rmsd_gradient(
     e: Tensor,
     g_e: Tensor,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    got = _gradients(needs, source, target, weights, r, c, e, g_e)
+    if uses_core(source):
+        got = _core_rmsd_gradient(needs, source, target, weights, r, c, e, g_e)
+    else:
+        per_item = _kernels.rmsd_gradient(source, target, weights, r, c, e, g_e)
+        got = _summed(per_item, (source, target, weights), needs)
     return tuple(source.new_empty(0) if g is None else g for g in got)
 
 
