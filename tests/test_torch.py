@@ -696,3 +696,35 @@ def test_vmap_over_rmsd_align_and_polar(path):
     a = torch.randn(3, 4, 3, 3, generator=g, dtype=torch.float64)
     mapped = torch.func.vmap(lambda a: smt.polar(a).rotation, in_dims=1)(a)
     torch.testing.assert_close(mapped, smt.polar(a).rotation.movedim(1, 0))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_cuda_tensors_match_the_core_on_cpu(dtype):
+    """CUDA tensors take the batched torch operations: values and gradients of every function
+    on the device, against the core's on the same values on CPU."""
+    g = torch.Generator().manual_seed(8)
+    x = torch.randn(6, 9, 3, generator=g, dtype=torch.float64)
+    turn = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=torch.float64))[0]
+    y = x @ turn + 0.3 * torch.randn(6, 9, 3, generator=g, dtype=torch.float64) + 0.1
+    w = torch.rand(6, 9, generator=g, dtype=torch.float64) + 0.1
+    a = torch.randn(6, 3, 3, generator=g, dtype=torch.float64)
+    tol = {"atol": 1e3 * EPS[dtype], "rtol": 1e3 * EPS[dtype]}
+
+    def run(device):
+        xs, ys, ws, am = (t.to(device=device, dtype=dtype).requires_grad_() for t in (x, y, w, a))
+        fit = smt.align(xs, ys, weights=ws, scale=True)
+        r, s = smt.polar(am)
+        u, sv, vh = smt.svd(am)
+        lam = smt.eigh(am).eigenvalues
+        outs = [*fit[:4], smt.rmsd(xs, ys, weights=ws), r, s, u @ vh, sv, lam]
+        assert all(o.device.type == torch.device(device).type for o in outs)
+        loss = sum((o * (k + 1)).sum() for k, o in enumerate(outs))
+        grads = torch.autograd.grad(loss, (xs, ys, ws, am))
+        return [o.detach().cpu() for o in (*outs, *grads)], fit.degenerate.cpu()
+
+    got, mask = run("cuda")
+    want, want_mask = run("cpu")
+    for k, (gv, wv) in enumerate(zip(got, want)):
+        torch.testing.assert_close(gv, wv, **tol, msg=lambda m, k=k: f"output {k}: {m}")
+    assert torch.equal(mask, want_mask)
