@@ -357,6 +357,45 @@ def test_no_nan_or_inf_over_the_adversarial_classes(path, dtype):
 # dtypes, errors, torch.library
 
 
+SCALE_EXPONENTS = {torch.float32: (-120, -60, 60, 120), torch.float64: (-1000, -500, 500, 1000)}
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_gradients_scale_with_the_matrix_over_the_range(path, dtype):
+    """Over the dtype's normal range: the factors of 2ᵏ A are A's (U, V, R) or 2ᵏ times them
+    (S, the stretch, the eigenvalues), so a loss ⟨G, ·⟩ of each has gradient 2⁻ᵏ or 1 times
+    its gradient at A: computed at 2ᵏ A within 1e3 ε of that (the homogeneity is exact), and
+    finite."""
+    g = torch.Generator().manual_seed(4)
+    a = torch.randn(20, 3, 3, generator=g, dtype=torch.float64)
+    a = (a + a.mT) / 2  # symmetric, so that eigh's vectors are its own
+    weights = [torch.randn(20, 3, 3, generator=g, dtype=torch.float64) for _ in range(4)]
+
+    def losses(m: torch.Tensor, k: int) -> dict[str, torch.Tensor]:
+        # The scale-invariant factors' terms times 2ᵏ: every gradient is then A's.
+        u, sv, vh = smt.svd(m)
+        r, st = smt.polar(m)
+        lam, vec = smt.eigh(m)
+        unit = 2.0**k
+        return {
+            "svd U Vh": (weights[0] * (u @ vh)).sum() * unit,
+            "svd S": (weights[1][..., 0] * sv).sum(),
+            "polar": (weights[2] * r).sum() * unit + (weights[3] * st).sum(),
+            "eigh": (weights[1][..., 1] * lam).sum() + (weights[0] * vec * vec).sum() * unit,
+        }
+
+    base = a.to(dtype).double()  # the values the scaled matrices hold exactly
+    for name in losses(base, 0):
+        m = base.clone().requires_grad_()
+        want = torch.autograd.grad(losses(m.to(dtype), 0)[name], m)[0]
+        for k in SCALE_EXPONENTS[dtype]:
+            scaled = (base * 2.0**k).to(dtype).requires_grad_()
+            got = torch.autograd.grad(losses(scaled, k)[name], scaled)[0].double()
+            assert torch.isfinite(got).all(), f"{name} at 2^{k}"
+            err = float((got - want).abs().max() / want.abs().max())
+            assert err <= 1e3 * EPS[dtype], f"{name} at 2^{k}: off by {err / EPS[dtype]:.3g} ε"
+
+
 def test_low_precision_computes_in_float32_and_mixed_layouts(path):
     a = torch.tensor([[3.0, 1.0], [0.5, 2.0]])
     for low in (torch.float16, torch.bfloat16):
