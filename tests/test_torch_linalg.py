@@ -396,6 +396,27 @@ def test_gradients_scale_with_the_matrix_over_the_range(path, dtype):
             assert err <= 1e3 * EPS[dtype], f"{name} at 2^{k}: off by {err / EPS[dtype]:.3g} ε"
 
 
+def test_bounded_gradients_of_subnormal_matrices(path):
+    """float64 matrices of subnormal entries (2⁻¹⁰⁶⁰): the gradients that do not grow like 1/σ
+    (∂ΣS/∂A = U Vh, ∂Σλ/∂A, ∂ tr S/∂A) are finite and those at A (to the subnormals' own
+    few digits), though the inverse gaps 1/(σⱼ ∓ σᵢ) overflow there."""
+    g = torch.Generator().manual_seed(6)
+    a = torch.randn(20, 3, 3, generator=g, dtype=torch.float64)
+    tiny = 2.0**-1060
+    calls = {
+        "svd S": lambda m: smt.svd(m).S.sum(),
+        "eigh values": lambda m: smt.eigh(m).eigenvalues.sum(),
+        "polar stretch": lambda m: smt.polar(m).stretch.diagonal(dim1=-2, dim2=-1).sum(),
+    }
+    for name, call in calls.items():
+        m = a.clone().requires_grad_()
+        want = torch.autograd.grad(call(m), m)[0]
+        m = (a * tiny).requires_grad_()
+        got = torch.autograd.grad(call(m), m)[0]
+        assert torch.isfinite(got).all(), name
+        assert float((got - want).abs().max()) < 1e-2, name
+
+
 def test_low_precision_computes_in_float32_and_mixed_layouts(path):
     a = torch.tensor([[3.0, 1.0], [0.5, 2.0]])
     for low in (torch.float16, torch.bfloat16):

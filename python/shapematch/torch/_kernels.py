@@ -237,9 +237,9 @@ def rotation_vjp(
     pair = signed[..., :, None] + signed[..., None, :]
     cut = threshold(dtype, d) * s1[..., None, None]
     keep = pair > cut
-    f = torch.where(keep, 1 / torch.where(keep, pair, 1), 0)
     gh = u.mT @ r.mT @ g @ u
-    y = f * (gh - gh.mT) / 2
+    # Divided, not multiplied by 1/pair: that overflows for subnormal matrices and meets 0.
+    y = torch.where(keep, (gh - gh.mT) / (2 * torch.where(keep, pair, 1)), 0)
     return 2 * r @ u @ y @ u.mT
 
 
@@ -398,14 +398,15 @@ def svd(a: Tensor, rotations: bool) -> tuple[Tensor, Tensor, Tensor]:
     )
 
 
-def _inverse_gaps(values: Tensor, sign: int, dtype: torch.dtype) -> Tensor:
-    """``1/(λⱼ + sign·λᵢ)`` at ``[..., i, j]``, 0 where ``|λⱼ + sign·λᵢ| ≤ 4 n ε max|λ|`` (the
-    diagonal of the differences included): section 6's tolerance band."""
+def _over_gaps(values: Tensor, sign: int, dtype: torch.dtype, numerator: Tensor) -> Tensor:
+    """``numerator/(λⱼ + sign·λᵢ)`` at ``[..., i, j]``, 0 where ``|λⱼ + sign·λᵢ| ≤ 4 n ε
+    max|λ|`` (the diagonal of the differences included): section 6's tolerance band. Divided,
+    not multiplied by the inverse, which overflows for subnormal matrices and meets 0."""
     n = values.shape[-1]
     gap = values[..., None, :] + sign * values[..., :, None]
     cut = threshold(dtype, n) * values.abs().amax(-1)[..., None, None]
     keep = gap.abs() > cut
-    return torch.where(keep, 1 / torch.where(keep, gap, 1), 0)
+    return torch.where(keep, numerator / torch.where(keep, gap, 1), 0)
 
 
 def svd_backward(
@@ -425,9 +426,7 @@ def svd_backward(
         j = torch.zeros_like(u) if g_u is None else u.mT @ g_u
         k = torch.zeros_like(u) if g_vh is None else vh @ g_vh.mT
         x, y = j + k, j - k
-        p = p + 0.5 * (
-            _inverse_gaps(s, -1, dtype) * (x - x.mT) + _inverse_gaps(s, 1, dtype) * (y - y.mT)
-        )
+        p = p + 0.5 * (_over_gaps(s, -1, dtype, x - x.mT) + _over_gaps(s, 1, dtype, y - y.mT))
     return u @ p @ vh
 
 
@@ -452,6 +451,6 @@ def eigh_backward(
     m = torch.zeros_like(v) if g_w is None else torch.diag_embed(g_w)
     if g_v is not None:
         x = v.mT @ g_v
-        m = m + _inverse_gaps(w, -1, dtype) * (x - x.mT) / 2
+        m = m + _over_gaps(w, -1, dtype, x - x.mT) / 2
     sym = v @ m @ v.mT
     return sym.tril() + sym.tril(-1)

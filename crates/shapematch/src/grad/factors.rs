@@ -24,8 +24,14 @@ fn check<T>(name: &str, g: Option<&[T]>, len: usize) -> Result<(), Error> {
     }
 }
 
-/// `1/(vⱼ + sign·vᵢ)`, 0 on the diagonal and inside the band.
-fn inverse_gaps<const N: usize>(v: &[f64; N], sign: f64, cut: f64) -> [[f64; N]; N] {
+/// `num(i, j)/(vⱼ + sign·vᵢ)`, 0 on the diagonal and inside the band. Divided, not
+/// multiplied by the inverse, which overflows for subnormal matrices and meets a 0.
+fn over_gaps<const N: usize>(
+    v: &[f64; N],
+    sign: f64,
+    cut: f64,
+    num: impl Fn(usize, usize) -> f64,
+) -> [[f64; N]; N] {
     let top = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     core::array::from_fn(|i| {
         core::array::from_fn(|j| {
@@ -33,7 +39,7 @@ fn inverse_gaps<const N: usize>(v: &[f64; N], sign: f64, cut: f64) -> [[f64; N];
             if i == j || gap.abs() <= cut * top {
                 0.0
             } else {
-                1.0 / gap
+                num(i, j) / gap
             }
         })
     })
@@ -86,12 +92,11 @@ pub fn svd_gradient<T: Real, const N: usize>(
                 let j = load(grads.vectors).map_or(Mat::zero(), |g| um.transpose() * g);
                 let k = load(grads.right).map_or(Mat::zero(), |g| vm * g.transpose());
                 let (x, y) = (j + k, j - k);
-                let (e, f) = (inverse_gaps(&sv, -1.0, cut), inverse_gaps(&sv, 1.0, cut));
+                let e = over_gaps(&sv, -1.0, cut, |a, b| x.0[a][b] - x.0[b][a]);
+                let f = over_gaps(&sv, 1.0, cut, |a, b| y.0[a][b] - y.0[b][a]);
                 for a in 0..N {
                     for b in 0..N {
-                        let sym = x.0[a][b] - x.0[b][a];
-                        let skew = y.0[a][b] - y.0[b][a];
-                        p.0[a][b] += 0.5 * (e[a][b] * sym + f[a][b] * skew);
+                        p.0[a][b] += 0.5 * (e[a][b] + f[a][b]);
                     }
                 }
             }
@@ -133,10 +138,10 @@ pub fn eigh_gradient<T: Real, const N: usize>(
             }
             if let Some(g) = grads.vectors {
                 let x = vm.transpose() * to_mat::<T, N>(&g[at..at + nn]);
-                let f = inverse_gaps(&lam, -1.0, cut);
+                let f = over_gaps(&lam, -1.0, cut, |a, b| x.0[a][b] - x.0[b][a]);
                 for a in 0..N {
                     for b in 0..N {
-                        m.0[a][b] += f[a][b] * (x.0[a][b] - x.0[b][a]) * 0.5;
+                        m.0[a][b] += f[a][b] * 0.5;
                     }
                 }
             }
