@@ -273,7 +273,8 @@ def test_numeric_classes_against_the_exact_reference(path, dtype, d):
                     frames[k], frames[0], None, scale
                 )
                 fit = smt.align(src.detach(), tgt.detach(), scale=scale)
-                assert fit.rotation.dtype == torch.float32 if dtype == np.float32 else True
+                want_dtype = torch.float32 if dtype == np.float32 else torch.float64
+                assert fit.rotation.dtype == want_dtype, what
                 if np.isfinite(kappa) and int(fit.rank) >= d - 1:
                     r_err = np.abs(fit.rotation.double().numpy() - r_ex).max()
                     assert r_err <= bound * eps * kappa, f"{what}: R off by {r_err / eps:.3g} ε"
