@@ -41,7 +41,10 @@ use crate::mat::{Mat, Vector};
 
 use affine::affine_item;
 pub use affine::{align_affine, AffineAlignment};
+#[cfg(target_arch = "x86_64")]
+pub(crate) use sums::Avx;
 use sums::{centroids, covariance, residual, source_variance, Centre};
+pub(crate) use sums::{Block, BlockMath, P};
 
 /// Which transformations [`align`] may use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

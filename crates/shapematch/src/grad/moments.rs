@@ -6,6 +6,7 @@
 
 use rayon::prelude::*;
 
+use crate::align::BlockMath;
 use crate::lane::Real;
 use crate::threads::{install, items_per_job};
 use crate::Error;
@@ -95,6 +96,12 @@ impl<const D: usize> Centroid<D> {
         (v - self.hi[a]) - self.lo[a]
     }
 
+    /// A block of points less the centroid, axis by axis (as [`Centroid::centre`]).
+    #[inline(always)]
+    pub(super) fn centre_block<Q: BlockMath>(&self, p: [Q; D]) -> [Q; D] {
+        core::array::from_fn(|a| p[a].sub(Q::splat(self.hi[a])).sub(Q::splat(self.lo[a])))
+    }
+
     /// The centroid, rounded once.
     pub(super) fn value(&self) -> [f64; D] {
         core::array::from_fn(|a| self.hi[a] + self.lo[a])
@@ -137,12 +144,26 @@ fn mean<T: Real, const D: usize>(
     let mut acc = [[0.0f64; D]; SUM_LANES];
     let step = SUM_LANES * D;
     let whole = ps.len() / step;
-    for (s, chunk) in ps.chunks_exact(step).enumerate() {
-        for (l, lane) in acc.iter_mut().enumerate() {
-            // A weight of 1 multiplies exactly: the unweighted loop gives the same bits.
-            let w = ws.map_or(1.0, |w| w[s * SUM_LANES + l].to_f64());
-            for a in 0..D {
-                lane[a] += w * (chunk[l * D + a].to_f64() - shift[a]);
+    // A weight of 1 multiplies exactly: the unweighted loop (which vectorises) gives the
+    // same bits as the weighted one would with unit weights.
+    match ws {
+        None => {
+            for chunk in ps.chunks_exact(step) {
+                for (l, lane) in acc.iter_mut().enumerate() {
+                    for a in 0..D {
+                        lane[a] += chunk[l * D + a].to_f64() - shift[a];
+                    }
+                }
+            }
+        }
+        Some(w) => {
+            for (chunk, w) in ps.chunks_exact(step).zip(w.chunks_exact(SUM_LANES)) {
+                for (l, lane) in acc.iter_mut().enumerate() {
+                    let w = w[l].to_f64();
+                    for a in 0..D {
+                        lane[a] += w * (chunk[l * D + a].to_f64() - shift[a]);
+                    }
+                }
             }
         }
     }

@@ -11,9 +11,12 @@
 
 use rayon::prelude::*;
 
+#[cfg(target_arch = "x86_64")]
+use crate::align::Avx;
+use crate::align::{Block, BlockMath, P};
 use crate::alloc::filled;
 use crate::lane::Real;
-use crate::simd::{dispatch, Isa, Kernel};
+use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 use crate::threads::{install, items_per_job};
 use crate::Error;
 
@@ -65,33 +68,35 @@ impl<T: Real> Sink<'_, T> {
         !matches!(self, Sink::Skip)
     }
 
-    /// `len` points' values, `value(a, j)` for axis `a < width` of point `j`, into the sink
-    /// from point `first` of the item at `item` within the job (for a per-item sink; a
-    /// shared one adds at `first` of its sum). One match per block of points.
+    /// A block's values (`W` per point: a point's coordinates, or one for its weight), its
+    /// first `len` points, into the sink from point `first` of the item at `item` within the
+    /// job (for a per-item sink; a shared one adds at `first` of its sum).
     #[inline(always)]
-    fn put(
+    fn put_points<Q: BlockMath, const W: usize>(
         &mut self,
         (item, n): (usize, usize),
-        (first, len, width): (usize, usize, usize),
-        value: impl Fn(usize, usize) -> f64,
+        (first, len): (usize, usize),
+        block: [Q; W],
     ) {
-        let fill = |out: &mut [T]| {
-            for (j, p) in out.chunks_exact_mut(width).enumerate() {
-                for (a, o) in p.iter_mut().enumerate() {
-                    *o = T::splat(value(a, j));
-                }
-            }
-        };
         match self {
             Sink::Skip => {}
-            Sink::Write(out) => fill(&mut out[(item * n + first) * width..][..len * width]),
+            Sink::Write(out) => {
+                let out = &mut out[(item * n + first) * W..][..len * W];
+                if len == P {
+                    Q::store::<T, W>(block, out);
+                } else {
+                    for (a, q) in block.iter().enumerate() {
+                        for (l, v) in q.lanes().into_iter().take(len).enumerate() {
+                            out[l * W + a] = T::splat(v);
+                        }
+                    }
+                }
+            }
             Sink::Add(sum) => {
-                for (j, p) in sum[first * width..][..len * width]
-                    .chunks_exact_mut(width)
-                    .enumerate()
-                {
-                    for (a, o) in p.iter_mut().enumerate() {
-                        *o += value(a, j);
+                let sum = &mut sum[first * W..][..len * W];
+                for (a, q) in block.iter().enumerate() {
+                    for (l, v) in q.lanes().into_iter().take(len).enumerate() {
+                        sum[l * W + a] += v;
                     }
                 }
             }
@@ -271,54 +276,66 @@ impl<T: Real, const D: usize> Kernel for JobKernel<'_, '_, '_, '_, T, D> {
 
     #[inline(always)]
     fn run<S: Isa>(self) {
-        let Inputs {
-            source,
-            target,
-            weights,
-            fits,
-            shared,
-            n,
-        } = *self.inputs;
-        let job = self.job;
-        let lens = [n * D, n * D, n];
-        let shared_yc = (shared[1] && (weights.is_none() || shared[2])).then(|| {
-            let ws = weights.map(|w| &w[..n]);
-            let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
-            centroid::<T, D>(&target[..n * D], ws, total)
-        });
-        for i in 0..job.count {
-            let item = job.first + i;
-            let at = |k: usize| if shared[k] { 0 } else { item * lens[k] };
-            let xs = &source[at(0)..][..n * D];
-            let ys = &target[at(1)..][..n * D];
-            let ws = weights.map(|w| &w[at(2)..][..n]);
-            let m: [[f64; D]; D] = core::array::from_fn(|a| {
-                core::array::from_fn(|c| fits.linear[(item * D + a) * D + c].to_f64())
-            });
-            let e = fits.rmsd[item].to_f64();
-            let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
-            // ρ and e in units of a power of two near e (an exact rescaling): 1/e, ‖ρ‖² and e²
-            // leave f64's range at the ends of the input's otherwise.
-            let s = unit_of(e);
-            let k = if e > 0.0 {
-                fits.upstream[item].to_f64() / (e * s * total)
-            } else {
-                0.0
-            };
-            let extra = fits.align.map(|a| {
-                let row = &a[item * align_terms_len(D)..][..align_terms_len(D)];
-                AlignTerms::<D>::of(row, total)
-            });
-            let xc = centroid::<T, D>(xs, ws, total);
-            // A reference shared by the batch (with its weights) has one centroid.
-            let yc = match shared_yc {
-                Some(c) => c,
-                None => centroid::<T, D>(ys, ws, total),
-            };
-            let [sx, sy, sw] = &mut job.sinks;
-            let fit = (&m, (&xc, &yc), extra.as_ref());
-            point_terms::<T, D>(xs, ys, ws, fit, (k, e * s, s), (i, [sx, sy, sw]));
+        #[cfg(target_arch = "x86_64")]
+        if S::LEVEL >= SimdLevel::Avx2 {
+            return job_items::<T, D, Avx>(self.job, self.inputs);
         }
+        job_items::<T, D, Block>(self.job, self.inputs);
+    }
+}
+
+/// The job's items on blocks `Q`.
+#[inline(always)]
+fn job_items<T: Real, const D: usize, Q: BlockMath>(
+    job: &mut Job<'_, T>,
+    inputs: &Inputs<'_, '_, T>,
+) {
+    let Inputs {
+        source,
+        target,
+        weights,
+        fits,
+        shared,
+        n,
+    } = *inputs;
+    let lens = [n * D, n * D, n];
+    let shared_yc = (shared[1] && (weights.is_none() || shared[2])).then(|| {
+        let ws = weights.map(|w| &w[..n]);
+        let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
+        centroid::<T, D>(&target[..n * D], ws, total)
+    });
+    for i in 0..job.count {
+        let item = job.first + i;
+        let at = |k: usize| if shared[k] { 0 } else { item * lens[k] };
+        let xs = &source[at(0)..][..n * D];
+        let ys = &target[at(1)..][..n * D];
+        let ws = weights.map(|w| &w[at(2)..][..n]);
+        let m: [[f64; D]; D] = core::array::from_fn(|a| {
+            core::array::from_fn(|c| fits.linear[(item * D + a) * D + c].to_f64())
+        });
+        let e = fits.rmsd[item].to_f64();
+        let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
+        // ρ and e in units of a power of two near e (an exact rescaling): 1/e, ‖ρ‖² and e²
+        // leave f64's range at the ends of the input's otherwise.
+        let s = unit_of(e);
+        let k = if e > 0.0 {
+            fits.upstream[item].to_f64() / (e * s * total)
+        } else {
+            0.0
+        };
+        let extra = fits.align.map(|a| {
+            let row = &a[item * align_terms_len(D)..][..align_terms_len(D)];
+            AlignTerms::<D>::of(row, total)
+        });
+        let xc = centroid::<T, D>(xs, ws, total);
+        // A reference shared by the batch (with its weights) has one centroid.
+        let yc = match shared_yc {
+            Some(c) => c,
+            None => centroid::<T, D>(ys, ws, total),
+        };
+        let [sx, sy, sw] = &mut job.sinks;
+        let fit = (&m, (&xc, &yc), extra.as_ref());
+        point_terms::<T, D, Q>(xs, ys, ws, fit, (k, e * s, s), (i, [sx, sy, sw]));
     }
 }
 
@@ -352,15 +369,43 @@ impl<const D: usize> AlignTerms<D> {
     }
 }
 
-/// Points per block of [`point_terms`]: the coordinates are taken apart into one array per
-/// axis, so that each formula runs over the block in lanes.
-const BLOCK: usize = 32;
+/// One item's constants on blocks: M, the centroids, `k`, `e`, `s` and the alignment's
+/// terms.
+struct Consts<'c, Q, const D: usize> {
+    m: [[Q; D]; D],
+    xc: &'c Centroid<D>,
+    yc: &'c Centroid<D>,
+    k: Q,
+    e: Q,
+    s: Q,
+    half_k: Q,
+    /// 1/s, exact (s is a power of two within 2^±1000): a product by it is the quotient.
+    inv_s: Q,
+    extra: Option<ExtraQ<Q, D>>,
+}
+
+/// [`AlignTerms`] on blocks.
+struct ExtraQ<Q, const D: usize> {
+    h: [[Q; D]; D],
+    gxc: [Q; D],
+    gyc: [Q; D],
+    kc: Q,
+    two_kc: Q,
+}
+
+/// One block's gradients: the source's and target's coordinates and the weights'.
+struct Terms<Q, const D: usize> {
+    x: [Q; D],
+    y: [Q; D],
+    w: Q,
+}
 
 /// One item's terms, with ρ = (y′ − M x′) s and `e` e s (in units of [`unit_of`]): k w ρ,
-/// −k w Mᵀρ and k (‖ρ‖² − e²) / 2s into the target's, source's and weights' sinks, block by
-/// block, for the job's `item`-th item.
+/// −k w Mᵀρ and k (‖ρ‖² − e²) / 2s into the target's, source's and weights' sinks, four
+/// points at a time on the alignment's blocks `Q` (its AVX2 loads and stores take the
+/// coordinates apart by axis), a short last block from copies of its first point.
 #[inline(always)]
-fn point_terms<T: Real, const D: usize>(
+fn point_terms<T: Real, const D: usize, Q: BlockMath>(
     xs: &[T],
     ys: &[T],
     ws: Option<&[T]>,
@@ -373,105 +418,157 @@ fn point_terms<T: Real, const D: usize>(
     (item, [sx, sy, sw]): (usize, [&mut Sink<'_, T>; 3]),
 ) {
     let n = xs.len() / D;
-    let (want_x, want_w) = (sx.wanted(), sw.wanted());
-    let mut start = 0;
-    while start < n {
-        let len = BLOCK.min(n - start);
-        let (xb, yb) = (&xs[start * D..][..len * D], &ys[start * D..][..len * D]);
-        let mut x = [[0.0f64; BLOCK]; D];
-        let mut y = [[0.0f64; BLOCK]; D];
-        for (j, (p, q)) in xb.chunks_exact(D).zip(yb.chunks_exact(D)).enumerate() {
-            for a in 0..D {
-                x[a][j] = xc.centre(a, p[a].to_f64());
-                y[a][j] = yc.centre(a, q[a].to_f64());
-            }
-        }
-        let mut kw = [k; BLOCK];
-        let mut wj = [1.0f64; BLOCK];
-        if let Some(w) = ws {
-            for ((slot, wv), v) in kw.iter_mut().zip(&mut wj).zip(&w[start..start + len]) {
-                *wv = v.to_f64();
-                *slot = k * *wv;
-            }
-        }
-        // The centred points kept for the alignment's own terms (ρ takes y′'s place).
-        let centred = extra.map(|e| (e, x, y));
-        // ρ = y′ − M x′, in y′'s place.
-        for a in 0..D {
-            for j in 0..BLOCK {
-                let mut v = 0.0;
-                for c in 0..D {
-                    v += m[a][c] * x[c][j];
-                }
-                y[a][j] = (y[a][j] - v) * s;
-            }
-        }
-        let rho = y;
-        let block = (start, len, D);
-        if let Some((e, xp, _)) = &centred {
-            // + wᵢ (H̄ᵀ x′ᵢ + ȳ̄ / W), on top of the RMSD's term.
-            let mut g = [[0.0f64; BLOCK]; D];
-            for a in 0..D {
-                for j in 0..BLOCK {
-                    let mut v = e.gyc[a];
-                    for c in 0..D {
-                        v += e.h[c][a] * xp[c][j];
-                    }
-                    g[a][j] = kw[j] * rho[a][j] + wj[j] * v;
-                }
-            }
-            sy.put((item, n), block, |a, j| g[a][j]);
-        } else {
-            sy.put((item, n), block, |a, j| kw[j] * rho[a][j]);
-        }
-        if want_x {
-            // −k w Mᵀρ, in x's place.
-            for a in 0..D {
-                for j in 0..BLOCK {
-                    let mut back = 0.0;
-                    for c in 0..D {
-                        back += m[c][a] * rho[c][j];
-                    }
-                    x[a][j] = -kw[j] * back;
-                }
-            }
-            if let Some((e, xp, yp)) = &centred {
-                // + wᵢ (H̄ y′ᵢ − 2 k c x′ᵢ + x̄̄ / W).
-                for a in 0..D {
-                    for j in 0..BLOCK {
-                        let mut v = e.gxc[a] - 2.0 * e.kc * xp[a][j];
-                        for c in 0..D {
-                            v += e.h[a][c] * yp[c][j];
-                        }
-                        x[a][j] += wj[j] * v;
-                    }
-                }
-            }
-            sx.put((item, n), block, |a, j| x[a][j]);
-        }
-        if want_w {
-            let mut g = [0.0f64; BLOCK];
-            for (j, slot) in g.iter_mut().enumerate() {
-                let mut norm = 0.0;
-                for r in &rho {
-                    norm += r[j] * r[j];
-                }
-                *slot = 0.5 * k * (norm - e * e) / s;
-                if let Some((e, xp, yp)) = &centred {
-                    // + x′ᵢᵀ H̄ y′ᵢ − k c ‖x′ᵢ‖² + (x′ᵢ · x̄̄ + y′ᵢ · ȳ̄) / W.
-                    let mut v = 0.0;
-                    for a in 0..D {
-                        let mut hy = e.gxc[a] - e.kc * xp[a][j];
-                        for c in 0..D {
-                            hy += e.h[a][c] * yp[c][j];
-                        }
-                        v += xp[a][j] * hy + yp[a][j] * e.gyc[a];
-                    }
-                    *slot += v;
-                }
-            }
-            sw.put((item, n), (start, len, 1), |_, j| g[j]);
-        }
-        start += len;
+    let want = (sx.wanted(), sw.wanted());
+    let q = |v: f64| Q::splat(v);
+    let c = Consts {
+        m: m.map(|r| r.map(q)),
+        xc,
+        yc,
+        k: q(k),
+        e: q(e),
+        s: q(s),
+        half_k: q(0.5 * k),
+        inv_s: q(1.0 / s),
+        extra: extra.map(|t| ExtraQ {
+            h: t.h.map(|r| r.map(q)),
+            gxc: t.gxc.map(q),
+            gyc: t.gyc.map(q),
+            kc: q(t.kc),
+            two_kc: q(2.0 * t.kc),
+        }),
+    };
+    let full = n / P;
+    for b in 0..full {
+        let at = b * P * D;
+        let (x, y) = (Q::block::<T, D>(&xs[at..]), Q::block::<T, D>(&ys[at..]));
+        let w = ws.map(|w| Q::run(&w[b * P..]));
+        let g = block_terms(&c, x, y, w, want);
+        put(&mut [sx, sy, sw], (item, n), (b * P, P), g);
     }
+    if full * P < n {
+        let first = full * P;
+        let len = n - first;
+        let part = |v: &[T]| -> [Q; D] {
+            core::array::from_fn(|a| {
+                Q::from_lanes(core::array::from_fn(|l| {
+                    v[(first + if l < len { l } else { 0 }) * D + a].to_f64()
+                }))
+            })
+        };
+        let w = ws.map(|w| {
+            Q::from_lanes(core::array::from_fn(|l| {
+                w[first + if l < len { l } else { 0 }].to_f64()
+            }))
+        });
+        let g = block_terms(&c, part(xs), part(ys), w, want);
+        put(&mut [sx, sy, sw], (item, n), (first, len), g);
+    }
+}
+
+/// Section 1's terms (and the alignment's, where given) of one block of points `x`, `y`
+/// with weights `w` (`None`: 1), in the order of operations of the scalar reference: each
+/// sum from its first term, products and sums rounded apart. `want`: the source's and the
+/// weights' gradients (the target's is formed anyway: it is ρ's next step). Plain loops
+/// throughout: a closure's body can be left out of the dispatched copy, and the block
+/// operations in it with it.
+#[inline(always)]
+fn block_terms<Q: BlockMath, const D: usize>(
+    c: &Consts<'_, Q, D>,
+    x: [Q; D],
+    y: [Q; D],
+    w: Option<Q>,
+    (want_x, want_w): (bool, bool),
+) -> Terms<Q, D> {
+    let (x, y) = (c.xc.centre_block(x), c.yc.centre_block(y));
+    let kw = match w {
+        Some(w) => c.k.mul(w),
+        None => c.k,
+    };
+    let zero = Q::splat(0.0);
+    let mut rho = [zero; D];
+    for a in 0..D {
+        let mut v = c.m[a][0].mul(x[0]);
+        for j in 1..D {
+            v = v.add(c.m[a][j].mul(x[j]));
+        }
+        rho[a] = y[a].sub(v).mul(c.s);
+    }
+    let mut gy = [zero; D];
+    for a in 0..D {
+        gy[a] = kw.mul(rho[a]);
+        if let Some(t) = &c.extra {
+            // + wᵢ (H̄ᵀ x′ᵢ + ȳ̄ / W), on top of the RMSD's term.
+            let mut v = t.gyc[a];
+            for j in 0..D {
+                v = v.add(t.h[j][a].mul(x[j]));
+            }
+            gy[a] = gy[a].add(match w {
+                Some(w) => w.mul(v),
+                None => v,
+            });
+        }
+    }
+    let mut gx = [zero; D];
+    if want_x {
+        let minus_kw = zero.sub(kw);
+        for a in 0..D {
+            // −k w Mᵀρ.
+            let mut back = c.m[0][a].mul(rho[0]);
+            for j in 1..D {
+                back = back.add(c.m[j][a].mul(rho[j]));
+            }
+            gx[a] = minus_kw.mul(back);
+            if let Some(t) = &c.extra {
+                // + wᵢ (H̄ y′ᵢ − 2 k c x′ᵢ + x̄̄ / W).
+                let mut v = t.gxc[a].sub(t.two_kc.mul(x[a]));
+                for j in 0..D {
+                    v = v.add(t.h[a][j].mul(y[j]));
+                }
+                gx[a] = gx[a].add(match w {
+                    Some(w) => w.mul(v),
+                    None => v,
+                });
+            }
+        }
+    }
+    let mut gw = zero;
+    if want_w {
+        let mut norm = rho[0].mul(rho[0]);
+        for r in &rho[1..] {
+            norm = norm.add(r.mul(*r));
+        }
+        gw = c.half_k.mul(norm.sub(c.e.mul(c.e))).mul(c.inv_s);
+        if let Some(t) = &c.extra {
+            // + x′ᵢᵀ H̄ y′ᵢ − k c ‖x′ᵢ‖² + (x′ᵢ · x̄̄ + y′ᵢ · ȳ̄) / W.
+            let mut v = zero;
+            for a in 0..D {
+                let mut hy = t.gxc[a].sub(t.kc.mul(x[a]));
+                for j in 0..D {
+                    hy = hy.add(t.h[a][j].mul(y[j]));
+                }
+                let term = x[a].mul(hy).add(y[a].mul(t.gyc[a]));
+                v = if a == 0 { term } else { v.add(term) };
+            }
+            gw = gw.add(v);
+        }
+    }
+    Terms {
+        x: gx,
+        y: gy,
+        w: gw,
+    }
+}
+
+/// A block's terms into the sinks, its first `len` points from point `first` of the job's
+/// `item`-th item.
+#[inline(always)]
+fn put<T: Real, Q: BlockMath, const D: usize>(
+    [sx, sy, sw]: &mut [&mut Sink<'_, T>; 3],
+    (item, n): (usize, usize),
+    (first, len): (usize, usize),
+    g: Terms<Q, D>,
+) {
+    sx.put_points((item, n), (first, len), g.x);
+    sy.put_points((item, n), (first, len), g.y);
+    sw.put_points((item, n), (first, len), [g.w]);
 }

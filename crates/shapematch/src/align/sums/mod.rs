@@ -18,9 +18,10 @@ use crate::lane::Real;
 use crate::simd::{dispatch, Isa, Kernel, SimdLevel};
 
 /// Points per block: one per lane.
-const P: usize = 4;
+pub(crate) const P: usize = 4;
 
-type Block = [f64; P];
+/// A block's lanes as plain values.
+pub(crate) type Block = [f64; P];
 
 /// The weights of an item, block by block. Unit weights are a type of their own so that the
 /// products with them fold away.
@@ -71,8 +72,9 @@ impl<T: Real> Weights for &[T] {
 /// and (x86-64) AVX registers, in the AVX2 copies of the passes only: the compiler, left to vectorise the
 /// arrays, packs the coordinates of one point into a register rather than one coordinate of
 /// four points, and shuffles or spills at every step (three times as slow). Both kinds do the
-/// same operations in the same order, so they give the same sums.
-trait BlockMath: Copy {
+/// same operations in the same order, so they give the same sums. (The RMSD's gradient,
+/// `grad::rmsd`, runs its point loop on the same blocks.)
+pub(crate) trait BlockMath: Copy {
     fn splat(x: f64) -> Self;
     fn from_lanes(l: Block) -> Self;
     fn lanes(self) -> Block;
@@ -271,11 +273,12 @@ mod avx {
     use core::any::TypeId;
     use core::arch::x86_64::*;
 
-    /// Four lanes in an AVX register. Made only in [`super::Sums`] run at a level with AVX2,
-    /// which `simd::dispatch` compiles with it and calls only on a CPU that has it: that is
-    /// what makes the intrinsics below sound.
+    /// Four lanes in an AVX register. Made only in kernels run at a level with AVX2
+    /// ([`super::Sums`], the moves, the RMSD's gradient), which `simd::dispatch` compiles
+    /// with it and calls only on a CPU that has it: that is what makes the intrinsics below
+    /// sound.
     #[derive(Clone, Copy)]
-    pub(super) struct Avx(__m256d);
+    pub(crate) struct Avx(__m256d);
 
     // SAFETY (every `unsafe` block below): an `Avx` exists only where the CPU has AVX2 (see
     // the type), and the pointers are to arrays of the lengths read or written.
@@ -402,6 +405,8 @@ mod frame;
 mod moves;
 mod point;
 
+#[cfg(target_arch = "x86_64")]
+pub(crate) use avx::Avx;
 pub(crate) use frame::{frame_sums, Reference, FRAME_RUN};
 pub(crate) use moves::move_points;
 pub(in crate::align) use point::plain_residual;
