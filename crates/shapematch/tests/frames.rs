@@ -647,3 +647,57 @@ fn superpose_into_moves_each_frame_by_its_fit() {
         .zip(&before)
         .all(|(a, b)| a.to_bits() == b.to_bits()));
 }
+
+/// Frames of many thousand points (many runs of blocks, a short last run, three points past
+/// the last block), a group and a short one of them: each frame's RMSD is its own pass's,
+/// bit for bit, at every level, and within the bound of its float64 two-pass fit.
+#[test]
+fn long_frames_in_groups_are_each_frames_own_pass() {
+    let _turn = LEVEL.lock().unwrap();
+    let (n, count) = (2 * 2048 + 3 * 256 + 5 * 4 + 3, 8 + 3);
+    let mut seed = 13;
+    let reference: Vec<f32> = (0..n * 3)
+        .map(|_| (50.0 + 5.0 * lcg(&mut seed)) as f32)
+        .collect();
+    let weights: Vec<f32> = (0..n).map(|_| (1.5 + lcg(&mut seed)) as f32).collect();
+    let mut fr = Vec::new();
+    for i in 0..count {
+        let r: Mat<f64, 3> = rotation([0.3 * i as f64, -0.5, 0.2]);
+        for p in reference.chunks(3) {
+            let m = r * Vector([p[0] as f64, p[1] as f64, p[2] as f64]);
+            fr.extend((0..3).map(|a| (m[a] + 2.0 + 0.5 * lcg(&mut seed)) as f32));
+        }
+    }
+    let batch_of = |data, items| PointBatch { data, items };
+    for w in [None, Some(&weights[..])] {
+        let mut by_level = Vec::new();
+        for level in [SimdLevel::Baseline, SimdLevel::Avx2, SimdLevel::Avx512] {
+            force_simd_level(Some(level));
+            let wb = w.map(|data| batch_of(data, 1));
+            let e = batch::rmsd::<f32, 3>(batch_of(&fr, count), batch_of(&reference, 1), wb, true);
+            by_level.push(e.unwrap());
+        }
+        force_simd_level(None);
+        assert!(by_level.windows(2).all(|p| p[0] == p[1]), "levels differ");
+        let wide = w.map(widen);
+        for (i, &got) in by_level[0].iter().enumerate() {
+            let x = &fr[i * n * 3..][..n * 3];
+            let one = batch::frame_rmsd_reference::<f32, 3>(x, &reference, w, true).unwrap();
+            assert_eq!(got.to_bits(), one.to_bits(), "frame {i}: its own pass");
+            let p = |coords| shapematch::Points {
+                coords,
+                weights: wide.as_deref(),
+            };
+            let want = shapematch::align::<f64, 3>(
+                p(&widen(x)),
+                &widen(&reference),
+                AlignOptions::default(),
+            );
+            let err = (got as f64 - want.unwrap().rmsd).abs();
+            assert!(
+                err <= 100.0 * f32::EPSILON as f64 * 10.0,
+                "frame {i}: rmsd error {err}"
+            );
+        }
+    }
+}
