@@ -96,10 +96,14 @@ impl<const D: usize> Centroid<D> {
         (v - self.hi[a]) - self.lo[a]
     }
 
-    /// A block of points less the centroid, axis by axis (as [`Centroid::centre`]).
+    /// A block of points less the centroid, axis by axis (as [`Centroid::centre`]; a plain
+    /// loop, so that the block operations stay in the caller's dispatched copy).
     #[inline(always)]
-    pub(super) fn centre_block<Q: BlockMath>(&self, p: [Q; D]) -> [Q; D] {
-        core::array::from_fn(|a| p[a].sub(Q::splat(self.hi[a])).sub(Q::splat(self.lo[a])))
+    pub(super) fn centre_block<Q: BlockMath>(&self, mut p: [Q; D]) -> [Q; D] {
+        for (a, v) in p.iter_mut().enumerate() {
+            *v = v.sub(Q::splat(self.hi[a])).sub(Q::splat(self.lo[a]));
+        }
+        p
     }
 
     /// The centroid, rounded once.

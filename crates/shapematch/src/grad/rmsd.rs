@@ -299,11 +299,13 @@ fn job_items<T: Real, const D: usize, Q: BlockMath>(
         n,
     } = *inputs;
     let lens = [n * D, n * D, n];
-    let shared_yc = (shared[1] && (weights.is_none() || shared[2])).then(|| {
-        let ws = weights.map(|w| &w[..n]);
-        let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
-        centroid::<T, D>(&target[..n * D], ws, total)
-    });
+    let total_of = |ws: Option<&[T]>| ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
+    // Weights shared by the batch (or none) have one total for the job.
+    let shared_total = (weights.is_none() || shared[2]).then(|| total_of(weights.map(|w| &w[..n])));
+    // A reference shared by the batch (with its weights) has one centroid.
+    let shared_yc = shared_total
+        .filter(|_| shared[1])
+        .map(|total| centroid::<T, D>(&target[..n * D], weights.map(|w| &w[..n]), total));
     for i in 0..job.count {
         let item = job.first + i;
         let at = |k: usize| if shared[k] { 0 } else { item * lens[k] };
@@ -314,7 +316,7 @@ fn job_items<T: Real, const D: usize, Q: BlockMath>(
             core::array::from_fn(|c| fits.linear[(item * D + a) * D + c].to_f64())
         });
         let e = fits.rmsd[item].to_f64();
-        let total = ws.map_or(n as f64, |w| w.iter().map(|v| v.to_f64()).sum());
+        let total = shared_total.unwrap_or_else(|| total_of(ws));
         // ρ and e in units of a power of two near e (an exact rescaling): 1/e, ‖ρ‖² and e²
         // leave f64's range at the ends of the input's otherwise.
         let s = unit_of(e);
@@ -328,7 +330,6 @@ fn job_items<T: Real, const D: usize, Q: BlockMath>(
             AlignTerms::<D>::of(row, total)
         });
         let xc = centroid::<T, D>(xs, ws, total);
-        // A reference shared by the batch (with its weights) has one centroid.
         let yc = match shared_yc {
             Some(c) => c,
             None => centroid::<T, D>(ys, ws, total),
