@@ -10,7 +10,7 @@ CPU tensors, float32, ``--threads`` threads for torch and shapematch alike. Work
   4 KiB pages), and a copy into fresh memory from NumPy's (huge pages, which the gradient
   uses);
 - one call on 100 points, forward + backward, against a no-op ``custom_op`` of the same
-  signature;
+  signature as ``smt.rmsd`` (source, target, optional weights, two flags) called the same way;
 - 10⁶ 3×3 polar decompositions with their backward, against roma's ``special_procrustes``
   (``method="auto"`` and ``"svd"``).
 
@@ -52,13 +52,22 @@ def roma_rmsd(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
 
 
 @torch.library.custom_op("shapematch_bench::noop", mutates_args=())
-def noop(source: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def noop(
+    source: torch.Tensor,
+    target: torch.Tensor,
+    weights: torch.Tensor | None = None,
+    scale: bool = False,
+    reflection: bool = False,
+) -> torch.Tensor:
+    """``smt.rmsd``'s signature, doing nothing."""
     return source.new_zeros(source.shape[:-2])
 
 
-noop.register_fake(lambda source, target: source.new_empty(source.shape[:-2]))
+noop.register_fake(
+    lambda source, target, weights, scale, reflection: source.new_empty(source.shape[:-2])
+)
 noop.register_autograd(
-    lambda ctx, g: (torch.zeros_like(ctx.saved_tensors[0]), None),
+    lambda ctx, g: (torch.zeros_like(ctx.saved_tensors[0]), None, None, None, None),
     setup_context=lambda ctx, inputs, output: ctx.save_for_backward(inputs[0]),
 )
 

@@ -158,12 +158,11 @@ def rmsd_gradient(
     source: Tensor,
     target: Tensor,
     weights: Tensor | None,
-    r: Tensor,
-    c: Tensor,
+    m: Tensor,
     e: Tensor,
     ge: Tensor,
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Section 1 from the forward's c R alone, no SVD: ρᵢ = y′ᵢ − c R x′ᵢ in float64 over
+    """Section 1 from the forward's ``m`` = c R alone, no SVD: ρᵢ = y′ᵢ − c R x′ᵢ in float64 over
     the points less their two-pass centroids (formed from the forward's t, ρᵢ would carry
     the offset's rounding, |t| ε, into every point's gradient)."""
     x, y = source.double(), target.double()
@@ -174,15 +173,15 @@ def rmsd_gradient(
     )
     total = w.sum(-1)
     x, y = _centred(x, w, total)[1], _centred(y, w, total)[1]
-    r, c, e = r.double(), c.double(), e.double()
+    m, e = m.double(), e.double()
     # ρ and e in units of a power of two near e (an exact rescaling): 1/e, ‖ρ‖² and e² leave
     # float64's range at the ends of the input's otherwise.
     unit = binade(e)
-    rho = (y - x @ (c[..., None, None] * r).mT) * unit[..., None, None]
+    rho = (y - x @ m.mT) * unit[..., None, None]
     e = e * unit
     k = torch.where(e > 0, ge.double() / torch.where(e > 0, e, 1), 0) / total
     gy = (k[..., None] * w)[..., None] * rho
-    gx = -c[..., None, None] * (gy @ r)
+    gx = -(gy @ m)
     gw = 0.5 * k[..., None] * ((rho * rho).sum(-1) - (e * e)[..., None]) / unit[..., None]
     return gx, gy, gw
 
@@ -311,7 +310,7 @@ def align_backward(
     sx = (f.w * (f.x * f.x).sum(-1)).sum(-1)
     m = item_terms(f.item, sx, c.double(), grads[:3], scale, dtype)
     if grads[3] is not None:  # section 1
-        gx, gy, gw = rmsd_gradient(*inputs, r, c, e, grads[3])
+        gx, gy, gw = rmsd_gradient(*inputs, c[..., None, None] * r, e, grads[3])
     else:
         gx, gy = torch.zeros_like(f.x), torch.zeros_like(f.y)
         gw = torch.zeros(f.x.shape[:-1], dtype=torch.float64, device=f.x.device)

@@ -36,32 +36,31 @@ def uses_core(t: Tensor) -> bool:
 
 
 def _forward(
-    source: Tensor,
-    target: Tensor,
-    weights: Optional[Tensor],
-    scale: bool,
-    reflection: bool,
-    mask: bool = True,
-) -> tuple[Tensor, ...]:
-    """The six outputs; without ``mask``, the rotation, scale and rmsd (the RMSD's gradient
-    needs no rotation derivative, so ``rmsd_op`` skips the singular values)."""
+    source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
+) -> Six:
+    """rotation, translation, scale, rmsd, rank, degenerate."""
     if not uses_core(source):
         _checks.pair_values(source, target, weights)
-        six = _kernels.align(source, target, weights, scale, reflection)
-        return six if mask else (six[0], six[2], six[3])
-    fit = sm.align(
+        return _kernels.align(source, target, weights, scale, reflection)
+    r, t, c, e, k = (
+        torch.from_numpy(np.asarray(a))
+        for a in _core_fit(source, target, weights, scale, reflection)
+    )
+    # The degenerate rule needs the signed singular values, which the core's align does not
+    # return.
+    return r, t, c, e, k, _core_degenerate(source, target, weights, reflection, tuple(e.shape))
+
+
+def _core_fit(
+    source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
+) -> sm.Alignment:
+    return sm.align(
         _array(source),
         _array(target),
         weights=None if weights is None else _array(weights),
         scale=scale,
         reflection=reflection,
     )
-    if not mask:  # the rotation, scale and rmsd
-        return tuple(torch.from_numpy(np.asarray(a)) for a in (fit[0], fit[2], fit[3]))
-    r, t, c, e, k = (torch.from_numpy(np.asarray(a)) for a in fit)
-    # The degenerate rule needs the signed singular values, which the core's align does not
-    # return.
-    return r, t, c, e, k, _core_degenerate(source, target, weights, reflection, tuple(e.shape))
 
 
 def _shapes(source: Tensor, target: Tensor, weights: Optional[Tensor]) -> tuple[int, ...]:
@@ -76,7 +75,7 @@ def align_op(
     source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
 ) -> Six:
     """rotation, translation, scale, rmsd, rank, degenerate."""
-    return _forward(source, target, weights, scale, reflection)  # type: ignore[return-value]
+    return _forward(source, target, weights, scale, reflection)
 
 
 @align_op.register_fake
@@ -96,17 +95,21 @@ def _(source, target, weights, scale, reflection):  # type: ignore[no-untyped-de
 @torch.library.custom_op("shapematch::rmsd", mutates_args=())
 def rmsd_op(
     source: Tensor, target: Tensor, weights: Optional[Tensor], scale: bool, reflection: bool
-) -> tuple[Tensor, Tensor, Tensor]:
-    """rmsd, with the rotation and scale its gradient is formed from."""
-    r, c, e = _forward(source, target, weights, scale, reflection, mask=False)
-    return e, r, c
+) -> tuple[Tensor, Tensor]:
+    """rmsd, and the linear part c R of the fit, which is all its gradient needs of it (no
+    rotation derivative, so no singular values for the degenerate rule either)."""
+    if not uses_core(source):
+        _checks.pair_values(source, target, weights)
+        r, _, c, e, _, _ = _kernels.align(source, target, weights, scale, reflection)
+        return e, c[..., None, None] * r
+    fit = _core_fit(source, target, weights, scale, reflection)
+    return torch.from_numpy(np.asarray(fit[3])), torch.from_numpy(fit[2][..., None, None] * fit[0])
 
 
 @rmsd_op.register_fake
 def _(source, target, weights, scale, reflection):  # type: ignore[no-untyped-def]
     b, d = _shapes(source, target, weights), source.shape[-1]
-    new = source.new_empty
-    return new(b), new((*b, d, d)), new(b)
+    return source.new_empty(b), source.new_empty((*b, d, d))
 
 
 def _no_second_derivatives() -> None:
@@ -171,13 +174,13 @@ def _align_backward(ctx, g_r, g_t, g_c, g_e, _g_rank, _g_degenerate):  # type: i
     return _to_inputs(ctx, *got)
 
 
-def _rmsd_backward(ctx, g_e, _g_r, _g_c):  # type: ignore[no-untyped-def]
+def _rmsd_backward(ctx, g_e, _g_m):  # type: ignore[no-untyped-def]
     _no_second_derivatives()
-    source, target, weights, e, r, c = ctx.saved_tensors
+    source, target, weights, e, m = ctx.saved_tensors
     g_e = torch.zeros_like(e) if g_e is None else g_e
     needs = [bool(k) for k in ctx.needs_input_grad[:3]]
     needs[2] = needs[2] and weights is not None
-    args = (needs, source, target, weights, r, c, e, g_e)
+    args = (needs, source, target, weights, m, e, g_e)
     grads = _rmsd_gradient(*args) if _eager(source, target) else rmsd_gradient_op(*args)
     return (*(g if k else None for g, k in zip(grads, needs)), None, None)
 
@@ -195,15 +198,14 @@ def _rmsd_gradient(
     source: Tensor,
     target: Tensor,
     weights: Optional[Tensor],
-    r: Tensor,
-    c: Tensor,
+    m: Tensor,
     e: Tensor,
     g_e: Tensor,
 ) -> tuple[Tensor, Tensor, Tensor]:
     if uses_core(source):
-        got = _core_rmsd_gradient(needs, source, target, weights, r, c, e, g_e)
+        got = _core_rmsd_gradient(needs, source, target, weights, m, e, g_e)
     else:
-        per_item = _kernels.rmsd_gradient(source, target, weights, r, c, e, g_e)
+        per_item = _kernels.rmsd_gradient(source, target, weights, m, e, g_e)
         got = _summed(per_item, (source, target, weights), needs)
     return tuple(source.new_empty(0) if g is None else g for g in got)
 
@@ -216,7 +218,7 @@ rmsd_gradient_op = torch.library.custom_op("shapematch::rmsd_gradient", mutates_
 
 
 @rmsd_gradient_op.register_fake
-def _(needs, source, target, weights, r, c, e, g_e):  # type: ignore[no-untyped-def]
+def _(needs, source, target, weights, m, e, g_e):  # type: ignore[no-untyped-def]
     return tuple(
         torch.empty_like(x) if k and x is not None else source.new_empty(0)
         for x, k in zip((source, target, weights), needs)
@@ -228,11 +230,15 @@ def _flat(x: Tensor, tail: int, batch: tuple[int, ...]) -> np.ndarray:
     are one item's): as it is where it is one for the whole batch or one per item, expanded
     where it broadcasts along some axes only."""
     a = _array(x)
-    lead, core = a.shape[: a.ndim - tail], a.shape[a.ndim - tail :]
-    one = math.prod(lead) == 1
-    if not (one or lead == batch):
+    core = a.shape[a.ndim - tail :]
+    if a.shape[: a.ndim - tail] != batch and a.size != math.prod(core):
         a = np.broadcast_to(a, (*batch, *core))
-    return np.ascontiguousarray(a).reshape(1 if one else math.prod(batch), *core)
+    return np.ascontiguousarray(a).reshape(-1, *core)
+
+
+def _vector(x: Tensor, *core: int) -> np.ndarray:
+    """``x``'s array as ``(B, *core)``, C-contiguous (an upstream gradient may be expanded)."""
+    return np.ascontiguousarray(_array(x).reshape(-1, *core))
 
 
 def _core_degenerate(
@@ -260,31 +266,30 @@ def _core_rmsd_gradient(
     source: Tensor,
     target: Tensor,
     weights: Optional[Tensor],
-    r: Tensor,
-    c: Tensor,
+    m: Tensor,
     e: Tensor,
     g_e: Tensor,
     align: Optional[np.ndarray] = None,
 ) -> list[Optional[Tensor]]:
-    """The core's RMSD gradient (with ``align``'s rows, the whole alignment's), written
+    """The core's RMSD gradient from the fit's linear part ``m`` = c R (with ``align``'s
+    rows, the whole alignment's), written
     straight into the gradients' memory. An input shared by the whole batch goes in once
     (the core sums its gradient over the items); one that broadcasts otherwise is expanded,
     and its gradient summed back. The reshaping is done on NumPy views (a fraction of torch's
     per-operation cost, which dominates a small call)."""
     batch = tuple(e.shape)
-    items = e.numel()
     d = source.shape[-1]
-    inputs = [source, target] if weights is None else [source, target, weights]
+    inputs = (source, target) if weights is None else (source, target, weights)
     flats = [_flat(x, 1 if k == 2 else 2, batch) for k, x in enumerate(inputs)]
     grads = [np.empty(a.shape, a.dtype) if want else None for a, want in zip(flats, needs)]
-    linear = (_array(c)[..., None, None] * _array(r)).reshape(items, d, d)
+    items = len(e_flat := _vector(e))
     _core.rmsd_gradient(
         flats[0],
         flats[1],
         flats[2] if weights is not None else None,
-        linear,
-        np.ascontiguousarray(_array(e)).reshape(items),
-        np.ascontiguousarray(_array(g_e)).reshape(items),
+        _vector(m, d, d),
+        e_flat,
+        _vector(g_e),
         grad_source=grads[0],
         grad_target=grads[1],
         grad_weights=grads[2] if weights is not None else None,
@@ -294,7 +299,7 @@ def _core_rmsd_gradient(
     for k, (g, x) in enumerate(zip(grads, inputs)):
         if g is None:
             continue
-        if len(g) == items and tuple(x.shape[: len(batch)]) != batch:  # expanded: sum back
+        if len(g) == items and x.shape[: len(batch)] != batch:  # expanded: sum back
             out[k] = torch.from_numpy(g.reshape(*batch, *g.shape[1:])).sum_to_size(x.shape)
         else:
             out[k] = torch.from_numpy(g.reshape(x.shape))
@@ -337,7 +342,8 @@ def _core_align_gradient(
     needs = [bool(k) for k in ctx.needs_input_grad[:3]]  # type: ignore[attr-defined]
     needs[2] = needs[2] and weights is not None
     upstream = torch.zeros_like(e) if g_e is None else g_e.reshape(batch)
-    return _core_rmsd_gradient(needs, source, target, weights, r, c, e, upstream, rows)
+    m = c[..., None, None] * r
+    return _core_rmsd_gradient(needs, source, target, weights, m, e, upstream, rows)
 
 
 align_op.register_autograd(_align_backward, setup_context=_setup)
@@ -424,7 +430,7 @@ def _(info, in_dims, source, target, weights, scale, reflection):  # type: ignor
 @torch.library.register_vmap("shapematch::rmsd")
 def _(info, in_dims, source, target, weights, scale, reflection):  # type: ignore[no-untyped-def]
     args = _vmap_batch(in_dims, source, target, weights)
-    return rmsd_op(*args, scale, reflection), (0,) * 3
+    return rmsd_op(*args, scale, reflection), (0,) * 2
 
 
 @torch.library.register_vmap("shapematch::polar")
