@@ -94,22 +94,12 @@ fn frame_sums_in<T: Real, const D: usize, W: Weights, Q: BlockMath>(
     // Runs of FRAME_RUN blocks are summed apart and then added up, so that each sum rounds
     // to (FRAME_RUN + n / (P·FRAME_RUN) + 8) ε of its terms rather than to n ε: the bound the
     // frames check their results against (`align::frames`).
-    // The rows of H in two passes over each run in 3D (the first two rows with the means
-    // and squares, then the last row): all 13 sums of one pass need more than the 16 AVX
-    // registers, and the spilled ones chained every block through the stack. Each sum meets
-    // its terms in the same order either way, and the run is still in L1 for the second pass.
-    let split = if D == 3 { 2 } else { D };
     for start in (0..full).step_by(FRAME_RUN) {
-        let span = start * P * D..full.min(start + FRAME_RUN) * P * D;
-        let blocks = || {
-            x[span.clone()]
-                .chunks_exact(P * D)
-                .zip(reference[span.clone()].chunks_exact(P * D))
-        };
         let (mut rx, mut rq, mut rh) = ([zero; D], zero, [[zero; D]; D]);
-        for (b, (xb, r)) in blocks().enumerate() {
-            let bx = Q::block::<T, D>(xb);
-            let bw = Q::from_lanes(w.block((start + b) * P));
+        for b in start..full.min(start + FRAME_RUN) {
+            let bx = Q::block::<T, D>(&x[b * P * D..]);
+            let bw = Q::from_lanes(w.block(b * P));
+            let r = &reference[b * P * D..][..P * D];
             // Fused multiply-adds: one instruction each on the AVX2 level, fewer roundings
             // than the bound allows for, and the same on every level (`BlockMath::mul_add`).
             let mut q = bx[0].mul(bx[0]);
@@ -118,23 +108,11 @@ fn frame_sums_in<T: Real, const D: usize, W: Weights, Q: BlockMath>(
                 if a > 0 {
                     q = bx[a].mul_add(bx[a], q);
                 }
-            }
-            for a in 0..split {
                 for c in 0..D {
                     rh[a][c] = bx[a].mul_add(Q::run(&r[c * P..]), rh[a][c]);
                 }
             }
             rq = q.mul_add(bw, rq);
-        }
-        if split < D {
-            for (xb, r) in blocks() {
-                let bx = Q::block::<T, D>(xb);
-                for a in split..D {
-                    for c in 0..D {
-                        rh[a][c] = bx[a].mul_add(Q::run(&r[c * P..]), rh[a][c]);
-                    }
-                }
-            }
         }
         for a in 0..D {
             sx[a] = sx[a].add(rx[a]);
