@@ -580,3 +580,22 @@ def test_running_out_of_memory_anywhere_in_the_simulator_is_a_memory_error():
     reached = {r for r, _ in runs.values()}
     assert {0, 4} <= reached and reached & {1, 2, 3}, runs
     assert len({state for _, state in runs.values()}) == 1, runs
+
+
+def test_masses_and_forces_follow_the_bodies_added_one_by_one():
+    """The world's masses and pulls, kept in room grown as bodies come, against their
+    concatenation: a pull stays where it was as later bodies are added, and theirs are 0."""
+    rng = np.random.default_rng(11)
+    w = World(2)
+    masses, forces = [], []
+    for k in range(9):
+        n = int(rng.integers(1, 6))
+        m = rng.uniform(0.5, 2.0, n) if k % 2 else None
+        w.add(Body.from_points(rng.standard_normal((n, 2)), masses=m))
+        masses.append(np.ones(n) if m is None else m)
+        forces.append(np.zeros((n, 2)))
+        if k == 3:
+            w.pull([0, len(w) - 1], (1.5, -2.0))
+            forces[0][0] = forces[-1][-1] = (1.5, -2.0)
+    np.testing.assert_array_equal(w.masses, np.concatenate(masses))
+    np.testing.assert_array_equal(w.forces, np.concatenate(forces))

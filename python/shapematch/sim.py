@@ -411,8 +411,10 @@ class World:
             None if contact_radius is None else _real(contact_radius, "contact_radius"),
         )
         self.bodies: list[Body] = []
-        self._masses = np.zeros(0)
-        self._forces = np.zeros((0, dim))
+        # Room for the particles' masses and forces, grown by doubling so that adding bodies
+        # one by one costs their own size; the first len(self) rows are the world's.
+        self._room = (np.zeros(0), np.zeros((0, dim)))
+        self._masses, self._forces = self._room
 
     @property
     def dim(self) -> int:
@@ -433,6 +435,12 @@ class World:
         masses = None
         if body.masses is not None:
             masses = np.ascontiguousarray(np.ravel(body.masses), dtype=np.float64)
+        n, held = len(body.positions), len(self._masses)
+        room = self._room
+        if held + n > len(room[0]):  # had before the core takes the body
+            size = max(held + n, 2 * len(room[0]))
+            room = (np.empty(size), np.zeros((size, self.dim)))
+            room[0][:held], room[1][:held] = self._masses, self._forces
         clusters = None
         if body.clusters is not None:
             # Flat, as (members, starts): the core copies arrays into memory it can refuse.
@@ -454,10 +462,9 @@ class World:
             body.damping,
         )
         self.bodies.append(body)
-        n = len(body.positions)
-        m = np.ones(n) if body.masses is None else np.ravel(body.masses).astype(float)
-        self._masses = np.concatenate([self._masses, m])
-        self._forces = np.vstack([self._forces, np.zeros((n, self.dim))])
+        room[0][held : held + n] = 1.0 if masses is None else masses
+        self._room = room
+        self._masses, self._forces = room[0][: held + n], room[1][: held + n]
         return index
 
     def step(self, h: float, n: int = 1) -> None:

@@ -269,7 +269,8 @@ where
                 body.plasticity,
             )?);
         }
-        let layout = Slots::of(self.clusters.iter().chain(&made), first + n)?;
+        let layout = Slots::of(&made, first, n, self.goals.len())?;
+        layout.reserve_in(self)?;
         reserve(&mut self.x, n)?;
         reserve(&mut self.v, n)?;
         reserve(&mut self.m, n)?;
@@ -296,13 +297,7 @@ where
             len: n,
             damping: body.damping,
         });
-        Slots {
-            cluster_offset: self.cluster_offset,
-            slot_start: self.slot_start,
-            slots: self.slots,
-            goals: self.goals,
-            misfits: self.misfits,
-        } = layout;
+        layout.append_to(self);
         self.goals_fresh = false;
         self.slack = 0.0;
         self.energy = None;
