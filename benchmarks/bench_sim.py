@@ -6,15 +6,32 @@ The paper's teaser has 145 objects, 24,618 points and 1,728 clusters in quadrati
 quadratic mode, gravity; stepped by shapematch with and without particle contacts, and by
 the vectorised NumPy reference step of ``tests/sim_reference.py`` (no Python loop over
 particles or clusters) on the same scene. Prints steps per second, particle-cluster updates
-per second and the ratio. Run: ``python benchmarks/bench_sim.py [--steps N]``.
+per second and the ratio.
+
+A pile where contacts do work (``--pile``): the same boxes, stiffness 1, dropped in three
+layers into a walled bin with friction; after 300 steps of settling (timed apart), each
+measured step is timed alone and followed, untimed, by the share of particles within contact
+distance of another body's (a k-d tree). The cost as the scene grows (``--scaling``): 2.5·10⁴,
+2.5·10⁵ and 2.5·10⁶ particles as more teaser boxes, and as four large bodies with more
+clusters (grid clusters of the same cell), contacts off and on; nanoseconds per
+particle-cluster update, and the memory floor of a step: the bytes it must read and write
+(per membership the rest shape's quadratic terms, weight and index, 88 B; per particle the
+positions and velocities read and written and the mass, 104 B) at the rate of one parallel
+NumPy read of that many bytes.
+
+Run: ``python benchmarks/bench_sim.py [--steps N] [--pile] [--scaling]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+import numpy as np
 
 from shapematch.sim import Body, World
 
@@ -45,10 +62,124 @@ def rate(step, steps: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
+def pile(steps: int) -> None:
+    """Boxes dropped into a bin, measured once settled, with the share of particles in contact."""
+    from scipy.spatial import cKDTree
+
+    r = 0.04
+    w = World(
+        3,
+        gravity=(0.0, -9.81, 0.0),
+        ground=0.0,
+        walls=((0.0, 0.0, 0.0), (4.7, 100.0, 4.0)),
+        friction=0.5,
+        contact_radius=r,
+    )
+    box = Body.from_box(
+        (0.0, 0.0, 0.0), (0.4, 0.4, 0.6), 0.1, mode="quadratic", beta=0.5, stiffness=1.0
+    ).with_grid_clusters(0.25)
+    for k in range(145):
+        layer, (i, j) = k // 60, divmod(k % 60, 6)
+        shift = 0.1 if layer % 2 else 0.0
+        w.add(box.moved((0.03 + 0.46 * i + shift, 0.02 + 0.5 * layer, 0.02 + 0.66 * j)))
+    body = np.repeat(np.arange(145), len(box.positions))
+    members = sum(len(c) for c in box.clusters) * 145
+
+    def in_contact() -> float:
+        x = w.positions
+        pairs = cKDTree(x).query_pairs(2 * r, output_type="ndarray")
+        cross = pairs[body[pairs[:, 0]] != body[pairs[:, 1]]]
+        return len(np.unique(cross)) / len(x)
+
+    t0 = time.perf_counter()
+    w.step(H, 300)
+    settle = (time.perf_counter() - t0) / 300
+    times, shares = [], []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        w.step(H)
+        times.append(time.perf_counter() - t0)
+        shares.append(in_contact())
+    r_med = 1 / statistics.median(times)
+    print(
+        f"pile: 145 boxes (stiffness 1) in three layers in a walled bin, friction 0.5, "
+        f"contact radius {r}\n  settling, 300 steps: {settle * 1e3:.2f} ms/step\n"
+        f"  settled, {steps} steps: {r_med:.1f} steps/s ({1e3 / r_med:.2f} ms/step, median), "
+        f"{members * r_med:.3g} updates/s; particles in contact "
+        f"{min(shares):.1%} to {max(shares):.1%} (median {statistics.median(shares):.1%})"
+    )
+
+
+def read_rate(nbytes: int, threads: int = 2) -> float:
+    """Seconds for one parallel read of ``nbytes`` (NumPy's sum lets go of the GIL)."""
+    parts = np.array_split(np.ones(nbytes // 8), threads)
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(np.sum, parts))
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            list(pool.map(np.sum, parts))
+            best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def scaling(steps: int) -> None:
+    """ns per particle-cluster update and the memory floor, as the scene grows two ways."""
+    box = Body.from_box(
+        (0.0, 0.0, 0.0), (0.4, 0.4, 0.6), 0.1, mode="quadratic", beta=0.5, stiffness=0.5
+    ).with_grid_clusters(0.25)
+    print(
+        f"\n{'scene':<34}{'particles':>11}{'members':>11}{'contacts':>9}"
+        f"{'ms/step':>10}{'ns/update':>11}{'floor ms':>10}{'x floor':>8}"
+    )
+    for kind in ("boxes", "large"):
+        for total in (25_000, 250_000, 2_500_000):
+            if kind == "boxes":
+                count = round(total / len(box.positions))
+                side = int(np.ceil(np.sqrt(count)))
+                bodies = [
+                    box.moved((0.45 * (k % side), 0.65 * (k // side), 0.0)) for k in range(count)
+                ]
+                label = f"{count:,} teaser boxes"
+            else:
+                edge = round((total / 4) ** (1 / 3))  # particles along an edge
+                big = Body.from_box(
+                    (0.0, 0.0, 0.0),
+                    (0.1 * (edge - 1),) * 3,
+                    0.1,
+                    mode="quadratic",
+                    beta=0.5,
+                    stiffness=0.5,
+                ).with_grid_clusters(0.25)
+                bodies = [big.moved((0.1 * edge * 1.05 * k, 0.0, 0.0)) for k in range(4)]
+                label = f"4 bodies of {edge}^3 particles"
+            points = sum(len(b.positions) for b in bodies)
+            members = sum(len(c) for b in bodies for c in b.clusters)
+            floor = read_rate(88 * members + 104 * points)
+            for contacts in (False, True):
+                w = World(3, gravity=(0.0, -9.81, 0.0), contact_radius=0.04 if contacts else None)
+                for b in bodies:
+                    w.add(b)
+                n = max(2, min(steps, round(2e8 / members)))
+                sec = 1 / rate(lambda w=w: w.step(H), n)
+                print(
+                    f"{label:<34}{points:>11,}{members:>11,}{'on' if contacts else 'off':>9}"
+                    f"{sec * 1e3:>10.2f}{sec / members * 1e9:>11.2f}{floor * 1e3:>10.2f}"
+                    f"{sec / floor:>8.1f}"
+                )
+                del w
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--pile", action="store_true", help="the pile scene instead")
+    parser.add_argument("--scaling", action="store_true", help="the scaling table instead")
     args = parser.parse_args()
+    if args.pile:
+        return pile(args.steps)
+    if args.scaling:
+        return scaling(args.steps)
     scene = bodies()
     points = sum(len(b.positions) for b in scene)
     clusters = sum(len(b.clusters) for b in scene)

@@ -36,10 +36,20 @@ where
             }
             (lo, hi)
         }));
+        // Sort and sweep along the first axis: each box meets only those that start before
+        // it ends (plus the reach), so the broad phase costs the bodies' count and their
+        // touching pairs, not the count squared. Which bodies touch does not depend on the
+        // order.
+        let mut order = with_capacity(boxes.len())?;
+        order.extend(0..boxes.len());
+        order.sort_unstable_by(|&a: &usize, &b: &usize| boxes[a].0[0].total_cmp(&boxes[b].0[0]));
         let mut touching = filled(false, self.bodies.len())?;
-        for a in 0..boxes.len() {
-            for b in a + 1..boxes.len() {
-                let overlap = (0..D).all(|k| {
+        for (at, &a) in order.iter().enumerate() {
+            for &b in &order[at + 1..] {
+                if boxes[b].0[0] > boxes[a].1[0] + reach {
+                    break;
+                }
+                let overlap = (1..D).all(|k| {
                     boxes[a].0[k] <= boxes[b].1[k] + reach && boxes[b].0[k] <= boxes[a].1[k] + reach
                 });
                 if overlap {
@@ -433,5 +443,42 @@ mod tests {
             keys.dedup();
             assert_eq!(keys.len(), all.len(), "a pair twice, far = {far}");
         }
+    }
+
+    /// The sweep of the broad phase against brute force where bodies lie at random (many
+    /// apart, some meeting along one axis only, in no order along the sweep's axis).
+    #[test]
+    fn scattered_bodies_give_every_close_pair() {
+        let mut seed = 3u64;
+        let mut uniform = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut w = World::<3>::new(WorldParams::default()).unwrap();
+        for _ in 0..70 {
+            let origin: [f64; 3] = core::array::from_fn(|_| 2.0 * uniform());
+            let points = (0..27)
+                .map(|p| {
+                    core::array::from_fn(|k| {
+                        origin[k] + 0.1 * ((p / 3usize.pow(k as u32)) % 3) as f64
+                    })
+                })
+                .collect();
+            w.add_body(BodyDesc::new(points)).unwrap();
+        }
+        let r = 0.04;
+        let mut got: Vec<_> = w
+            .contact_pairs(w.positions(), r)
+            .unwrap()
+            .iter()
+            .map(key)
+            .collect();
+        got.sort_unstable();
+        let mut want = brute_force(&w, 2.0 * r);
+        want.sort_unstable();
+        assert!(want.len() > 20, "{}", want.len());
+        assert_eq!(got, want);
     }
 }
