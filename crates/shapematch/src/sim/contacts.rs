@@ -9,7 +9,16 @@ use crate::alloc::{filled, reserve, with_capacity};
 use crate::decomp::Decompose;
 use crate::mat::{Mat, Vector};
 
+use rayon::prelude::*;
 use std::collections::HashMap;
+use std::ops::Range;
+
+/// Candidates from which the narrow phase runs in parallel jobs (below, the jobs' hand-off
+/// cost what they saved: no gain measured at the teaser scene's 25,000).
+const PARALLEL_CANDIDATES: usize = 100_000;
+
+/// Candidates per parallel job of the narrow phase.
+const CANDIDATES_PER_JOB: usize = 8192;
 
 impl<const D: usize> World<D>
 where
@@ -67,20 +76,44 @@ where
             return Ok(Vec::new());
         }
         let cells = Cells::of(candidates.iter().map(|&i| cell_of(&x[i], reach)))?;
-        self.pairs_near(&cells, &candidates, x, reach)
+        let near = |slots: Range<usize>| self.pairs_near(&cells, &candidates, slots, x, reach);
+        let count = candidates.len();
+        if count < PARALLEL_CANDIDATES {
+            return near(0..count);
+        }
+        // Jobs of consecutive candidates, joined in their order: the same pairs in the same
+        // order for any number of threads.
+        let jobs: Vec<Result<Vec<Contact<D>>, SimError>> = crate::threads::install(|| {
+            (0..count.div_ceil(CANDIDATES_PER_JOB))
+                .into_par_iter()
+                .map(|j| near(j * CANDIDATES_PER_JOB..count.min((j + 1) * CANDIDATES_PER_JOB)))
+                .collect()
+        });
+        let mut total = 0;
+        for job in &jobs {
+            total += job.as_ref().map_err(Clone::clone)?.len();
+        }
+        let mut pairs = with_capacity(total)?;
+        for job in jobs {
+            pairs.extend(job?);
+        }
+        Ok(pairs)
     }
 
-    /// The pairs of each candidate with the later candidates near it, in the order of the
-    /// candidates, then of their cell's neighbourhood, then of each cell's members.
+    /// The pairs of the candidates in `slots` with the later candidates near them, in the
+    /// order of the candidates, then of their cell's neighbourhood, then of each cell's
+    /// members.
     fn pairs_near(
         &self,
         cells: &Cells<D>,
         candidates: &[usize],
+        slots: Range<usize>,
         x: &[Vector<f64, D>],
         reach: f64,
     ) -> Result<Vec<Contact<D>>, SimError> {
         let mut pairs = Vec::new();
-        for (slot, &i) in candidates.iter().enumerate() {
+        for slot in slots {
+            let i = candidates[slot];
             cells.for_each_near(cells.key[slot], |near| {
                 for &j in near {
                     let j = candidates[j];
@@ -480,5 +513,25 @@ mod tests {
         want.sort_unstable();
         assert!(want.len() > 20, "{}", want.len());
         assert_eq!(got, want);
+    }
+
+    /// Past [`PARALLEL_CANDIDATES`], the jobs joined in order give the serial search's pairs
+    /// in its order.
+    #[test]
+    fn parallel_jobs_give_the_serial_pairs_in_order() {
+        let w = world(1700, None, 0);
+        let (x, r) = (w.positions(), 0.04);
+        let all: Vec<usize> = (0..w.len()).collect();
+        assert!(all.len() >= PARALLEL_CANDIDATES + CANDIDATES_PER_JOB / 2);
+        let cells = Cells::of(all.iter().map(|&i| cell_of(&x[i], 2.0 * r))).unwrap();
+        let serial = w
+            .pairs_near(&cells, &all, 0..all.len(), x, 2.0 * r)
+            .unwrap();
+        let got = w.contact_pairs(x, r).unwrap();
+        assert!(serial.len() > 10_000, "{}", serial.len());
+        assert_eq!(
+            got.iter().map(key).collect::<Vec<_>>(),
+            serial.iter().map(key).collect::<Vec<_>>()
+        );
     }
 }
