@@ -3,7 +3,9 @@
 The paper's teaser has 145 objects, 24,618 points and 1,728 clusters in quadratic mode
 (0.12 ms per object per frame on a 2005 Pentium 4, about 17 ms a frame). Here: 145 boxes of
 5x5x7 particles (25,375 points) with 12 overlapping grid clusters each (1,740 clusters),
-quadratic mode, gravity; stepped by shapematch with and without particle contacts, and by
+quadratic mode, gravity; stepped by shapematch with and without particle contacts (that row
+counted after its first 25 steps, which push the boxes' first overlaps apart and are timed
+apart), and by
 the vectorised NumPy reference step of ``tests/sim_reference.py`` (no Python loop over
 particles or clusters) on the same scene. Prints steps per second, particle-cluster updates
 per second and the ratio.
@@ -39,6 +41,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from sim_reference import ReferenceWorld
 
 H = 1 / 60
+#: Steps of the contacts row that resolve the boxes' first overlaps, timed apart.
+FIRST_STEPS = 25
 
 
 def bodies() -> list[Body]:
@@ -194,6 +198,12 @@ def main() -> None:
         w = World(3, gravity=(0.0, -9.81, 0.0), contact_radius=0.04 if contacts else None)
         for b in scene:
             w.add(b)
+        if contacts:
+            # The boxes start 5 cm apart, inside the contact distance of 8 cm: the first
+            # steps push them apart (timed here, apart), and the rate is counted after them.
+            t0 = time.perf_counter()
+            w.step(H, FIRST_STEPS)
+            first = (time.perf_counter() - t0) / FIRST_STEPS
         results.append(
             (
                 f"shapematch{' + contacts' if contacts else ''}",
@@ -210,7 +220,11 @@ def main() -> None:
         print(
             f"{name:<26}{r:>10.1f}{1e3 / r:>10.2f}{members * r:>14.3g}{r / results[-1][1]:>9.1f}x"
         )
-    print(f"\nper object per frame: {1e3 / base / len(scene):.4f} ms (paper: 0.12 ms, 2005 P4)")
+    print(
+        f"\nwith contacts, the first {FIRST_STEPS} steps (the boxes' first overlaps resolving), "
+        f"not counted above: {first * 1e3:.2f} ms/step"
+    )
+    print(f"per object per frame: {1e3 / base / len(scene):.4f} ms (paper: 0.12 ms, 2005 P4)")
 
 
 if __name__ == "__main__":
