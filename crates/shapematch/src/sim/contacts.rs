@@ -1,7 +1,7 @@
-//! Particle–particle contacts between bodies: a broad phase on the bodies' boxes, a grid
-//! of cells (counting-sorted, laid out densely over the candidates' box, or hashed where
-//! that box is mostly empty), inverse-mass weighted pushes and momentum-conserving impulses,
-//! serially in particle order.
+//! Particle–particle contacts between bodies: a broad phase on the bodies' boxes (sorted and
+//! swept), a grid of cells (counting-sorted, laid out densely over the candidates' box, or
+//! hashed where that box is mostly empty) searched in jobs joined in order, inverse-mass
+//! weighted pushes and momentum-conserving impulses, serially in particle order.
 
 use super::error::SimError;
 use super::World;
