@@ -30,10 +30,10 @@ import argparse
 import statistics
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from bench_frames import read_once
 
 from shapematch.sim import Body, World
 
@@ -114,19 +114,6 @@ def pile(steps: int) -> None:
     )
 
 
-def read_rate(nbytes: int, threads: int = 2) -> float:
-    """Seconds for one parallel read of ``nbytes`` (NumPy's sum lets go of the GIL)."""
-    parts = np.array_split(np.ones(nbytes // 8), threads)
-    with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(np.sum, parts))
-        best = float("inf")
-        for _ in range(3):
-            t0 = time.perf_counter()
-            list(pool.map(np.sum, parts))
-            best = min(best, time.perf_counter() - t0)
-    return best
-
-
 def scaling(steps: int) -> None:
     """ns per particle-cluster update and the memory floor, as the scene grows two ways."""
     box = Body.from_box(
@@ -159,7 +146,7 @@ def scaling(steps: int) -> None:
                 label = f"4 bodies of {edge}^3 particles"
             points = sum(len(b.positions) for b in bodies)
             members = sum(len(c) for b in bodies for c in b.clusters)
-            floor = read_rate(88 * members + 104 * points)
+            floor = read_once(np.ones((88 * members + 104 * points) // 8), 2)
             for contacts in (False, True):
                 w = World(3, gravity=(0.0, -9.81, 0.0), contact_radius=0.04 if contacts else None)
                 for b in bodies:

@@ -99,8 +99,7 @@ def rmsd_op(
     """rmsd, and the linear part c R of the fit, which is all its gradient needs of it (no
     rotation derivative, so no singular values for the degenerate rule either)."""
     if not uses_core(source):
-        _checks.pair_values(source, target, weights)
-        r, _, c, e, _, _ = _kernels.align(source, target, weights, scale, reflection)
+        r, _, c, e, _, _ = _forward(source, target, weights, scale, reflection)
         return e, c[..., None, None] * r
     fit = _core_fit(source, target, weights, scale, reflection)
     return torch.from_numpy(np.asarray(fit[3])), torch.from_numpy(fit[2][..., None, None] * fit[0])
@@ -272,8 +271,8 @@ def _core_rmsd_gradient(
     align: Optional[np.ndarray] = None,
 ) -> list[Optional[Tensor]]:
     """The core's RMSD gradient from the fit's linear part ``m`` = c R (with ``align``'s
-    rows, the whole alignment's), written
-    straight into the gradients' memory. An input shared by the whole batch goes in once
+    rows, the whole alignment's), written straight into the gradients' memory. An input
+    shared by the whole batch goes in once
     (the core sums its gradient over the items); one that broadcasts otherwise is expanded,
     and its gradient summed back. The reshaping is done on NumPy views (a fraction of torch's
     per-operation cost, which dominates a small call)."""
