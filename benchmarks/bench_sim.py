@@ -7,8 +7,10 @@ quadratic mode, gravity; stepped by shapematch with and without particle contact
 counted after its first 25 steps, which push the boxes' first overlaps apart and are timed
 apart), and by
 the vectorised NumPy reference step of ``tests/sim_reference.py`` (no Python loop over
-particles or clusters) on the same scene. Prints steps per second, particle-cluster updates
-per second and the ratio.
+particles or clusters) on the same scene, and by the same step written as Taichi kernels on
+its CPU backend (``peers/taichi_sim.py``: no energy budget, which shapematch's step keeps; its
+positions checked against shapematch's after 20 steps, in each mode). Prints steps per
+second, particle-cluster updates per second and the ratios.
 
 A pile where contacts do work (``--pile``): the same boxes, stiffness 1, dropped in three
 layers into a walled bin with friction; after 300 steps of settling (timed apart), each
@@ -35,21 +37,24 @@ from pathlib import Path
 import numpy as np
 from bench_frames import read_once
 
+import shapematch as sm
 from shapematch.sim import Body, World
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent / "peers"))
 from sim_reference import ReferenceWorld
 
 H = 1 / 60
+GRAVITY = (0.0, -9.81, 0.0)
 #: Steps of the contacts row that resolve the boxes' first overlaps, timed apart.
 FIRST_STEPS = 25
 
 
-def bodies() -> list[Body]:
+def bodies(mode: str = "quadratic", count: int = 145) -> list[Body]:
     out = []
-    for k in range(145):
+    for k in range(count):
         box = Body.from_box(
-            (0.0, 0.0, 0.0), (0.4, 0.4, 0.6), 0.1, mode="quadratic", beta=0.5, stiffness=0.5
+            (0.0, 0.0, 0.0), (0.4, 0.4, 0.6), 0.1, mode=mode, beta=0.5, stiffness=0.5
         )
         # Packed side by side (0.05 apart), so that with contacts on every body is in the
         # broad phase and every particle is hashed each step.
@@ -200,12 +205,34 @@ def main() -> None:
     ref = ReferenceWorld(3, (0.0, -9.81, 0.0))
     for b in scene:
         ref.add(b.positions, None, None, b.clusters, "quadratic", 0.5, 0.5)
+    peer = None
+    try:
+        import taichi_sim
+    except ImportError:
+        print("taichi is not installed: no Taichi row (pip install -r requirements-bench.txt)\n")
+    else:
+        world = taichi_sim.TaichiWorld(scene, GRAVITY, sm.num_threads())
+        peer = taichi_sim.rate(world, H, args.steps)
+        results.append(("taichi (no energy budget)", peer))
     results.append(("numpy reference", rate(lambda: ref.step(H), max(5, args.steps // 20))))
     base = results[0][1]
-    print(f"{'':<26}{'steps/s':>10}{'ms/step':>10}{'updates/s':>14}{'vs numpy':>10}")
+    print(
+        f"{'':<26}{'steps/s':>10}{'ms/step':>10}{'updates/s':>14}{'vs numpy':>10}"
+        f"{'vs taichi' if peer else '':>11}"
+    )
     for name, r in results:
         print(
             f"{name:<26}{r:>10.1f}{1e3 / r:>10.2f}{members * r:>14.3g}{r / results[-1][1]:>9.1f}x"
+            + (f"{r / peer:>10.2f}x" if peer else "")
+        )
+    if peer:
+        devs = [
+            f"{mode} {taichi_sim.max_deviation(bodies(mode, 20), GRAVITY, H, 20, 2):.1e} m"
+            for mode in ("rigid", "linear", "quadratic")
+        ]
+        print(
+            "\ntaichi against shapematch, largest position difference after 20 steps "
+            f"(20 boxes): {', '.join(devs)}"
         )
     print(
         f"\nwith contacts, the first {FIRST_STEPS} steps (the boxes' first overlaps resolving), "
