@@ -21,7 +21,8 @@ clusters (grid clusters of the same cell), contacts off and on; nanoseconds per
 particle-cluster update, and the memory floor of a step: the bytes it must read and write
 (per membership the rest shape's quadratic terms, weight and index, 88 B; per particle the
 positions and velocities read and written and the mass, 104 B) at the rate of one parallel
-NumPy read of that many bytes.
+NumPy read of that many bytes; beside the rows without contacts, the Taichi step's time and
+its ratio to shapematch's.
 
 Run: ``python benchmarks/bench_sim.py [--steps N] [--pile] [--scaling]``.
 """
@@ -124,9 +125,14 @@ def scaling(steps: int) -> None:
     box = Body.from_box(
         (0.0, 0.0, 0.0), (0.4, 0.4, 0.6), 0.1, mode="quadratic", beta=0.5, stiffness=0.5
     ).with_grid_clusters(0.25)
+    try:
+        import taichi_sim
+    except ImportError:
+        taichi_sim = None
     print(
         f"\n{'scene':<34}{'particles':>11}{'members':>11}{'contacts':>9}"
         f"{'ms/step':>10}{'ns/update':>11}{'floor ms':>10}{'x floor':>8}"
+        + (f"{'taichi ms':>11}{'vs taichi':>10}" if taichi_sim else "")
     )
     for kind in ("boxes", "large"):
         for total in (25_000, 250_000, 2_500_000):
@@ -158,12 +164,18 @@ def scaling(steps: int) -> None:
                     w.add(b)
                 n = max(2, min(steps, round(2e8 / members)))
                 sec = 1 / rate(lambda w=w: w.step(H), n)
+                del w
+                peer = ""
+                if taichi_sim and not contacts:
+                    world = taichi_sim.TaichiWorld(bodies, GRAVITY, sm.num_threads())
+                    theirs = 1 / taichi_sim.rate(world, H, n)
+                    peer = f"{theirs * 1e3:>11.2f}{theirs / sec:>9.2f}x"
+                    del world
                 print(
                     f"{label:<34}{points:>11,}{members:>11,}{'on' if contacts else 'off':>9}"
                     f"{sec * 1e3:>10.2f}{sec / members * 1e9:>11.2f}{floor * 1e3:>10.2f}"
-                    f"{sec / floor:>8.1f}"
+                    f"{sec / floor:>8.1f}{peer}"
                 )
-                del w
 
 
 def main() -> None:

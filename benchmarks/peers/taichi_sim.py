@@ -40,6 +40,38 @@ def _terms(q: np.ndarray, w: np.ndarray, mode: str) -> tuple[np.ndarray, float]:
     return np.concatenate([s, extra], axis=1), scale
 
 
+def _rest_data(pos, masses, clusters, mode):
+    """A body's memberships (particle, split mass, rest terms) and clusters' data, stacked."""
+    d = pos.shape[1]
+    m = np.ones(len(pos)) if masses is None else np.asarray(masses, float)
+    clusters = clusters or [list(range(len(pos)))]
+    count = np.bincount(np.concatenate(clusters), minlength=len(pos))
+    pid, w_all, t_all, aqq_all, scale_all = [], [], [], [], []
+    for c in clusters:
+        c = np.asarray(c)
+        w = m[c] / count[c]
+        q = pos[c] - (w[:, None] * pos[c]).sum(0) / w.sum()
+        t, scale = _terms(q, w, mode)
+        aqq_all.append((w[:, None, None] * t[:, :, None] * t[:, None, :]).sum(0))
+        pid.append(c)
+        w_all.append(w)
+        t_all.append(t)
+        scale_all.append(scale)
+    aqq = np.stack(aqq_all)
+    rcond = 1e-9 if mode == "quadratic" else d * np.finfo(float).eps
+    inv = np.linalg.pinv(aqq, rcond=rcond, hermitian=True)
+    sizes = np.array([len(c) for c in clusters])
+    return (
+        np.concatenate(pid),
+        np.concatenate(w_all),
+        np.concatenate(t_all),
+        inv,
+        aqq,
+        np.asarray(scale_all),
+        sizes,
+    )
+
+
 class TaichiWorld:
     """The bodies' step as Taichi kernels (``threads`` CPU threads)."""
 
@@ -52,45 +84,43 @@ class TaichiWorld:
         if len(modes) != 1:
             raise ValueError("one mode for every body")
         mode = modes.pop()
-        x, alpha, pid, w_all, terms_all, inv_all, aqq_all, scale_all, beta_all, start = (
-            [],
-            [],
-            [],
-            [],
-            [],
-            [],
-            [],
-            [],
-            [],
-            [0],
-        )
+        parts = {
+            name: [] for name in ("x", "alpha", "pid", "w", "t", "inv", "aqq", "scale", "beta")
+        }
+        sizes = []
+        # A body's rest data do not change when it is moved: made once per shape.
+        made: dict = {}
         n0 = 0
         for b in bodies:
             pos = np.asarray(b.positions, float)
-            m = np.ones(len(pos)) if b.masses is None else np.asarray(b.masses, float)
-            clusters = b.clusters or [list(range(len(pos)))]
-            count = np.bincount(np.concatenate(clusters), minlength=len(pos))
-            for c in clusters:
-                c = np.asarray(c)
-                w = m[c] / count[c]
-                q = pos[c] - (w[:, None] * pos[c]).sum(0) / w.sum()
-                t, scale = _terms(q, w, mode)
-                aqq = (w[:, None, None] * t[:, :, None] * t[:, None, :]).sum(0)
-                rcond = 1e-9 if mode == "quadratic" else d * np.finfo(float).eps
-                inv_all.append(np.linalg.pinv(aqq, rcond=rcond, hermitian=True))
-                aqq_all.append(aqq)
-                pid.append(c + n0)
-                w_all.append(w)
-                terms_all.append(t)
-                scale_all.append(scale)
-                beta_all.append(b.beta)
-                start.append(start[-1] + len(c))
-            x.append(pos)
-            alpha.append(np.full(len(pos), b.stiffness))
+            key = (
+                id(b.clusters),
+                (pos - pos[0]).tobytes(),
+                None if b.masses is None else id(b.masses),
+            )
+            if key not in made:
+                made[key] = _rest_data(pos, b.masses, b.clusters, mode)
+            pid, w, t, inv, aqq, scale, size = made[key]
+            for name, value in (
+                ("x", pos),
+                ("alpha", np.full(len(pos), b.stiffness)),
+                ("pid", pid + n0),
+                ("w", w),
+                ("t", t),
+                ("inv", inv),
+                ("aqq", aqq),
+                ("scale", scale),
+                ("beta", np.full(len(scale), b.beta)),
+            ):
+                parts[name].append(value)
+            sizes.append(size)
             n0 += len(pos)
-        x = np.concatenate(x)
-        pid = np.concatenate(pid)
-        k = terms_all[0].shape[1]
+        x, alpha, pid, w_all, terms_all, inv_all, aqq_all, scale_all, beta_all = (
+            np.concatenate(parts[name])
+            for name in ("x", "alpha", "pid", "w", "t", "inv", "aqq", "scale", "beta")
+        )
+        start = np.concatenate([[0], np.cumsum(np.concatenate(sizes))])
+        k = terms_all.shape[1]
         n, nc, nm = len(x), len(start) - 1, len(pid)
         # Particle → memberships, for the mean goal.
         by_particle = np.argsort(pid, kind="stable")
@@ -114,17 +144,17 @@ class TaichiWorld:
         for field, value in (
             (self.x, x),
             (self.v, np.zeros_like(x)),
-            (alpha_f, np.concatenate(alpha)),
+            (alpha_f, alpha),
             (slot_start_f, slot_start.astype(np.int32)),
             (slots_f, by_particle.astype(np.int32)),
             (pid_f, pid.astype(np.int32)),
-            (w_f, np.concatenate(w_all)),
-            (t_f, np.concatenate(terms_all)),
+            (w_f, w_all),
+            (t_f, terms_all),
             (start_f, np.asarray(start, np.int32)),
-            (inv_f, np.stack(inv_all)),
-            (aqq_f, np.stack(aqq_all)),
-            (scale_f, np.asarray(scale_all)),
-            (beta_f, np.asarray(beta_all)),
+            (inv_f, inv_all),
+            (aqq_f, aqq_all),
+            (scale_f, scale_all),
+            (beta_f, beta_all),
         ):
             field.from_numpy(value)
         g = vec(*gravity)
