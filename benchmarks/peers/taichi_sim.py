@@ -84,6 +84,8 @@ class TaichiWorld:
         if len(modes) != 1:
             raise ValueError("one mode for every body")
         mode = modes.pop()
+        if any(b.plasticity is not None or b.damping > 0 or b.rotation != "polar" for b in bodies):
+            raise ValueError("the peer has no plasticity, damping or warm-started rotations")
         parts = {
             name: [] for name in ("x", "alpha", "pid", "w", "t", "inv", "aqq", "scale", "beta")
         }
