@@ -19,6 +19,7 @@ FLOORS = {
     "threads": 0,
     "alloc": 0,
     "mat": 1,
+    "voxels": 1,
     "decomp": 2,
     "align": 3,
     "pairwise": 4,

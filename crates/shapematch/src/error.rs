@@ -73,7 +73,8 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
-    /// A simulator parameter (world setting, time step, force) is out of range.
+    /// A parameter is out of range: a simulator setting (world setting, time step, force) or
+    /// a voxel grid's side or origin.
     InvalidParameter {
         /// The parameter's name (`"contact_radius"`, `"h"`, ...).
         name: String,

@@ -31,6 +31,7 @@ pub mod sim;
 pub mod simd;
 pub mod threads;
 mod transpose;
+pub mod voxels;
 
 pub use align::{align, align_affine, AffineAlignment, AlignOptions, Alignment, Points};
 pub use decomp::{Decompose, Eigh, Polar, Svd};
@@ -38,3 +39,4 @@ pub use error::Error;
 pub use icp::{icp, IcpOptions, Pose, Registration, Starts, Target};
 pub use lane::{Lane, Mask, Real};
 pub use mat::{DMat2, DMat3, DVec2, DVec3, Mat, Mat2, Mat3, Vec2, Vec3, Vector};
+pub use voxels::{voxel_centroids, VoxelCentroids};
