@@ -189,6 +189,14 @@ def _alignment_cases() -> list[Case]:
                 ),
                 Case(f"covariance-{tag}", sm.covariance, {"points": batch_src, "weights": w}),
                 Case(
+                    f"downsample-{tag}",
+                    lambda p, o: sm.downsample(p, 0.7, origin=o),
+                    {"p": src, "o": src.min(axis=0) - 0.25},
+                ),
+                Case(
+                    f"downsample-default-origin-{tag}", lambda p: sm.downsample(p, 0.7), {"p": src}
+                ),
+                Case(
                     f"principal_axes-{tag}",
                     lambda p, w: sm.principal_axes(p, weights=w),
                     {"p": batch_src, "w": w},

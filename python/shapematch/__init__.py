@@ -35,6 +35,7 @@ from shapematch._trajectory import (
     rmsf,
     superpose,
 )
+from shapematch._voxels import downsample
 
 __all__ = [
     "AffineAlignment",
@@ -56,6 +57,7 @@ __all__ = [
     "average_structure",
     "covariance",
     "det",
+    "downsample",
     "eigh",
     "icp",
     "inv",

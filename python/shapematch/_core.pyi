@@ -31,6 +31,7 @@ __all__ = [
     "superpose",
     "svd",
     "transform",
+    "voxel_centroids",
 ]
 
 __version__: str
@@ -170,6 +171,9 @@ def set_num_threads(n: int) -> None: ...
 def simd_level() -> str: ...
 def frame_fallbacks() -> int: ...
 def pair_fallbacks() -> int: ...
+def voxel_centroids(
+    points: NDArray[np.floating], voxel: float, origin: list[float]
+) -> tuple[NDArray[np.float64], NDArray[np.uint64]]: ...
 def rmsd_matrix(
     a: NDArray[np.float32],
     b: NDArray[np.float32] | None,

@@ -31,6 +31,7 @@ mod icp;
 mod linalg;
 mod pairwise;
 mod sim;
+mod voxels;
 
 use pyo3::prelude::*;
 
@@ -135,6 +136,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     sim::register(m)?;
     pairwise::register(m)?;
     grad::register(m)?;
+    voxels::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
