@@ -6,7 +6,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from shapematch import _core
-from shapematch._validate import c_aligned, nonfinite_point, positive, real_array
+from shapematch._validate import c_aligned, positive, real_array
 
 
 def downsample(
@@ -62,16 +62,21 @@ def downsample(
     d = p.shape[1]
     if len(p) == 0:
         return np.empty((0, d), dtype=p.dtype)
-    bad = nonfinite_point(p)
-    if bad is not None:
-        raise ValueError(f"points[{bad[0]}] is not finite (NaN or infinite)")
     if origin is None:
         corner = p.min(axis=0).astype(np.float64)
+        if not np.all(np.isfinite(corner)):
+            corner = np.zeros(d)  # a non-finite point, which the core names
     else:
         corner = real_array(origin, "origin").astype(np.float64)
         if corner.shape != (d,):
             raise ValueError(f"origin must have shape ({d},), got shape {corner.shape}")
         if not np.all(np.isfinite(corner)):
             raise ValueError("origin must be finite")
-    centroids, _ = _core.voxel_centroids(c_aligned(p), size, corner.tolist())
+    try:
+        centroids, _ = _core.voxel_centroids(c_aligned(p), size, corner.tolist())
+    except ValueError as e:
+        # The core checks the points in its one pass and names the first bad one.
+        if getattr(e, "kind", None) == "non_finite":
+            raise ValueError(f"points[{e.point}] is not finite (NaN or infinite)") from None
+        raise
     return centroids.astype(p.dtype, copy=False)

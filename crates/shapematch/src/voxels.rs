@@ -1,13 +1,13 @@
 //! Voxel grids over point sets: the centroid of each occupied cell, as a scan is thinned
-//! before its registration, with the same bits for any number of threads.
+//! before its registration. One pass in the points' order, cells found through a hash map of
+//! their exact indices: the cells come in the order of their first points and each cell's
+//! points are summed in their own order, so the result does not depend on threads.
 
-use crate::alloc::with_capacity;
+use crate::alloc::{with_capacity, OutOfMemory};
 use crate::error::Error;
 use crate::lane::Real;
-use rayon::prelude::*;
-
-/// Points from which the cells are sorted and averaged in parallel.
-const PARALLEL_POINTS: usize = 1 << 15;
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hash, Hasher};
 
 /// The occupied cells of a grid: each one's centroid and number of points, in the order of
 /// each cell's first point.
@@ -19,6 +19,45 @@ pub struct VoxelCentroids<const D: usize> {
     pub counts: Vec<usize>,
 }
 
+/// A cell by the bits of its (float) indices, `-0` taken as `+0`.
+#[derive(Clone, Copy, PartialEq, Eq)]
+struct Cell<const D: usize>([u64; D]);
+
+impl<const D: usize> Hash for Cell<D> {
+    fn hash<H: Hasher>(&self, state: &mut H) {
+        for k in self.0 {
+            state.write_u64(k);
+        }
+    }
+}
+
+/// A multiply-rotate hash of the cells' indices, finalised: the table's keys are the grid's
+/// own, not an adversary's, and SipHash would cost as much as the rest of the pass.
+#[derive(Default)]
+struct CellHasher(u64);
+
+impl Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        // MurmurHash3's finaliser: a product's low bits depend only on its factors' low
+        // bits, which are zero in the floats of small cell indices, and the map picks
+        // buckets by the low bits.
+        let mut h = self.0;
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xc4ce_b9fe_1a85_ec53);
+        h ^ (h >> 33)
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    fn write_u64(&mut self, k: u64) {
+        self.0 = (self.0.rotate_left(23) ^ k).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    }
+}
+
 /// The occupied cells of the grid of cubes of side `voxel` anchored at `origin`, for the
 /// points `points` (`D` coordinates each, point after point).
 ///
@@ -27,8 +66,7 @@ pub struct VoxelCentroids<const D: usize> {
 /// origin (cells are told apart while their indices stay below 2⁵³). A cell's centroid is its
 /// first point plus the mean of the others' offsets from it, summed in f64 in the points'
 /// order: accurate to the rounding of the offsets, not of the coordinates' size. The cells
-/// come in the order of their first points; the points of a cell are summed in their own
-/// order whatever the threads.
+/// come in the order of their first points.
 ///
 /// # Errors
 /// [`Error::InvalidParameter`] for a `voxel` that is not a positive finite number, an
@@ -64,10 +102,12 @@ pub fn voxel_centroids<T: Real, const D: usize>(
     if n == 0 {
         return Err(Error::NoPoints);
     }
-    let point = |i: usize| -> [f64; D] { core::array::from_fn(|a| points[i * D + a].to_f64()) };
-    let mut cells: Vec<[f64; D]> = with_capacity(n)?;
+    let mut slot_of: HashMap<Cell<D>, usize, BuildHasherDefault<CellHasher>> = HashMap::default();
+    // A cell's first point, its points' offsets from it summed, and their count, side by
+    // side: one cache line to reach a point's cell where the cells are many.
+    let mut cells: Vec<([f64; D], [f64; D], usize)> = Vec::new();
     for i in 0..n {
-        let p = point(i);
+        let p: [f64; D] = core::array::from_fn(|a| points[i * D + a].to_f64());
         if !p.iter().all(|c| c.is_finite()) {
             return Err(Error::NonFinite {
                 argument: "points".into(),
@@ -75,64 +115,44 @@ pub fn voxel_centroids<T: Real, const D: usize>(
                 point: i,
             });
         }
-        let cell = core::array::from_fn(|a| ((p[a] - origin[a]) / voxel).floor());
-        if !cell.iter().all(|c: &f64| c.is_finite()) {
+        let index: [f64; D] = core::array::from_fn(|a| ((p[a] - origin[a]) / voxel).floor());
+        if !index.iter().all(|c| c.is_finite()) {
             return Err(invalid(
                 "voxel",
                 format!("is too small for the points: point {i}'s cell index is infinite"),
             ));
         }
-        cells.push(cell);
-    }
-    // The points by cell, and within a cell by index: a total order, so one result.
-    let mut order: Vec<usize> = with_capacity(n)?;
-    order.extend(0..n);
-    let by_cell = |&i: &usize, &j: &usize| {
-        let (a, b) = (&cells[i], &cells[j]);
-        (0..D)
-            .map(|k| a[k].total_cmp(&b[k]))
-            .find(|o| o.is_ne())
-            .unwrap_or(core::cmp::Ordering::Equal)
-            .then(i.cmp(&j))
-    };
-    if n < PARALLEL_POINTS {
-        order.sort_unstable_by(by_cell);
-    } else {
-        crate::threads::install(|| order.par_sort_unstable_by(by_cell));
-    }
-    // Each cell's run of `order`, the runs in the order of their first points.
-    let mut runs: Vec<(usize, usize)> = with_capacity(n)?;
-    let mut start = 0;
-    for k in 1..=n {
-        if k == n || cells[order[k]] != cells[order[start]] {
-            runs.push((start, k));
-            start = k;
+        // `+ 0.0` makes a cell index of -0 the +0 it equals.
+        let cell = Cell(index.map(|c| (c + 0.0).to_bits()));
+        let room = slot_of.len() + 1;
+        if slot_of.capacity() < room {
+            // Fallible growth, doubling as the map would.
+            slot_of.try_reserve(room).map_err(|_| OutOfMemory {
+                bytes: room.saturating_mul(2 * size_of::<(Cell<D>, usize)>()),
+            })?;
         }
-    }
-    runs.sort_unstable_by_key(|&(s, _)| order[s]);
-    let centroid = |&(s, e): &(usize, usize)| -> [f64; D] {
-        let first = point(order[s]);
-        let mut sum = [0.0; D];
-        for &i in &order[s + 1..e] {
-            let p = point(i);
-            for a in 0..D {
-                sum[a] += p[a] - first[a];
+        let slot = *slot_of.entry(cell).or_insert(cells.len());
+        if slot == cells.len() {
+            if cells.len() == cells.capacity() {
+                let more = cells.len().max(16);
+                crate::alloc::reserve(&mut cells, more)?;
             }
+            cells.push((p, [0.0; D], 0));
         }
-        core::array::from_fn(|a| first[a] + sum[a] / (e - s) as f64)
-    };
-    let mut centroids = with_capacity(runs.len())?;
-    if n < PARALLEL_POINTS {
-        centroids.extend(runs.iter().map(centroid));
-    } else {
-        crate::threads::install(|| {
-            runs.par_iter()
-                .map(centroid)
-                .collect_into_vec(&mut centroids)
-        });
+        let (first, sum, count) = &mut cells[slot];
+        for a in 0..D {
+            sum[a] += p[a] - first[a];
+        }
+        *count += 1;
     }
-    let mut counts = with_capacity(runs.len())?;
-    counts.extend(runs.iter().map(|&(s, e)| e - s));
+    let mut centroids = with_capacity(cells.len())?;
+    centroids.extend(
+        cells
+            .iter()
+            .map(|(f, s, c)| core::array::from_fn(|a| f[a] + s[a] / *c as f64)),
+    );
+    let mut counts = with_capacity(cells.len())?;
+    counts.extend(cells.iter().map(|c| c.2));
     Ok(VoxelCentroids { centroids, counts })
 }
 
@@ -194,8 +214,8 @@ mod tests {
     fn cells_counts_and_centroids_against_a_map_of_the_cells() {
         check::<3>(5_000, 0.1, 0.0);
         check::<2>(5_000, 0.05, -3.0);
-        // Past the parallel threshold, and every point its own cell or one cell for all.
-        check::<3>(PARALLEL_POINTS + 1_000, 0.03, 2.5);
+        // Many points, and every point its own cell or one cell for all.
+        check::<3>(40_000, 0.03, 2.5);
         check::<3>(3_000, 1e-9, 0.0);
         check::<2>(3_000, 10.0, 0.0);
     }
@@ -230,9 +250,16 @@ mod tests {
         assert_eq!(got.centroids[2][0], -3.2);
     }
 
+    /// `-0 − 0 = -0` gives a cell index of -0, which is the cell +0.
+    #[test]
+    fn minus_zero_is_in_the_cell_of_zero() {
+        let got = voxel_centroids::<f64, 1>(&[-0.0, 0.0, 0.5], 1.0, [0.0]).unwrap();
+        assert_eq!(got.counts, vec![3]);
+    }
+
     #[test]
     fn the_same_bits_for_any_number_of_threads() {
-        let p = points::<3>(PARALLEL_POINTS * 3, 11, 2.0, -1.0);
+        let p = points::<3>(100_000, 11, 2.0, -1.0);
         let before = crate::threads::num_threads();
         let run = |threads: usize| {
             crate::threads::set_num_threads(threads).unwrap();
