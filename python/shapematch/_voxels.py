@@ -15,7 +15,8 @@ def downsample(
     """The centroids of the occupied cells of a voxel grid over a point cloud.
 
     The grid's cubes have side ``voxel`` and a corner at ``origin`` (by default the points'
-    coordinate-wise minimum, as Open3D's ``voxel_down_sample`` anchors it). A point ``p``
+    coordinate-wise minimum; Open3D's ``voxel_down_sample`` anchors its grid half a voxel
+    lower, ``origin=points.min(axis=0) - voxel / 2`` gives its cells). A point ``p``
     lies in the cell ``floor((p - origin) / voxel)``, coordinate by coordinate in float64;
     the cell indices are kept as floats, so that none overflows far from the origin. Each
     occupied cell gives the mean of its points, summed in float64 as offsets from the cell's
