@@ -78,6 +78,7 @@ def downsample(
     except ValueError as e:
         # The core checks the points in its one pass and names the first bad one.
         if getattr(e, "kind", None) == "non_finite":
-            raise ValueError(f"points[{e.point}] is not finite (NaN or infinite)") from None
+            index = getattr(e, "point", -1)
+            raise ValueError(f"points[{index}] is not finite (NaN or infinite)") from None
         raise
     return centroids.astype(p.dtype, copy=False)
